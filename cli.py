@@ -1,0 +1,2 @@
+from fitter.cli import main
+main()

@@ -1,0 +1,132 @@
+"""The ``brdf-fit`` command line.  Each command is a thin layer over one library entry point."""
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from .errors import FitterError
+
+app = typer.Typer(
+    name="brdf-fit",
+    help="Fit analytic reflectance models (Lambert, Phong, Blinn-Phong, Fresnel, microfacet) to "
+         "measured BRDF data, with error bars, and export presets for renderers.\n\n"
+         "Start with `brdf-fit info FILE` to see what a measurement holds, then `brdf-fit fit FILE`.",
+    no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+)
+out = Console()
+err = Console(stderr=True)
+
+
+def parse_options(pairs: list[str] | None) -> dict:
+    """``["key=value", ...]`` -> dict; values stay strings (each reader converts)."""
+    result = {}
+    for p in pairs or []:
+        key, eq, value = p.partition("=")
+        if not eq or not key:
+            raise FitterError(f"--option takes KEY=VALUE, got '{p}'")
+        result[key.strip()] = value.strip()
+    return result
+
+
+FormatOpt = typer.Option(None, "--format", "-f", help="Force the input format (see `brdf-fit formats`).")
+OptionOpt = typer.Option(None, "--option", "-O", metavar="KEY=VALUE",
+                         help="A reader option, e.g. -O parameterisation=stark_2d for an EXR without "
+                              "fitter's header attributes; repeat for several.")
+
+
+@app.command()
+def info(path: Path = typer.Argument(..., help="A measurement or optical-constants file."),
+         format: Optional[str] = FormatOpt, option: Optional[list[str]] = OptionOpt,
+         json_out: bool = typer.Option(False, "--json", help="Print JSON for machines.")):
+    """Show what a measurement file holds: format, samples, masked bins, channels, angular
+    coverage (degrees), value ranges and warnings."""
+    from .io import load_any
+    from .io.optical import OpticalConstants
+
+    obj = load_any(path, format, parse_options(option))
+    summary = obj.summary()
+    if json_out:
+        out.print_json(json.dumps(summary))
+        return
+    if isinstance(obj, OpticalConstants):
+        out.print(f"[bold]{path}[/]: optical constants ({', '.join(summary['blocks'])}), "
+                  f"{summary['range_um'][0]:g}-{summary['range_um'][1]:g} um")
+        t = Table("wavelength", "n", "k")
+        for lam, (n, k) in summary["samples"].items():
+            t.add_row(lam, f"{n:.4f}", f"{k:.4f}")
+        out.print(t)
+        return
+    out.print(f"[bold]{path}[/]  format [cyan]{summary['format']}[/]")
+    out.print(f"samples {summary['samples']:,}  valid {summary['valid']:,}  masked "
+              f"{summary['masked']:,}  channels {summary['n_channels']} "
+              f"({', '.join(map(str, summary['channels']))})")
+    out.print(f"stored as {'BRDF' if summary['stored_cosine'] == 'none' else 'BRDF x ' + summary['stored_cosine']}"
+              f" (converted to BRDF, 1/sr)  colour space {summary['colour_space']}")
+    if summary["grid"]:
+        g = summary["grid"]
+        out.print(f"grid {g['parameterisation']} {' x '.join(map(str, g['shape']))}")
+    t = Table("angle", "min (deg)", "max (deg)")
+    for k, (lo, hi) in summary["coverage_deg"].items():
+        t.add_row(k, f"{lo:.2f}", f"{hi:.2f}")
+    out.print(t)
+    vr = summary["value_range"]
+    names = list(vr)
+    if len(names) > 6:
+        names = names[:3] + names[-3:]
+    t = Table("channel", "min (1/sr)", "max (1/sr)")
+    for c in names:
+        if vr[c] is not None:
+            t.add_row(c, f"{vr[c][0]:.4g}", f"{vr[c][1]:.4g}")
+    out.print(t)
+    for w in summary["warnings"]:
+        out.print(f"[yellow]warning:[/] {w}")
+
+
+@app.command()
+def formats():
+    """List the input formats, their suffixes and reader options."""
+    from .io import FORMATS
+
+    t = Table("name", "suffixes", "reads", "writes", "options")
+    for name, f in FORMATS.items():
+        t.add_row(name, " ".join(f.suffixes), f.description, "yes" if f.write else "no",
+                  ", ".join(f.options) or "-")
+    out.print(t)
+
+
+def main(argv=None):
+    """Entry point: one-line errors and exit code 2 for bad input, never a traceback."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except FitterError as e:
+        err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
+        sys.exit(e.exit_code)
+    except KeyboardInterrupt:
+        err.print("interrupted")
+        sys.exit(130)
+    except SystemExit:
+        raise
+    except Exception as e:  # click usage errors and the like
+        import click
+
+        if isinstance(e, click.exceptions.ClickException):
+            e.show()
+            sys.exit(e.exit_code)
+        if isinstance(e, click.exceptions.Abort):
+            sys.exit(130)
+        if os.environ.get("FITTER_DEBUG"):
+            raise
+        err.print(f"[red]internal error:[/] {type(e).__name__}: {e} (set FITTER_DEBUG=1 for the "
+                  "traceback, and please report it)", highlight=False, soft_wrap=True)
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()

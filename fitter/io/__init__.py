@@ -1,0 +1,44 @@
+"""Loaders and writers, one module per format, one registry (:data:`FORMATS`).
+
+``load(path)`` picks the format by content signature, then by suffix; ``format=`` forces one.
+Every loader returns a :class:`fitter.Measurement` (BRDF in 1/sr, z-up frame), except the optical
+constants reader, which returns :class:`OpticalConstants`.
+"""
+from __future__ import annotations
+
+from . import alta, exr, merl, optical, spectral, tabular  # noqa: F401  (registers the formats)
+from ._registry import FORMATS, Format, detect
+from ._registry import read as _read
+from .optical import OpticalConstants
+from ..errors import FitterError
+from ..measurement import Measurement
+
+
+def load(path, format: str | None = None, options: dict | None = None) -> Measurement:
+    """Load a BRDF measurement from ``path``."""
+    fmt = FORMATS[format] if format else detect(path)
+    if fmt.kind != "measurement":
+        raise FitterError(f"{path}: is {fmt.description}, not BRDF samples; use load_optical_constants"
+                          " or `brdf-fit ior`")
+    return _read(path, fmt.name, options)
+
+
+def load_any(path, format: str | None = None, options: dict | None = None):
+    """Load whatever ``path`` holds: a Measurement or OpticalConstants."""
+    return _read(path, format, options)
+
+
+def load_optical_constants(path) -> OpticalConstants:
+    return _read(path, "refractiveindex")
+
+
+def save(measurement: Measurement, path, format: str) -> None:
+    fmt = FORMATS[format]
+    if fmt.write is None:
+        writable = [n for n, f in FORMATS.items() if f.write is not None]
+        raise FitterError(f"format '{format}' cannot be written (writable: {', '.join(writable)})")
+    fmt.write(measurement, path)
+
+
+__all__ = ["FORMATS", "Format", "OpticalConstants", "detect", "load", "load_any",
+           "load_optical_constants", "save"]

@@ -1,0 +1,202 @@
+"""MERL BRDF database ``.binary`` (Matusik et al. 2003), read and write; also ``.binary.gz``.
+
+Layout (FORMATS.md): three little-endian int32 ``90 90 180`` (bins in theta_h, theta_d, phi_d),
+then 3 x 90 x 90 x 180 little-endian float64, channel-major (R, G, B), flat index
+``i_phi_d + 180 * (i_theta_d + 90 * i_theta_h)``.  Values are scaled to 1/sr on read by
+``(1, 1.15, 1.66) / 1500`` and negative bins (no measurement) are masked.
+
+Bin-centre convention of this loader: each sample sits at the centre of its bin *in the index
+space of the reference lookup*, i.e. the lookup maps inverted at ``index + 0.5``:
+``theta_h = ((i + 0.5) / 90)^2 * pi/2``, ``theta_d = (j + 0.5) / 90 * pi/2``,
+``phi_d = (k + 0.5) / 180 * pi``.  Each bin's solid-angle measure (for the ``ngan`` loss) is the
+Rusinkiewicz change of variables ``d wi d wo = 4 cos theta_d sin theta_h sin theta_d dtheta_h
+dphi_h dtheta_d dphi_d`` integrated over the bin (midpoint rule; phi_h integrated out).
+"""
+from __future__ import annotations
+
+import gzip
+from pathlib import Path
+
+import numpy as np
+
+from .. import geometry
+from ..atomic import atomic_path
+from ..errors import InputError
+from ..measurement import Grid, Meta, Measurement
+from ._registry import Format, register
+
+N_TH, N_TD, N_PD = 90, 90, 180
+SHAPE = (N_TH, N_TD, N_PD)
+N_BINS = N_TH * N_TD * N_PD
+SCALE = np.array([1.0, 1.15, 1.66]) / 1500.0
+HEADER_BYTES = 12
+FILE_BYTES = HEADER_BYTES + 3 * N_BINS * 8
+
+
+# -- the reference bin lookup ---------------------------------------------------------------
+def theta_h_index(theta_h):
+    """``floor(sqrt(theta_h / (pi/2)) * 90)``, theta_h <= 0 maps to 0, clamped to [0, 89]."""
+    th = np.asarray(theta_h, float)
+    idx = np.floor(np.sqrt(np.clip(th, 0.0, None) / (np.pi / 2)) * N_TH)
+    return np.clip(np.where(th <= 0, 0, idx), 0, N_TH - 1).astype(np.int64)
+
+
+def theta_d_index(theta_d):
+    idx = np.floor(np.asarray(theta_d, float) / (np.pi / 2) * N_TD)
+    return np.clip(idx, 0, N_TD - 1).astype(np.int64)
+
+
+def phi_d_index(phi_d):
+    """After adding pi to a negative phi_d (reciprocity: phi_d and phi_d + pi are one bin)."""
+    pd = np.asarray(phi_d, float)
+    pd = np.where(pd < 0, pd + np.pi, pd)
+    idx = np.floor(pd / np.pi * N_PD)
+    return np.clip(idx, 0, N_PD - 1).astype(np.int64)
+
+
+def flat_index(i_th, i_td, i_pd):
+    return i_pd + N_PD * (i_td + N_TD * i_th)
+
+
+def bin_centres():
+    """Axis coordinates of the bin centres (radians): theta_h, theta_d, phi_d."""
+    th = ((np.arange(N_TH) + 0.5) / N_TH) ** 2 * (np.pi / 2)
+    td = (np.arange(N_TD) + 0.5) / N_TD * (np.pi / 2)
+    pd = (np.arange(N_PD) + 0.5) / N_PD * np.pi
+    return th, td, pd
+
+
+def bin_solid_angles():
+    """Relative solid-angle measure of each bin, shape (90, 90, 180)."""
+    th, td, _ = bin_centres()
+    edges_h = (np.arange(N_TH + 1) / N_TH) ** 2 * (np.pi / 2)
+    dth = np.diff(edges_h)
+    dtd = np.pi / 2 / N_TD
+    dpd = np.pi / N_PD
+    w_h = np.sin(th) * dth
+    w_d = 4.0 * np.cos(td) * np.sin(td) * dtd * dpd
+    return np.broadcast_to((w_h[:, None] * w_d[None, :])[:, :, None], SHAPE)
+
+
+def grid_directions(flat):
+    """``(wi, wo)`` at the bin centres of the given flat indices."""
+    th, td, pd = bin_centres()
+    i_th, rest = np.divmod(flat, N_TD * N_PD)
+    i_td, i_pd = np.divmod(rest, N_PD)
+    return geometry.rusinkiewicz_to_directions(th[i_th], td[i_td], pd[i_pd])
+
+
+# -- read ---------------------------------------------------------------------------------------
+def _is_gz(path: Path) -> bool:
+    with open(path, "rb") as f:
+        return f.read(2) == b"\x1f\x8b"
+
+
+def _read_body(path: Path) -> np.ndarray:
+    """The raw table, shape (3, N_BINS), after checking header and size before allocating."""
+    gz = _is_gz(path)
+    opener = gzip.open if gz else open
+    with opener(path, "rb") as f:
+        header = f.read(HEADER_BYTES)
+        if len(header) < HEADER_BYTES:
+            raise InputError(path, f"truncated MERL header: {len(header)} of {HEADER_BYTES} bytes")
+        dims = np.frombuffer(header, "<i4")
+        if tuple(int(d) for d in dims) != SHAPE:
+            raise InputError(path, f"MERL header dimensions {' '.join(map(str, dims))}, expected "
+                                   "90 90 180; refusing to allocate", field="header")
+        if not gz:
+            size = path.stat().st_size
+            if size != FILE_BYTES:
+                kind = "truncated" if size < FILE_BYTES else "oversized"
+                raise InputError(path, f"{kind} MERL file: expected {FILE_BYTES} bytes, got {size}")
+            body = np.fromfile(f, dtype="<f8", count=3 * N_BINS)
+        else:
+            data = f.read(3 * N_BINS * 8 + 1)
+            if len(data) != 3 * N_BINS * 8:
+                got = HEADER_BYTES + len(data)
+                kind = "truncated" if got < FILE_BYTES else "oversized"
+                raise InputError(path, f"{kind} MERL file (decompressed): expected {FILE_BYTES} "
+                                       f"bytes, got {got if got < FILE_BYTES else 'more'}")
+            body = np.frombuffer(data, "<f8").copy()
+    return body.reshape(3, N_BINS)
+
+
+def read_merl(path: Path) -> Measurement:
+    body = _read_body(path)
+    finite = np.isfinite(body)
+    if not finite.all():
+        c, b = np.argwhere(~finite)[0]
+        i_th, rest = divmod(int(b), N_TD * N_PD)
+        raise InputError(path, f"non-finite value {body[c, b]} in channel {'RGB'[c]} at bin "
+                               f"(theta_h {i_th}, theta_d {rest // N_PD}, phi_d {rest % N_PD})")
+    valid = (body >= 0).all(axis=0)
+    flat = np.flatnonzero(valid)
+    values = body[:, flat].T
+    del body
+    values *= SCALE
+    wi, wo = grid_directions(flat)
+    n_masked = N_BINS - flat.size
+    grid = Grid("merl_th_td_pd", ("theta_h", "theta_d", "phi_d"), SHAPE, bin_centres(),
+                flat.astype(np.int32))
+    meta = Meta(source=str(path), format="merl", grid=grid,
+                notes=(f"{n_masked} bins hold negative values (no measurement) and are masked",)
+                if n_masked else ())
+    return Measurement(wi, wo, values, ("R", "G", "B"), np.ones(flat.size, bool), meta,
+                       solid_angle=bin_solid_angles().reshape(-1)[flat])
+
+
+def _sniff(head: bytes) -> bool:
+    return len(head) >= 12 and tuple(np.frombuffer(head[:12], "<i4")) == SHAPE
+
+
+# -- write --------------------------------------------------------------------------------------
+def _unscale(table: np.ndarray) -> np.ndarray:
+    """Raw file values whose scaled value is exactly ``table`` where one exists (so that
+    read -> write -> read is exact): divide, then nudge by one ulp where the product misses."""
+    s = SCALE[:, None, None, None]
+    raw = table / s
+    for _ in range(2):
+        miss = raw * s != table
+        if not miss.any():
+            break
+        up = np.nextafter(raw, np.where(raw * s < table, np.inf, -np.inf))
+        raw = np.where(miss & (up * s == table), up, raw)
+    return raw
+
+
+def write_merl_table(path, table: np.ndarray) -> Path:
+    """Write a (3, 90, 90, 180) table of BRDF values (1/sr; negative = missing) atomically."""
+    table = np.asarray(table, float)
+    if table.shape != (3, *SHAPE):
+        raise ValueError(f"MERL table must have shape (3, 90, 90, 180), got {table.shape}")
+    raw = np.where(table < 0, -1.0, _unscale(table))
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        payload = np.asarray(SHAPE, "<i4").tobytes() + raw.astype("<f8").tobytes()
+        if path.name.endswith(".gz"):
+            with gzip.open(tmp, "wb") as f:
+                f.write(payload)
+        else:
+            tmp.write_bytes(payload)
+    return path
+
+
+def write_merl(measurement: Measurement, path) -> Path:
+    """Write a MERL-gridded measurement back to ``.binary`` (missing bins as -1)."""
+    grid = measurement.meta.grid
+    if grid is None or grid.parameterisation != "merl_th_td_pd":
+        raise InputError(path, "only MERL-gridded measurements can be written as MERL; "
+                               "evaluate a model on the grid instead (fitter.io.merl.model_table)")
+    table = -np.ones((3, N_BINS))
+    ok = measurement.mask
+    table[:, grid.index[ok]] = measurement.values[ok].T
+    return write_merl_table(path, table.reshape(3, *SHAPE))
+
+
+def table_directions():
+    """``(wi, wo)`` at every bin centre, in flat order; useful to tabulate a model."""
+    return grid_directions(np.arange(N_BINS))
+
+
+register(Format("merl", "MERL BRDF database table (read/write, .gz too)", (".binary", ".binary.gz"),
+                read_merl, _sniff, write_merl))

@@ -1,0 +1,244 @@
+"""fitter's own plain table of BRDF samples (``.csv``, ``.tsv``, ``.txt``).
+
+::
+
+    # fitter-table 1
+    # quantity: brdf          <- brdf | brdf*cos_o | brdf*cos_i   (default brdf)
+    # angles: degrees         <- degrees | radians (or name columns theta_i_deg, theta_i_rad, ...)
+    # colour_space: linear-srgb
+    theta_i,phi_i,theta_o,phi_o,R,G,B,sigma_R,sigma_G,sigma_B,weight
+    30,0,30,180,0.31,0.22,0.19,0.01,0.01,0.01,1
+
+* Separator: comma, tab, semicolon or runs of spaces, found from the header row.
+* Directions: angles ``theta_i, phi_i, theta_o, phi_o`` (the ``phi`` columns may be left out and
+  are then 0 and 180 degrees: the incidence plane, view opposite the light), or unit vectors
+  ``wi_x, wi_y, wi_z, wo_x, wo_y, wo_z``.  theta is from the normal, in [0, 90] degrees.
+* Channels: every other column: ``R, G, B`` (linear RGB), ``Y`` (one channel), or wavelengths
+  ``450nm`` / ``nm450``.  ``sigma_<channel>`` (or one ``sigma``) gives standard deviations, in the
+  same units as the values; ``weight`` a per-sample weight.
+* Angle units must be stated (header or column suffix): a table without them is ambiguous and
+  refused.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from types import MappingProxyType
+
+import numpy as np
+
+from .. import geometry
+from ..errors import InputError
+from ..measurement import Meta, Measurement
+from ._registry import Format, register
+
+QUANTITIES = {"brdf": "none", "brdf*cos_o": "cos_o", "brdf*cos_i": "cos_i"}
+ANGLE_COLS = ("theta_i", "phi_i", "theta_o", "phi_o")
+VECTOR_COLS = ("wi_x", "wi_y", "wi_z", "wo_x", "wo_y", "wo_z")
+GRAZING_COS = 1e-3
+_WAVELENGTH = re.compile(r"^(?:nm)?(\d+(?:\.\d+)?)(?:nm)?$", re.I)
+
+
+def _split(line: str, sep: str | None) -> list[str]:
+    return [c.strip() for c in (line.split(sep) if sep else line.split())]
+
+
+def _sniff_sep(header: str) -> str | None:
+    for sep in ("\t", ";", ","):
+        if sep in header:
+            return sep
+    return None
+
+
+def read_table(path: Path) -> Measurement:
+    meta_kv: dict[str, str] = {}
+    header = None
+    sep = None
+    rows: list[list[float]] = []
+    lines: list[int] = []
+    with open(path, encoding="utf-8-sig", errors="replace") as f:
+        for lineno, raw in enumerate(f, 1):
+            s = raw.strip()
+            if not s:
+                continue
+            if s.startswith("#"):
+                key, colon, value = s[1:].partition(":")
+                if colon:
+                    meta_kv[key.strip().lower()] = value.strip()
+                continue
+            if header is None:
+                sep = _sniff_sep(s)
+                header = [c.lower() if c.lower() not in ("r", "g", "b", "y") else c.upper()
+                          for c in _split(s, sep)]
+                header_line = lineno
+                if len(set(header)) != len(header):
+                    dup = next(c for c in header if header.count(c) > 1)
+                    raise InputError(path, f"column '{dup}' appears twice", line=lineno)
+                continue
+            cells = _split(s, sep)
+            if len(cells) != len(header):
+                raise InputError(path, f"row has {len(cells)} cells, header has {len(header)}",
+                                 line=lineno)
+            try:
+                rows.append([float(c) for c in cells])
+            except ValueError:
+                j = next(j for j, c in enumerate(cells) if not _isnum(c))
+                raise InputError(path, f"non-numeric value '{cells[j]}'", line=lineno,
+                                 field=header[j]) from None
+            lines.append(lineno)
+    if header is None:
+        raise InputError(path, "no header row")
+    if not rows:
+        raise InputError(path, "header but no data rows", line=header_line)
+    data = np.asarray(rows)
+    bad = ~np.isfinite(data)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise InputError(path, f"{data[r, c]} is not a finite number", line=lines[r], field=header[c])
+    col = {name: data[:, j] for j, name in enumerate(header)}
+
+    # directions
+    units_decl = meta_kv.get("angles", "").lower()
+    if units_decl not in ("", "degrees", "deg", "radians", "rad"):
+        raise InputError(path, f"'# angles: {units_decl}' must be degrees or radians", field="angles")
+    used = set()
+    if all(c in col for c in VECTOR_COLS[:3] + VECTOR_COLS[3:]):
+        wi = np.stack([col[c] for c in VECTOR_COLS[:3]], -1)
+        wo = np.stack([col[c] for c in VECTOR_COLS[3:]], -1)
+        used |= set(VECTOR_COLS)
+        for name, w in (("wi", wi), ("wo", wo)):
+            err = np.abs(np.linalg.norm(w, axis=-1) - 1)
+            if (err > 1e-3).any():
+                r = int(np.argmax(err > 1e-3))
+                raise InputError(path, f"{name} is not a unit vector (length "
+                                       f"{np.linalg.norm(w[r]):.4g})", line=lines[r], field=name)
+        wi, wo = geometry.normalize(wi), geometry.normalize(wo)
+    else:
+        ang = {}
+        for base in ANGLE_COLS:
+            found = [(n, u) for n, u in ((base, None), (base + "_deg", "deg"), (base + "_rad", "rad"))
+                     if n in col]
+            if not found:
+                if base.startswith("phi"):
+                    continue
+                raise InputError(path, f"missing column '{base}' (or give unit vectors "
+                                       f"{', '.join(VECTOR_COLS)})", line=header_line, field=base)
+            name, unit = found[0]
+            unit = unit or ({"degrees": "deg", "radians": "rad"}.get(units_decl, units_decl) or None)
+            if unit is None:
+                raise InputError(path, f"angle unit of '{name}' is not stated: add '# angles: degrees'"
+                                       " (or radians) or name the column theta_i_deg / theta_i_rad",
+                                 field=name)
+            v = col[name]
+            used.add(name)
+            if unit == "deg":
+                v = np.radians(v)
+            ang[base] = (v, name, unit)
+        for base in ("theta_i", "theta_o"):
+            v, name, unit = ang[base]
+            lim = np.pi / 2
+            out = np.flatnonzero((v < -1e-9) | (v > lim + 1e-9))
+            if out.size:
+                r = int(out[0])
+                shown = np.degrees(v[r]) if unit == "deg" else v[r]
+                hint = " (is this column in degrees?)" if unit == "rad" and v[r] <= 90 else ""
+                raise InputError(path, f"{shown:g} is outside [0, {90 if unit == 'deg' else 'pi/2'}]"
+                                       f"{hint}", line=lines[r], field=name)
+        phi_i = ang.get("phi_i", (np.zeros(len(data)),))[0]
+        phi_o = ang.get("phi_o", (np.full(len(data), np.pi),))[0]
+        wi = geometry.spherical_to_vector(ang["theta_i"][0], phi_i)
+        wo = geometry.spherical_to_vector(ang["theta_o"][0], phi_o)
+
+    # channels, sigma, weight
+    sigma_cols = [c for c in header if c.startswith("sigma")]
+    used |= set(sigma_cols) | ({"weight"} & set(header))
+    channels = [c for c in header if c not in used]
+    if not channels:
+        raise InputError(path, "no value columns (expected R,G,B, Y, or wavelength columns)",
+                         line=header_line)
+    values = np.stack([col[c] for c in channels], -1)
+    wavelengths = None
+    if all(_WAVELENGTH.match(c) for c in channels):
+        wavelengths = tuple(float(_WAVELENGTH.match(c).group(1)) for c in channels)
+        channel_names = tuple(f"{w:g}nm" for w in wavelengths)
+    else:
+        channel_names = tuple(channels)
+    sigma = None
+    if sigma_cols:
+        if sigma_cols == ["sigma"]:
+            sigma = np.repeat(col["sigma"][:, None], len(channels), 1)
+        else:
+            missing = [f"sigma_{c.lower()}" for c in channels if f"sigma_{c.lower()}" not in col]
+            if missing:
+                raise InputError(path, f"missing column '{missing[0]}' (sigma columns must cover "
+                                       "every channel)", line=header_line, field=missing[0])
+            sigma = np.stack([col[f"sigma_{c.lower()}"] for c in channels], -1)
+        if (sigma <= 0).any():
+            r = int(np.argwhere(sigma <= 0)[0][0])
+            raise InputError(path, "sigma must be positive", line=lines[r], field="sigma")
+    weight = col.get("weight")
+    if weight is not None and (weight < 0).any():
+        r = int(np.argmax(weight < 0))
+        raise InputError(path, "weight must be >= 0", line=lines[r], field="weight")
+
+    quantity = meta_kv.get("quantity", "brdf").replace(" ", "").lower()
+    if quantity not in QUANTITIES:
+        raise InputError(path, f"'# quantity: {quantity}' must be one of {', '.join(QUANTITIES)}",
+                         field="quantity")
+    stored = QUANTITIES[quantity]
+    mask = (wi[:, 2] > 0) & (wo[:, 2] > 0)
+    notes = []
+    if stored != "none":
+        c = (wo if stored == "cos_o" else wi)[:, 2]
+        grazing = c < GRAZING_COS
+        mask &= ~grazing
+        c = np.where(grazing, 1.0, c)[:, None]
+        values = values / c
+        if sigma is not None:
+            sigma = sigma / c
+        if grazing.any():
+            notes.append(f"{int(grazing.sum())} grazing samples cannot be divided by the cosine; masked")
+    if (~mask).any() and stored == "none":
+        notes.append(f"{int((~mask).sum())} samples at or below the horizon are masked")
+    if len(channel_names) == 3:
+        cs = meta_kv.get("colour_space", meta_kv.get("color_space", "linear-srgb"))
+    else:
+        cs = None
+    meta = Meta(source=str(path), format="table", colour_space=cs, stored_cosine=stored,
+                wavelengths_nm=wavelengths, notes=tuple(notes),
+                extra=MappingProxyType({k: v for k, v in meta_kv.items()
+                                        if k not in ("quantity", "angles", "colour_space")}))
+    return Measurement(wi, wo, values, channel_names, mask, meta, sigma=sigma, weight=weight)
+
+
+def _isnum(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def write_table(measurement: Measurement, path) -> Path:
+    """Write a measurement as a fitter table (unit vectors, BRDF values), atomically."""
+    from ..atomic import write_text
+
+    cols = list(VECTOR_COLS) + list(measurement.channels)
+    arrays = [measurement.wi, measurement.wo, measurement.values]
+    if measurement.sigma is not None:
+        cols += [f"sigma_{c}" for c in measurement.channels]
+        arrays.append(measurement.sigma)
+    m = measurement.mask
+    body = np.concatenate([a[m] for a in arrays], axis=1)
+    lines = ["# fitter-table 1", "# quantity: brdf",
+             f"# colour_space: {measurement.meta.colour_space or 'none'}", ",".join(cols)]
+    lines += [",".join(f"{v:.17g}" for v in row) for row in body]
+    return write_text(path, "\n".join(lines) + "\n")
+
+
+def _sniff(head: bytes) -> bool:
+    return head.startswith(b"# fitter-table")
+
+
+register(Format("table", "fitter's plain CSV/TSV table of BRDF samples", (".csv", ".tsv", ".txt"),
+                read_table, _sniff, write_table))

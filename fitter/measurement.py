@@ -1,0 +1,171 @@
+"""The measurement type: what every loader returns and every fit consumes.
+
+A :class:`Measurement` holds tabulated BRDF samples in the z-up local frame (see
+:mod:`fitter.geometry`):
+
+``wi``, ``wo``
+    ``(N, 3)`` float64 unit vectors, towards the light and towards the viewer.
+``values``
+    ``(N, C)`` float64, the BRDF ``rho(wi, wo)`` in 1/sr.  A source that stored ``BRDF x cos``
+    has been divided on load; ``meta.stored_cosine`` says which cosine it was.
+``channels``
+    ``C`` names: ``("R", "G", "B")``, ``("Y",)`` for a single channel, or wavelengths such as
+    ``("400nm", ...)`` for spectral data (``meta.wavelengths_nm`` then holds the numbers).
+``mask``
+    ``(N,)`` bool, True where the sample is data.  Masked samples are never fitted.
+``sigma``, ``weight``
+    Optional per-sample standard deviation ``(N, C)`` (1/sr) and weight ``(N,)``.
+``solid_angle``
+    Optional ``(N,)`` relative solid-angle measure each sample stands for (gridded sources); the
+    ``ngan`` loss weights by it.  Scattered sources leave it ``None`` (uniform).
+
+Gridded sources (MERL, EXR slices) keep only the bins that hold data and record in
+``meta.grid`` the table's shape, axis coordinates and each sample's flat index, so the table can be
+shown as it was measured with missing bins shown as missing.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from . import geometry
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Layout of a gridded source: axis names, coordinates (radians) and each sample's index."""
+
+    parameterisation: str
+    axes: tuple[str, ...]
+    shape: tuple[int, ...]
+    coords: tuple[np.ndarray, ...]
+    index: np.ndarray  # (N,) flat index of each stored sample in the full grid
+
+    def to_json(self) -> dict:
+        return {"parameterisation": self.parameterisation, "axes": list(self.axes),
+                "shape": list(self.shape)}
+
+
+@dataclass(frozen=True)
+class Meta:
+    source: str
+    format: str
+    colour_space: str | None = "linear-srgb"
+    stored_cosine: str = "none"  # "none" | "cos_o" | "cos_i"
+    grid: Grid | None = None
+    wavelengths_nm: tuple[float, ...] | None = None
+    notes: tuple[str, ...] = ()
+    extra: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
+
+
+def _frozen(a, dtype=None):
+    if a is None:
+        return None
+    a = np.ascontiguousarray(a, dtype=dtype)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Measurement:
+    wi: np.ndarray
+    wo: np.ndarray
+    values: np.ndarray
+    channels: tuple[str, ...]
+    mask: np.ndarray
+    meta: Meta
+    sigma: np.ndarray | None = None
+    weight: np.ndarray | None = None
+    solid_angle: np.ndarray | None = None
+
+    def __post_init__(self):
+        n = self.values.shape[0]
+        for name in ("wi", "wo", "values", "sigma", "weight", "solid_angle"):
+            object.__setattr__(self, name, _frozen(getattr(self, name), np.float64))
+        object.__setattr__(self, "mask", _frozen(self.mask, bool))
+        object.__setattr__(self, "channels", tuple(self.channels))
+        if self.values.ndim != 2 or self.values.shape[1] != len(self.channels):
+            raise ValueError(f"values shape {self.values.shape} does not match channels {self.channels}")
+        for name, shape in (("wi", (n, 3)), ("wo", (n, 3)), ("mask", (n,)),
+                            ("sigma", self.values.shape), ("weight", (n,)), ("solid_angle", (n,))):
+            a = getattr(self, name)
+            if a is not None and a.shape != shape:
+                raise ValueError(f"{name} has shape {a.shape}, expected {shape}")
+
+    # -- sizes -------------------------------------------------------------------------
+    @property
+    def n_samples(self) -> int:
+        return int(self.values.shape[0])
+
+    @property
+    def n_valid(self) -> int:
+        return int(self.mask.sum())
+
+    @property
+    def n_channels(self) -> int:
+        return len(self.channels)
+
+    # -- derived views -----------------------------------------------------------------
+    def valid(self) -> "Measurement":
+        """The same measurement with masked samples dropped (grid indices follow)."""
+        if self.mask.all():
+            return self
+        m = self.mask
+        grid = self.meta.grid
+        meta = self.meta
+        if grid is not None:
+            meta = dataclasses.replace(meta, grid=dataclasses.replace(grid, index=grid.index[m]))
+        pick = lambda a: None if a is None else a[m]  # noqa: E731
+        return Measurement(self.wi[m], self.wo[m], self.values[m], self.channels,
+                           np.ones(int(m.sum()), bool), meta, pick(self.sigma),
+                           pick(self.weight), pick(self.solid_angle))
+
+    def angles(self) -> dict[str, np.ndarray]:
+        """theta_i, theta_o and the Rusinkiewicz angles of every sample (radians)."""
+        th, ph, td, pd = geometry.directions_to_rusinkiewicz(self.wi, self.wo)
+        return {"theta_i": np.arccos(np.clip(self.wi[:, 2], -1, 1)),
+                "theta_o": np.arccos(np.clip(self.wo[:, 2], -1, 1)),
+                "theta_h": th, "theta_d": td, "phi_d": pd}
+
+    def to_jax(self):
+        """``(wi, wo, values, mask)`` as JAX arrays (zero-copy on CPU where the buffers allow)."""
+        import jax.numpy as jnp
+
+        return tuple(jnp.asarray(a) for a in (self.wi, self.wo, self.values, self.mask))
+
+    def sha256(self) -> str:
+        """Content hash of the data (directions, values, mask), independent of the file path."""
+        h = hashlib.sha256()
+        for a in (self.wi, self.wo, self.values, self.mask):
+            h.update(np.ascontiguousarray(a).tobytes())
+        h.update(",".join(self.channels).encode())
+        return h.hexdigest()
+
+    def summary(self) -> dict[str, Any]:
+        """The facts ``brdf-fit info`` prints (JSON-ready)."""
+        m = self.mask
+        ang = {k: np.degrees(v[m]) for k, v in self.angles().items()} if m.any() else {}
+        coverage = {k: [float(v.min()), float(v.max())] for k, v in ang.items() if k != "phi_d"}
+        vals = self.values[m]
+        value_range = {c: [float(vals[:, j].min()), float(vals[:, j].max())] if len(vals) else None
+                       for j, c in enumerate(self.channels)}
+        warnings = list(self.meta.notes)
+        if len(vals) and (vals < 0).any():
+            warnings.append(f"{int((vals < 0).sum())} negative values among valid samples")
+        return {
+            "source": self.meta.source, "format": self.meta.format,
+            "samples": self.n_samples, "valid": self.n_valid, "masked": self.n_samples - self.n_valid,
+            "channels": list(self.channels) if len(self.channels) <= 8 else
+            [self.channels[0], "...", self.channels[-1]],
+            "n_channels": self.n_channels,
+            "colour_space": self.meta.colour_space, "stored_cosine": self.meta.stored_cosine,
+            "grid": self.meta.grid.to_json() if self.meta.grid else None,
+            "coverage_deg": coverage, "value_range": value_range,
+            "has_sigma": self.sigma is not None, "has_weight": self.weight is not None,
+            "warnings": warnings,
+        }
