@@ -1,0 +1,178 @@
+"""BRDF lobes.  Every lobe returns rho in 1/sr from precomputed direction features.
+
+``Features`` are the few dot products every model needs, computed once per direction pair with
+the one half-vector and reflection-vector implementation in :mod:`fitter.geometry`.  Fitting
+reuses them for every iteration, since they do not depend on the parameters.
+
+Lobes (``ks`` is per channel; ``C = cos``):
+
+=========================  ==========================================================  ==========
+name                       rho (1/sr)                                                  reciprocal
+=========================  ==========================================================  ==========
+lambert                    kd / pi                                                     yes
+phong                      ks max(V.R, 0)^exponent / cos theta_i  (seed VEX_Phong)      no
+phong-modified             ks (exponent + 2)/(2 pi) max(V.R, 0)^exponent               yes
+blinn-phong                ks max(N.H, 0)^(2.83 / rough) / cos theta_i (seed VEX_BlinnPhong)  no
+blinn-phong-normalized     ks (exponent + 8)/(8 pi) max(N.H, 0)^exponent                yes
+ggx, beckmann              ks D(h) G(wi, wo) / (4 cos theta_i cos theta_o)  (Cook-Torrance)  yes
+=========================  ==========================================================  ==========
+
+A specular lobe may be multiplied by a Fresnel term F(wi.H) (``*fresnel``, ``*dielectric``,
+``*schlick``).  The seed's shaders compute ``Kph Cph g`` with ``g = (V.R)^shine`` already
+including the irradiance cosine, so the seed's own lobes carry ``1 / cos theta_i`` here:
+``pi * rho * cos theta_i`` is exactly what the shader shades (CONVENTIONS.md).
+"""
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+
+from .. import geometry
+from .microfacet import DISTRIBUTIONS
+from .params import ParamSpec, kd, ks
+
+_TINY = 1e-12
+BLINN_SCALE = 2.83  # the seed's 2 sqrt(2) ~ 2.83: exponent = 2.83 / rough
+
+
+@dataclass(frozen=True)
+class Features:
+    cos_i: object  # N . wi
+    cos_o: object  # N . wo
+    cos_h: object  # N . H
+    cos_d: object  # wi . H  (= wo . H)
+    cos_r: object  # wo . reflect(wi, N)  (the seed's V.R)
+
+
+def features(wi, wo) -> Features:
+    wi = jnp.asarray(wi)
+    wo = jnp.asarray(wo)
+    h = geometry.half_vector(wi, wo)
+    return Features(geometry.cos_theta(wi), geometry.cos_theta(wo), geometry.cos_theta(h),
+                    geometry.dot(wi, h), geometry.dot(wo, geometry.reflect(wi)))
+
+
+def _col(x):
+    """(N,) -> (N, 1) so that per-channel parameters broadcast to (N, C)."""
+    return jnp.asarray(x)[..., None]
+
+
+def safe_pow(c, e):
+    """``max(c, 0)^e`` with finite derivatives in ``c`` and ``e`` (0 where c <= 0)."""
+    pos = c > 0
+    lc = jnp.log(jnp.where(pos, jnp.clip(c, _TINY, 1.0), 1.0))
+    return jnp.where(pos, jnp.exp(e * lc), 0.0)
+
+
+def _inv_cos(c):
+    return jnp.where(c > 0, 1.0 / jnp.where(c > 0, c, 1.0), 0.0)
+
+
+class Lobe(abc.ABC):
+    name: str
+    formula: str
+    reciprocal: bool
+    specular: bool = True
+
+    @abc.abstractmethod
+    def params(self) -> tuple[ParamSpec, ...]:
+        """The lobe's own parameters (unprefixed)."""
+
+    @abc.abstractmethod
+    def __call__(self, p: dict, f: Features):
+        """rho of the lobe without Fresnel, shape (N, C) or (N, 1)."""
+
+
+class Lambert(Lobe):
+    name, formula, reciprocal, specular = "lambert", "kd / pi", True, False
+
+    def params(self):
+        return (kd(),)
+
+    def __call__(self, p, f):
+        return jnp.where(_col((f.cos_i > 0) & (f.cos_o > 0)), p["kd"] / jnp.pi, 0.0)
+
+
+class Phong(Lobe):
+    name, reciprocal = "phong", False
+    formula = "ks max(V.R,0)^exponent / cos(theta_i)   [original Phong; seed VEX_Phong/RSL_Phong]"
+
+    def params(self):
+        return (ks(1e4), ParamSpec("exponent", False, 20.0, 1e-2, 1e5, "log", "", "Phong shininess"))
+
+    def __call__(self, p, f):
+        return p["ks"] * safe_pow(_col(f.cos_r), p["exponent"]) * _col(_inv_cos(f.cos_i) * (f.cos_o > 0))
+
+
+class PhongModified(Lobe):
+    name, reciprocal = "phong-modified", True
+    formula = "ks (exponent+2)/(2 pi) max(V.R,0)^exponent   [energy-normalised Phong]"
+
+    def params(self):
+        return (ks(100.0), ParamSpec("exponent", False, 20.0, 1e-2, 1e5, "log", "", "Phong shininess"))
+
+    def __call__(self, p, f):
+        n = p["exponent"]
+        on = _col((f.cos_i > 0) & (f.cos_o > 0))
+        return p["ks"] * (n + 2.0) / (2.0 * jnp.pi) * safe_pow(_col(f.cos_r), n) * on
+
+
+class BlinnPhong(Lobe):
+    name, reciprocal = "blinn-phong", False
+    formula = "ks max(N.H,0)^(2.83/rough) / cos(theta_i)   [seed VEX_BlinnPhong/RSL_BlinnPhong]"
+
+    def params(self):
+        return (ks(1e4), ParamSpec("rough", False, 0.05, 1e-4, 10.0, "log", "",
+                                   "seed roughness; exponent = 2.83 / rough"))
+
+    def __call__(self, p, f):
+        e = BLINN_SCALE / jnp.maximum(p["rough"], 1e-4)
+        return p["ks"] * safe_pow(_col(f.cos_h), e) * _col(_inv_cos(f.cos_i) * (f.cos_o > 0))
+
+
+class BlinnPhongNormalized(Lobe):
+    name, reciprocal = "blinn-phong-normalized", True
+    formula = "ks (exponent+8)/(8 pi) max(N.H,0)^exponent"
+
+    def params(self):
+        return (ks(100.0), ParamSpec("exponent", False, 50.0, 1e-2, 1e5, "log", "", "Blinn exponent"))
+
+    def __call__(self, p, f):
+        n = p["exponent"]
+        on = _col((f.cos_i > 0) & (f.cos_o > 0))
+        return p["ks"] * (n + 8.0) / (8.0 * jnp.pi) * safe_pow(_col(f.cos_h), n) * on
+
+
+class Microfacet(Lobe):
+    reciprocal = True
+
+    def __init__(self, distribution: str):
+        self.name = distribution
+        self.dist = DISTRIBUTIONS[distribution]
+        self.formula = (f"ks D_{distribution}(h; alpha) G(wi, wo) / (4 cos(theta_i) cos(theta_o))"
+                        "   [Cook-Torrance, separable Smith G]")
+
+    def params(self):
+        return (ks(100.0).with_default(1.0),
+                ParamSpec("alpha", False, 0.2, 1e-3, 2.0, "log", "", f"{self.name} alpha (not squared)"))
+
+    def __call__(self, p, f):
+        a = p["alpha"]
+        d = self.dist.D(f.cos_h, a)
+        g = self.dist.G(f.cos_i, f.cos_o, f.cos_d, a)
+        denom = 4.0 * jnp.where(f.cos_i > 0, f.cos_i, 1.0) * jnp.where(f.cos_o > 0, f.cos_o, 1.0)
+        on = (f.cos_i > 0) & (f.cos_o > 0)
+        return p["ks"] * _col(jnp.where(on, d * g / denom, 0.0))
+
+    def __eq__(self, other):
+        return isinstance(other, Microfacet) and other.name == self.name
+
+    def __hash__(self):
+        return hash(("microfacet", self.name))
+
+
+LOBES = {"lambert": Lambert, "phong": Phong, "phong-modified": PhongModified,
+         "blinn-phong": BlinnPhong, "blinn-phong-normalized": BlinnPhongNormalized,
+         "ggx": lambda: Microfacet("ggx"), "beckmann": lambda: Microfacet("beckmann")}

@@ -1,0 +1,170 @@
+"""Composite models built from a spec string: ``lambert+blinn-phong*fresnel``, ``lambert+ggx*fresnel+ggx*fresnel``.
+
+Grammar: terms joined by ``+``; a term is a lobe name optionally followed by ``*`` and a Fresnel
+term name.  Lobes: ``lambert``, ``phong``, ``phong-modified``, ``blinn-phong``,
+``blinn-phong-normalized``, ``ggx``, ``beckmann``.  Fresnel terms: ``fresnel`` (complex eta + i k),
+``dielectric`` (eta, k = 0), ``schlick`` (r0).  ``lambert`` appears at most once and takes no
+Fresnel term.
+
+Parameter names: with one specular lobe, the canonical names ``kd``, ``ks``, ``exponent``,
+``rough``, ``alpha``, ``eta``, ``k``, ``r0``; with several, each specular lobe's parameters
+(its Fresnel term's included) are prefixed ``spec1.``, ``spec2.``, ...  Per-channel parameters
+have shape ``(C,)``; shape parameters (exponent, rough, alpha) are shared across channels unless
+``untie`` names them.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, replace
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import FitterError, UnknownNameError
+from ..registry import Registry
+from .fresnel import FRESNEL, FresnelTerm
+from .lobes import LOBES, Features, Lobe, features
+from .params import ParamSpec
+
+LOBE_REGISTRY: Registry = Registry("model")
+for _name, _factory in LOBES.items():
+    LOBE_REGISTRY.register(_name, _factory)
+
+
+@dataclass(frozen=True, eq=False)
+class Term:
+    lobe: Lobe
+    fresnel: FresnelTerm | None
+    prefix: str
+
+    @property
+    def label(self) -> str:
+        return self.lobe.name + (f"*{self.fresnel.name}" if self.fresnel else "")
+
+    def own_params(self) -> tuple[ParamSpec, ...]:
+        ps = self.lobe.params() + (self.fresnel.params() if self.fresnel else ())
+        return tuple(p.prefixed(self.prefix) for p in ps)
+
+
+@dataclass(frozen=True, eq=False)
+class Model:
+    """A BRDF model: a sum of terms, evaluated in JAX (jit, vmap and jacfwd safe)."""
+
+    spec: str
+    terms: tuple[Term, ...]
+    n_channels: int
+    params: tuple[ParamSpec, ...]
+
+    # -- identity ----------------------------------------------------------------------------
+    def __hash__(self):
+        return hash((self.spec, self.n_channels, tuple((p.name, p.per_channel) for p in self.params)))
+
+    def __eq__(self, other):
+        return isinstance(other, Model) and hash(self) == hash(other)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.params)
+
+    def param(self, name: str) -> ParamSpec:
+        for p in self.params:
+            if p.name == name:
+                return p
+        raise UnknownNameError(f"parameter of model '{self.spec}'", name, self.names)
+
+    @property
+    def reciprocal(self) -> bool:
+        return all(t.lobe.reciprocal for t in self.terms)
+
+    def formula(self) -> str:
+        parts = []
+        for t in self.terms:
+            s = t.lobe.formula
+            if t.fresnel:
+                s = f"[{s}] x {t.fresnel.formula}"
+            if t.prefix:
+                s = f"{t.prefix.rstrip('.')}: {s}"
+            parts.append(s)
+        return "rho = " + "  +  ".join(parts)
+
+    # -- values ------------------------------------------------------------------------------
+    def shape_of(self, p: ParamSpec) -> tuple[int, ...]:
+        return (self.n_channels,) if p.per_channel else ()
+
+    def defaults(self) -> dict[str, np.ndarray]:
+        return {p.name: np.full(self.shape_of(p), p.default) for p in self.params}
+
+    def check_values(self, values: dict) -> dict:
+        """Broadcast user values to each parameter's shape; unknown names are errors."""
+        out = self.defaults()
+        for name, v in values.items():
+            spec = self.param(name)
+            a = np.asarray(v, float)
+            try:
+                out[name] = np.broadcast_to(a, self.shape_of(spec)).copy()
+            except ValueError:
+                raise FitterError(f"parameter '{name}' takes {'one value per channel' if spec.per_channel else 'one value'}"
+                                  f" ({self.n_channels} channels), got {a.size}") from None
+        return out
+
+    def eval_features(self, p: dict, f: Features):
+        """rho (1/sr), shape (N, C), from precomputed direction features."""
+        total = 0.0
+        for t in self.terms:
+            local = {name[len(t.prefix):]: p[name] for name in p if name.startswith(t.prefix)} \
+                if t.prefix else p
+            v = t.lobe(local, f)
+            if t.fresnel is not None:
+                v = v * t.fresnel(local, f.cos_d[..., None])
+            total = total + v
+        n = f.cos_i.shape[0]
+        return jnp.broadcast_to(total, (n, self.n_channels))
+
+    def __call__(self, p: dict, wi, wo):
+        """rho(wi, wo) in 1/sr, shape (N, C); wi, wo are (N, 3) unit vectors, z-up."""
+        return self.eval_features(p, features(wi, wo))
+
+
+def _normalise(spec: str) -> str:
+    return re.sub(r"\s+", "", spec.strip().lower())
+
+
+def parse_model(spec: str, n_channels: int = 3, untie: tuple[str, ...] = ()) -> Model:
+    """Build a :class:`Model` from its spec string (see the module docstring)."""
+    s = _normalise(spec)
+    if not s:
+        raise FitterError("empty model spec")
+    terms_src = s.split("+")
+    n_spec = 0
+    parsed = []
+    for src in terms_src:
+        parts = src.split("*")
+        if len(parts) > 2 or not parts[0]:
+            raise FitterError(f"model '{spec}': term '{src}' must be LOBE or LOBE*FRESNEL")
+        lobe = LOBE_REGISTRY[parts[0]]()
+        fres = None
+        if len(parts) == 2:
+            if parts[1] in LOBE_REGISTRY and parts[1] not in FRESNEL:
+                raise FitterError(f"model '{spec}': '{src}' multiplies two lobes; write FRESNEL "
+                                  f"terms ({', '.join(FRESNEL.names())}) after '*'")
+            fres = FRESNEL[parts[1]]()
+        if not lobe.specular and fres is not None:
+            raise FitterError(f"model '{spec}': lambert takes no Fresnel term")
+        n_spec += lobe.specular
+        parsed.append((lobe, fres))
+    if sum(not lb.specular for lb, _ in parsed) > 1:
+        raise FitterError(f"model '{spec}': lambert appears more than once")
+    terms, k = [], 0
+    for lobe, fres in parsed:
+        prefix = ""
+        if lobe.specular and n_spec > 1:
+            k += 1
+            prefix = f"spec{k}."
+        terms.append(Term(lobe, fres, prefix))
+    params = [p for t in terms for p in t.own_params()]
+    names = [p.name for p in params]
+    for u in untie:
+        if u not in names:
+            raise UnknownNameError(f"parameter of model '{s}' (for untie)", u, names)
+    params = tuple(replace(p, per_channel=True) if p.name in untie else p for p in params)
+    return Model(s, tuple(terms), int(n_channels), params)
