@@ -27,6 +27,7 @@ from __future__ import annotations
 import abc
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 
 from .. import geometry
@@ -37,6 +38,7 @@ _TINY = 1e-12
 BLINN_SCALE = 2.83  # the seed's 2 sqrt(2) ~ 2.83: exponent = 2.83 / rough
 
 
+@jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class Features:
     cos_i: object  # N . wi
@@ -47,7 +49,12 @@ class Features:
 
 
 def features(wi, wo) -> Features:
-    wi = jnp.asarray(wi)
+    """The dot products of every direction pair (jitted; usable inside other transformations)."""
+    return _features(jnp.asarray(wi), jnp.asarray(wo))
+
+
+@jax.jit
+def _features(wi, wo) -> Features:
     wo = jnp.asarray(wo)
     h = geometry.half_vector(wi, wo)
     return Features(geometry.cos_theta(wi), geometry.cos_theta(wo), geometry.cos_theta(h),

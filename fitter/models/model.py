@@ -14,9 +14,11 @@ have shape ``(C,)``; shape parameters (exponent, rough, alpha) are shared across
 """
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass, replace
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -121,8 +123,13 @@ class Model:
         return jnp.broadcast_to(total, (n, self.n_channels))
 
     def __call__(self, p: dict, wi, wo):
-        """rho(wi, wo) in 1/sr, shape (N, C); wi, wo are (N, 3) unit vectors, z-up."""
-        return self.eval_features(p, features(wi, wo))
+        """rho(wi, wo) in 1/sr, shape (N, C); wi, wo are (N, 3) unit vectors, z-up (jitted)."""
+        return _jitted(self)(p, jnp.asarray(wi), jnp.asarray(wo))
+
+
+@functools.lru_cache(maxsize=128)
+def _jitted(model: Model):
+    return jax.jit(lambda p, wi, wo: model.eval_features(p, features(wi, wo)))
 
 
 def _normalise(spec: str) -> str:

@@ -1,0 +1,171 @@
+"""Data-driven initial guesses.
+
+The amplitudes ``kd`` and every lobe's ``ks`` enter the model linearly, so for a candidate lobe
+width they follow from a non-negative linear least-squares solve per channel.  The guess is:
+
+1. Fresnel terms at neutral values (dielectric eta 1.5, small k; Schlick r0 0.04);
+2. a grid search over each lobe's width (``exponent``, ``rough`` or ``alpha``) on a random
+   subsample of at most 20,000 samples, with the amplitudes solved at each grid point and the
+   candidate scored by the fit's own loss;
+3. eta and k (or r0) per channel: a short list of candidates from dielectrics (eta 1.2-2.5) to
+   bright metals (normal-incidence reflectance F0 0.3-0.97 with Gulbrandsen edge tints 0.2 and
+   0.8, which carry the specular colour) is scored channel by channel with the amplitudes solved
+   again, and the best candidate per channel kept; then the width search runs once more.
+"""
+from __future__ import annotations
+
+import functools
+import itertools
+
+import jax
+
+import jax.numpy as jnp
+import numpy as np
+from scipy.optimize import nnls
+
+from ..measurement import Measurement
+from ..models.fresnel import gulbrandsen_to_nk
+from ..models.lobes import features
+from ..models.model import Model
+from .losses import Loss
+
+WIDTH_GRIDS = {"exponent": np.geomspace(1.0, 3e4, 28), "rough": 2.83 / np.geomspace(1.0, 3e4, 28),
+               "alpha": np.geomspace(0.004, 1.0, 28)}
+
+
+def _subsample(m: Measurement, n_max: int, seed: int = 0):
+    v = m.valid()
+    idx = np.arange(v.n_samples)
+    if v.n_samples > n_max:
+        idx = np.sort(np.random.default_rng(seed).choice(v.n_samples, n_max, replace=False))
+    sa = None if v.solid_angle is None else v.solid_angle[idx]
+    return v.wi[idx], v.wo[idx], v.values[idx], sa
+
+
+def _bases(model: Model, params: dict, f):
+    """Each term's value with its amplitude set to 1: (terms, N, C)."""
+    return np.asarray(_bases_jit(model)({k: jnp.asarray(v) for k, v in params.items()}, f))
+
+
+@functools.lru_cache(maxsize=32)
+def _bases_jit(model: Model):
+    return jax.jit(lambda params, f: _bases_traced(model, params, f))
+
+
+def _bases_traced(model: Model, params: dict, f):
+    out = []
+    for t in model.terms:
+        p = dict(params)
+        amp = t.prefix + ("kd" if not t.lobe.specular else "ks")
+        p[amp] = jnp.ones(model.n_channels)
+        local = {k[len(t.prefix):]: v for k, v in p.items() if k.startswith(t.prefix)} if t.prefix else p
+        b = t.lobe(local, f)
+        if t.fresnel is not None:
+            b = b * t.fresnel(local, f.cos_d[:, None])
+        out.append(jnp.broadcast_to(b, (f.cos_i.shape[0], model.n_channels)))
+    return jnp.stack(out)
+
+
+def _amplitudes(B, d, w):
+    """Non-negative amplitudes per channel: B (T, N, C), d (N, C), w (N, C) -> (T, C)."""
+    T, _, C = B.shape
+    a = np.zeros((T, C))
+    for c in range(C):
+        sw = np.sqrt(w[:, c])
+        a[:, c] = nnls((B[:, :, c] * sw).T, d[:, c] * sw, maxiter=50 * T)[0]
+    return a
+
+
+def _score(B, a, d, cos_i, loss: Loss, sa):
+    """The loss per channel for amplitudes ``a``: (C,)."""
+    m = np.einsum("tnc,tc->nc", B, a)
+    r = np.asarray(loss.residual(jnp.asarray(m), jnp.asarray(d), jnp.asarray(cos_i)[:, None], 1.0))
+    w = np.ones(len(d)) if sa is None or not loss.solid_angle else sa
+    return (w[:, None] * r * r).sum(0)
+
+
+def fresnel_candidates(kind: str):
+    """(name -> values) candidates for a Fresnel term, from dielectrics to bright metals."""
+    if kind == "schlick":
+        return [{"r0": r} for r in (0.02, 0.04, 0.08, 0.2, 0.5, 0.8, 0.95)]
+    if kind == "dielectric":
+        return [{"eta": e} for e in (1.2, 1.35, 1.5, 1.7, 2.0, 2.5)]
+    out = [{"eta": e, "k": 0.05} for e in (1.2, 1.5, 2.0, 2.5)]
+    for f0 in (0.3, 0.6, 0.8, 0.9, 0.97):
+        for g in (0.2, 0.8):
+            eta, k = (float(x) for x in gulbrandsen_to_nk(np.asarray(f0), np.asarray(g)))
+            out.append({"eta": float(np.clip(eta, 0.05, 10)), "k": float(np.clip(k, 0.05, 10))})
+    return out
+
+
+def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max: int = 20000) -> dict:
+    wi, wo, d, sa = _subsample(m, n_max, seed)
+    f = features(jnp.asarray(wi), jnp.asarray(wo))
+    cos_i = wi[:, 2]
+    C = model.n_channels
+    p = model.defaults()
+    for t in model.terms:
+        if t.fresnel is not None and t.fresnel.name == "fresnel":
+            p[t.prefix + "k"] = np.full(C, 0.05)
+    # weights for the linear solves: absolute for losses in rho cos, relative otherwise
+    if loss.name in ("ngan", "l2"):
+        w = (cos_i[:, None] ** 2 if loss.name == "ngan" else 1.0) * np.ones_like(d)
+        if sa is not None and loss.solid_angle:
+            w = w * sa[:, None]
+    else:
+        w = 1.0 / (np.abs(d) + 1e-3 * max(np.abs(d).max(), 1e-12)) ** 2
+    amp_names = [t.prefix + ("kd" if not t.lobe.specular else "ks") for t in model.terms]
+    width_names = [(t.prefix + key, key) for t in model.terms if t.lobe.specular
+                   for key in ("exponent", "rough", "alpha") if t.prefix + key in p]
+    grids = [WIDTH_GRIDS[key] for _, key in width_names]
+    if len(grids) > 1:  # keep the multi-lobe grid small, lobes ordered sharp -> broad
+        grids = [g[::2] for g in grids]
+
+    def evaluate(q):
+        B = _bases(model, q, f)
+        a = _amplitudes(B, d, w)
+        return a, _score(B, a, d, cos_i, loss, sa)
+
+    def width_search(q0):
+        best = None
+        for values in itertools.product(*grids) if grids else [()]:
+            if any(_sharpness(width_names[i][1], values[i]) < _sharpness(width_names[i + 1][1], values[i + 1])
+                   for i in range(len(values) - 1)):
+                continue
+            q = dict(q0, **{name: np.asarray(v) for (name, _), v in zip(width_names, values)})
+            a, sc = evaluate(q)
+            if best is None or sc.sum() < best[2].sum():
+                best = (q, a, sc)
+        return best
+
+    q, a, score = width_search(p)
+    # Fresnel per channel: the candidate with the lowest loss in that channel (channels are
+    # independent once the shared width is fixed), then the width once more
+    fres_terms = [t for t in model.terms if t.fresnel is not None]
+    if fres_terms:
+        kinds = {t.fresnel.name for t in fres_terms}
+        cands = fresnel_candidates(sorted(kinds)[0]) if len(kinds) == 1 else [{}]
+        best_c = np.full(C, np.inf)
+        chosen = {}
+        for cand in cands:
+            trial = dict(q)
+            for t in fres_terms:
+                for k, v in cand.items():
+                    if t.prefix + k in trial:
+                        trial[t.prefix + k] = np.full(C, v)
+            _, sc = evaluate(trial)
+            for c in np.flatnonzero(sc < best_c):
+                best_c[c] = sc[c]
+                for name in trial:
+                    if any(name == t.prefix + k for t in fres_terms for k in cand):
+                        chosen.setdefault(name, np.array(trial[name], float))[c] = trial[name][c]
+        q.update(chosen)
+        q, a, score = width_search(q)
+    for j, name in enumerate(amp_names):
+        spec = model.param(name)
+        q[name] = np.clip(a[j], max(spec.lower, 1e-6), spec.upper * 0.999)
+    return {k: np.asarray(v, float) for k, v in q.items()}
+
+
+def _sharpness(key, v):
+    return {"exponent": v, "rough": 2.83 / v, "alpha": 2.0 / v ** 2}[key]

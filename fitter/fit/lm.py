@@ -1,0 +1,82 @@
+"""fitter's own Levenberg-Marquardt: normal equations from fused forward-mode Jacobians.
+
+Each iteration makes one pass over the data that returns the cost, ``J^T J`` and ``J^T r``
+(:meth:`Problem.normal_equations`), then solves the small damped system
+``(J^T J + lambda D) delta = -J^T r`` with Marquardt's scaling ``D = diag(J^T J)``.  The damping
+follows Nielsen (1999): on an accepted step ``lambda *= max(1/3, 1 - (2 rho - 1)^3)``; on a
+rejected one ``lambda *= nu, nu *= 2``.  Stopping rules, as in MINPACK: relative reduction of the
+cost below ``ftol`` on an accepted step, step below ``xtol (|u| + xtol)``, scaled gradient below
+``gtol``, or ``max_iter`` passes.  The loop is a ``lax.while_loop``: it compiles once and can be
+``vmap``-ed over many measurements.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+STATUS = {0: "running", 1: "converged: relative cost reduction below ftol",
+          2: "converged: step below xtol", 3: "converged: gradient below gtol",
+          4: "stopped: max_iter reached before convergence",
+          5: "converged: cost is zero to machine precision (exact data)"}
+
+
+class LMState(NamedTuple):
+    u: jnp.ndarray
+    cost: jnp.ndarray
+    A: jnp.ndarray
+    g: jnp.ndarray
+    lam: jnp.ndarray
+    nu: jnp.ndarray
+    it: jnp.ndarray
+    status: jnp.ndarray
+
+
+def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-10, gtol=1e-10,
+                        lam0=1e-1):
+    """Minimise 0.5 |r(u)|^2 given ``normal_equations(u) -> (cost, J^T J, J^T r)``.
+
+    Returns ``(u, cost, J^T J, iterations, status)`` at the solution; status codes are in
+    :data:`STATUS`.
+    """
+    cost0, A0, g0 = normal_equations(u0)
+    P = u0.shape[0]
+
+    def cond(s: LMState):
+        return s.status == 0
+
+    def body(s: LMState):
+        d = jnp.maximum(jnp.diag(s.A), 1e-12 * jnp.maximum(jnp.max(jnp.diag(s.A)), 1e-300))
+        M = s.A + s.lam * jnp.diag(d)
+        delta = -jax.scipy.linalg.solve(M, s.g, assume_a="pos")
+        u_new = s.u + delta
+        cost_new, A_new, g_new = normal_equations(u_new)
+        predicted = -(delta @ s.g) - 0.5 * delta @ (s.A @ delta)
+        actual = s.cost - cost_new
+        rho = actual / jnp.where(predicted > 0, predicted, 1e-300)
+        ok = jnp.isfinite(cost_new) & (actual > 0) & (predicted > 0)
+        lam = jnp.where(ok, s.lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), s.lam * s.nu)
+        nu = jnp.where(ok, 2.0, s.nu * 2.0)
+        u = jnp.where(ok, u_new, s.u)
+        cost = jnp.where(ok, cost_new, s.cost)
+        A = jnp.where(ok, A_new, s.A)
+        g = jnp.where(ok, g_new, s.g)
+        it = s.it + 1
+        small_step = jnp.linalg.norm(delta) <= xtol * (jnp.linalg.norm(s.u) + xtol)
+        scale = jnp.sqrt(jnp.maximum(jnp.diag(A), 1e-300))
+        small_grad = jnp.max(jnp.abs(g) / scale) <= gtol * jnp.sqrt(jnp.maximum(2 * cost, 1e-300))
+        f_conv = ok & (actual <= ftol * s.cost)
+        status = jnp.where(cost <= 1e-26 * cost0, 5,
+                 jnp.where(f_conv, 1,
+                 jnp.where(ok & small_step, 2,
+                 jnp.where(small_grad, 3,
+                 jnp.where(it >= max_iter, 4,
+                 jnp.where(lam > 1e16, 2, 0))))))
+        return LMState(u, cost, A, g, lam, nu, it, status)
+
+    s0 = LMState(u0, cost0, A0, g0, jnp.asarray(lam0, u0.dtype), jnp.asarray(2.0, u0.dtype),
+                 jnp.asarray(0), jnp.where(cost0 <= 0, 5, 0))
+    s = jax.lax.while_loop(cond, body, s0)
+    del P
+    return s.u, s.cost, s.A, s.it, s.status

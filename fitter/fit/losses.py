@@ -1,0 +1,113 @@
+"""Losses and metrics.  One registry; each result records the definition it used.
+
+A loss maps the model's and the data's BRDF values (1/sr) to residuals ``r`` whose sum of squares
+is minimised.  ``x = rho cos(theta_i)`` is the reflected radiance per unit irradiance (the
+quantity the seed's shaders output, up to pi), ``w`` a per-sample weight:
+
+==========  =====================================================================================
+ngan        ``sqrt(w sa) (x_m - x_d)``, ``sa`` the solid angle each sample stands for (Ngan et al.
+            2005); metric ``sqrt(sum sa (x_m - x_d)^2 / sum sa)``
+log         ``sqrt(w) (log(1 + x_m) - log(1 + x_d))`` (Low et al. 2012)
+cuberoot    ``sqrt(w) ((x_m + e)^(1/3) - (x_d + e)^(1/3))``, ``e = 1e-8`` keeps the derivative
+            finite at 0 (Fores et al. 2012)
+relative    ``sqrt(w) (rho_m - rho_d) / (rho_d + 1e-4)``
+l2          ``sqrt(w) (rho_m - rho_d)``
+==========  =====================================================================================
+
+The reported metrics are the root mean squares of these residuals with ``w = 1`` (solid-angle
+weighted for ``ngan``), over all valid samples and channels, so they compare with published
+numbers whatever loss was minimised.  With per-sample ``sigma``, residuals are divided by the
+standard deviation propagated through the loss's transform (a chi-square in that space).
+A robust option (``huber`` or ``cauchy`` with scale ``f``) replaces ``r`` by
+``f sqrt(2 rho(r^2 / f^2))`` with ``rho`` as in scipy.optimize.least_squares.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+from ..registry import Registry
+
+CUBE_EPS = 1e-8
+REL_FLOOR = 1e-4
+
+
+@dataclass(frozen=True)
+class Loss:
+    name: str
+    definition: str
+    transform: Callable  # (rho, cos_i) -> transformed value T
+    derivative: Callable  # dT/drho at (rho, cos_i), for sigma propagation
+    solid_angle: bool = False
+    relative: bool = False
+
+    def residual(self, rho_m, rho_d, cos_i, sqrt_w, sigma=None):
+        if self.relative:
+            r = (rho_m - rho_d) / (rho_d + REL_FLOOR)
+            scale = None if sigma is None else sigma / (rho_d + REL_FLOOR)
+        else:
+            r = self.transform(rho_m, cos_i) - self.transform(rho_d, cos_i)
+            scale = None if sigma is None else jnp.abs(self.derivative(rho_d, cos_i)) * sigma
+        if scale is not None:
+            r = r / jnp.maximum(scale, 1e-300)
+        return sqrt_w * r
+
+
+LOSSES: Registry[Loss] = Registry("loss")
+_ident = lambda rho, c: rho  # noqa: E731
+_one = lambda rho, c: jnp.ones_like(rho)  # noqa: E731
+for _loss in (
+    Loss("ngan", "sqrt(sa) (rho_m cos_i - rho_d cos_i), sa = solid angle per sample (Ngan et al. 2005)",
+         lambda rho, c: rho * c, lambda rho, c: c, solid_angle=True),
+    Loss("log", "log(1 + rho_m cos_i) - log(1 + rho_d cos_i) (Low et al. 2012)",
+         lambda rho, c: jnp.log1p(jnp.maximum(rho * c, -0.999999)), lambda rho, c: c / (1 + rho * c)),
+    Loss("cuberoot", f"(rho_m cos_i + {CUBE_EPS:g})^(1/3) - (rho_d cos_i + {CUBE_EPS:g})^(1/3) (Fores et al. 2012)",
+         lambda rho, c: jnp.cbrt(jnp.maximum(rho * c, 0.0) + CUBE_EPS),
+         lambda rho, c: c / (3 * jnp.cbrt(jnp.maximum(rho * c, 0) + CUBE_EPS) ** 2)),
+    Loss("relative", f"(rho_m - rho_d) / (rho_d + {REL_FLOOR:g})", _ident, _one, relative=True),
+    Loss("l2", "rho_m - rho_d", _ident, _one),
+):
+    LOSSES.register(_loss.name, _loss)
+
+METRICS = ("ngan", "log", "cuberoot", "relative", "l2")
+
+
+def robustify(r, kind: str | None, f_scale: float):
+    if kind in (None, "none"):
+        return r
+    z = (r / f_scale) ** 2
+    if kind == "huber":
+        rho = jnp.where(z <= 1, z, 2 * jnp.sqrt(jnp.maximum(z, 1e-300)) - 1)
+    elif kind == "cauchy":
+        rho = jnp.log1p(z)
+    else:
+        from ..errors import UnknownNameError
+
+        raise UnknownNameError("robust loss", kind, ("none", "huber", "cauchy"))
+    # r * sqrt(rho(z) / z), with the limit 1 at z -> 0
+    ratio = jnp.where(z > 1e-12, rho / jnp.maximum(z, 1e-300), 1.0)
+    return r * jnp.sqrt(ratio)
+
+
+def metrics(rho_m, rho_d, cos_i, solid_angle, mask):
+    """All metrics (see module docstring), arrays (N, C), mask (N,)."""
+    return _metrics(rho_m, rho_d, cos_i, solid_angle, mask)
+
+
+@jax.jit
+def _metrics(rho_m, rho_d, cos_i, solid_angle, mask):
+    m = mask[:, None] * jnp.ones_like(rho_d)
+    n = jnp.maximum(m.sum(), 1)
+    out = {}
+    for name in METRICS:
+        loss = LOSSES[name]
+        r = loss.residual(rho_m, rho_d, cos_i[:, None], 1.0)
+        if loss.solid_angle:
+            w = solid_angle[:, None] * m
+            out[name] = jnp.sqrt((w * r * r).sum() / jnp.maximum(w.sum(), 1e-300))
+        else:
+            out[name] = jnp.sqrt((m * r * r).sum() / n)
+    return out

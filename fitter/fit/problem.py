@@ -1,0 +1,171 @@
+"""A least-squares problem: a model, a loss and one measurement's data, in JAX.
+
+Everything that does not depend on the parameters is computed once here: the direction features,
+the transformed data ``T(rho_d)`` and the per-residual multipliers (weights, solid angles,
+propagated sigma).  Residuals are ``r = rw (T(rho_m) - T(rho_d))`` per channel and sample.
+
+Two views of the residuals, one definition:
+
+* ``residuals(u)``: the full vector, for the generic solvers (optimistix, jaxopt, scipy);
+* ``normal_equations(u)``: ``(cost, J^T J, J^T r)`` built channel by channel and chunk by chunk
+  from forward-mode JVPs, for the fast solver and for the standard errors.  A per-channel
+  parameter only touches its own channel's residuals, so each channel needs only its *local*
+  tangents (e.g. 5 of the 13 for ``lambert+blinn-phong*fresnel``) and the Jacobian is never stored
+  whole.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..measurement import Measurement
+from ..models.lobes import Features, features
+from ..models.model import Model
+from .layout import Layout
+from .losses import Loss, robustify
+
+CHUNK = 16384
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    model: Model
+    model1: Model  # the same model for one channel
+    loss: Loss
+    layout: Layout
+    feats: Features  # arrays (Np,), padded to a multiple of CHUNK
+    td: jnp.ndarray  # (C, Np) transformed data
+    rw: jnp.ndarray  # (C, Np) residual multipliers; 0 for padding and masked samples
+    fixed_pc: dict  # name -> (C,) values of fixed per-channel parameters
+    n: int  # valid samples (before padding)
+    robust: str | None = None
+    f_scale: float = 1.0
+
+    @property
+    def n_residuals(self) -> int:
+        return self.n * self.model.n_channels
+
+    # -- per channel ----------------------------------------------------------------------
+    def _local_bounds(self):
+        idx = self.layout.local_index[0]
+        return self.layout.lo[idx], self.layout.hi[idx], self.layout.log[idx]
+
+    def channel_params(self, u_local, fixed_c: dict) -> dict:
+        from .transforms import to_physical
+
+        lo, hi, log = self._local_bounds()
+        p = to_physical(u_local, lo, hi, log)
+        out = {}
+        for spec in self.model.params:
+            slot = [j for j, (n, _) in enumerate(self.layout.local_names) if n == spec.name]
+            if slot:
+                v = p[slot[0]]
+            elif spec.per_channel:
+                v = fixed_c[spec.name]
+            else:
+                v = jnp.asarray(self.layout.values[spec.name])
+            out[spec.name] = v[None] if spec.per_channel else v
+        return out
+
+    def _channel_residual(self, u_local, fixed_c, f: Features, td, rw):
+        p = self.channel_params(u_local, fixed_c)
+        rho = self.model1.eval_features(p, f)[:, 0]
+        r = rw * (self.loss.transform(rho, f.cos_i) - td)
+        return robustify(r, self.robust, self.f_scale)
+
+    def local_u(self, u):
+        return u[self.layout.local_index]  # (C, L)
+
+    # -- full residual vector (generic solvers) --------------------------------------------
+    def residuals(self, u):
+        r = jax.vmap(self._channel_residual, in_axes=(0, 0, None, 0, 0))(
+            self.local_u(u), self.fixed_pc, self.feats, self.td, self.rw)
+        return r.reshape(-1)
+
+    def cost(self, u):
+        r = self.residuals(u)
+        return 0.5 * jnp.dot(r, r)
+
+    # -- normal equations (fast solver, standard errors) -----------------------------------
+    def normal_equations(self, u):
+        """``(cost, A = J^T J, g = J^T r)`` in the unbounded coordinates ``u``."""
+        L = self.layout.local_index.shape[1]
+        eye = jnp.eye(L)
+        nchunk = self.td.shape[1] // CHUNK
+
+        def channel(u_l, fixed_c, td, rw):
+            def chunk(carry, k):
+                A, g, ss = carry
+                sl = lambda a: jax.lax.dynamic_slice_in_dim(a, k * CHUNK, CHUNK)  # noqa: E731
+                f = Features(*(sl(a) for a in (self.feats.cos_i, self.feats.cos_o, self.feats.cos_h,
+                                                self.feats.cos_d, self.feats.cos_r)))
+                fn = lambda ul: self._channel_residual(ul, fixed_c, f, sl(td), sl(rw))  # noqa: E731
+                r, J = jax.vmap(lambda t: jax.jvp(fn, (u_l,), (t,)), out_axes=(None, 0))(eye)
+                return (A + J @ J.T, g + J @ r, ss + r @ r), None
+
+            init = (jnp.zeros((L, L)), jnp.zeros(L), jnp.zeros(()))
+            (A, g, ss), _ = jax.lax.scan(chunk, init, jnp.arange(nchunk))
+            return A, g, ss
+
+        A_c, g_c, ss_c = jax.vmap(channel)(self.local_u(u), self.fixed_pc, self.td, self.rw)
+        idx = jnp.asarray(self.layout.local_index)
+        P = self.layout.size
+        A = jnp.zeros((P, P)).at[idx[:, :, None], idx[:, None, :]].add(A_c)
+        g = jnp.zeros(P).at[idx].add(g_c)
+        return 0.5 * ss_c.sum(), A, g
+
+    def model_values(self, u):
+        """rho of the model at every (padded) sample, (Np, C)."""
+        return self.model.eval_features(self.layout.unpack(u), self.feats)
+
+
+jax.tree_util.register_dataclass(
+    Problem, data_fields=["feats", "td", "rw", "fixed_pc"],
+    meta_fields=["model", "model1", "loss", "layout", "n", "robust", "f_scale"])
+
+
+def _pad(a, n_pad, value):
+    a = jnp.asarray(a)
+    if n_pad == 0:
+        return a
+    pad = [(0, n_pad)] + [(0, 0)] * (a.ndim - 1)
+    return jnp.pad(a, pad, constant_values=value)
+
+
+def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: Layout,
+                  robust=None, f_scale=1.0) -> Problem:
+    m = measurement.valid()
+    n = m.n_samples
+    n_pad = (-n) % CHUNK
+    if n == 0:
+        n_pad = CHUNK
+    f = features(jnp.asarray(m.wi), jnp.asarray(m.wo))
+    f = Features(*(_pad(a, n_pad, 1.0) for a in (f.cos_i, f.cos_o, f.cos_h, f.cos_d, f.cos_r)))
+    d = jnp.asarray(m.values)  # (N, C)
+    cos_i = jnp.asarray(m.wi[:, 2])[:, None]
+    w = jnp.ones(n) if m.weight is None else jnp.asarray(m.weight)
+    if loss.solid_angle and m.solid_angle is not None:
+        w = w * jnp.asarray(m.solid_angle) / jnp.asarray(m.solid_angle).mean()
+    # normalise so that the objective is a mean over samples (tolerances are then scale-free)
+    rw = jnp.sqrt(w / jnp.maximum(w.sum(), 1e-300))[:, None] * jnp.ones_like(d)
+    if loss.relative:
+        from .losses import REL_FLOOR
+
+        rw = rw / (d + REL_FLOOR)
+        td = d
+    else:
+        td = loss.transform(d, cos_i)
+    if m.sigma is not None:
+        s = jnp.asarray(m.sigma)
+        scale = s if loss.relative else jnp.abs(loss.derivative(d, cos_i)) * s
+        rw = rw / jnp.maximum(scale, 1e-300) * jnp.sqrt(w.sum())  # chi-square: undo the mean
+    td = _pad(td, n_pad, 0.0).T
+    rw = _pad(rw, n_pad, 0.0).T
+    fixed_pc = {p.name: jnp.asarray(layout.values[p.name]) for p in model.params
+                if p.per_channel and not layout.vary[p.name]}
+    return Problem(model, dataclasses.replace(model, n_channels=1), loss, layout, f, td, rw, fixed_pc, n,
+                   robust, f_scale)

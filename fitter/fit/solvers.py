@@ -1,0 +1,189 @@
+"""Solvers behind one interface: ``solve(problem, u0, opts) -> SolverOutput``.
+
+==============  ============================================================================
+lm              fitter's Levenberg-Marquardt on fused normal equations (:mod:`.lm`); default
+optx-lm         optimistix.LevenbergMarquardt on the residual vector
+optx-dogleg     optimistix.Dogleg on the residual vector
+optx-bfgs       optimistix.BFGS on the cost 0.5 |r|^2
+jaxopt-lm       jaxopt.LevenbergMarquardt (jaxopt is unmaintained upstream: pinned to 0.8.5)
+jaxopt-lbfgsb   jaxopt.LBFGSB on the cost, with the bounds in physical space
+scipy-trf       scipy.optimize.least_squares(method="trf") with the JAX Jacobian
+==============  ============================================================================
+
+All work in the unbounded coordinates of :mod:`.transforms` except ``jaxopt-lbfgsb``, which takes
+the same bounds natively.  Tolerances and iteration limits are explicit (``SolverOptions``): the
+libraries' defaults stop far too early for BRDF fits.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..registry import Registry
+from . import transforms
+from .lm import STATUS, levenberg_marquardt
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    max_iter: int = 200
+    ftol: float = 1e-10
+    xtol: float = 1e-10
+    gtol: float = 1e-10
+
+
+@dataclass(frozen=True)
+class SolverOutput:
+    u: np.ndarray
+    iterations: int
+    converged: bool
+    message: str
+    seconds: float
+    compile_seconds: float
+    normal: tuple | None = None  # (cost, J^T J) at u, where the solver has them
+
+
+@dataclass(frozen=True)
+class Solver:
+    name: str
+    description: str
+    run: callable
+    batched: bool = False
+
+
+SOLVERS: Registry[Solver] = Registry("solver")
+
+
+_COMPILED: dict = {}
+
+
+def _timed(key, fn, *args):
+    """Run ``fn(*args)`` compiled ahead of time, reporting compile and run time separately.
+
+    Executables are cached by ``key``, the arguments' tree structure (which holds the model, loss
+    and layout as static data) and their shapes, so a second fit of the same kind is warm."""
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    sig = (key, tree, tuple((np.shape(x), jnp.result_type(x)) for x in leaves))
+    t0 = time.perf_counter()
+    compiled = _COMPILED.get(sig)
+    if compiled is None:
+        compiled = jax.jit(fn).lower(*args).compile()
+        _COMPILED[sig] = compiled
+    t1 = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    return out, t1 - t0, time.perf_counter() - t1
+
+
+def _lm(problem, u0, o: SolverOptions):
+    fn = lambda prob, u: levenberg_marquardt(prob.normal_equations, u, o.max_iter, o.ftol, o.xtol, o.gtol)  # noqa
+    (u, cost, A, it, status), tc, tr = _timed(("lm", o), fn, problem, jnp.asarray(u0))
+    status = int(status)
+    return SolverOutput(np.asarray(u), int(it), status in (1, 2, 3, 5), STATUS[status], tr, tc,
+                        (float(cost), np.asarray(A)))
+
+
+def _optx(kind):
+    def run(problem, u0, o: SolverOptions):
+        import optimistix as optx
+
+        if kind == "bfgs":
+            solver = optx.BFGS(rtol=o.ftol, atol=o.ftol * 1e-3)
+
+            def fn(prob, u):
+                return optx.minimise(lambda y, p: p.cost(y), solver, u, args=prob,
+                                     max_steps=o.max_iter * 20, throw=False)
+        else:
+            cls = optx.LevenbergMarquardt if kind == "lm" else optx.Dogleg
+            solver = cls(rtol=o.xtol, atol=o.xtol * 1e-3)
+
+            def fn(prob, u):
+                return optx.least_squares(lambda y, p: p.residuals(y), solver, u, args=prob,
+                                          max_steps=o.max_iter, throw=False)
+
+        def run_fn(prob, u):
+            sol = fn(prob, u)
+            return sol.value, sol.result._value, sol.stats["num_steps"]
+
+        sol, tc, tr = _timed(("optx", kind, o), run_fn, problem, jnp.asarray(u0))
+        u, code, steps = sol
+        ok = int(code) == 0
+        msg = "converged (optimistix RESULTS.successful)" if ok else \
+            f"stopped: {optx.RESULTS._index_to_message[int(code)].splitlines()[0]}"
+        return SolverOutput(np.asarray(u), int(steps), ok, msg, tr, tc)
+    return run
+
+
+def _jaxopt_lm(problem, u0, o: SolverOptions):
+    import jaxopt
+
+    solver = jaxopt.LevenbergMarquardt(residual_fun=lambda u, prob: prob.residuals(u), maxiter=o.max_iter,
+                                       tol=o.gtol, xtol=o.xtol, gtol=o.gtol, jit=False)
+    (u, state), tc, tr = _timed(("jaxopt-lm", o), lambda prob, u: solver.run(u, prob), problem,
+                                jnp.asarray(u0))
+    it = int(state.iter_num)
+    ok = it < o.max_iter
+    return SolverOutput(np.asarray(u), it, ok, "converged (tolerance met)" if ok else
+                        "stopped: maxiter reached", tr, tc)
+
+
+def _jaxopt_lbfgsb(problem, u0, o: SolverOptions):
+    import jaxopt
+
+    lay = problem.layout
+    lo, hi, log = (jnp.asarray(a) for a in (lay.lo, lay.hi, lay.log))
+    span = hi - lo
+    # stay 1e-9 of the range inside the bounds, where the logit is finite
+    blo, bhi = lo + 1e-9 * span, hi - 1e-9 * span
+
+    def to_u(p):
+        a = jnp.where(log, jnp.log(lo), lo)
+        b = jnp.where(log, jnp.log(hi), hi)
+        t = jnp.where(log, jnp.log(p), p)
+        s = (t - a) / (b - a)
+        return jnp.log(s) - jnp.log1p(-s)
+
+    cost = lambda p, prob: prob.cost(to_u(p))  # noqa: E731
+    solver = jaxopt.LBFGSB(fun=cost, maxiter=o.max_iter * 20, tol=o.gtol, history_size=20, jit=False)
+    p0 = jnp.clip(lay.physical(jnp.asarray(u0)), blo, bhi)
+    (p, state), tc, tr = _timed(("jaxopt-lbfgsb", o), lambda prob, p: solver.run(p, (blo, bhi), prob),
+                                problem, p0)
+    it = int(state.iter_num)
+    ok = it < o.max_iter * 20
+    u = transforms.to_unbounded(np.asarray(p), lay.lo, lay.hi, lay.log)
+    return SolverOutput(u, it, ok, "converged (projected gradient below tol)" if ok else
+                        "stopped: maxiter reached", tr, tc)
+
+
+def _scipy_trf(problem, u0, o: SolverOptions):
+    from scipy.optimize import least_squares
+
+    t0 = time.perf_counter()
+    u0 = jnp.asarray(u0)
+    jax.block_until_ready((_residuals_jit(problem, u0), _jacobian_jit(problem, u0)))
+    t1 = time.perf_counter()
+    r = least_squares(lambda u: np.asarray(_residuals_jit(problem, jnp.asarray(u))), np.asarray(u0),
+                      jac=lambda u: np.asarray(_jacobian_jit(problem, jnp.asarray(u))), method="trf",
+                      x_scale="jac",
+                      ftol=o.ftol, xtol=o.xtol, gtol=o.gtol, max_nfev=o.max_iter * 5)
+    return SolverOutput(r.x, int(r.nfev), bool(r.status > 0), f"scipy status {r.status}: {r.message}",
+                        time.perf_counter() - t1, t1 - t0)
+
+
+_residuals_jit = jax.jit(lambda prob, u: prob.residuals(u))
+_jacobian_jit = jax.jit(lambda prob, u: jax.jacfwd(prob.residuals)(u))
+normal_equations_jit = jax.jit(lambda prob, u: prob.normal_equations(u))
+cost_jit = jax.jit(lambda prob, u: prob.cost(u))
+
+
+for _s in (Solver("lm", "fitter Levenberg-Marquardt on fused normal equations (fast)", _lm, True),
+           Solver("optx-lm", "optimistix.LevenbergMarquardt", _optx("lm")),
+           Solver("optx-dogleg", "optimistix.Dogleg", _optx("dogleg")),
+           Solver("optx-bfgs", "optimistix.BFGS on 0.5 |r|^2", _optx("bfgs")),
+           Solver("jaxopt-lm", "jaxopt.LevenbergMarquardt (pinned 0.8.5)", _jaxopt_lm),
+           Solver("jaxopt-lbfgsb", "jaxopt.LBFGSB with physical bounds (pinned 0.8.5)", _jaxopt_lbfgsb),
+           Solver("scipy-trf", "scipy.optimize.least_squares(method='trf')", _scipy_trf)):
+    SOLVERS.register(_s.name, _s)

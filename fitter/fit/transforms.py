@@ -1,0 +1,50 @@
+"""Bounds by reparameterisation: the one place where a bounded parameter becomes unbounded.
+
+``linear`` scale: ``p = lo + (hi - lo) * sigmoid(u)``.
+``log`` scale:    ``p = exp(log lo + (log hi - log lo) * sigmoid(u))`` (positive, scale-free).
+Solvers work on ``u``; the physical value never leaves its bounds.  Solvers that take bounds
+natively (``jaxopt-lbfgsb``, ``scipy-trf``) get the same bounds in physical space from here too.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+U_EDGE = 14.0  # |u| beyond this is "at the bound" (sigmoid within 1e-6 of 0 or 1)
+
+
+def _ends(lo, hi, log):
+    return (jnp.log(lo), jnp.log(hi)) if log else (lo, hi)
+
+
+@jax.jit
+def to_physical(u, lo, hi, log):
+    """u (unbounded) -> physical value in [lo, hi]; arrays broadcast; ``log`` is a bool array."""
+    a = jnp.where(log, jnp.log(jnp.maximum(lo, 1e-300)), lo)
+    b = jnp.where(log, jnp.log(jnp.maximum(hi, 1e-300)), hi)
+    t = a + (b - a) * jax.nn.sigmoid(u)
+    return jnp.where(log, jnp.exp(t), t)
+
+
+@jax.jit
+def dphysical_du(u, lo, hi, log):
+    """Elementwise derivative of :func:`to_physical` (the transform is diagonal)."""
+    return jax.vmap(jax.grad(lambda x, a, b, c: to_physical(x, a, b, c)))(u, lo, hi, log)
+
+
+def to_unbounded(p, lo, hi, log):
+    """physical value -> u; values at or beyond a bound are pulled inside by 1e-9 of the range."""
+    p, lo, hi, log = (np.asarray(x, float) for x in (p, lo, hi, log))
+    log = log.astype(bool)
+    a = np.where(log, np.log(np.maximum(lo, 1e-300)), lo)
+    b = np.where(log, np.log(np.maximum(hi, 1e-300)), hi)
+    t = np.where(log, np.log(np.maximum(p, 1e-300)), p)
+    s = np.clip((t - a) / (b - a), 1e-9, 1 - 1e-9)
+    return np.log(s) - np.log1p(-s)
+
+
+def at_bound(u) -> np.ndarray:
+    """-1 at the lower bound, +1 at the upper, 0 inside."""
+    u = np.asarray(u)
+    return np.where(u <= -U_EDGE, -1, np.where(u >= U_EDGE, 1, 0))

@@ -1,0 +1,61 @@
+"""Synthetic measurements from a known model: for tests, benchmarks and the shipped demo data.
+
+Every synthetic file that fitter ships or a test builds comes from here, so "how it was made" is
+one function call with a seed.  Noise is multiplicative, ``rho (1 + noise * N(0, 1))``, as
+measurement noise is (roughly) in gonioreflectometers.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .io import merl
+from .measurement import Grid, Meta, Measurement
+from .models.model import parse_model
+
+
+def merl_measurement(spec: str, params: dict, noise: float = 0.0, seed: int = 0,
+                     source: str = "synthetic") -> Measurement:
+    """A full MERL-layout measurement of ``spec`` at ``params`` (bins above the horizon only)."""
+    wi, wo = merl.table_directions()
+    ok = (wi[:, 2] > 1e-6) & (wo[:, 2] > 1e-6)
+    flat = np.flatnonzero(ok)
+    model = parse_model(spec, 3)
+    values = np.asarray(jax.jit(model.__call__)({k: jnp.asarray(v) for k, v in params.items()},
+                                                jnp.asarray(wi[ok]), jnp.asarray(wo[ok])))
+    if noise:
+        values = values * (1.0 + noise * np.random.default_rng(seed).standard_normal(values.shape))
+    values = np.maximum(values, 0.0)
+    grid = Grid("merl_th_td_pd", ("theta_h", "theta_d", "phi_d"), merl.SHAPE, merl.bin_centres(),
+                flat.astype(np.int32))
+    meta = Meta(source=source, format="merl", grid=grid,
+                notes=(f"synthetic: {spec} at {params}, noise {noise}, seed {seed}",))
+    return Measurement(wi[ok], wo[ok], values, ("R", "G", "B"), np.ones(flat.size, bool), meta,
+                       solid_angle=merl.bin_solid_angles().reshape(-1)[flat])
+
+
+def scattered_measurement(spec: str, params: dict, n: int = 2000, noise: float = 0.0, seed: int = 0,
+                          channels=("R", "G", "B"), source: str = "synthetic") -> Measurement:
+    """Random direction pairs (half of them near the specular configuration) of ``spec``."""
+    from . import geometry
+    from .models.albedo import random_directions
+
+    rng = np.random.default_rng(seed)
+    wi = random_directions(rng, n)
+    wo = random_directions(rng, n)
+    k = n // 2
+    th = np.arccos(np.sqrt(1 - rng.uniform(0, 0.3, k)))
+    h = geometry.spherical_to_vector(th, rng.uniform(0, 2 * np.pi, k))
+    wo[:k] = geometry.reflect(wi[:k], h)
+    keep = wo[:, 2] > 0.02
+    wi, wo = wi[keep], wo[keep]
+    model = parse_model(spec, len(channels))
+    values = np.asarray(model({k: jnp.asarray(v) for k, v in params.items()}, jnp.asarray(wi), jnp.asarray(wo)))
+    sigma = None
+    if noise:
+        values = values * (1.0 + noise * rng.standard_normal(values.shape))
+        sigma = np.abs(values) * noise + 1e-12
+    meta = Meta(source=source, format="synthetic", colour_space="linear-srgb" if len(channels) == 3 else None,
+                notes=(f"synthetic: {spec} at {params}, noise {noise}, seed {seed}",))
+    return Measurement(wi, wo, values, tuple(channels), np.ones(len(wi), bool), meta, sigma=sigma)
