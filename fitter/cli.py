@@ -89,6 +89,86 @@ def info(path: Path = typer.Argument(..., help="A measurement or optical-constan
         out.print(f"[yellow]warning:[/] {w}")
 
 
+def parse_values(pairs: list[str] | None, what: str) -> dict:
+    """``["kd=0.5", "eta=0.2,0.4,1.4"]`` -> {"kd": 0.5, "eta": [0.2, 0.4, 1.4]}."""
+    out = {}
+    for p in pairs or []:
+        key, eq, value = p.partition("=")
+        if not eq or not key:
+            raise FitterError(f"{what} takes NAME=VALUE or NAME=R,G,B, got '{p}'")
+        try:
+            nums = [float(x) for x in value.split(",")]
+        except ValueError:
+            raise FitterError(f"{what} {key}: '{value}' is not a number or a comma-separated list") from None
+        out[key.strip()] = nums[0] if len(nums) == 1 else nums
+    return out
+
+
+@app.command()
+def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, ALTA .dat, CSV table, EXR slice, ...)."),
+        model: str = typer.Option(None, "--model", "-m", help="Model spec, e.g. 'lambert+ggx*fresnel', "
+                                  "'lambert+blinn-phong*fresnel', 'lambert+ggx*fresnel+ggx*fresnel'. "
+                                  "Default: lambert+ggx*fresnel (see `brdf-fit models`)."),
+        loss: str = typer.Option(None, "--loss", "-l", help="ngan | log | cuberoot | relative | l2 (default log)."),
+        solver: str = typer.Option(None, "--solver", "-s", help="lm (default, fastest) | optx-lm | optx-dogleg | "
+                                   "optx-bfgs | jaxopt-lm | jaxopt-lbfgsb | scipy-trf."),
+        out_dir: Path = typer.Option(Path("fits"), "--out", "-o", help="Folder for NAME.fit.json."),
+        name: Optional[str] = typer.Option(None, "--name", "-n", help="Output name (default: the input's name)."),
+        fix: Optional[list[str]] = typer.Option(None, "--fix", metavar="NAME=VALUE",
+                                                help="Hold a parameter, e.g. --fix k=0 or --fix eta=1.5,1.5,1.5."),
+        init: Optional[list[str]] = typer.Option(None, "--init", metavar="NAME=VALUE",
+                                                 help="Start a parameter here instead of the data-driven guess."),
+        untie: Optional[list[str]] = typer.Option(None, "--untie", metavar="NAME",
+                                                  help="Fit a shape parameter (exponent, rough, alpha) per channel."),
+        robust: Optional[str] = typer.Option(None, "--robust", help="huber | cauchy: down-weight outliers."),
+        f_scale: float = typer.Option(1.0, "--f-scale", help="Residual scale of the robust loss."),
+        starts: int = typer.Option(1, "--starts", min=1, help="Random restarts around the guess; best wins."),
+        format: Optional[str] = FormatOpt, option: Optional[list[str]] = OptionOpt,
+        json_out: bool = typer.Option(False, "--json", help="Print the result JSON instead of the report.")):
+    """Fit a model to a measurement: prints an lmfit-style report (values, standard errors,
+    correlations, all metrics) and writes OUT/NAME.fit.json atomically.
+
+    Example: brdf-fit fit data/gold-ggx.binary.gz --model lambert+ggx*fresnel --loss ngan
+    """
+    from . import atomic
+    from .fit import DEFAULT_LOSS, DEFAULT_MODEL, DEFAULT_SOLVER
+    from .fit import fit as run_fit
+    from .io import load
+    from .naming import confined, safe_name, stem_of
+
+    measurement = load(path, format, parse_options(option))
+    result = run_fit(measurement, model or DEFAULT_MODEL, loss or DEFAULT_LOSS, solver or DEFAULT_SOLVER,
+                     fix=parse_values(fix, "--fix"), init=parse_values(init, "--init"),
+                     untie=tuple(untie or ()), robust=robust, f_scale=f_scale, starts=starts,
+                     command="brdf-fit " + " ".join(sys.argv[1:]))
+    target = confined(out_dir, safe_name(name or stem_of(path)) + ".fit.json")
+    atomic.write_text(target, result.dumps())
+    if json_out:
+        out.print_json(result.dumps())
+    else:
+        out.print(result.report(), highlight=False, markup=False)
+        err.print(f"wrote {target}")
+
+
+@app.command()
+def models():
+    """List the lobes and Fresnel terms a model spec can combine, with their parameters."""
+    from .models import FRESNEL, LOBE_REGISTRY
+
+    t = Table("lobe", "formula (rho, 1/sr)", "parameters", "reciprocal")
+    for name, factory in LOBE_REGISTRY.items():
+        lobe = factory()
+        t.add_row(name, lobe.formula, ", ".join(p.name for p in lobe.params()), "yes" if lobe.reciprocal else "no")
+    out.print(t)
+    t = Table("Fresnel term (after *)", "formula", "parameters")
+    for name, cls in FRESNEL.items():
+        term = cls()
+        t.add_row(name, term.formula, ", ".join(p.name for p in term.params()))
+    out.print(t)
+    out.print("Compose with + and *: lambert+ggx*fresnel, lambert+blinn-phong*fresnel, "
+              "lambert+ggx*fresnel+ggx*fresnel (two lobes: parameters spec1.*, spec2.*).")
+
+
 @app.command()
 def formats():
     """List the input formats, their suffixes and reader options."""

@@ -115,15 +115,25 @@ class Measurement:
         """The same measurement with masked samples dropped (grid indices follow)."""
         if self.mask.all():
             return self
-        m = self.mask
-        grid = self.meta.grid
-        meta = self.meta
+        return self.subset(np.flatnonzero(self.mask))
+
+    def subset(self, index) -> "Measurement":
+        """The samples at ``index`` (grid indices follow)."""
+        index = np.asarray(index)
+        grid, meta = self.meta.grid, self.meta
         if grid is not None:
-            meta = dataclasses.replace(meta, grid=dataclasses.replace(grid, index=grid.index[m]))
-        pick = lambda a: None if a is None else a[m]  # noqa: E731
-        return Measurement(self.wi[m], self.wo[m], self.values[m], self.channels,
-                           np.ones(int(m.sum()), bool), meta, pick(self.sigma),
-                           pick(self.weight), pick(self.solid_angle))
+            meta = dataclasses.replace(meta, grid=dataclasses.replace(grid, index=grid.index[index]))
+        pick = lambda a: None if a is None else a[index]  # noqa: E731
+        return Measurement(self.wi[index], self.wo[index], self.values[index], self.channels,
+                           self.mask[index], meta, pick(self.sigma), pick(self.weight),
+                           pick(self.solid_angle))
+
+    def subsample(self, n: int, seed: int = 0) -> "Measurement":
+        """At most ``n`` valid samples drawn uniformly at random (seeded), in their original order."""
+        v = self.valid()
+        if v.n_samples <= n:
+            return v
+        return v.subset(np.sort(np.random.default_rng(seed).choice(v.n_samples, n, replace=False)))
 
     def angles(self) -> dict[str, np.ndarray]:
         """theta_i, theta_o and the Rusinkiewicz angles of every sample (radians)."""

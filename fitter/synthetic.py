@@ -54,8 +54,8 @@ def scattered_measurement(spec: str, params: dict, n: int = 2000, noise: float =
     values = np.asarray(model({k: jnp.asarray(v) for k, v in params.items()}, jnp.asarray(wi), jnp.asarray(wo)))
     sigma = None
     if noise:
+        sigma = np.abs(values) * noise + 1e-12  # the known standard deviation, from the true values
         values = values * (1.0 + noise * rng.standard_normal(values.shape))
-        sigma = np.abs(values) * noise + 1e-12
     meta = Meta(source=source, format="synthetic", colour_space="linear-srgb" if len(channels) == 3 else None,
                 notes=(f"synthetic: {spec} at {params}, noise {noise}, seed {seed}",))
     return Measurement(wi, wo, values, tuple(channels), np.ones(len(wi), bool), meta, sigma=sigma)

@@ -168,12 +168,16 @@ def _prepare(measurement, model, loss, fix, init, untie, seed):
     if v.n_samples * v.n_channels <= n_free:
         raise FitterError(f"{v.meta.source}: {v.n_samples} valid samples cannot determine {n_free} "
                           f"parameters of '{model.spec}'")
-    guess = initial_guess(model, v, loss, seed=seed)
+    guess = model.check_values(initial_guess(model, v, loss, seed=seed))  # shapes follow untie
     user = model.check_values(init or {})
     for name in (init or {}):
         guess[name] = user[name]
     fixed_values = model.check_values(fixed)
     for name in fixed:
+        spec = model.param(name)
+        if np.any(fixed_values[name] < spec.lower) or np.any(fixed_values[name] > spec.upper):
+            raise FitterError(f"fixed value of '{name}' = {fixed[name]} is outside its bounds "
+                              f"[{spec.lower:g}, {spec.upper:g}]")
         guess[name] = fixed_values[name]
     for spec in model.params:  # a guess at a bound starts just inside it
         guess[spec.name] = np.clip(guess[spec.name], spec.lower, spec.upper)
@@ -181,23 +185,96 @@ def _prepare(measurement, model, loss, fix, init, untie, seed):
     return v, model, loss, layout, guess
 
 
+def start_point(layout, guess) -> np.ndarray:
+    """The guess in unbounded coordinates, kept off the bounds (|u| <= 6: within 0.25% of the
+    range from an edge), where the logistic map is flat and a solver could not move it back."""
+    return np.clip(layout.pack(guess), -U_START, U_START)
+
+
+U_START = 6.0
+COARSE_STARTS = 4
+COARSE_SAMPLES = 20000
+
+
+def _release_bounds(u):
+    """Parameters pinned at a bound (|u| > U_EDGE) moved back inside (|u| = 3), or None."""
+    u = np.asarray(u)
+    at = np.abs(u) > transforms.U_EDGE
+    return np.where(at, np.sign(u) * 3.0, u) if at.any() else None
+
+
+def solve_releasing_bounds(run, cost, u0, tries=2):
+    """``run(u0)``; then, while parameters sit at a bound, restart with them released and keep
+    the restart if it lowers the cost.  The logistic map is flat at its ends, so a solver that
+    has pushed a parameter onto a bound cannot pull it back by itself: this tests whether the
+    bound is a real optimum or a trap on the way (a diffuse albedo sent to 0 while eta, k and ks
+    compensate is the usual one)."""
+    out = run(u0)
+    best = cost(out)
+    for _ in range(tries):
+        u1 = _release_bounds(out.u if hasattr(out, "u") else out[0])
+        if u1 is None:
+            break
+        trial = run(u1)
+        c = cost(trial)
+        if not (np.isfinite(c) and c < best * (1 - 1e-9)):
+            break
+        out, best = trial, c
+    return out
+
+
+def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, options):
+    """Best of ``n_starts`` LM solves on a subsample (the guess and small perturbations of it, in
+    one vmapped call), with pinned parameters released; returns unbounded coordinates."""
+    from .solvers import _timed
+
+    sub = build_problem(v.subsample(COARSE_SAMPLES, seed), model, loss, layout, robust, f_scale)
+    rng = np.random.default_rng(seed + 1)
+    starts = np.concatenate([u0[None], u0[None] + rng.normal(0.0, 0.5, (n_starts - 1, u0.size))])
+    starts = np.clip(starts, -U_START, U_START)
+    o = SolverOptions(max_iter=min(options.max_iter, 60), ftol=1e-8, xtol=1e-8, gtol=1e-8, lam0=0.1)
+
+    def lm(prob, us):
+        return jax.vmap(lambda u: levenberg_marquardt(prob.normal_equations, u, o.max_iter, o.ftol, o.xtol,
+                                                      o.gtol, o.lam0))(us)
+
+    def run(us):
+        (u, c, _, _, _), _, _ = _timed(("coarse", o), lm, sub, jnp.asarray(us))
+        c = np.where(np.isfinite(np.asarray(c)), np.asarray(c), np.inf)
+        i = int(np.argmin(c))
+        return np.asarray(u)[i], float(c[i])
+
+    u, _ = run(starts)
+    u, _ = solve_releasing_bounds(lambda x: run(np.broadcast_to(x, starts.shape)), lambda r: r[1], u)
+    return u
+
+
 def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str = DEFAULT_LOSS,
         solver: str = DEFAULT_SOLVER, *, fix: dict | None = None, init: dict | None = None,
         untie=(), robust: str | None = None, f_scale: float = 1.0, starts: int = 1, seed: int = 0,
-        options: SolverOptions | None = None, command: str | None = None) -> FitResult:
+        coarse_starts: int = COARSE_STARTS, options: SolverOptions | None = None,
+        command: str | None = None) -> FitResult:
     """Fit ``model`` to ``measurement`` by minimising ``loss`` with ``solver``.
 
     ``fix`` holds parameters at given values, ``init`` overrides the data-driven initial guess,
     ``untie`` makes shape parameters (exponent, rough, alpha) per channel, ``robust`` is
     ``huber`` or ``cauchy`` (scale ``f_scale``), ``starts > 1`` adds random restarts around the guess
-    (the best result wins).  Returns one immutable :class:`FitResult`.
+    (the best result wins).  Before the full solve, ``coarse_starts`` starts (the data-driven
+    guess and random perturbations of it) are solved on a subsample of at most 20,000 samples in
+    one vmapped call, and the full solve begins from the best of them: a fit that would settle in
+    a poor local minimum from the guess alone (e.g. a diffuse albedo driven to zero while eta and
+    k compensate) usually finds the right basin there, at a small cost.
+    Returns one immutable :class:`FitResult`.
     """
     solver_entry = SOLVERS[solver]
     options = options or SolverOptions()
     v, model, loss, layout, guess = _prepare(measurement, model, loss, fix, init, untie, seed)
     problem = build_problem(v, model, loss, layout, robust, f_scale)
-    u0 = layout.pack(guess)
-    out = solver_entry.run(problem, u0, options)
+    u0 = start_point(layout, guess)
+    if coarse_starts > 0:
+        u0 = coarse_start(v, model, loss, layout, u0, coarse_starts, seed, robust, f_scale, options)
+    out = solve_releasing_bounds(lambda x: solver_entry.run(problem, x, options),
+                                 lambda o: float(cost_jit(problem, jnp.asarray(o.u))), u0)
     notes = []
     if starts > 1:
         rng = np.random.default_rng(seed)
@@ -246,13 +323,13 @@ def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS
     feats = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[s[0] for s in stacked])
     td = jnp.stack([s[1] for s in stacked])
     rw = jnp.stack([s[2] for s in stacked])
-    u0 = jnp.stack([jnp.asarray(lay.pack(g)) for _, _, _, lay, g in preps])
+    u0 = jnp.stack([jnp.asarray(start_point(lay, g)) for _, _, _, lay, g in preps])
     base = problems[0]
 
     def one(f, t, r, u):
         prob = dataclasses.replace(base, feats=f, td=t, rw=r)
         return levenberg_marquardt(prob.normal_equations, u, options.max_iter, options.ftol, options.xtol,
-                                   options.gtol)
+                                   options.gtol, options.lam0)
 
     t0 = time.perf_counter()
     compiled = jax.jit(jax.vmap(one)).lower(feats, td, rw, u0).compile()

@@ -34,12 +34,8 @@ WIDTH_GRIDS = {"exponent": np.geomspace(1.0, 3e4, 28), "rough": 2.83 / np.geomsp
 
 
 def _subsample(m: Measurement, n_max: int, seed: int = 0):
-    v = m.valid()
-    idx = np.arange(v.n_samples)
-    if v.n_samples > n_max:
-        idx = np.sort(np.random.default_rng(seed).choice(v.n_samples, n_max, replace=False))
-    sa = None if v.solid_angle is None else v.solid_angle[idx]
-    return v.wi[idx], v.wo[idx], v.values[idx], sa
+    v = m.subsample(n_max, seed)
+    return v.wi, v.wo, v.values, v.solid_angle
 
 
 def _bases(model: Model, params: dict, f):

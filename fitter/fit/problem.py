@@ -31,6 +31,11 @@ from .losses import Loss, robustify
 CHUNK = 16384
 
 
+def chunk_size(n: int) -> int:
+    """Samples per chunk of the normal-equation pass: 16384, or the next power of two for small data."""
+    return int(min(CHUNK, max(256, 1 << max(int(n) - 1, 1).bit_length())))
+
+
 @dataclass(frozen=True, eq=False)
 class Problem:
     model: Model
@@ -44,6 +49,7 @@ class Problem:
     n: int  # valid samples (before padding)
     robust: str | None = None
     f_scale: float = 1.0
+    chunk: int = CHUNK
 
     @property
     def n_residuals(self) -> int:
@@ -95,12 +101,13 @@ class Problem:
         """``(cost, A = J^T J, g = J^T r)`` in the unbounded coordinates ``u``."""
         L = self.layout.local_index.shape[1]
         eye = jnp.eye(L)
-        nchunk = self.td.shape[1] // CHUNK
+        C_ = self.chunk
+        nchunk = self.td.shape[1] // C_
 
         def channel(u_l, fixed_c, td, rw):
             def chunk(carry, k):
                 A, g, ss = carry
-                sl = lambda a: jax.lax.dynamic_slice_in_dim(a, k * CHUNK, CHUNK)  # noqa: E731
+                sl = lambda a: jax.lax.dynamic_slice_in_dim(a, k * C_, C_)  # noqa: E731
                 f = Features(*(sl(a) for a in (self.feats.cos_i, self.feats.cos_o, self.feats.cos_h,
                                                 self.feats.cos_d, self.feats.cos_r)))
                 fn = lambda ul: self._channel_residual(ul, fixed_c, f, sl(td), sl(rw))  # noqa: E731
@@ -125,7 +132,7 @@ class Problem:
 
 jax.tree_util.register_dataclass(
     Problem, data_fields=["feats", "td", "rw", "fixed_pc"],
-    meta_fields=["model", "model1", "loss", "layout", "n", "robust", "f_scale"])
+    meta_fields=["model", "model1", "loss", "layout", "n", "robust", "f_scale", "chunk"])
 
 
 def _pad(a, n_pad, value):
@@ -140,9 +147,10 @@ def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: La
                   robust=None, f_scale=1.0) -> Problem:
     m = measurement.valid()
     n = m.n_samples
-    n_pad = (-n) % CHUNK
+    chunk = chunk_size(n)
+    n_pad = (-n) % chunk
     if n == 0:
-        n_pad = CHUNK
+        n_pad = chunk
     f = features(jnp.asarray(m.wi), jnp.asarray(m.wo))
     f = Features(*(_pad(a, n_pad, 1.0) for a in (f.cos_i, f.cos_o, f.cos_h, f.cos_d, f.cos_r)))
     d = jnp.asarray(m.values)  # (N, C)
@@ -168,4 +176,4 @@ def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: La
     fixed_pc = {p.name: jnp.asarray(layout.values[p.name]) for p in model.params
                 if p.per_channel and not layout.vary[p.name]}
     return Problem(model, dataclasses.replace(model, n_channels=1), loss, layout, f, td, rw, fixed_pc, n,
-                   robust, f_scale)
+                   robust, f_scale, chunk)

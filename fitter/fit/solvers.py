@@ -34,6 +34,7 @@ class SolverOptions:
     ftol: float = 1e-10
     xtol: float = 1e-10
     gtol: float = 1e-10
+    lam0: float = 1e-4  # initial LM damping (relative to diag J^T J); the start is a coarse solve
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,8 @@ def _timed(key, fn, *args):
 
 
 def _lm(problem, u0, o: SolverOptions):
-    fn = lambda prob, u: levenberg_marquardt(prob.normal_equations, u, o.max_iter, o.ftol, o.xtol, o.gtol)  # noqa
+    fn = lambda prob, u: levenberg_marquardt(prob.normal_equations, u, o.max_iter, o.ftol, o.xtol, o.gtol,  # noqa
+                                             o.lam0)
     (u, cost, A, it, status), tc, tr = _timed(("lm", o), fn, problem, jnp.asarray(u0))
     status = int(status)
     return SolverOutput(np.asarray(u), int(it), status in (1, 2, 3, 5), STATUS[status], tr, tc,
@@ -117,11 +119,29 @@ def _optx(kind):
     return run
 
 
-def _jaxopt_lm(problem, u0, o: SolverOptions):
-    import jaxopt
+def _jaxopt():
+    """jaxopt, pinned at 0.8.5; its import-time notice that upstream is unmaintained is known and
+    is why it stays behind this interface (optimistix is the main backend)."""
+    import warnings
 
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="JAXopt is no longer maintained", category=DeprecationWarning)
+        import jaxopt
+    return jaxopt
+
+
+def _grad_scale(problem, u0) -> float:
+    """jaxopt's tolerances are absolute gradient norms: scale them by the cost at the start, so
+    that a chi-square objective (large) and a mean one (small) stop at the same relative point."""
+    return max(1.0, 2.0 * float(cost_jit(problem, jnp.asarray(u0))))
+
+
+def _jaxopt_lm(problem, u0, o: SolverOptions):
+    jaxopt = _jaxopt()
+
+    g = o.gtol * _grad_scale(problem, u0)
     solver = jaxopt.LevenbergMarquardt(residual_fun=lambda u, prob: prob.residuals(u), maxiter=o.max_iter,
-                                       tol=o.gtol, xtol=o.xtol, gtol=o.gtol, jit=False)
+                                       tol=g, xtol=o.xtol, gtol=g, jit=True)
     (u, state), tc, tr = _timed(("jaxopt-lm", o), lambda prob, u: solver.run(u, prob), problem,
                                 jnp.asarray(u0))
     it = int(state.iter_num)
@@ -131,7 +151,7 @@ def _jaxopt_lm(problem, u0, o: SolverOptions):
 
 
 def _jaxopt_lbfgsb(problem, u0, o: SolverOptions):
-    import jaxopt
+    jaxopt = _jaxopt()
 
     lay = problem.layout
     lo, hi, log = (jnp.asarray(a) for a in (lay.lo, lay.hi, lay.log))
@@ -147,7 +167,8 @@ def _jaxopt_lbfgsb(problem, u0, o: SolverOptions):
         return jnp.log(s) - jnp.log1p(-s)
 
     cost = lambda p, prob: prob.cost(to_u(p))  # noqa: E731
-    solver = jaxopt.LBFGSB(fun=cost, maxiter=o.max_iter * 20, tol=o.gtol, history_size=20, jit=False)
+    solver = jaxopt.LBFGSB(fun=cost, maxiter=o.max_iter * 20, tol=1e2 * o.gtol * _grad_scale(problem, u0),
+                           history_size=20, jit=True)
     p0 = jnp.clip(lay.physical(jnp.asarray(u0)), blo, bhi)
     (p, state), tc, tr = _timed(("jaxopt-lbfgsb", o), lambda prob, p: solver.run(p, (blo, bhi), prob),
                                 problem, p0)

@@ -1,0 +1,33 @@
+"""Safe output names: whatever a user or a file calls a material, outputs stay in their folder."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from .errors import FitterError
+
+_BAD = re.compile(r"[^A-Za-z0-9._-]+")
+
+
+def safe_name(name: str, fallback: str = "fit", max_len: int = 100) -> str:
+    """A file-name stem with only ``[A-Za-z0-9._-]``, no leading dot, at most ``max_len`` long."""
+    s = _BAD.sub("_", str(name)).strip("._") or fallback
+    s = re.sub(r"\.{2,}", ".", s)
+    return s[:max_len]
+
+
+def confined(directory, filename: str) -> Path:
+    """``directory / filename``, refusing anything that would land outside ``directory``."""
+    base = Path(directory).resolve()
+    target = (base / filename).resolve()
+    if target.parent != base:
+        raise FitterError(f"output name '{filename}' would write outside {base}")
+    return target
+
+
+def stem_of(path) -> str:
+    name = Path(path).name
+    for suf in (".binary.gz", ".fit.json"):
+        if name.endswith(suf):
+            return name[: -len(suf)]
+    return Path(name).stem

@@ -1,0 +1,201 @@
+"""Fitting: recovery of known parameters, calibrated standard errors, solver agreement."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import fitter
+from fitter.errors import FitterError
+from fitter.fit import SOLVERS, FitResult, fit, fit_batch
+from fitter.models import parse_model
+from fitter.synthetic import scattered_measurement
+
+from conftest import ROOT
+
+TRUTH = {
+    "lambert": {"kd": [0.3, 0.5, 0.7]},
+    "lambert+phong": {"kd": [0.2, 0.3, 0.4], "ks": [0.5, 0.4, 0.3], "exponent": 30.0},
+    "phong-modified": {"ks": [0.6, 0.5, 0.4], "exponent": 40.0},
+    "lambert+blinn-phong": {"kd": [0.2, 0.3, 0.4], "ks": [0.5, 0.4, 0.3], "rough": 0.06},
+    "blinn-phong-normalized*schlick": {"ks": [0.9, 0.8, 0.7], "exponent": 80.0, "r0": [0.1, 0.3, 0.6]},
+    "lambert+ggx*fresnel": {"kd": [0.1, 0.2, 0.3], "ks": [1.0, 0.9, 0.8], "alpha": 0.2,
+                            "eta": [1.5, 1.3, 0.9], "k": [0.3, 1.5, 2.5]},
+    "beckmann*dielectric": {"ks": [0.9, 1.0, 1.1], "alpha": 0.3, "eta": [1.4, 1.6, 1.9]},
+    "lambert+blinn-phong*fresnel": {"kd": [0.25, 0.18, 0.12], "ks": [0.4, 0.5, 0.6], "rough": 0.08,
+                                    "eta": [1.5, 1.6, 1.7], "k": [0.3, 0.6, 1.2]},
+}
+
+
+def truth_of(spec):
+    return {k: np.asarray(v, float) for k, v in TRUTH[spec].items()}
+
+
+def assert_recovered(result, truth, rtol):
+    for name, want in truth.items():
+        got = np.asarray(result.parameters[name].value)
+        np.testing.assert_allclose(got, want, rtol=rtol, err_msg=f"{result.model}: {name}")
+
+
+@pytest.mark.parametrize("spec", list(TRUTH))
+def test_every_model_recovers_its_parameters_from_exact_data(spec):
+    m = scattered_measurement(spec, truth_of(spec), n=3000, seed=5)
+    r = fit(m, spec, loss="l2", solver="lm")
+    assert r.solver["converged"], r.solver
+    assert_recovered(r, truth_of(spec), 1e-6)
+
+
+SMALL = ["lambert+blinn-phong", "beckmann*dielectric"]
+
+
+@pytest.mark.parametrize("spec", SMALL)
+@pytest.mark.parametrize("solver", ["optx-lm", "optx-dogleg", "jaxopt-lm", "scipy-trf"])
+def test_second_order_solvers_recover_exactly(spec, solver):
+    m = scattered_measurement(spec, truth_of(spec), n=2000, seed=6)
+    r = fit(m, spec, loss="l2", solver=solver)
+    assert r.solver["converged"], r.solver
+    assert_recovered(r, truth_of(spec), 1e-6)
+
+
+@pytest.mark.parametrize("solver", ["optx-bfgs", "jaxopt-lbfgsb"])
+def test_first_order_solvers_recover_a_small_model(solver):
+    spec = "lambert+blinn-phong"
+    m = scattered_measurement(spec, truth_of(spec), n=2000, seed=6)
+    r = fit(m, spec, loss="l2", solver=solver, coarse_starts=0)
+    assert_recovered(r, truth_of(spec), 1e-6)
+
+
+def test_noisy_fit_lies_within_three_standard_errors():
+    spec = "lambert+ggx*fresnel"
+    truth = truth_of(spec)
+    m = scattered_measurement(spec, truth, n=4000, noise=0.03, seed=11)
+    assert m.sigma is not None  # the known noise: the residuals are then a chi-square
+    r = fit(m, spec, loss="l2")
+    z = []
+    for name, want in truth.items():
+        p = r.parameters[name]
+        z += list(np.atleast_1d((np.asarray(p.value) - want) / np.asarray(p.stderr)))
+    z = np.abs(np.asarray(z))
+    assert np.isfinite(z).all() and z.max() < 3.0, z
+    assert z.mean() < 1.5  # and the errors are not absurdly large either: mean |z| ~ 0.8 for N(0, 1)
+
+
+def test_all_solvers_reach_the_same_optimum():
+    spec = "lambert+blinn-phong-normalized"
+    truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
+    m = scattered_measurement(spec, truth, n=2000, noise=0.05, seed=3)
+    costs = {}
+    for name in SOLVERS.names():
+        r = fit(m, spec, loss="log", solver=name)
+        costs[name] = r.objective
+    ref = costs["lm"]
+    for name, c in costs.items():
+        assert abs(c - ref) <= 1e-6 * ref, (name, c, ref)
+
+
+def test_mitsuba_table_in_merl_layout_recovers_alpha(tmp_path):
+    mi = pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
+    mi.set_variant("scalar_rgb")
+    from fitter.io import merl
+
+    alpha, eta, k, kd = 0.18, [0.2, 0.45, 1.2], [3.6, 2.7, 2.0], np.array([0.06, 0.05, 0.04])
+    bsdf = mi.load_dict({"type": "roughconductor", "distribution": "ggx", "alpha": alpha,
+                         "eta": {"type": "rgb", "value": eta}, "k": {"type": "rgb", "value": k}})
+    wi, wo = merl.table_directions()
+    ok = np.flatnonzero((wi[:, 2] > 0.05) & (wo[:, 2] > 0.05))
+    pick = np.random.default_rng(0).choice(ok, 12000, replace=False)
+    table = -np.ones((3, merl.N_BINS))
+    ctx = mi.BSDFContext()
+    for b in pick:
+        si = mi.SurfaceInteraction3f()
+        si.wi = mi.Vector3f(*wo[b])  # Mitsuba's wi is towards the camera
+        si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+        f_cos = np.asarray(bsdf.eval(ctx, si, mi.Vector3f(*wi[b])))  # rho * cos(light)
+        table[:, b] = f_cos / wi[b, 2] + kd / np.pi
+    path = tmp_path / "mitsuba-ggx.binary"
+    merl.write_merl_table(path, table.reshape(3, *merl.SHAPE))
+    m = fitter.load(path)
+    assert m.n_samples == 12000
+    r = fit(m, "lambert+ggx*fresnel", loss="log")
+    assert abs(r.parameters["alpha"].value - alpha) / alpha < 0.02
+    np.testing.assert_allclose(r.parameters["kd"].value, kd, rtol=0.05)
+
+
+def test_fix_init_untie_and_bound_warnings():
+    spec = "lambert+blinn-phong-normalized"
+    truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
+    m = scattered_measurement(spec, truth, n=1500, seed=2)
+    r = fit(m, spec, loss="l2", fix={"exponent": 60.0}, init={"kd": 0.5})
+    assert not r.parameters["exponent"].vary and r.parameters["exponent"].stderr is None
+    assert_recovered(r, {"kd": truth["kd"], "ks": truth["ks"]}, 1e-7)
+    u = fit(m, spec, loss="l2", untie=("exponent",))
+    np.testing.assert_allclose(u.parameters["exponent"].value, [60, 60, 60], rtol=1e-6)
+    # kd pinned at its bound by the data: reported, not silently printed
+    black = scattered_measurement("blinn-phong-normalized", {"ks": truth["ks"], "exponent": truth["exponent"]},
+                                  n=1500, seed=2)
+    b = fit(black, spec, loss="l2")
+    assert any("kd[R] ended at its lower bound" in w for w in b.warnings)
+    with pytest.raises(FitterError, match="unknown parameter of model .* 'alpah'"):
+        fit(m, spec, fix={"alpah": 0.1})
+    with pytest.raises(FitterError, match="outside its bounds"):
+        fit(m, spec, fix={"kd": 3.0})
+
+
+def test_result_json_round_trip_and_report():
+    spec = "lambert+blinn-phong*fresnel"
+    m = scattered_measurement(spec, truth_of(spec), n=1500, noise=0.01, seed=1)
+    r = fit(m, spec)
+    d = json.loads(r.dumps())
+    assert d["schema"] == "fitter.fit/1" and d["model"] == spec
+    assert set(d["metrics"]) == {"ngan", "log", "cuberoot", "relative", "l2"}
+    assert len(d["parameters"]["eta"]["value"]) == 3 and isinstance(d["parameters"]["rough"]["value"], float)
+    assert d["solver"]["iterations"] >= 1 and d["data"]["samples"] == m.n_samples
+    again = FitResult.from_json(d)
+    assert again.values().keys() == r.values().keys()
+    text = r.report()
+    for name in ("kd[R]", "eta[B]", "rough", "[[Correlations]]", "ngan"):
+        assert name in text
+    # eta and k of one channel are strongly anti-correlated for a dielectric-like fit
+    names = d["correlation"]["names"]
+    C = np.asarray(d["correlation"]["matrix"])
+    assert abs(C[names.index("eta[R]"), names.index("k[R]")]) > 0.5
+
+
+def test_batched_fit_equals_individual_fits():
+    spec = "lambert+blinn-phong-normalized"
+    ms = [scattered_measurement(spec, {"kd": np.array([0.1 + 0.1 * i] * 3), "ks": np.array([0.5, 0.6, 0.7]),
+                                       "exponent": np.array(30.0 + 20 * i)}, n=1200 + 100 * i, noise=0.02,
+                                seed=i) for i in range(3)]
+    batch = fit_batch(ms, spec, loss="log")
+    for m, b in zip(ms, batch):
+        single = fit(m, spec, loss="log", coarse_starts=0)
+        assert abs(b.objective - single.objective) <= 1e-6 * single.objective
+        np.testing.assert_allclose(b.parameters["exponent"].value, single.parameters["exponent"].value, rtol=1e-4)
+
+
+def test_too_few_samples():
+    m = scattered_measurement("lambert", {"kd": np.array([0.5, 0.5, 0.5])}, n=4, seed=1)
+    with pytest.raises(FitterError, match="cannot determine 13 parameters"):
+        fit(m, "lambert+blinn-phong*fresnel")
+
+
+def test_cli_fit_writes_json_and_reports(tmp_path):
+    spec = "lambert+blinn-phong-normalized"
+    m = scattered_measurement(spec, {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]),
+                                     "exponent": np.array(60.0)}, n=800, seed=4)
+    from fitter.io.tabular import write_table
+
+    src = tmp_path / "sample.csv"
+    write_table(m, src)
+    r = subprocess.run([sys.executable, str(ROOT / "cli.py"), "fit", str(src), "--model", spec, "--out",
+                        str(tmp_path / "fits"), "--name", "../../evil", "--fix", "exponent=60"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "[[Variables]]" in r.stdout and "exponent:" in r.stdout
+    out = tmp_path / "fits" / "evil.fit.json"  # the name is confined to the output folder
+    d = json.loads(out.read_text())
+    assert d["parameters"]["exponent"]["vary"] is False
+    bad = subprocess.run([sys.executable, str(ROOT / "cli.py"), "fit", str(src), "--model", "lambert+blin-phong"],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "did you mean 'blinn-phong'" in bad.stderr and "Traceback" not in bad.stderr
