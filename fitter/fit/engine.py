@@ -298,7 +298,9 @@ def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS
     """Fit one model to many measurements in one vmapped solve (fitter's ``lm`` solver).
 
     The measurements must have the same channels; they are padded to a common length (padding has
-    zero weight), so the solve compiles once and runs every fit in lock step.
+    zero weight), so the solve compiles once and runs every fit in lock step.  Each measurement
+    gets its data-driven guess and coarse multi-start first (as in :func:`fit`), so the lock-step
+    solve needs only the few full passes the slowest fit takes.
     """
     options = options or SolverOptions()
     measurements = list(measurements)
@@ -323,7 +325,9 @@ def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS
     feats = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[s[0] for s in stacked])
     td = jnp.stack([s[1] for s in stacked])
     rw = jnp.stack([s[2] for s in stacked])
-    u0 = jnp.stack([jnp.asarray(start_point(lay, g)) for _, _, _, lay, g in preps])
+    u0 = jnp.stack([jnp.asarray(coarse_start(v, model_obj, loss_obj, lay, start_point(lay, g), COARSE_STARTS,
+                                             seed, robust, f_scale, options))
+                    for v, _, _, lay, g in preps])
     base = problems[0]
 
     def one(f, t, r, u):

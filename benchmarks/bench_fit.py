@@ -1,0 +1,100 @@
+"""Fit speed: a full MERL-layout table (1,096,216 valid bins x 3 channels), model
+``lambert+blinn-phong*fresnel`` (13 parameters), loss ``ngan``, from fitter's default initial
+guess; fitter (warm, compile reported separately) against ``scipy.optimize.least_squares(
+method="trf")`` with a NumPy implementation of the same model and its finite-difference Jacobian,
+started from the same guess, in one process.  Also a 100-material batched fit's throughput.
+
+Run: ``python benchmarks/bench_fit.py [--skip-scipy] [--batch N]``."""
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import fitter  # noqa: F401
+from fitter.fit import fit, fit_batch
+
+from _common import SPEC, TRUTH, peak_rss_mb, table
+import numpy_reference as ref
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--skip-scipy", action="store_true")
+    ap.add_argument("--batch", type=int, default=100)
+    ap.add_argument("--batch-fraction", type=int, default=8, help="use every k-th bin for the batch")
+    a = ap.parse_args()
+
+    m = table(seed=1)
+    warm_up = table(seed=2)
+    t = time.perf_counter()
+    fit(warm_up, SPEC, loss="ngan")
+    cold = time.perf_counter() - t
+    t = time.perf_counter()
+    r = fit(m, SPEC, loss="ngan")
+    wall = time.perf_counter() - t
+    rss = peak_rss_mb()
+    print(f"table: {m.n_samples:,} bins x 3 channels; model {SPEC}; loss ngan")
+    print(f"fitter lm   : {wall:6.2f} s wall warm (solver {r.solver['seconds']:.2f} s, "
+          f"{r.solver['iterations']} iterations; first fit in the process {cold:.1f} s incl. compile); "
+          f"objective {r.objective:.10g}; peak RSS {rss:,.0f} MB")
+    for name, want in TRUTH.items():
+        got = np.asarray(r.parameters[name].value)
+        print(f"    {name:6} {np.array2string(np.atleast_1d(got), precision=4)}  truth "
+              f"{np.array2string(np.atleast_1d(want), precision=4)}")
+
+    if not a.skip_scipy:
+        from scipy.optimize import least_squares
+
+        from fitter.fit.engine import _prepare
+
+        v, model, loss, layout, guess = _prepare(m, SPEC, "ngan", None, None, (), 0)
+        theta0 = np.concatenate([guess["kd"], guess["ks"], [guess["rough"]], guess["eta"], guess["k"]])
+        lo = np.array([0] * 3 + [1e-8] * 3 + [1e-4] + [0.02] * 3 + [0] * 3, float)
+        hi = np.array([1] * 3 + [1e4] * 3 + [10] + [20] * 3 + [20] * 3, float)
+        sa = v.solid_angle
+        sqrt_w = np.sqrt(sa / sa.sum())
+        wi, wo, d = v.wi, v.wo, v.values
+        t = time.perf_counter()
+        s = least_squares(ref.ngan_residuals, np.clip(theta0, lo + 1e-9, hi - 1e-9), bounds=(lo, hi),
+                          method="trf", x_scale="jac", ftol=1e-10, xtol=1e-10, gtol=1e-10,
+                          args=(wi, wo, d, sqrt_w))
+        t_scipy = time.perf_counter() - t
+        cost_scipy = s.cost
+        rel = abs(cost_scipy - r.objective) / r.objective
+        print(f"scipy trf   : {t_scipy:6.2f} s wall ({s.nfev} evaluations, status {s.status}); "
+              f"objective {cost_scipy:.10g}; |difference| {rel:.2e} relative")
+        print(f"speed-up    : {t_scipy / wall:.1f}x wall, {t_scipy / r.solver['seconds']:.1f}x solver-only")
+
+    if a.batch:
+        k = a.batch_fraction
+        mats = []
+        rng = np.random.default_rng(0)
+        for i in range(a.batch):
+            truth = {"kd": rng.uniform(0.05, 0.5, 3), "ks": rng.uniform(0.1, 1.0, 3),
+                     "rough": np.array(rng.uniform(0.02, 0.3)), "eta": rng.uniform(1.3, 1.8, 3),
+                     "k": rng.uniform(0.05, 0.5, 3)}
+            from fitter.synthetic import merl_measurement
+
+            full = merl_measurement(SPEC, truth, noise=0.03, seed=i)
+            mats.append(full.subset(np.arange(0, full.n_samples, k)))
+        t = time.perf_counter()
+        res = fit_batch(mats, SPEC, loss="ngan")
+        tb = time.perf_counter() - t
+        conv = sum(x.solver["converged"] for x in res)
+        print(f"batched     : {a.batch} materials x {mats[0].n_samples:,} bins (every {k}th MERL bin) in "
+              f"{tb:.1f} s = {a.batch / tb:.2f} materials/s ({conv}/{a.batch} converged; "
+              f"lock-step solve {res[0].solver['batch_seconds']:.1f} s); peak RSS {peak_rss_mb():,.0f} MB")
+        t = time.perf_counter()
+        seq = [fit(x, SPEC, loss="ngan") for x in mats]
+        ts = time.perf_counter() - t
+        worst = max(abs(b.objective - q.objective) / q.objective for b, q in zip(res, seq))
+        print(f"sequential  : the same {a.batch} materials one by one in {ts:.1f} s = {a.batch / ts:.2f} "
+              f"materials/s; largest objective difference to the batch {worst:.1e} relative")
+
+
+if __name__ == "__main__":
+    main()
