@@ -123,6 +123,8 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
         robust: Optional[str] = typer.Option(None, "--robust", help="huber | cauchy: down-weight outliers."),
         f_scale: float = typer.Option(1.0, "--f-scale", help="Residual scale of the robust loss."),
         starts: int = typer.Option(1, "--starts", min=1, help="Random restarts around the guess; best wins."),
+        export_formats: Optional[str] = typer.Option(None, "--export", "-e", metavar="FORMATS",
+                                                     help="Also write presets: vex,rsl,osl,mtlx,mitsuba,json,merl."),
         format: Optional[str] = FormatOpt, option: Optional[list[str]] = OptionOpt,
         json_out: bool = typer.Option(False, "--json", help="Print the result JSON instead of the report.")):
     """Fit a model to a measurement: prints an lmfit-style report (values, standard errors,
@@ -141,6 +143,10 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
                      fix=parse_values(fix, "--fix"), init=parse_values(init, "--init"),
                      untie=tuple(untie or ()), robust=robust, f_scale=f_scale, starts=starts,
                      command="brdf-fit " + " ".join(sys.argv[1:]))
+    if export_formats:
+        from .presets import parse_formats
+
+        parse_formats(export_formats)  # unknown names fail before anything is written
     target = confined(out_dir, safe_name(name or stem_of(path)) + ".fit.json")
     atomic.write_text(target, result.dumps())
     if json_out:
@@ -148,6 +154,31 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
     else:
         out.print(result.report(), highlight=False, markup=False)
         err.print(f"wrote {target}")
+    if export_formats:
+        from .presets import export as write_presets
+
+        for p in write_presets(result, export_formats, out_dir, name or stem_of(path)):
+            err.print(f"wrote {p}")
+
+
+@app.command()
+def export(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written by `brdf-fit fit`."),
+           format: str = typer.Option("json", "--format", "-f", metavar="FORMATS",
+                                      help="Comma-separated: vex, rsl, osl, mtlx, mitsuba, json, merl."),
+           out_dir: Path = typer.Option(Path("presets"), "--out", "-o", help="Folder for the preset files."),
+           name: Optional[str] = typer.Option(None, "--name", "-n", help="Material name (default: the fit's).")):
+    """Write renderer presets from a saved fit: the seed's VEX/RSL shaders' parameters and
+    self-contained shaders, OSL, MaterialX, Mitsuba 3 XML, JSON, or the fitted model as a MERL table.
+    Every file states its conventions and, where the target cannot express the fit exactly, the
+    error of the best approximation."""
+    from .fit import FitResult
+    from .naming import stem_of
+    from .presets import export as write_presets, parse_formats
+
+    parse_formats(format)
+    result = FitResult.load(fit_json)
+    for p in write_presets(result, format, out_dir, name or stem_of(fit_json)):
+        out.print(f"wrote {p}")
 
 
 @app.command()

@@ -1,0 +1,89 @@
+"""Presets for renderers, one registry: ``export(result, formats, out_dir)``.
+
+==========  ==========================================================================  ==========
+format      files                                                                        consumer
+==========  ==========================================================================  ==========
+vex         NAME.vfl (self-contained surface shader), NAME_seed.cmd (opparm lines for    Houdini
+            the seed's VEX_Diffuse / VEX_Phong / VEX_BlinnPhong, Fresnel ior)
+rsl         NAME.sl (self-contained shader), NAME.rib (its Surface line and the seed's   RenderMan
+            RSL_* shaders' Surface lines)
+osl         NAME.osl (fitter_rho() exact; closure output: diffuse + conductor_bsdf)     OSL
+mtlx        NAME.mtlx (oren_nayar_diffuse_bsdf + color3 x conductor_bsdf), validated     MaterialX
+mitsuba     NAME.mitsuba.xml (blendbsdf of diffuse and roughconductor)                   Mitsuba 3
+json        NAME.preset.json (every parameter with uncertainty, formula, conventions)    any
+merl        NAME.binary (the fitted model tabulated in MERL layout)                      MERL tools
+==========  ==========================================================================  ==========
+
+Every file's header states the conventions CONVENTIONS.md lists; where a target cannot express the
+fitted model, the target's own model is fitted to it over the hemisphere and the error is stated.
+Names from users and files are made into safe identifiers, comments are made inert and XML is
+escaped by the XML writers.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from ..atomic import write_bytes, write_text
+from ..fit.result import FitResult
+from ..naming import confined
+from ..registry import Registry
+from ._common import fitted
+from .formats import json_files, materialx_files, merl_table, mitsuba_files
+from .shaders import osl_files, rsl_files, vex_files
+
+
+@dataclass(frozen=True)
+class PresetFormat:
+    name: str
+    description: str
+    files: Callable  # Fitted -> {filename: text}
+
+
+def _merl_files(f):
+    from ..io import merl
+    from .shading import shader_name
+
+    return {f"{shader_name(f)}.binary": ("merl", merl_table(f))}
+
+
+PRESETS: Registry[PresetFormat] = Registry("preset format")
+for _p in (PresetFormat("vex", "Houdini VEX shader + seed VEX_* presets", vex_files),
+           PresetFormat("rsl", "RenderMan RSL shader + RIB Surface lines", rsl_files),
+           PresetFormat("osl", "OSL shader (exact function, closure form)", osl_files),
+           PresetFormat("mtlx", "MaterialX document (validated)", materialx_files),
+           PresetFormat("mitsuba", "Mitsuba 3 BSDF XML", mitsuba_files),
+           PresetFormat("json", "JSON: parameters, uncertainties, conventions", json_files),
+           PresetFormat("merl", "MERL .binary table of the fitted model", _merl_files)):
+    PRESETS.register(_p.name, _p)
+
+
+def parse_formats(spec) -> list[str]:
+    names = [s.strip() for part in ([spec] if isinstance(spec, str) else spec) for s in str(part).split(",")]
+    names = [n for n in names if n]
+    for n in names:
+        PRESETS[n]
+    return list(dict.fromkeys(names))
+
+
+def export(result: FitResult, formats, out_dir, name: str | None = None) -> list[Path]:
+    """Write the presets for ``formats`` (names or a comma-separated string) into ``out_dir``."""
+    from ..io.merl import write_merl_table
+
+    f = fitted(result, name)
+    written = []
+    for fmt_name in parse_formats(formats):
+        for filename, content in PRESETS[fmt_name].files(f).items():
+            target = confined(out_dir, filename)
+            if isinstance(content, tuple):
+                write_merl_table(target, content[1])
+            elif isinstance(content, bytes):
+                write_bytes(target, content)
+            else:
+                write_text(target, content)
+            written.append(target)
+    return written
+
+
+__all__ = ["PRESETS", "export", "parse_formats"]

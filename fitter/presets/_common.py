@@ -1,0 +1,87 @@
+"""What every preset shares: names made safe, the conventions header, the fitted values."""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._version import __version__
+from ..fit.result import FitResult
+from ..models.model import Model, parse_model
+
+_IDENT = re.compile(r"[^A-Za-z0-9_]+")
+
+
+def identifier(name: str, prefix: str = "fitter_", max_len: int = 64) -> str:
+    """A shader/identifier-safe name: ``[A-Za-z_][A-Za-z0-9_]*``, at most ``max_len`` long."""
+    s = _IDENT.sub("_", str(name)).strip("_") or "material"
+    return (prefix + s)[:max_len]
+
+
+def comment_safe(text: str, max_len: int = 300) -> str:
+    """A one-line string that cannot end a comment or start code: no newlines, no ``*/``, no ``-->``,
+    printable ASCII only (non-ASCII as ``?``)."""
+    s = "".join(ch if 32 <= ord(ch) < 127 else "?" for ch in str(text))
+    s = s.replace("*/", "* /").replace("-->", "- ->").replace("--", "- -")
+    return s[:max_len]
+
+
+@dataclass(frozen=True)
+class Fitted:
+    """A fit result with its model rebuilt and its values as arrays."""
+
+    result: FitResult
+    model: Model
+    values: dict
+    name: str
+
+    @property
+    def n_channels(self):
+        return self.model.n_channels
+
+
+def fitted(result: FitResult, name: str | None = None) -> Fitted:
+    model = parse_model(result.model, len(result.channels),
+                        untie=tuple(n for n, p in result.parameters.items() if p.per_channel
+                                    and n.split(".")[-1] in ("exponent", "rough", "alpha")))
+    return Fitted(result, model, result.values(), name or result.data.get("path", "material"))
+
+
+def fmt(v, digits=9) -> str:
+    return f"{float(v):.{digits}g}"
+
+
+def header_lines(f: Fitted, target: str, mapping_note: str = "", error: float | None = None) -> list[str]:
+    """The statements CONVENTIONS.md requires in every preset, one per line (comment-safe)."""
+    r = f.result
+    c = r.conventions or {}
+    out = [
+        f"fitter {__version__} preset for {target}: material '{f.name}'",
+        f"source measurement: {r.data.get('path')} ({r.data.get('format')}, {r.data.get('samples')} samples, "
+        f"sha256 {str(r.data.get('sha256'))[:16]})",
+        f"fitted model: {r.model}",
+        f"formula: {r.formula}",
+        "quantity: rho(wi, wo) is the BRDF in 1/sr (not BRDF x cos); shaders here output "
+        "Cl * pi * rho * max(N.L, 0)",
+        "light units: multiples of pi, as the seed's shaders (white Lambert under a unit light shades to 1): "
+        "Kd*Cdiff = pi*rho_d = kd",
+        f"colour space: {r.colour_space or 'n/a'}, linear (not gamma-encoded)",
+        f"roughness: {c.get('roughness', 'alpha is the microfacet width itself')}",
+        f"loss: {r.loss} ({r.loss_definition}); metrics " +
+        ", ".join(f"{k} {v:.4g}" for k, v in r.metrics.items()),
+    ]
+    for name, p in r.parameters.items():
+        val = np.atleast_1d(np.asarray(p.value, float))
+        err = None if p.stderr is None else np.atleast_1d(np.asarray(p.stderr, float))
+        txt = " ".join(fmt(x, 6) for x in val)
+        if err is not None:
+            txt += " +/- " + " ".join(fmt(x, 3) for x in err)
+        elif not p.vary:
+            txt += " (fixed)"
+        out.append(f"parameter {name} = {txt}")
+    if mapping_note:
+        out.append(f"mapping: {mapping_note}")
+    if error is not None:
+        out.append(f"approximation error: relative RMS of pi*rho*cos(theta_i) over the hemisphere = {error:.4g}")
+    return [comment_safe(x, 2000) for x in out]

@@ -1,0 +1,52 @@
+"""When a target cannot express the fitted model: fit the target's own model to the fitted one.
+
+The fitted model is sampled at 6,000 direction pairs (cosine-weighted, half near the specular
+peak; fixed seed) and the target model is fitted to ``rho cos(theta_i)`` there (the quantity a
+shader outputs, up to pi).  The error written into the preset is the relative RMS difference of
+``rho cos(theta_i)`` on a second, independent set of pairs.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..fit import fit
+from ..fit.losses import LOSSES, Loss
+from ..measurement import Meta, Measurement
+from ..models.albedo import random_directions
+from ._common import Fitted
+
+RADIANCE = Loss("radiance-l2", "rho_m cos_i - rho_d cos_i (uniform over the sampled pairs)",
+                LOSSES["ngan"].transform, LOSSES["ngan"].derivative)
+
+
+def sample_pairs(n: int, seed: int):
+    from .. import geometry
+
+    rng = np.random.default_rng(seed)
+    wi, wo = random_directions(rng, n), random_directions(rng, n)
+    k = n // 2
+    th = np.arccos(np.sqrt(1 - rng.uniform(0, 0.4, k)))
+    h = geometry.spherical_to_vector(th, rng.uniform(0, 2 * np.pi, k))
+    wo[:k] = geometry.reflect(wi[:k], h)
+    keep = (wo[:, 2] > 0.02) & (wi[:, 2] > 0.02)
+    return wi[keep], wo[keep]
+
+
+def relative_error(model_a, values_a, model_b, values_b, seed=99) -> float:
+    wi, wo = sample_pairs(6000, seed)
+    a = np.asarray(model_a(values_a, wi, wo)) * wi[:, 2:3]
+    b = np.asarray(model_b(values_b, wi, wo)) * wi[:, 2:3]
+    return float(np.sqrt(((a - b) ** 2).sum() / max((b ** 2).sum(), 1e-300)))
+
+
+def approximate(f: Fitted, target_spec: str, fix: dict | None = None):
+    """``(target model, its values, error)`` for the best ``target_spec`` match to the fit."""
+    wi, wo = sample_pairs(6000, 1)
+    rho = np.asarray(f.model(f.values, wi, wo))
+    m = Measurement(wi, wo, np.maximum(rho, 0), f.result.channels, np.ones(len(wi), bool),
+                    Meta(source=f"fitted model of {f.name}", format="synthetic"))
+    r = fit(m, target_spec, loss=RADIANCE, fix=fix or {}, command="preset approximation")
+    from ._common import fitted
+
+    g = fitted(r, f.name)
+    return g.model, g.values, relative_error(g.model, g.values, f.model, f.values)

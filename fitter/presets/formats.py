@@ -1,0 +1,147 @@
+"""Mitsuba 3 XML, MaterialX, JSON and MERL presets."""
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+
+import numpy as np
+
+from ._common import Fitted, comment_safe, fmt, header_lines, identifier
+from .closures import closure_form
+from .seed import seed_presets
+from .shading import shader_name
+
+
+def _rgb3(a):
+    return np.broadcast_to(np.asarray(a, float), (3,))
+
+
+# -- Mitsuba 3 ------------------------------------------------------------------------------------
+def mitsuba_bsdf_element(f: Fitted):
+    """``(element, form)``: a Mitsuba 3 BSDF reproducing the fit (kd/pi + ks * roughconductor).
+
+    ``blendbsdf`` with weight 1/2 averages its two children, so the diffuse reflectance is
+    ``2 kd`` and the conductor's ``specular_reflectance`` is ``2 ks``: the sum is exact.  Those two
+    are ``srgb`` textures with ``unbounded`` set, since Mitsuba refuses reflectances above 1 (the
+    values are linear RGB with sRGB primaries, as every colour here)."""
+    form = closure_form(f)
+
+    def rgb(parent, name, value):
+        ET.SubElement(parent, "rgb", name=name, value=", ".join(fmt(x) for x in _rgb3(value)))
+
+    def unbounded(parent, name, value):
+        t = ET.SubElement(parent, "texture", type="srgb", name=name)
+        rgb(t, "color", value)
+        ET.SubElement(t, "boolean", name="unbounded", value="true")
+
+    def conductor(scale):
+        c = ET.Element("bsdf", type="roughconductor")
+        ET.SubElement(c, "string", name="distribution", value=form.distribution)
+        ET.SubElement(c, "float", name="alpha", value=fmt(form.alpha))
+        rgb(c, "eta", form.eta)
+        rgb(c, "k", form.k)
+        unbounded(c, "specular_reflectance", scale * form.ks)
+        return c
+
+    ident = identifier(f.name, prefix="")
+    if form.kd is None:
+        root = conductor(1.0)
+    else:
+        root = ET.Element("bsdf", type="blendbsdf")
+        ET.SubElement(root, "float", name="weight", value="0.5")
+        d = ET.SubElement(root, "bsdf", type="diffuse")
+        unbounded(d, "reflectance", 2.0 * np.asarray(form.kd))
+        root.append(conductor(2.0))
+    root.set("id", ident)
+    return root, form
+
+
+def mitsuba_files(f: Fitted) -> dict[str, str]:
+    root, form = mitsuba_bsdf_element(f)
+    root.set("version", "3.0.0")
+    head = header_lines(f, "Mitsuba 3 (BSDF.eval returns rho * cos(theta_o))", form.note, form.error)
+    for line in reversed(head):
+        root.insert(0, ET.Comment(" " + line + " "))
+    ET.indent(root)
+    xml = '<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+    return {f"{shader_name(f)}.mitsuba.xml": xml}
+
+
+# -- MaterialX ------------------------------------------------------------------------------------
+def materialx_document(f: Fitted):
+    """A MaterialX document (standard library nodes): oren_nayar_diffuse_bsdf (roughness 0, i.e.
+    Lambert) + color3 x conductor_bsdf (GGX, ior/extinction per channel, roughness = alpha)."""
+    import MaterialX as mx
+
+    form = closure_form(f, distributions=("ggx",))
+    doc = mx.createDocument()
+    head = header_lines(f, "MaterialX 1.39 (conductor_bsdf roughness is the GGX alpha)", form.note, form.error)
+    doc.addChildOfCategory("comment").setDocString(" | ".join(head))
+    base = mx.createValidName(identifier(f.name, prefix="fitter_"))
+    c3 = lambda a: mx.Color3(*(float(x) for x in _rgb3(a)))  # noqa: E731
+    cond = doc.addNode("conductor_bsdf", base + "_conductor", "BSDF")
+    cond.setInputValue("ior", c3(form.eta))
+    cond.setInputValue("extinction", c3(form.k))
+    cond.setInputValue("roughness", mx.Vector2(form.alpha, form.alpha))
+    cond.setInputValue("distribution", "ggx")
+    spec = doc.addNode("multiply", base + "_specular", "BSDF")
+    spec.setConnectedNode("in1", cond)
+    spec.setInputValue("in2", c3(form.ks))
+    bsdf = spec
+    if form.kd is not None:
+        diff = doc.addNode("oren_nayar_diffuse_bsdf", base + "_diffuse", "BSDF")
+        diff.setInputValue("color", c3(form.kd))
+        diff.setInputValue("roughness", 0.0)
+        bsdf = doc.addNode("add", base + "_bsdf", "BSDF")
+        bsdf.setConnectedNode("in1", diff)
+        bsdf.setConnectedNode("in2", spec)
+    surf = doc.addNode("surface", base + "_surface", "surfaceshader")
+    surf.setConnectedNode("bsdf", bsdf)
+    doc.addMaterialNode(base, surf)
+    return doc, form
+
+
+def materialx_files(f: Fitted) -> dict[str, str]:
+    import MaterialX as mx
+
+    doc, _ = materialx_document(f)
+    lib = mx.createDocument()
+    mx.loadLibraries(mx.getDefaultDataLibraryFolders(), mx.getDefaultDataSearchPath(), lib)
+    check = mx.createDocument()
+    check.importLibrary(lib)
+    mx.readFromXmlString(check, mx.writeToXmlString(doc))
+    ok, message = check.validate()
+    if not ok:  # our own output: a bug, not user input
+        raise RuntimeError(f"generated MaterialX does not validate: {message}")
+    return {f"{shader_name(f)}.mtlx": mx.writeToXmlString(doc)}
+
+
+# -- JSON -----------------------------------------------------------------------------------------
+def json_files(f: Fitted) -> dict[str, str]:
+    form = closure_form(f)
+    d = {"schema": "fitter.preset/1", "material": f.name,
+         "header": header_lines(f, "JSON"),
+         "fit": f.result.to_json(),
+         "seed_shaders": [{"shader": s.shader, "parameters": s.params, "exact": s.exact, "error": s.error,
+                           "note": s.note} for s in seed_presets(f)],
+         "microfacet_form": {"exact": form.exact, "error": form.error, "note": form.note,
+                             "distribution": form.distribution, "alpha": form.alpha,
+                             "kd": None if form.kd is None else _rgb3(form.kd).tolist(),
+                             "ks": _rgb3(form.ks).tolist(), "eta": _rgb3(form.eta).tolist(),
+                             "k": _rgb3(form.k).tolist()}}
+    return {f"{shader_name(f)}.preset.json": json.dumps(d, indent=2)}
+
+
+# -- MERL -----------------------------------------------------------------------------------------
+def merl_table(f: Fitted) -> np.ndarray:
+    """The fitted model at every MERL bin centre, (3, 90, 90, 180), -1 below the horizon."""
+    from ..io import merl
+
+    wi, wo = merl.table_directions()
+    ok = (wi[:, 2] > 0) & (wo[:, 2] > 0)
+    table = -np.ones((3, merl.N_BINS))
+    vals = np.asarray(f.model(f.values, wi[ok], wo[ok]))
+    table[:, ok] = np.broadcast_to(vals, (int(ok.sum()), 3)).T if vals.shape[1] == 1 else vals.T
+    return table.reshape(3, *merl.SHAPE)
+
+
