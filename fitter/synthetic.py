@@ -32,7 +32,7 @@ def merl_measurement(spec: str, params: dict, noise: float = 0.0, seed: int = 0,
     meta = Meta(source=source, format="merl", grid=grid,
                 notes=(f"synthetic: {spec} at {params}, noise {noise}, seed {seed}",))
     return Measurement(wi[ok], wo[ok], values, ("R", "G", "B"), np.ones(flat.size, bool), meta,
-                       solid_angle=merl.bin_solid_angles().reshape(-1)[flat])
+                       solid_angle=merl.grid_solid_angles(flat))
 
 
 def scattered_measurement(spec: str, params: dict, n: int = 2000, noise: float = 0.0, seed: int = 0,

@@ -78,12 +78,35 @@ def bin_solid_angles():
     return np.broadcast_to((w_h[:, None] * w_d[None, :])[:, :, None], SHAPE)
 
 
-def grid_directions(flat):
-    """``(wi, wo)`` at the bin centres of the given flat indices."""
-    th, td, pd = bin_centres()
+def _split(flat):
     i_th, rest = np.divmod(flat, N_TD * N_PD)
     i_td, i_pd = np.divmod(rest, N_PD)
-    return geometry.rusinkiewicz_to_directions(th[i_th], td[i_td], pd[i_pd])
+    return i_th, i_td, i_pd
+
+
+def grid_directions(flat, chunk: int = 1 << 16):
+    """``(wi, wo)`` at the bin centres of the given flat indices (computed in chunks, so the
+    temporaries stay small next to the table)."""
+    th, td, pd = bin_centres()
+    n = len(flat)
+    wi, wo = np.empty((n, 3)), np.empty((n, 3))
+    for a in range(0, n, chunk):
+        i_th, i_td, i_pd = _split(np.asarray(flat[a:a + chunk], np.int64))
+        wi[a:a + chunk], wo[a:a + chunk] = geometry.rusinkiewicz_to_directions(th[i_th], td[i_td], pd[i_pd])
+    return wi, wo
+
+
+def grid_solid_angles(flat):
+    """:func:`bin_solid_angles` gathered at the given flat indices, without the full table."""
+    th, td, _ = bin_centres()
+    edges_h = (np.arange(N_TH + 1) / N_TH) ** 2 * (np.pi / 2)
+    w_h = np.sin(th) * np.diff(edges_h)
+    w_d = 4.0 * np.cos(td) * np.sin(td) * (np.pi / 2 / N_TD) * (np.pi / N_PD)
+    out = np.empty(len(flat))
+    for a in range(0, len(flat), 1 << 17):
+        i_th, i_td, _ = _split(np.asarray(flat[a:a + (1 << 17)]))
+        np.multiply(w_h[i_th], w_d[i_td], out=out[a:a + (1 << 17)])
+    return out
 
 
 # -- read ---------------------------------------------------------------------------------------
@@ -129,20 +152,19 @@ def read_merl(path: Path) -> Measurement:
         i_th, rest = divmod(int(b), N_TD * N_PD)
         raise InputError(path, f"non-finite value {body[c, b]} in channel {'RGB'[c]} at bin "
                                f"(theta_h {i_th}, theta_d {rest // N_PD}, phi_d {rest % N_PD})")
-    valid = (body >= 0).all(axis=0)
-    flat = np.flatnonzero(valid)
-    values = body[:, flat].T
-    del body
-    values *= SCALE
+    flat = np.flatnonzero((body >= 0).all(axis=0)).astype(np.int32)
+    values = np.empty((flat.size, 3))
+    for c in range(3):
+        np.multiply(body[c, flat], SCALE[c], out=values[:, c])
+    del body  # the raw table is not needed past here: keep the peak near the data's own size
     wi, wo = grid_directions(flat)
     n_masked = N_BINS - flat.size
-    grid = Grid("merl_th_td_pd", ("theta_h", "theta_d", "phi_d"), SHAPE, bin_centres(),
-                flat.astype(np.int32))
+    grid = Grid("merl_th_td_pd", ("theta_h", "theta_d", "phi_d"), SHAPE, bin_centres(), flat)
     meta = Meta(source=str(path), format="merl", grid=grid,
                 notes=(f"{n_masked} bins hold negative values (no measurement) and are masked",)
                 if n_masked else ())
     return Measurement(wi, wo, values, ("R", "G", "B"), np.ones(flat.size, bool), meta,
-                       solid_angle=bin_solid_angles().reshape(-1)[flat])
+                       solid_angle=grid_solid_angles(flat))
 
 
 def _sniff(head: bytes) -> bool:
