@@ -102,54 +102,59 @@ class Lambert(Lobe):
         return jnp.where(_col((f.cos_i > 0) & (f.cos_o > 0)), p["kd"] / jnp.pi, 0.0)
 
 
-class Phong(Lobe):
-    name, reciprocal = "phong", False
-    formula = "ks max(V.R,0)^exponent / cos(theta_i)   [original Phong; seed VEX_Phong/RSL_Phong]"
+@dataclass(frozen=True, eq=False)
+class PowerLobe(Lobe):
+    """``ks * norm(n) * max(c, 0)^n``, with ``c`` = V.R (Phong) or N.H (Blinn-Phong), and the seed's
+    ``1 / cos(theta_i)`` where the lobe is the seed's shader (whose ``g`` already holds N.L)."""
+
+    name: str
+    formula: str
+    reciprocal: bool
+    cosine: str  # "cos_r" or "cos_h"
+    width: ParamSpec
+    exponent: callable  # width value -> exponent n
+    norm: callable  # n -> normalisation
+    seed: bool  # divide by cos(theta_i)
+    ks_upper: float
 
     def params(self):
-        return (ks(1e4), ParamSpec("exponent", False, 20.0, 1e-2, 1e5, "log", "", "Phong shininess"))
+        return (ks(self.ks_upper), self.width)
 
     def __call__(self, p, f):
-        return p["ks"] * safe_pow(_col(f.cos_r), p["exponent"]) * _col(_inv_cos(f.cos_i) * (f.cos_o > 0))
+        n = self.exponent(p[self.width.name])
+        value = p["ks"] * self.norm(n) * safe_pow(_col(getattr(f, self.cosine)), n)
+        if self.seed:
+            return value * _col(_inv_cos(f.cos_i) * (f.cos_o > 0))
+        return value * _col((f.cos_i > 0) & (f.cos_o > 0))
 
 
-class PhongModified(Lobe):
-    name, reciprocal = "phong-modified", True
-    formula = "ks (exponent+2)/(2 pi) max(V.R,0)^exponent   [energy-normalised Phong]"
-
-    def params(self):
-        return (ks(100.0), ParamSpec("exponent", False, 20.0, 1e-2, 1e5, "log", "", "Phong shininess"))
-
-    def __call__(self, p, f):
-        n = p["exponent"]
-        on = _col((f.cos_i > 0) & (f.cos_o > 0))
-        return p["ks"] * (n + 2.0) / (2.0 * jnp.pi) * safe_pow(_col(f.cos_r), n) * on
+_ONE = lambda n: 1.0  # noqa: E731
+_SAME = lambda w: w  # noqa: E731
 
 
-class BlinnPhong(Lobe):
-    name, reciprocal = "blinn-phong", False
-    formula = "ks max(N.H,0)^(2.83/rough) / cos(theta_i)   [seed VEX_BlinnPhong/RSL_BlinnPhong]"
-
-    def params(self):
-        return (ks(1e4), ParamSpec("rough", False, 0.05, 1e-4, 10.0, "log", "",
-                                   "seed roughness; exponent = 2.83 / rough"))
-
-    def __call__(self, p, f):
-        e = BLINN_SCALE / jnp.maximum(p["rough"], 1e-4)
-        return p["ks"] * safe_pow(_col(f.cos_h), e) * _col(_inv_cos(f.cos_i) * (f.cos_o > 0))
+def Phong():
+    return PowerLobe("phong", "ks max(V.R,0)^exponent / cos(theta_i)   [original Phong; seed VEX_Phong/RSL_Phong]",
+                     False, "cos_r", ParamSpec("exponent", False, 20.0, 1e-2, 1e5, "log", "", "Phong shininess"),
+                     _SAME, _ONE, True, 1e4)
 
 
-class BlinnPhongNormalized(Lobe):
-    name, reciprocal = "blinn-phong-normalized", True
-    formula = "ks (exponent+8)/(8 pi) max(N.H,0)^exponent"
+def PhongModified():
+    return PowerLobe("phong-modified", "ks (exponent+2)/(2 pi) max(V.R,0)^exponent   [energy-normalised Phong]",
+                     True, "cos_r", ParamSpec("exponent", False, 20.0, 1e-2, 1e5, "log", "", "Phong shininess"),
+                     _SAME, lambda n: (n + 2.0) / (2.0 * jnp.pi), False, 100.0)
 
-    def params(self):
-        return (ks(100.0), ParamSpec("exponent", False, 50.0, 1e-2, 1e5, "log", "", "Blinn exponent"))
 
-    def __call__(self, p, f):
-        n = p["exponent"]
-        on = _col((f.cos_i > 0) & (f.cos_o > 0))
-        return p["ks"] * (n + 8.0) / (8.0 * jnp.pi) * safe_pow(_col(f.cos_h), n) * on
+def BlinnPhong():
+    return PowerLobe("blinn-phong", "ks max(N.H,0)^(2.83/rough) / cos(theta_i)   [seed VEX_BlinnPhong/RSL_BlinnPhong]",
+                     False, "cos_h", ParamSpec("rough", False, 0.05, 1e-4, 10.0, "log", "",
+                                               "seed roughness; exponent = 2.83 / rough"),
+                     lambda r: BLINN_SCALE / jnp.maximum(r, 1e-4), _ONE, True, 1e4)
+
+
+def BlinnPhongNormalized():
+    return PowerLobe("blinn-phong-normalized", "ks (exponent+8)/(8 pi) max(N.H,0)^exponent", True, "cos_h",
+                     ParamSpec("exponent", False, 50.0, 1e-2, 1e5, "log", "", "Blinn exponent"),
+                     _SAME, lambda n: (n + 8.0) / (8.0 * jnp.pi), False, 100.0)
 
 
 class Microfacet(Lobe):

@@ -18,6 +18,13 @@ def _seed_notes(f: Fitted):
     return out
 
 
+def _declarations(params, d, sep, meta=lambda p: ""):
+    """Shader parameter declarations with the fitted defaults, and the argument list."""
+    decl = f"{sep.strip()}\n        ".join(
+        f"{d.color if p.kind == 'color' else 'float'} {p.ident} = {defaults_literal(p, d)}{meta(p)}" for p in params)
+    return decl, ", ".join(p.ident for p in params)
+
+
 def _rgb(v):
     return " ".join(fmt(x) for x in v)
 
@@ -43,9 +50,7 @@ def vex_files(f: Fitted) -> dict[str, str]:
         if p.kind == "color":
             pragmas.append(f"#pragma hint {p.ident} color")
         pragmas.append(f"#pragma range {p.ident} {fmt(p.lower)} {fmt(min(p.upper, 1e6))}")
-    decl = ";\n        ".join(f"{'vector' if p.kind == 'color' else 'float'} {p.ident} = {defaults_literal(p, VEX)}"
-                               for p in params)
-    args = ", ".join(p.ident for p in params)
+    decl, args = _declarations(params, VEX, "; ")
     vfl = "\n".join([
         _comment_block(head),
         "#include <math.h>", "#include <shading.h>", "",
@@ -76,9 +81,7 @@ def rsl_files(f: Fitted) -> dict[str, str]:
     name = shader_name(f)
     head = header_lines(f, "RenderMan Shading Language (the seed's RSL_* shaders and a self-contained shader)")
     params = shader_params(f)
-    decl = ";\n        ".join(f"{'color' if p.kind == 'color' else 'float'} {p.ident} = {defaults_literal(p, RSL)}"
-                               for p in params)
-    args = ", ".join(p.ident for p in params)
+    decl, args = _declarations(params, RSL, "; ")
     sl = "\n".join([
         _comment_block(head), "",
         helpers_source(f, RSL), "", rho_function(f, RSL), "",
@@ -119,15 +122,14 @@ def osl_files(f: Fitted) -> dict[str, str]:
     params = shader_params(f)
     meta = lambda p: (f'[[ string label = "{comment_safe(p.label, 80).replace(chr(34), chr(39))}", '  # noqa: E731
                       f'float min = {fmt(p.lower)}, float max = {fmt(min(p.upper, 1e6))} ]]')
-    decl = ",\n    ".join(f"{'color' if p.kind == 'color' else 'float'} {p.ident} = {defaults_literal(p, OSL)} {meta(p)}"
-                          for p in params)
+    decl, _ = _declarations(params, OSL, ", ", lambda p: " " + meta(p))
     osl = "\n".join([
         _comment_block(head),
         "// fitter_rho() below computes the fitted model exactly (1/sr) for renderers and tools that",
         "// evaluate OSL functions; the shader's closure output is the form OSL closures can express.",
         "", "#include <stdosl.h>", "",
         helpers_source(f, OSL), "", rho_function(f, OSL), "",
-        f"shader {name}(", f"    {decl},", "    output closure color BSDF = 0)", "{",
+        f"shader {name}(", f"        {decl},", "        output closure color BSDF = 0)", "{",
         f"    BSDF = {_exact_closure(f) if form.exact else form.osl};", "}", ""])
     return {f"{name}.osl": osl}
 
