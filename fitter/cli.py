@@ -123,6 +123,12 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
         robust: Optional[str] = typer.Option(None, "--robust", help="huber | cauchy: down-weight outliers."),
         f_scale: float = typer.Option(1.0, "--f-scale", help="Residual scale of the robust loss."),
         starts: int = typer.Option(1, "--starts", min=1, help="Random restarts around the guess; best wins."),
+        uncertainty: str = typer.Option("laplace", "--uncertainty", "-u",
+                                        help="none | laplace (standard errors from J^T J, default) | mcmc (emcee "
+                                             "posterior, corner plot, chain saved for resuming)."),
+        walkers: int = typer.Option(32, "--walkers", min=4, help="emcee walkers (mcmc)."),
+        steps: int = typer.Option(2000, "--steps", min=10, help="emcee steps per walker (mcmc)."),
+        seed: int = typer.Option(0, "--seed", help="Random seed: the same seed gives the same chain."),
         export_formats: Optional[str] = typer.Option(None, "--export", "-e", metavar="FORMATS",
                                                      help="Also write presets: vex,rsl,osl,mtlx,mitsuba,json,merl."),
         format: Optional[str] = FormatOpt, option: Optional[list[str]] = OptionOpt,
@@ -147,18 +153,66 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
         from .presets import parse_formats
 
         parse_formats(export_formats)  # unknown names fail before anything is written
-    target = confined(out_dir, safe_name(name or stem_of(path)) + ".fit.json")
+    if uncertainty not in ("none", "laplace", "mcmc"):
+        raise FitterError(f"--uncertainty must be none, laplace or mcmc, not '{uncertainty}'")
+    stem = safe_name(name or stem_of(path))
+    target = confined(out_dir, stem + ".fit.json")
+    if uncertainty == "none":
+        import dataclasses
+
+        result = dataclasses.replace(
+            result, correlation={"names": [], "matrix": []},
+            parameters={n: dataclasses.replace(p, stderr=None) for n, p in result.parameters.items()})
+    elif uncertainty == "mcmc":
+        result = _posterior(measurement, result, out_dir, stem, walkers, steps, seed)
     atomic.write_text(target, result.dumps())
     if json_out:
         out.print_json(result.dumps())
     else:
-        out.print(result.report(), highlight=False, markup=False)
+        out.print(result.report(), highlight=False, markup=False, soft_wrap=True)
         err.print(f"wrote {target}")
     if export_formats:
         from .presets import export as write_presets
 
         for p in write_presets(result, export_formats, out_dir, name or stem_of(path)):
             err.print(f"wrote {p}")
+
+
+def _posterior(measurement, result, out_dir, stem, walkers, steps, seed):
+    from .naming import confined
+    from .uncertainty import attach, sample_posterior
+    from .uncertainty.plots import corner_plot
+
+    post = sample_posterior(measurement, result, walkers=walkers, steps=steps, seed=seed,
+                            chain_path=confined(out_dir, stem + ".chain.npz"), progress=err.is_terminal)
+    png = corner_plot(post, confined(out_dir, stem + ".corner.png"))
+    err.print(f"wrote {png}")
+    return attach(result, post)
+
+
+@app.command()
+def posterior(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written by `brdf-fit fit`."),
+              data: Optional[Path] = typer.Option(None, "--data", "-d", help="The measurement the fit was made on "
+                                                  "(default: the path recorded in the fit)."),
+              walkers: int = typer.Option(32, "--walkers", min=4), steps: int = typer.Option(2000, "--steps", min=10),
+              seed: int = typer.Option(0, "--seed"), format: Optional[str] = FormatOpt,
+              option: Optional[list[str]] = OptionOpt):
+    """Sample the posterior of a saved fit with emcee (resumes a saved chain), add the summaries
+    to the fit's JSON and write a corner plot beside it."""
+    from . import atomic
+    from .fit import FitResult
+    from .io import load
+    from .naming import stem_of
+    from .uncertainty import check_data
+
+    result = FitResult.load(fit_json)
+    src = data or Path(result.data.get("path", ""))
+    measurement = load(src, format, parse_options(option))
+    check_data(result, measurement)
+    result = _posterior(measurement, result, fit_json.parent, stem_of(fit_json), walkers, steps, seed)
+    atomic.write_text(fit_json, result.dumps())
+    out.print(result.report(), highlight=False, markup=False, soft_wrap=True)
+    err.print(f"updated {fit_json}")
 
 
 @app.command()

@@ -50,6 +50,7 @@ class Problem:
     robust: str | None = None
     f_scale: float = 1.0
     chunk: int = CHUNK
+    sum_scale: float = 1.0  # sum of the unnormalised squared residuals = 2 * sum_scale * cost
 
     @property
     def n_residuals(self) -> int:
@@ -132,7 +133,7 @@ class Problem:
 
 jax.tree_util.register_dataclass(
     Problem, data_fields=["feats", "td", "rw", "fixed_pc"],
-    meta_fields=["model", "model1", "loss", "layout", "n", "robust", "f_scale", "chunk"])
+    meta_fields=["model", "model1", "loss", "layout", "n", "robust", "f_scale", "chunk", "sum_scale"])
 
 
 def _pad(a, n_pad, value):
@@ -167,7 +168,9 @@ def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: La
         td = d
     else:
         td = loss.transform(d, cos_i)
+    sum_scale = float(n)  # residuals above are divided by sqrt(n) (a mean over samples)
     if m.sigma is not None:
+        sum_scale = 1.0  # a chi-square: the residuals are already standardised
         s = jnp.asarray(m.sigma)
         scale = s if loss.relative else jnp.abs(loss.derivative(d, cos_i)) * s
         rw = rw / jnp.maximum(scale, 1e-300) * jnp.sqrt(w.sum())  # chi-square: undo the mean
@@ -176,4 +179,4 @@ def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: La
     fixed_pc = {p.name: jnp.asarray(layout.values[p.name]) for p in model.params
                 if p.per_channel and not layout.vary[p.name]}
     return Problem(model, dataclasses.replace(model, n_channels=1), loss, layout, f, td, rw, fixed_pc, n,
-                   robust, f_scale, chunk)
+                   robust, f_scale, chunk, sum_scale)

@@ -161,6 +161,21 @@ class FitResult:
             lines.append(f"[[Correlations]] (unreported correlations are < {min_correl:.3f})")
             for _, a, b, c in sorted(pairs, reverse=True)[:20]:
                 lines.append(f"    C({a}, {b}) = {c:+.4f}")
+        post = self.extra.get("posterior") if self.extra else None
+        if post:
+            d = post["diagnostics"]
+            lines.append(f"[[Posterior]] (emcee: {d['walkers']} walkers x {d['steps']} steps, burn-in {d['discard']}, "
+                         f"thin {d['thin']}; acceptance {d['acceptance_fraction']:.2f}; {d['effective_samples']:.0f} "
+                         f"effective samples; {d['reduced_to']} of {d['full_samples']} samples)")
+            lines.append(f"    {d['meaning']}")
+            for n, p in self.parameters.items():
+                if not p.posterior:
+                    continue
+                labels = [f"{n}[{c}]" for c in self.channels] if p.per_channel else [n]
+                q = {k: np.atleast_1d(np.asarray(p.posterior[k], float)) for k in ("median", "p16", "p84", "std")}
+                for i, lab in enumerate(labels):
+                    lines.append(f"    {lab + ':':<16} {q['median'][i]:.6g}  68% [{q['p16'][i]:.6g}, {q['p84'][i]:.6g}]"
+                                 f"  sd {q['std'][i]:.3g}")
         if self.plausibility:
             pl = self.plausibility
             lines.append("[[Plausibility]]")

@@ -159,14 +159,7 @@ def _jaxopt_lbfgsb(problem, u0, o: SolverOptions):
     # stay 1e-9 of the range inside the bounds, where the logit is finite
     blo, bhi = lo + 1e-9 * span, hi - 1e-9 * span
 
-    def to_u(p):
-        a = jnp.where(log, jnp.log(lo), lo)
-        b = jnp.where(log, jnp.log(hi), hi)
-        t = jnp.where(log, jnp.log(p), p)
-        s = (t - a) / (b - a)
-        return jnp.log(s) - jnp.log1p(-s)
-
-    cost = lambda p, prob: prob.cost(to_u(p))  # noqa: E731
+    cost = lambda p, prob: prob.cost(transforms.to_unbounded_jax(p, lo, hi, log))  # noqa: E731
     solver = jaxopt.LBFGSB(fun=cost, maxiter=o.max_iter * 20, tol=1e2 * o.gtol * _grad_scale(problem, u0),
                            history_size=20, jit=True)
     p0 = jnp.clip(lay.physical(jnp.asarray(u0)), blo, bhi)

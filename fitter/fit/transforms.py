@@ -33,6 +33,15 @@ def dphysical_du(u, lo, hi, log):
     return jax.vmap(jax.grad(lambda x, a, b, c: to_physical(x, a, b, c)))(u, lo, hi, log)
 
 
+def to_unbounded_jax(p, lo, hi, log):
+    """The inverse of :func:`to_physical` in JAX (finite strictly inside the bounds)."""
+    a = jnp.where(log, jnp.log(jnp.maximum(lo, 1e-300)), lo)
+    b = jnp.where(log, jnp.log(jnp.maximum(hi, 1e-300)), hi)
+    t = jnp.where(log, jnp.log(jnp.maximum(p, 1e-300)), p)
+    s = (t - a) / (b - a)
+    return jnp.log(s) - jnp.log1p(-s)
+
+
 def to_unbounded(p, lo, hi, log):
     """physical value -> u; values at or beyond a bound are pulled inside by 1e-9 of the range."""
     p, lo, hi, log = (np.asarray(x, float) for x in (p, lo, hi, log))

@@ -1,0 +1,48 @@
+"""Corner plot of a posterior (matplotlib; the ``corner`` package where installed)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def corner_plot(post, path, max_params: int = 14) -> Path:
+    """A corner plot PNG with the optimum marked; falls back to plain matplotlib without corner."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from ..atomic import atomic_path
+
+    s = post.samples[:, :max_params]
+    names = post.names[:max_params]
+    truths = post.optimum[:max_params]
+    try:
+        import corner
+
+        fig = corner.corner(s, labels=names, truths=truths, truth_color="tab:red", quantiles=[0.16, 0.5, 0.84],
+                            show_titles=True, title_fmt=".4g", label_kwargs={"fontsize": 8})
+    except ImportError:
+        k = s.shape[1]
+        fig, axes = plt.subplots(k, k, figsize=(2 * k, 2 * k), squeeze=False)
+        for i in range(k):
+            for j in range(k):
+                ax = axes[i, j]
+                if j > i:
+                    ax.axis("off")
+                elif i == j:
+                    ax.hist(s[:, i], bins=40, color="0.4")
+                    ax.axvline(truths[i], color="tab:red")
+                else:
+                    ax.plot(s[:, j], s[:, i], ",", color="0.2", alpha=0.3)
+                    ax.plot(truths[j], truths[i], "s", color="tab:red")
+                if i == k - 1:
+                    ax.set_xlabel(names[j], fontsize=8)
+                if j == 0 and i > 0:
+                    ax.set_ylabel(names[i], fontsize=8)
+    path = Path(path)
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=80, format="png")
+    plt.close(fig)
+    return path
+
+

@@ -1,0 +1,263 @@
+"""Posterior sampling with emcee around the optimum.
+
+Model of the data: the fit's residuals ``e_i`` (in the loss's own space: log(1 + rho cos) for
+``log``, rho cos for ``ngan``, chi for data with sigma, ...) are independent Gaussian with one
+unknown scale ``sigma``, sampled as the nuisance parameter ``log_sigma``.  Measurement noise is
+roughly multiplicative and model misfit dominates on real data, so a fixed sigma would give
+absurdly small error bars; with ``sigma`` fitted, the error bars say how well the *model* pins
+each parameter given how well it fits.  Priors: uniform in the physical parameters inside their
+bounds (not in the solver's transformed coordinates), uniform in ``log_sigma`` on [-30, 10].
+
+Large tables are reduced before sampling: a stratified subsample over (theta_h, theta_d) cells
+(MERL's bin spacing, 90 x 90 cells, proportional allocation, fixed seed) of at most ``reduce``
+samples, whose log-likelihood is multiplied by ``N / n`` so that the posterior keeps the width of
+the full table's (residuals assumed exchangeable).  The reduced problem is re-optimised from the
+full optimum and the shift is reported in standard errors (it should be well below 1).
+
+Walkers start in a small ball (0.1 standard errors) around the optimum, inside the bounds; burn-in
+is twice and thinning half the integrated autocorrelation time tau.  Chains are saved to an
+``.npz`` file after every block of steps, with the random state, so a run resumes where it stopped
+and the same seed gives the same chain.
+"""
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import FitterError
+from ..fit import transforms
+from ..fit.engine import _prepare
+from ..fit.lm import levenberg_marquardt
+from ..fit.problem import build_problem
+from ..fit.result import FitResult
+from ..measurement import Measurement
+
+LOG_SIGMA_RANGE = (-30.0, 10.0)
+
+
+def stratified_subsample(m: Measurement, n: int, seed: int = 0) -> Measurement:
+    """At most ``n`` samples, proportionally allocated over 90 x 90 (theta_h, theta_d) cells."""
+    v = m.valid()
+    if v.n_samples <= n:
+        return v
+    from ..io import merl
+
+    ang = v.angles()
+    cell = merl.theta_h_index(ang["theta_h"]) * 90 + merl.theta_d_index(ang["theta_d"])
+    rng = np.random.default_rng(seed)
+    frac = n / v.n_samples
+    order = rng.permutation(v.n_samples)
+    keep = []
+    for c in np.unique(cell):
+        members = order[cell[order] == c]
+        k = int(math.floor(frac * members.size + rng.uniform()))
+        keep.append(members[:k])
+    idx = np.sort(np.concatenate(keep))
+    return v.subset(idx)
+
+
+@dataclass
+class Posterior:
+    names: list  # parameter element labels, then "log_sigma"
+    samples: np.ndarray  # (n, ndim) after burn-in and thinning
+    optimum: np.ndarray  # (ndim,) the fit's optimum (and the MLE log_sigma)
+    acceptance: float
+    tau: np.ndarray
+    ess: float
+    n_steps: int
+    n_walkers: int
+    discard: int
+    thin: int
+    reduced_to: int
+    full_samples: int
+    optimum_shift_sigma: float
+    seconds: float
+    warnings: list = field(default_factory=list)
+    rhat: np.ndarray | None = None
+    chain_path: str | None = None
+
+    def summary(self) -> dict:
+        s = self.samples
+        q = np.percentile(s, [2.5, 16, 50, 84, 97.5], axis=0)
+        corr = np.corrcoef(s.T) if s.shape[0] > 2 else np.eye(s.shape[1])
+        return {"names": self.names, "median": q[2].tolist(), "p16": q[1].tolist(), "p84": q[3].tolist(),
+                "p2.5": q[0].tolist(), "p97.5": q[4].tolist(), "std": s.std(0, ddof=1).tolist(),
+                "correlation": np.round(corr, 6).tolist()}
+
+    def diagnostics(self) -> dict:
+        return {"walkers": self.n_walkers, "steps": self.n_steps, "discard": self.discard, "thin": self.thin,
+                "acceptance_fraction": self.acceptance, "tau": self.tau.tolist(), "effective_samples": self.ess,
+                "reduced_to": self.reduced_to, "full_samples": self.full_samples,
+                "optimum_shift_in_stderr": self.optimum_shift_sigma, "seconds": self.seconds,
+                "r_hat": None if self.rhat is None else self.rhat.tolist(), "warnings": self.warnings,
+                "chain": self.chain_path,
+                "meaning": "posterior of the parameters given the data, with one Gaussian noise scale "
+                           "(log_sigma) fitted in the loss's residual space; uniform priors inside the bounds"}
+
+
+def _log_prob_fn(problem, lay, scale, M):
+    lo, hi, log = (jnp.asarray(a) for a in (lay.lo, lay.hi, lay.log))
+
+    def one(x):
+        theta, log_sigma = x[:-1], x[-1]
+        inside = jnp.all((theta > lo) & (theta < hi)) & (log_sigma > LOG_SIGMA_RANGE[0]) & \
+            (log_sigma < LOG_SIGMA_RANGE[1])
+        u = transforms.to_unbounded_jax(jnp.clip(theta, lo + 1e-12 * (hi - lo), hi - 1e-12 * (hi - lo)), lo, hi, log)
+        cost = problem.cost(u)  # sum e^2 = 2 * sum_scale * cost
+        ll = scale * (-M * log_sigma - problem.sum_scale * cost / jnp.exp(2 * log_sigma))
+        return jnp.where(inside & jnp.isfinite(ll), ll, -jnp.inf)
+
+    return jax.jit(jax.vmap(one))
+
+
+def sample_posterior(measurement: Measurement, result: FitResult, walkers: int = 32, steps: int = 2000,
+                     seed: int = 0, reduce: int = 20000, chain_path=None, progress: bool = True,
+                     block: int = 100) -> Posterior:
+    """Sample the posterior of ``result``'s varying parameters (and a noise scale) with emcee."""
+    import emcee
+
+    t0 = time.perf_counter()
+    fix = {n: p.value for n, p in result.parameters.items() if not p.vary}
+    untie = tuple(n for n, p in result.parameters.items() if p.per_channel and n.split(".")[-1]
+                  in ("exponent", "rough", "alpha"))
+    v, model, loss, layout, _ = _prepare(measurement, result.model, result.loss, fix, None, untie, seed)
+    opt = {n: np.asarray(p.value, float) for n, p in result.parameters.items()}
+    layout = type(layout)(**{**layout.__dict__, "values": {**layout.values, **opt}})
+    theta_opt = np.concatenate([np.ravel(opt[n]) for n in layout.slices])
+    if np.any(transforms.at_bound(layout.pack(opt))):
+        warnings_list = ["some parameters sit at a bound: the posterior is cut by the prior there"]
+    else:
+        warnings_list = []
+    sub = stratified_subsample(v, reduce, seed)
+    problem = build_problem(sub, model, loss, layout, result.robust)
+    full_n = v.n_samples
+    scale = full_n / sub.n_samples
+    M = sub.n_samples * sub.n_channels
+    # the reduction must not move the optimum: re-optimise the reduced problem from the optimum
+    u_opt = layout.pack(opt)
+    u_sub, *_ = jax.jit(lambda p, u: levenberg_marquardt(p.normal_equations, u, 50))(problem, jnp.asarray(u_opt))
+    theta_sub = np.asarray(layout.physical(u_sub))
+    err = np.concatenate([np.ravel(np.asarray(result.parameters[n].stderr, float)) if
+                          result.parameters[n].stderr is not None else np.full(np.size(opt[n]), np.nan)
+                          for n in layout.slices])
+    err = np.where(np.isfinite(err) & (err > 0), err, np.abs(theta_opt) * 1e-3 + 1e-9)
+    shift = float(np.nanmax(np.abs(theta_sub - theta_opt) / err))
+    if shift > 1.0:
+        warnings_list.append(f"the reduced table moves the optimum by {shift:.2f} standard errors")
+    cost_opt = float(jax.jit(lambda p, u: p.cost(u))(problem, jnp.asarray(u_opt)))
+    log_sigma_hat = 0.5 * math.log(max(2 * problem.sum_scale * cost_opt / M, 1e-300))
+    x_opt = np.append(theta_opt, log_sigma_hat)
+    ndim = x_opt.size
+    walkers = max(int(walkers), 2 * ndim + 2)
+    lp = _log_prob_fn(problem, layout, scale, M)
+    log_prob = lambda X: np.asarray(lp(jnp.asarray(X)))  # noqa: E731
+
+    rng = np.random.default_rng(seed)
+    spread = np.append(0.1 * err, 0.1 / math.sqrt(max(M, 1)))
+    lo, hi = np.append(layout.lo, LOG_SIGMA_RANGE[0]), np.append(layout.hi, LOG_SIGMA_RANGE[1])
+    p0 = x_opt + spread * rng.standard_normal((walkers, ndim))
+    p0 = np.clip(p0, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+
+    sampler = emcee.EnsembleSampler(walkers, ndim, log_prob, vectorize=True)
+    state_rng = np.random.RandomState(seed)
+    sampler.random_state = state_rng.get_state()
+    chains, lps, done, start = [], [], 0, p0
+    path = Path(chain_path) if chain_path else None
+    if path is not None and path.exists():
+        saved = np.load(path, allow_pickle=True)
+        if saved["chain"].shape[1:] == (walkers, ndim) and int(saved["seed"]) == seed:
+            chains, lps = [saved["chain"]], [saved["log_prob"]]
+            done = saved["chain"].shape[0]
+            start = saved["chain"][-1]
+            sampler.random_state = tuple(saved["random_state"])
+    from rich.progress import Progress
+
+    with Progress(disable=not progress, transient=True) as bar:
+        task = bar.add_task("sampling posterior", total=steps, completed=min(done, steps))
+        while done < steps:
+            n = min(block, steps - done)
+            sampler.reset()
+            state = sampler.run_mcmc(start, n, progress=False)
+            chains.append(sampler.get_chain())
+            lps.append(sampler.get_log_prob())
+            start = state.coords
+            done += n
+            bar.update(task, completed=done)
+            if path is not None:
+                _save(path, np.concatenate(chains), np.concatenate(lps), sampler.random_state, seed)
+    chain = np.concatenate(chains)[:steps]
+    accept = float(np.mean(np.isfinite(np.concatenate(lps)[1:]) &
+                           np.any(np.diff(chain, axis=0) != 0, axis=-1))) if chain.shape[0] > 1 else 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        tau = emcee.autocorr.integrated_time(chain, tol=0)
+    tau = np.where(np.isfinite(tau), tau, chain.shape[0])
+    discard = min(int(2 * tau.max()), chain.shape[0] // 2)
+    thin = max(1, int(0.5 * tau.min()))
+    samples = chain[discard::thin].reshape(-1, ndim)
+    ess = float(walkers * (chain.shape[0] - discard) / tau.max())
+    if not 0.2 <= accept <= 0.5:
+        warnings_list.append(f"acceptance fraction {accept:.2f} is outside 0.2-0.5")
+    if chain.shape[0] < 50 * tau.max():
+        warnings_list.append(f"chain of {chain.shape[0]} steps is shorter than 50 tau ({50 * tau.max():.0f}): "
+                             "run longer for reliable tails")
+    rhat = _rhat(chain[discard:])
+    names = list(layout.names) + ["log_sigma"]
+    return Posterior(names, samples, x_opt, accept, tau, ess, chain.shape[0], walkers, discard, thin,
+                     sub.n_samples, full_n, shift, time.perf_counter() - t0, warnings_list, rhat,
+                     str(path) if path else None)
+
+
+def _save(path: Path, chain, log_prob, random_state, seed):
+    from ..atomic import atomic_path
+
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, chain=chain, log_prob=log_prob, seed=seed,
+                     random_state=np.asarray(random_state, dtype=object))
+
+
+def _rhat(chain):
+    """ArviZ's rank-normalised split R-hat per parameter, where ArviZ is installed."""
+    try:
+        import arviz as az
+    except ImportError:
+        return None
+    try:
+        return np.asarray([float(az.rhat(np.ascontiguousarray(chain[:, :, j].T))) for j in range(chain.shape[2])])
+    except Exception:  # ArviZ's API moves between major versions; R-hat is optional
+        return None
+
+
+def attach(result: FitResult, post: Posterior) -> FitResult:
+    """The fit result with each parameter's posterior summary and the diagnostics added."""
+    import dataclasses
+
+    s = post.summary()
+    params = dict(result.parameters)
+    for name, p in params.items():
+        idx = [i for i, lab in enumerate(post.names) if lab == name or lab.startswith(name + "[")]
+        if not idx:
+            continue
+        pick = lambda key: [s[key][i] for i in idx] if p.per_channel else s[key][idx[0]]  # noqa: E731
+        params[name] = dataclasses.replace(p, posterior={k: pick(k) for k in ("median", "p16", "p84", "p2.5",
+                                                                               "p97.5", "std")})
+    extra = dict(result.extra)
+    extra["posterior"] = {"diagnostics": post.diagnostics(), "correlation": {"names": post.names,
+                                                                            "matrix": s["correlation"]},
+                          "noise_scale_log_sigma": {"median": s["median"][-1], "std": s["std"][-1]}}
+    warns = tuple(result.warnings) + tuple(f"posterior: {w}" for w in post.warnings)
+    return dataclasses.replace(result, parameters=params, extra=extra, warnings=warns)
+
+
+def check_data(result: FitResult, measurement: Measurement):
+    if result.data.get("sha256") and measurement.sha256() != result.data["sha256"]:
+        raise FitterError(f"{measurement.meta.source}: this is not the data the fit was made on "
+                          f"(sha256 differs from {result.data['sha256'][:16]}...)")
