@@ -156,7 +156,7 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
         conventions=conventions(model, v.meta.colour_space))
 
 
-def _prepare(measurement, model, loss, fix, init, untie, seed):
+def _prepare(measurement, model, loss, fix, init, untie, seed, guess=True):
     if not isinstance(measurement, Measurement):
         raise TypeError("fit() takes a fitter.Measurement (use fitter.load(path))")
     v = measurement.valid()
@@ -168,7 +168,8 @@ def _prepare(measurement, model, loss, fix, init, untie, seed):
     if v.n_samples * v.n_channels <= n_free:
         raise FitterError(f"{v.meta.source}: {v.n_samples} valid samples cannot determine {n_free} "
                           f"parameters of '{model.spec}'")
-    guess = model.check_values(initial_guess(model, v, loss, seed=seed))  # shapes follow untie
+    # shapes follow untie; without a data-driven guess (the caller sets the values) the defaults
+    guess = model.check_values(initial_guess(model, v, loss, seed=seed) if guess else {})
     user = model.check_values(init or {})
     for name in (init or {}):
         guess[name] = user[name]

@@ -54,7 +54,7 @@ class Problem:
 
     @property
     def n_residuals(self) -> int:
-        return self.n * self.model.n_channels
+        return int(self.n) * self.model.n_channels
 
     # -- per channel ----------------------------------------------------------------------
     def _local_bounds(self):
@@ -132,8 +132,8 @@ class Problem:
 
 
 jax.tree_util.register_dataclass(
-    Problem, data_fields=["feats", "td", "rw", "fixed_pc"],
-    meta_fields=["model", "model1", "loss", "layout", "n", "robust", "f_scale", "chunk", "sum_scale"])
+    Problem, data_fields=["feats", "td", "rw", "fixed_pc", "n", "sum_scale"],  # n is data: no recompile per size
+    meta_fields=["model", "model1", "loss", "layout", "robust", "f_scale", "chunk"])
 
 
 def _pad(a, n_pad, value):

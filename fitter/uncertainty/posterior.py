@@ -11,11 +11,17 @@ bounds (not in the solver's transformed coordinates), uniform in ``log_sigma`` o
 Large tables are reduced before sampling: a stratified subsample over (theta_h, theta_d) cells
 (MERL's bin spacing, 90 x 90 cells, proportional allocation, fixed seed) of at most ``reduce``
 samples, whose log-likelihood is multiplied by ``N / n`` so that the posterior keeps the width of
-the full table's (residuals assumed exchangeable).  The reduced problem is re-optimised from the
-full optimum and the shift is reported in standard errors (it should be well below 1).
+the full table's (residuals assumed exchangeable).  A subsample's optimum scatters around the
+full one by about ``sqrt(N / n)`` standard errors, so the reduced problem is re-optimised from the
+full optimum, the shift is reported in those units (expected below ~2), and the samples are
+recentred by it on the full optimum: the reduction provides the posterior's shape and width, the
+full table its location.
 
-Walkers start in a small ball (0.1 standard errors) around the optimum, inside the bounds; burn-in
-is twice and thinning half the integrated autocorrelation time tau.  Chains are saved to an
+Walkers move in the solver's unbounded coordinates (so they never leave the bounds; the prior's
+Jacobian is included), with differential-evolution moves (emcee's DEMove 80%, DESnookerMove 20%),
+which mix far better than the default stretch move on the curved eta-k-ks valleys of Fresnel
+fits.  They start in a small ball (0.1 standard errors) around the optimum; burn-in is twice and
+thinning half the integrated autocorrelation time tau.  Chains are saved to an
 ``.npz`` file after every block of steps, with the random state, so a run resumes where it stopped
 and the same seed gives the same chain.
 """
@@ -37,6 +43,7 @@ from ..fit.engine import _prepare
 from ..fit.lm import levenberg_marquardt
 from ..fit.problem import build_problem
 from ..fit.result import FitResult
+from ..fit.solvers import cost_jit
 from ..measurement import Measurement
 
 LOG_SIGMA_RANGE = (-30.0, 10.0)
@@ -102,19 +109,24 @@ class Posterior:
                            "(log_sigma) fitted in the loss's residual space; uniform priors inside the bounds"}
 
 
-def _log_prob_fn(problem, lay, scale, M):
-    lo, hi, log = (jnp.asarray(a) for a in (lay.lo, lay.hi, lay.log))
+_reoptimise = jax.jit(lambda p, u: levenberg_marquardt(p.normal_equations, u, 50))
+
+
+@jax.jit
+def _log_prob(problem, X, lo, hi, log, scale, M):
+    """log posterior of every walker.  Rows of X: the solver's unbounded coordinates u, then
+    log_sigma.  The prior is uniform in the *physical* parameters, so the density in u carries the
+    Jacobian log |d theta / d u| of the bounds transform."""
 
     def one(x):
-        theta, log_sigma = x[:-1], x[-1]
-        inside = jnp.all((theta > lo) & (theta < hi)) & (log_sigma > LOG_SIGMA_RANGE[0]) & \
-            (log_sigma < LOG_SIGMA_RANGE[1])
-        u = transforms.to_unbounded_jax(jnp.clip(theta, lo + 1e-12 * (hi - lo), hi - 1e-12 * (hi - lo)), lo, hi, log)
+        u, log_sigma = x[:-1], x[-1]
+        inside = (log_sigma > LOG_SIGMA_RANGE[0]) & (log_sigma < LOG_SIGMA_RANGE[1]) & jnp.all(jnp.abs(u) < 40)
         cost = problem.cost(u)  # sum e^2 = 2 * sum_scale * cost
         ll = scale * (-M * log_sigma - problem.sum_scale * cost / jnp.exp(2 * log_sigma))
-        return jnp.where(inside & jnp.isfinite(ll), ll, -jnp.inf)
+        log_jac = jnp.sum(jnp.log(transforms.dphysical_du(u, lo, hi, log)))
+        return jnp.where(inside & jnp.isfinite(ll), ll + log_jac, -jnp.inf)
 
-    return jax.jit(jax.vmap(one))
+    return jax.vmap(one)(X)
 
 
 def sample_posterior(measurement: Measurement, result: FitResult, walkers: int = 32, steps: int = 2000,
@@ -127,7 +139,8 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
     fix = {n: p.value for n, p in result.parameters.items() if not p.vary}
     untie = tuple(n for n, p in result.parameters.items() if p.per_channel and n.split(".")[-1]
                   in ("exponent", "rough", "alpha"))
-    v, model, loss, layout, _ = _prepare(measurement, result.model, result.loss, fix, None, untie, seed)
+    v, model, loss, layout, _ = _prepare(measurement, result.model, result.loss, fix, None, untie, seed,
+                                         guess=False)
     opt = {n: np.asarray(p.value, float) for n, p in result.parameters.items()}
     layout = type(layout)(**{**layout.__dict__, "values": {**layout.values, **opt}})
     theta_opt = np.concatenate([np.ravel(opt[n]) for n in layout.slices])
@@ -142,30 +155,34 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
     M = sub.n_samples * sub.n_channels
     # the reduction must not move the optimum: re-optimise the reduced problem from the optimum
     u_opt = layout.pack(opt)
-    u_sub, *_ = jax.jit(lambda p, u: levenberg_marquardt(p.normal_equations, u, 50))(problem, jnp.asarray(u_opt))
+    u_sub, *_ = _reoptimise(problem, jnp.asarray(u_opt))
     theta_sub = np.asarray(layout.physical(u_sub))
     err = np.concatenate([np.ravel(np.asarray(result.parameters[n].stderr, float)) if
                           result.parameters[n].stderr is not None else np.full(np.size(opt[n]), np.nan)
                           for n in layout.slices])
     err = np.where(np.isfinite(err) & (err > 0), err, np.abs(theta_opt) * 1e-3 + 1e-9)
-    shift = float(np.nanmax(np.abs(theta_sub - theta_opt) / err))
-    if shift > 1.0:
-        warnings_list.append(f"the reduced table moves the optimum by {shift:.2f} standard errors")
-    cost_opt = float(jax.jit(lambda p, u: p.cost(u))(problem, jnp.asarray(u_opt)))
+    # a subsample's optimum scatters around the full one by sqrt(N/n) standard errors: expected
+    # O(1) in those units; samples are recentred on the full optimum below
+    shift = float(np.nanmax(np.abs(theta_sub - theta_opt) / (err * math.sqrt(full_n / sub.n_samples))))
+    if shift > 3.0:
+        warnings_list.append(f"the reduced table moves the optimum by {shift:.2f} of its own standard errors: "
+                             "increase the reduction size")
+    cost_opt = float(cost_jit(problem, jnp.asarray(u_opt)))
     log_sigma_hat = 0.5 * math.log(max(2 * problem.sum_scale * cost_opt / M, 1e-300))
     x_opt = np.append(theta_opt, log_sigma_hat)
+    y_opt = np.append(u_opt, log_sigma_hat)  # where the walkers live: unbounded coordinates
     ndim = x_opt.size
     walkers = max(int(walkers), 2 * ndim + 2)
-    lp = _log_prob_fn(problem, layout, scale, M)
-    log_prob = lambda X: np.asarray(lp(jnp.asarray(X)))  # noqa: E731
+    bounds = tuple(jnp.asarray(a) for a in (layout.lo, layout.hi, layout.log))
+    log_prob = lambda X: np.asarray(_log_prob(problem, jnp.asarray(X), *bounds, scale, float(M)))  # noqa: E731
 
     rng = np.random.default_rng(seed)
-    spread = np.append(0.1 * err, 0.1 / math.sqrt(max(M, 1)))
-    lo, hi = np.append(layout.lo, LOG_SIGMA_RANGE[0]), np.append(layout.hi, LOG_SIGMA_RANGE[1])
-    p0 = x_opt + spread * rng.standard_normal((walkers, ndim))
-    p0 = np.clip(p0, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+    du = np.asarray(transforms.dphysical_du(jnp.asarray(u_opt), *bounds))
+    spread = np.append(0.1 * err / np.maximum(du, 1e-300), 0.1 / math.sqrt(max(M, 1)))
+    p0 = y_opt + spread * rng.standard_normal((walkers, ndim))
 
-    sampler = emcee.EnsembleSampler(walkers, ndim, log_prob, vectorize=True)
+    moves = [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
+    sampler = emcee.EnsembleSampler(walkers, ndim, log_prob, vectorize=True, moves=moves)
     state_rng = np.random.RandomState(seed)
     sampler.random_state = state_rng.get_state()
     chains, lps, done, start = [], [], 0, p0
@@ -201,7 +218,10 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
     tau = np.where(np.isfinite(tau), tau, chain.shape[0])
     discard = min(int(2 * tau.max()), chain.shape[0] // 2)
     thin = max(1, int(0.5 * tau.min()))
-    samples = chain[discard::thin].reshape(-1, ndim)
+    samples = chain[discard::thin].reshape(-1, ndim).copy()
+    samples[:, :-1] = np.asarray(jax.vmap(lambda u: layout.physical(u))(jnp.asarray(samples[:, :-1])))
+    if sub.n_samples < full_n:  # recentre the reduced posterior on the full table's optimum
+        samples[:, :-1] = np.clip(samples[:, :-1] + (theta_opt - theta_sub), layout.lo, layout.hi)
     ess = float(walkers * (chain.shape[0] - discard) / tau.max())
     if not 0.2 <= accept <= 0.5:
         warnings_list.append(f"acceptance fraction {accept:.2f} is outside 0.2-0.5")

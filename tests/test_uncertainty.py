@@ -1,0 +1,156 @@
+"""Statistics of the posterior: analytic agreement, calibration, Laplace vs MCMC, reproducibility."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from fitter.errors import FitterError
+from fitter.fit import fit
+from fitter.measurement import Meta, Measurement
+from fitter.models.albedo import random_directions
+from fitter.synthetic import scattered_measurement
+from fitter.uncertainty import attach, check_data, sample_posterior
+
+from conftest import ROOT
+
+
+def lambert_gaussian(n=2000, sigma=0.01, kd=(0.3, 0.5, 0.7), seed=0):
+    rng = np.random.default_rng(seed)
+    wi, wo = random_directions(rng, n), random_directions(rng, n)
+    d = np.asarray(kd) / np.pi + sigma * rng.standard_normal((n, 3))
+    return Measurement(wi, wo, d, ("R", "G", "B"), np.ones(n, bool), Meta("gaussian", "synthetic"),
+                       sigma=np.full((n, 3), sigma))
+
+
+def test_linear_gaussian_posterior_matches_the_analytic_one():
+    """rho = kd/pi is linear in kd: with Gaussian noise and flat priors the posterior of kd_c is
+    Gaussian, mean pi * mean(d_c), sd pi * s / sqrt(n) (s the fitted noise scale, ~sigma)."""
+    m = lambert_gaussian()
+    r = fit(m, "lambert", loss="l2")
+    post = sample_posterior(m, r, walkers=16, steps=3000, seed=1, progress=False)
+    s = post.summary()
+    n = m.n_samples
+    resid = (m.values - np.asarray(r.values()["kd"]) / np.pi) / m.sigma
+    scale = np.sqrt((resid ** 2).sum() / (3 * n))
+    mean = np.pi * m.values.mean(0)
+    sd = np.pi * 0.01 * scale / np.sqrt(n)
+    ess = post.ess
+    for c in range(3):
+        assert abs(s["median"][c] - mean[c]) < 5 * sd / np.sqrt(ess) + 0.05 * sd
+        assert abs(s["std"][c] / sd - 1) < 0.12, (s["std"][c], sd)
+    corr = np.asarray(s["correlation"])[:3, :3]
+    assert np.abs(corr - np.eye(3)).max() < 0.15  # independent channels
+    assert abs(s["median"][3] - np.log(scale)) < 0.02  # the noise scale is recovered
+
+
+def test_laplace_and_mcmc_agree_on_a_well_conditioned_problem():
+    spec = "lambert+blinn-phong-normalized"
+    truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
+    m = scattered_measurement(spec, truth, n=1500, noise=0.03, seed=3)
+    r = fit(m, spec, loss="log")
+    post = sample_posterior(m, r, walkers=32, steps=1500, seed=0, progress=False)
+    sd = np.asarray(post.summary()["std"])[:-1]
+    laplace = np.concatenate([np.ravel(r.parameters[n].stderr) for n in ("kd", "ks", "exponent")])
+    assert np.all(np.abs(sd / laplace - 1) < 0.2), sd / laplace
+
+
+def test_mcmc_reveals_the_eta_k_correlation():
+    spec = "blinn-phong-normalized*fresnel"
+    truth = {"ks": np.array([1.0]), "exponent": np.array(40.0), "eta": np.array([0.6]), "k": np.array([2.5])}
+    m = scattered_measurement(spec, truth, n=800, noise=0.03, seed=4, channels=("Y",))
+    r = fit(m, spec, loss="l2")
+    post = sample_posterior(m, r, walkers=32, steps=2500, seed=0, progress=False)
+    names = post.names
+    C = np.asarray(post.summary()["correlation"])
+    rho = C[names.index("eta[Y]"), names.index("k[Y]")]
+    assert abs(rho) > 0.7, rho
+    attached = attach(r, post)
+    assert attached.parameters["eta"].posterior["std"][0] > 0
+    assert "[[Posterior]]" in attached.report()
+
+
+def test_intervals_are_calibrated_over_40_measurements():
+    """68% and 95% intervals of lambert+blinn-phong-normalized*fresnel (one channel, 5 parameters)
+    over 40 noisy measurements with known truth: 200 interval checks.  Tolerance: the 99.9%
+    binomial range for 200 independent checks, [114, 158] for 68% and >= 180 for 95%; the
+    parameters of one measurement are correlated, which widens the true spread a little, so the
+    bound is a generous one for a correct sampler and a tight one for a wrong scale (a fixed sigma
+    or an unscaled chi-square miss by far)."""
+    spec = "lambert+blinn-phong-normalized*fresnel"
+    truth = {"kd": np.array([0.3]), "ks": np.array([0.8]), "exponent": np.array(50.0), "eta": np.array([1.6]),
+             "k": np.array([0.8])}
+    in68 = in95 = total = 0
+    for i in range(40):
+        m = scattered_measurement(spec, truth, n=400, noise=0.03, seed=100 + i, channels=("Y",))
+        r = fit(m, spec, loss="l2")
+        post = sample_posterior(m, r, walkers=24, steps=700, seed=i, progress=False)
+        s = post.summary()
+        for j, name in enumerate(post.names[:-1]):
+            t = float(truth[name.split("[")[0]].ravel()[0])
+            in68 += s["p16"][j] <= t <= s["p84"][j]
+            in95 += s["p2.5"][j] <= t <= s["p97.5"][j]
+            total += 1
+    assert total == 200
+    assert 114 <= in68 <= 158, in68
+    assert in95 >= 180, in95
+
+
+def test_same_seed_same_chain_and_resume(tmp_path):
+    spec = "lambert+blinn-phong-normalized"
+    truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
+    m = scattered_measurement(spec, truth, n=600, noise=0.03, seed=3)
+    r = fit(m, spec, loss="log")
+    a = sample_posterior(m, r, walkers=20, steps=400, seed=7, progress=False)
+    b = sample_posterior(m, r, walkers=20, steps=400, seed=7, progress=False)
+    assert np.array_equal(a.samples, b.samples)
+    path = tmp_path / "chain.npz"
+    sample_posterior(m, r, walkers=20, steps=200, seed=7, progress=False, chain_path=path)
+    resumed = sample_posterior(m, r, walkers=20, steps=400, seed=7, progress=False, chain_path=path)
+    assert np.array_equal(resumed.samples, a.samples)
+    c = sample_posterior(m, r, walkers=20, steps=400, seed=8, progress=False)
+    assert not np.array_equal(c.samples, a.samples)
+
+
+def test_reduction_keeps_the_optimum_and_the_width():
+    from fitter.synthetic import merl_measurement
+
+    spec = "lambert+blinn-phong-normalized"
+    truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
+    m = merl_measurement(spec, truth, noise=0.03, seed=2)
+    m = m.subset(np.arange(0, m.n_samples, 4))  # 274k bins
+    r = fit(m, spec, loss="log")
+    post = sample_posterior(m, r, walkers=20, steps=600, seed=0, reduce=8000, progress=False)
+    assert post.reduced_to < 8100 and post.full_samples == m.n_samples
+    assert post.optimum_shift_sigma < 3.0  # in the subsample's own standard errors
+    s = post.summary()
+    sd = np.asarray(s["std"])[:-1]
+    laplace = np.concatenate([np.ravel(r.parameters[n].stderr) for n in ("kd", "ks", "exponent")])
+    assert np.all(np.abs(sd / laplace - 1) < 0.35), sd / laplace  # the full table's width, not the subsample's
+    opt = np.concatenate([np.ravel(r.parameters[n].value) for n in ("kd", "ks", "exponent")])
+    assert np.all(np.abs(np.asarray(s["median"])[:-1] - opt) < 0.5 * laplace)  # and its location
+
+
+def test_wrong_data_is_refused():
+    m = lambert_gaussian(n=300)
+    r = fit(m, "lambert", loss="l2")
+    with pytest.raises(FitterError, match="not the data the fit was made on"):
+        check_data(r, lambert_gaussian(n=300, seed=5))
+
+
+def test_cli_fit_mcmc_and_posterior_command(tmp_path):
+    src = ROOT / "data" / "grey-felt.alta"
+    run = lambda *a: subprocess.run([sys.executable, str(ROOT / "cli.py"), *map(str, a)], capture_output=True,  # noqa
+                                    text=True, timeout=600)
+    r = run("fit", src, "--model", "lambert+beckmann*dielectric", "--out", tmp_path, "-u", "mcmc", "--steps", "300",
+            "--walkers", "16")
+    assert r.returncode == 0, r.stderr
+    d = json.loads((tmp_path / "grey-felt.fit.json").read_text())
+    assert "posterior" in d["parameters"]["alpha"] and d["extra"]["posterior"]["diagnostics"]["steps"] == 300
+    png = tmp_path / "grey-felt.corner.png"
+    assert png.stat().st_size > 10_000
+    r = run("posterior", tmp_path / "grey-felt.fit.json", "--steps", "400", "--walkers", "16")
+    assert r.returncode == 0, r.stderr
+    d = json.loads((tmp_path / "grey-felt.fit.json").read_text())
+    assert d["extra"]["posterior"]["diagnostics"]["steps"] == 400
