@@ -17,11 +17,11 @@ full optimum, the shift is reported in those units (expected below ~2), and the 
 recentred by it on the full optimum: the reduction provides the posterior's shape and width, the
 full table its location.
 
-Walkers move in the solver's unbounded coordinates (so they never leave the bounds; the prior's
-Jacobian is included), with differential-evolution moves (emcee's DEMove 80%, DESnookerMove 20%),
-which mix far better than the default stretch move on the curved eta-k-ks valleys of Fresnel
-fits.  They start in a small ball (0.1 standard errors) around the optimum; burn-in is twice and
-thinning half the integrated autocorrelation time tau.  Chains are saved to an
+Walkers use emcee's stretch move in the physical parameters and start in a small ball (0.1
+standard errors) around the optimum, inside the bounds; burn-in is twice and thinning half the
+integrated autocorrelation time tau.  (Differential-evolution moves in the unbounded coordinates
+halve tau on the 13-parameter Fresnel fits but failed the 95% calibration test at the chain
+lengths tried, so the stretch move stays; see benchmarks/README.md.)  Chains are saved to an
 ``.npz`` file after every block of steps, with the random state, so a run resumes where it stopped
 and the same seed gives the same chain.
 """
@@ -114,17 +114,17 @@ _reoptimise = jax.jit(lambda p, u: levenberg_marquardt(p.normal_equations, u, 50
 
 @jax.jit
 def _log_prob(problem, X, lo, hi, log, scale, M):
-    """log posterior of every walker.  Rows of X: the solver's unbounded coordinates u, then
-    log_sigma.  The prior is uniform in the *physical* parameters, so the density in u carries the
-    Jacobian log |d theta / d u| of the bounds transform."""
+    """log posterior of every walker (rows of X: physical parameters, then log_sigma); the prior is
+    uniform in the physical parameters inside their bounds."""
 
     def one(x):
-        u, log_sigma = x[:-1], x[-1]
-        inside = (log_sigma > LOG_SIGMA_RANGE[0]) & (log_sigma < LOG_SIGMA_RANGE[1]) & jnp.all(jnp.abs(u) < 40)
+        theta, log_sigma = x[:-1], x[-1]
+        inside = jnp.all((theta > lo) & (theta < hi)) & (log_sigma > LOG_SIGMA_RANGE[0]) & \
+            (log_sigma < LOG_SIGMA_RANGE[1])
+        u = transforms.to_unbounded_jax(jnp.clip(theta, lo + 1e-12 * (hi - lo), hi - 1e-12 * (hi - lo)), lo, hi, log)
         cost = problem.cost(u)  # sum e^2 = 2 * sum_scale * cost
         ll = scale * (-M * log_sigma - problem.sum_scale * cost / jnp.exp(2 * log_sigma))
-        log_jac = jnp.sum(jnp.log(transforms.dphysical_du(u, lo, hi, log)))
-        return jnp.where(inside & jnp.isfinite(ll), ll + log_jac, -jnp.inf)
+        return jnp.where(inside & jnp.isfinite(ll), ll, -jnp.inf)
 
     return jax.vmap(one)(X)
 
@@ -170,19 +170,17 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
     cost_opt = float(cost_jit(problem, jnp.asarray(u_opt)))
     log_sigma_hat = 0.5 * math.log(max(2 * problem.sum_scale * cost_opt / M, 1e-300))
     x_opt = np.append(theta_opt, log_sigma_hat)
-    y_opt = np.append(u_opt, log_sigma_hat)  # where the walkers live: unbounded coordinates
     ndim = x_opt.size
     walkers = max(int(walkers), 2 * ndim + 2)
     bounds = tuple(jnp.asarray(a) for a in (layout.lo, layout.hi, layout.log))
     log_prob = lambda X: np.asarray(_log_prob(problem, jnp.asarray(X), *bounds, scale, float(M)))  # noqa: E731
 
     rng = np.random.default_rng(seed)
-    du = np.asarray(transforms.dphysical_du(jnp.asarray(u_opt), *bounds))
-    spread = np.append(0.1 * err / np.maximum(du, 1e-300), 0.1 / math.sqrt(max(M, 1)))
-    p0 = y_opt + spread * rng.standard_normal((walkers, ndim))
+    spread = np.append(0.1 * err, 0.1 / math.sqrt(max(M, 1)))
+    lo, hi = np.append(layout.lo, LOG_SIGMA_RANGE[0]), np.append(layout.hi, LOG_SIGMA_RANGE[1])
+    p0 = np.clip(x_opt + spread * rng.standard_normal((walkers, ndim)), lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
 
-    moves = [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
-    sampler = emcee.EnsembleSampler(walkers, ndim, log_prob, vectorize=True, moves=moves)
+    sampler = emcee.EnsembleSampler(walkers, ndim, log_prob, vectorize=True)  # the stretch move
     state_rng = np.random.RandomState(seed)
     sampler.random_state = state_rng.get_state()
     chains, lps, done, start = [], [], 0, p0
@@ -219,7 +217,6 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
     discard = min(int(2 * tau.max()), chain.shape[0] // 2)
     thin = max(1, int(0.5 * tau.min()))
     samples = chain[discard::thin].reshape(-1, ndim).copy()
-    samples[:, :-1] = np.asarray(jax.vmap(lambda u: layout.physical(u))(jnp.asarray(samples[:, :-1])))
     if sub.n_samples < full_n:  # recentre the reduced posterior on the full table's optimum
         samples[:, :-1] = np.clip(samples[:, :-1] + (theta_opt - theta_sub), layout.lo, layout.hi)
     ess = float(walkers * (chain.shape[0] - discard) / tau.max())
