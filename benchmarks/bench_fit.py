@@ -10,8 +10,6 @@ from __future__ import annotations
 import argparse
 import time
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 import fitter  # noqa: F401

@@ -5,7 +5,6 @@ Run: ``python benchmarks/bench_load.py``.  Memory is NumPy's peak allocation dur
 from __future__ import annotations
 
 import tempfile
-import time
 import tracemalloc
 from pathlib import Path
 

@@ -1,7 +1,7 @@
 """One small registry type used for loaders, models, losses, solvers and preset formats."""
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Generic, TypeVar
 
 from .errors import UnknownNameError
@@ -51,4 +51,3 @@ class Registry(Generic[T]):
         return sorted(self._entries.items())
 
 
-Factory = Callable[..., T]

@@ -9,7 +9,6 @@ import pytest
 import fitter
 from fitter.errors import FitterError
 from fitter.fit import SOLVERS, FitResult, fit, fit_batch
-from fitter.models import parse_model
 from fitter.synthetic import scattered_measurement
 
 from conftest import ROOT

@@ -9,9 +9,9 @@ import pytest
 import fitter
 from fitter import geometry
 from fitter.errors import FitterError, InputError
-from fitter.io import exr, merl, tabular
+from fitter.io import exr, merl
 
-from conftest import DATA, ROOT
+from conftest import ROOT
 
 
 def lambert_like_table():

@@ -162,8 +162,8 @@ def read_optical(path: Path) -> OpticalConstants:
                 coeff = np.asarray(str(entry["coefficients"]).split(), float)
                 lo, hi = (float(v) for v in str(entry["wavelength_range"]).split())
             except (KeyError, ValueError):
-                raise InputError(path, f"formula block needs numeric 'coefficients' and "
-                                       f"'wavelength_range'", field=f"DATA[{i}]") from None
+                raise InputError(path, "formula block needs numeric 'coefficients' and "
+                                       "'wavelength_range'", field=f"DATA[{i}]") from None
             blocks.append(_Block("formula", ("n",), lo, hi, formula=num, coefficients=coeff))
         else:
             raise InputError(path, f"unknown DATA type '{kind}' (known: tabulated nk, tabulated n, "

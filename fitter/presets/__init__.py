@@ -42,7 +42,6 @@ class PresetFormat:
 
 
 def _merl_files(f):
-    from ..io import merl
     from .shading import shader_name
 
     return {f"{shader_name(f)}.binary": ("merl", merl_table(f))}

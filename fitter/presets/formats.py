@@ -6,7 +6,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from ._common import Fitted, comment_safe, fmt, header_lines, identifier
+from ._common import Fitted, fmt, header_lines, identifier
 from .closures import closure_form
 from .seed import seed_presets
 from .shading import shader_name

@@ -172,7 +172,7 @@ def rho_function(f: Fitted, d: Dialect) -> str:
     params = shader_params(f)
     kinds = {p.name: p.kind for p in params}
     body = [("let", "ci", d.dot("n", "wi")), ("let", "co", d.dot("n", "wo")),
-            ("let", "H", f"normalize(wi + wo)" if d.name != "python" else "_normalize(wi + wo)", "vector"),
+            ("let", "H", "normalize(wi + wo)" if d.name != "python" else "_normalize(wi + wo)", "vector"),
             ("let", "nh", d.dot("n", "H")), ("let", "cd", d.dot("wi", "H")),
             ("let", "R", "2.0 * ci * n - wi", "vector"), ("let", "vr", d.dot("wo", "R")),
             ("let", "rho", d.make_color("0.0 * ci", "0.0 * ci", "0.0 * ci") if d.name == "python" else
