@@ -204,6 +204,11 @@ def _release_bounds(u):
     return np.where(at, np.sign(u) * 3.0, u) if at.any() else None
 
 
+def _cost(problem, out) -> float:
+    """The objective at a solver's answer: from the solver where it has it (no extra pass)."""
+    return out.normal[0] if out.normal is not None else float(cost_jit(problem, jnp.asarray(out.u)))
+
+
 def solve_releasing_bounds(run, cost, u0, tries=2):
     """``run(u0)``; then, while parameters sit at a bound, restart with them released and keep
     the restart if it lowers the cost.  The logistic map is flat at its ends, so a solver that
@@ -274,8 +279,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     u0 = start_point(layout, guess)
     if coarse_starts > 0:
         u0 = coarse_start(v, model, loss, layout, u0, coarse_starts, seed, robust, f_scale, options)
-    out = solve_releasing_bounds(lambda x: solver_entry.run(problem, x, options),
-                                 lambda o: float(cost_jit(problem, jnp.asarray(o.u))), u0)
+    out = solve_releasing_bounds(lambda x: solver_entry.run(problem, x, options), lambda o: _cost(problem, o), u0)
     notes = []
     if starts > 1:
         rng = np.random.default_rng(seed)
