@@ -35,6 +35,20 @@ def parse_options(pairs: list[str] | None) -> dict:
     return result
 
 
+SpaceOpt = typer.Option("sRGB", "--space", help="Working space for spectra: sRGB (linear Rec.709, default), "
+                        "ACEScg, display-p3. Values are linear, never gamma-encoded.")
+IlluminantOpt = typer.Option("D65", "--illuminant", help="CIE illuminant the spectra are seen under (D65, D50, A, E ...).")
+ObserverOpt = typer.Option("2", "--observer", help="CIE standard observer: 2 (1931) or 10 (1964) degrees.")
+AdaptOpt = typer.Option("Bradford", "--adaptation", help="Chromatic adaptation to the space's white: Bradford, "
+                        "CAT02, CAT16, Von Kries, XYZ Scaling, none.")
+
+
+def colour_settings(space, illuminant, observer, adaptation):
+    from .colour import ColourSettings
+
+    return ColourSettings(space, illuminant, observer, adaptation)
+
+
 FormatOpt = typer.Option(None, "--format", "-f", help="Force the input format (see `brdf-fit formats`).")
 OptionOpt = typer.Option(None, "--option", "-O", metavar="KEY=VALUE",
                          help="A reader option, e.g. -O parameterisation=stark_2d for an EXR without "
@@ -131,10 +145,18 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
         seed: int = typer.Option(0, "--seed", help="Random seed: the same seed gives the same chain."),
         export_formats: Optional[str] = typer.Option(None, "--export", "-e", metavar="FORMATS",
                                                      help="Also write presets: vex,rsl,osl,mtlx,mitsuba,json,merl."),
+        spectral: str = typer.Option("reduce-first", "--spectral", help="For spectral data: reduce-first (reduce "
+                                     "to RGB, then fit) or per-band (fit each band, then reduce the parameters)."),
+        space: str = SpaceOpt, illuminant: str = IlluminantOpt, observer: str = ObserverOpt,
+        adaptation: str = AdaptOpt,
         format: Optional[str] = FormatOpt, option: Optional[list[str]] = OptionOpt,
         json_out: bool = typer.Option(False, "--json", help="Print the result JSON instead of the report.")):
     """Fit a model to a measurement: prints an lmfit-style report (values, standard errors,
     correlations, all metrics) and writes OUT/NAME.fit.json atomically.
+
+    Spectral measurements (a spectrophotometer export, a table with wavelength channels) are
+    fitted in RGB: --spectral, --space, --illuminant, --observer and --adaptation say how, and the
+    result records it. A scan with one reading gives the Lambert albedo: --model lambert.
 
     Example: brdf-fit fit data/gold-ggx.binary.gz --model lambert+ggx*fresnel --loss ngan
     """
@@ -144,11 +166,22 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
     from .io import load
     from .naming import confined, safe_name, stem_of
 
+    from .spectral import METHODS, fit_spectral, is_spectral, reduce_measurement
+
     measurement = load(path, format, parse_options(option))
-    result = run_fit(measurement, model or DEFAULT_MODEL, loss or DEFAULT_LOSS, solver or DEFAULT_SOLVER,
-                     fix=parse_values(fix, "--fix"), init=parse_values(init, "--init"),
-                     untie=tuple(untie or ()), robust=robust, f_scale=f_scale, starts=starts,
-                     command="brdf-fit " + " ".join(sys.argv[1:]))
+    kwargs = dict(model=model or DEFAULT_MODEL, loss=loss or DEFAULT_LOSS, solver=solver or DEFAULT_SOLVER,
+                  fix=parse_values(fix, "--fix"), init=parse_values(init, "--init"),
+                  untie=tuple(untie or ()), robust=robust, f_scale=f_scale, starts=starts,
+                  command="brdf-fit " + " ".join(sys.argv[1:]))
+    if is_spectral(measurement):
+        if spectral not in METHODS:
+            raise FitterError(f"--spectral must be one of {', '.join(METHODS)}, not '{spectral}'")
+        settings = colour_settings(space, illuminant, observer, adaptation)
+        result = fit_spectral(measurement, spectral, settings, **kwargs)
+        if spectral == "reduce-first":
+            measurement = reduce_measurement(measurement, settings)  # what the posterior samples
+    else:
+        result = run_fit(measurement, **kwargs)
     if export_formats:
         from .presets import parse_formats
 
@@ -233,6 +266,46 @@ def export(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written by
     result = FitResult.load(fit_json)
     for p in write_presets(result, format, out_dir, name or stem_of(fit_json)):
         out.print(f"wrote {p}")
+
+
+@app.command()
+def ior(path: Path = typer.Argument(..., help="A refractiveindex.info YAML file (or any n, k table it can read)."),
+        space: str = SpaceOpt, illuminant: str = IlluminantOpt, observer: str = ObserverOpt,
+        adaptation: str = AdaptOpt,
+        method: str = typer.Option("reflectance", "--method", help="reflectance (default: fit eta, k to the "
+                                   "spectrally reduced Fresnel reflectance) or spectral-nk (reduce the n, k "
+                                   "spectra themselves, as renderer tables do)."),
+        gamut: str = typer.Option("map", "--gamut", help="Reflectance no Fresnel term reaches (e.g. gold's red "
+                                  "in linear sRGB): map (desaturate, report Delta E), clip, or error."),
+        export_formats: str = typer.Option("json", "--export", "-e", metavar="FORMATS",
+                                           help="Presets to write: json, mitsuba, mtlx, osl, vex, rsl."),
+        out_dir: Path = typer.Option(Path("presets"), "--out", "-o", help="Folder for the preset files."),
+        name: Optional[str] = typer.Option(None, "--name", "-n", help="Material name (default: the file's)."),
+        json_out: bool = typer.Option(False, "--json", help="Print the result JSON instead of the report.")):
+    """Per-channel RGB eta and k from measured optical constants n(lambda), k(lambda).
+
+    The exact spectral Fresnel reflectance is reduced to the working space and eta_c, k_c are
+    fitted to each channel's curve over all angles (normal incidence exact); the n, k spectra
+    reduced directly (the renderer-table way) are shown beside it with their colour error.
+    Out-of-gamut colours are detected and handled by --gamut, never hidden.
+
+    Example: brdf-fit ior ../shared/data/refractiveindex_info/Au_Johnson.yml --space ACEScg -e json,mitsuba
+    """
+    from .io import load_optical_constants
+    from .ior import reduce_optical_constants
+    from .naming import stem_of
+    from .presets import parse_formats
+    from .presets.ior import IOR_PRESETS, export_ior
+
+    parse_formats(export_formats, IOR_PRESETS)
+    res = reduce_optical_constants(load_optical_constants(path),
+                                   colour_settings(space, illuminant, observer, adaptation), method, gamut)
+    if json_out:
+        out.print_json(json.dumps(res.to_json()))
+    else:
+        out.print(res.report(), highlight=False, markup=False, soft_wrap=True)
+    for p in export_ior(res, export_formats, out_dir, name or stem_of(path)):
+        err.print(f"wrote {p}")
 
 
 @app.command()

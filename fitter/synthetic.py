@@ -36,11 +36,16 @@ def merl_measurement(spec: str, params: dict, noise: float = 0.0, seed: int = 0,
 
 
 def scattered_measurement(spec: str, params: dict, n: int = 2000, noise: float = 0.0, seed: int = 0,
-                          channels=("R", "G", "B"), source: str = "synthetic") -> Measurement:
-    """Random direction pairs (half of them near the specular configuration) of ``spec``."""
+                          channels=("R", "G", "B"), source: str = "synthetic",
+                          wavelengths_nm=None) -> Measurement:
+    """Random direction pairs (half of them near the specular configuration) of ``spec``.
+
+    With ``wavelengths_nm`` the channels are those bands (``"400nm"`` ...), a spectral measurement."""
     from . import geometry
     from .models.albedo import random_directions
 
+    if wavelengths_nm is not None:
+        channels = tuple(f"{w:g}nm" for w in wavelengths_nm)
     rng = np.random.default_rng(seed)
     wi = random_directions(rng, n)
     wo = random_directions(rng, n)
@@ -56,6 +61,8 @@ def scattered_measurement(spec: str, params: dict, n: int = 2000, noise: float =
     if noise:
         sigma = np.abs(values) * noise + 1e-12  # the known standard deviation, from the true values
         values = values * (1.0 + noise * rng.standard_normal(values.shape))
-    meta = Meta(source=source, format="synthetic", colour_space="linear-srgb" if len(channels) == 3 else None,
+    meta = Meta(source=source, format="synthetic",
+                colour_space="linear-srgb" if wavelengths_nm is None and len(channels) == 3 else None,
+                wavelengths_nm=None if wavelengths_nm is None else tuple(float(w) for w in wavelengths_nm),
                 notes=(f"synthetic: {spec} at {params}, noise {noise}, seed {seed}",))
     return Measurement(wi, wo, values, tuple(channels), np.ones(len(wi), bool), meta, sigma=sigma)

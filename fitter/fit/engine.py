@@ -101,10 +101,14 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     cov, _, cost = _standard_errors(problem, u, n_resid, out.normal, free=bounds == 0)
     err = np.sqrt(np.clip(np.diag(cov), 0, None))
     err = np.where(bounds == 0, err, np.nan)  # at a bound: not determined
+    warnings = list(extra_warnings)
+    if n_resid <= len(u):
+        err = np.full_like(err, np.nan)
+        warnings.append(f"{n_resid} residuals for {len(u)} parameters: no degrees of freedom are left, so "
+                        "the fit interpolates the data and has no error estimate")
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = np.where(np.outer(err > 0, err > 0), cov / np.outer(err, err), 0.0)
     params = {}
-    warnings = list(extra_warnings)
     for spec in model.params:
         if spec.name in layout.slices:
             a, b = layout.slices[spec.name]
@@ -165,7 +169,7 @@ def _prepare(measurement, model, loss, fix, init, untie, seed, guess=True):
     loss = LOSSES[loss] if isinstance(loss, str) else loss
     fixed = _parse_fix(model, fix)
     n_free = sum(int(np.prod(model.shape_of(p))) for p in model.params if p.name not in fixed)
-    if v.n_samples * v.n_channels <= n_free:
+    if v.n_samples * v.n_channels < n_free:
         raise FitterError(f"{v.meta.source}: {v.n_samples} valid samples cannot determine {n_free} "
                           f"parameters of '{model.spec}'")
     # shapes follow untie; without a data-driven guess (the caller sets the values) the defaults

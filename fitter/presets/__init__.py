@@ -58,11 +58,13 @@ for _p in (PresetFormat("vex", "Houdini VEX shader + seed VEX_* presets", vex_fi
     PRESETS.register(_p.name, _p)
 
 
-def parse_formats(spec) -> list[str]:
+def parse_formats(spec, registry: Registry | None = None) -> list[str]:
+    """``"a,b"`` or ``["a", "b"]`` -> the names, each checked against ``registry`` (default PRESETS)."""
+    registry = PRESETS if registry is None else registry
     names = [s.strip() for part in ([spec] if isinstance(spec, str) else spec) for s in str(part).split(",")]
     names = [n for n in names if n]
     for n in names:
-        PRESETS[n]
+        registry[n]
     return list(dict.fromkeys(names))
 
 

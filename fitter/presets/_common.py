@@ -52,6 +52,11 @@ def fmt(v, digits=9) -> str:
     return f"{float(v):.{digits}g}"
 
 
+def _colour_text(c: dict) -> str:
+    return (f"{c['space_description']}, illuminant {c['illuminant']}, CIE {c['observer']} degree observer, "
+            f"{c['adaptation']} adaptation")
+
+
 def header_lines(f: Fitted, target: str, mapping_note: str = "", error: float | None = None) -> list[str]:
     """The statements CONVENTIONS.md requires in every preset, one per line (comment-safe)."""
     r = f.result
@@ -66,7 +71,9 @@ def header_lines(f: Fitted, target: str, mapping_note: str = "", error: float | 
         "Cl * pi * rho * max(N.L, 0)",
         "light units: multiples of pi, as the seed's shaders (white Lambert under a unit light shades to 1): "
         "Kd*Cdiff = pi*rho_d = kd",
-        f"colour space: {r.colour_space or 'n/a'}, linear (not gamma-encoded)",
+        f"colour space: {r.colour_space or 'n/a'}, linear (not gamma-encoded)" +
+        (f"; reduced from spectra ({r.extra['spectral']['method']}): {_colour_text(r.extra['colour'])}"
+         if "colour" in (r.extra or {}) else ""),
         f"roughness: {c.get('roughness', 'alpha is the microfacet width itself')}",
         f"loss: {r.loss} ({r.loss_definition}); metrics " +
         ", ".join(f"{k} {v:.4g}" for k, v in r.metrics.items()),

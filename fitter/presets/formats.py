@@ -101,10 +101,10 @@ def materialx_document(f: Fitted):
     return doc, form
 
 
-def materialx_files(f: Fitted) -> dict[str, str]:
+def validated_mtlx(doc) -> str:
+    """The document as XML, after it validates against the standard data libraries."""
     import MaterialX as mx
 
-    doc, _ = materialx_document(f)
     lib = mx.createDocument()
     mx.loadLibraries(mx.getDefaultDataLibraryFolders(), mx.getDefaultDataSearchPath(), lib)
     check = mx.createDocument()
@@ -113,7 +113,11 @@ def materialx_files(f: Fitted) -> dict[str, str]:
     ok, message = check.validate()
     if not ok:  # our own output: a bug, not user input
         raise RuntimeError(f"generated MaterialX does not validate: {message}")
-    return {f"{shader_name(f)}.mtlx": mx.writeToXmlString(doc)}
+    return mx.writeToXmlString(doc)
+
+
+def materialx_files(f: Fitted) -> dict[str, str]:
+    return {f"{shader_name(f)}.mtlx": validated_mtlx(materialx_document(f)[0])}
 
 
 # -- JSON -----------------------------------------------------------------------------------------
