@@ -149,6 +149,8 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
                                      "to RGB, then fit) or per-band (fit each band, then reduce the parameters)."),
         space: str = SpaceOpt, illuminant: str = IlluminantOpt, observer: str = ObserverOpt,
         adaptation: str = AdaptOpt,
+        report: bool = typer.Option(False, "--report", "-r", help="Also write OUT/NAME.report.html with polar "
+                                    "plots, theta_h x theta_d maps, lit spheres (PNG + EXR) and the corner plot."),
         format: Optional[str] = FormatOpt, option: Optional[list[str]] = OptionOpt,
         json_out: bool = typer.Option(False, "--json", help="Print the result JSON instead of the report.")):
     """Fit a model to a measurement: prints an lmfit-style report (values, standard errors,
@@ -204,11 +206,18 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
     else:
         out.print(result.report(), highlight=False, markup=False, soft_wrap=True)
         err.print(f"wrote {target}")
+    written = []
     if export_formats:
         from .presets import export as write_presets
 
-        for p in write_presets(result, export_formats, out_dir, name or stem_of(path)):
+        written = write_presets(result, export_formats, out_dir, name or stem_of(path))
+        for p in written:
             err.print(f"wrote {p}")
+    if report:
+        from .report import build_report
+
+        rep = build_report(result, measurement, out_dir, stem, presets=written)
+        err.print(f"wrote {rep.html}")
 
 
 def _posterior(measurement, result, out_dir, stem, walkers, steps, seed):
@@ -246,6 +255,52 @@ def posterior(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written
     atomic.write_text(fit_json, result.dumps())
     out.print(result.report(), highlight=False, markup=False, soft_wrap=True)
     err.print(f"updated {fit_json}")
+
+
+@app.command("report")
+def report_cmd(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written by `brdf-fit fit`."),
+               data: Optional[Path] = typer.Option(None, "--data", "-d", help="The measurement the fit was made on "
+                                                   "(default: the path recorded in the fit; without it, the "
+                                                   "pictures show the fit only)."),
+               out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Folder for the report "
+                                                      "(default: beside FIT.json)."),
+               size: int = typer.Option(256, "--size", min=32, max=4096, help="Lit-sphere size in pixels."),
+               lights: str = typer.Option("key", "--lights", help="key (one directional light) or studio "
+                                          "(three lights)."),
+               format: Optional[str] = FormatOpt, option: Optional[list[str]] = OptionOpt):
+    """Write a self-contained HTML report for a saved fit: parameter table with uncertainties,
+    metrics, conventions, warnings, in-plane polar plots (linear and log), theta_h x theta_d maps of
+    data, fit and error (gridded data), lit spheres of data and fit (PNG and linear EXR) and the
+    posterior's corner plot when there is one. Open NAME.report.html in a browser."""
+    from .fit import FitResult
+    from .io import load
+    from .naming import stem_of
+    from .report import build_report
+    from .report.figures import LIGHTS
+    from .uncertainty import check_data
+
+    if lights not in LIGHTS:
+        raise FitterError(f"--lights must be one of {', '.join(LIGHTS)}, not '{lights}'")
+    result = FitResult.load(fit_json)
+    src = data or (Path(result.data["path"]) if result.data.get("path") else None)
+    measurement = None
+    if src is not None and (data is not None or src.exists()):
+        measurement = load(src, format, parse_options(option))
+        from .spectral import is_spectral
+
+        if not is_spectral(measurement):
+            check_data(result, measurement)
+    else:
+        err.print(f"note: the fit's data ({src}) is not here; pass --data to compare against it")
+    target = out_dir or fit_json.parent
+    stem = stem_of(fit_json)
+    from .presets._common import identifier
+
+    ident = identifier(stem)  # presets are named after the shader identifier
+    presets = sorted(p for p in Path(target).glob(ident + "*") if p.is_file())
+    rep = build_report(result, measurement, target, stem, presets=presets, size=size, lights=lights)
+    for p in [*rep.images.values(), *rep.exr, rep.html]:
+        out.print(f"wrote {p}")
 
 
 @app.command()

@@ -1,0 +1,147 @@
+"""Reports: see the fit.  ``build_report(result, measurement, out_dir, name)`` writes
+
+* ``NAME.polar.png``: in-plane slices at 15-75 degrees incidence, data points and fit lines, linear
+  and log scale;
+* ``NAME.halfdiff.png`` (gridded data): theta_h x theta_d maps of data, fit and log ratio;
+* ``NAME.sphere.png`` (data | fit, tone-mapped sRGB) and ``NAME.sphere-data.exr``,
+  ``NAME.sphere-fit.exr`` (linear radiance, same camera and lights);
+* ``NAME.corner.png`` when the fit has a posterior whose chain file is readable;
+* ``NAME.report.html``: one self-contained page (images embedded) with the parameter table,
+  metrics, conventions, warnings and links to the presets.
+
+``batch_index(rows, path)`` writes a batch's index page.  Geometry and units: :mod:`.figures`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import write_text
+from ..fit.result import FitResult
+from ..measurement import Measurement
+from ..naming import confined, safe_name
+from . import figures
+from .html import index_page, write_fit_page
+from .lookup import DataLookup
+
+
+@dataclass
+class Report:
+    html: Path
+    images: dict = field(default_factory=dict)  # caption -> png
+    exr: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
+
+    @property
+    def thumbnail(self) -> Path | None:
+        return next((p for cap, p in self.images.items() if cap.startswith("lit sphere")), None)
+
+
+SPHERE_CAPTION = "lit sphere: data (left) | fit (right), one directional light, shared exposure, sRGB-encoded"
+
+
+def model_function(result: FitResult):
+    """``fn(wi, wo) -> (N, C)`` evaluating the fitted model."""
+    from ..presets._common import fitted
+
+    f = fitted(result)
+    values = {k: np.asarray(v) for k, v in f.values.items()}
+
+    def fn(wi, wo):
+        out = np.asarray(f.model(values, np.asarray(wi, float), np.asarray(wo, float)))
+        return np.broadcast_to(out, (len(wi), len(result.channels))) if out.shape[1] == 1 else out
+
+    return fn
+
+
+def matching_data(result: FitResult, measurement: Measurement) -> Measurement:
+    """The measurement in the fit's channels (spectral data are reduced as the fit recorded)."""
+    from ..spectral import is_spectral, reduce_measurement
+
+    if is_spectral(measurement) and tuple(result.channels) != tuple(measurement.channels):
+        c = (result.extra or {}).get("colour")
+        if c is None:
+            raise ValueError("spectral data for an RGB fit without recorded colour settings")
+        from ..colour import ColourSettings
+
+        measurement = reduce_measurement(measurement, ColourSettings(c["space"], c["illuminant"], c["observer"],
+                                                                     c["adaptation"]))
+    return measurement
+
+
+def _corner(result, out_dir, stem, notes):
+    post = (result.extra or {}).get("posterior")
+    if not post:
+        return None
+    chain = post["diagnostics"].get("chain")
+    if not chain or not Path(chain).exists():
+        notes.append("the fit has a posterior, but its chain file is not here: no corner plot")
+        return None
+    from types import SimpleNamespace
+
+    from ..uncertainty.plots import corner_plot
+
+    d = post["diagnostics"]
+    with np.load(chain) as z:
+        samples = z["chain"][d["discard"]::max(d["thin"], 1)].reshape(-1, z["chain"].shape[-1])
+    names = post["correlation"]["names"]
+    optimum = []
+    for lab in names:
+        base, _, ch = lab.partition("[")
+        p = result.parameters.get(base)
+        if p is None:
+            optimum.append(post["noise_scale_log_sigma"]["median"])
+            continue
+        v = np.atleast_1d(np.asarray(p.value, float))
+        optimum.append(float(v[result.channels.index(ch[:-1])] if ch and len(v) > 1 else v[0]))
+    return corner_plot(SimpleNamespace(samples=samples, names=names, optimum=np.asarray(optimum)),
+                       confined(out_dir, stem + ".corner.png"))
+
+
+def build_report(result: FitResult, measurement: Measurement | None, out_dir, name: str,
+                 presets=(), size: int = 256, lights="key") -> Report:
+    """Write every picture and the HTML page for one fit (see the module doc)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stem = safe_name(name)
+    fn = model_function(result)
+    notes = []
+    lookup = None
+    if measurement is not None:
+        measurement = matching_data(result, measurement)
+        lookup = DataLookup(measurement)
+    else:
+        notes.append("no measurement given: the pictures show the fit only")
+    images = {}
+    images["in-plane polar plots, linear (top) and log (bottom)"] = figures.polar_plot(
+        fn, lookup, result.channels, confined(out_dir, stem + ".polar.png"), title=name)
+    if measurement is not None and measurement.meta.grid is not None:
+        images["theta_h x theta_d: data | fit | log ratio"] = figures.halfdiff_map(
+            fn, lookup, confined(out_dir, stem + ".halfdiff.png"), title=name)
+    fit_img = figures.lit_sphere(fn, size, lights)
+    spheres = [fit_img]
+    exr = [figures.write_sphere_exr(confined(out_dir, stem + ".sphere-fit.exr"), fit_img, lights, "fitted model")]
+    if lookup is not None:
+        data_img = figures.lit_sphere(lookup, size, lights)
+        spheres.insert(0, data_img)
+        exr.insert(0, figures.write_sphere_exr(confined(out_dir, stem + ".sphere-data.exr"), data_img, lights,
+                                               "measured data (MERL bin lookup or nearest sample)"))
+        if data_img.missing:
+            notes.append(f"lit sphere: {data_img.missing} pixels have no measured value nearby (shown black)")
+    png, _ = figures.sphere_pngs(spheres, confined(out_dir, stem + ".sphere.png"))
+    images[SPHERE_CAPTION if lookup is not None else "lit sphere: fit, one directional light, sRGB-encoded"] = png
+    corner = _corner(result, out_dir, stem, notes)
+    if corner is not None:
+        images["posterior corner plot (red: optimum)"] = corner
+    page = confined(out_dir, stem + ".report.html")
+    write_fit_page(page, result, images, list(presets), out_dir, name, notes)
+    return Report(page, images, exr, notes)
+
+
+def batch_index(rows: list[dict], path, title: str = "fitter batch") -> Path:
+    return write_text(path, index_page(rows, title))
+
+
+__all__ = ["Report", "batch_index", "build_report", "model_function"]

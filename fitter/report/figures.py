@@ -1,0 +1,298 @@
+"""The report's pictures: polar plots, theta_h x theta_d maps and lit spheres.
+
+All drawing uses ``matplotlib.figure.Figure`` with the Agg canvas directly (never pyplot), so it
+works headless and leaves the user's backend alone.  Every file is written atomically.
+
+Geometry of the pictures (stated here once; the EXR headers repeat it):
+
+* **polar plots**: the light in the x-z plane at ``theta_i`` (``wi = (-sin theta_i, 0, cos theta_i)``),
+  the view swept over the same plane, ``wo = (sin theta_v, 0, cos theta_v)``; positive ``theta_v``
+  is the specular side (the mirror direction is ``theta_v = theta_i``).
+* **lit spheres**: an orthographic camera on +z looking down -z at a unit sphere filling the
+  image; pixel ``(row, col)`` of an ``S x S`` image has ``x = 2 (col + 0.5)/S - 1``,
+  ``y = 1 - 2 (row + 0.5)/S``, normal ``n = (x, y, sqrt(1 - x^2 - y^2))``, view ``v = (0, 0, 1)``;
+  directional lights of irradiance ``E`` (default ``pi``, so a white Lambertian surface facing the
+  light has radiance 1); radiance ``L = sum E rho(wi, wo) max(n.l, 0)`` with ``wi, wo`` the light and
+  view in the frame of ``n`` (isotropic models: the tangent does not matter).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_path
+
+INCIDENCES_DEG = (15, 30, 45, 60, 75)
+CHANNEL_COLOURS = {"R": "tab:red", "G": "tab:green", "B": "tab:blue", "Y": "black"}
+LIGHTS = {
+    "key": (((-1.0, 1.0, 1.5), np.pi),),
+    "studio": (((-1.0, 1.0, 1.5), 0.7 * np.pi), ((1.2, 0.2, 0.8), 0.25 * np.pi), ((0.3, -1.0, 0.4), 0.15 * np.pi)),
+}
+
+
+def _figure(w, h):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(w, h), dpi=100)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig, path) -> Path:
+    path = Path(path)
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png", dpi=100)
+    return path
+
+
+def _colours(channels):
+    return [CHANNEL_COLOURS.get(c, f"C{i}") for i, c in enumerate(channels)]
+
+
+def _eval(model_fn, wi, wo):
+    return np.asarray(model_fn(np.asarray(wi, float), np.asarray(wo, float)))
+
+
+# -- polar plots ------------------------------------------------------------------------------
+def in_plane(theta_i_deg, theta_v_deg):
+    ti, tv = np.radians(theta_i_deg), np.radians(np.asarray(theta_v_deg, float))
+    wi = np.tile([-np.sin(ti), 0.0, np.cos(ti)], (tv.size, 1))
+    wo = np.stack([np.sin(tv), np.zeros_like(tv), np.cos(tv)], -1)
+    return wi, wo
+
+
+def polar_plot(model_fn, lookup, channels, path, incidences=INCIDENCES_DEG, title="") -> Path:
+    """In-plane slices: data as points, fit as lines, per channel; top row linear, bottom log."""
+    k = len(incidences)
+    fig = _figure(3.2 * k, 7.0)
+    cols = _colours(channels)
+    tv_fit = np.linspace(-89.5, 89.5, 359)
+    tv_dat = np.arange(-88.0, 89.0, 2.0)
+    for j, ti in enumerate(incidences):
+        fit = _eval(model_fn, *in_plane(ti, tv_fit))
+        dat = lookup(*in_plane(ti, tv_dat)) if lookup is not None else np.full((tv_dat.size, len(channels)), np.nan)
+        top = float(np.nanmax([np.nanmax(fit), np.nanmax(dat) if np.isfinite(dat).any() else 0.0]))
+        pos = np.concatenate([fit[fit > 0], dat[np.isfinite(dat) & (dat > 0)]])
+        floor = max(float(pos.min()) if pos.size else top * 1e-4, top * 1e-4)
+        for row, scale in enumerate(("linear", "log")):
+            ax = fig.add_subplot(2, k, row * k + j + 1, projection="polar")
+            ax.set_theta_zero_location("N")
+            ax.set_theta_direction(-1)
+            ax.set_thetamin(-90)
+            ax.set_thetamax(90)
+            for c, col in enumerate(cols):
+                if scale == "log":
+                    ax.plot(np.radians(tv_fit), np.log10(np.maximum(fit[:, c], floor)), color=col, lw=1.2)
+                    ok = np.isfinite(dat[:, c]) & (dat[:, c] > 0)
+                    ax.plot(np.radians(tv_dat[ok]), np.log10(np.maximum(dat[ok, c], floor)), ".", color=col, ms=3)
+                else:
+                    ax.plot(np.radians(tv_fit), fit[:, c], color=col, lw=1.2, label=f"fit {channels[c]}")
+                    ok = np.isfinite(dat[:, c])
+                    ax.plot(np.radians(tv_dat[ok]), dat[ok, c], ".", color=col, ms=3, label=f"data {channels[c]}")
+            if scale == "log":
+                lo, hi = np.log10(floor), np.log10(top * 1.5)
+                ax.set_rlim(lo, hi)
+                ticks = np.arange(np.ceil(lo), np.floor(hi) + 1)
+                ticks = ticks[::max(1, int(np.ceil(len(ticks) / 3)))]
+                ax.set_rticks(ticks)
+                ax.set_yticklabels([f"1e{int(t)}" for t in ticks], fontsize=7)
+            else:
+                ax.set_rlim(0, top * 1.08)
+                from matplotlib.ticker import MaxNLocator
+
+                ax.yaxis.set_major_locator(MaxNLocator(3))
+                ax.tick_params(axis="y", labelsize=7)
+            ax.set_rlabel_position(-80)
+            ax.tick_params(axis="x", labelsize=7)
+            ax.plot([np.radians(-ti)], [ax.get_ylim()[1]], marker="v", color="orange", ms=8, clip_on=False)
+            ax.set_title(f"theta_i = {ti} deg, {scale}", fontsize=9)
+            if j == 0 and row == 0:
+                handles, labels = ax.get_legend_handles_labels()
+                fig.legend(handles, labels, loc="lower center", ncol=2 * len(channels), fontsize=8, frameon=False)
+    fig.suptitle((title + ": " if title else "") + "rho (1/sr) in the plane of incidence; points data, lines fit; "
+                 "orange marker = light; positive angles = specular side", fontsize=10)
+    fig.subplots_adjust(left=0.03, right=0.98, top=0.88, bottom=0.08, wspace=0.3, hspace=0.3)
+    return _save(fig, path)
+
+
+# -- theta_h x theta_d maps ---------------------------------------------------------------------
+def halfdiff_grid(n_h=90, n_d=90):
+    """MERL's bin centres on theta_h (sqrt-spaced) and theta_d, at phi_d = 90 degrees."""
+    from ..geometry import rusinkiewicz_to_directions
+
+    th = ((np.arange(n_h) + 0.5) / n_h) ** 2 * (np.pi / 2)
+    td = (np.arange(n_d) + 0.5) / n_d * (np.pi / 2)
+    TH, TD = np.meshgrid(th, td)  # rows theta_d, cols theta_h
+    wi, wo = rusinkiewicz_to_directions(TH.ravel(), TD.ravel(), np.pi / 2)
+    return th, td, wi, wo
+
+
+def halfdiff_map(model_fn, lookup, path, title="") -> Path:
+    """log10 of the channel mean: data | fit (shared colour bar) | log10(fit/data), at phi_d = 90."""
+    th, td, wi, wo = halfdiff_grid()
+    shape = (td.size, th.size)
+    fit = _eval(model_fn, wi, wo).mean(axis=1).reshape(shape)
+    dat = lookup(wi, wo).mean(axis=1).reshape(shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ld = np.where(dat > 0, np.log10(dat), np.nan)
+        lf = np.where(fit > 0, np.log10(fit), np.nan)
+        ratio = lf - ld
+    both = np.concatenate([ld[np.isfinite(ld)], lf[np.isfinite(lf)]])
+    vmin, vmax = (np.percentile(both, 1), np.percentile(both, 99.9)) if both.size else (-3, 1)
+    lim = float(np.nanpercentile(np.abs(ratio), 99)) if np.isfinite(ratio).any() else 1.0
+    lim = max(lim, 1e-3)
+    import matplotlib
+
+    seq = matplotlib.colormaps["magma"].with_extremes(bad="0.75")
+    div = matplotlib.colormaps["RdBu_r"].with_extremes(bad="0.75")
+    fig = _figure(14, 4.6)
+    ext = [0, th.size, 0, td.size]
+    axes = [fig.add_axes([x, 0.14, 0.24, 0.72]) for x in (0.04, 0.33, 0.68)]
+    im = None
+    for ax, img, name in ((axes[0], ld, "data"), (axes[1], lf, "fit")):
+        im = ax.imshow(np.ma.masked_invalid(img), origin="lower", cmap=seq, vmin=vmin, vmax=vmax, extent=ext,
+                       aspect="auto", interpolation="nearest")
+        ax.set_title(f"log10 rho, {name}", fontsize=10)
+    fig.colorbar(im, cax=fig.add_axes([0.58, 0.14, 0.01, 0.72]), label="log10 rho (1/sr), channel mean")
+    im2 = axes[2].imshow(np.ma.masked_invalid(ratio), origin="lower", cmap=div, vmin=-lim, vmax=lim, extent=ext,
+                         aspect="auto", interpolation="nearest")
+    axes[2].set_title("log10(fit / data)", fontsize=10)
+    fig.colorbar(im2, cax=fig.add_axes([0.93, 0.14, 0.01, 0.72]), label="log10 ratio")
+    deg = np.array([0, 2, 10, 20, 40, 60, 90])
+    for ax in axes:
+        ax.set_xticks(np.sqrt(np.radians(deg) / (np.pi / 2)) * th.size)
+        ax.set_xticklabels([str(d) for d in deg], fontsize=8)
+        ax.set_yticks(np.linspace(0, td.size, 7))
+        ax.set_yticklabels([f"{d:.0f}" for d in np.linspace(0, 90, 7)], fontsize=8)
+        ax.set_xlabel("theta_h (deg, sqrt scale)", fontsize=9)
+    axes[0].set_ylabel("theta_d (deg)", fontsize=9)
+    fig.suptitle((title + ": " if title else "") + "theta_h x theta_d at phi_d = 90 deg; grey = no data",
+                 fontsize=10)
+    return _save(fig, path)
+
+
+# -- lit spheres ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SphereImage:
+    radiance: np.ndarray  # (S, S, C) linear, 0 outside the sphere
+    inside: np.ndarray  # (S, S) bool
+    missing: int  # pixels inside the sphere with no data (data spheres)
+
+
+def sphere_geometry(size: int):
+    """``(normals (S, S, 3), inside (S, S))`` of the orthographic sphere (see the module doc)."""
+    c = (np.arange(size) + 0.5) / size * 2.0 - 1.0
+    X, Y = np.meshgrid(c, -c)
+    r2 = X ** 2 + Y ** 2
+    inside = r2 < 1.0
+    n = np.stack([X, Y, np.sqrt(np.clip(1.0 - r2, 0.0, None))], -1)
+    return n, inside
+
+
+def local_frame(n):
+    """Tangent and bitangent for unit normals ``n`` (Duff et al. 2017, branchless)."""
+    x, y, z = n[..., 0], n[..., 1], n[..., 2]
+    sign = np.where(z >= 0, 1.0, -1.0)
+    a = -1.0 / (sign + z)
+    b = x * y * a
+    t = np.stack([1.0 + sign * x * x * a, sign * b, -sign * x], -1)
+    bt = np.stack([b, sign + y * y * a, -y], -1)
+    return t, bt
+
+
+def lit_sphere(fn, size: int, lights="key") -> SphereImage:
+    """Radiance of ``fn(wi, wo) -> (N, C)`` on the sphere under ``lights`` (a LIGHTS name or a list
+    of ``(direction, irradiance)``)."""
+    n, inside = sphere_geometry(size)
+    t, bt = local_frame(n)
+    nv = n[inside]
+    tv, bv = t[inside], bt[inside]
+    view = np.array([0.0, 0.0, 1.0])
+    to_local = lambda d: np.stack([tv @ d, bv @ d, nv @ d], -1)  # noqa: E731
+    wo = to_local(view)
+    total = None
+    missing = np.zeros(len(nv), bool)
+    for d, e in (LIGHTS[lights] if isinstance(lights, str) else lights):
+        d = np.asarray(d, float) / np.linalg.norm(d)
+        wi = to_local(d)
+        lit = wi[:, 2] > 0
+        val = np.zeros((len(nv), 1))
+        if lit.any():
+            rho = np.asarray(fn(wi[lit], wo[lit]), float)
+            val = np.zeros((len(nv), rho.shape[1]))
+            bad = ~np.isfinite(rho).all(axis=1)
+            missing[np.flatnonzero(lit)[bad]] = True
+            val[lit] = np.nan_to_num(rho) * e * wi[lit, 2:3]
+        total = val if total is None else total + val
+    img = np.zeros((size, size, total.shape[1]))
+    img[inside] = total
+    return SphereImage(img, inside, int(missing.sum()))
+
+
+def srgb_encode(x):
+    x = np.clip(x, 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+
+
+def tone_map(images, exposure=None):
+    """One exposure for all images (the last image's 90th-percentile brightest channel -> 0.5), then
+    extended Reinhard ``x (1 + x / w^2) / (1 + x)`` with white ``w`` at that image's maximum, so the
+    highlight and the body both stay readable; then sRGB encoding."""
+    ref = images[-1]
+    vals = ref.radiance[ref.inside].max(axis=1) if ref.inside.any() else np.ones(1)
+    exposure = exposure or 0.5 / max(float(np.percentile(vals, 90)), 1e-12)
+    white = max(float(vals.max()) * exposure, 1.0)
+    out = []
+    for im in images:
+        rgb = im.radiance if im.radiance.shape[-1] == 3 else np.repeat(im.radiance[..., :1], 3, -1)
+        x = np.clip(rgb * exposure, 0.0, None)
+        enc = srgb_encode(x * (1.0 + x / white ** 2) / (1.0 + x))
+        enc[~im.inside] = 0.12  # a dark grey background
+        out.append(enc)
+    return out, exposure
+
+
+def write_png(path, rgb) -> Path:
+    from PIL import Image
+
+    arr = (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8)
+    path = Path(path)
+    with atomic_path(path, suffix=".png") as tmp:
+        Image.fromarray(arr, "RGB").save(tmp, format="PNG")
+    return path
+
+
+def sphere_pngs(images, path, gap: int = 8) -> tuple[Path, float]:
+    """Data and fit side by side (left to right, as given), one shared exposure."""
+    enc, exposure = tone_map(images)
+    h = enc[0].shape[0]
+    parts = []
+    for i, e in enumerate(enc):
+        if i:
+            parts.append(np.full((h, gap, 3), 1.0))
+        parts.append(e)
+    return write_png(path, np.concatenate(parts, axis=1)), exposure
+
+
+def write_sphere_exr(path, image: SphereImage, lights, what: str) -> Path:
+    """Linear radiance (float32) with the camera, lights and units in the header."""
+    import OpenEXR
+
+    rad = image.radiance.astype(np.float32)
+    names = ("R", "G", "B") if rad.shape[-1] == 3 else ("Y",)
+    spec = LIGHTS[lights] if isinstance(lights, str) else lights
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
+              "fitter:content": f"lit sphere, {what}: linear radiance L = sum E rho(wi, wo) max(n.l, 0)",
+              "fitter:camera": "orthographic on +z looking down -z; x = 2(col+0.5)/S - 1, y = 1 - 2(row+0.5)/S, "
+                               "n = (x, y, sqrt(1 - x^2 - y^2)), view (0, 0, 1)",
+              "fitter:lights": "; ".join(f"dir ({', '.join(f'{v:.6g}' for v in np.asarray(d) / np.linalg.norm(d))}) "
+                                         f"E {e:.9g}" for d, e in spec),
+              "fitter:units": "irradiance E = pi: a white Lambertian facing the light has radiance 1 (seed units)"}
+    chans = {n: np.ascontiguousarray(rad[..., i]) for i, n in enumerate(names)}
+    path = Path(path)
+    with atomic_path(path, suffix=".exr") as tmp:
+        OpenEXR.File(header, chans).write(str(tmp))
+    return path

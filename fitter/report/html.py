@@ -1,0 +1,150 @@
+"""Self-contained HTML: one page per fit (images embedded as base64 PNG) and a batch index."""
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import write_text
+
+CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:1200px;
+color:#222;padding:0 1em}
+h1{font-size:1.5em}h2{font-size:1.15em;margin-top:1.6em;border-bottom:1px solid #ddd}
+table{border-collapse:collapse;font-size:.9em}td,th{border:1px solid #ddd;padding:.25em .6em;text-align:left}
+th{background:#f4f4f4}td.num{font-family:ui-monospace,Menlo,monospace;text-align:right}
+.warn{background:#fff4e5;border-left:4px solid #f0a020;padding:.4em .8em;margin:.3em 0}
+img{max-width:100%;border:1px solid #eee}figure{margin:1em 0}figcaption{font-size:.85em;color:#555}
+th.sortable{cursor:pointer}th.sortable:after{content:" \\2195";color:#aaa}
+"""
+
+SORT_JS = """
+document.querySelectorAll('th.sortable').forEach(function(th){th.addEventListener('click',function(){
+var t=th.closest('table'),i=Array.prototype.indexOf.call(th.parentNode.children,th),b=t.tBodies[0];
+var asc=th.dataset.asc!=='1';th.dataset.asc=asc?'1':'0';
+var rows=Array.prototype.slice.call(b.rows);rows.sort(function(a,c){
+var x=parseFloat(a.cells[i].dataset.v),y=parseFloat(c.cells[i].dataset.v);
+if(isNaN(x)||isNaN(y)){x=a.cells[i].textContent;y=c.cells[i].textContent;return asc?(x>y?1:-1):(x<y?1:-1);}
+return asc?x-y:y-x;});rows.forEach(function(r){b.appendChild(r);});});});
+"""
+
+e = html.escape
+
+
+def data_uri(png: Path) -> str:
+    return "data:image/png;base64," + base64.b64encode(Path(png).read_bytes()).decode("ascii")
+
+
+def _fmt(v, digits=6):
+    a = np.atleast_1d(np.asarray(v, float)) if v is not None else None
+    if a is None:
+        return "-"
+    return ", ".join("n/a" if not np.isfinite(x) else f"{x:.{digits}g}" for x in a)
+
+
+def _param_rows(result) -> str:
+    rows = []
+    for name, p in result.parameters.items():
+        post = p.posterior
+        post_txt = "-"
+        if post:
+            post_txt = "; ".join(f"{m:.5g} [{a:.5g}, {b:.5g}]" for m, a, b in
+                                 zip(*(np.atleast_1d(np.asarray(post[k], float)) for k in ("median", "p16", "p84"))))
+        bound = ""
+        if p.at_bound and any(p.at_bound):
+            bound = " (at a bound)"
+        rows.append(f"<tr><td>{e(name)}</td><td class=num>{e(_fmt(p.value))}</td>"
+                    f"<td class=num>{e(_fmt(p.stderr, 3)) if p.vary else 'fixed'}</td>"
+                    f"<td class=num>{e(post_txt)}</td><td class=num>[{p.min:g}, {p.max:g}]{e(bound)}</td>"
+                    f"<td>{e(p.units or '')}</td></tr>")
+    return "\n".join(rows)
+
+
+def fit_page(result, images: dict, presets: list, out_dir: Path, name: str, notes=()) -> str:
+    """The HTML text of one fit's report.  ``images``: {caption: png path}; ``presets``: paths."""
+    warnings = list(result.warnings) + list(notes)
+    pl = result.plausibility or {}
+    metric_rows = "".join(f"<tr><td>{e(k)}</td><td class=num>{v:.6g}</td></tr>" for k, v in result.metrics.items())
+    conv = "".join(f"<tr><td>{e(k)}</td><td>{e(str(v))}</td></tr>" for k, v in (result.conventions or {}).items())
+    solver = result.solver
+    figs = "".join(f'<figure><img src="{data_uri(p)}" alt="{e(cap)}"><figcaption>{e(cap)}</figcaption></figure>'
+                   for cap, p in images.items())
+    links = "".join(f'<li><a href="{e(Path(p).name)}">{e(Path(p).name)}</a></li>' for p in presets) or \
+        "<li>none written (use --export)</li>"
+    warn_html = "".join(f'<div class="warn">{e(w)}</div>' for w in warnings) or "<p>none</p>"
+    post = (result.extra or {}).get("posterior")
+    post_html = ""
+    if post:
+        d = post["diagnostics"]
+        post_html = (f"<h2>Posterior (emcee)</h2><p>{d['walkers']} walkers x {d['steps']} steps, discard "
+                     f"{d['discard']}, thin {d['thin']}, acceptance {d['acceptance_fraction']:.3f}, effective samples "
+                     f"{d['effective_samples']:.0f}, max tau {max(d['tau']):.1f}; {e(d['meaning'])}</p>")
+    spectral = (result.extra or {}).get("spectral")
+    colour = (result.extra or {}).get("colour")
+    spec_html = ""
+    if spectral and colour:
+        spec_html = (f"<h2>Spectral reduction</h2><p>{e(spectral['method'])}, {spectral['bands']} bands "
+                     f"{spectral['range_nm'][0]:g}-{spectral['range_nm'][1]:g} nm -> {e(colour['space_description'])}, "
+                     f"illuminant {e(colour['illuminant'])}, CIE {e(colour['observer'])} degree observer, "
+                     f"{e(colour['adaptation'])} adaptation</p>")
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>fitter report: {e(name)}</title><style>{CSS}</style></head>
+<body>
+<h1>{e(name)}: {e(result.model)}</h1>
+<p><code>{e(result.formula)}</code></p>
+<p>Source <code>{e(str(result.data.get('path')))}</code> ({e(str(result.data.get('format')))},
+{result.data.get('samples')} samples, sha256 <code>{e(str(result.data.get('sha256'))[:16])}</code>);
+channels {e(', '.join(result.channels))}; colour space {e(str(result.colour_space))}.
+Loss <b>{e(result.loss)}</b> ({e(result.loss_definition)}){', robust ' + e(result.robust) if result.robust else ''};
+solver {e(str(solver.get('name')))}, {'converged' if solver.get('converged') else '<b>NOT converged</b>'} in
+{solver.get('iterations')} iterations, {solver.get('seconds', 0):.2f} s.</p>
+<h2>Warnings</h2>{warn_html}
+<h2>Parameters</h2>
+<table><thead><tr><th>parameter</th><th>value</th><th>std. error (Laplace)</th>
+<th>posterior median [16%, 84%]</th><th>bounds</th><th>units</th></tr></thead><tbody>
+{_param_rows(result)}
+</tbody></table>
+<h2>Metrics</h2><table><tbody>{metric_rows}</tbody></table>
+<p>Plausibility: non-negative {pl.get('non_negative')}, reciprocal {pl.get('reciprocal')},
+energy-conserving {pl.get('energy_conserving')} (max directional albedo {pl.get('max_albedo', float('nan')):.4g}).</p>
+{post_html}{spec_html}
+<h2>Figures</h2>{figs}
+<h2>Presets</h2><ul>{links}</ul>
+<h2>Conventions</h2><table><tbody>{conv}</tbody></table>
+<h2>Provenance</h2><pre>{e(json.dumps(result.provenance, indent=2))}</pre>
+</body></html>
+"""
+
+
+def write_fit_page(path, *args, **kwargs) -> Path:
+    return write_text(path, fit_page(*args, **kwargs))
+
+
+def index_page(rows: list[dict], title: str = "fitter batch") -> str:
+    """One row per fit: ``{"name", "report" (relative href), "thumbnail" (png path or None),
+    "model", "status", "metrics": {...}, "message"}``; metric columns sort on click."""
+    metric_names = sorted({k for r in rows for k in (r.get("metrics") or {})})
+    head = "".join(f'<th class="sortable">{e(m)}</th>' for m in metric_names)
+    body = []
+    for r in rows:
+        thumb = f'<img src="{data_uri(r["thumbnail"])}" style="height:64px">' if r.get("thumbnail") else ""
+        link = f'<a href="{e(r["report"])}">{e(r["name"])}</a>' if r.get("report") else e(r["name"])
+        cells = "".join(
+            f'<td class=num data-v="{(r.get("metrics") or {}).get(m, float("nan"))}">'
+            f'{(r.get("metrics") or {}).get(m, float("nan")):.4g}</td>' for m in metric_names)
+        rank = r.get("rank")
+        body.append(f"<tr><td>{thumb}</td><td>{link}</td><td>{e(str(r.get('model', '')))}</td>"
+                    f"<td data-v=\"{rank if rank is not None else 'nan'}\">{'' if rank is None else rank}"
+                    f"{' (best)' if r.get('best') else ''}</td>"
+                    f"<td>{e(str(r.get('status', '')))}</td>{cells}<td>{e(str(r.get('message', '')))}</td></tr>")
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{e(title)}</title><style>{CSS}</style></head><body>
+<h1>{e(title)}</h1><p>{len(rows)} fits. Click a metric's header to sort.</p>
+<table><thead><tr><th>sphere</th><th class="sortable">fit</th><th class="sortable">model</th>
+<th class="sortable">rank</th><th class="sortable">status</th>{head}<th>message</th></tr></thead>
+<tbody>{''.join(body)}</tbody></table>
+<script>{SORT_JS}</script></body></html>
+"""

@@ -1,0 +1,154 @@
+"""Reports: every picture exists at its size and is not blank, the lit-sphere EXR is the model's
+radiance, the HTML parses and holds what it must, and nothing needs a display or ``corner``."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from html.parser import HTMLParser
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from fitter.fit import fit
+from fitter.io import load
+from fitter.models.model import parse_model
+from fitter.report import batch_index, build_report
+from fitter.synthetic import scattered_measurement
+from fitter.uncertainty import attach, sample_posterior
+
+from conftest import DATA
+
+SIZE = 96
+
+
+@pytest.fixture(scope="module")
+def gold():
+    """The shipped MERL sample and a fit to a 20,000-bin subsample of it (grid indices kept)."""
+    m = load(DATA / "gold-ggx.binary.gz")
+    return m, fit(m.subsample(20000, seed=3), "lambert+ggx*fresnel", loss="log")
+
+
+class _Page(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.imgs, self.links, self.text = [], [], []
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "img":
+            self.imgs.append(a["src"])
+        if tag == "a":
+            self.links.append(a["href"])
+
+    def handle_data(self, data):
+        self.text.append(data)
+
+
+def _not_blank(png, size=None):
+    im = np.asarray(Image.open(png).convert("RGB"), float)
+    if size is not None:
+        assert im.shape[1::-1] == size, (png, im.shape)
+    assert im.std() > 10.0, f"{png} looks blank (pixel sd {im.std():.2f})"
+
+
+def test_report_images_sizes_and_html(gold, tmp_path):
+    m, r = gold
+    preset = tmp_path / "fitter_gold.mitsuba.xml"
+    preset.write_text("<bsdf/>")
+    rep = build_report(r, m, tmp_path, "gold", presets=[preset], size=SIZE)
+    assert set(rep.images.values()) == {tmp_path / f"gold.{k}.png" for k in ("polar", "halfdiff", "sphere")}
+    _not_blank(tmp_path / "gold.polar.png", (1600, 700))
+    _not_blank(tmp_path / "gold.halfdiff.png", (1400, 460))
+    _not_blank(tmp_path / "gold.sphere.png", (2 * SIZE + 8, SIZE))
+    page = _Page()
+    page.feed(rep.html.read_text())
+    text = " ".join(page.text)
+    assert len(page.imgs) == 3 and all(s.startswith("data:image/png;base64,") for s in page.imgs)
+    for name in r.parameters:
+        assert name in text
+    for metric in r.metrics:
+        assert metric in text
+    assert "fitter_gold.mitsuba.xml" in page.links
+    assert "colour_space" in text and "light_units" in text  # the conventions table
+
+
+def test_lit_sphere_exr_is_the_models_radiance(gold, tmp_path):
+    """At sampled pixels the EXR's linear value equals pi * rho(wi, wo) * cos(theta_i) for that
+    pixel's normal, the documented light and the view +z, computed here in another tangent frame."""
+    import OpenEXR
+
+    m, r = gold
+    build_report(r, None, tmp_path, "g", size=SIZE)
+    with OpenEXR.File(str(tmp_path / "g.sphere-fit.exr"), separate_channels=True) as f:
+        ch = f.channels()
+        img = np.stack([ch[c].pixels for c in "RGB"], -1).astype(float)
+    assert img.shape == (SIZE, SIZE, 3)
+    model = parse_model(r.model, 3)
+    values = r.values()
+    light = np.array([-1.0, 1.0, 1.5]) / np.linalg.norm([-1.0, 1.0, 1.5])
+    rng = np.random.default_rng(0)
+    checked = 0
+    for row, col in rng.integers(0, SIZE, (200, 2)):
+        x, y = 2 * (col + 0.5) / SIZE - 1, 1 - 2 * (row + 0.5) / SIZE
+        if x * x + y * y >= 0.98:
+            assert x * x + y * y < 1 or np.all(img[row, col] == 0)
+            continue
+        n = np.array([x, y, np.sqrt(1 - x * x - y * y)])
+        t = np.cross([0.3, 0.5, 0.8], n)
+        t /= np.linalg.norm(t)
+        b = np.cross(n, t)
+        wi = np.array([light @ t, light @ b, light @ n])
+        wo = np.array([t[2], b[2], n[2]])  # the view (0, 0, 1) in the same frame
+        expect = np.zeros(3) if wi[2] <= 0 else \
+            np.pi * np.asarray(model(values, wi[None], wo[None]))[0] * wi[2]
+        np.testing.assert_allclose(img[row, col], expect, rtol=1e-5, atol=1e-7)
+        checked += 1
+    assert checked > 100
+
+
+def test_report_with_posterior_and_without_corner(tmp_path, monkeypatch):
+    m = scattered_measurement("lambert+blinn-phong", {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.1] * 3),
+                                                      "rough": 0.2}, n=1500, noise=0.02, seed=4)
+    r = fit(m, "lambert+blinn-phong", loss="l2")
+    post = sample_posterior(m, r, walkers=16, steps=120, seed=0, progress=False,
+                            chain_path=tmp_path / "p.chain.npz")
+    r = attach(r, post)
+    monkeypatch.setitem(sys.modules, "corner", None)  # import corner -> ImportError: the fallback
+    rep = build_report(r, m, tmp_path, "p", size=64)
+    corner = tmp_path / "p.corner.png"
+    assert rep.images["posterior corner plot (red: optimum)"] == corner
+    _not_blank(corner)
+    assert "halfdiff" not in " ".join(str(p) for p in rep.images.values())  # scattered: no map
+    page = _Page()
+    page.feed(rep.html.read_text())
+    assert "posterior median" in " ".join(page.text) and len(page.imgs) == 3
+
+
+def test_batch_index_sorts_and_embeds(gold, tmp_path):
+    m, r = gold
+    rep = build_report(r, None, tmp_path, "a", size=48)
+    rows = [{"name": "a", "report": "a.report.html", "thumbnail": rep.thumbnail, "model": r.model, "status": "done",
+             "metrics": r.metrics, "rank": 1, "best": True},
+            {"name": "b<script>", "status": "failed", "message": "bad file", "metrics": {}}]
+    page = _Page()
+    page.feed(batch_index(rows, tmp_path / "index.html").read_text())
+    assert page.links == ["a.report.html"] and page.imgs[0].startswith("data:image/png;base64,")
+    html = (tmp_path / "index.html").read_text()
+    assert "b&lt;script&gt;" in html and "sortable" in html
+
+
+def test_cli_fit_report_and_report_command(tmp_path):
+    src = DATA / "red-plastic.csv"
+    run = subprocess.run([sys.executable, "-m", "fitter.cli", "fit", str(src), "-m", "lambert+blinn-phong",
+                          "-o", str(tmp_path), "--report", "-e", "json"], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert (tmp_path / "red-plastic.report.html").exists()
+    again = subprocess.run([sys.executable, "-m", "fitter.cli", "report", str(tmp_path / "red-plastic.fit.json"),
+                            "--data", str(src), "-o", str(tmp_path / "r2"), "--size", "64"],
+                           capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr
+    _not_blank(tmp_path / "r2" / "red-plastic.sphere.png", (2 * 64 + 8, 64))
+    bad = subprocess.run([sys.executable, "-m", "fitter.cli", "report", str(tmp_path / "red-plastic.fit.json"),
+                          "--lights", "disco"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--lights" in bad.stderr and "Traceback" not in bad.stderr
