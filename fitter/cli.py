@@ -323,6 +323,92 @@ def export(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written by
         out.print(f"wrote {p}")
 
 
+class _BatchProgress:
+    """Overall bar plus one row per running task (rich), or nothing when not on a terminal."""
+
+    def __init__(self, console):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+        self.console = console
+        self.p = Progress(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                          TimeElapsedColumn(), console=console, transient=False)
+        self.rows = {}
+
+    def start(self, total, done):
+        self.p.start()
+        self.all = self.p.add_task("[bold]all fits", total=total, completed=done)
+
+    def begin(self, name):
+        self.rows[name] = self.p.add_task(f"  {name}", total=1)
+
+    def end(self, name, outcome):
+        row = self.rows.pop(name, None)
+        if row is not None:
+            self.p.remove_task(row)
+        self.p.advance(self.all)
+        mark = "[green]done[/]" if outcome["status"] == "done" else "[red]failed[/]"
+        self.p.console.print(f"{mark} {name} ({outcome.get('seconds', 0):.1f} s)"
+                             + (f": {outcome['message']}" if outcome.get("message") else ""),
+                             highlight=False)
+
+    def stop(self):
+        self.p.stop()
+
+
+@app.command()
+def batch(job_file: Optional[Path] = typer.Argument(None, help="A batch job YAML (see configs/)."),
+          workers: Optional[int] = typer.Option(None, "--workers", "-w", min=1,
+                                                help="Parallel fits (default: the job's, else the cores)."),
+          scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Run on a Dask cluster at this "
+                                                  "address (tcp://host:8786); the workers need the package "
+                                                  "installed and the job's folders visible."),
+          resume: bool = typer.Option(True, "--resume/--force", help="Skip fits whose input and settings are "
+                                      "unchanged since they finished (default), or recompute everything."),
+          dry_run: bool = typer.Option(False, "--dry-run", help="Validate the job and list what would run."),
+          schema: bool = typer.Option(False, "--schema", help="Print the job file's JSON schema and exit.")):
+    """Run a batch job: many inputs (paths or globs), model sweeps ranked by AIC/BIC, presets and
+    reports, on local processes or a Dask cluster. Each finished fit is written atomically and
+    recorded in OUT/manifest.json, so a rerun resumes; one bad input fails alone (listed in the
+    summary, exit code 1); Ctrl-C stops cleanly and keeps what finished.
+
+    Example: brdf-fit batch configs/demo.yaml
+    """
+    from .batch import json_schema, load_job, run_job
+
+    if schema:
+        out.print_json(json.dumps(json_schema()))
+        return
+    if job_file is None:
+        raise FitterError("give a job file (brdf-fit batch JOB.yaml), or --schema")
+    job = load_job(job_file)
+    prog = _BatchProgress(err) if (err.is_terminal and not dry_run) else None
+    summary = run_job(job, job_file, workers=workers, scheduler=scheduler, force=not resume, dry_run=dry_run,
+                      progress=prog, command="brdf-fit " + " ".join(sys.argv[1:]))
+    t = Table("fit", "model", "status", "rank", job.rank_by, "seconds", "message", title=f"{job_file}")
+    for task in summary.tasks:
+        e = summary.entries.get(task.name, {})
+        st = summary.status[task.name]
+        val = e.get(job.rank_by) if job.rank_by in ("aic", "bic") else (e.get("metrics") or {}).get(job.rank_by)
+        colour = {"done": "green", "skipped": "cyan", "up to date": "cyan", "failed": "red"}.get(st, "yellow")
+        rank = "" if e.get("rank") is None else f"{e['rank']}{' *best*' if e.get('best') else ''}"
+        t.add_row(task.name, task.settings["model"], f"[{colour}]{st}[/]", rank,
+                  "" if val is None or st in ("would run", "not run") else f"{val:.6g}",
+                  f"{e.get('seconds', 0):.1f}" if st in ("done", "failed") else "",
+                  e.get("message", "") if st == "failed" else "")
+    out.print(t)
+    for note in summary.notes:
+        err.print(f"note: {note}")
+    n = {k: sum(1 for v in summary.status.values() if v == k) for k in set(summary.status.values())}
+    err.print(", ".join(f"{v} {k}" for k, v in sorted(n.items())) + f" in {summary.seconds:.1f} s; "
+              f"results in {summary.out_dir} (index.html, manifest.json)")
+    if summary.interrupted:
+        err.print("interrupted: finished fits are kept; run the same command again to resume")
+    elif summary.failures:
+        err.print(f"[red]{len(summary.failures)} fit(s) failed[/] (see the table)")
+    if summary.exit_code:
+        raise typer.Exit(summary.exit_code)
+
+
 @app.command()
 def ior(path: Path = typer.Argument(..., help="A refractiveindex.info YAML file (or any n, k table it can read)."),
         space: str = SpaceOpt, illuminant: str = IlluminantOpt, observer: str = ObserverOpt,
@@ -397,7 +483,9 @@ def formats():
 def main(argv=None):
     """Entry point: one-line errors and exit code 2 for bad input, never a traceback."""
     try:
-        app(args=argv, standalone_mode=False)
+        rc = app(args=argv, standalone_mode=False)
+        if isinstance(rc, int) and rc:
+            sys.exit(rc)
     except FitterError as e:
         err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
         sys.exit(e.exit_code)

@@ -1,0 +1,335 @@
+"""Running a job: the manifest (resume), the executors (in-process, process pool, Dask), progress,
+sweep ranking (AIC/BIC or a metric) and the batch index page.
+
+Nothing finished is lost: every output is written atomically by the worker; the manifest
+(``OUT/manifest.json``, written atomically by the driver after each task) records for each task
+the input's sha256, the task's configuration hash, its status, start and finish times and its
+outputs.  A rerun skips every task whose record says done with matching hashes and whose fit JSON
+is still there and parses; ``force`` recomputes all.  Stale temporary files (``.NAME.*.tmp``, left
+by a killed run) are removed on start.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..atomic import write_text
+from ..errors import FitterError
+from .schema import Job
+from .tasks import Task, file_sha256, plan, run_group
+
+MANIFEST = "manifest.json"
+MANIFEST_SCHEMA = "fitter.batch.manifest/1"
+
+
+class Manifest:
+    def __init__(self, out_dir: Path):
+        self.path = Path(out_dir) / MANIFEST
+        self.tasks: dict[str, dict] = {}
+        self.notes: list[str] = []
+        if self.path.exists():
+            try:
+                d = json.loads(self.path.read_text())
+                self.tasks = dict(d.get("tasks", {}))
+            except (OSError, ValueError) as e:
+                self.notes.append(f"manifest {self.path} unreadable ({e}); every task will be recomputed")
+
+    def up_to_date(self, task: Task, input_sha: str) -> bool:
+        e = self.tasks.get(task.name)
+        if not e or e.get("status") != "done" or e.get("input_sha256") != input_sha or \
+                e.get("config_sha256") != task.config_hash:
+            return False
+        try:
+            json.loads(task.result_path.read_text())
+        except (OSError, ValueError):
+            return False
+        return True
+
+    def record(self, task: Task, input_sha: str, outcome: dict) -> None:
+        self.tasks[task.name] = {"input": task.input, "input_sha256": input_sha, "config_sha256": task.config_hash,
+                                 "model": task.settings["model"], "group": task.group, **outcome}
+
+    def save(self, job_path) -> None:
+        write_text(self.path, json.dumps({"schema": MANIFEST_SCHEMA, "job": str(job_path), "tasks": self.tasks},
+                                         indent=1, default=str))
+
+
+@dataclass
+class Summary:
+    tasks: list[Task]
+    status: dict  # name -> "done" | "skipped" | "failed" | "would run" | "up to date" | "not run"
+    entries: dict  # name -> manifest entry
+    out_dir: Path
+    interrupted: bool = False
+    seconds: float = 0.0
+    notes: list = field(default_factory=list)
+
+    @property
+    def failures(self) -> list[tuple[str, str]]:
+        return [(n, self.entries.get(n, {}).get("message", "")) for n, s in self.status.items() if s == "failed"]
+
+    @property
+    def exit_code(self) -> int:
+        return 130 if self.interrupted else (1 if self.failures else 0)
+
+
+# -- ranking ------------------------------------------------------------------------------------
+def information_criteria(entry: dict) -> tuple[float, float]:
+    """AIC and BIC from the minimised objective, Gaussian in the loss's residual space:
+    ``n ln(RSS/n) + 2k`` and ``n ln(RSS/n) + k ln n`` with ``RSS = 2 objective`` (a scale the loss
+    applies is the same for every model of one input, so it cancels in the ranking)."""
+    n, k, rss = entry["n_residuals"], entry["n_params"], 2.0 * entry["objective"]
+    if rss <= 0 or n <= 0:
+        return -math.inf, -math.inf
+    base = n * math.log(rss / n)
+    return base + 2 * k, base + k * math.log(n)
+
+
+def rank(entries: dict, tasks: list[Task], rank_by: str) -> dict:
+    """``{group: [names best first]}`` for groups with more than one model; marks entries."""
+    groups: dict[str, list[Task]] = {}
+    for t in tasks:
+        groups.setdefault(t.group, []).append(t)
+    out = {}
+    for g, ts in groups.items():
+        if len(ts) < 2:
+            continue
+        done = [t.name for t in ts if entries.get(t.name, {}).get("status") == "done"]
+        for n in done:
+            aic, bic = information_criteria(entries[n])
+            entries[n].update(aic=aic, bic=bic)
+
+        def key(n):
+            e = entries[n]
+            return e[rank_by] if rank_by in ("aic", "bic") else e["metrics"][rank_by]
+
+        order = sorted(done, key=key)
+        for i, n in enumerate(order):
+            entries[n].update(rank=i + 1, best=i == 0, ranked_by=rank_by)
+        out[g] = order
+    return out
+
+
+# -- executors ----------------------------------------------------------------------------------
+def _thread_env(workers: int) -> None:
+    """Give each worker process its share of the cores (XLA otherwise takes them all each)."""
+    per = max(1, (os.cpu_count() or 1) // workers)
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "intra_op_parallelism_threads" not in flags:
+        os.environ["XLA_FLAGS"] = (flags + f" --xla_cpu_multi_thread_eigen={'true' if per > 1 else 'false'} "
+                                   f"intra_op_parallelism_threads={per}").strip()
+
+
+class _Local:
+    def wait(self, futures):
+        return wait(futures, return_when=FIRST_COMPLETED)[0]
+
+
+class _InProcess(_Local):
+    """workers = 1: run in this process (no start-up, one compile cache)."""
+
+    def submit(self, fn, arg):
+        from concurrent.futures import Future
+
+        f = Future()
+        try:
+            f.set_result(fn(arg))
+        except BaseException as e:  # KeyboardInterrupt propagates from fn itself
+            if isinstance(e, KeyboardInterrupt):
+                raise
+            f.set_exception(e)
+        return f
+
+    def close(self, cancel=False):
+        pass
+
+
+class _Pool(_Local):
+    def __init__(self, workers: int):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        _thread_env(workers)
+        self.ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+
+    def submit(self, fn, arg):
+        return self.ex.submit(fn, arg)
+
+    def close(self, cancel=False):
+        if cancel:
+            procs = list(getattr(self.ex, "_processes", {}).values())
+            self.ex.shutdown(wait=False, cancel_futures=True)
+            for p in procs:
+                p.terminate()
+        else:
+            self.ex.shutdown(wait=True)
+
+
+class _Dask:
+    def __init__(self, workers: int, scheduler: str | None):
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError:
+            raise FitterError("executor dask needs the dask extra: pip install 'brdf-fitter[dask]'") from None
+        self.cluster = None
+        if scheduler:
+            try:
+                self.client = Client(scheduler, timeout="20s")
+            except (OSError, TimeoutError) as e:
+                raise FitterError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
+        else:
+            _thread_env(workers)
+            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                        dashboard_address=None, host="127.0.0.1")
+            self.client = Client(self.cluster)
+
+    def submit(self, fn, arg):
+        return self.client.submit(fn, arg, pure=False)
+
+    def wait(self, futures):
+        from distributed import wait as dask_wait
+
+        return dask_wait(futures, return_when="FIRST_COMPLETED").done
+
+    def close(self, cancel=False):
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def _clean_temporaries(out_dir: Path) -> int:
+    n = 0
+    for p in out_dir.glob(".*.tmp"):
+        try:
+            p.unlink()
+            n += 1
+        except OSError:
+            pass
+    return n
+
+
+def _groups(todo: list[Task], job: Job) -> list[list[Task]]:
+    if not job.vmap:
+        return [[t] for t in todo]
+    by: dict[str, list[Task]] = {}
+    singles = []
+    for t in todo:
+        s = t.settings
+        if s["solver"] == "lm" and s["uncertainty"] != "mcmc" and s["starts"] == 1:
+            key = json.dumps(s, sort_keys=True)
+            by.setdefault(key, []).append(t)
+        else:
+            singles.append([t])
+    out = []
+    for ts in by.values():
+        out += [ts[i:i + job.vmap_group] for i in range(0, len(ts), job.vmap_group)]
+    return out + singles
+
+
+def run_job(job: Job, job_path, *, workers: int | None = None, scheduler: str | None = None,
+            force: bool = False, dry_run: bool = False, executor: str | None = None, progress=None,
+            command: str = "brdf-fit batch") -> Summary:
+    """Run (or with ``dry_run`` only plan) a job.  ``progress`` is a :class:`Progress`-like object
+    with ``start(total, done)``, ``begin(name)``, ``end(name, outcome)`` and ``stop()``."""
+    t_start = time.perf_counter()
+    tasks = plan(job, job_path, command)
+    out_dir = Path(tasks[0].out_dir)
+    executor = "dask" if scheduler else (executor or job.executor)
+    workers = workers or job.workers or os.cpu_count() or 1
+    scheduler = scheduler or job.scheduler
+    manifest = Manifest(out_dir)
+    sha = {}
+    for t in tasks:
+        if t.input not in sha:
+            sha[t.input] = file_sha256(t.input)
+    status = {}
+    todo = []
+    for t in tasks:
+        if not force and manifest.up_to_date(t, sha[t.input]):
+            status[t.name] = "up to date" if dry_run else "skipped"
+        else:
+            status[t.name] = "would run" if dry_run else "not run"
+            todo.append(t)
+    summary = Summary(tasks, status, manifest.tasks, out_dir, notes=list(manifest.notes))
+    if dry_run:
+        summary.seconds = time.perf_counter() - t_start
+        return summary
+    out_dir.mkdir(parents=True, exist_ok=True)
+    removed = _clean_temporaries(out_dir)
+    if removed:
+        summary.notes.append(f"removed {removed} temporary file(s) left by an interrupted run")
+    by_name = {t.name: t for t in tasks}
+    groups = _groups(todo, job)
+    if progress is not None:
+        progress.start(len(tasks), len(tasks) - len(todo))
+    ex = None
+    try:
+        if groups:
+            ex = (_InProcess() if executor == "local" and workers == 1 else
+                  _Pool(min(workers, len(groups))) if executor == "local" else _Dask(workers, scheduler))
+        pending = {}
+        queue = list(groups)
+        window = max(1, workers) * (2 if executor == "dask" else 1)
+        while queue or pending:
+            while queue and len(pending) < window:
+                g = queue.pop(0)
+                for t in g:
+                    if progress is not None:
+                        progress.begin(t.name)
+                pending[ex.submit(run_group, [t.to_dict() for t in g])] = g
+            done = ex.wait(list(pending))
+            for f in done:
+                g = pending.pop(f)
+                try:
+                    outcomes = f.result()
+                except Exception as e:  # a worker died (killed, out of memory): those tasks fail alone
+                    outcomes = [{"name": t.name, "status": "failed", "model": t.settings["model"],
+                                 "message": f"worker lost: {type(e).__name__}: {e}"} for t in g]
+                for o in outcomes:
+                    t = by_name[o["name"]]
+                    manifest.record(t, sha[t.input], o)
+                    status[t.name] = o["status"]
+                    if progress is not None:
+                        progress.end(t.name, o)
+                manifest.save(job_path)
+    except KeyboardInterrupt:
+        summary.interrupted = True
+        if ex is not None:
+            ex.close(cancel=True)
+            ex = None
+    finally:
+        if ex is not None:
+            ex.close()
+        if progress is not None:
+            progress.stop()
+    rankings = rank(manifest.tasks, tasks, job.rank_by)
+    manifest.save(job_path)
+    if rankings:
+        write_text(out_dir / "sweep.json", json.dumps(
+            {"rank_by": job.rank_by, "groups": {g: [{"name": n, "model": manifest.tasks[n]["model"],
+                                                      "aic": manifest.tasks[n]["aic"], "bic": manifest.tasks[n]["bic"],
+                                                      "metrics": manifest.tasks[n]["metrics"]} for n in order]
+                                                 for g, order in rankings.items()}}, indent=1))
+    write_index(summary)
+    summary.seconds = time.perf_counter() - t_start
+    return summary
+
+
+def write_index(summary: Summary) -> Path:
+    from ..report import batch_index
+
+    rows = []
+    for t in summary.tasks:
+        e = summary.entries.get(t.name, {})
+        thumb = e.get("thumbnail")
+        rows.append({"name": t.name, "model": t.settings["model"], "status": summary.status.get(t.name),
+                     "metrics": e.get("metrics") or {}, "message": e.get("message", ""),
+                     "report": e.get("report") if e.get("report") and (summary.out_dir / e["report"]).exists() else None,
+                     "thumbnail": thumb if thumb and Path(thumb).exists() else None,
+                     "rank": e.get("rank"), "best": e.get("best", False)})
+    return batch_index(rows, summary.out_dir / "index.html", title=f"fitter batch: {summary.out_dir.name}")

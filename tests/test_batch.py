@@ -1,0 +1,221 @@
+"""Batch jobs: schema errors with YAML paths and lines, confinement, failures that stay alone,
+resume and force, sweeps ranked by AIC, the Dask executor equal to the local one, and a run
+killed with SIGKILL that loses nothing."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from fitter.batch import load_job, plan, run_job
+from fitter.errors import InputError
+from fitter.io import save
+from fitter.synthetic import scattered_measurement
+
+TRUTH = {"kd": np.array([0.3, 0.2, 0.1]), "ks": np.array([0.4, 0.4, 0.4]), "alpha": 0.2}
+
+
+def make_inputs(folder: Path, n: int, samples: int = 800) -> list[Path]:
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i in range(n):
+        p = {**TRUTH, "kd": TRUTH["kd"] * (1 + 0.1 * i)}
+        m = scattered_measurement("lambert+ggx", p, n=samples, noise=0.02, seed=i)
+        path = folder / f"m{i:02d}.csv"
+        save(m, path, "table")
+        paths.append(path)
+    return paths
+
+
+def write_job(path: Path, doc: dict) -> Path:
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def _job(tmp_path, **extra):
+    doc = {"version": 1, "output": {"dir": "out"}, "defaults": {"model": "lambert+ggx", "loss": "log"},
+           "inputs": [{"path": "in/*.csv"}]}
+    doc.update(extra)
+    return doc
+
+
+def _cli(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "fitter.cli", *map(str, args)], capture_output=True, text=True,
+                          **kw)
+
+
+# -- schema -----------------------------------------------------------------------------------
+BAD = [
+    ({"inputs": [{"path": "in/m00.csv", "modle": "lambert"}]}, 3, r"inputs\[0\]\.modle: unknown key 'modle'; did you mean 'model'\?"),
+    ({"inputs": [{"path": "in/m00.csv", "starts": "many"}]}, 3, r"inputs\[0\]\.starts: .*integer"),
+    ({"inputs": [{"path": "in/m00.csv"}, {"path": "in/m01.csv", "model": "lambert+blin-phong"}]}, 4,
+     r"inputs\[1\]\.model: unknown model 'blin-phong'; did you mean 'blinn-phong'\?"),
+    ({"inputs": [{"path": "in/m00.csv"}], "defaults": {"loss": "ngann"}}, 4, r"defaults\.loss: unknown loss 'ngann'; did you mean 'ngan'\?"),
+    ({"inputs": [{"path": "in/m00.csv", "solver": "optx-lmm"}]}, 3, r"inputs\[0\]\.solver: unknown solver 'optx-lmm'"),
+    ({"inputs": [{"path": "in/m00.csv", "format": "merll"}]}, 3, r"inputs\[0\]\.format: unknown format 'merll'; did you mean 'merl'\?"),
+    ({"inputs": [{"path": "in/m00.csv", "exports": ["mitsuba", "mtlxx"]}]}, 3, r"unknown preset format 'mtlxx'"),
+    ({"inputs": [{"path": "in/nothere.csv"}]}, 2, r"inputs\[0\]\.path: no such file: 'in/nothere.csv'"),
+    ({"inputs": [{"path": "in/*.exr"}]}, 2, r"inputs\[0\]\.path: glob matches no file"),
+    ({"inputs": [{"path": "in/m00.csv"}], "rank_by": "aicc"}, 3, r"rank_by: unknown ranking 'aicc'; did you mean 'aic'\?"),
+    ({"inputs": []}, 1, r"inputs: "),
+]
+
+
+@pytest.mark.parametrize("doc,line,pattern", BAD)
+def test_schema_errors_name_path_and_line(tmp_path, doc, line, pattern):
+    make_inputs(tmp_path / "in", 2, samples=50)
+    job = write_job(tmp_path / "job.yaml", doc)
+    with pytest.raises(InputError, match=pattern) as e:
+        load_job(job)
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"{job}:{line}:"), msg
+
+
+def test_schema_cli_is_one_line_and_schema_prints(tmp_path):
+    make_inputs(tmp_path / "in", 1, samples=50)
+    job = write_job(tmp_path / "job.yaml", {"inputs": [{"path": "in/m00.csv", "model": "lambert+blin-phong"}]})
+    r = _cli("batch", job)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) <= 2 and "did you mean 'blinn-phong'" in r.stderr  # rich may wrap
+    (tmp_path / "bad.yaml").write_text("inputs: [ {path: a\n")
+    r = _cli("batch", tmp_path / "bad.yaml")
+    assert r.returncode == 2 and "invalid YAML" in r.stderr
+    (tmp_path / "evil.yaml").write_text("inputs: !!python/object/apply:os.system ['echo pwned']\n")
+    r = _cli("batch", tmp_path / "evil.yaml")
+    assert r.returncode == 2 and "pwned" not in r.stdout
+    s = _cli("batch", "--schema")
+    assert s.returncode == 0 and "inputs" in json.loads(s.stdout)["properties"]
+
+
+def test_hostile_names_stay_in_the_output_folder(tmp_path):
+    make_inputs(tmp_path / "in", 1, samples=50)
+    for template in ("../../escape-{stem}", "/etc/{stem}", "a/b/{stem}", "..", "{stem}/../../x"):
+        job = load_job(write_job(tmp_path / "job.yaml", {**_job(tmp_path), "output": {"dir": "out", "name": template}}))
+        for t in plan(job, tmp_path / "job.yaml"):
+            assert "/" not in t.name and ".." not in t.name and not t.name.startswith(".")
+            assert t.result_path.parent == (tmp_path / "out").resolve()
+    job = load_job(write_job(tmp_path / "job.yaml", {"inputs": [{"path": "in/m00.csv", "name": "../../../tmp/owned"}]}))
+    (t,) = plan(job, tmp_path / "job.yaml")
+    assert t.result_path.parent == (tmp_path / "out").resolve()
+
+
+# -- running ----------------------------------------------------------------------------------
+def test_bad_input_fails_alone_resume_and_force(tmp_path):
+    make_inputs(tmp_path / "in", 3, samples=400)
+    (tmp_path / "in" / "m99.csv").write_text("# fitter-table 1\ntheta_i,phi_i,theta_o,phi_o,R\n1,2,3\n")
+    job_path = write_job(tmp_path / "job.yaml", _job(tmp_path, workers=1))
+    r = _cli("batch", job_path)
+    assert r.returncode == 1, r.stderr
+    assert "m99" in r.stdout and "failed" in r.stdout and "Traceback" not in r.stderr + r.stdout
+    manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())["tasks"]
+    assert {n: e["status"] for n, e in manifest.items()} == {"m00": "done", "m01": "done", "m02": "done",
+                                                             "m99": "failed"}
+    assert "m99.csv" in manifest["m99"]["message"]
+    for n in ("m00", "m01", "m02"):
+        d = json.loads((tmp_path / "out" / f"{n}.fit.json").read_text())
+        assert d["parameters"]["alpha"]["value"] == pytest.approx(0.2, rel=0.1)
+    assert (tmp_path / "out" / "index.html").exists()
+    # resume: nothing done is recomputed; a changed input is
+    job = load_job(job_path)
+    make_inputs(tmp_path / "in2", 1, samples=300)
+    os.replace(tmp_path / "in2" / "m00.csv", tmp_path / "in" / "m01.csv")
+    s = run_job(job, job_path, workers=1)
+    assert s.status == {"m00": "skipped", "m01": "done", "m02": "skipped", "m99": "failed"}
+    assert s.entries["m00"]["finished"] == manifest["m00"]["finished"]
+    s = run_job(job, job_path, workers=1, force=True)
+    assert s.status["m00"] == "done" and s.entries["m00"]["finished"] != manifest["m00"]["finished"]
+    assert not list((tmp_path / "out").glob(".*.tmp"))
+
+
+def test_sweep_ranks_the_true_model_first(tmp_path):
+    make_inputs(tmp_path / "in", 1, samples=800)
+    doc = _job(tmp_path, workers=1, rank_by="aic")
+    doc["defaults"] = {"loss": "log", "models": ["lambert", "lambert+ggx", "lambert+blinn-phong"]}
+    job_path = write_job(tmp_path / "job.yaml", doc)
+    s = run_job(load_job(job_path), job_path)
+    assert s.exit_code == 0
+    best = [n for n, e in s.entries.items() if e.get("best")]
+    assert best == ["m00-lambert_ggx"]
+    sweep = json.loads((tmp_path / "out" / "sweep.json").read_text())
+    order = [x["model"] for x in sweep["groups"]["m00"]]
+    assert order[0] == "lambert+ggx" and order[-1] == "lambert"
+    aics = [x["aic"] for x in sweep["groups"]["m00"]]
+    assert aics == sorted(aics)
+
+
+def test_vmap_groups_fit_in_one_solve(tmp_path):
+    make_inputs(tmp_path / "in", 3, samples=400)
+    job_path = write_job(tmp_path / "job.yaml", _job(tmp_path, workers=1, vmap=True))
+    s = run_job(load_job(job_path), job_path)
+    assert s.exit_code == 0
+    for n in ("m00", "m01", "m02"):
+        d = json.loads((tmp_path / "out" / f"{n}.fit.json").read_text())
+        assert d["solver"]["batched"] == 3
+
+
+def _values(out: Path, names):
+    res = {}
+    for n in names:
+        d = json.loads((out / f"{n}.fit.json").read_text())
+        res[n] = np.concatenate([np.atleast_1d(np.asarray(p["value"], float)) for p in d["parameters"].values()])
+    return res
+
+
+def test_dask_local_cluster_equals_local_executor(tmp_path):
+    pytest.importorskip("distributed")
+    make_inputs(tmp_path / "in", 4, samples=400)
+    local = write_job(tmp_path / "local.yaml", {**_job(tmp_path), "workers": 1, "output": {"dir": "out-local"}})
+    dask = write_job(tmp_path / "dask.yaml", {**_job(tmp_path), "executor": "dask", "workers": 2,
+                                              "output": {"dir": "out-dask"}})
+    a = run_job(load_job(local), local)
+    b = run_job(load_job(dask), dask)
+    assert a.exit_code == 0 and b.exit_code == 0
+    names = [t.name for t in a.tasks]
+    assert len(names) == 4
+    va, vb = _values(tmp_path / "out-local", names), _values(tmp_path / "out-dask", names)
+    for n in names:
+        np.testing.assert_allclose(vb[n], va[n], rtol=1e-12, atol=1e-12)
+
+
+def test_sigkill_loses_nothing_finished(tmp_path):
+    make_inputs(tmp_path / "in", 8, samples=3000)
+    job_path = write_job(tmp_path / "job.yaml", _job(tmp_path, workers=1))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "fitter.cli", "batch", str(job_path)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 240
+    try:
+        while time.time() < deadline:
+            if (out / "manifest.json").exists():
+                done = [n for n, e in json.loads((out / "manifest.json").read_text())["tasks"].items()
+                        if e["status"] == "done"]
+                if len(done) >= 2:
+                    break
+            if proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the batch finished before it could be killed"
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    before = json.loads((out / "manifest.json").read_text())["tasks"]
+    finished = {n: e["finished"] for n, e in before.items() if e["status"] == "done"}
+    assert 2 <= len(finished) < 8
+    mtimes = {n: (out / f"{n}.fit.json").stat().st_mtime_ns for n in finished}
+    r = _cli("batch", job_path)
+    assert r.returncode == 0, r.stderr
+    after = json.loads((out / "manifest.json").read_text())["tasks"]
+    assert len(after) == 8 and all(e["status"] == "done" for e in after.values())
+    for n, t in finished.items():
+        assert after[n]["finished"] == t and (out / f"{n}.fit.json").stat().st_mtime_ns == mtimes[n]
+    for n in after:
+        json.loads((out / f"{n}.fit.json").read_text())
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
