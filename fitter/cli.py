@@ -167,9 +167,14 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
     from .fit import fit as run_fit
     from .io import load
     from .naming import confined, safe_name, stem_of
-
     from .spectral import METHODS, fit_spectral, is_spectral, reduce_measurement
 
+    if export_formats:
+        from .presets import parse_formats
+
+        parse_formats(export_formats)  # unknown names fail before any work or any file
+    if uncertainty not in ("none", "laplace", "mcmc"):
+        raise FitterError(f"--uncertainty must be none, laplace or mcmc, not '{uncertainty}'")
     measurement = load(path, format, parse_options(option))
     kwargs = dict(model=model or DEFAULT_MODEL, loss=loss or DEFAULT_LOSS, solver=solver or DEFAULT_SOLVER,
                   fix=parse_values(fix, "--fix"), init=parse_values(init, "--init"),
@@ -184,12 +189,6 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
             measurement = reduce_measurement(measurement, settings)  # what the posterior samples
     else:
         result = run_fit(measurement, **kwargs)
-    if export_formats:
-        from .presets import parse_formats
-
-        parse_formats(export_formats)  # unknown names fail before anything is written
-    if uncertainty not in ("none", "laplace", "mcmc"):
-        raise FitterError(f"--uncertainty must be none, laplace or mcmc, not '{uncertainty}'")
     stem = safe_name(name or stem_of(path))
     target = confined(out_dir, stem + ".fit.json")
     if uncertainty == "none":
@@ -199,6 +198,9 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
             result, correlation={"names": [], "matrix": []},
             parameters={n: dataclasses.replace(p, stderr=None) for n, p in result.parameters.items()})
     elif uncertainty == "mcmc":
+        from .batch.tasks import check_posterior_data
+
+        check_posterior_data(result, measurement)
         result = _posterior(measurement, result, out_dir, stem, walkers, steps, seed)
     atomic.write_text(target, result.dumps())
     if json_out:

@@ -219,3 +219,26 @@ def test_sigkill_loses_nothing_finished(tmp_path):
     for n in after:
         json.loads((out / f"{n}.fit.json").read_text())
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_ctrl_c_stops_cleanly_and_keeps_finished_fits(tmp_path):
+    make_inputs(tmp_path / "in", 6, samples=3000)
+    job_path = write_job(tmp_path / "job.yaml", _job(tmp_path, workers=1))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "fitter.cli", "batch", str(job_path)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        if (out / "manifest.json").exists():
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the batch finished before it could be interrupted"
+    os.killpg(proc.pid, signal.SIGINT)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in stderr and "resume" in stderr
+    tasks = json.loads((out / "manifest.json").read_text())["tasks"]
+    done = [n for n, e in tasks.items() if e["status"] == "done"]
+    assert 1 <= len(done) < 6
+    for n in done:
+        json.loads((out / f"{n}.fit.json").read_text())
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]

@@ -104,26 +104,15 @@ class Settings(_Strict):
                 _check_model(spec)
         return v
 
-    @field_validator("loss")
+    @field_validator("loss", "solver", "format")
     @classmethod
-    def _loss(cls, v):
+    def _registered(cls, v, info):
         from ..fit.losses import LOSSES
-
-        return _check_in("loss", LOSSES)(v)
-
-    @field_validator("solver")
-    @classmethod
-    def _solver(cls, v):
         from ..fit.solvers import SOLVERS
-
-        return _check_in("solver", SOLVERS)(v)
-
-    @field_validator("format")
-    @classmethod
-    def _format(cls, v):
         from ..io import FORMATS
 
-        return _check_in("format", FORMATS)(v)
+        registry = {"loss": LOSSES, "solver": SOLVERS, "format": FORMATS}[info.field_name]
+        return _check_in(info.field_name, registry)(v)
 
     @field_validator("exports")
     @classmethod

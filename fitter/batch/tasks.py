@@ -153,6 +153,14 @@ def _spectral_fit(t: dict, m):
     return r, (reduce_measurement(m, cs) if sp["method"] == "reduce-first" else m)
 
 
+def check_posterior_data(result, m) -> None:
+    """A posterior needs the data the parameters were fitted to: not so after a per-band fit."""
+    if tuple(m.channels) != tuple(result.channels):
+        raise FitterError("uncertainty mcmc needs the data the parameters were fitted to; a per-band "
+                          "spectral fit's RGB parameters are reduced, not fitted: use spectral method "
+                          "reduce-first for a posterior")
+
+
 def _finish_task(t: dict, m, result, started: str, t0: float) -> dict:
     """Uncertainty, the fit JSON, presets and the report for one fitted task."""
     import dataclasses
@@ -167,6 +175,7 @@ def _finish_task(t: dict, m, result, started: str, t0: float) -> dict:
                                      parameters={n: dataclasses.replace(p, stderr=None)
                                                  for n, p in result.parameters.items()})
     elif s["uncertainty"] == "mcmc":
+        check_posterior_data(result, m)
         from ..uncertainty import attach, sample_posterior
         from ..uncertainty.plots import corner_plot
 
@@ -185,7 +194,7 @@ def _finish_task(t: dict, m, result, started: str, t0: float) -> dict:
     if s["report"]:
         from ..report import build_report
 
-        rep = build_report(result, m if m.channels == result.channels else None, out_dir, name, presets=presets)
+        rep = build_report(result, m, out_dir, name, presets=presets)
         outputs += [str(rep.html)]
         thumb = str(rep.thumbnail) if rep.thumbnail else None
     # the fit JSON last: its presence (with the manifest) is what marks the task done
