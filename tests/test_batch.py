@@ -225,7 +225,11 @@ def test_ctrl_c_stops_cleanly_and_keeps_finished_fits(tmp_path):
     make_inputs(tmp_path / "in", 6, samples=3000)
     job_path = write_job(tmp_path / "job.yaml", _job(tmp_path, workers=1))
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "fitter.cli", "batch", str(job_path)], stdout=subprocess.PIPE,
+    # a process started in the background inherits SIGINT ignored, and Python then never raises
+    # KeyboardInterrupt; a user's terminal delivers it, so the child restores Python's handler
+    code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "from fitter.cli import main; main(['batch', sys.argv[1]])")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(job_path)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.time() + 240
     while time.time() < deadline and proc.poll() is None:
