@@ -16,7 +16,7 @@ from _common import SPEC, table
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--steps", type=int, default=6000)
     ap.add_argument("--walkers", type=int, default=32)
     ap.add_argument("--reduce", type=int, default=4000)
     a = ap.parse_args()

@@ -97,6 +97,29 @@ def test_intervals_are_calibrated_over_40_measurements():
     assert in95 >= 180, in95
 
 
+def test_adapted_chains_are_calibrated_too():
+    """The same check, same measurements, for chains long enough (2,000 steps) to use the
+    covariance-adapted Metropolis moves after 500 stretch steps (same bounds)."""
+    spec = "lambert+blinn-phong-normalized*fresnel"
+    truth = {"kd": np.array([0.3]), "ks": np.array([0.8]), "exponent": np.array(50.0), "eta": np.array([1.6]),
+             "k": np.array([0.8])}
+    in68 = in95 = total = 0
+    for i in range(40):
+        m = scattered_measurement(spec, truth, n=400, noise=0.03, seed=100 + i, channels=("Y",))
+        r = fit(m, spec, loss="l2")
+        post = sample_posterior(m, r, walkers=24, steps=2000, seed=i, progress=False)
+        assert post.discard >= 500 and post.diagnostics()["steps"] == 2000
+        s = post.summary()
+        for j, name in enumerate(post.names[:-1]):
+            t = float(truth[name.split("[")[0]].ravel()[0])
+            in68 += s["p16"][j] <= t <= s["p84"][j]
+            in95 += s["p2.5"][j] <= t <= s["p97.5"][j]
+            total += 1
+    assert total == 200
+    assert 114 <= in68 <= 158, in68
+    assert in95 >= 180, in95
+
+
 def test_same_seed_same_chain_and_resume(tmp_path):
     spec = "lambert+blinn-phong-normalized"
     truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}

@@ -17,11 +17,17 @@ full optimum, the shift is reported in those units (expected below ~2), and the 
 recentred by it on the full optimum: the reduction provides the posterior's shape and width, the
 full table its location.
 
-Walkers use emcee's stretch move in the physical parameters and start in a small ball (0.1
-standard errors) around the optimum, inside the bounds; burn-in is twice and thinning half the
-integrated autocorrelation time tau.  (Differential-evolution moves in the unbounded coordinates
-halve tau on the 13-parameter Fresnel fits but failed the 95% calibration test at the chain
-lengths tried, so the stretch move stays; see benchmarks/README.md.)  Chains are saved to an
+Walkers start in a small ball (0.1 standard errors) around the reduced problem's optimum, inside
+the bounds.  For chains of 2,000 steps or more, the first 500 use emcee's stretch move; the
+covariance of their second half then shapes a Metropolis proposal ``N(0, 2.38^2 C / d)`` used for
+4 of 5 steps of the rest of the chain (stretch moves for the other 1), which halves the
+integrated autocorrelation time tau on the 13-parameter Fresnel fits.  (Shorter chains keep the
+stretch move throughout: with 700 steps, adapting after 350 left too short a chain and the 95%
+intervals covered the truth in 178 of 200 checks; at 2,000 steps adaptation gives 188 of 200,
+the stretch move 182.)  The adaptation steps are
+discarded, so what is kept is a fixed, valid Markov chain; burn-in is a further twice and thinning
+half of tau.  (Differential-evolution moves in the unbounded coordinates, tried first, failed the
+95% calibration test; see benchmarks/README.md.)  Chains are saved to an
 ``.npz`` file after every block of steps, with the random state, so a run resumes where it stopped
 and the same seed gives the same chain.
 """
@@ -47,6 +53,7 @@ from ..fit.solvers import cost_jit
 from ..measurement import Measurement
 
 LOG_SIGMA_RANGE = (-30.0, 10.0)
+ADAPT, ADAPT_MIN_STEPS = 500, 2000  # covariance-adapted Metropolis steps for chains this long
 
 
 def stratified_subsample(m: Measurement, n: int, seed: int = 0) -> Measurement:
@@ -60,13 +67,12 @@ def stratified_subsample(m: Measurement, n: int, seed: int = 0) -> Measurement:
     cell = merl.theta_h_index(ang["theta_h"]) * 90 + merl.theta_d_index(ang["theta_d"])
     rng = np.random.default_rng(seed)
     frac = n / v.n_samples
-    order = rng.permutation(v.n_samples)
-    keep = []
-    for c in np.unique(cell):
-        members = order[cell[order] == c]
-        k = int(math.floor(frac * members.size + rng.uniform()))
-        keep.append(members[:k])
-    idx = np.sort(np.concatenate(keep))
+    order = rng.permutation(v.n_samples)  # random order within each cell
+    srt = order[np.argsort(cell[order], kind="stable")]  # grouped by cell
+    _, start, counts = np.unique(cell[srt], return_index=True, return_counts=True)
+    k = np.floor(frac * counts + rng.uniform(size=counts.size)).astype(np.int64)
+    rank_in_cell = np.arange(srt.size) - np.repeat(start, counts)
+    idx = np.sort(srt[rank_in_cell < np.repeat(k, counts)])
     return v.subset(idx)
 
 
@@ -131,8 +137,14 @@ def _log_prob(problem, X, lo, hi, log, scale, M):
 
 def sample_posterior(measurement: Measurement, result: FitResult, walkers: int = 32, steps: int = 2000,
                      seed: int = 0, reduce: int = 20000, chain_path=None, progress: bool = True,
-                     block: int = 100) -> Posterior:
-    """Sample the posterior of ``result``'s varying parameters (and a noise scale) with emcee."""
+                     block: int = 100, adapt: int | None = None) -> Posterior:
+    """Sample the posterior of ``result``'s varying parameters (and a noise scale) with emcee.
+
+    The first ``adapt`` steps (default 500 for chains of 2,000 steps or more, else 0: the stretch
+    move throughout) use emcee's stretch move; their second half gives the posterior covariance ``C``,
+    and the rest of the chain mixes Metropolis steps with proposal ``N(0, 2.38^2 C / d)`` (4 in 5)
+    with stretch moves.  The adaptation steps are discarded, so the sampled chain is a fixed,
+    valid Markov chain."""
     import emcee
 
     t0 = time.perf_counter()
@@ -176,13 +188,19 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
     log_prob = lambda X: np.asarray(_log_prob(problem, jnp.asarray(X), *bounds, scale, float(M)))  # noqa: E731
 
     rng = np.random.default_rng(seed)
-    spread = np.append(0.1 * err, 0.1 / math.sqrt(max(M, 1)))
+    # the chain samples the reduced posterior, which is centred on the reduced optimum: start there
+    # (starting at the full optimum, O(sqrt(N/n)) widths away, made burn-in dominate the chain)
+    cost_sub = float(cost_jit(problem, u_sub))
+    x_sub = np.append(theta_sub, 0.5 * math.log(max(2 * problem.sum_scale * cost_sub / M, 1e-300)))
+    spread = np.append(0.1 * err, 0.1 / math.sqrt(max(M * scale, 1)))
     lo, hi = np.append(layout.lo, LOG_SIGMA_RANGE[0]), np.append(layout.hi, LOG_SIGMA_RANGE[1])
-    p0 = np.clip(x_opt + spread * rng.standard_normal((walkers, ndim)), lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+    p0 = np.clip(x_sub + spread * rng.standard_normal((walkers, ndim)), lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
 
     sampler = emcee.EnsembleSampler(walkers, ndim, log_prob, vectorize=True)  # the stretch move
     state_rng = np.random.RandomState(seed)
     sampler.random_state = state_rng.get_state()
+    adapt = (ADAPT if steps >= ADAPT_MIN_STEPS else 0) if adapt is None else max(0, min(int(adapt), steps // 2))
+    adapted = False
     chains, lps, done, start = [], [], 0, p0
     path = Path(chain_path) if chain_path else None
     if path is not None and path.exists():
@@ -197,7 +215,11 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task("sampling posterior", total=steps, completed=min(done, steps))
         while done < steps:
-            n = min(block, steps - done)
+            if adapt and done >= adapt and not adapted:
+                adapted = True
+                sampler = _adapted(emcee, np.concatenate(chains)[adapt // 2:adapt], walkers, ndim, log_prob,
+                                   sampler.random_state)
+            n = min(block, steps - done, (adapt - done) if done < adapt else steps)
             sampler.reset()
             state = sampler.run_mcmc(start, n, progress=False)
             chains.append(sampler.get_chain())
@@ -212,9 +234,9 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
                            np.any(np.diff(chain, axis=0) != 0, axis=-1))) if chain.shape[0] > 1 else 0.0
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        tau = emcee.autocorr.integrated_time(chain, tol=0)
-    tau = np.where(np.isfinite(tau), tau, chain.shape[0])
-    discard = min(int(2 * tau.max()), chain.shape[0] // 2)
+        tau = emcee.autocorr.integrated_time(chain[adapt:], tol=0)
+    tau = np.where(np.isfinite(tau), tau, chain.shape[0] - adapt)
+    discard = adapt + min(int(2 * tau.max()), (chain.shape[0] - adapt) // 2)
     thin = max(1, int(0.5 * tau.min()))
     samples = chain[discard::thin].reshape(-1, ndim).copy()
     if sub.n_samples < full_n:  # recentre the reduced posterior on the full table's optimum
@@ -230,6 +252,16 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
     return Posterior(names, samples, x_opt, accept, tau, ess, chain.shape[0], walkers, discard, thin,
                      sub.n_samples, full_n, shift, time.perf_counter() - t0, warnings_list, rhat,
                      str(path) if path else None)
+
+
+def _adapted(emcee, burn, walkers, ndim, log_prob, random_state):
+    """A sampler whose Metropolis proposal has the covariance of the burn-in samples."""
+    cov = np.cov(burn.reshape(-1, ndim).T) * 2.38 ** 2 / ndim
+    cov += np.eye(ndim) * 1e-12 * np.maximum(np.diag(cov).max(), 1e-300)
+    moves = [(emcee.moves.GaussianMove(cov), 0.8), (emcee.moves.StretchMove(), 0.2)]
+    s = emcee.EnsembleSampler(walkers, ndim, log_prob, vectorize=True, moves=moves)
+    s.random_state = random_state
+    return s
 
 
 def _save(path: Path, chain, log_prob, random_state, seed):
