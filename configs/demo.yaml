@@ -9,7 +9,7 @@ output:
 defaults:
   loss: log
   uncertainty: laplace
-  exports: [json, mitsuba, mtlx, osl, vex]
+  exports: [json, mitsuba, osl, vex]   # add mtlx with the validate extra (MaterialX)
   report: true
 rank_by: aic
 inputs:

@@ -71,13 +71,9 @@ def test_mcmc_reveals_the_eta_k_correlation():
     assert "[[Posterior]]" in attached.report()
 
 
-def test_intervals_are_calibrated_over_40_measurements():
-    """68% and 95% intervals of lambert+blinn-phong-normalized*fresnel (one channel, 5 parameters)
-    over 40 noisy measurements with known truth: 200 interval checks.  Tolerance: the 99.9%
-    binomial range for 200 independent checks, [114, 158] for 68% and >= 180 for 95%; the
-    parameters of one measurement are correlated, which widens the true spread a little, so the
-    bound is a generous one for a correct sampler and a tight one for a wrong scale (a fixed sigma
-    or an unscaled chi-square miss by far)."""
+def _coverage(steps: int, adapted: bool):
+    """(in68, in95) over 40 noisy measurements x 5 parameters of one-channel
+    lambert+blinn-phong-normalized*fresnel with known truth: 200 interval checks."""
     spec = "lambert+blinn-phong-normalized*fresnel"
     truth = {"kd": np.array([0.3]), "ks": np.array([0.8]), "exponent": np.array(50.0), "eta": np.array([1.6]),
              "k": np.array([0.8])}
@@ -85,7 +81,8 @@ def test_intervals_are_calibrated_over_40_measurements():
     for i in range(40):
         m = scattered_measurement(spec, truth, n=400, noise=0.03, seed=100 + i, channels=("Y",))
         r = fit(m, spec, loss="l2")
-        post = sample_posterior(m, r, walkers=24, steps=700, seed=i, progress=False)
+        post = sample_posterior(m, r, walkers=24, steps=steps, seed=i, progress=False)
+        assert (post.discard >= 500) == adapted  # adaptation discards its 500 stretch steps
         s = post.summary()
         for j, name in enumerate(post.names[:-1]):
             t = float(truth[name.split("[")[0]].ravel()[0])
@@ -93,29 +90,24 @@ def test_intervals_are_calibrated_over_40_measurements():
             in95 += s["p2.5"][j] <= t <= s["p97.5"][j]
             total += 1
     assert total == 200
+    return in68, in95
+
+
+def test_intervals_are_calibrated_over_40_measurements():
+    """68% and 95% intervals over 200 checks (see _coverage), 700-step stretch-move chains.
+    Tolerance: the 99.9% binomial range for 200 independent checks, [114, 158] for 68% and >= 180
+    for 95%; the parameters of one measurement are correlated, which widens the true spread a
+    little, so the bound is a generous one for a correct sampler and a tight one for a wrong scale
+    (a fixed sigma or an unscaled chi-square miss by far)."""
+    in68, in95 = _coverage(700, adapted=False)
     assert 114 <= in68 <= 158, in68
     assert in95 >= 180, in95
 
 
 def test_adapted_chains_are_calibrated_too():
-    """The same check, same measurements, for chains long enough (2,000 steps) to use the
-    covariance-adapted Metropolis moves after 500 stretch steps (same bounds)."""
-    spec = "lambert+blinn-phong-normalized*fresnel"
-    truth = {"kd": np.array([0.3]), "ks": np.array([0.8]), "exponent": np.array(50.0), "eta": np.array([1.6]),
-             "k": np.array([0.8])}
-    in68 = in95 = total = 0
-    for i in range(40):
-        m = scattered_measurement(spec, truth, n=400, noise=0.03, seed=100 + i, channels=("Y",))
-        r = fit(m, spec, loss="l2")
-        post = sample_posterior(m, r, walkers=24, steps=2000, seed=i, progress=False)
-        assert post.discard >= 500 and post.diagnostics()["steps"] == 2000
-        s = post.summary()
-        for j, name in enumerate(post.names[:-1]):
-            t = float(truth[name.split("[")[0]].ravel()[0])
-            in68 += s["p16"][j] <= t <= s["p84"][j]
-            in95 += s["p2.5"][j] <= t <= s["p97.5"][j]
-            total += 1
-    assert total == 200
+    """The same check, same measurements and bounds, for chains long enough (2,000 steps) to use
+    the covariance-adapted Metropolis moves after 500 stretch steps."""
+    in68, in95 = _coverage(2000, adapted=True)
     assert 114 <= in68 <= 158, in68
     assert in95 >= 180, in95
 

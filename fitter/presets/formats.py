@@ -6,6 +6,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
+from ..errors import FitterError
 from ._common import Fitted, fmt, header_lines, identifier
 from .closures import closure_form
 from .seed import seed_presets
@@ -68,10 +69,20 @@ def mitsuba_files(f: Fitted) -> dict[str, str]:
 
 
 # -- MaterialX ------------------------------------------------------------------------------------
+def materialx():
+    """The MaterialX module, or a one-line error saying how to get it."""
+    try:
+        import MaterialX
+    except ImportError:
+        raise FitterError("the mtlx preset needs MaterialX (it builds and validates the document): "
+                          "pip install 'brdf-fitter[validate]'") from None
+    return MaterialX
+
+
 def materialx_document(f: Fitted):
     """A MaterialX document (standard library nodes): oren_nayar_diffuse_bsdf (roughness 0, i.e.
     Lambert) + color3 x conductor_bsdf (GGX, ior/extinction per channel, roughness = alpha)."""
-    import MaterialX as mx
+    mx = materialx()
 
     form = closure_form(f, distributions=("ggx",))
     doc = mx.createDocument()
@@ -103,7 +114,7 @@ def materialx_document(f: Fitted):
 
 def validated_mtlx(doc) -> str:
     """The document as XML, after it validates against the standard data libraries."""
-    import MaterialX as mx
+    mx = materialx()
 
     lib = mx.createDocument()
     mx.loadLibraries(mx.getDefaultDataLibraryFolders(), mx.getDefaultDataSearchPath(), lib)

@@ -80,9 +80,9 @@ def mitsuba_file(res, name):
 
 @IOR_PRESETS.register("mtlx")
 def mtlx_file(res, name):
-    import MaterialX as mx
+    from .formats import materialx, validated_mtlx
 
-    from .formats import validated_mtlx
+    mx = materialx()
 
     doc = mx.createDocument()
     doc.addChildOfCategory("comment").setDocString(" | ".join(header(res, name, "MaterialX 1.39")))
