@@ -9,6 +9,7 @@ from typing import Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from .errors import FitterError
@@ -350,7 +351,7 @@ class _BatchProgress:
         self.p.advance(self.all)
         mark = "[green]done[/]" if outcome["status"] == "done" else "[red]failed[/]"
         self.p.console.print(f"{mark} {name} ({outcome.get('seconds', 0):.1f} s)"
-                             + (f": {outcome['message']}" if outcome.get("message") else ""),
+                             + (f": {escape(outcome['message'])}" if outcome.get("message") else ""),
                              highlight=False)
 
     def stop(self):
@@ -396,7 +397,7 @@ def batch(job_file: Optional[Path] = typer.Argument(None, help="A batch job YAML
         t.add_row(task.name, task.settings["model"], f"[{colour}]{st}[/]", rank,
                   "" if val is None or st in ("would run", "not run") else f"{val:.6g}",
                   f"{e.get('seconds', 0):.1f}" if st in ("done", "failed") else "",
-                  e.get("message", "") if st == "failed" else "")
+                  escape(e.get("message", "")) if st == "failed" else "")
     out.print(t)
     for note in summary.notes:
         err.print(f"note: {note}")
@@ -489,7 +490,7 @@ def main(argv=None):
         if isinstance(rc, int) and rc:
             sys.exit(rc)
     except FitterError as e:
-        err.print(f"[red]error:[/] {e}", highlight=False, soft_wrap=True)
+        err.print(f"[red]error:[/] {escape(str(e))}", highlight=False, soft_wrap=True)
         sys.exit(e.exit_code)
     except KeyboardInterrupt:
         err.print("interrupted")
@@ -506,7 +507,7 @@ def main(argv=None):
             sys.exit(130)
         if os.environ.get("FITTER_DEBUG"):
             raise
-        err.print(f"[red]internal error:[/] {type(e).__name__}: {e} (set FITTER_DEBUG=1 for the "
+        err.print(f"[red]internal error:[/] {type(e).__name__}: {escape(str(e))} (set FITTER_DEBUG=1 for the "
                   "traceback, and please report it)", highlight=False, soft_wrap=True)
         sys.exit(1)
 

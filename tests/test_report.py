@@ -152,3 +152,9 @@ def test_cli_fit_report_and_report_command(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "fitter.cli", "report", str(tmp_path / "red-plastic.fit.json"),
                           "--lights", "disco"], capture_output=True, text=True)
     assert bad.returncode == 2 and "--lights" in bad.stderr and "Traceback" not in bad.stderr
+    # an optional dependency that is missing is one line naming the extra, brackets intact
+    code = ("import sys; sys.modules['MaterialX'] = None; from fitter.cli import main; "
+            "main(['export', sys.argv[1], '-f', 'mtlx', '-o', sys.argv[2]])")
+    nomtlx = subprocess.run([sys.executable, "-c", code, str(tmp_path / "red-plastic.fit.json"), str(tmp_path / "x")],
+                            capture_output=True, text=True)
+    assert nomtlx.returncode == 2 and "brdf-fitter[validate]" in nomtlx.stderr and "Traceback" not in nomtlx.stderr
