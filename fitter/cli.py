@@ -168,7 +168,7 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
     from .fit import fit as run_fit
     from .io import load
     from .naming import confined, safe_name, stem_of
-    from .spectral import METHODS, fit_spectral, is_spectral, reduce_measurement
+    from .spectral import METHODS, fit_spectral_with_data, is_spectral
 
     if export_formats:
         from .presets import parse_formats
@@ -185,9 +185,7 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
         if spectral not in METHODS:
             raise FitterError(f"--spectral must be one of {', '.join(METHODS)}, not '{spectral}'")
         settings = colour_settings(space, illuminant, observer, adaptation)
-        result = fit_spectral(measurement, spectral, settings, **kwargs)
-        if spectral == "reduce-first":
-            measurement = reduce_measurement(measurement, settings)  # what the posterior samples
+        result, measurement = fit_spectral_with_data(measurement, spectral, settings, **kwargs)
     else:
         result = run_fit(measurement, **kwargs)
     stem = safe_name(name or stem_of(path))

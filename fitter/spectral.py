@@ -131,16 +131,25 @@ def reduce_result(result: FitResult, wavelengths_nm, settings: ColourSettings | 
                                conventions={**result.conventions, "colour_space": SPACE_IDS[settings.space]})
 
 
-def fit_spectral(measurement: Measurement, method: str = "reduce-first", settings: ColourSettings | None = None,
-                 gamut: str = "map", **fit_kwargs) -> FitResult:
-    """Fit a spectral measurement in RGB by ``method`` (see the module doc)."""
+def fit_spectral_with_data(measurement: Measurement, method: str = "reduce-first",
+                           settings: ColourSettings | None = None, gamut: str = "map",
+                           **fit_kwargs) -> tuple[FitResult, Measurement]:
+    """``(result, the data it was fitted to)``: the reduced measurement for ``reduce-first`` (what a
+    posterior or a report then uses, reduced once), the spectral one for ``per-band``."""
     from .fit import fit
 
     if method not in METHODS:
         raise UnknownNameError("spectral method", method, METHODS)
     settings = settings or ColourSettings()
     if method == "reduce-first":
-        r = fit(reduce_measurement(measurement, settings), **fit_kwargs)
-        return dataclasses.replace(r, extra={**r.extra, **_reduce_first_extra(measurement, settings)})
+        data = reduce_measurement(measurement, settings)
+        r = fit(data, **fit_kwargs)
+        return dataclasses.replace(r, extra={**r.extra, **_reduce_first_extra(measurement, settings)}), data
     r = fit(measurement, **fit_kwargs)
-    return reduce_result(r, measurement.meta.wavelengths_nm, settings, gamut)
+    return reduce_result(r, measurement.meta.wavelengths_nm, settings, gamut), measurement
+
+
+def fit_spectral(measurement: Measurement, method: str = "reduce-first", settings: ColourSettings | None = None,
+                 gamut: str = "map", **fit_kwargs) -> FitResult:
+    """Fit a spectral measurement in RGB by ``method`` (see the module doc)."""
+    return fit_spectral_with_data(measurement, method, settings, gamut, **fit_kwargs)[0]

@@ -143,14 +143,13 @@ def _fit_kwargs(t: dict) -> dict:
 def _spectral_fit(t: dict, m):
     """``(result, measurement the result describes)`` for a spectral input, else ``(None, m)``."""
     from ..colour import ColourSettings
-    from ..spectral import fit_spectral, is_spectral, reduce_measurement
+    from ..spectral import fit_spectral_with_data, is_spectral
 
     if not is_spectral(m):
         return None, m
     sp = t["settings"]["spectral"]
     cs = ColourSettings(sp["space"], sp["illuminant"], sp["observer"], sp["adaptation"])
-    r = fit_spectral(m, sp["method"], cs, **_fit_kwargs(t))
-    return r, (reduce_measurement(m, cs) if sp["method"] == "reduce-first" else m)
+    return fit_spectral_with_data(m, sp["method"], cs, **_fit_kwargs(t))
 
 
 def check_posterior_data(result, m) -> None:
