@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -11,10 +12,48 @@ SCHEMA = "fitter.fit/1"
 
 
 def _json_value(v):
+    """A value or list of values for JSON; NaN and inf become null (strict JSON)."""
     if v is None:
         return None
     a = np.asarray(v, float)
-    return float(a) if a.ndim == 0 else [float(x) for x in a.ravel()]
+    if a.ndim == 0:
+        return float(a) if np.isfinite(a) else None
+    return [float(x) if np.isfinite(x) else None for x in a.ravel()]
+
+
+def _nan_for_none(v):
+    """The inverse on load: null elements (not determined) become NaN floats."""
+    if v is None:
+        return None
+    if isinstance(v, list):
+        return [float("nan") if x is None else x for x in v]
+    return v
+
+
+def strict_json(obj):
+    """``obj`` with every non-finite float replaced by null, so that strict readers
+    (``JSON.parse``, ``json.loads(..., parse_constant=...)``) accept what fitter writes."""
+    if isinstance(obj, dict):
+        return {str(k): strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.ndarray):
+        return strict_json(obj.tolist())
+    return obj
+
+
+def dumps_strict(obj, indent=2) -> str:
+    return json.dumps(strict_json(obj), indent=indent, allow_nan=False)
+
+
+def _refuse_constant(name):
+    raise ValueError(f"{name} is not valid JSON (fitter writes null for a value that is not a number)")
 
 
 @dataclass(frozen=True)
@@ -34,7 +73,8 @@ class ParameterResult:
     def to_json(self) -> dict:
         d = {"value": _json_value(self.value), "stderr": _json_value(self.stderr), "min": self.min,
              "max": self.max, "vary": self.vary, "per_channel": self.per_channel, "units": self.units,
-             "init": _json_value(self.init)}
+             "init": _json_value(self.init),
+             "at_bound": None if self.at_bound is None else [int(x) for x in np.ravel(self.at_bound)]}
         if self.posterior is not None:
             d["posterior"] = self.posterior
         return d
@@ -82,39 +122,53 @@ class FitResult:
                 "conventions": self.conventions, **({"extra": self.extra} if self.extra else {})}
 
     def dumps(self) -> str:
-        return json.dumps(self.to_json(), indent=2)
+        """Strict JSON (no NaN or Infinity: values that are not numbers are written as null)."""
+        return dumps_strict(self.to_json())
 
     @classmethod
-    def from_json(cls, d: dict, source: str = "<json>") -> "FitResult":
-        from ..errors import FitterError
+    def from_json(cls, d, source: str = "<json>") -> "FitResult":
+        """Build a result from its JSON, after checking it against the schema (:mod:`.schema`):
+        an edited or hostile file is refused with one line naming the field, never half-read."""
+        from .schema import validate_fit_json
 
-        if d.get("schema") != SCHEMA:
-            raise FitterError(f"{source}: not a fitter fit result (schema '{d.get('schema')}', "
-                              f"expected '{SCHEMA}')")
-        try:
-            params = {n: ParameterResult(n, p["value"], p.get("stderr"), p["min"], p["max"], p["vary"],
-                                         p.get("per_channel", isinstance(p["value"], list)),
-                                         p.get("units", ""), p.get("init"), None, p.get("posterior"))
-                      for n, p in d["parameters"].items()}
-            return cls(d["model"], d.get("formula", ""), tuple(d["channels"]), d.get("colour_space"),
-                       params, d["loss"], d.get("loss_definition", ""), d.get("robust"),
-                       float(d.get("objective", float("nan"))), d["metrics"], d["solver"], d["data"],
-                       d["provenance"], d.get("correlation", {"names": [], "matrix": []}),
-                       tuple(d.get("warnings", ())), d.get("plausibility"), d.get("conventions", {}),
-                       d.get("extra", {}))
-        except (KeyError, TypeError) as e:
-            raise FitterError(f"{source}: fit result is missing field {e}") from None
+        d = validate_fit_json(d, source)
+        params = {n: ParameterResult(n, _nan_for_none(p["value"]), _nan_for_none(p.get("stderr")), p["min"],
+                                     p["max"], p["vary"], p["per_channel"], p.get("units", ""),
+                                     _nan_for_none(p.get("init")), p.get("at_bound"), p.get("posterior"))
+                  for n, p in d["parameters"].items()}
+        objective = d.get("objective")
+        return cls(d["model"], d.get("formula", ""), tuple(d["channels"]), d.get("colour_space"),
+                   params, d["loss"], d.get("loss_definition", ""), d.get("robust"),
+                   float("nan") if objective is None else float(objective),
+                   {k: (float("nan") if v is None else v) for k, v in d["metrics"].items()}, d["solver"],
+                   d["data"], d["provenance"], d.get("correlation") or {"names": [], "matrix": []},
+                   tuple(d.get("warnings", ())), d.get("plausibility"), d.get("conventions", {}),
+                   d.get("extra") or {})
 
     @classmethod
     def load(cls, path) -> "FitResult":
         from ..errors import InputError
 
         try:
-            d = json.loads(open(path, encoding="utf-8").read())
+            raw = Path(path).read_bytes()
         except FileNotFoundError:
             raise InputError(path, "no such file") from None
+        except IsADirectoryError:
+            raise InputError(path, "is a directory, not a fit result") from None
+        except OSError as e:
+            raise InputError(path, f"cannot read: {e.strerror}") from None
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise InputError(path, f"not UTF-8 text (byte {e.start})") from None
+        try:
+            d = json.loads(text, parse_constant=_refuse_constant)
         except json.JSONDecodeError as e:
             raise InputError(path, f"invalid JSON: {e.msg}", line=e.lineno) from None
+        except RecursionError:
+            raise InputError(path, "JSON nested too deeply to be a fit result") from None
+        except ValueError as e:
+            raise InputError(path, str(e)) from None
         return cls.from_json(d, str(path))
 
     # -- text ------------------------------------------------------------------------------------

@@ -20,11 +20,21 @@ def identifier(name: str, prefix: str = "fitter_", max_len: int = 64) -> str:
 
 
 def comment_safe(text: str, max_len: int = 300) -> str:
-    """A one-line string that cannot end a comment or start code: no newlines, no ``*/``, no ``-->``,
-    printable ASCII only (non-ASCII as ``?``)."""
-    s = "".join(ch if 32 <= ord(ch) < 127 else "?" for ch in str(text))
-    s = s.replace("*/", "* /").replace("-->", "- ->").replace("--", "- -")
-    return s[:max_len]
+    """A one-line string that is inert inside a comment of every language fitter writes.
+
+    Printable ASCII only (anything else, newlines included, becomes ``?``); no ``*/`` (C-style
+    comments); no ``--`` anywhere (XML forbids it inside comments, whatever follows) and no ``-`` at
+    either end (``--->`` would close an XML comment early).  The result is at most ``max_len`` long
+    and these rules hold after the cut too."""
+    s = "".join(ch if 32 <= ord(ch) < 127 else "?" for ch in str(text))[:max_len]
+    s = s.replace("*/", "* /")
+    while "--" in s:
+        s = s.replace("--", "- -")
+    if s.startswith("-"):
+        s = "_" + s[1:]
+    if s.endswith("-"):
+        s = s[:-1] + "_"
+    return s
 
 
 @dataclass(frozen=True)

@@ -39,8 +39,31 @@ def relative_error(model_a, values_a, model_b, values_b, seed=99) -> float:
     return float(np.sqrt(((a - b) ** 2).sum() / max((b ** 2).sum(), 1e-300)))
 
 
+_APPROX: dict = {}
+_APPROX_MAX = 64
+
+
+def _key(f: Fitted, target_spec: str, fix: dict | None):
+    vals = tuple((n, np.asarray(v, float).tobytes()) for n, v in sorted(f.values.items()))
+    fx = tuple((n, np.asarray(v, float).tobytes()) for n, v in sorted((fix or {}).items()))
+    return (f.result.model, f.result.channels, vals, target_spec, fx)
+
+
 def approximate(f: Fitted, target_spec: str, fix: dict | None = None):
-    """``(target model, its values, error)`` for the best ``target_spec`` match to the fit."""
+    """``(target model, its values, error)`` for the best ``target_spec`` match to the fit.
+
+    Each distinct approximation (fitted model and values, target, fixed values) is computed once
+    per process and shared by every writer that needs it (the VEX, RSL and JSON presets all
+    want the same Phong and Blinn-Phong fits)."""
+    key = _key(f, target_spec, fix)
+    if key not in _APPROX:
+        if len(_APPROX) >= _APPROX_MAX:
+            _APPROX.pop(next(iter(_APPROX)))
+        _APPROX[key] = _approximate(f, target_spec, fix)
+    return _APPROX[key]
+
+
+def _approximate(f: Fitted, target_spec: str, fix: dict | None):
     wi, wo = sample_pairs(6000, 1)
     rho = np.asarray(f.model(f.values, wi, wo))
     m = Measurement(wi, wo, np.maximum(rho, 0), f.result.channels, np.ones(len(wi), bool),

@@ -83,9 +83,11 @@ def _corner(result, out_dir, stem, notes):
 
     from ..uncertainty.plots import corner_plot
 
+    from ..uncertainty.posterior import load_chain
+
     d = post["diagnostics"]
-    with np.load(chain) as z:
-        samples = z["chain"][d["discard"]::max(d["thin"], 1)].reshape(-1, z["chain"].shape[-1])
+    saved = load_chain(chain).chain
+    samples = saved[int(d["discard"])::max(int(d["thin"]), 1)].reshape(-1, saved.shape[-1])
     names = post["correlation"]["names"]
     optimum = []
     for lab in names:

@@ -31,7 +31,20 @@ if(isNaN(x)||isNaN(y)){x=a.cells[i].textContent;y=c.cells[i].textContent;return 
 return asc?x-y:y-x;});rows.forEach(function(r){b.appendChild(r);});});});
 """
 
-e = html.escape
+def e(value) -> str:
+    """The one escaping helper: every value that reaches a page goes through it (or :func:`num`)."""
+    return html.escape(str(value), quote=True)
+
+
+def num(value, spec: str = ".6g") -> str:
+    """A number formatted by ``spec`` and escaped; anything that is not a real number is escaped as
+    text (a fit file edited to hold markup where a number belongs shows the markup, inert)."""
+    if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool):
+        try:
+            return e(format(value, spec))
+        except (ValueError, TypeError):
+            return e(format(float(value), "g"))
+    return e(value)
 
 
 def data_uri(png: Path) -> str:
@@ -58,8 +71,8 @@ def _param_rows(result) -> str:
             bound = " (at a bound)"
         rows.append(f"<tr><td>{e(name)}</td><td class=num>{e(_fmt(p.value))}</td>"
                     f"<td class=num>{e(_fmt(p.stderr, 3)) if p.vary else 'fixed'}</td>"
-                    f"<td class=num>{e(post_txt)}</td><td class=num>[{p.min:g}, {p.max:g}]{e(bound)}</td>"
-                    f"<td>{e(p.units or '')}</td></tr>")
+                    f"<td class=num>{e(post_txt)}</td><td class=num>[{num(p.min, 'g')}, {num(p.max, 'g')}]"
+                    f"{e(bound)}</td><td>{e(p.units or '')}</td></tr>")
     return "\n".join(rows)
 
 
@@ -67,7 +80,7 @@ def fit_page(result, images: dict, presets: list, out_dir: Path, name: str, note
     """The HTML text of one fit's report.  ``images``: {caption: png path}; ``presets``: paths."""
     warnings = list(result.warnings) + list(notes)
     pl = result.plausibility or {}
-    metric_rows = "".join(f"<tr><td>{e(k)}</td><td class=num>{v:.6g}</td></tr>" for k, v in result.metrics.items())
+    metric_rows = "".join(f"<tr><td>{e(k)}</td><td class=num>{num(v)}</td></tr>" for k, v in result.metrics.items())
     conv = "".join(f"<tr><td>{e(k)}</td><td>{e(str(v))}</td></tr>" for k, v in (result.conventions or {}).items())
     solver = result.solver
     figs = "".join(f'<figure><img src="{data_uri(p)}" alt="{e(cap)}"><figcaption>{e(cap)}</figcaption></figure>'
@@ -79,15 +92,19 @@ def fit_page(result, images: dict, presets: list, out_dir: Path, name: str, note
     post_html = ""
     if post:
         d = post["diagnostics"]
-        post_html = (f"<h2>Posterior (emcee)</h2><p>{d['walkers']} walkers x {d['steps']} steps, discard "
-                     f"{d['discard']}, thin {d['thin']}, acceptance {d['acceptance_fraction']:.3f}, effective samples "
-                     f"{d['effective_samples']:.0f}, max tau {max(d['tau']):.1f}; {e(d['meaning'])}</p>")
+        tau = d.get("tau") or [float("nan")]
+        post_html = (f"<h2>Posterior (emcee)</h2><p>{num(d.get('walkers'), 'd')} walkers x {num(d.get('steps'), 'd')}"
+                     f" steps, discard {num(d.get('discard'), 'd')}, thin {num(d.get('thin'), 'd')}, acceptance "
+                     f"{num(d.get('acceptance_fraction'), '.3f')}, effective samples "
+                     f"{num(d.get('effective_samples'), '.0f')}, max tau {num(max(tau), '.1f')}; "
+                     f"{e(d.get('meaning', ''))}</p>")
     spectral = (result.extra or {}).get("spectral")
     colour = (result.extra or {}).get("colour")
     spec_html = ""
     if spectral and colour:
-        spec_html = (f"<h2>Spectral reduction</h2><p>{e(spectral['method'])}, {spectral['bands']} bands "
-                     f"{spectral['range_nm'][0]:g}-{spectral['range_nm'][1]:g} nm -> {e(colour['space_description'])}, "
+        spec_html = (f"<h2>Spectral reduction</h2><p>{e(spectral['method'])}, {num(spectral['bands'])} bands "
+                     f"{num(spectral['range_nm'][0], 'g')}-{num(spectral['range_nm'][1], 'g')} nm -> "
+                     f"{e(colour['space_description'])}, "
                      f"illuminant {e(colour['illuminant'])}, CIE {e(colour['observer'])} degree observer, "
                      f"{e(colour['adaptation'])} adaptation</p>")
     return f"""<!DOCTYPE html>
@@ -95,12 +112,12 @@ def fit_page(result, images: dict, presets: list, out_dir: Path, name: str, note
 <body>
 <h1>{e(name)}: {e(result.model)}</h1>
 <p><code>{e(result.formula)}</code></p>
-<p>Source <code>{e(str(result.data.get('path')))}</code> ({e(str(result.data.get('format')))},
-{result.data.get('samples')} samples, sha256 <code>{e(str(result.data.get('sha256'))[:16])}</code>);
-channels {e(', '.join(result.channels))}; colour space {e(str(result.colour_space))}.
+<p>Source <code>{e(result.data.get('path'))}</code> ({e(result.data.get('format'))},
+{num(result.data.get('samples'), ',')} samples, sha256 <code>{e(str(result.data.get('sha256'))[:16])}</code>);
+channels {e(', '.join(result.channels))}; colour space {e(result.colour_space)}.
 Loss <b>{e(result.loss)}</b> ({e(result.loss_definition)}){', robust ' + e(result.robust) if result.robust else ''};
-solver {e(str(solver.get('name')))}, {'converged' if solver.get('converged') else '<b>NOT converged</b>'} in
-{solver.get('iterations')} iterations, {solver.get('seconds', 0):.2f} s.</p>
+solver {e(solver.get('name'))}, {'converged' if solver.get('converged') else '<b>NOT converged</b>'} in
+{num(solver.get('iterations'))} iterations, {num(solver.get('seconds', 0), '.2f')} s.</p>
 <h2>Warnings</h2>{warn_html}
 <h2>Parameters</h2>
 <table><thead><tr><th>parameter</th><th>value</th><th>std. error (Laplace)</th>
@@ -108,8 +125,8 @@ solver {e(str(solver.get('name')))}, {'converged' if solver.get('converged') els
 {_param_rows(result)}
 </tbody></table>
 <h2>Metrics</h2><table><tbody>{metric_rows}</tbody></table>
-<p>Plausibility: non-negative {pl.get('non_negative')}, reciprocal {pl.get('reciprocal')},
-energy-conserving {pl.get('energy_conserving')} (max directional albedo {pl.get('max_albedo', float('nan')):.4g}).</p>
+<p>Plausibility: non-negative {e(pl.get('non_negative'))}, reciprocal {e(pl.get('reciprocal'))},
+energy-conserving {e(pl.get('energy_conserving'))} (max directional albedo {num(pl.get('max_albedo', float('nan')), '.4g')}).</p>
 {post_html}{spec_html}
 <h2>Figures</h2>{figs}
 <h2>Presets</h2><ul>{links}</ul>
@@ -132,14 +149,14 @@ def index_page(rows: list[dict], title: str = "fitter batch") -> str:
     for r in rows:
         thumb = f'<img src="{data_uri(r["thumbnail"])}" style="height:64px">' if r.get("thumbnail") else ""
         link = f'<a href="{e(r["report"])}">{e(r["name"])}</a>' if r.get("report") else e(r["name"])
-        cells = "".join(
-            f'<td class=num data-v="{(r.get("metrics") or {}).get(m, float("nan"))}">'
-            f'{(r.get("metrics") or {}).get(m, float("nan")):.4g}</td>' for m in metric_names)
+        metrics = r.get("metrics") if isinstance(r.get("metrics"), dict) else {}
+        cells = "".join(f'<td class=num data-v="{num(metrics.get(m, float("nan")), ".17g")}">'
+                        f'{num(metrics.get(m, float("nan")), ".4g")}</td>' for m in metric_names)
         rank = r.get("rank")
-        body.append(f"<tr><td>{thumb}</td><td>{link}</td><td>{e(str(r.get('model', '')))}</td>"
-                    f"<td data-v=\"{rank if rank is not None else 'nan'}\">{'' if rank is None else rank}"
-                    f"{' (best)' if r.get('best') else ''}</td>"
-                    f"<td>{e(str(r.get('status', '')))}</td>{cells}<td>{e(str(r.get('message', '')))}</td></tr>")
+        body.append(f"<tr><td>{thumb}</td><td>{link}</td><td>{e(r.get('model', ''))}</td>"
+                    f"<td data-v=\"{'nan' if rank is None else num(rank, 'g')}\">{'' if rank is None else num(rank, 'd')}"
+                    f"{' (best)' if r.get('best') is True else ''}</td>"
+                    f"<td>{e(r.get('status', ''))}</td>{cells}<td>{e(r.get('message', ''))}</td></tr>")
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{e(title)}</title><style>{CSS}</style></head><body>
 <h1>{e(title)}</h1><p>{len(rows)} fits. Click a metric's header to sort.</p>

@@ -28,8 +28,9 @@ the stretch move 182.)  The adaptation steps are
 discarded, so what is kept is a fixed, valid Markov chain; burn-in is a further twice and thinning
 half of tau.  (Differential-evolution moves in the unbounded coordinates, tried first, failed the
 95% calibration test; see benchmarks/README.md.)  Chains are saved to an
-``.npz`` file after every block of steps, with the random state, so a run resumes where it stopped
-and the same seed gives the same chain.
+``.npz`` file of plain numeric arrays (never pickled objects; see :func:`load_chain`) after every
+block of steps, with the random state and the identity of the fit, so a run resumes where it
+stopped and the same seed gives the same chain.
 """
 from __future__ import annotations
 
@@ -203,13 +204,17 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
     adapted = False
     chains, lps, done, start = [], [], 0, p0
     path = Path(chain_path) if chain_path else None
+    fid = fit_identity(result)
     if path is not None and path.exists():
-        saved = np.load(path, allow_pickle=True)
-        if saved["chain"].shape[1:] == (walkers, ndim) and int(saved["seed"]) == seed:
-            chains, lps = [saved["chain"]], [saved["log_prob"]]
-            done = saved["chain"].shape[0]
-            start = saved["chain"][-1]
-            sampler.random_state = tuple(saved["random_state"])
+        saved = load_chain(path)
+        if saved.chain.shape[1:] == (walkers, ndim) and saved.seed == seed and saved.fit_id == fid:
+            chains, lps = [saved.chain], [saved.log_prob]
+            done = saved.chain.shape[0]
+            start = saved.chain[-1]
+            sampler.random_state = saved.random_state
+        else:
+            warnings_list.append(f"{path.name} holds a chain for other settings (fit, walkers or seed): "
+                                 "a new chain was started and replaces it")
     from rich.progress import Progress
 
     with Progress(disable=not progress, transient=True) as bar:
@@ -228,9 +233,10 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
             done += n
             bar.update(task, completed=done)
             if path is not None:
-                _save(path, np.concatenate(chains), np.concatenate(lps), sampler.random_state, seed)
+                save_chain(path, np.concatenate(chains), np.concatenate(lps), sampler.random_state, seed, fid)
     chain = np.concatenate(chains)[:steps]
-    accept = float(np.mean(np.isfinite(np.concatenate(lps)[1:]) &
+    lp_all = np.concatenate(lps)[:steps]
+    accept = float(np.mean(np.isfinite(lp_all[1:]) &
                            np.any(np.diff(chain, axis=0) != 0, axis=-1))) if chain.shape[0] > 1 else 0.0
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -264,13 +270,82 @@ def _adapted(emcee, burn, walkers, ndim, log_prob, random_state):
     return s
 
 
-def _save(path: Path, chain, log_prob, random_state, seed):
+CHAIN_SCHEMA = "fitter.chain/1"
+
+
+@dataclass(frozen=True)
+class SavedChain:
+    """A chain file's contents: plain arrays and numbers only (never pickled objects)."""
+
+    chain: np.ndarray  # (steps, walkers, ndim)
+    log_prob: np.ndarray  # (steps, walkers)
+    seed: int
+    fit_id: str
+    random_state: tuple  # numpy RandomState.get_state(): ("MT19937", keys, pos, has_gauss, gauss)
+
+
+def fit_identity(result: FitResult) -> str:
+    """What a chain belongs to: the data, model, loss and optimum of the fit."""
+    import hashlib
+    import json
+
+    blob = json.dumps({"data": result.data.get("sha256"), "model": result.model, "loss": result.loss,
+                       "robust": result.robust,
+                       "values": {n: p.value for n, p in result.parameters.items()}}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def save_chain(path: Path, chain, log_prob, random_state, seed: int, fit_id: str) -> None:
+    """Write a chain atomically as an ``.npz`` of plain numeric arrays (no pickle)."""
     from ..atomic import atomic_path
 
+    name, keys, pos, has_gauss, gauss = random_state
+    if name != "MT19937":
+        raise ValueError(f"unexpected bit generator {name}")
     with atomic_path(path, suffix=".npz") as tmp:
         with open(tmp, "wb") as f:
-            np.savez(f, chain=chain, log_prob=log_prob, seed=seed,
-                     random_state=np.asarray(random_state, dtype=object))
+            np.savez(f, schema=np.asarray(CHAIN_SCHEMA), chain=np.asarray(chain, np.float64),
+                     log_prob=np.asarray(log_prob, np.float64), seed=np.asarray(seed, np.int64),
+                     fit_id=np.asarray(fit_id), rng_keys=np.asarray(keys, np.uint32),
+                     rng_pos=np.asarray(pos, np.int64), rng_has_gauss=np.asarray(has_gauss, np.int64),
+                     rng_gauss=np.asarray(gauss, np.float64))
+
+
+def load_chain(path) -> SavedChain:
+    """Read a chain written by :func:`save_chain`; anything else is refused with one line.
+
+    The file is opened with ``allow_pickle=False``, so an object array (the way a crafted file
+    would run code) cannot be loaded at all, and every entry's dtype and shape is checked."""
+    import zipfile
+
+    path = Path(path)
+    bad = lambda why: FitterError(f"{path}: not a fitter chain file ({why}); delete it or choose "  # noqa: E731
+                                  "another output name")
+    expect = {"schema": ("U", 0), "chain": ("f", 3), "log_prob": ("f", 2), "seed": ("i", 0), "fit_id": ("U", 0),
+              "rng_keys": ("u", 1), "rng_pos": ("i", 0), "rng_has_gauss": ("i", 0), "rng_gauss": ("f", 0)}
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if set(z.files) != set(expect):
+                raise bad(f"entries {sorted(z.files)}")
+            arrays = {}
+            for key, (kind, ndim) in expect.items():
+                a = z[key]
+                if a.dtype.kind != kind or a.ndim != ndim:
+                    raise bad(f"entry '{key}' is {a.dtype} with {a.ndim} dimensions")
+                arrays[key] = a
+    except FitterError:
+        raise
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError) as e:
+        raise bad(str(e).splitlines()[0] if str(e) else type(e).__name__) from None
+    if str(arrays["schema"]) != CHAIN_SCHEMA:
+        raise bad(f"schema '{arrays['schema']}'")
+    chain, lp = arrays["chain"], arrays["log_prob"]
+    if lp.shape != chain.shape[:2] or arrays["rng_keys"].shape != (624,) or not np.isfinite(chain).all():
+        raise bad("inconsistent shapes or non-finite samples")
+    state = ("MT19937", arrays["rng_keys"].astype(np.uint32), int(arrays["rng_pos"]),
+             int(arrays["rng_has_gauss"]), float(arrays["rng_gauss"]))
+    return SavedChain(chain.astype(np.float64), lp.astype(np.float64), int(arrays["seed"]),
+                      str(arrays["fit_id"]), state)
 
 
 def _rhat(chain):

@@ -1,0 +1,247 @@
+"""Hostile input: no code runs from a file beside a fit, no markup from a fit or a manifest reaches a
+page raw, and every file fitter writes parses with a strict parser of its language."""
+import html
+import json
+import pickle
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from fitter.errors import FitterError
+from fitter.fit import FitResult, fit
+from fitter.presets import export
+from fitter.presets._common import comment_safe
+from fitter.report.html import fit_page, index_page
+from fitter.synthetic import scattered_measurement
+from fitter.uncertainty import sample_posterior
+from fitter.uncertainty.posterior import load_chain
+
+MARKUP = '<script>alert("x")</script><img src=x onerror=alert(1)>'
+
+
+@pytest.fixture(scope="module")
+def small_fit():
+    spec = "lambert+ggx*fresnel"
+    truth = {"kd": np.array([0.1, 0.2, 0.3]), "ks": np.array([1.0, 0.9, 0.8]), "alpha": np.array(0.2),
+             "eta": np.array([1.5, 1.3, 0.9]), "k": np.array([0.3, 1.5, 2.5])}
+    m = scattered_measurement(spec, truth, n=600, noise=0.02, seed=1)
+    return m, fit(m, spec, loss="l2")
+
+
+# -- 1. no code execution from a chain file ------------------------------------------------------
+class _Payload:
+    """Unpickling this object creates the marker file: proof that code ran."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (Path.touch, (Path(self.marker),))
+
+
+def _planted_chain(path: Path, marker: Path, walkers=16, ndim=14):
+    """An .npz laid out like an old chain file whose random_state is a pickled object array."""
+    obj = np.empty(1, dtype=object)
+    obj[0] = _Payload(marker)
+    with zipfile.ZipFile(path, "w") as z:
+        for name, arr in (("chain", np.zeros((10, walkers, ndim))), ("log_prob", np.zeros((10, walkers))),
+                          ("seed", np.asarray(0))):
+            with z.open(name + ".npy", "w") as f:
+                np.lib.format.write_array(f, arr)
+        with z.open("random_state.npy", "w") as f:
+            np.lib.format.write_array(f, obj, allow_pickle=True)
+    # and a raw pickle under an .npz name, for good measure
+    return path
+
+
+def test_a_planted_chain_file_runs_no_code_and_is_refused(tmp_path, small_fit):
+    m, r = small_fit
+    marker = tmp_path / "pwned"
+    chain = _planted_chain(tmp_path / "material.chain.npz", marker)
+    with pytest.raises(FitterError, match="not a fitter chain file"):
+        sample_posterior(m, r, walkers=16, steps=20, chain_path=chain, progress=False)
+    assert not marker.exists()
+    raw = tmp_path / "raw.chain.npz"
+    raw.write_bytes(pickle.dumps(_Payload(marker)))
+    with pytest.raises(FitterError, match="not a fitter chain file"):
+        load_chain(raw)
+    assert not marker.exists()
+    assert chain.read_bytes()[:2] == b"PK"  # the refused file is left as it was, not overwritten
+
+
+def test_chain_files_hold_plain_arrays_and_resume_exactly(tmp_path, small_fit):
+    m, r = small_fit
+    path = tmp_path / "c.chain.npz"
+    a = sample_posterior(m, r, walkers=16, steps=60, seed=3, progress=False, chain_path=path)
+    with np.load(path, allow_pickle=False) as z:  # loads without pickle: no object arrays inside
+        assert all(z[k].dtype != object for k in z.files)
+    b = sample_posterior(m, r, walkers=16, steps=60, seed=3, progress=False)
+    np.testing.assert_array_equal(a.samples, b.samples)
+    again = sample_posterior(m, r, walkers=16, steps=60, seed=3, progress=False, chain_path=path)
+    np.testing.assert_array_equal(again.samples, a.samples)  # resumed from the file: same chain
+    shorter = sample_posterior(m, r, walkers=16, steps=40, seed=3, progress=False, chain_path=path)
+    assert shorter.n_steps == 40
+    other = sample_posterior(m, r, walkers=16, steps=40, seed=4, progress=False, chain_path=path)
+    assert any("new chain" in w for w in other.warnings)
+
+
+# -- 2. no raw markup in pages -------------------------------------------------------------------
+def _poison_strings(obj):
+    """Every string in a JSON tree replaced by markup (keys kept, so the structure stays valid)."""
+    if isinstance(obj, dict):
+        return {k: _poison_strings(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_poison_strings(v) for v in obj]
+    if isinstance(obj, str):
+        return MARKUP
+    return obj
+
+
+def _raw(page: str) -> bool:
+    """Any unescaped piece of the markup: a tag opening or an attribute outside a tag's text."""
+    return "<script>alert" in page or "<img src=x" in page or MARKUP in page
+
+
+def test_markup_in_every_string_field_of_a_fit_reaches_no_page_raw(small_fit, tmp_path):
+    _, r = small_fit
+    d = json.loads(r.dumps())
+    keep = {k: d[k] for k in ("schema", "model", "channels")}  # what decides the structure
+    poisoned = {**_poison_strings(d), **keep}
+    poisoned["parameters"] = {n: {**p, "units": MARKUP} for n, p in d["parameters"].items()}
+    poisoned["correlation"]["names"] = [MARKUP] * len(d["correlation"]["names"])
+    poisoned["warnings"] = [MARKUP, MARKUP]
+    result = FitResult.from_json(poisoned)
+    page = fit_page(result, {}, [tmp_path / (MARKUP.replace("/", "_") + ".mtlx")], tmp_path, MARKUP, [MARKUP])
+    assert not _raw(page)
+    assert html.escape(MARKUP) in page  # shown, inert
+
+
+@pytest.mark.parametrize("field,value", [
+    (("data", "samples"), MARKUP), (("solver", "iterations"), MARKUP), (("objective",), MARKUP),
+    (("metrics", "l2"), MARKUP), (("parameters", "kd", "min"), MARKUP), (("parameters", "kd", "vary"), "yes"),
+    (("parameters", "kd", "value"), [0.1, 0.2]), (("parameters", "alpha", "value"), [0.1, 0.2, 0.3]),
+    (("parameters", "kd", "value"), [0.1, None, 0.3]), (("metrics", "l2"), float("inf")),
+    (("channels",), []), (("parameters",), {}), (("correlation", "matrix"), [[1.0]]),
+])
+def test_fit_json_is_validated_on_load(small_fit, field, value):
+    _, r = small_fit
+    d = json.loads(r.dumps())
+    node = d
+    for key in field[:-1]:
+        node = node[key]
+    node[field[-1]] = value
+    with pytest.raises(FitterError, match="field"):
+        FitResult.from_json(d, "edited.fit.json")
+
+
+def test_fit_json_missing_parameter_and_extra_posterior_markup(small_fit):
+    _, r = small_fit
+    d = json.loads(r.dumps())
+    del d["parameters"]["alpha"]
+    with pytest.raises(FitterError, match="missing alpha"):
+        FitResult.from_json(d, "x")
+    d = json.loads(r.dumps())
+    d["extra"] = {"posterior": {"diagnostics": {"walkers": MARKUP}}}
+    with pytest.raises(FitterError, match="walkers"):
+        FitResult.from_json(d, "x")
+
+
+def test_fitter_writes_strict_json(small_fit, tmp_path):
+    _, r = small_fit
+    d = json.loads(r.dumps())
+    d["parameters"]["kd"]["stderr"] = [None, 0.1, 0.2]  # a value that is not a number: null
+    again = FitResult.from_json(d)
+    assert np.isnan(again.parameters["kd"].stderr[0])
+    text = again.dumps()
+    json.loads(text, parse_constant=lambda c: pytest.fail(f"non-strict JSON constant {c}"))
+    assert again.parameters["kd"].at_bound == r.parameters["kd"].at_bound  # at_bound survives the trip
+
+
+def test_markup_in_every_manifest_field_reaches_the_index_raw_nowhere(tmp_path):
+    rows = [{"name": MARKUP, "model": MARKUP, "status": MARKUP, "message": MARKUP, "rank": MARKUP,
+             "best": MARKUP, "report": MARKUP, "thumbnail": None,
+             "metrics": {MARKUP: MARKUP, "l2": MARKUP, "log": 0.5}},
+            {"name": "ok", "model": "lambert", "status": "done", "metrics": "not a dict", "rank": 2}]
+    page = index_page(rows, title=MARKUP)
+    assert not _raw(page)
+    assert page.count(html.escape(MARKUP)) >= 6
+
+
+# -- 3. every file fitter writes parses strictly, whatever the names -------------------------------
+def _check_xml_comments(text: str):
+    for body in text.split("<!--")[1:]:
+        comment = body.split("-->")[0]
+        assert "--" not in comment and not comment.endswith("-"), comment
+
+
+def _check_shader(text: str, line_comment: str):
+    for line in text.splitlines():
+        s = line.strip()
+        if s.startswith(line_comment):
+            assert "*/" not in s
+        for lit in s.split('"')[1::2]:  # string literals stay on one line and hold no quote
+            assert "\n" not in lit
+
+
+def _parse_all(paths):
+    for p in paths:
+        p = Path(p)
+        data = p.read_bytes()
+        if p.suffix in (".xml", ".mtlx"):
+            ET.fromstring(data)  # expat: strict about '--' in comments
+            _check_xml_comments(data.decode("utf-8"))
+        if p.suffix == ".mtlx":
+            import MaterialX as mx
+
+            doc = mx.createDocument()
+            mx.readFromXmlString(doc, data.decode("utf-8"))
+        if p.suffix == ".json":
+            json.loads(data, parse_constant=lambda c: pytest.fail(f"{p.name}: JSON constant {c}"))
+        if p.suffix in (".vfl", ".sl", ".osl"):
+            _check_shader(data.decode("ascii"), "//")
+        if p.suffix in (".cmd", ".rib"):
+            _check_shader(data.decode("ascii"), "#")
+
+
+names = st.text(alphabet=st.characters(codec="utf-8", exclude_categories=("Cs",)), min_size=0, max_size=60) | \
+    st.sampled_from(["---", "a--b", "-", "--->", "x*/y", "<!-- -->", "\n\r", "]]>", '"quoted"', "a\x00b"])
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(name=names, meta=names)
+def test_every_preset_parses_for_any_name_and_metadata(small_fit, tmp_path_factory, name, meta):
+    import dataclasses
+
+    pytest.importorskip("MaterialX", reason="the test extra installs MaterialX")
+    _, r = small_fit
+    r = dataclasses.replace(r, data={**r.data, "path": meta}, warnings=(meta,),
+                            provenance={**r.provenance, "command": meta})
+    out = tmp_path_factory.mktemp("presets")
+    written = export(r, "vex,rsl,osl,mtlx,mitsuba,json", out, name)
+    assert written
+    _parse_all(written)
+
+
+@given(st.text(max_size=200))
+def test_comment_safe_leaves_nothing_that_ends_a_comment(text):
+    s = comment_safe(text, 120)
+    assert "--" not in s and "*/" not in s and "\n" not in s and len(s) <= 120
+    assert not s.startswith("-") and not s.endswith("-")
+    assert all(32 <= ord(c) < 127 for c in s)
+
+
+def test_ior_presets_parse_for_hostile_names(tmp_path):
+    from fitter.io.optical import OpticalConstants, _Block
+    from fitter.ior import reduce_optical_constants
+    from fitter.presets.ior import export_ior
+
+    t = np.array([[0.35, 0.2, 3.0], [0.85, 0.3, 5.0]])
+    oc = OpticalConstants("a--b--->.yml", (_Block("nk", ("n", "k"), 0.35, 0.85, table=t),))
+    res = reduce_optical_constants(oc)
+    for name in ("---", "x*/y", "<!--"):
+        _parse_all(export_ior(res, "json,mitsuba,mtlx,osl,vex,rsl", tmp_path, name))
