@@ -47,9 +47,9 @@ def main():
     if not a.skip_scipy:
         from scipy.optimize import least_squares
 
-        from fitter.fit.engine import _prepare
+        from fitter.fit.engine import prepare
 
-        v, model, loss, layout, guess = _prepare(m, SPEC, "ngan", None, None, (), 0)
+        v, model, loss, layout, guess = prepare(m, SPEC, "ngan", None, None, (), 0)
         theta0 = np.concatenate([guess["kd"], guess["ks"], [guess["rough"]], guess["eta"], guess["k"]])
         lo = np.array([0] * 3 + [1e-8] * 3 + [1e-4] + [0.02] * 3 + [0] * 3, float)
         hi = np.array([1] * 3 + [1e4] * 3 + [10] + [20] * 3 + [20] * 3, float)

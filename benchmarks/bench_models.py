@@ -37,12 +37,12 @@ def main():
 
     # what the fit actually runs per iteration: fused normal equations J^T J, J^T r (no stored J)
     from _common import table
-    from fitter.fit.engine import _prepare, start_point
+    from fitter.fit.engine import prepare, start_point
     from fitter.fit.problem import build_problem
     from fitter.fit.solvers import normal_equations_jit
 
     m = table()
-    v, mdl, loss, layout, guess = _prepare(m, SPEC, "ngan", None, None, (), 0)
+    v, mdl, loss, layout, guess = prepare(m, SPEC, "ngan", None, None, (), 0)
     prob = build_problem(v, mdl, loss, layout)
     u = jnp.asarray(start_point(layout, guess))
     jax.block_until_ready(normal_equations_jit(prob, u))

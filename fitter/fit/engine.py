@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import math
 import sys
 import time
 
@@ -21,12 +22,15 @@ from .layout import make_layout
 from .losses import LOSSES, METRICS, metrics
 from .problem import build_problem
 from .result import FitResult, ParameterResult
-from .solvers import SOLVERS, SolverOptions, cost_jit, normal_equations_jit
-from .lm import levenberg_marquardt, STATUS
+from . import noise as noise_model
+from .adequacy import assess, identifiability
+from .lm import STATUS, levenberg_marquardt
+from .solvers import SOLVERS, SolverOptions, cost_jit, normal_equations_jit, rho_jit, sandwich_jit
 
 DEFAULT_MODEL = "lambert+ggx*fresnel"
-DEFAULT_LOSS = "log"
+DEFAULT_LOSS = "l2"
 DEFAULT_SOLVER = "lm"
+DEFAULT_NOISE = "auto"
 
 
 def conventions(model: Model, colour_space) -> dict:
@@ -40,10 +44,27 @@ def conventions(model: Model, colour_space) -> dict:
         "colour_encoding": "linear (never gamma-encoded)",
         "roughness": "alpha is the GGX/Beckmann width directly (Mitsuba alpha; MaterialX conductor_bsdf "
                      "roughness); seed rough: exponent = 2.83/rough",
-        "shadowing": "separable Smith G = G1(wi) G1(wo) (GGX exact; Beckmann Walter rational approx.)",
-        "fresnel": "exact unpolarised for eta + i k at wi.H (seed fresnel_kr)",
         "reciprocal": model.reciprocal,
+        **_term_conventions(model),
     }
+
+
+def _term_conventions(model: Model) -> dict:
+    """Statements that hold for this model's own terms only (no GGX shadowing in a Phong fit)."""
+    out = {}
+    dists = sorted({t.lobe.name for t in model.terms if t.lobe.name in ("ggx", "beckmann")})
+    if dists:
+        out["shadowing"] = "separable Smith G = G1(wi) G1(wo): " + "; ".join(
+            {"ggx": "GGX exact", "beckmann": "Beckmann by Walter's rational approximation"}[d] for d in dists)
+    fres = sorted({t.fresnel.name for t in model.terms if t.fresnel is not None})
+    text = {"fresnel": "exact unpolarised for eta + i k at wi.H (seed fresnel_kr)",
+            "dielectric": "exact unpolarised for a real index eta (k = 0) at wi.H",
+            "schlick": "Schlick's approximation R0 + (1 - R0)(1 - wi.H)^5"}
+    if fres:
+        out["fresnel"] = "; ".join(text[f] for f in fres)
+    if not any(t.lobe.name in ("ggx", "beckmann") for t in model.terms):
+        out.pop("roughness", None)
+    return out
 
 
 def _parse_fix(model: Model, fix: dict | None) -> dict:
@@ -54,66 +75,108 @@ def _parse_fix(model: Model, fix: dict | None) -> dict:
     return out
 
 
-def _standard_errors(problem, u, n_resid, normal=None, free=None):
-    """Laplace / Gauss-Newton covariance in physical space: s^2 (J^T J)^-1 mapped by d p / d u.
+def _map_cov(cov_u, u, lo, hi, log):
+    D = np.asarray(transforms.dphysical_du(jnp.asarray(u), lo, hi, log))
+    return cov_u * np.outer(D, D)
 
-    Returns ``(cov, s2, cost)``; ``normal = (cost, J^T J)`` from the solver saves a pass."""
-    if normal is None:
-        cost, A, _ = normal_equations_jit(problem, jnp.asarray(u))
-    else:
-        cost, A = normal
-    A = np.asarray(A)
+
+def _inverse(A):
+    try:
+        inv = np.linalg.inv(A)
+        if not np.all(np.isfinite(inv)) or np.any(np.diag(inv) < 0):
+            raise np.linalg.LinAlgError
+        return inv
+    except np.linalg.LinAlgError:
+        return np.linalg.pinv(A)
+
+
+def covariances(problem, u, n_resid, free=None):
+    """``(model-based cov, sandwich cov, cost)`` of the free elements, in physical units.
+
+    Model-based (Laplace / Gauss-Newton): ``s^2 A^-1``, ``A = J^T J``, ``s^2 = chisqr / nfree``
+    (lmfit's scaling).  Sandwich (robust, HC1): ``A^-1 B A^-1 n / (n - p)`` with
+    ``B = sum_i r_i^2 J_i J_i^T``; it holds for independent residuals of any variance, so when the
+    two disagree the assumed noise model does not describe the residuals.  Elements pinned at a
+    bound (``free`` False) are held fixed (rows and columns of zeros)."""
+    cost, A, B = (np.asarray(x) for x in sandwich_jit(problem, jnp.asarray(u)))
     P = A.shape[0]
     keep = np.ones(P, bool) if free is None else np.asarray(free, bool)
-    if not keep.all():  # parameters pinned at a bound are held fixed for the covariance
-        full = np.zeros((P, P))
-        sub, s2, _ = _standard_errors_from(A[np.ix_(keep, keep)], cost, n_resid, u[keep],
-                                           *(a[keep] for a in (problem.layout.lo, problem.layout.hi,
-                                                               problem.layout.log)))
-        full[np.ix_(keep, keep)] = sub
-        return full, s2, float(cost)
     lay = problem.layout
-    cov, s2, _ = _standard_errors_from(A, cost, n_resid, u, lay.lo, lay.hi, lay.log)
-    return cov, s2, float(cost)
-
-
-def _standard_errors_from(A, cost, n_resid, u, lo, hi, log):
-    P = A.shape[0]
-    dof = max(n_resid - P, 1)
+    dof = max(n_resid - int(keep.sum()), 1)
+    out = []
+    A_inv = _inverse(A[np.ix_(keep, keep)])
     s2 = 2.0 * float(cost) / dof
-    try:
-        cov_u = np.linalg.inv(A) * s2
-        if not np.all(np.isfinite(cov_u)) or np.any(np.diag(cov_u) < 0):
-            raise np.linalg.LinAlgError
-    except np.linalg.LinAlgError:
-        cov_u = np.linalg.pinv(A) * s2
-    D = np.asarray(transforms.dphysical_du(jnp.asarray(u), lo, hi, log))
-    return cov_u * np.outer(D, D), s2, float(cost)
+    meat = B[np.ix_(keep, keep)] * (n_resid / dof)
+    for cov_k in (A_inv * s2, A_inv @ meat @ A_inv):
+        full = np.zeros((P, P))
+        full[np.ix_(keep, keep)] = _map_cov(cov_k, u[keep], lay.lo[keep], lay.hi[keep], lay.log[keep])
+        out.append(full)
+    return out[0], out[1], float(cost)
+
+
+def statistics(problem, cost: float, n_resid: int, nvarys: int, sigma, noise_params: int) -> dict:
+    """lmfit's goodness-of-fit numbers and the information criteria.
+
+    ``chisqr`` is the sum of the squared (weighted) residuals; with a noise model or sigma
+    columns it is a chi-square.  ``aic``/``bic`` come from the Gaussian log-likelihood profiled
+    over one global scale, ``-2 ln L = n ln(2 pi chisqr / n) + n + sum ln sigma_i^2`` (``sigma_i``
+    the noise model's, 1 without one), with ``k = nvarys + noise parameters``: comparable across
+    models fitted to one file with one loss, whatever each model's own noise estimate."""
+    chisqr = 2.0 * cost * problem.sum_scale
+    nfree = n_resid - nvarys
+    k = nvarys + noise_params
+    log_sigma = 0.0 if sigma is None else float(np.sum(np.log(np.maximum(np.asarray(sigma) ** 2, 1e-300))))
+    neg2ll = (n_resid * math.log(2 * math.pi * max(chisqr, 1e-300) / n_resid) + n_resid + log_sigma
+              if n_resid > 0 else float("nan"))
+    return {"ndata": n_resid, "nvarys": nvarys, "nfree": nfree, "chisqr": chisqr,
+            "redchi": chisqr / nfree if nfree > 0 else float("nan"), "neg2_log_likelihood": neg2ll,
+            "aic": neg2ll + 2 * k, "bic": neg2ll + k * math.log(max(n_resid, 1)), "k": k}
 
 
 def _finish(measurement, model, loss, solver_name, layout, problem, out, init_values, robust,
-            command, extra_warnings=()) -> FitResult:
+            command, extra_warnings=(), noise_form="none", noise_est=None, source=None) -> FitResult:
     u = np.asarray(out.u)
     v = measurement.valid()
     p_flat = np.asarray(layout.physical(jnp.asarray(u)))
     n_resid = problem.n_residuals
     bounds = transforms.at_bound(u)
-    cov, _, cost = _standard_errors(problem, u, n_resid, out.normal, free=bounds == 0)
+    free = bounds == 0
+    cov_model, cov_sand, cost = covariances(problem, u, n_resid, free)
+    # the reported covariance: model-based where residuals are weighted by a noise model (efficient
+    # when it holds); the sandwich where no noise model is assumed (valid for any variances)
+    weighted = noise_form != "none"
+    cov = cov_model if weighted else cov_sand
     err = np.sqrt(np.clip(np.diag(cov), 0, None))
-    err = np.where(bounds == 0, err, np.nan)  # at a bound: not determined
+    err_other = np.sqrt(np.clip(np.diag(cov_sand if weighted else cov_model), 0, None))
+    err = np.where(free, err, np.nan)  # at a bound: not determined
+    err_other = np.where(free, err_other, np.nan)
     warnings = list(extra_warnings)
     if n_resid <= len(u):
         err = np.full_like(err, np.nan)
+        err_other = np.full_like(err_other, np.nan)
         warnings.append(f"{n_resid} residuals for {len(u)} parameters: no degrees of freedom are left, so "
                         "the fit interpolates the data and has no error estimate")
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = np.where(np.outer(err > 0, err > 0), cov / np.outer(err, err), 0.0)
+    corr = np.where(np.isfinite(corr), corr, 0.0)
+    ident = identifiability(corr, list(layout.names), free & np.isfinite(err) & (err > 0))
+    for msg in ident.messages:
+        warnings.append(msg)
+    err = np.where(ident.determined, err, np.nan)
+    ratio = _sandwich_ratio(err, err_other, free & ident.determined)
+    if ratio is not None and not 1 / 1.5 <= ratio[0] <= 1.5:
+        kind = "robust (sandwich)" if weighted else "noise-model"
+        warnings.append(f"standard errors: the {kind} estimate differs from the reported one by "
+                        f"{ratio[0]:.2f}x for {layout.names[ratio[1]]}: the residuals do not behave as the noise model "
+                        "assumes (misfit, outliers or a different noise), so the error bars are uncertain "
+                        "by about that factor")
     params = {}
     for spec in model.params:
         if spec.name in layout.slices:
             a, b = layout.slices[spec.name]
             val = p_flat[a:b] if spec.per_channel else p_flat[a]
             se = err[a:b] if spec.per_channel else err[a]
+            se2 = err_other[a:b] if spec.per_channel else err_other[a]
             at = bounds[a:b]
             for j, flag in enumerate(at):
                 if flag:
@@ -122,9 +185,13 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
                     warnings.append(f"parameter {lab} ended at its {'lower' if flag < 0 else 'upper'} "
                                     f"bound {edge:g}: the data push it beyond the model's range, "
                                     "so its value and error bar are not meaningful")
+            det = bool(ident.determined[a:b].all())
+            trade = tuple(dict.fromkeys(t for j in range(a, b) for t in ident.partners[j]))
             params[spec.name] = ParameterResult(spec.name, np.asarray(val).tolist(), np.asarray(se).tolist(),
                                                 spec.lower, spec.upper, True, spec.per_channel, spec.units,
-                                                np.asarray(init_values[spec.name]).tolist(), at.tolist())
+                                                np.asarray(init_values[spec.name]).tolist(), at.tolist(),
+                                                determined=det, tradeoff=trade,
+                                                sandwich_stderr=np.asarray(se2).tolist())
         else:
             params[spec.name] = ParameterResult(spec.name, np.asarray(layout.values[spec.name]).tolist(),
                                                 None, spec.lower, spec.upper, False, spec.per_channel,
@@ -132,9 +199,9 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     if not out.converged:
         warnings.append(f"solver did not converge: {out.message}")
     values = {n: jnp.asarray(p.value) for n, p in params.items()}
-    rho_m = model(values, jnp.asarray(v.wi), jnp.asarray(v.wo))
+    rho_m = np.asarray(model(values, jnp.asarray(v.wi), jnp.asarray(v.wo)))
     sa = jnp.asarray(v.solid_angle) if v.solid_angle is not None else jnp.ones(v.n_samples)
-    met = metrics(rho_m, jnp.asarray(v.values), jnp.asarray(v.wi[:, 2]), sa,
+    met = metrics(jnp.asarray(rho_m), jnp.asarray(v.values), jnp.asarray(v.wi[:, 2]), sa,
                   jnp.ones(v.n_samples, bool))
     met = {k: float(met[k]) for k in METRICS}
     pl = plausibility(model, {n: np.asarray(x) for n, x in values.items()})
@@ -143,6 +210,18 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
                                (f"directional albedo up to {pl.max_albedo:.3f} > 1", pl.energy_conserving))
                if not ok]
         warnings.append("fitted model is not physically plausible: " + "; ".join(why))
+    nvarys = int(free.sum())
+    n_noise = noise_est.n_params if noise_est is not None else 0
+    stats = statistics(problem, cost, n_resid, nvarys, v.sigma if weighted else None, n_noise)
+    noise_json = _noise_json(noise_form, noise_est, v)
+    verdict = assess(v, rho_m, model, noise_form, noise_est, stats, met, out.converged,
+                     (bounds != 0).any(), not ident.determined.all())
+    if verdict["grade"] != "good":
+        warnings.append(verdict["summary"])
+    data = {"path": v.meta.source, "format": v.meta.format, "samples": v.n_samples,
+            "sha256": measurement.sha256()}
+    if source is not None:
+        data["file_sha256"] = source
     return FitResult(
         model=model.spec, formula=model.formula(), channels=v.channels, colour_space=v.meta.colour_space,
         parameters=params, loss=loss.name, loss_definition=loss.definition, robust=robust,
@@ -150,17 +229,58 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
         solver={"name": solver_name, "converged": bool(out.converged), "iterations": int(out.iterations),
                 "seconds": float(out.seconds), "compile_seconds": float(out.compile_seconds),
                 "message": out.message},
-        data={"path": v.meta.source, "format": v.meta.format, "samples": v.n_samples,
-              "sha256": measurement.sha256()},
+        data=data,
         provenance={"fitter_version": __version__, "jax_version": jax.__version__,
                     "command": command or " ".join(sys.argv),
                     "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")},
         correlation={"names": list(layout.names), "matrix": np.round(corr, 6).tolist()},
         warnings=tuple(warnings), plausibility=pl.to_json(),
-        conventions=conventions(model, v.meta.colour_space))
+        conventions=conventions(model, v.meta.colour_space), statistics=stats, noise=noise_json,
+        verdict=verdict)
 
 
-def _prepare(measurement, model, loss, fix, init, untie, seed, guess=True):
+def _sandwich_ratio(err, other, ok):
+    """``(ratio, label)`` of the largest disagreement between the two standard errors, or None."""
+    ok = ok & np.isfinite(err) & np.isfinite(other) & (err > 0) & (other > 0)
+    if not ok.any():
+        return None
+    r = np.where(ok, other / np.where(ok, err, 1.0), 1.0)
+    j = int(np.argmax(np.abs(np.log(r))))
+    return float(r[j]), j
+
+
+def _noise_json(form, est, v) -> dict:
+    if form == "sigma":
+        return {"form": "sigma", "formula": "the measurement's own per-sample sigma",
+                "notes": ["standard errors scaled by the reduced chi-square (lmfit's scale_covar)"]}
+    if form == "none" or est is None:
+        return {"form": "none", "formula": "no weighting: residuals homoscedastic in the loss's space",
+                "notes": ["the reported standard errors are the robust (sandwich) ones"]}
+    d = est.to_json()
+    med = np.median(np.abs(v.values), axis=0)
+    d["a_relative_to_median"] = [float(a / m) if m > 0 else None for a, m in zip(est.a, med)]
+    return d
+
+
+def _noise_form(noise: str, v: Measurement) -> str:
+    if noise not in noise_model.NOISE_MODELS:
+        from ..errors import UnknownNameError
+
+        raise UnknownNameError("noise model", noise, noise_model.NOISE_MODELS)
+    if noise == "auto" and v.sigma is not None:
+        return "sigma"
+    if noise == "sigma" and v.sigma is None:
+        raise FitterError(f"{v.meta.source}: --noise sigma needs sigma columns in the data, and it has none "
+                          "(use --noise auto to estimate the noise from the residuals)")
+    return noise
+
+
+def _with_sigma(v: Measurement, sigma) -> Measurement:
+    return dataclasses.replace(v, sigma=np.asarray(sigma, float))
+
+
+def prepare(measurement, model, loss, fix, init, untie, seed, guess=True):
+    """``(valid measurement, Model, Loss, Layout, guess)``: everything a fit needs before solving."""
     if not isinstance(measurement, Measurement):
         raise TypeError("fit() takes a fitter.Measurement (use fitter.load(path))")
     v = measurement.valid()
@@ -188,6 +308,21 @@ def _prepare(measurement, model, loss, fix, init, untie, seed, guess=True):
         guess[spec.name] = np.clip(guess[spec.name], spec.lower, spec.upper)
     layout = make_layout(model, guess, set(fixed), v.channels)
     return v, model, loss, layout, guess
+
+
+
+
+def model_rho(v: Measurement, model, loss, layout, u, robust=None, f_scale=1.0) -> np.ndarray:
+    """``(N, C)`` model values at every valid sample for unbounded parameters ``u``."""
+    prob = build_problem(v, model, loss, layout, robust, f_scale)
+    return np.asarray(rho_jit(prob, jnp.asarray(u)))[:v.n_samples]
+
+
+def weight_by_noise(v, model, loss, layout, u, form, robust=None, f_scale=1.0, seed=0):
+    """``(measurement with sigma from the noise model at u, the estimate, rho at u)``."""
+    rho = model_rho(v, model, loss, layout, u, robust, f_scale)
+    est = noise_model.estimate(v.values - rho, rho, form, seed)
+    return _with_sigma(v, est.sigma(rho)), est, rho
 
 
 def start_point(layout, guess) -> np.ndarray:
@@ -260,12 +395,16 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
 
 
 def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str = DEFAULT_LOSS,
-        solver: str = DEFAULT_SOLVER, *, fix: dict | None = None, init: dict | None = None,
-        untie=(), robust: str | None = None, f_scale: float = 1.0, starts: int = 1, seed: int = 0,
-        coarse_starts: int = COARSE_STARTS, options: SolverOptions | None = None,
-        command: str | None = None) -> FitResult:
+        solver: str = DEFAULT_SOLVER, *, noise: str = DEFAULT_NOISE, fix: dict | None = None,
+        init: dict | None = None, untie=(), robust: str | None = None, f_scale: float = 1.0, starts: int = 1,
+        seed: int = 0, coarse_starts: int = COARSE_STARTS, options: SolverOptions | None = None,
+        command: str | None = None, source_sha256: str | None = None) -> FitResult:
     """Fit ``model`` to ``measurement`` by minimising ``loss`` with ``solver``.
 
+    ``noise`` says what the residuals' variances are (:mod:`.noise`): ``auto`` (default) estimates
+    ``sigma_i^2 = a^2 + (b rho_i)^2`` per channel from the residuals of a first solve and refits with
+    those weights (or uses the file's sigma columns when it has them), ``proportional``,
+    ``additive``, ``sigma`` or ``none`` (unweighted; robust standard errors).
     ``fix`` holds parameters at given values, ``init`` overrides the data-driven initial guess,
     ``untie`` makes shape parameters (exponent, rough, alpha) per channel, ``robust`` is
     ``huber`` or ``cauchy`` (scale ``f_scale``), ``starts > 1`` adds random restarts around the guess
@@ -274,35 +413,61 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     one vmapped call, and the full solve begins from the best of them: a fit that would settle in
     a poor local minimum from the guess alone (e.g. a diffuse albedo driven to zero while eta and
     k compensate) usually finds the right basin there, at a small cost.
-    Returns one immutable :class:`FitResult`.
+    Returns one immutable :class:`FitResult` with values, standard errors (model-based and
+    robust), goodness of fit (``statistics``), the noise estimate and a model-adequacy verdict.
     """
     solver_entry = SOLVERS[solver]
     options = options or SolverOptions()
-    v, model, loss, layout, guess = _prepare(measurement, model, loss, fix, init, untie, seed)
-    problem = build_problem(v, model, loss, layout, robust, f_scale)
+    v, model, loss, layout, guess = prepare(measurement, model, loss, fix, init, untie, seed)
+    form = _noise_form(noise, v)
+    estimated = form in ("auto", "proportional", "additive")
+    if form == "none":
+        data = dataclasses.replace(v, sigma=None)
+    elif estimated:  # first solve: weights close to a relative loss, before any residual exists
+        data = _with_sigma(v, noise_model.provisional(v.values).sigma(v.values))
+    else:
+        data = v
     u0 = start_point(layout, guess)
     if coarse_starts > 0:
-        u0 = coarse_start(v, model, loss, layout, u0, coarse_starts, seed, robust, f_scale, options)
-    out = solve_releasing_bounds(lambda x: solver_entry.run(problem, x, options), lambda o: _cost(problem, o), u0)
-    notes = []
+        u0 = coarse_start(data, model, loss, layout, u0, coarse_starts, seed, robust, f_scale, options)
+    est = None
+    if estimated:
+        data, est, _ = weight_by_noise(v, model, loss, layout, u0, form, robust, f_scale, seed)
+
+    def solve(d, u_start):
+        prob = build_problem(d, model, loss, layout, robust, f_scale)
+        return prob, solve_releasing_bounds(lambda x: solver_entry.run(prob, x, options),
+                                            lambda o: _cost(prob, o), u_start)
+
+    problem, out = solve(data, u0)
+    iterations = out.iterations
+    if estimated:  # iteratively reweighted: refit while the noise estimate moves the weights by > 10%
+        for _ in range(2):
+            new_data, new_est, rho = weight_by_noise(v, model, loss, layout, out.u, form, robust, f_scale, seed)
+            if not noise_model.changed(est, new_est, rho):
+                est = new_est
+                break
+            data, est = new_data, new_est
+            problem, out = solve(data, out.u)
+            iterations += out.iterations
     if starts > 1:
         rng = np.random.default_rng(seed)
-        cost_fn = lambda u: cost_jit(problem, u)  # noqa: E731
-        best_cost = float(cost_fn(jnp.asarray(out.u)))
+        best_cost = _cost(problem, out)
         for _ in range(starts - 1):
             trial = solver_entry.run(problem, u0 + rng.normal(0, 1.0, u0.shape), options)
-            c = float(cost_fn(jnp.asarray(trial.u)))
+            c = _cost(problem, trial)
             if np.isfinite(c) and c < best_cost * (1 - 1e-9):
                 out, best_cost = trial, c
-        notes.append(f"best of {starts} starts")
-    result = _finish(v, model, loss, solver, layout, problem, out, guess, robust, command)
-    if notes:
+    out = dataclasses.replace(out, iterations=iterations)
+    result = _finish(data, model, loss, solver, layout, problem, out, guess, robust, command,
+                     noise_form=form, noise_est=est, source=source_sha256)
+    if starts > 1:
         result = dataclasses.replace(result, solver={**result.solver, "starts": starts})
     return result
 
 
-def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS, *, fix=None,
-              untie=(), robust=None, f_scale=1.0, seed=0, options: SolverOptions | None = None,
+def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS, *, noise: str = DEFAULT_NOISE,
+              fix=None, untie=(), robust=None, f_scale=1.0, seed=0, options: SolverOptions | None = None,
               command=None) -> list[FitResult]:
     """Fit one model to many measurements in one vmapped solve (fitter's ``lm`` solver).
 
@@ -318,9 +483,23 @@ def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS
     chans = {m.channels for m in measurements}
     if len(chans) > 1:
         raise FitterError("fit_batch needs measurements with the same channels")
-    preps = [_prepare(m, model, loss, fix, None, untie, seed) for m in measurements]
+    preps = [prepare(m, model, loss, fix, None, untie, seed) for m in measurements]
     model_obj, loss_obj = preps[0][1], preps[0][2]
-    problems = [build_problem(v, model_obj, loss_obj, lay, robust, f_scale) for v, _, _, lay, _ in preps]
+    forms = [_noise_form(noise, v) for v, *_ in preps]
+    starts_u, datas, ests = [], [], []
+    for (v, _, _, lay, g), form in zip(preps, forms):
+        d = (dataclasses.replace(v, sigma=None) if form == "none" else
+             _with_sigma(v, noise_model.provisional(v.values).sigma(v.values)) if form != "sigma" else v)
+        u_c = coarse_start(d, model_obj, loss_obj, lay, start_point(lay, g), COARSE_STARTS, seed, robust, f_scale,
+                           options)
+        est = None
+        if form in ("auto", "proportional", "additive"):
+            d, est, _ = weight_by_noise(v, model_obj, loss_obj, lay, u_c, form, robust, f_scale, seed)
+        starts_u.append(u_c)
+        datas.append(d)
+        ests.append(est)
+    problems = [build_problem(d, model_obj, loss_obj, lay, robust, f_scale)
+                for d, (_, _, _, lay, _) in zip(datas, preps)]
     n_max = max(p.td.shape[1] for p in problems)
 
     def padded(p):
@@ -334,9 +513,7 @@ def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS
     feats = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[s[0] for s in stacked])
     td = jnp.stack([s[1] for s in stacked])
     rw = jnp.stack([s[2] for s in stacked])
-    u0 = jnp.stack([jnp.asarray(coarse_start(v, model_obj, loss_obj, lay, start_point(lay, g), COARSE_STARTS,
-                                             seed, robust, f_scale, options))
-                    for v, _, _, lay, g in preps])
+    u0 = jnp.stack([jnp.asarray(u) for u in starts_u])
     base = problems[0]
 
     def one(f, t, r, u):
@@ -357,7 +534,8 @@ def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS
         out = SolverOutput(np.asarray(u[i]), int(it[i]), st in (1, 2, 3, 5), STATUS[st],
                            (t2 - t1) / len(preps), (t1 - t0) / len(preps), (float(cost[i]), np.asarray(A[i])))
         prob = dataclasses.replace(problems[i], layout=lay)
-        r = _finish(v, model_obj, loss_obj, "lm", lay, prob, out, guess, robust, command)
+        r = _finish(datas[i], model_obj, loss_obj, "lm", lay, prob, out, guess, robust, command,
+                    noise_form=forms[i], noise_est=ests[i])
         results.append(dataclasses.replace(r, solver={**r.solver, "batched": len(preps),
                                                       "batch_seconds": t2 - t1}))
     return results

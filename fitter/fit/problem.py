@@ -25,7 +25,7 @@ from ..measurement import Measurement
 from ..models.lobes import Features, features
 from ..models.model import Model
 from .layout import Layout
-from .losses import Loss, robustify
+from .losses import REL_FLOOR, Loss, robustify
 
 CHUNK = 16384
 
@@ -99,6 +99,15 @@ class Problem:
     # -- normal equations (fast solver, standard errors) -----------------------------------
     def normal_equations(self, u):
         """``(cost, A = J^T J, g = J^T r)`` in the unbounded coordinates ``u``."""
+        return self._passes(u, False)[:3]
+
+    def sandwich_terms(self, u):
+        """``(cost, A = J^T J, B = sum_i r_i^2 J_i J_i^T)`` in one pass: the bread and the meat of the
+        robust (sandwich) covariance ``A^-1 B A^-1``, valid whatever the residuals' variances."""
+        cost, A, _, B = self._passes(u, True)
+        return cost, A, B
+
+    def _passes(self, u, with_meat: bool):
         L = self.layout.local_index.shape[1]
         eye = jnp.eye(L)
         C_ = self.chunk
@@ -106,24 +115,35 @@ class Problem:
 
         def channel(u_l, fixed_c, td, rw):
             def chunk(carry, k):
-                A, g, ss = carry
+                A, g, ss = carry[:3]
                 sl = lambda a: jax.lax.dynamic_slice_in_dim(a, k * C_, C_)  # noqa: E731
                 f = Features(*(sl(a) for a in (self.feats.cos_i, self.feats.cos_o, self.feats.cos_h,
                                                 self.feats.cos_d, self.feats.cos_r)))
                 fn = lambda ul: self._channel_residual(ul, fixed_c, f, sl(td), sl(rw))  # noqa: E731
                 r, J = jax.vmap(lambda t: jax.jvp(fn, (u_l,), (t,)), out_axes=(None, 0))(eye)
+                if with_meat:
+                    Jr = J * r[None, :]
+                    B = carry[3] + Jr @ Jr.T
+                    return (A + J @ J.T, g + J @ r, ss + r @ r, B), None
                 return (A + J @ J.T, g + J @ r, ss + r @ r), None
 
             init = (jnp.zeros((L, L)), jnp.zeros(L), jnp.zeros(()))
-            (A, g, ss), _ = jax.lax.scan(chunk, init, jnp.arange(nchunk))
-            return A, g, ss
+            if with_meat:
+                init = init + (jnp.zeros((L, L)),)
+            out, _ = jax.lax.scan(chunk, init, jnp.arange(nchunk))
+            return out
 
-        A_c, g_c, ss_c = jax.vmap(channel)(self.local_u(u), self.fixed_pc, self.td, self.rw)
+        parts = jax.vmap(channel)(self.local_u(u), self.fixed_pc, self.td, self.rw)
         idx = jnp.asarray(self.layout.local_index)
         P = self.layout.size
-        A = jnp.zeros((P, P)).at[idx[:, :, None], idx[:, None, :]].add(A_c)
-        g = jnp.zeros(P).at[idx].add(g_c)
-        return 0.5 * ss_c.sum(), A, g
+
+        def gather(M_c):
+            return jnp.zeros((P, P)).at[idx[:, :, None], idx[:, None, :]].add(M_c)
+
+        A = gather(parts[0])
+        g = jnp.zeros(P).at[idx].add(parts[1])
+        B = gather(parts[3]) if with_meat else None
+        return 0.5 * parts[2].sum(), A, g, B
 
     def model_values(self, u):
         """rho of the model at every (padded) sample, (Np, C)."""
@@ -161,8 +181,6 @@ def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: La
     # normalise so that the objective is a mean over samples (tolerances are then scale-free)
     rw = jnp.sqrt(w / jnp.maximum(w.sum(), 1e-300))[:, None] * jnp.ones_like(d)
     if loss.relative:
-        from .losses import REL_FLOOR
-
         rw = rw / (d + REL_FLOOR)
         td = d
     else:
@@ -171,7 +189,9 @@ def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: La
     if m.sigma is not None:
         sum_scale = 1.0  # a chi-square: the residuals are already standardised
         s = jnp.asarray(m.sigma)
-        scale = s if loss.relative else jnp.abs(loss.derivative(d, cos_i)) * s
+        # the residual's standard deviation in the loss's space: relative residuals are
+        # (rho_m - rho_d) / (rho_d + floor), so their sd is s / (rho_d + floor)
+        scale = s / (d + REL_FLOOR) if loss.relative else jnp.abs(loss.derivative(d, cos_i)) * s
         rw = rw / jnp.maximum(scale, 1e-300) * jnp.sqrt(w.sum())  # chi-square: undo the mean
     td = _pad(td, n_pad, 0.0).T
     rw = _pad(rw, n_pad, 0.0).T

@@ -69,6 +69,9 @@ class ParameterResult:
     init: Any = None
     at_bound: Any = None  # list of -1/0/+1 per element
     posterior: dict | None = None
+    determined: bool = True  # False: the data fix only a combination with ``tradeoff``
+    tradeoff: tuple = ()  # element labels it trades off against
+    sandwich_stderr: Any = None  # the other estimate (robust where stderr is model-based, or vice versa)
 
     def to_json(self) -> dict:
         d = {"value": _json_value(self.value), "stderr": _json_value(self.stderr), "min": self.min,
@@ -77,6 +80,10 @@ class ParameterResult:
              "at_bound": None if self.at_bound is None else [int(x) for x in np.ravel(self.at_bound)]}
         if self.posterior is not None:
             d["posterior"] = self.posterior
+        if self.vary:
+            d["determined"] = bool(self.determined)
+            d["tradeoff"] = list(self.tradeoff)
+            d["sandwich_stderr"] = _json_value(self.sandwich_stderr)
         return d
 
 
@@ -100,6 +107,30 @@ class FitResult:
     plausibility: dict | None = None
     conventions: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
+    statistics: dict = field(default_factory=dict)  # lmfit's ndata, nvarys, nfree, chisqr, redchi, aic, bic
+    noise: dict | None = None  # the noise model and its estimate (see fitter.fit.noise)
+    verdict: dict | None = None  # model adequacy (see fitter.fit.adequacy)
+
+    # -- lmfit's names --------------------------------------------------------------------------
+    @property
+    def chisqr(self) -> float:
+        return float(self.statistics.get("chisqr", float("nan")))
+
+    @property
+    def redchi(self) -> float:
+        return float(self.statistics.get("redchi", float("nan")))
+
+    @property
+    def aic(self) -> float:
+        return float(self.statistics.get("aic", float("nan")))
+
+    @property
+    def bic(self) -> float:
+        return float(self.statistics.get("bic", float("nan")))
+
+    @property
+    def adequate(self) -> bool:
+        return bool((self.verdict or {}).get("grade", "good") != "inadequate")
 
     # -- access ------------------------------------------------------------------------------
     def values(self) -> dict:
@@ -119,7 +150,8 @@ class FitResult:
                 "objective": self.objective, "metrics": self.metrics, "solver": self.solver,
                 "data": self.data, "provenance": self.provenance, "correlation": self.correlation,
                 "warnings": list(self.warnings), "plausibility": self.plausibility,
-                "conventions": self.conventions, **({"extra": self.extra} if self.extra else {})}
+                "conventions": self.conventions, **({"extra": self.extra} if self.extra else {}),
+                "statistics": self.statistics, "noise": self.noise, "verdict": self.verdict}
 
     def dumps(self) -> str:
         """Strict JSON (no NaN or Infinity: values that are not numbers are written as null)."""
@@ -134,7 +166,9 @@ class FitResult:
         d = validate_fit_json(d, source)
         params = {n: ParameterResult(n, _nan_for_none(p["value"]), _nan_for_none(p.get("stderr")), p["min"],
                                      p["max"], p["vary"], p["per_channel"], p.get("units", ""),
-                                     _nan_for_none(p.get("init")), p.get("at_bound"), p.get("posterior"))
+                                     _nan_for_none(p.get("init")), p.get("at_bound"), p.get("posterior"),
+                                     p.get("determined", True) is not False, tuple(p.get("tradeoff") or ()),
+                                     _nan_for_none(p.get("sandwich_stderr")))
                   for n, p in d["parameters"].items()}
         objective = d.get("objective")
         return cls(d["model"], d.get("formula", ""), tuple(d["channels"]), d.get("colour_space"),
@@ -143,7 +177,9 @@ class FitResult:
                    {k: (float("nan") if v is None else v) for k, v in d["metrics"].items()}, d["solver"],
                    d["data"], d["provenance"], d.get("correlation") or {"names": [], "matrix": []},
                    tuple(d.get("warnings", ())), d.get("plausibility"), d.get("conventions", {}),
-                   d.get("extra") or {})
+                   d.get("extra") or {},
+                   {k: (float("nan") if v is None else v) for k, v in (d.get("statistics") or {}).items()},
+                   d.get("noise"), d.get("verdict"))
 
     @classmethod
     def load(cls, path) -> "FitResult":

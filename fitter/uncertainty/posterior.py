@@ -1,11 +1,11 @@
 """Posterior sampling with emcee around the optimum.
 
-Model of the data: the fit's residuals ``e_i`` (in the loss's own space: log(1 + rho cos) for
-``log``, rho cos for ``ngan``, chi for data with sigma, ...) are independent Gaussian with one
-unknown scale ``sigma``, sampled as the nuisance parameter ``log_sigma``.  Measurement noise is
-roughly multiplicative and model misfit dominates on real data, so a fixed sigma would give
-absurdly small error bars; with ``sigma`` fitted, the error bars say how well the *model* pins
-each parameter given how well it fits.  Priors: uniform in the physical parameters inside their
+Model of the data: the fit's own likelihood.  The residuals, in the loss's space and divided by
+the fit's noise model (the file's sigma columns, or ``sigma_i^2 = a^2 + (b rho_i)^2`` estimated by
+the fit, evaluated at the optimum; unweighted for ``noise none``), are independent Gaussian with
+one further unknown scale ``s`` (about 1 when the noise model holds), sampled as the nuisance
+parameter ``log_sigma``: so the posterior widens where the residuals are larger than the noise
+model says, as the Laplace errors do through the reduced chi-square.  Priors: uniform in the physical parameters inside their
 bounds (not in the solver's transformed coordinates), uniform in ``log_sigma`` on [-30, 10].
 
 Large tables are reduced before sampling: a stratified subsample over (theta_h, theta_d) cells
@@ -46,7 +46,7 @@ import numpy as np
 
 from ..errors import FitterError
 from ..fit import transforms
-from ..fit.engine import _prepare
+from ..fit.engine import prepare
 from ..fit.lm import levenberg_marquardt
 from ..fit.problem import build_problem
 from ..fit.result import FitResult
@@ -152,9 +152,10 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
     fix = {n: p.value for n, p in result.parameters.items() if not p.vary}
     untie = tuple(n for n, p in result.parameters.items() if p.per_channel and n.split(".")[-1]
                   in ("exponent", "rough", "alpha"))
-    v, model, loss, layout, _ = _prepare(measurement, result.model, result.loss, fix, None, untie, seed,
-                                         guess=False)
+    v, model, loss, layout, _ = prepare(measurement, result.model, result.loss, fix, None, untie, seed,
+                                        guess=False)
     opt = {n: np.asarray(p.value, float) for n, p in result.parameters.items()}
+    v = noise_weighted(v, model, result, opt)
     layout = type(layout)(**{**layout.__dict__, "values": {**layout.values, **opt}})
     theta_opt = np.concatenate([np.ravel(opt[n]) for n in layout.slices])
     if np.any(transforms.at_bound(layout.pack(opt))):
@@ -258,6 +259,35 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
     return Posterior(names, samples, x_opt, accept, tau, ess, chain.shape[0], walkers, discard, thin,
                      sub.n_samples, full_n, shift, time.perf_counter() - t0, warnings_list, rhat,
                      str(path) if path else None)
+
+
+def noise_weighted(v: Measurement, model, result: FitResult, values: dict) -> Measurement:
+    """The measurement with the per-sample sigma the fit used: the same likelihood as the fit's.
+
+    ``sigma`` columns are kept; an estimated noise model ``sigma_i^2 = a^2 + (b rho_i)^2`` is
+    evaluated at the optimum; ``none`` (or a fit from before noise models) leaves the residuals
+    unweighted, as the fit did."""
+    import dataclasses
+
+    from ..fit.noise import NoiseEstimate
+
+    noise = result.noise or {"form": "none"}
+    form = noise.get("form", "none")
+    if form == "sigma":
+        if v.sigma is None:
+            raise FitterError(f"{v.meta.source}: the fit used the file's sigma columns, and this data has none")
+        return v
+    if form not in ("auto", "proportional", "additive"):
+        return dataclasses.replace(v, sigma=None)
+    try:
+        a, b = np.asarray(noise["a"], float), np.asarray(noise["b"], float)
+    except (KeyError, TypeError, ValueError):
+        raise FitterError("the fit's noise estimate is unreadable (noise.a, noise.b)") from None
+    if a.shape != (v.n_channels,) or b.shape != (v.n_channels,) or not (np.isfinite(a).all() and
+                                                                         np.isfinite(b).all()):
+        raise FitterError(f"the fit's noise estimate has {a.size} channels, the data {v.n_channels}")
+    rho = np.asarray(model({k: jnp.asarray(x) for k, x in values.items()}, jnp.asarray(v.wi), jnp.asarray(v.wo)))
+    return dataclasses.replace(v, sigma=NoiseEstimate(form, a, b).sigma(rho))
 
 
 def _adapted(emcee, burn, walkers, ndim, log_prob, random_state):

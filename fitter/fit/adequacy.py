@@ -1,0 +1,220 @@
+"""Can I trust this fit?  Identifiability of each parameter and a verdict on the model's adequacy.
+
+**Identifiability.**  A parameter whose value the data cannot fix on its own (a pairwise
+correlation above 0.999, or a variance inflation factor ``(R^-1)_jj`` above 1,000, i.e. more
+than 99.9% of its variation predicted by the others: a near-singular direction of ``J^T J``) is
+reported as *not determined*, with the parameters it trades off against, and no error bar: a
+linearised error along a ridge is small and wrong.
+
+**Adequacy.**  The residuals are compared with the estimated noise:
+
+* how many samples the fit misses by more than a factor of 2 (where the datum stands clear of
+  the noise, ``rho_d > 3 sigma``), and the relative RMS error;
+* systematic structure: the standardised residuals averaged over 8 x 8 cells of
+  ``(sqrt(theta_h), theta_d)`` (MERL's spacing); the share of the residual variance those cell
+  means explain, beyond what noise alone gives, says whether a lobe is missing (noise alone
+  gives about 0);
+* the noise it takes to explain the residuals: a proportional noise above 15% of the value, or a
+  reduced chi-square far above 1 with the file's own sigma, is a misfit, not a measurement;
+* named regions: retro-reflection (``theta_d < 10``, ``theta_h > 20`` degrees: the view near the
+  light), grazing (``theta_d > 70`` or ``theta_i, theta_o > 75``) and the specular peak (the 1% of
+  samples with the largest values), each as the median ratio of data to fit.
+
+The verdict is ``good``, ``questionable`` or ``inadequate``, with the reasons and what to try.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import geometry
+
+CORR_LIMIT = 0.999
+VIF_LIMIT = 1e3
+OFF_BY = 2.0
+STRUCTURE_QUESTIONABLE, STRUCTURE_INADEQUATE = 0.10, 0.30
+NOISE_B_LIMIT = 0.15
+REGION_RATIO = 1.5
+
+
+@dataclass(frozen=True)
+class Identifiability:
+    determined: np.ndarray  # (P,) bool
+    partners: list  # (P,) tuples of labels
+    messages: list
+
+
+def identifiability(corr, names, ok) -> Identifiability:
+    """Which free elements the data determine, from their correlation matrix (``ok``: the
+    elements with a finite standard error, not at a bound)."""
+    P = len(names)
+    corr = np.asarray(corr, float)
+    determined = np.ones(P, bool)
+    partners: list = [()] * P
+    messages: list = []
+    idx = np.flatnonzero(ok)
+    if len(idx) >= 2:
+        C = corr[np.ix_(idx, idx)]
+        vif = np.diag(np.linalg.pinv(C))
+        off = np.abs(C - np.diag(np.diag(C)))
+        bad = (vif > VIF_LIMIT) | (off.max(axis=1) > CORR_LIMIT)
+        w, V = np.linalg.eigh(C)
+        for a in np.flatnonzero(bad):
+            j = idx[a]
+            determined[j] = False
+            close = [b for b in np.argsort(-off[a]) if off[a, b] > 0.9][:3]
+            if not close:  # a many-way degeneracy: the loadings of the flattest direction
+                v = V[:, int(np.argmin(w))]
+                close = [b for b in np.argsort(-np.abs(v)) if b != a and abs(v[b]) > 0.2][:3]
+            partners[j] = tuple(names[idx[b]] for b in close)
+        seen: set = set()
+        for a in np.flatnonzero(bad):
+            j = idx[a]
+            if names[j] in seen:
+                continue
+            group = [names[j]] + [names[idx[b]] for b in np.flatnonzero(bad) if b != a and names[idx[b]]
+                                  in partners[j] and names[idx[b]] not in seen]
+            seen.update(group)
+            others = [p for p in partners[j] if p not in group]
+            b = int(np.argmax(off[a]))
+            rho = f" (corr {C[a, b]:+.4f} with {names[idx[b]]})" if off[a, b] > 0.9 else ""
+            messages.append(f"{', '.join(group)}: not determined by these data{rho}"
+                            + (f", trading off against {', '.join(others)}" if others else "")
+                            + "; only a combination is, so the values are one point on a ridge and get no "
+                            "error bar (fix one with --fix, or measure more angles)")
+    return Identifiability(determined, partners, messages)
+
+
+def _angles(v):
+    th, _, td, _ = geometry.directions_to_rusinkiewicz(v.wi, v.wo)
+    ti = np.arccos(np.clip(v.wi[:, 2], -1, 1))
+    to = np.arccos(np.clip(v.wo[:, 2], -1, 1))
+    return th, td, ti, to
+
+
+def _suggest(model) -> list[str]:
+    lobes = [t.lobe.name for t in model.terms if t.lobe.specular]
+    diffuse = any(not t.lobe.specular for t in model.terms)
+    out = []
+    if len(lobes) <= 1:
+        out.append("lambert+ggx*fresnel+ggx*fresnel (a second specular lobe)")
+    if "ggx" in lobes:
+        out.append(model.spec.replace("ggx", "beckmann") + " (the other distribution)")
+    elif "beckmann" in lobes:
+        out.append(model.spec.replace("beckmann", "ggx") + " (the other distribution)")
+    elif lobes:
+        out.append("lambert+ggx*fresnel (a microfacet lobe)")
+    if not diffuse:
+        out.append("lambert+" + model.spec + " (a diffuse term)")
+    return list(dict.fromkeys(out))
+
+
+def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at_bound, undetermined) -> dict:
+    """The verdict on one fit (see the module docstring); JSON-ready."""
+    from . import noise as noise_model
+
+    d = np.asarray(v.values, float)
+    m = np.asarray(rho_m, float)
+    sigma = v.sigma if v.sigma is not None else noise_model.estimate(d - m, m, "auto").sigma(m)
+    sigma = np.maximum(np.asarray(sigma, float), 1e-300)
+    z = (d - m) / sigma
+    clear = d > 3 * sigma
+    tiny = 1e-300
+    lr = np.log(np.maximum(d, tiny) / np.maximum(m, tiny))
+    checks: dict = {}
+    reasons: list[tuple[str, str]] = []  # (level, text)
+
+    n_clear = int(clear.sum())
+    frac = float(np.mean(np.abs(lr[clear]) > np.log(OFF_BY))) if n_clear else 0.0
+    checks["off_by_2x_fraction"] = frac
+    checks["samples_compared"] = n_clear
+    if n_clear and frac > 0.10:
+        reasons.append(("inadequate", f"{100 * frac:.0f}% of the samples are off by more than {OFF_BY:g}x"))
+    elif n_clear and frac > 0.03:
+        reasons.append(("questionable", f"{100 * frac:.1f}% of the samples are off by more than {OFF_BY:g}x"))
+    rel = float(metrics.get("relative", np.nan))
+    checks["relative_rms"] = rel
+    if np.isfinite(rel) and rel > 1.0:
+        reasons.append(("inadequate", f"relative RMS error {rel:.3g}"))
+
+    th, td, ti, to = _angles(v)
+    ih = np.clip((np.sqrt(th / (np.pi / 2)) * 8).astype(int), 0, 7)
+    jd = np.clip((td / (np.pi / 2) * 8).astype(int), 0, 7)
+    cell = ih * 8 + jd
+    s2 = float(np.mean(z * z))
+    num, cells, worst = 0.0, 0, None
+    for c in range(d.shape[1]):
+        counts = np.bincount(cell, minlength=64)
+        sums = np.bincount(cell, weights=z[:, c], minlength=64)
+        use = counts >= 10
+        mean = np.where(use, sums / np.maximum(counts, 1), 0.0)
+        contrib = counts * mean ** 2
+        num += float(contrib[use].sum())
+        cells += int(use.sum())
+        k = int(np.argmax(np.where(use, contrib, -1)))
+        if worst is None or contrib[k] > worst[0]:
+            worst = (float(contrib[k]), k, float(mean[k]), v.channels[c])
+    structure = max(0.0, (num - cells * s2) / max(z.size * s2, 1e-300)) if cells else 0.0
+    checks["structure_fraction"] = structure
+    if worst is not None and structure > STRUCTURE_QUESTIONABLE:
+        _, k, mean_k, ch = worst
+        th_c = ((k // 8 + 0.5) / 8) ** 2 * 90
+        td_c = (k % 8 + 0.5) / 8 * 90
+        text = (f"systematic residuals: {100 * structure:.0f}% of the residual variance follows (theta_h, "
+                f"theta_d), most near theta_h {th_c:.0f}, theta_d {td_c:.0f} deg, where the fit is "
+                f"{'too low' if mean_k > 0 else 'too high'} in {ch} (a lobe the model lacks)")
+        reasons.append(("inadequate" if structure > STRUCTURE_INADEQUATE else "questionable", text))
+
+    if noise_est is not None:
+        b = float(np.max(noise_est.b))
+        checks["proportional_noise"] = b
+        if b > NOISE_B_LIMIT:
+            reasons.append(("inadequate" if b > 2 * NOISE_B_LIMIT else "questionable",
+                            f"the residuals need a noise of {100 * b:.0f}% of the value to be explained (a "
+                            "measurement is rarely above 5-10%): the model misses structure"))
+    if noise_form == "sigma":
+        redchi = float(stats.get("redchi", np.nan))
+        nfree = max(int(stats.get("nfree", 1)), 1)
+        checks["redchi"] = redchi
+        zscore = (redchi - 1.0) * np.sqrt(nfree / 2.0)
+        if np.isfinite(redchi) and redchi > 1.5 and zscore > 5:
+            reasons.append(("inadequate" if redchi > 4 else "questionable",
+                            f"the residuals are {np.sqrt(redchi):.2g}x the file's sigma (reduced chi-square "
+                            f"{redchi:.3g})"))
+
+    top = m >= np.quantile(m, 0.99, axis=0, keepdims=True)
+    regions = {"retro-reflection": ((td < np.radians(10)) & (th > np.radians(20)))[:, None] & clear,
+               "grazing": ((td > np.radians(70)) | (np.maximum(ti, to) > np.radians(75)))[:, None] & clear,
+               "specular peak": top & clear}
+    advice = {"retro-reflection": "no lobe in fitter models retro-reflection (light sent back towards the "
+                                  "source): the fit describes the forward-scattering part only",
+              "grazing": "try a Fresnel term (*fresnel) or the other microfacet distribution",
+              "specular peak": "try a sharper or a second lobe (+ggx*fresnel)"}
+    extra_advice = []
+    for name, sel in regions.items():
+        if sel.sum() < 5:
+            continue
+        ratio = float(np.exp(np.median(lr[sel])))
+        checks[f"{name.replace(' ', '_').replace('-', '_')}_ratio"] = ratio
+        if not 1 / REGION_RATIO <= ratio <= REGION_RATIO:
+            level = "inadequate" if not 1 / 3 <= ratio <= 3 else "questionable"
+            reasons.append((level, f"{name}: the data are {ratio:.2g}x the fit there"))
+            extra_advice.append(advice[name])
+    if not converged:
+        reasons.append(("questionable", "the solver did not converge"))
+    if at_bound:
+        reasons.append(("questionable", "parameters ended at a bound"))
+    if undetermined:
+        reasons.append(("questionable", "some parameters are not determined by the data"))
+    levels = {lvl for lvl, _ in reasons}
+    grade = "inadequate" if "inadequate" in levels else "questionable" if levels else "good"
+    suggestions = list(dict.fromkeys(extra_advice + (_suggest(model) if grade != "good" else [])))
+    texts = [t for _, t in sorted(reasons, key=lambda r: r[0] != "inadequate")]
+    if grade == "good":
+        summary = "the fit matches the data to within the estimated noise"
+    else:
+        summary = (f"fit is {grade.upper() if grade == 'inadequate' else grade}: " + "; ".join(texts)
+                   + (f"; try: {'; '.join(suggestions)}" if suggestions else ""))
+    return {"grade": grade, "adequate": grade != "inadequate", "reasons": texts, "suggestions": suggestions,
+            "summary": summary, "checks": checks}
