@@ -124,7 +124,17 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
         model: str = typer.Option(None, "--model", "-m", help="Model spec, e.g. 'lambert+ggx*fresnel', "
                                   "'lambert+blinn-phong*fresnel', 'lambert+ggx*fresnel+ggx*fresnel'. "
                                   "Default: lambert+ggx*fresnel (see `brdf-fit models`)."),
-        loss: str = typer.Option(None, "--loss", "-l", help="ngan | log | cuberoot | relative | l2 (default log)."),
+        models: Optional[str] = typer.Option(None, "--models", metavar="A,B,...|auto",
+                                             help="Fit several models and rank them by BIC, each with its "
+                                                  "verdict ('auto': lambert, lambert+ggx*fresnel, "
+                                                  "lambert+beckmann*fresnel, lambert+blinn-phong-normalized*schlick, "
+                                                  "lambert+ggx*fresnel+ggx*fresnel). Presets and the report "
+                                                  "are written for the best."),
+        loss: str = typer.Option(None, "--loss", "-l", help="l2 (default: unbiased with the noise model) | ngan | "
+                                 "log | cuberoot | relative."),
+        noise: str = typer.Option("auto", "--noise", help="auto (default: estimate sigma^2 = a^2 + (b rho)^2 "
+                                  "from the residuals, or use the file's sigma columns) | proportional | additive "
+                                  "| sigma | none (unweighted, robust errors)."),
         solver: str = typer.Option(None, "--solver", "-s", help="lm (default, fastest) | optx-lm | optx-dogleg | "
                                    "optx-bfgs | jaxopt-lm | jaxopt-lbfgsb | scipy-trf."),
         out_dir: Path = typer.Option(Path("fits"), "--out", "-o", help="Folder for NAME.fit.json."),
@@ -176,19 +186,36 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
         parse_formats(export_formats)  # unknown names fail before any work or any file
     if uncertainty not in ("none", "laplace", "mcmc"):
         raise FitterError(f"--uncertainty must be none, laplace or mcmc, not '{uncertainty}'")
+    from .fit.noise import NOISE_MODELS
+
+    if noise not in NOISE_MODELS:
+        raise FitterError(f"--noise must be one of {', '.join(NOISE_MODELS)}, not '{noise}'")
+    if models and model:
+        raise FitterError("give --model or --models, not both")
+    specs = _model_list(models) if models else [model or DEFAULT_MODEL]
     measurement = load(path, format, parse_options(option))
-    kwargs = dict(model=model or DEFAULT_MODEL, loss=loss or DEFAULT_LOSS, solver=solver or DEFAULT_SOLVER,
+    kwargs = dict(loss=loss or DEFAULT_LOSS, solver=solver or DEFAULT_SOLVER, noise=noise,
                   fix=parse_values(fix, "--fix"), init=parse_values(init, "--init"),
                   untie=tuple(untie or ()), robust=robust, f_scale=f_scale, starts=starts,
                   command="brdf-fit " + " ".join(sys.argv[1:]))
-    if is_spectral(measurement):
-        if spectral not in METHODS:
-            raise FitterError(f"--spectral must be one of {', '.join(METHODS)}, not '{spectral}'")
-        settings = colour_settings(space, illuminant, observer, adaptation)
-        result, measurement = fit_spectral_with_data(measurement, spectral, settings, **kwargs)
-    else:
-        result = run_fit(measurement, **kwargs)
+    spectral_data = is_spectral(measurement)
+    if spectral_data and spectral not in METHODS:
+        raise FitterError(f"--spectral must be one of {', '.join(METHODS)}, not '{spectral}'")
+    fitted_data = measurement
+    results = []
+    for spec in specs:
+        if spectral_data:
+            settings = colour_settings(space, illuminant, observer, adaptation)
+            r, fitted_data = fit_spectral_with_data(measurement, spectral, settings, model=spec, **kwargs)
+        else:
+            r = run_fit(measurement, spec, **kwargs)
+        results.append(r)
+    measurement = fitted_data
     stem = safe_name(name or stem_of(path))
+    if len(results) > 1:
+        result = _rank_models(results, out_dir, stem)
+    else:
+        result = results[0]
     target = confined(out_dir, stem + ".fit.json")
     if uncertainty == "none":
         import dataclasses
@@ -207,6 +234,7 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
     else:
         out.print(result.report(), highlight=False, markup=False, soft_wrap=True)
         err.print(f"wrote {target}")
+        _print_verdict(result)
     written = []
     if export_formats:
         from .presets import export as write_presets
@@ -219,6 +247,57 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
 
         rep = build_report(result, measurement, out_dir, stem, presets=written)
         err.print(f"wrote {rep.html}")
+
+
+AUTO_MODELS = ("lambert", "lambert+ggx*fresnel", "lambert+beckmann*fresnel",
+               "lambert+blinn-phong-normalized*schlick", "lambert+ggx*fresnel+ggx*fresnel")
+
+
+def _model_list(models: str) -> list[str]:
+    from .models.model import parse_model
+
+    specs = list(AUTO_MODELS) if models.strip() == "auto" else [m.strip() for m in models.split(",") if m.strip()]
+    if not specs:
+        raise FitterError("--models takes a comma-separated list of model specs, or 'auto'")
+    for spec in specs:
+        parse_model(spec, 3)  # an unknown name fails before any work
+    return list(dict.fromkeys(specs))
+
+
+def _rank_models(results, out_dir, stem):
+    """Write every model's fit, print the ranking by BIC with each verdict; the best is returned."""
+    from . import atomic
+    from .batch.tasks import model_tag
+    from .naming import confined
+
+    order = sorted(results, key=lambda r: (r.bic if r.bic == r.bic else float("inf")))
+    t = Table("rank", "model", "BIC", "delta BIC", "redchi", "verdict", title=f"{stem}: models ranked by BIC")
+    best = order[0].bic
+    for i, r in enumerate(order, 1):
+        grade = (r.verdict or {}).get("grade", "?")
+        colour = {"good": "green", "questionable": "yellow", "inadequate": "red"}.get(grade, "white")
+        t.add_row(str(i), escape(r.model), f"{r.bic:.6g}", f"{r.bic - best:.4g}", f"{r.redchi:.4g}",
+                  f"[{colour}]{grade}[/]")
+        target = confined(out_dir, f"{stem}-{model_tag(r.model)}.fit.json")
+        atomic.write_text(target, r.dumps())
+        err.print(f"wrote {target}")
+    out.print(t)
+    err.print(f"best by BIC: {order[0].model} (its fit follows and is written as {stem}.fit.json)")
+    return order[0]
+
+
+def _print_verdict(result):
+    v = result.verdict or {}
+    grade = v.get("grade")
+    if grade in (None, "good"):
+        if grade == "good":
+            err.print("[green]verdict: good[/] (the fit matches the data to within the estimated noise)")
+        return
+    colour = "red" if grade == "inadequate" else "yellow"
+    err.print(f"[{colour}]verdict: {escape(grade.upper())}[/]: {escape('; '.join(v.get('reasons', [])))}",
+              highlight=False, soft_wrap=True)
+    if v.get("suggestions"):
+        err.print(f"  try: {escape('; '.join(v['suggestions']))}", highlight=False, soft_wrap=True)
 
 
 def _posterior(measurement, result, out_dir, stem, walkers, steps, seed):
@@ -385,14 +464,16 @@ def batch(job_file: Optional[Path] = typer.Argument(None, help="A batch job YAML
     prog = _BatchProgress(err) if (err.is_terminal and not dry_run) else None
     summary = run_job(job, job_file, workers=workers, scheduler=scheduler, force=not resume, dry_run=dry_run,
                       progress=prog, command="brdf-fit " + " ".join(sys.argv[1:]))
-    t = Table("fit", "model", "status", "rank", job.rank_by, "seconds", "message", title=f"{job_file}")
+    t = Table("fit", "model", "status", "verdict", "rank", job.rank_by, "seconds", "message", title=f"{job_file}")
     for task in summary.tasks:
         e = summary.entries.get(task.name, {})
         st = summary.status[task.name]
         val = e.get(job.rank_by) if job.rank_by in ("aic", "bic") else (e.get("metrics") or {}).get(job.rank_by)
         colour = {"done": "green", "skipped": "cyan", "up to date": "cyan", "failed": "red"}.get(st, "yellow")
         rank = "" if e.get("rank") is None else f"{e['rank']}{' *best*' if e.get('best') else ''}"
-        t.add_row(task.name, task.settings["model"], f"[{colour}]{st}[/]", rank,
+        grade = e.get("verdict") or ""
+        gcol = {"good": "green", "questionable": "yellow", "inadequate": "red"}.get(grade, "white")
+        t.add_row(task.name, task.settings["model"], f"[{colour}]{st}[/]", f"[{gcol}]{escape(grade)}[/]", rank,
                   "" if val is None or st in ("would run", "not run") else f"{val:.6g}",
                   f"{e.get('seconds', 0):.1f}" if st in ("done", "failed") else "",
                   escape(e.get("message", "")) if st == "failed" else "")
@@ -415,10 +496,13 @@ def ior(path: Path = typer.Argument(..., help="A refractiveindex.info YAML file 
         space: str = SpaceOpt, illuminant: str = IlluminantOpt, observer: str = ObserverOpt,
         adaptation: str = AdaptOpt,
         method: str = typer.Option("reflectance", "--method", help="reflectance (default: fit eta, k to the "
-                                   "spectrally reduced Fresnel reflectance) or spectral-nk (reduce the n, k "
-                                   "spectra themselves, as renderer tables do)."),
-        gamut: str = typer.Option("map", "--gamut", help="Reflectance no Fresnel term reaches (e.g. gold's red "
-                                  "in linear sRGB): map (desaturate, report Delta E), clip, or error."),
+                                   "spectrally reduced Fresnel reflectance), spectral-nk (reduce the n, k spectra "
+                                   "themselves with the settings given), or renderer-table (spectral-nk under "
+                                   "illuminant E, CIE 1931 2 deg, no adaptation, linear sRGB: how Mitsuba 3 and "
+                                   "Tungsten make their RGB conductor tables)."),
+        gamut: str = typer.Option("clip", "--gamut", help="Reflectance no Fresnel term reaches (e.g. gold's red "
+                                  "in linear sRGB): clip (default: only the out-of-gamut channels), map "
+                                  "(desaturate every channel), or error. The Delta E 2000 of each is shown."),
         export_formats: str = typer.Option("json", "--export", "-e", metavar="FORMATS",
                                            help="Presets to write: json, mitsuba, mtlx, osl, vex, rsl."),
         out_dir: Path = typer.Option(Path("presets"), "--out", "-o", help="Folder for the preset files."),

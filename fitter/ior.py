@@ -11,9 +11,14 @@ Two methods, both recorded by name in every result:
     by least relative squared error over all angles.  A renderer using the result shows the colour
     the spectral material has.
 ``spectral-nk``
-    The n and k spectra themselves are reduced to RGB with the same weights, as renderers' built-in
-    tables are made (e.g. Mitsuba's gold).  Fresnel is not linear in n and k, so the colour this
-    gives differs from the material's; its error against the reduced reflectance is reported.
+    The n and k spectra themselves are reduced to RGB with the chosen settings.  Fresnel is not
+    linear in n and k, so the colour this gives differs from the material's; its error against the
+    reduced reflectance is reported.  The RGB weights have negative lobes, so a reduced ``eta``
+    can come out negative (copper's red): no index is, so it is clamped to 0.001 and a note says so.
+``renderer-table``
+    ``spectral-nk`` with the settings renderers use for their built-in conductor tables: CIE 1931
+    2 degree observer, the equal-energy illuminant E, no chromatic adaptation, linear sRGB (how
+    Mitsuba 3 and Tungsten turn ``Au.eta.spd`` into RGB).  It reproduces those tables.
 
 The reflectance method is the default because it is the one whose output matches what the
 material looks like in the chosen space; ``spectral-nk`` is kept for comparison with renderer
@@ -21,10 +26,12 @@ tables.  A material with ``k < 1e-3`` everywhere in 360-830 nm is a dielectric: 
 ``eta = (1 + sqrt F0)/(1 - sqrt F0)`` (the seed's inversion).
 
 Out of gamut: a reduced reflectance above 1 (gold in linear sRGB: red F0 = 1.04) or below 0 is not
-reachable by any Fresnel term.  It is detected and handled by ``gamut``: ``map`` (default)
+reachable by any Fresnel term.  It is detected and handled by ``gamut``: ``clip`` (default) changes
+only the channels that are out of gamut at some angle, clipping them to at most 90% of the way
+from the grey of equal luminance to 1 (in-gamut channels are left exactly as they are); ``map``
 desaturates every angle's colour toward its luminance by the one factor that brings all channels
-to at most 90% of the way from the grey of equal luminance to 1, ``clip`` clips channels, ``error`` refuses; the mapped colour's Delta E 2000 at
-normal incidence is reported and the result is flagged.  Fitting in a wide-gamut space
+inside, moving every channel; ``error`` refuses.  The Delta E 2000 at normal incidence of *each*
+remedy is reported, whichever is applied, and the result is flagged.  Fitting in a wide-gamut space
 (``--space ACEScg``, where gold's red is 0.90) needs no mapping.
 """
 from __future__ import annotations
@@ -41,8 +48,10 @@ from .io.optical import OpticalConstants
 from .models.fresnel import fresnel_complex, nk_to_gulbrandsen
 
 SCHEMA = "fitter.ior/1"
-METHODS = ("reflectance", "spectral-nk")
-GAMUT = ("map", "clip", "error")
+METHODS = ("reflectance", "spectral-nk", "renderer-table")
+GAMUT = ("clip", "map", "error")
+ETA_MIN = 1e-3  # no real index is below this; a reduced eta below it is clamped (and said so)
+RENDERER_TABLE = ColourSettings("sRGB", "E", "2", "none")
 THETA_DEG = np.arange(0.0, 90.0, 1.0)
 HEADROOM = 0.9
 DIELECTRIC_K = 1e-3
@@ -122,7 +131,11 @@ def gamut_map(curves, settings: ColourSettings, how: str):
         raise FitterError("the reflectance's luminance itself is outside (0, 1); no gamut mapping helps")
     cap = (y + HEADROOM * (1.0 - y))[:, None]
     if how == "clip":
-        return np.clip(curves, 1e-6, cap), f"channels clipped to [1e-6, Y + {HEADROOM:g} (1 - Y)] per angle"
+        out = ((curves >= 1.0) | (curves <= 0.0)).any(axis=0)  # channels out of gamut at some angle
+        clipped = np.where(out[None, :], np.clip(curves, 1e-6, cap), curves)
+        names = ", ".join(c for c, o in zip(CHANNELS, out) if o)
+        return clipped, (f"channel(s) {names} clipped to [1e-6, Y + {HEADROOM:g} (1 - Y)] per angle; the "
+                         "others are unchanged")
     d = curves - y[:, None]
     with np.errstate(divide="ignore", invalid="ignore"):
         up = np.where(d > 0, (cap - y[:, None]) / d, np.inf)
@@ -147,6 +160,7 @@ class IorResult:
     gamut_delta_e: float | None
     notes: tuple[str, ...]
     alternative: dict = field(default_factory=dict)
+    remedies_delta_e: dict = field(default_factory=dict)  # Delta E 2000 at normal incidence of each remedy
 
     @property
     def fitted(self) -> np.ndarray:
@@ -170,6 +184,7 @@ class IorResult:
                                 "edge_tint": [float(x) for x in np.asarray(g)]},
                 "dielectric": self.dielectric, "in_gamut": self.in_gamut, "gamut_remedy": self.remedy,
                 "gamut_delta_e2000_normal": self.gamut_delta_e,
+                "gamut_remedies_delta_e2000_normal": self.remedies_delta_e,
                 "reduced_f0": [float(x) for x in self.reduced[0]],
                 "errors": self.errors(), "notes": list(self.notes), "alternative": self.alternative,
                 "formula": "F(theta; eta + i k) exact unpolarised (seed fresnel_kr), per channel",
@@ -184,9 +199,10 @@ class IorResult:
             lines.append(f"  {CHANNELS[c]:<7} {self.eta[c]:>9.5f} {self.k[c]:>10.5f} {self.fitted[0, c]:>10.5f}"
                          f" {100 * e['f0_relative_error'][c]:>8.3f}% {100 * e['rms_relative_error'][c]:>8.3f}%")
         if not self.in_gamut:
+            each = ", ".join(f"{k} {v:.2f}" for k, v in self.remedies_delta_e.items())
             lines.append(f"  OUT OF GAMUT in {self.settings.space}: reduced F0 = "
                          f"{', '.join(f'{x:.4f}' for x in self.reduced[0])}; remedy: {self.remedy}; "
-                         f"Delta E 2000 at normal incidence = {self.gamut_delta_e:.2f}")
+                         f"Delta E 2000 at normal incidence = {self.gamut_delta_e:.2f} (each remedy: {each})")
         if self.alternative:
             a = self.alternative
             lines.append(f"  {a['method']}: eta {', '.join(f'{x:.4f}' for x in a['eta'])}; k "
@@ -196,8 +212,23 @@ class IorResult:
         return "\n".join(lines)
 
 
+def physical_nk(eta, k, notes: list) -> tuple[np.ndarray, np.ndarray]:
+    """Reduced n, k clamped to what a material can have (eta >= 0.001, k >= 0), with a note for
+    every clamp: the RGB weights' negative lobes can take a reduced n below zero."""
+    eta, k = np.array(eta, float), np.array(k, float)
+    for c in range(len(eta)):
+        if eta[c] < ETA_MIN:
+            notes.append(f"reduced eta[{CHANNELS[c]}] = {eta[c]:.4g} is not a physical index (the RGB weights "
+                         f"have negative lobes); clamped to {ETA_MIN:g}")
+            eta[c] = ETA_MIN
+        if k[c] < 0:
+            notes.append(f"reduced k[{CHANNELS[c]}] = {k[c]:.4g} < 0; clamped to 0")
+            k[c] = 0.0
+    return eta, k
+
+
 def reduce_optical_constants(oc: OpticalConstants, settings: ColourSettings | None = None,
-                             method: str = "reflectance", gamut: str = "map",
+                             method: str = "reflectance", gamut: str = "clip",
                              theta_deg=THETA_DEG) -> IorResult:
     settings = settings or ColourSettings()
     if method not in METHODS:
@@ -206,6 +237,11 @@ def reduce_optical_constants(oc: OpticalConstants, settings: ColourSettings | No
         raise UnknownNameError("gamut remedy", gamut, GAMUT)
     theta = np.asarray(theta_deg, float)
     wl, notes = visible_grid(oc)
+    if method == "renderer-table":
+        if settings != RENDERER_TABLE and settings != ColourSettings():
+            notes.append(f"renderer-table uses {RENDERER_TABLE.describe()}; the colour settings given were "
+                         "ignored")
+        settings = RENDERER_TABLE
     red = reducer(wl, settings)
     n, k = oc.nk(wl / 1000.0)
     dielectric = bool(np.max(k) < DIELECTRIC_K)
@@ -213,21 +249,29 @@ def reduce_optical_constants(oc: OpticalConstants, settings: ColourSettings | No
         notes.append(f"dielectric: k < {DIELECTRIC_K:g} over {wl[0]:g}-{wl[-1]:g} nm (max {np.max(k):.2e}); k = 0")
     reduced = red.rgb(spectral_reflectance(oc, wl, theta))  # (T, 3)
     cos = np.cos(np.radians(theta))
-    nk_eta, nk_k = red.rgb(n), (np.zeros(3) if dielectric else red.rgb(k))
+    nk_notes: list = []
+    nk_eta, nk_k = physical_nk(red.rgb(n), (np.zeros(3) if dielectric else red.rgb(k)), nk_notes)
+    nk_method = "renderer-table" if method == "renderer-table" else "spectral-nk"
 
     def nk_result(eta, kk, target, **kw):
-        return IorResult(oc.source, settings, "spectral-nk", np.asarray(eta), np.asarray(kk), dielectric,
+        return IorResult(oc.source, settings, nk_method, np.asarray(eta), np.asarray(kk), dielectric,
                          theta, target, reduced, **kw)
 
     target, remedy = gamut_map(reduced, settings, gamut)
     in_gamut = remedy is None
     de = None
+    each = {}
     if not in_gamut:
-        lab = [xyz_to_lab(rgb_to_xyz(c, settings), settings) for c in (reduced[0], target[0])]
-        de = float(delta_e2000(*lab))
-    if method == "spectral-nk":
+        def cost(mapped):
+            lab = [xyz_to_lab(rgb_to_xyz(c, settings), settings) for c in (reduced[0], mapped[0])]
+            return float(delta_e2000(*lab))
+
+        de = cost(target)
+        for how in ("clip", "map"):
+            each[how] = de if how == gamut else cost(gamut_map(reduced, settings, how)[0])
+    if method in ("spectral-nk", "renderer-table"):
         out = nk_result(nk_eta, nk_k, target, in_gamut=in_gamut, remedy=remedy, gamut_delta_e=de,
-                        notes=tuple(notes))
+                        notes=tuple(notes + nk_notes), remedies_delta_e=each)
         return out
     eta = np.empty(3)
     kk = np.empty(3)
@@ -235,6 +279,6 @@ def reduce_optical_constants(oc: OpticalConstants, settings: ColourSettings | No
         eta[c], kk[c] = fit_channel(target[:, c], cos, dielectric)
     alt = nk_result(nk_eta, nk_k, target, in_gamut=in_gamut, remedy=remedy, gamut_delta_e=de, notes=())
     alternative = {"method": "spectral-nk", "eta": [float(x) for x in nk_eta], "k": [float(x) for x in nk_k],
-                   "errors": alt.errors()}
+                   "errors": alt.errors(), "notes": nk_notes}
     return IorResult(oc.source, settings, "reflectance", eta, kk, dielectric, theta, target, reduced,
-                     in_gamut, remedy, de, tuple(notes), alternative)
+                     in_gamut, remedy, de, tuple(notes), alternative, each)

@@ -69,7 +69,7 @@ def _lin(red: Reducer, v, se):
 
 
 def reduce_result(result: FitResult, wavelengths_nm, settings: ColourSettings | None = None,
-                  gamut: str = "map") -> FitResult:
+                  gamut: str = "clip") -> FitResult:
     """A per-band fit (one channel per wavelength) -> the equivalent RGB fit (see module doc)."""
     from .ior import THETA_DEG, fit_channel, fresnel_np, gamut_map
     from .models.model import parse_model
@@ -132,7 +132,7 @@ def reduce_result(result: FitResult, wavelengths_nm, settings: ColourSettings | 
 
 
 def fit_spectral_with_data(measurement: Measurement, method: str = "reduce-first",
-                           settings: ColourSettings | None = None, gamut: str = "map",
+                           settings: ColourSettings | None = None, gamut: str = "clip",
                            **fit_kwargs) -> tuple[FitResult, Measurement]:
     """``(result, the data it was fitted to)``: the reduced measurement for ``reduce-first`` (what a
     posterior or a report then uses, reduced once), the spectral one for ``per-band``."""
@@ -150,6 +150,6 @@ def fit_spectral_with_data(measurement: Measurement, method: str = "reduce-first
 
 
 def fit_spectral(measurement: Measurement, method: str = "reduce-first", settings: ColourSettings | None = None,
-                 gamut: str = "map", **fit_kwargs) -> FitResult:
+                 gamut: str = "clip", **fit_kwargs) -> FitResult:
     """Fit a spectral measurement in RGB by ``method`` (see the module doc)."""
     return fit_spectral_with_data(measurement, method, settings, gamut, **fit_kwargs)[0]

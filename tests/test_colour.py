@@ -71,15 +71,22 @@ def test_nix_scans_match_the_device_xyz(shared):
 
 def test_gold_is_out_of_gamut_in_srgb_and_in_gamut_in_acescg(shared):
     oc = load_optical_constants(shared / "refractiveindex_info" / "Au_Johnson.yml")
-    srgb = reduce_optical_constants(oc, ColourSettings("sRGB"))
+    srgb = reduce_optical_constants(oc, ColourSettings("sRGB"), gamut="map")
     assert srgb.reduced[0, 0] == pytest.approx(1.04, abs=0.01)  # the issue's reference value
     assert not srgb.in_gamut and "desaturated" in srgb.remedy and srgb.gamut_delta_e > 0.5
     assert np.all(srgb.target < 1) and np.all(srgb.fitted[0] < 1)
     assert srgb.to_json()["in_gamut"] is False and "gamut_remedy" in srgb.to_json()
     with pytest.raises(FitterError, match="out of gamut"):
         reduce_optical_constants(oc, ColourSettings("sRGB"), gamut="error")
-    clip = reduce_optical_constants(oc, ColourSettings("sRGB"), gamut="clip")
-    assert not clip.in_gamut and "clipped" in clip.remedy
+    clip = reduce_optical_constants(oc, ColourSettings("sRGB"))  # the default remedy
+    assert not clip.in_gamut and "clipped" in clip.remedy and clip.remedy.startswith("channel(s) R ")
+    # in-gamut channels are left exactly as they are (map moved gold's blue F0 0.365 -> 0.456)
+    np.testing.assert_array_equal(clip.target[:, 1:], clip.reduced[:, 1:])
+    assert abs(srgb.target[0, 2] - srgb.reduced[0, 2]) > 0.05
+    # each remedy's colour cost is reported, and clip costs less here
+    costs = clip.to_json()["gamut_remedies_delta_e2000_normal"]
+    assert set(costs) == {"clip", "map"} and costs["clip"] < costs["map"]
+    assert costs["map"] == pytest.approx(srgb.gamut_delta_e) and costs["clip"] == pytest.approx(clip.gamut_delta_e)
     aces = reduce_optical_constants(oc, ColourSettings("ACEScg"))
     assert aces.in_gamut and aces.reduced[0, 0] == pytest.approx(0.90, abs=0.01)
 
@@ -180,3 +187,55 @@ def test_ior_cli_writes_presets_mitsuba_reads(shared, tmp_path):
     bad = subprocess.run([sys.executable, "-m", "fitter.cli", "ior", str(shared / "refractiveindex_info" /
                           "Au_Johnson.yml"), "--gamut", "error", "-o", str(tmp_path)], capture_output=True, text=True)
     assert bad.returncode == 2 and "out of gamut" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def _mitsuba_spd(name):
+    import mitsuba
+
+    from fitter.io.optical import OpticalConstants, _Block
+
+    folder = __import__("pathlib").Path(mitsuba.__file__).parent / "data" / "ior"
+    cols = []
+    for part in ("eta", "k"):
+        rows = [line.split() for line in (folder / f"{name}.{part}.spd").read_text().splitlines()
+                if line.strip() and not line.startswith("#")]
+        cols.append(np.asarray(rows, float))
+    assert np.array_equal(cols[0][:, 0], cols[1][:, 0])
+    table = np.column_stack([cols[0][:, 0] / 1000.0, cols[0][:, 1], cols[1][:, 1]])
+    return OpticalConstants(f"mitsuba {name}", (_Block("nk", ("n", "k"), table[0, 0], table[-1, 0], table=table),))
+
+
+@pytest.mark.parametrize("metal", ["Au", "Cu", "Ag", "Al", "Cr"])
+def test_renderer_table_method_reproduces_mitsubas_own_rgb_tables(metal):
+    """Mitsuba 3 turns its spectral Au.eta.spd/Au.k.spd into RGB for scalar_rgb; the renderer-table
+    method given the same spectra gives the same numbers (its source is the ground truth here)."""
+    mi = pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
+    mi.set_variant("scalar_rgb")
+    p = mi.traverse(mi.load_dict({"type": "conductor", "material": metal}))
+    want_eta, want_k = np.asarray(p["eta.value"], float), np.asarray(p["k.value"], float)
+    res = reduce_optical_constants(_mitsuba_spd(metal), ColourSettings(), method="renderer-table")
+    assert res.method == "renderer-table" and res.settings.illuminant == "E" and res.settings.adaptation == "none"
+    np.testing.assert_allclose(res.eta, np.maximum(want_eta, 1e-3), rtol=2e-3, atol=1e-3)
+    np.testing.assert_allclose(res.k, want_k, rtol=2e-3, atol=1e-3)
+
+
+def test_no_negative_index_reaches_a_preset_and_headers_agree(shared, tmp_path):
+    """Copper (McPeak) reduced by spectral-nk has eta[R] = -0.13 before the clamp."""
+    from fitter.models.fresnel import nk_to_gulbrandsen
+    from fitter.presets.ior import export_ior
+
+    oc = load_optical_constants(shared / "refractiveindex_info" / "Cu_McPeak.yml")
+    res = reduce_optical_constants(oc, ColourSettings(), method="spectral-nk")
+    assert np.all(res.eta > 0) and np.all(res.k >= 0)
+    assert any("eta[R]" in n and "clamped" in n for n in res.notes)
+    d = res.to_json()
+    r, _ = nk_to_gulbrandsen(res.eta, res.k)
+    np.testing.assert_allclose(d["f0"], np.asarray(r), rtol=1e-9)  # one F0 in the header, not two
+    np.testing.assert_allclose(d["gulbrandsen"]["reflectivity"], d["f0"], rtol=1e-9)
+    assert np.all(np.asarray(d["f0"]) <= 1)
+    import xml.etree.ElementTree as ET
+
+    written = {p.suffix: p for p in export_ior(res, "json,mitsuba", tmp_path, "cu")}
+    assert min(json.loads(written[".json"].read_text())["eta"]) > 0
+    rgb = {e.get("name"): e.get("value") for e in ET.parse(written[".xml"]).getroot().iter("rgb")}
+    assert min(float(x) for x in rgb["eta"].split(",")) > 0

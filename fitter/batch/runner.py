@@ -80,9 +80,12 @@ class Summary:
 
 # -- ranking ------------------------------------------------------------------------------------
 def information_criteria(entry: dict) -> tuple[float, float]:
-    """AIC and BIC from the minimised objective, Gaussian in the loss's residual space:
-    ``n ln(RSS/n) + 2k`` and ``n ln(RSS/n) + k ln n`` with ``RSS = 2 objective`` (a scale the loss
-    applies is the same for every model of one input, so it cancels in the ranking)."""
+    """AIC and BIC: the fit's own (``FitResult.statistics``, from the Gaussian log-likelihood with
+    each model's noise estimate), or for entries written before those existed, from the minimised
+    objective: ``n ln(RSS/n) + 2k`` and ``n ln(RSS/n) + k ln n`` with ``RSS = 2 objective``."""
+    aic, bic = entry.get("aic"), entry.get("bic")
+    if isinstance(aic, (int, float)) and isinstance(bic, (int, float)) and math.isfinite(aic) and math.isfinite(bic):
+        return float(aic), float(bic)
     n, k, rss = entry["n_residuals"], entry["n_params"], 2.0 * entry["objective"]
     if rss <= 0 or n <= 0:
         return -math.inf, -math.inf
@@ -331,5 +334,6 @@ def write_index(summary: Summary) -> Path:
                      "metrics": e.get("metrics") or {}, "message": e.get("message", ""),
                      "report": e.get("report") if e.get("report") and (summary.out_dir / e["report"]).exists() else None,
                      "thumbnail": thumb if thumb and Path(thumb).exists() else None,
-                     "rank": e.get("rank"), "best": e.get("best", False)})
+                     "rank": e.get("rank"), "best": e.get("best", False), "verdict": e.get("verdict"),
+                     "aic": e.get("aic"), "bic": e.get("bic")})
     return batch_index(rows, summary.out_dir / "index.html", title=f"fitter batch: {summary.out_dir.name}")

@@ -76,6 +76,9 @@ class Settings(_Strict):
     model: Optional[str] = Field(None, description="model spec, e.g. lambert+ggx*fresnel")
     models: Optional[list[str]] = Field(None, description="a model sweep: fit each, rank them")
     loss: Optional[str] = None
+    noise: Optional[Literal["auto", "proportional", "additive", "sigma", "none"]] = Field(
+        None, description="noise model: auto (estimate sigma^2 = a^2 + (b rho)^2, or the file's sigma), "
+                          "proportional, additive, sigma, none")
     solver: Optional[str] = None
     robust: Optional[Literal["huber", "cauchy"]] = None
     f_scale: Optional[float] = Field(None, gt=0)

@@ -52,7 +52,7 @@ def model_tag(spec: str) -> str:
     return safe_name(spec.replace("+", "_").replace("*", "x"))
 
 
-DEFAULTS = {"loss": None, "solver": None, "robust": None, "f_scale": 1.0, "fix": {}, "starts": 1,
+DEFAULTS = {"loss": None, "noise": "auto", "solver": None, "robust": None, "f_scale": 1.0, "fix": {}, "starts": 1,
             "uncertainty": "laplace", "mcmc": {"walkers": 32, "steps": 2000, "seed": 0}, "exports": [],
             "report": False, "spectral": {"method": "reduce-first", "space": "sRGB", "illuminant": "D65",
                                           "observer": "2", "adaptation": "Bradford"},
@@ -136,7 +136,8 @@ def _load(t: dict):
 
 def _fit_kwargs(t: dict) -> dict:
     s = t["settings"]
-    return dict(model=s["model"], loss=s["loss"], solver=s["solver"], fix=s["fix"] or None,
+    return dict(model=s["model"], loss=s["loss"], solver=s["solver"], noise=s.get("noise", "auto"),
+                fix=s["fix"] or None,
                 robust=s["robust"], f_scale=s["f_scale"], starts=s["starts"], command=t["command"])
 
 
@@ -204,6 +205,9 @@ def _finish_task(t: dict, m, result, started: str, t0: float) -> dict:
             "seconds": time.perf_counter() - t0, "outputs": outputs, "metrics": result.metrics,
             "objective": result.objective, "n_residuals": int(result.data["samples"]) * len(result.channels),
             "n_params": k, "model": result.model, "warnings": list(result.warnings), "thumbnail": thumb,
+            "aic": result.aic, "bic": result.bic, "redchi": result.redchi,
+            "verdict": (result.verdict or {}).get("grade"),
+            "verdict_summary": (result.verdict or {}).get("summary"),
             "report": (name + ".report.html") if s["report"] else None}
 
 
@@ -250,8 +254,8 @@ def run_group(tasks: list[dict]) -> list[dict]:
     if loaded:
         kw = _fit_kwargs(loaded[0][0])
         try:
-            results = fit_batch([m for _, m in loaded], kw["model"], kw["loss"], fix=kw["fix"], robust=kw["robust"],
-                                f_scale=kw["f_scale"], command=kw["command"])
+            results = fit_batch([m for _, m in loaded], kw["model"], kw["loss"], noise=kw["noise"], fix=kw["fix"],
+                                robust=kw["robust"], f_scale=kw["f_scale"], command=kw["command"])
         except Exception:  # the batched solve failed as a whole: fit one by one, so each fails alone
             results = [None] * len(loaded)
         for (t, m), r in zip(loaded, results):

@@ -1,8 +1,9 @@
 """Can I trust this fit?  Identifiability of each parameter and a verdict on the model's adequacy.
 
 **Identifiability.**  A parameter whose value the data cannot fix on its own (a pairwise
-correlation above 0.999, or a variance inflation factor ``(R^-1)_jj`` above 1,000, i.e. more
-than 99.9% of its variation predicted by the others: a near-singular direction of ``J^T J``) is
+correlation above 0.999, or a variance inflation factor ``(R^-1)_jj`` above 100,000, i.e. more
+than 99.999% of its variation predicted by the others together: a near-singular direction of
+``J^T J``) is
 reported as *not determined*, with the parameters it trades off against, and no error bar: a
 linearised error along a ridge is small and wrong.
 
@@ -31,7 +32,7 @@ import numpy as np
 from .. import geometry
 
 CORR_LIMIT = 0.999
-VIF_LIMIT = 1e3
+VIF_LIMIT = 1e5
 OFF_BY = 2.0
 STRUCTURE_QUESTIONABLE, STRUCTURE_INADEQUATE = 0.10, 0.30
 NOISE_B_LIMIT = 0.15

@@ -146,16 +146,15 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     # when it holds); the sandwich where no noise model is assumed (valid for any variances)
     weighted = noise_form != "none"
     cov = cov_model if weighted else cov_sand
-    err = np.sqrt(np.clip(np.diag(cov), 0, None))
-    err_other = np.sqrt(np.clip(np.diag(cov_sand if weighted else cov_model), 0, None))
-    err = np.where(free, err, np.nan)  # at a bound: not determined
-    err_other = np.where(free, err_other, np.nan)
+    se_model = np.where(free, np.sqrt(np.clip(np.diag(cov_model), 0, None)), np.nan)  # at a bound: none
+    se_robust = np.where(free, np.sqrt(np.clip(np.diag(cov_sand), 0, None)), np.nan)
     warnings = list(extra_warnings)
     if n_resid <= len(u):
-        err = np.full_like(err, np.nan)
-        err_other = np.full_like(err_other, np.nan)
+        se_model = se_robust = np.full_like(se_model, np.nan)
         warnings.append(f"{n_resid} residuals for {len(u)} parameters: no degrees of freedom are left, so "
                         "the fit interpolates the data and has no error estimate")
+    err = se_model if weighted else se_robust
+    err_other = se_robust if weighted else se_model
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = np.where(np.outer(err > 0, err > 0), cov / np.outer(err, err), 0.0)
     corr = np.where(np.isfinite(corr), corr, 0.0)
@@ -165,18 +164,23 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     err = np.where(ident.determined, err, np.nan)
     ratio = _sandwich_ratio(err, err_other, free & ident.determined)
     if ratio is not None and not 1 / 1.5 <= ratio[0] <= 1.5:
-        kind = "robust (sandwich)" if weighted else "noise-model"
-        warnings.append(f"standard errors: the {kind} estimate differs from the reported one by "
-                        f"{ratio[0]:.2f}x for {layout.names[ratio[1]]}: the residuals do not behave as the noise model "
-                        "assumes (misfit, outliers or a different noise), so the error bars are uncertain "
-                        "by about that factor")
+        label = layout.names[ratio[1]]
+        if weighted:
+            warnings.append(f"standard errors: the robust (sandwich) estimate differs from the reported one by "
+                            f"{ratio[0]:.2f}x for {label}: the residuals do not behave as the noise model "
+                            "assumes (misfit, outliers or another noise), so the error bars are uncertain by "
+                            "about that factor")
+        else:
+            warnings.append(f"standard errors: the residuals' variance is not uniform (the homoscedastic estimate "
+                            f"differs from the reported robust one by {ratio[0]:.2f}x for {label}); --noise auto "
+                            "would weight the samples by their noise")
     params = {}
     for spec in model.params:
         if spec.name in layout.slices:
             a, b = layout.slices[spec.name]
             val = p_flat[a:b] if spec.per_channel else p_flat[a]
-            se = err[a:b] if spec.per_channel else err[a]
-            se2 = err_other[a:b] if spec.per_channel else err_other[a]
+            pick = (lambda x, a=a, b=b: x[a:b]) if spec.per_channel else (lambda x, a=a: x[a])  # noqa: E731
+            se = pick(err)
             at = bounds[a:b]
             for j, flag in enumerate(at):
                 if flag:
@@ -191,7 +195,8 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
                                                 spec.lower, spec.upper, True, spec.per_channel, spec.units,
                                                 np.asarray(init_values[spec.name]).tolist(), at.tolist(),
                                                 determined=det, tradeoff=trade,
-                                                sandwich_stderr=np.asarray(se2).tolist())
+                                                stderr_model=np.asarray(pick(se_model)).tolist(),
+                                                stderr_robust=np.asarray(pick(se_robust)).tolist())
         else:
             params[spec.name] = ParameterResult(spec.name, np.asarray(layout.values[spec.name]).tolist(),
                                                 None, spec.lower, spec.upper, False, spec.per_channel,
@@ -432,7 +437,9 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
         u0 = coarse_start(data, model, loss, layout, u0, coarse_starts, seed, robust, f_scale, options)
     est = None
     if estimated:
-        data, est, _ = weight_by_noise(v, model, loss, layout, u0, form, robust, f_scale, seed)
+        data, est, rho = weight_by_noise(v, model, loss, layout, u0, form, robust, f_scale, seed)
+        if noise_model.negligible(v.values - rho, v.values):
+            form, estimated, est, data = "none", False, None, dataclasses.replace(v, sigma=None)
 
     def solve(d, u_start):
         prob = build_problem(d, model, loss, layout, robust, f_scale)

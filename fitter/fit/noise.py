@@ -102,6 +102,14 @@ def estimate(residuals, model_values, form: str = "auto", seed: int = 0) -> Nois
     return NoiseEstimate(form, a, b, int(e.shape[0]))
 
 
+def negligible(residuals, values, tol: float = 1e-9) -> bool:
+    """Residuals at rounding level (exact synthetic data): there is no noise to estimate, and
+    weights from a zero noise estimate would only amplify round-off."""
+    e = np.asarray(residuals, float)
+    scale = np.maximum(np.median(np.abs(np.asarray(values, float)), axis=0), 1e-300)
+    return bool(np.all(np.sqrt(np.mean(e * e, axis=0)) <= tol * scale))
+
+
 def provisional(values) -> NoiseEstimate:
     """Weights for the first (basin-finding) solve, before any residual exists: 5% of the value
     with a floor at 1% of each channel's median, i.e. close to a relative loss."""

@@ -71,7 +71,8 @@ class ParameterResult:
     posterior: dict | None = None
     determined: bool = True  # False: the data fix only a combination with ``tradeoff``
     tradeoff: tuple = ()  # element labels it trades off against
-    sandwich_stderr: Any = None  # the other estimate (robust where stderr is model-based, or vice versa)
+    stderr_model: Any = None  # model-based (Laplace, s^2 (J^T J)^-1)
+    stderr_robust: Any = None  # sandwich (HC1): valid whatever the residuals' variances
 
     def to_json(self) -> dict:
         d = {"value": _json_value(self.value), "stderr": _json_value(self.stderr), "min": self.min,
@@ -83,7 +84,8 @@ class ParameterResult:
         if self.vary:
             d["determined"] = bool(self.determined)
             d["tradeoff"] = list(self.tradeoff)
-            d["sandwich_stderr"] = _json_value(self.sandwich_stderr)
+            d["stderr_model"] = _json_value(self.stderr_model)
+            d["stderr_robust"] = _json_value(self.stderr_robust)
         return d
 
 
@@ -168,7 +170,7 @@ class FitResult:
                                      p["max"], p["vary"], p["per_channel"], p.get("units", ""),
                                      _nan_for_none(p.get("init")), p.get("at_bound"), p.get("posterior"),
                                      p.get("determined", True) is not False, tuple(p.get("tradeoff") or ()),
-                                     _nan_for_none(p.get("sandwich_stderr")))
+                                     _nan_for_none(p.get("stderr_model")), _nan_for_none(p.get("stderr_robust")))
                   for n, p in d["parameters"].items()}
         objective = d.get("objective")
         return cls(d["model"], d.get("formula", ""), tuple(d["channels"]), d.get("colour_space"),
@@ -221,8 +223,22 @@ class FitResult:
                  f"{self.loss_definition}",
                  f"    solver             = {s['name']}: {s['message']}",
                  f"    iterations         = {s['iterations']}",
-                 f"    time               = {s['seconds']:.3f} s run + {s.get('compile_seconds', 0):.2f} s compile",
-                 "[[Metrics]] (root mean square, all valid samples and channels)"]
+                 f"    time               = {s['seconds']:.3f} s run + {s.get('compile_seconds', 0):.2f} s compile"]
+        st = self.statistics or {}
+        if st:
+            lines += [f"    data points        = {st.get('ndata')}",
+                      f"    variables          = {st.get('nvarys')} (free: {st.get('nfree')})",
+                      f"    chi-square         = {st.get('chisqr', float('nan')):.6g}",
+                      f"    reduced chi-square = {st.get('redchi', float('nan')):.6g}",
+                      f"    Akaike info crit   = {st.get('aic', float('nan')):.6g}",
+                      f"    Bayesian info crit = {st.get('bic', float('nan')):.6g}"]
+        if self.noise:
+            lines.append(f"    noise model        = {_noise_text(self.noise, self.channels)}")
+        if self.verdict:
+            lines.append(f"    verdict            = {self.verdict.get('grade', '?').upper()}"
+                         + ("" if self.verdict.get("grade") == "good" else
+                            f" ({'; '.join(self.verdict.get('reasons', [])[:2])})"))
+        lines.append("[[Metrics]] (root mean square, all valid samples and channels)")
         for k, v in self.metrics.items():
             lines.append(f"    {k:<18} = {v:.6g}")
         lines.append("[[Variables]]")
@@ -235,7 +251,9 @@ class FitResult:
                 if not p.vary:
                     lines.append(f"    {lab + ':':<16} {v:.6g} (fixed)")
                     continue
-                if errs is not None and np.isfinite(errs[i]):
+                if not p.determined:
+                    txt = f"{v:.6g} (not determined: trades off with {', '.join(p.tradeoff) or 'others'})"
+                elif errs is not None and np.isfinite(errs[i]):
                     pct = f" ({abs(errs[i] / v) * 100:.2f}%)" if v != 0 else ""
                     txt = f"{v:.6g} +/- {errs[i]:.3g}{pct}"
                 else:
@@ -274,3 +292,20 @@ class FitResult:
         for w in self.warnings:
             lines.append(f"warning: {w}")
         return "\n".join(lines)
+
+    def __repr__(self) -> str:
+        grade = (self.verdict or {}).get("grade", "?")
+        return (f"<FitResult {self.model} on {self.data.get('path')}: {self.data.get('samples')} samples x "
+                f"{len(self.channels)}, redchi {self.redchi:.4g}, bic {self.bic:.6g}, verdict {grade}>")
+
+
+def _noise_text(noise: dict, channels) -> str:
+    form = noise.get("form")
+    if form in ("auto", "proportional", "additive"):
+        parts = []
+        for c, a, b in zip(channels, noise.get("a", []), noise.get("b", [])):
+            parts.append(f"{c}: {100 * b:.3g}% + {a:.3g}/sr" if form == "auto" else
+                         f"{c}: {100 * b:.3g}%" if form == "proportional" else f"{c}: {a:.3g}/sr")
+        return f"{form}, sigma^2 = a^2 + (b rho)^2 estimated: " + "; ".join(parts)
+    return {"sigma": "the file's sigma columns (errors scaled by the reduced chi-square)",
+            "none": "none (unweighted; robust sandwich errors)"}.get(form, str(form))

@@ -55,7 +55,8 @@ class Parameter(_Closed):
     posterior: Optional[PosteriorSummary] = None
     determined: Optional[bool] = None
     tradeoff: Optional[list[Text]] = None
-    sandwich_stderr: ValuesOrNull = None
+    stderr_model: ValuesOrNull = None
+    stderr_robust: ValuesOrNull = None
 
 
 class Solver(_Open):
@@ -185,7 +186,7 @@ def _check_meaning(d: dict, source: str) -> None:
             raise FitterError(f"{source}: field parameters.{spec.name}.per_channel: must be "
                               f"{'true' if spec.per_channel else 'false'} for this model")
         want = C if spec.per_channel else None
-        for key in ("value", "stderr", "init", "sandwich_stderr"):
+        for key in ("value", "stderr", "init", "stderr_model", "stderr_robust"):
             v = p.get(key)
             if v is None:
                 continue

@@ -15,13 +15,13 @@ Every file states the method, colour space, illuminant, observer, adaptation, an
 """
 from __future__ import annotations
 
-import json
 import xml.etree.ElementTree as ET
 
 import numpy as np
 
 from .._version import __version__
 from ..atomic import write_text
+from ..fit.result import dumps_strict
 from ..naming import confined
 from ..registry import Registry
 from ._common import comment_safe, fmt, identifier
@@ -33,7 +33,8 @@ def header(res, name: str, target: str) -> list[str]:
     d = res.to_json()
     lines = [f"fitter {__version__} {target} preset: material '{name}' from optical constants {res.source}",
              f"method: {res.method} (reflectance = eta, k fitted to the spectrally reduced Fresnel reflectance; "
-             "spectral-nk = n and k spectra reduced directly)",
+             "spectral-nk = n and k spectra reduced directly; renderer-table = spectral-nk under illuminant E "
+             "without adaptation, as Mitsuba 3 and Tungsten tables)",
              f"colour: {res.settings.describe()}",
              "formula: F(theta; eta + i k), exact unpolarised (seed fresnel_kr), per channel; smooth surface",
              f"eta = {' '.join(fmt(x, 6) for x in res.eta)}; k = {' '.join(fmt(x, 6) for x in res.k)}",
@@ -55,8 +56,7 @@ def _triple(a) -> str:
 
 @IOR_PRESETS.register("json")
 def json_file(res, name):
-    return {f"{name}.ior.json": json.dumps({**res.to_json(), "material": name, "header": header(res, name, "JSON")},
-                                           indent=2)}
+    return {f"{name}.ior.json": dumps_strict({**res.to_json(), "material": name, "header": header(res, name, "JSON")})}
 
 
 @IOR_PRESETS.register("mitsuba")

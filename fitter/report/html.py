@@ -69,8 +69,10 @@ def _param_rows(result) -> str:
         bound = ""
         if p.at_bound and any(p.at_bound):
             bound = " (at a bound)"
+        if p.vary and not p.determined:
+            bound += f" (not determined: trades off with {', '.join(p.tradeoff) or 'others'})"
         rows.append(f"<tr><td>{e(name)}</td><td class=num>{e(_fmt(p.value))}</td>"
-                    f"<td class=num>{e(_fmt(p.stderr, 3)) if p.vary else 'fixed'}</td>"
+                    f"<td class=num>{('not determined' if not p.determined else e(_fmt(p.stderr, 3))) if p.vary else 'fixed'}</td>"
                     f"<td class=num>{e(post_txt)}</td><td class=num>[{num(p.min, 'g')}, {num(p.max, 'g')}]"
                     f"{e(bound)}</td><td>{e(p.units or '')}</td></tr>")
     return "\n".join(rows)
@@ -107,6 +109,7 @@ def fit_page(result, images: dict, presets: list, out_dir: Path, name: str, note
                      f"{e(colour['space_description'])}, "
                      f"illuminant {e(colour['illuminant'])}, CIE {e(colour['observer'])} degree observer, "
                      f"{e(colour['adaptation'])} adaptation</p>")
+    trust_html = _trust_section(result)
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>fitter report: {e(name)}</title><style>{CSS}</style></head>
 <body>
@@ -118,6 +121,7 @@ channels {e(', '.join(result.channels))}; colour space {e(result.colour_space)}.
 Loss <b>{e(result.loss)}</b> ({e(result.loss_definition)}){', robust ' + e(result.robust) if result.robust else ''};
 solver {e(solver.get('name'))}, {'converged' if solver.get('converged') else '<b>NOT converged</b>'} in
 {num(solver.get('iterations'))} iterations, {num(solver.get('seconds', 0), '.2f')} s.</p>
+{trust_html}
 <h2>Warnings</h2>{warn_html}
 <h2>Parameters</h2>
 <table><thead><tr><th>parameter</th><th>value</th><th>std. error (Laplace)</th>
@@ -136,6 +140,33 @@ energy-conserving {e(pl.get('energy_conserving'))} (max directional albedo {num(
 """
 
 
+GRADE_STYLE = {"good": "#e8f5e9;border-left:4px solid #2e7d32", "questionable": "#fff4e5;border-left:4px solid "
+               "#f0a020", "inadequate": "#fdecea;border-left:4px solid #c62828"}
+
+
+def _trust_section(result) -> str:
+    """Verdict, goodness of fit and the noise model: what says whether the numbers can be trusted."""
+    v = result.verdict or {}
+    grade = str(v.get("grade", "n/a"))
+    style = GRADE_STYLE.get(grade, "#f4f4f4")
+    reasons = "".join(f"<li>{e(r)}</li>" for r in v.get("reasons", []))
+    tries = "".join(f"<li>{e(t)}</li>" for t in v.get("suggestions", []))
+    st = result.statistics or {}
+    rows = "".join(f"<tr><td>{e(k)}</td><td class=num>{num(st[k])}</td></tr>"
+                   for k in ("ndata", "nvarys", "nfree", "chisqr", "redchi", "aic", "bic") if k in st)
+    checks = "".join(f"<tr><td>{e(k)}</td><td class=num>{num(val)}</td></tr>"
+                     for k, val in (v.get("checks") or {}).items())
+    noise = result.noise or {}
+    from ..fit.result import _noise_text
+
+    return (f"<h2>Can I trust this fit?</h2><div style=\"background:{style};padding:.5em 1em\"><b>verdict: "
+            f"{e(grade)}</b>{'<ul>' + reasons + '</ul>' if reasons else ''}"
+            f"{'<p>try:</p><ul>' + tries + '</ul>' if tries else ''}</div>"
+            f"<p>noise model: {e(_noise_text(noise, result.channels)) if noise else 'n/a'}</p>"
+            f"<table><tbody>{rows}</tbody></table>"
+            f"{'<h3>checks</h3><table><tbody>' + checks + '</tbody></table>' if checks else ''}")
+
+
 def write_fit_page(path, *args, **kwargs) -> Path:
     return write_text(path, fit_page(*args, **kwargs))
 
@@ -143,7 +174,7 @@ def write_fit_page(path, *args, **kwargs) -> Path:
 def index_page(rows: list[dict], title: str = "fitter batch") -> str:
     """One row per fit: ``{"name", "report" (relative href), "thumbnail" (png path or None),
     "model", "status", "metrics": {...}, "message"}``; metric columns sort on click."""
-    metric_names = sorted({k for r in rows for k in (r.get("metrics") or {})})
+    metric_names = sorted({k for r in rows if isinstance(r.get("metrics"), dict) for k in r["metrics"]})
     head = "".join(f'<th class="sortable">{e(m)}</th>' for m in metric_names)
     body = []
     for r in rows:
@@ -153,7 +184,12 @@ def index_page(rows: list[dict], title: str = "fitter batch") -> str:
         cells = "".join(f'<td class=num data-v="{num(metrics.get(m, float("nan")), ".17g")}">'
                         f'{num(metrics.get(m, float("nan")), ".4g")}</td>' for m in metric_names)
         rank = r.get("rank")
+        grade = r.get("verdict")
+        ic = "".join(f'<td class=num data-v="{num(r.get(k, float("nan")), ".17g")}">{num(r.get(k, ""), ".6g")}</td>'
+                     for k in ("aic", "bic"))
         body.append(f"<tr><td>{thumb}</td><td>{link}</td><td>{e(r.get('model', ''))}</td>"
+                    f"<td style=\"background:{GRADE_STYLE.get(str(grade), '#fff').split(';')[0]}\">"
+                    f"{e(grade if grade is not None else '')}</td>{ic}"
                     f"<td data-v=\"{'nan' if rank is None else num(rank, 'g')}\">{'' if rank is None else num(rank, 'd')}"
                     f"{' (best)' if r.get('best') is True else ''}</td>"
                     f"<td>{e(r.get('status', ''))}</td>{cells}<td>{e(r.get('message', ''))}</td></tr>")
@@ -161,6 +197,7 @@ def index_page(rows: list[dict], title: str = "fitter batch") -> str:
 <html lang="en"><head><meta charset="utf-8"><title>{e(title)}</title><style>{CSS}</style></head><body>
 <h1>{e(title)}</h1><p>{len(rows)} fits. Click a metric's header to sort.</p>
 <table><thead><tr><th>sphere</th><th class="sortable">fit</th><th class="sortable">model</th>
+<th class="sortable">verdict</th><th class="sortable">AIC</th><th class="sortable">BIC</th>
 <th class="sortable">rank</th><th class="sortable">status</th>{head}<th>message</th></tr></thead>
 <tbody>{''.join(body)}</tbody></table>
 <script>{SORT_JS}</script></body></html>
