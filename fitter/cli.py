@@ -271,7 +271,10 @@ def _rank_models(results, out_dir, stem):
     from .naming import confined
 
     order = sorted(results, key=lambda r: (r.bic if r.bic == r.bic else float("inf")))
-    t = Table("rank", "model", "BIC", "delta BIC", "redchi", "verdict", title=f"{stem}: models ranked by BIC")
+    t = Table("rank", title=f"{stem}: models ranked by BIC")
+    t.add_column("model", overflow="fold")  # full names: Beckmann and Blinn-Phong must not read the same
+    for col in ("BIC", "delta BIC", "redchi", "verdict"):
+        t.add_column(col)
     best = order[0].bic
     for i, r in enumerate(order, 1):
         grade = (r.verdict or {}).get("grade", "?")

@@ -23,9 +23,19 @@ def binomial_range(n, p, level=0.999):
     return int(lo), int(hi)
 
 
+POSTERIOR_CASE = "proportional"
+
+
 @pytest.fixture(scope="module")
-def laplace_counts():
-    return {key: cal.run(key, replicates=40)["laplace"] for key in cal.CASES}
+def counts():
+    """One pass over the replicates: every case's Laplace counts, and the posterior's for one case
+    (the same 40 fits serve both)."""
+    return {key: cal.run(key, replicates=40, posterior=key == POSTERIOR_CASE, steps=700) for key in cal.CASES}
+
+
+@pytest.fixture(scope="module")
+def laplace_counts(counts):
+    return {key: c["laplace"] for key, c in counts.items()}
 
 
 @pytest.mark.parametrize("key", list(cal.CASES))
@@ -46,10 +56,10 @@ def test_pooled_coverage_is_in_the_nominal_band(laplace_counts):
     assert (binomial_range(n, 0.6827)[0] <= h1) and (binomial_range(n, 0.9545)[0] <= h2)
 
 
-def test_posterior_intervals_cover_the_truth():
+def test_posterior_intervals_cover_the_truth(counts):
     """The emcee posterior (stretch move, 700 steps) under proportional noise, the likelihood's
     weights being the estimated noise model's: the 16/84 and 2.5/97.5 percentiles."""
-    h1, h2, n = cal.run("proportional", replicates=40, posterior=True, steps=700)["posterior"]
+    h1, h2, n = counts[POSTERIOR_CASE]["posterior"]
     assert n == 200
     lo1, hi1 = binomial_range(n, 0.6827)
     lo2, hi2 = binomial_range(n, 0.9545)

@@ -93,20 +93,12 @@ def _coverage(steps: int, adapted: bool):
     return in68, in95
 
 
-def test_intervals_are_calibrated_over_40_measurements():
-    """68% and 95% intervals over 200 checks (see _coverage), 700-step stretch-move chains.
-    Tolerance: the 99.9% binomial range for 200 independent checks, [114, 158] for 68% and >= 180
-    for 95%; the parameters of one measurement are correlated, which widens the true spread a
-    little, so the bound is a generous one for a correct sampler and a tight one for a wrong scale
-    (a fixed sigma or an unscaled chi-square miss by far)."""
-    in68, in95 = _coverage(700, adapted=False)
-    assert 114 <= in68 <= 158, in68
-    assert in95 >= 180, in95
-
-
 def test_adapted_chains_are_calibrated_too():
-    """The same check, same measurements and bounds, for chains long enough (2,000 steps) to use
-    the covariance-adapted Metropolis moves after 500 stretch steps."""
+    """68% and 95% intervals over 200 checks (see _coverage) for chains long enough (2,000 steps) to
+    use the covariance-adapted Metropolis moves after 500 stretch steps.  Tolerance: the 99.9%
+    binomial range for 200 independent checks, [114, 158] for 68% and >= 180 for 95%.  (The
+    700-step stretch-move chains are checked by tests/test_calibration.py, under noise the
+    likelihood does not assume and against an independent truth.)"""
     in68, in95 = _coverage(2000, adapted=True)
     assert 114 <= in68 <= 158, in68
     assert in95 >= 180, in95

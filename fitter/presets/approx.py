@@ -68,7 +68,9 @@ def _approximate(f: Fitted, target_spec: str, fix: dict | None):
     rho = np.asarray(f.model(f.values, wi, wo))
     m = Measurement(wi, wo, np.maximum(rho, 0), f.result.channels, np.ones(len(wi), bool),
                     Meta(source=f"fitted model of {f.name}", format="synthetic"))
-    r = fit(m, target_spec, loss=RADIANCE, fix=fix or {}, command="preset approximation")
+    # a deterministic approximation, not a measurement: uniform weights (the stated error's own
+    # weighting), no noise model
+    r = fit(m, target_spec, loss=RADIANCE, noise="none", fix=fix or {}, command="preset approximation")
     from ._common import fitted
 
     g = fitted(r, f.name)

@@ -396,19 +396,39 @@ def attach(result: FitResult, post: Posterior) -> FitResult:
 
     s = post.summary()
     params = dict(result.parameters)
+    flat = []
     for name, p in params.items():
         idx = [i for i, lab in enumerate(post.names) if lab == name or lab.startswith(name + "[")]
         if not idx:
             continue
         pick = lambda key: [s[key][i] for i in idx] if p.per_channel else s[key][idx[0]]  # noqa: E731
-        params[name] = dataclasses.replace(p, posterior={k: pick(k) for k in ("median", "p16", "p84", "p2.5",
-                                                                               "p97.5", "std")})
+        spread = [flat_fraction(s["p2.5"][i], s["p97.5"][i], p.min, p.max) for i in idx]
+        flat += [post.names[i] for i, f in zip(idx, spread) if f > FLAT_FRACTION]
+        undetermined = any(f > FLAT_FRACTION for f in spread)
+        params[name] = dataclasses.replace(
+            p, posterior={k: pick(k) for k in ("median", "p16", "p84", "p2.5", "p97.5", "std")},
+            determined=p.determined and not undetermined)
     extra = dict(result.extra)
     extra["posterior"] = {"diagnostics": post.diagnostics(), "correlation": {"names": post.names,
                                                                             "matrix": s["correlation"]},
                           "noise_scale_log_sigma": {"median": s["median"][-1], "std": s["std"][-1]}}
     warns = tuple(result.warnings) + tuple(f"posterior: {w}" for w in post.warnings)
+    if flat:
+        warns += (f"posterior: {', '.join(flat)} not determined: the 95% interval covers more than "
+                  f"{100 * FLAT_FRACTION:.0f}% of the allowed range (the data hardly constrain it)",)
     return dataclasses.replace(result, parameters=params, extra=extra, warnings=warns)
+
+
+FLAT_FRACTION = 0.5
+
+
+def flat_fraction(lo, hi, lower, upper) -> float:
+    """The share of a parameter's allowed range that its 95% interval covers (log scale where the
+    range spans more than a decade and is positive): near 1 for a flat posterior."""
+    lo, hi, lower, upper = (float(x) for x in (lo, hi, lower, upper))
+    if lower > 0 and upper / lower > 10:
+        lo, hi, lower, upper = (math.log(max(x, 1e-300)) for x in (lo, hi, lower, upper))
+    return (hi - lo) / (upper - lower) if upper > lower else 0.0
 
 
 def check_data(result: FitResult, measurement: Measurement):

@@ -1,0 +1,114 @@
+"""Every number a user reads says whether it can be trusted: the cases the trust issue observed
+(a fit that does not fit, a retro-reflective tape, parameters the data cannot determine), and no
+false alarm on a fit that is right."""
+import json
+
+import numpy as np
+import pytest
+
+import fitter
+from fitter.cli import main
+from fitter.fit import FitResult, fit
+from fitter.synthetic import scattered_measurement
+
+from conftest import DATA
+
+
+@pytest.fixture(scope="module")
+def blue_paint():
+    return fit(fitter.load(DATA / "blue-paint-slice.exr"))  # the default model: a misfit
+
+
+def test_a_fit_that_does_not_fit_says_so_everywhere(blue_paint, tmp_path):
+    r = blue_paint
+    assert r.verdict["grade"] == "inadequate" and not r.adequate
+    assert any("off by more than 2x" in x for x in r.verdict["reasons"])
+    assert r.verdict["suggestions"]  # and says what to try
+    d = json.loads(r.dumps())
+    assert any(w.startswith("fit is INADEQUATE") for w in d["warnings"])
+    assert d["verdict"]["grade"] == "inadequate"
+    assert "verdict            = INADEQUATE" in r.report()
+    from fitter.report.html import fit_page, index_page
+
+    page = fit_page(r, {}, [], tmp_path, "blue")
+    assert "Can I trust this fit?" in page and "verdict: inadequate" in page
+    row = {"name": "blue", "model": r.model, "status": "done", "metrics": r.metrics, "verdict": "inadequate",
+           "aic": r.aic, "bic": r.bic}
+    assert ">inadequate<" in index_page([row])
+
+
+def test_the_true_model_gets_a_good_verdict_and_calibrated_noise():
+    """No false alarm: grey felt is lambert+beckmann*dielectric with 2% multiplicative noise."""
+    r = fit(fitter.load(DATA / "grey-felt.alta"), "lambert+beckmann*dielectric")
+    assert r.verdict["grade"] == "good", r.verdict
+    assert r.noise["form"] == "auto" and abs(r.noise["b"][0] - 0.02) < 0.004  # the noise it was made with
+    assert 0.85 < r.redchi < 1.15
+    st = r.statistics
+    assert st["ndata"] == 936 and st["nvarys"] == 4 and st["nfree"] == 932
+    assert st["bic"] - st["aic"] == pytest.approx(st["k"] * (np.log(936) - 2))
+    assert all(p.determined for p in r.parameters.values() if p.vary)
+
+
+def test_sigma_columns_are_used_and_judged(tmp_path):
+    r = fit(fitter.load(DATA / "red-plastic.csv"), "lambert+ggx*dielectric")
+    assert r.noise["form"] == "sigma" and r.verdict["grade"] == "good"
+    # the same data with the sigma columns claiming 3x less noise than they have: chi-square says so
+    m = fitter.load(DATA / "red-plastic.csv")
+    import dataclasses
+
+    small = dataclasses.replace(m, sigma=m.sigma / 3)
+    bad = fit(small, "lambert+ggx*dielectric")
+    assert bad.verdict["grade"] == "inadequate" and any("sigma" in x for x in bad.verdict["reasons"])
+
+
+def test_retro_reflection_is_named(shared):
+    m = fitter.load(shared / "alta_measured" / "retro-gray-tape.dat",
+                    options={"param_out": "INV_STERADIAN_COSINE_FACTOR"})
+    for spec in ("lambert+ggx*fresnel", "lambert+blinn-phong"):
+        r = fit(m, spec)
+        assert r.verdict["grade"] == "inadequate"
+        assert any(x.startswith("retro-reflection") for x in r.verdict["reasons"]), r.verdict["reasons"]
+        assert any("retro-reflection" in t for t in r.verdict["suggestions"])
+
+
+def test_parameters_the_data_cannot_determine_get_no_error_bar(shared):
+    """pink felt is one theta_h slice: ks and eta (one Fresnel value per angle) trade off exactly."""
+    r = fit(fitter.load(shared / "alta_measured" / "pink-felt-1d.alta"), "lambert+ggx*dielectric")
+    for name in ("ks", "eta"):
+        p = r.parameters[name]
+        assert not p.determined and p.tradeoff
+        assert np.all(np.isnan(np.asarray(p.stderr, float)))
+    d = json.loads(r.dumps())
+    assert d["parameters"]["ks"]["stderr"] == [None, None, None] and d["parameters"]["ks"]["determined"] is False
+    assert "not determined: trades off with" in r.report()
+    assert any("not determined by these data" in w for w in r.warnings)
+    again = FitResult.from_json(d)
+    assert not again.parameters["eta"].determined and again.parameters["eta"].tradeoff == r.parameters["eta"].tradeoff
+
+
+def test_exact_data_are_not_reweighted():
+    truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
+    m = scattered_measurement("lambert+blinn-phong-normalized", truth, n=800, seed=2)
+    r = fit(m, "lambert+blinn-phong-normalized")
+    assert r.noise["form"] == "none"  # residuals at rounding level: nothing to estimate
+    np.testing.assert_allclose(r.parameters["exponent"].value, 60.0, rtol=1e-8)
+
+
+def test_fit_models_ranks_by_bic_with_verdicts(tmp_path, capsys):
+    main(["fit", str(DATA / "grey-felt.alta"), "--models", "lambert,lambert+beckmann*dielectric", "-o", str(tmp_path)])
+    best = json.loads((tmp_path / "grey-felt.fit.json").read_text())
+    assert best["model"] == "lambert+beckmann*dielectric"
+    lam = json.loads((tmp_path / "grey-felt-lambert.fit.json").read_text())
+    assert lam["statistics"]["bic"] > best["statistics"]["bic"] and lam["verdict"]["grade"] != "good"
+    err = capsys.readouterr()
+    assert "ranked by BIC" in err.out and "lambert+beckmann*dielectric" in err.out
+    assert "best by BIC: lambert+beckmann*dielectric" in err.err
+
+
+def test_noise_options_are_checked(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["fit", str(DATA / "grey-felt.alta"), "--noise", "sigma", "-o", str(tmp_path)])
+    assert e.value.code == 2 and "needs sigma columns" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["fit", str(DATA / "grey-felt.alta"), "--noise", "bogus", "-o", str(tmp_path)])
+    assert e.value.code == 2 and "--noise must be one of" in capsys.readouterr().err
