@@ -1,4 +1,5 @@
 """Fitting: recovery of known parameters, calibrated standard errors, solver agreement."""
+import dataclasses
 import json
 import subprocess
 import sys
@@ -85,8 +86,9 @@ def test_all_solvers_reach_the_same_optimum():
     truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
     m = scattered_measurement(spec, truth, n=2000, noise=0.05, seed=3)
     costs = {}
-    for name in SOLVERS.names():
-        r = fit(m, spec, loss="log", solver=name)
+    for name in SOLVERS.names():  # each from the data-driven guess, not from LM's answer
+        r = fit(m, spec, loss="log", solver=name, coarse_starts=0, noise="none")
+        assert r.solver["iterations"] > 1, (name, r.solver)
         costs[name] = r.objective
     ref = costs["lm"]
     for name, c in costs.items():
@@ -198,3 +200,28 @@ def test_cli_fit_writes_json_and_reports(tmp_path):
     bad = subprocess.run([sys.executable, str(ROOT / "cli.py"), "fit", str(src), "--model", "lambert+blin-phong"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "did you mean 'blinn-phong'" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_small_data_are_solved_once_and_outcomes_are_true():
+    """Up to 20,000 samples the multi-start solve runs on all the data with the full tolerances: the
+    fit reports that solve's own outcome.  Restarted at its own optimum, LM may find no better step:
+    it then says it stalled, and does not claim a convergence test passed."""
+    import jax.numpy as jnp
+
+    from fitter.fit.engine import prepare
+    from fitter.fit.lm import RESULTS, converged
+    from fitter.fit.problem import build_problem
+    from fitter.fit.solvers import SolverOptions, run_lm
+
+    spec = "lambert+blinn-phong-normalized"
+    truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
+    m = scattered_measurement(spec, truth, n=1500, noise=0.02, seed=8)
+    r = fit(m, spec, noise="none")
+    assert r.solver["converged"] and r.solver["message"].startswith("converged"), r.solver
+    v, model, loss, layout, _ = prepare(m, spec, "l2", None, None, (), 0, guess=False)
+    layout = type(layout)(**{**layout.__dict__, "values": {n: np.asarray(p.value) for n, p in r.parameters.items()}})
+    prob = build_problem(dataclasses.replace(v, sigma=None), model, loss, layout)
+    u = layout.pack({n: np.asarray(p.value) for n, p in r.parameters.items()})
+    *_, outcome = run_lm(prob.normal_equations, jnp.asarray(u), SolverOptions(ftol=0.0, xtol=0.0, gtol=0.0))
+    assert bool(outcome == RESULTS.stalled) or bool(outcome == RESULTS.max_iter), RESULTS[outcome]
+    assert not converged(outcome) and RESULTS[outcome].startswith(("stalled", "stopped"))

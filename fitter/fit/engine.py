@@ -24,8 +24,9 @@ from .problem import build_problem
 from .result import FitResult, ParameterResult
 from . import noise as noise_model
 from .adequacy import assess, identifiability
-from .lm import STATUS, levenberg_marquardt
-from .solvers import SOLVERS, SolverOptions, cost_jit, normal_equations_jit, rho_jit, sandwich_jit
+from .lm import outcome_at
+from .solvers import (SOLVERS, SolverOptions, compiled_call, cost_jit, lm_output, rho_jit, run_lm,
+                      sandwich_jit)
 
 DEFAULT_MODEL = "lambert+ggx*fresnel"
 DEFAULT_LOSS = "l2"
@@ -362,7 +363,7 @@ def solve_releasing_bounds(run, cost, u0, tries=2):
     out = run(u0)
     best = cost(out)
     for _ in range(tries):
-        u1 = _release_bounds(out.u if hasattr(out, "u") else out[0])
+        u1 = _release_bounds(out.u if hasattr(out, "u") else out[0].u)
         if u1 is None:
             break
         trial = run(u1)
@@ -375,28 +376,34 @@ def solve_releasing_bounds(run, cost, u0, tries=2):
 
 def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, options):
     """Best of ``n_starts`` LM solves on a subsample (the guess and small perturbations of it, in
-    one vmapped call), with pinned parameters released; returns unbounded coordinates."""
-    from .solvers import _timed
+    one vmapped call), with pinned parameters released.
 
+    Returns ``(u, output)``: unbounded coordinates, and when the data fit in the subsample (at most
+    ``COARSE_SAMPLES`` samples: the coarse solve *is* the full solve, run with the full
+    tolerances) the solver output of the best start, so the fit need not solve again from its own
+    optimum (which would only stall); otherwise ``output`` is None."""
+    whole = v.valid().n_samples <= COARSE_SAMPLES
     sub = build_problem(v.subsample(COARSE_SAMPLES, seed), model, loss, layout, robust, f_scale)
     rng = np.random.default_rng(seed + 1)
     starts = np.concatenate([u0[None], u0[None] + rng.normal(0.0, 0.5, (n_starts - 1, u0.size))])
     starts = np.clip(starts, -U_START, U_START)
-    o = SolverOptions(max_iter=min(options.max_iter, 60), ftol=1e-8, xtol=1e-8, gtol=1e-8, lam0=0.1)
+    o = options if whole else SolverOptions(max_iter=min(options.max_iter, 60), ftol=1e-8, xtol=1e-8, gtol=1e-8,
+                                            lam0=0.1)
 
     def lm(prob, us):
-        return jax.vmap(lambda u: levenberg_marquardt(prob.normal_equations, u, o.max_iter, o.ftol, o.xtol,
-                                                      o.gtol, o.lam0))(us)
+        return jax.vmap(lambda u: run_lm(prob.normal_equations, u, o))(us)
 
     def run(us):
-        (u, c, _, _, _), _, _ = _timed(("coarse", o), lm, sub, jnp.asarray(us))
+        (u, c, A, it, res), tc, tr = compiled_call(("coarse", o), lm, sub, jnp.asarray(us))
         c = np.where(np.isfinite(np.asarray(c)), np.asarray(c), np.inf)
         i = int(np.argmin(c))
-        return np.asarray(u)[i], float(c[i])
+        out = lm_output(np.asarray(u)[i], c[i], np.asarray(A)[i], np.asarray(it)[i], outcome_at(res, i), tr, tc)
+        return out, float(c[i])
 
-    u, _ = run(starts)
-    u, _ = solve_releasing_bounds(lambda x: run(np.broadcast_to(x, starts.shape)), lambda r: r[1], u)
-    return u
+    best, _ = run(starts)
+    best, _ = solve_releasing_bounds(lambda x: run(np.broadcast_to(x, starts.shape)), lambda r: r[1],
+                                     best.u)
+    return best.u, (best if whole else None)
 
 
 def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str = DEFAULT_LOSS,
@@ -433,8 +440,9 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     else:
         data = v
     u0 = start_point(layout, guess)
+    solved = None
     if coarse_starts > 0:
-        u0 = coarse_start(data, model, loss, layout, u0, coarse_starts, seed, robust, f_scale, options)
+        u0, solved = coarse_start(data, model, loss, layout, u0, coarse_starts, seed, robust, f_scale, options)
     est = None
     if estimated:
         data, est, rho = weight_by_noise(v, model, loss, layout, u0, form, robust, f_scale, seed)
@@ -446,7 +454,10 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
         return prob, solve_releasing_bounds(lambda x: solver_entry.run(prob, x, options),
                                             lambda o: _cost(prob, o), u_start)
 
-    problem, out = solve(data, u0)
+    if solved is not None and solver == "lm" and not estimated:  # the coarse solve was the full one
+        problem, out = build_problem(data, model, loss, layout, robust, f_scale), solved
+    else:
+        problem, out = solve(data, u0)
     iterations = out.iterations
     if estimated:  # iteratively reweighted: refit while the noise estimate moves the weights by > 10%
         for _ in range(2):
@@ -497,8 +508,8 @@ def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS
     for (v, _, _, lay, g), form in zip(preps, forms):
         d = (dataclasses.replace(v, sigma=None) if form == "none" else
              _with_sigma(v, noise_model.provisional(v.values).sigma(v.values)) if form != "sigma" else v)
-        u_c = coarse_start(d, model_obj, loss_obj, lay, start_point(lay, g), COARSE_STARTS, seed, robust, f_scale,
-                           options)
+        u_c, _ = coarse_start(d, model_obj, loss_obj, lay, start_point(lay, g), COARSE_STARTS, seed, robust,
+                              f_scale, options)
         est = None
         if form in ("auto", "proportional", "additive"):
             d, est, _ = weight_by_noise(v, model_obj, loss_obj, lay, u_c, form, robust, f_scale, seed)
@@ -525,21 +536,18 @@ def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS
 
     def one(f, t, r, u):
         prob = dataclasses.replace(base, feats=f, td=t, rw=r)
-        return levenberg_marquardt(prob.normal_equations, u, options.max_iter, options.ftol, options.xtol,
-                                   options.gtol, options.lam0)
+        return run_lm(prob.normal_equations, u, options)
 
     t0 = time.perf_counter()
     compiled = jax.jit(jax.vmap(one)).lower(feats, td, rw, u0).compile()
     t1 = time.perf_counter()
-    u, cost, A, it, status = jax.block_until_ready(compiled(feats, td, rw, u0))
+    u, cost, A, it, outcomes = jax.block_until_ready(compiled(feats, td, rw, u0))
     t2 = time.perf_counter()
-    from .solvers import SolverOutput
 
     results = []
     for i, (v, mdl, ls, lay, guess) in enumerate(preps):
-        st = int(status[i])
-        out = SolverOutput(np.asarray(u[i]), int(it[i]), st in (1, 2, 3, 5), STATUS[st],
-                           (t2 - t1) / len(preps), (t1 - t0) / len(preps), (float(cost[i]), np.asarray(A[i])))
+        out = lm_output(u[i], cost[i], A[i], it[i], outcome_at(outcomes, i), (t2 - t1) / len(preps),
+                        (t1 - t0) / len(preps))
         prob = dataclasses.replace(problems[i], layout=lay)
         r = _finish(datas[i], model_obj, loss_obj, "lm", lay, prob, out, guess, robust, command,
                     noise_form=forms[i], noise_est=ests[i])

@@ -6,20 +6,49 @@ Each iteration makes one pass over the data that returns the cost, ``J^T J`` and
 follows Nielsen (1999): on an accepted step ``lambda *= max(1/3, 1 - (2 rho - 1)^3)``; on a
 rejected one ``lambda *= nu, nu *= 2``.  Stopping rules, as in MINPACK: relative reduction of the
 cost below ``ftol`` on an accepted step, step below ``xtol (|u| + xtol)``, scaled gradient below
-``gtol``, or ``max_iter`` passes.  The loop is a ``lax.while_loop``: it compiles once and can be
-``vmap``-ed over many measurements.
+``gtol``, or ``max_iter`` passes.  When no step lowers the cost and the damping has grown past
+1e16 without any of those tests passing, the solve has *stalled*: it says so rather than claiming
+convergence.  The loop is a ``lax.while_loop``: it compiles once and can be ``vmap``-ed over many
+measurements.  Outcomes are an :class:`equinox.Enumeration` (as optimistix's ``RESULTS``), read
+with ``RESULTS[outcome]`` for the message.
 """
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-STATUS = {0: "running", 1: "converged: relative cost reduction below ftol",
-          2: "converged: step below xtol", 3: "converged: gradient below gtol",
-          4: "stopped: max_iter reached before convergence",
-          5: "converged: cost is zero to machine precision (exact data)"}
+STALL_DAMPING = 1e16
+EXACT_REDUCTION = 1e-20  # a cost reduced 1e20-fold is zero to the precision of float64 residuals
+
+
+class RESULTS(eqx.Enumeration):
+    """How a Levenberg-Marquardt solve ended; ``RESULTS[item]`` is the message."""
+
+    running = "running"
+    ftol = "converged: relative cost reduction below ftol"
+    xtol = "converged: step below xtol"
+    gtol = "converged: gradient below gtol"
+    exact = "converged: cost is zero to machine precision (exact data)"
+    max_iter = "stopped: max_iter reached before convergence"
+    stalled = ("stalled: no step lowers the cost any more (damping above 1e16) although no convergence "
+               "test passed; the point is a minimum only to the precision of the cost")
+    nonfinite = "stopped: the cost is not finite at the start"
+
+
+CONVERGED = (RESULTS.ftol, RESULTS.xtol, RESULTS.gtol, RESULTS.exact)
+
+
+def converged(result) -> bool:
+    """Whether a (concrete, scalar) outcome passed one of the convergence tests."""
+    return any(bool(result == r) for r in CONVERGED)
+
+
+def outcome_at(results, i: int):
+    """The ``i``-th outcome of a vmapped solve."""
+    return jax.tree_util.tree_map(lambda a: a[i], results)
 
 
 class LMState(NamedTuple):
@@ -30,21 +59,19 @@ class LMState(NamedTuple):
     lam: jnp.ndarray
     nu: jnp.ndarray
     it: jnp.ndarray
-    status: jnp.ndarray
+    result: RESULTS
 
 
 def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-10, gtol=1e-10,
                         lam0=1e-1):
     """Minimise 0.5 |r(u)|^2 given ``normal_equations(u) -> (cost, J^T J, J^T r)``.
 
-    Returns ``(u, cost, J^T J, iterations, status)`` at the solution; status codes are in
-    :data:`STATUS`.
+    Returns ``(u, cost, J^T J, iterations, outcome)`` at the solution (outcome: :class:`RESULTS`).
     """
     cost0, A0, g0 = normal_equations(u0)
-    P = u0.shape[0]
 
     def cond(s: LMState):
-        return s.status == 0
+        return s.result == RESULTS.running
 
     def body(s: LMState):
         d = jnp.maximum(jnp.diag(s.A), 1e-12 * jnp.maximum(jnp.max(jnp.diag(s.A)), 1e-300))
@@ -67,16 +94,17 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
         scale = jnp.sqrt(jnp.maximum(jnp.diag(A), 1e-300))
         small_grad = jnp.max(jnp.abs(g) / scale) <= gtol * jnp.sqrt(jnp.maximum(2 * cost, 1e-300))
         f_conv = ok & (actual <= ftol * s.cost)
-        status = jnp.where(cost <= 1e-26 * cost0, 5,
-                 jnp.where(f_conv, 1,
-                 jnp.where(ok & small_step, 2,
-                 jnp.where(small_grad, 3,
-                 jnp.where(it >= max_iter, 4,
-                 jnp.where(lam > 1e16, 2, 0))))))
-        return LMState(u, cost, A, g, lam, nu, it, status)
+        result = RESULTS.where(cost <= EXACT_REDUCTION * cost0, RESULTS.exact,
+                 RESULTS.where(f_conv, RESULTS.ftol,
+                 RESULTS.where(ok & small_step, RESULTS.xtol,
+                 RESULTS.where(small_grad, RESULTS.gtol,
+                 RESULTS.where(it >= max_iter, RESULTS.max_iter,
+                 RESULTS.where(lam > STALL_DAMPING, RESULTS.stalled, RESULTS.running))))))
+        return LMState(u, cost, A, g, lam, nu, it, result)
 
+    start = RESULTS.where(cost0 <= 0, RESULTS.exact,
+                          RESULTS.where(jnp.isfinite(cost0), RESULTS.running, RESULTS.nonfinite))
     s0 = LMState(u0, cost0, A0, g0, jnp.asarray(lam0, u0.dtype), jnp.asarray(2.0, u0.dtype),
-                 jnp.asarray(0), jnp.where(cost0 <= 0, 5, 0))
+                 jnp.asarray(0), start)
     s = jax.lax.while_loop(cond, body, s0)
-    del P
-    return s.u, s.cost, s.A, s.it, s.status
+    return s.u, s.cost, s.A, s.it, s.result

@@ -11,12 +11,18 @@ scipy-trf       scipy.optimize.least_squares(method="trf") with the JAX Jacobian
 ==============  ============================================================================
 
 All work in the unbounded coordinates of :mod:`.transforms` except ``jaxopt-lbfgsb``, which takes
-the same bounds natively.  Tolerances and iteration limits are explicit (``SolverOptions``): the
-libraries' defaults stop far too early for BRDF fits.
+the same bounds natively (in physical space); ``scipy-trf`` gets none, since the coordinates are
+already unbounded.  Tolerances and iteration limits are explicit (``SolverOptions``): the
+libraries' defaults stop far too early for BRDF fits.  Each solver reports its own library's
+outcome: fitter's :class:`.lm.RESULTS`, optimistix's ``optx.RESULTS[...]``, jaxopt's convergence
+test on its own state (``state.error <= tol``), scipy's ``status`` (and its iteration count is the
+number of Jacobian evaluations, one per iteration, not of function evaluations).
 """
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import jax
@@ -25,7 +31,7 @@ import numpy as np
 
 from ..registry import Registry
 from . import transforms
-from .lm import STATUS, levenberg_marquardt
+from .lm import RESULTS, converged, levenberg_marquardt
 
 
 @dataclass(frozen=True)
@@ -52,21 +58,22 @@ class SolverOutput:
 class Solver:
     name: str
     description: str
-    run: callable
-    batched: bool = False
+    run: Callable
 
 
 SOLVERS: Registry[Solver] = Registry("solver")
 
 
-_COMPILED: dict = {}
+_COMPILED: OrderedDict = OrderedDict()
+COMPILED_MAX = 64  # executables kept per process (least recently used dropped)
 
 
-def _timed(key, fn, *args):
+def compiled_call(key, fn, *args):
     """Run ``fn(*args)`` compiled ahead of time, reporting compile and run time separately.
 
     Executables are cached by ``key``, the arguments' tree structure (which holds the model, loss
-    and layout as static data) and their shapes, so a second fit of the same kind is warm."""
+    and layout as static data) and their shapes, so a second fit of the same kind is warm; the
+    cache keeps the ``COMPILED_MAX`` most recently used."""
     leaves, tree = jax.tree_util.tree_flatten(args)
     sig = (key, tree, tuple((np.shape(x), jnp.result_type(x)) for x in leaves))
     t0 = time.perf_counter()
@@ -74,18 +81,33 @@ def _timed(key, fn, *args):
     if compiled is None:
         compiled = jax.jit(fn).lower(*args).compile()
         _COMPILED[sig] = compiled
+        while len(_COMPILED) > COMPILED_MAX:
+            _COMPILED.popitem(last=False)
+    else:
+        _COMPILED.move_to_end(sig)
     t1 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
     return out, t1 - t0, time.perf_counter() - t1
 
 
-def _lm(problem, u0, o: SolverOptions):
-    fn = lambda prob, u: levenberg_marquardt(prob.normal_equations, u, o.max_iter, o.ftol, o.xtol, o.gtol,  # noqa
-                                             o.lam0)
-    (u, cost, A, it, status), tc, tr = _timed(("lm", o), fn, problem, jnp.asarray(u0))
-    status = int(status)
-    return SolverOutput(np.asarray(u), int(it), status in (1, 2, 3, 5), STATUS[status], tr, tc,
+def lm_options(o: "SolverOptions"):
+    return (o.max_iter, o.ftol, o.xtol, o.gtol, o.lam0)
+
+
+def run_lm(normal_equations, u, o: "SolverOptions"):
+    """fitter's Levenberg-Marquardt with the options ``o``: the one place its arguments are spelled."""
+    return levenberg_marquardt(normal_equations, u, *lm_options(o))
+
+
+def lm_output(u, cost, A, it, result, seconds, compile_seconds) -> "SolverOutput":
+    return SolverOutput(np.asarray(u), int(it), converged(result), RESULTS[result], seconds, compile_seconds,
                         (float(cost), np.asarray(A)))
+
+
+def _lm(problem, u0, o: SolverOptions):
+    (u, cost, A, it, result), tc, tr = compiled_call(
+        ("lm", o), lambda prob, x: run_lm(prob.normal_equations, x, o), problem, jnp.asarray(u0))
+    return lm_output(u, cost, A, it, result, tr, tc)
 
 
 def _optx(kind):
@@ -108,13 +130,12 @@ def _optx(kind):
 
         def run_fn(prob, u):
             sol = fn(prob, u)
-            return sol.value, sol.result._value, sol.stats["num_steps"]
+            return sol.value, sol.result, sol.stats["num_steps"]
 
-        sol, tc, tr = _timed(("optx", kind, o), run_fn, problem, jnp.asarray(u0))
-        u, code, steps = sol
-        ok = int(code) == 0
+        (u, result, steps), tc, tr = compiled_call(("optx", kind, o), run_fn, problem, jnp.asarray(u0))
+        ok = bool(result == optx.RESULTS.successful)
         msg = "converged (optimistix RESULTS.successful)" if ok else \
-            f"stopped: {optx.RESULTS._index_to_message[int(code)].splitlines()[0]}"
+            f"stopped: {optx.RESULTS[result].splitlines()[0]}"
         return SolverOutput(np.asarray(u), int(steps), ok, msg, tr, tc)
     return run
 
@@ -142,12 +163,13 @@ def _jaxopt_lm(problem, u0, o: SolverOptions):
     g = o.gtol * _grad_scale(problem, u0)
     solver = jaxopt.LevenbergMarquardt(residual_fun=lambda u, prob: prob.residuals(u), maxiter=o.max_iter,
                                        tol=g, xtol=o.xtol, gtol=g, jit=True)
-    (u, state), tc, tr = _timed(("jaxopt-lm", o), lambda prob, u: solver.run(u, prob), problem,
-                                jnp.asarray(u0))
+    (u, state), tc, tr = compiled_call(("jaxopt-lm", o), lambda prob, u: solver.run(u, prob), problem,
+                                       jnp.asarray(u0))
     it = int(state.iter_num)
-    ok = it < o.max_iter
-    return SolverOutput(np.asarray(u), it, ok, "converged (tolerance met)" if ok else
-                        "stopped: maxiter reached", tr, tc)
+    ok = float(state.error) <= solver.tol  # jaxopt's own stopping test (grad-l2-norm)
+    return SolverOutput(np.asarray(u), it, ok, f"converged (gradient norm {float(state.error):.3g} <= tol)" if ok
+                        else f"stopped after {it} iterations: gradient norm {float(state.error):.3g} > tol "
+                             f"{solver.tol:.3g}", tr, tc)
 
 
 def _jaxopt_lbfgsb(problem, u0, o: SolverOptions):
@@ -163,13 +185,14 @@ def _jaxopt_lbfgsb(problem, u0, o: SolverOptions):
     solver = jaxopt.LBFGSB(fun=cost, maxiter=o.max_iter * 20, tol=1e2 * o.gtol * _grad_scale(problem, u0),
                            history_size=20, jit=True)
     p0 = jnp.clip(lay.physical(jnp.asarray(u0)), blo, bhi)
-    (p, state), tc, tr = _timed(("jaxopt-lbfgsb", o), lambda prob, p: solver.run(p, (blo, bhi), prob),
-                                problem, p0)
+    (p, state), tc, tr = compiled_call(("jaxopt-lbfgsb", o), lambda prob, p: solver.run(p, (blo, bhi), prob),
+                                       problem, p0)
     it = int(state.iter_num)
-    ok = it < o.max_iter * 20
+    ok = float(state.error) <= solver.tol  # jaxopt's own test: projected gradient norm
     u = transforms.to_unbounded(np.asarray(p), lay.lo, lay.hi, lay.log)
-    return SolverOutput(u, it, ok, "converged (projected gradient below tol)" if ok else
-                        "stopped: maxiter reached", tr, tc)
+    return SolverOutput(u, it, ok, f"converged (projected gradient {float(state.error):.3g} <= tol)" if ok else
+                        f"stopped after {it} iterations: projected gradient {float(state.error):.3g} > tol "
+                        f"{solver.tol:.3g}", tr, tc)
 
 
 def _scipy_trf(problem, u0, o: SolverOptions):
@@ -183,7 +206,9 @@ def _scipy_trf(problem, u0, o: SolverOptions):
                       jac=lambda u: np.asarray(_jacobian_jit(problem, jnp.asarray(u))), method="trf",
                       x_scale="jac",
                       ftol=o.ftol, xtol=o.xtol, gtol=o.gtol, max_nfev=o.max_iter * 5)
-    return SolverOutput(r.x, int(r.nfev), bool(r.status > 0), f"scipy status {r.status}: {r.message}",
+    # trf evaluates the Jacobian once per iteration: njev counts iterations (nfev counts evaluations)
+    return SolverOutput(r.x, int(r.njev if r.njev is not None else r.nfev), bool(r.status > 0),
+                        f"scipy status {r.status}: {r.message} ({r.nfev} function evaluations)",
                         time.perf_counter() - t1, t1 - t0)
 
 
@@ -195,7 +220,7 @@ rho_jit = jax.jit(lambda prob, u: prob.model_values(u))
 cost_jit = jax.jit(lambda prob, u: prob.cost(u))
 
 
-for _s in (Solver("lm", "fitter Levenberg-Marquardt on fused normal equations (fast)", _lm, True),
+for _s in (Solver("lm", "fitter Levenberg-Marquardt on fused normal equations (fast)", _lm),
            Solver("optx-lm", "optimistix.LevenbergMarquardt", _optx("lm")),
            Solver("optx-dogleg", "optimistix.Dogleg", _optx("dogleg")),
            Solver("optx-bfgs", "optimistix.BFGS on 0.5 |r|^2", _optx("bfgs")),

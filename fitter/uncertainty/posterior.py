@@ -47,7 +47,7 @@ import numpy as np
 from ..errors import FitterError
 from ..fit import transforms
 from ..fit.engine import prepare
-from ..fit.lm import levenberg_marquardt
+from ..fit.solvers import SolverOptions, run_lm
 from ..fit.problem import build_problem
 from ..fit.result import FitResult
 from ..fit.solvers import cost_jit
@@ -116,7 +116,7 @@ class Posterior:
                            "(log_sigma) fitted in the loss's residual space; uniform priors inside the bounds"}
 
 
-_reoptimise = jax.jit(lambda p, u: levenberg_marquardt(p.normal_equations, u, 50))
+_reoptimise = jax.jit(lambda p, u: run_lm(p.normal_equations, u, SolverOptions(max_iter=50, lam0=0.1)))
 
 
 @jax.jit
