@@ -2,13 +2,11 @@
 
 The public API is re-exported here; the modules are private implementation.
 
-Importing fitter turns on JAX's 64-bit mode (``jax_enable_x64``): BRDF tables span six orders of
-magnitude and the normal equations sum a million terms, which float32 cannot do faithfully.
+Importing fitter changes no process-wide setting: the entry points that compute with JAX (fits,
+posteriors, model evaluation, presets, reports) run with 64-bit JAX for the duration of the call
+(:mod:`fitter._x64`), since BRDF tables span six orders of magnitude and the normal equations sum a
+million terms, which float32 cannot do faithfully.
 """
-import jax as _jax
-
-_jax.config.update("jax_enable_x64", True)
-
 from ._version import __version__
 from .errors import FitterError, InputError
 from .io import load, load_optical_constants, save

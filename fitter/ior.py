@@ -43,6 +43,7 @@ from scipy.optimize import minimize_scalar
 
 from ._version import __version__
 from .colour import ColourSettings, delta_e2000, luminance_weights, reducer, rgb_to_xyz, xyz_to_lab
+from ._x64 import x64
 from .errors import FitterError, UnknownNameError
 from .io.optical import OpticalConstants
 from .models.fresnel import fresnel_complex, nk_to_gulbrandsen
@@ -58,6 +59,7 @@ DIELECTRIC_K = 1e-3
 CHANNELS = ("R", "G", "B")
 
 
+@x64
 def fresnel_np(cos_theta, eta, k) -> np.ndarray:
     return np.asarray(fresnel_complex(np.asarray(cos_theta, float), np.asarray(eta, float),
                                       np.asarray(k, float)))

@@ -6,8 +6,6 @@ measurement noise is (roughly) in gonioreflectometers.
 """
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .io import merl
@@ -22,8 +20,7 @@ def merl_measurement(spec: str, params: dict, noise: float = 0.0, seed: int = 0,
     ok = (wi[:, 2] > 1e-6) & (wo[:, 2] > 1e-6)
     flat = np.flatnonzero(ok)
     model = parse_model(spec, 3)
-    values = np.asarray(jax.jit(model.__call__)({k: jnp.asarray(v) for k, v in params.items()},
-                                                jnp.asarray(wi[ok]), jnp.asarray(wo[ok])))
+    values = np.asarray(model(params, wi[ok], wo[ok]))
     if noise:
         values = values * (1.0 + noise * np.random.default_rng(seed).standard_normal(values.shape))
     values = np.maximum(values, 0.0)
@@ -56,7 +53,7 @@ def scattered_measurement(spec: str, params: dict, n: int = 2000, noise: float =
     keep = wo[:, 2] > 0.02
     wi, wo = wi[keep], wo[keep]
     model = parse_model(spec, len(channels))
-    values = np.asarray(model({k: jnp.asarray(v) for k, v in params.items()}, jnp.asarray(wi), jnp.asarray(wo)))
+    values = np.asarray(model(params, wi, wo))
     sigma = None
     if noise:
         sigma = np.abs(values) * noise + 1e-12  # the known standard deviation, from the true values

@@ -225,3 +225,37 @@ def test_small_data_are_solved_once_and_outcomes_are_true():
     *_, outcome = run_lm(prob.normal_equations, jnp.asarray(u), SolverOptions(ftol=0.0, xtol=0.0, gtol=0.0))
     assert bool(outcome == RESULTS.stalled) or bool(outcome == RESULTS.max_iter), RESULTS[outcome]
     assert not converged(outcome) and RESULTS[outcome].startswith(("stalled", "stopped"))
+
+
+def test_import_changes_no_process_setting_and_fits_are_float64_anyway():
+    """Run where nobody has switched JAX to 64 bits (the conftest does, for the other tests):
+    importing fitter leaves the mode alone, and a fit, a model evaluation and a posterior still
+    compute in float64 (exact data recovered to 1e-9; float32 could not)."""
+    code = r'''
+import jax, numpy as np, matplotlib
+backend = matplotlib.get_backend()
+import fitter
+from fitter.fit import fit
+from fitter.synthetic import scattered_measurement
+from fitter.uncertainty import sample_posterior
+from fitter.uncertainty.plots import corner_plot
+assert not jax.config.read("jax_enable_x64"), "import switched x64 on"
+truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
+m = scattered_measurement("lambert+blinn-phong-normalized", truth, n=800, seed=2)
+r = fit(m, "lambert+blinn-phong-normalized")
+assert not jax.config.read("jax_enable_x64"), "fit left x64 on"
+np.testing.assert_allclose(r.parameters["exponent"].value, 60.0, rtol=1e-9)
+from fitter.models import parse_model
+v = parse_model("lambert+blinn-phong-normalized")(truth, m.wi[:5], m.wo[:5])
+assert v.dtype == np.float64, v.dtype
+noisy = scattered_measurement("lambert+blinn-phong-normalized", truth, n=600, noise=0.02, seed=3)
+post = sample_posterior(noisy, fit(noisy, "lambert+blinn-phong-normalized"), walkers=16, steps=60, progress=False)
+import tempfile, os
+corner_plot(post, os.path.join(tempfile.mkdtemp(), "c.png"))
+assert matplotlib.get_backend() == backend, "the corner plot changed the backend"
+assert not jax.config.read("jax_enable_x64")
+print("ok")
+'''
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600,
+                       env={**__import__("os").environ, "JAX_ENABLE_X64": "0"})
+    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stderr[-3000:]

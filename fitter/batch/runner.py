@@ -119,13 +119,20 @@ def rank(entries: dict, tasks: list[Task], rank_by: str) -> dict:
 
 
 # -- executors ----------------------------------------------------------------------------------
-def _thread_env(workers: int) -> None:
-    """Give each worker process its share of the cores (XLA otherwise takes them all each)."""
+def worker_env(workers: int) -> dict:
+    """The environment a worker process needs: its share of the cores (XLA otherwise takes them all
+    in every worker).  Passed to the workers only; the driver's own environment is left alone."""
     per = max(1, (os.cpu_count() or 1) // workers)
     flags = os.environ.get("XLA_FLAGS", "")
-    if "intra_op_parallelism_threads" not in flags:
-        os.environ["XLA_FLAGS"] = (flags + f" --xla_cpu_multi_thread_eigen={'true' if per > 1 else 'false'} "
-                                   f"intra_op_parallelism_threads={per}").strip()
+    if "intra_op_parallelism_threads" in flags:
+        return {"XLA_FLAGS": flags}
+    return {"XLA_FLAGS": (flags + f" --xla_cpu_multi_thread_eigen={'true' if per > 1 else 'false'} "
+                                  f"intra_op_parallelism_threads={per}").strip()}
+
+
+def _init_worker(env: dict) -> None:
+    """Runs in each spawned worker before any task (and before JAX starts its backend)."""
+    os.environ.update(env)
 
 
 class _Local:
@@ -157,8 +164,8 @@ class _Pool(_Local):
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        _thread_env(workers)
-        self.ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+        self.ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                      initializer=_init_worker, initargs=(worker_env(workers),))
 
     def submit(self, fn, arg):
         return self.ex.submit(fn, arg)
@@ -186,9 +193,8 @@ class _Dask:
             except (OSError, TimeoutError) as e:
                 raise FitterError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
         else:
-            _thread_env(workers)
             self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=None, host="127.0.0.1")
+                                        dashboard_address=None, host="127.0.0.1", env=worker_env(workers))
             self.client = Client(self.cluster)
 
     def submit(self, fn, arg):

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._version import __version__
+from .._x64 import x64
 from ..errors import FitterError
 from ..measurement import Measurement
 from ..models.albedo import plausibility
@@ -406,6 +407,7 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
     return best.u, (best if whole else None)
 
 
+@x64
 def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str = DEFAULT_LOSS,
         solver: str = DEFAULT_SOLVER, *, noise: str = DEFAULT_NOISE, fix: dict | None = None,
         init: dict | None = None, untie=(), robust: str | None = None, f_scale: float = 1.0, starts: int = 1,
@@ -484,6 +486,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     return result
 
 
+@x64
 def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS, *, noise: str = DEFAULT_NOISE,
               fix=None, untie=(), robust=None, f_scale=1.0, seed=0, options: SolverOptions | None = None,
               command=None) -> list[FitResult]:

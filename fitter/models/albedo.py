@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import geometry
+from .._x64 import x64
 
 
 def _half_vector_rule(n_theta: int, n_phi: int, theta_max=None):
@@ -51,6 +52,7 @@ def _albedo_rule(theta_i: float, n_theta: int, n_phi: int):
     return wi[ok], wo[ok], (4.0 * cos_d * w)[ok]
 
 
+@x64
 def directional_albedo(model, params, theta_i, n_theta=96, n_phi=128):
     """Directional albedo per channel, shape ``(len(theta_i), C)``; theta_i in radians."""
     out = []
@@ -96,6 +98,7 @@ class Plausibility:
                 f"energy:       {yes(self.energy_conserving)} (max directional albedo {self.max_albedo:.4f})")
 
 
+@x64
 def plausibility(model, params, n_pairs=4000, angles_deg=(0, 15, 30, 45, 60, 75, 85), seed=0,
                  tol=1e-9) -> Plausibility:
     """Check non-negativity, reciprocity and energy conservation of ``model`` at ``params``."""

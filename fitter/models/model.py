@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._x64 import x64
 from ..errors import FitterError, UnknownNameError
 from ..registry import Registry
 from .fresnel import FRESNEL, FresnelTerm
@@ -122,9 +123,13 @@ class Model:
         n = f.cos_i.shape[0]
         return jnp.broadcast_to(total, (n, self.n_channels))
 
+    @x64
     def __call__(self, p: dict, wi, wo):
-        """rho(wi, wo) in 1/sr, shape (N, C); wi, wo are (N, 3) unit vectors, z-up (jitted)."""
-        return _jitted(self)(p, jnp.asarray(wi), jnp.asarray(wo))
+        """rho(wi, wo) in 1/sr, shape (N, C); wi, wo are (N, 3) unit vectors, z-up (jitted, float64).
+
+        Parameter values may be anything array-like (numbers, lists, arrays)."""
+        p = {k: jnp.asarray(np.asarray(v, float)) for k, v in p.items()}
+        return _jitted(self)(p, jnp.asarray(np.asarray(wi, float)), jnp.asarray(np.asarray(wo, float)))
 
 
 @functools.lru_cache(maxsize=128)

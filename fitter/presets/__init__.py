@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from .._x64 import x64
 from ..atomic import write_bytes, write_text
 from ..fit.result import FitResult
 from ..naming import confined
@@ -68,6 +69,7 @@ def parse_formats(spec, registry: Registry | None = None) -> list[str]:
     return list(dict.fromkeys(names))
 
 
+@x64
 def export(result: FitResult, formats, out_dir, name: str | None = None) -> list[Path]:
     """Write the presets for ``formats`` (names or a comma-separated string) into ``out_dir``."""
     from ..io.merl import write_merl_table

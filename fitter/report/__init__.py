@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._x64 import x64
 from ..atomic import write_text
 from ..fit.result import FitResult
 from ..measurement import Measurement
@@ -102,6 +103,7 @@ def _corner(result, out_dir, stem, notes):
                        confined(out_dir, stem + ".corner.png"))
 
 
+@x64
 def build_report(result: FitResult, measurement: Measurement | None, out_dir, name: str,
                  presets=(), size: int = 256, lights="key") -> Report:
     """Write every picture and the HTML page for one fit (see the module doc)."""

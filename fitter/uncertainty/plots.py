@@ -1,29 +1,32 @@
-"""Corner plot of a posterior (matplotlib; the ``corner`` package where installed)."""
+"""Corner plot of a posterior (the ``corner`` package where installed, else plain matplotlib).
+
+Drawn on a ``matplotlib.figure.Figure`` with the Agg canvas, never pyplot, so it works headless and
+leaves the user's backend (a notebook's, say) alone."""
 from __future__ import annotations
 
 from pathlib import Path
 
 
 def corner_plot(post, path, max_params: int = 14) -> Path:
-    """A corner plot PNG with the optimum marked; falls back to plain matplotlib without corner."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    """A corner plot PNG with the optimum marked (red); falls back to plain matplotlib without corner."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     from ..atomic import atomic_path
 
     s = post.samples[:, :max_params]
     names = post.names[:max_params]
     truths = post.optimum[:max_params]
+    k = s.shape[1]
+    fig = Figure(figsize=(max(2.0 * k, 4.0), max(2.0 * k, 4.0)))
+    FigureCanvasAgg(fig)
     try:
         import corner
 
-        fig = corner.corner(s, labels=names, truths=truths, truth_color="tab:red", quantiles=[0.16, 0.5, 0.84],
-                            show_titles=True, title_fmt=".4g", label_kwargs={"fontsize": 8})
+        corner.corner(s, labels=names, truths=truths, truth_color="tab:red", quantiles=[0.16, 0.5, 0.84],
+                      show_titles=True, title_fmt=".4g", label_kwargs={"fontsize": 8}, fig=fig)
     except ImportError:
-        k = s.shape[1]
-        fig, axes = plt.subplots(k, k, figsize=(2 * k, 2 * k), squeeze=False)
+        axes = fig.subplots(k, k, squeeze=False)
         for i in range(k):
             for j in range(k):
                 ax = axes[i, j]
@@ -39,10 +42,8 @@ def corner_plot(post, path, max_params: int = 14) -> Path:
                     ax.set_xlabel(names[j], fontsize=8)
                 if j == 0 and i > 0:
                     ax.set_ylabel(names[i], fontsize=8)
+    fig.suptitle("posterior; red: the fit's optimum", fontsize=9)
     path = Path(path)
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=80, format="png")
-    plt.close(fig)
     return path
-
-

@@ -44,6 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._x64 import x64
 from ..errors import FitterError
 from ..fit import transforms
 from ..fit.engine import prepare
@@ -136,6 +137,7 @@ def _log_prob(problem, X, lo, hi, log, scale, M):
     return jax.vmap(one)(X)
 
 
+@x64
 def sample_posterior(measurement: Measurement, result: FitResult, walkers: int = 32, steps: int = 2000,
                      seed: int = 0, reduce: int = 20000, chain_path=None, progress: bool = True,
                      block: int = 100, adapt: int | None = None) -> Posterior:
