@@ -1,2 +1,3 @@
 from fitter.cli import main
+
 main()

@@ -11,12 +11,11 @@ import argparse
 import time
 
 import numpy as np
+import numpy_reference as ref
+from _common import SPEC, TRUTH, peak_rss_mb, table
 
 import fitter  # noqa: F401
 from fitter.fit import fit, fit_batch
-
-from _common import SPEC, TRUTH, peak_rss_mb, table
-import numpy_reference as ref
 
 
 def main():
@@ -89,7 +88,7 @@ def main():
         t = time.perf_counter()
         seq = [fit(x, SPEC, loss="ngan") for x in mats]
         ts = time.perf_counter() - t
-        worst = max(abs(b.objective - q.objective) / q.objective for b, q in zip(res, seq))
+        worst = max(abs(b.objective - q.objective) / q.objective for b, q in zip(res, seq, strict=False))
         print(f"sequential  : the same {a.batch} materials one by one in {ts:.1f} s = {a.batch / ts:.2f} "
               f"materials/s; largest objective difference to the batch {worst:.1e} relative")
 

@@ -9,11 +9,10 @@ import tracemalloc
 from pathlib import Path
 
 import numpy as np
+from _common import best_of
 
 import fitter
 from fitter.io import merl
-
-from _common import best_of
 
 
 def main():

@@ -6,13 +6,12 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import numpy_reference as ref
+from _common import SPEC, TRUTH, best_of
 
 import fitter  # noqa: F401  (enables float64)
 from fitter.io import merl
 from fitter.models import parse_model
-
-from _common import SPEC, TRUTH, best_of
-import numpy_reference as ref
 
 
 def main():
@@ -37,6 +36,7 @@ def main():
 
     # what the fit actually runs per iteration: fused normal equations J^T J, J^T r (no stored J)
     from _common import table
+
     from fitter.fit.engine import prepare, start_point
     from fitter.fit.problem import build_problem
     from fitter.fit.solvers import normal_equations_jit

@@ -7,11 +7,11 @@ from __future__ import annotations
 import argparse
 import time
 
+from _common import SPEC, table
+
 import fitter  # noqa: F401
 from fitter.fit import fit
 from fitter.uncertainty import sample_posterior
-
-from _common import SPEC, table
 
 
 def main():

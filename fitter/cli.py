@@ -377,7 +377,7 @@ def report_cmd(fit_json: Path = typer.Argument(..., help="A NAME.fit.json writte
         err.print(f"note: the fit's data ({src}) is not here; pass --data to compare against it")
     target = out_dir or fit_json.parent
     stem = stem_of(fit_json)
-    from .presets._common import identifier
+    from .presets import identifier
 
     ident = identifier(stem)  # presets are named after the shader identifier
     presets = sorted(p for p in Path(target).glob(ident + "*") if p.is_file())
@@ -398,7 +398,8 @@ def export(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written by
     error of the best approximation."""
     from .fit import FitResult
     from .naming import stem_of
-    from .presets import export as write_presets, parse_formats
+    from .presets import export as write_presets
+    from .presets import parse_formats
 
     parse_formats(format)
     result = FitResult.load(fit_json)

@@ -42,8 +42,8 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ._version import __version__
-from .colour import ColourSettings, delta_e2000, luminance_weights, reducer, rgb_to_xyz, xyz_to_lab
 from ._x64 import x64
+from .colour import ColourSettings, delta_e2000, luminance_weights, reducer, rgb_to_xyz, xyz_to_lab
 from .errors import FitterError, UnknownNameError
 from .io.optical import OpticalConstants
 from .models.fresnel import fresnel_complex, nk_to_gulbrandsen
@@ -135,7 +135,7 @@ def gamut_map(curves, settings: ColourSettings, how: str):
     if how == "clip":
         out = ((curves >= 1.0) | (curves <= 0.0)).any(axis=0)  # channels out of gamut at some angle
         clipped = np.where(out[None, :], np.clip(curves, 1e-6, cap), curves)
-        names = ", ".join(c for c, o in zip(CHANNELS, out) if o)
+        names = ", ".join(c for c, o in zip(CHANNELS, out, strict=False) if o)
         return clipped, (f"channel(s) {names} clipped to [1e-6, Y + {HEADROOM:g} (1 - Y)] per angle; the "
                          "others are unchanged")
     d = curves - y[:, None]

@@ -111,13 +111,13 @@ class Measurement:
         return len(self.channels)
 
     # -- derived views -----------------------------------------------------------------
-    def valid(self) -> "Measurement":
+    def valid(self) -> Measurement:
         """The same measurement with masked samples dropped (grid indices follow)."""
         if self.mask.all():
             return self
         return self.subset(np.flatnonzero(self.mask))
 
-    def subset(self, index) -> "Measurement":
+    def subset(self, index) -> Measurement:
         """The samples at ``index`` (grid indices follow)."""
         index = np.asarray(index)
         grid, meta = self.meta.grid, self.meta
@@ -128,7 +128,7 @@ class Measurement:
                            self.mask[index], meta, pick(self.sigma), pick(self.weight),
                            pick(self.solid_angle))
 
-    def subsample(self, n: int, seed: int = 0) -> "Measurement":
+    def subsample(self, n: int, seed: int = 0) -> Measurement:
         """At most ``n`` valid samples drawn uniformly at random (seeded), in their original order."""
         v = self.valid()
         if v.n_samples <= n:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .io import merl
-from .measurement import Grid, Meta, Measurement
+from .measurement import Grid, Measurement, Meta
 from .models.model import parse_model
 
 

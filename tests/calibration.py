@@ -90,7 +90,7 @@ CASES = {
 
 def replicate(case: NoiseCase, seed: int, n: int = 1200):
     """One noisy measurement (fitter.Measurement, one channel) and its truth."""
-    from fitter.measurement import Meta, Measurement
+    from fitter.measurement import Measurement, Meta
 
     rng = np.random.default_rng(10_000 + seed)
     wi, wo = merl_like_pairs(n, rng)

@@ -9,11 +9,10 @@ correlated, so the true spread of the counts is a little wider than binomial: th
 generous for a calibrated method and still far from an uncalibrated one (the old log-loss errors
 covered 48% and 78%).
 """
+import calibration as cal
 import numpy as np
 import pytest
 from scipy.stats import binom
-
-import calibration as cal
 
 pytestmark = pytest.mark.slow
 

@@ -14,8 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from fitter.colour import (ColourSettings, delta_e2000, dominant_wavelengths, reducer, rgb_to_xyz,
-                           xyz_to_lab)
+from fitter.colour import ColourSettings, delta_e2000, dominant_wavelengths, reducer, rgb_to_xyz, xyz_to_lab
 from fitter.errors import FitterError
 from fitter.io import load, load_optical_constants
 from fitter.ior import reduce_optical_constants

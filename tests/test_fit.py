@@ -6,13 +6,12 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
 import fitter
 from fitter.errors import FitterError
 from fitter.fit import SOLVERS, FitResult, fit, fit_batch
 from fitter.synthetic import scattered_measurement
-
-from conftest import ROOT
 
 TRUTH = {
     "lambert": {"kd": [0.3, 0.5, 0.7]},
@@ -169,7 +168,7 @@ def test_batched_fit_equals_individual_fits():
                                        "exponent": np.array(30.0 + 20 * i)}, n=1200 + 100 * i, noise=0.02,
                                 seed=i) for i in range(3)]
     batch = fit_batch(ms, spec, loss="log")
-    for m, b in zip(ms, batch):
+    for m, b in zip(ms, batch, strict=False):
         single = fit(m, spec, loss="log", coarse_starts=0)
         assert abs(b.objective - single.objective) <= 1e-6 * single.objective
         np.testing.assert_allclose(b.parameters["exponent"].value, single.parameters["exponent"].value, rtol=1e-4)

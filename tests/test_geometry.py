@@ -1,5 +1,5 @@
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
 
 from fitter import geometry
 from fitter.io import merl
@@ -73,6 +73,6 @@ def test_merl_bin_lookup_at_centres_and_edges():
 
 def test_merl_solid_angles_integrate_to_the_full_measure():
     # integral over theta_h, theta_d in [0, pi/2], phi_d in [0, pi) of 4 cos td sin th sin td
-    # = 4 * 1 * (1/2) * pi = 2 pi; midpoint rule on MERL's bins
-    total = merl.bin_solid_angles().sum()
+    # = 4 * 1 * (1/2) * pi = 2 pi; midpoint rule on MERL's bins (the function the loader uses)
+    total = merl.grid_solid_angles(np.arange(merl.N_BINS)).sum()
     assert abs(total - 2 * np.pi) / (2 * np.pi) < 2e-3

@@ -5,13 +5,12 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
 import fitter
 from fitter import geometry
 from fitter.errors import FitterError, InputError
 from fitter.io import exr, merl
-
-from conftest import ROOT
 
 
 def lambert_like_table():

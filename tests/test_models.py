@@ -6,8 +6,16 @@ import pytest
 
 from fitter import geometry
 from fitter.errors import FitterError, UnknownNameError
-from fitter.models import (directional_albedo, fresnel_complex, fresnel_dielectric, gulbrandsen_to_nk,
-                           nk_to_gulbrandsen, parse_model, plausibility, schlick)
+from fitter.models import (
+    directional_albedo,
+    fresnel_complex,
+    fresnel_dielectric,
+    gulbrandsen_to_nk,
+    nk_to_gulbrandsen,
+    parse_model,
+    plausibility,
+    schlick,
+)
 from fitter.models.albedo import _half_vector_rule, random_directions
 from fitter.models.microfacet import d_beckmann, d_ggx
 

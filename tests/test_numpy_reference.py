@@ -3,11 +3,10 @@ the seed's formulas without fitter's code."""
 import sys
 
 import numpy as np
+from conftest import ROOT
 
 from fitter.models import parse_model
 from fitter.models.albedo import random_directions
-
-from conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
 import numpy_reference as ref  # noqa: E402

@@ -53,20 +53,20 @@ def normalize(v):
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
-def reflect(I, N):  # VEX/RSL reflect(): I points towards the surface
-    return I - 2 * dot(N, I) * N
+def reflect(incident, N):  # VEX/RSL reflect(): the incident vector points towards the surface
+    return incident - 2 * dot(N, incident) * N
 
 
-def brdf_diffuse(l, n):
-    return np.maximum(dot(l, n), 0)
+def brdf_diffuse(light, n):
+    return np.maximum(dot(light, n), 0)
 
 
-def brdf_phong(l, n, v, shine):
-    return np.maximum(dot(v, reflect(-l, n)), 0) ** shine
+def brdf_phong(light, n, v, shine):
+    return np.maximum(dot(v, reflect(-light, n)), 0) ** shine
 
 
-def brdf_blph(l, n, v, rough):
-    return np.maximum(dot(n, normalize(l + v)), 0) ** (2.83 / max(rough, 1e-4))
+def brdf_blph(light, n, v, rough):
+    return np.maximum(dot(n, normalize(light + v)), 0) ** (2.83 / max(rough, 1e-4))
 
 
 def seed_shade(presets, shader, L, V):

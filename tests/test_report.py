@@ -8,6 +8,7 @@ from html.parser import HTMLParser
 
 import numpy as np
 import pytest
+from conftest import DATA
 from PIL import Image
 
 from fitter.fit import fit
@@ -16,8 +17,6 @@ from fitter.models.model import parse_model
 from fitter.report import batch_index, build_report
 from fitter.synthetic import scattered_measurement
 from fitter.uncertainty import attach, sample_posterior
-
-from conftest import DATA
 
 SIZE = 96
 

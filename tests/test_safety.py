@@ -201,7 +201,7 @@ def _parse_all(paths):
             doc = mx.createDocument()
             mx.readFromXmlString(doc, data.decode("utf-8"))
         if p.suffix == ".json":
-            json.loads(data, parse_constant=lambda c: pytest.fail(f"{p.name}: JSON constant {c}"))
+            json.loads(data, parse_constant=lambda c, p=p: pytest.fail(f"{p.name}: JSON constant {c}"))
         if p.suffix in (".vfl", ".sl", ".osl"):
             _check_shader(data.decode("ascii"), "//")
         if p.suffix in (".cmd", ".rib"):

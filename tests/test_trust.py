@@ -5,13 +5,12 @@ import json
 
 import numpy as np
 import pytest
+from conftest import DATA
 
 import fitter
 from fitter.cli import main
 from fitter.fit import FitResult, fit
 from fitter.synthetic import scattered_measurement
-
-from conftest import DATA
 
 
 @pytest.fixture(scope="module")

@@ -5,15 +5,14 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
 from fitter.errors import FitterError
 from fitter.fit import fit
-from fitter.measurement import Meta, Measurement
+from fitter.measurement import Measurement, Meta
 from fitter.models.albedo import random_directions
 from fitter.synthetic import scattered_measurement
 from fitter.uncertainty import attach, check_data, sample_posterior
-
-from conftest import ROOT
 
 
 def lambert_gaussian(n=2000, sigma=0.01, kd=(0.3, 0.5, 0.7), seed=0):

@@ -124,7 +124,7 @@ def file_sha256(path, chunk: int = 1 << 22) -> str:
 
 # -- the work -----------------------------------------------------------------------------------
 def _now() -> str:
-    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds")
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="milliseconds")
 
 
 def _load(t: dict):
@@ -258,7 +258,7 @@ def run_group(tasks: list[dict]) -> list[dict]:
                                 robust=kw["robust"], f_scale=kw["f_scale"], command=kw["command"])
         except Exception:  # the batched solve failed as a whole: fit one by one, so each fails alone
             results = [None] * len(loaded)
-        for (t, m), r in zip(loaded, results):
+        for (t, m), r in zip(loaded, results, strict=False):
             if r is None:
                 outcomes[t["name"]] = run_task(t)
                 continue

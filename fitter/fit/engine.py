@@ -17,17 +17,16 @@ from ..errors import FitterError
 from ..measurement import Measurement
 from ..models.albedo import plausibility
 from ..models.model import Model, parse_model
+from . import noise as noise_model
 from . import transforms
+from .adequacy import assess, identifiability
 from .init import initial_guess
 from .layout import make_layout
+from .lm import outcome_at
 from .losses import LOSSES, METRICS, metrics
 from .problem import build_problem
 from .result import FitResult, ParameterResult
-from . import noise as noise_model
-from .adequacy import assess, identifiability
-from .lm import outcome_at
-from .solvers import (SOLVERS, SolverOptions, compiled_call, cost_jit, lm_output, rho_jit, run_lm,
-                      sandwich_jit)
+from .solvers import SOLVERS, SolverOptions, compiled_call, cost_jit, lm_output, rho_jit, run_lm, sandwich_jit
 
 DEFAULT_MODEL = "lambert+ggx*fresnel"
 DEFAULT_LOSS = "l2"
@@ -239,7 +238,7 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
         data=data,
         provenance={"fitter_version": __version__, "jax_version": jax.__version__,
                     "command": command or " ".join(sys.argv),
-                    "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")},
+                    "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")},
         correlation={"names": list(layout.names), "matrix": np.round(corr, 6).tolist()},
         warnings=tuple(warnings), plausibility=pl.to_json(),
         conventions=conventions(model, v.meta.colour_space), statistics=stats, noise=noise_json,
@@ -265,7 +264,7 @@ def _noise_json(form, est, v) -> dict:
                 "notes": ["the reported standard errors are the robust (sandwich) ones"]}
     d = est.to_json()
     med = np.median(np.abs(v.values), axis=0)
-    d["a_relative_to_median"] = [float(a / m) if m > 0 else None for a, m in zip(est.a, med)]
+    d["a_relative_to_median"] = [float(a / m) if m > 0 else None for a, m in zip(est.a, med, strict=False)]
     return d
 
 
@@ -508,7 +507,7 @@ def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS
     model_obj, loss_obj = preps[0][1], preps[0][2]
     forms = [_noise_form(noise, v) for v, *_ in preps]
     starts_u, datas, ests = [], [], []
-    for (v, _, _, lay, g), form in zip(preps, forms):
+    for (v, _, _, lay, g), form in zip(preps, forms, strict=False):
         d = (dataclasses.replace(v, sigma=None) if form == "none" else
              _with_sigma(v, noise_model.provisional(v.values).sigma(v.values)) if form != "sigma" else v)
         u_c, _ = coarse_start(d, model_obj, loss_obj, lay, start_point(lay, g), COARSE_STARTS, seed, robust,
@@ -520,7 +519,7 @@ def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS
         datas.append(d)
         ests.append(est)
     problems = [build_problem(d, model_obj, loss_obj, lay, robust, f_scale)
-                for d, (_, _, _, lay, _) in zip(datas, preps)]
+                for d, (_, _, _, lay, _) in zip(datas, preps, strict=False)]
     n_max = max(p.td.shape[1] for p in problems)
 
     def padded(p):
@@ -548,7 +547,7 @@ def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS
     t2 = time.perf_counter()
 
     results = []
-    for i, (v, mdl, ls, lay, guess) in enumerate(preps):
+    for i, (_v, _mdl, _ls, lay, guess) in enumerate(preps):
         out = lm_output(u[i], cost[i], A[i], it[i], outcome_at(outcomes, i), (t2 - t1) / len(preps),
                         (t1 - t0) / len(preps))
         prob = dataclasses.replace(problems[i], layout=lay)

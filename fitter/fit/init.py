@@ -18,7 +18,6 @@ import functools
 import itertools
 
 import jax
-
 import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import nnls
@@ -128,7 +127,7 @@ def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max
             if any(_sharpness(width_names[i][1], values[i]) < _sharpness(width_names[i + 1][1], values[i + 1])
                    for i in range(len(values) - 1)):
                 continue
-            q = dict(q0, **{name: np.asarray(v) for (name, _), v in zip(width_names, values)})
+            q = dict(q0, **{name: np.asarray(v) for (name, _), v in zip(width_names, values, strict=False)})
             a, sc = evaluate(q)
             if best is None or sc.sum() < best[2].sum():
                 best = (q, a, sc)

@@ -68,28 +68,6 @@ class Layout:
                 out[spec.name] = jnp.asarray(self.values[spec.name])
         return out
 
-    def to_dict(self, p_flat) -> dict:
-        """Physical free vector -> {name: value} for the varying parameters (NumPy)."""
-        p_flat = np.asarray(p_flat)
-        return {n: (p_flat[a:b].copy() if self.model.param(n).per_channel else float(p_flat[a]))
-                for n, (a, b) in self.slices.items()}
-
-    def local_unpack(self, u_local, c: int) -> dict:
-        """Channel c's local free vector -> one-channel parameter dict (shapes (1,) and ())."""
-        idx = self.local_index[c]
-        lo, hi, log = self.lo[idx], self.hi[idx], self.log[idx]
-        p = transforms.to_physical(u_local, lo, hi, log)
-        out = {}
-        for spec in self.model.params:
-            slots = [j for j, (n, _) in enumerate(self.local_names) if n == spec.name]
-            if slots:
-                v = p[slots[0]]
-            else:
-                v = jnp.asarray(self.values[spec.name])
-                v = v[c] if spec.per_channel else v
-            out[spec.name] = v[None] if spec.per_channel else v
-        return out
-
 
 def make_layout(model: Model, values: dict, fixed: set[str], channels: tuple[str, ...]) -> Layout:
     vary = {p.name: p.name not in fixed for p in model.params}

@@ -23,8 +23,8 @@ A robust option (``huber`` or ``cauchy`` with scale ``f``) replaces ``r`` by
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import jax
 import jax.numpy as jnp

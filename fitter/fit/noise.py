@@ -92,8 +92,8 @@ def estimate(residuals, model_values, form: str = "auto", seed: int = 0) -> Nois
         bounds = [(lo_a, hi_a), (np.log(B_MIN), np.log(B_MAX))]
         start = np.clip(start, [bd[0] for bd in bounds], [bd[1] for bd in bounds])
         if form == "proportional":
-            res = minimize(lambda t: _neg_log_lik([lo_a, t[0]], e2, m2, form), start[1:], method="L-BFGS-B",
-                           bounds=bounds[1:])
+            res = minimize(lambda t, lo_a=lo_a, e2=e2, m2=m2: _neg_log_lik([lo_a, t[0]], e2, m2, form), start[1:],
+                           method="L-BFGS-B", bounds=bounds[1:])
             a[c], b[c] = a_floor, float(np.exp(res.x[0]))
         else:
             res = minimize(_neg_log_lik, start, args=(e2, m2, form), method="L-BFGS-B", bounds=bounds)

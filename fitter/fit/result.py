@@ -160,7 +160,7 @@ class FitResult:
         return dumps_strict(self.to_json())
 
     @classmethod
-    def from_json(cls, d, source: str = "<json>") -> "FitResult":
+    def from_json(cls, d, source: str = "<json>") -> FitResult:
         """Build a result from its JSON, after checking it against the schema (:mod:`.schema`):
         an edited or hostile file is refused with one line naming the field, never half-read."""
         from .schema import validate_fit_json
@@ -184,7 +184,7 @@ class FitResult:
                    d.get("noise"), d.get("verdict"))
 
     @classmethod
-    def load(cls, path) -> "FitResult":
+    def load(cls, path) -> FitResult:
         from ..errors import InputError
 
         try:
@@ -303,7 +303,7 @@ def _noise_text(noise: dict, channels) -> str:
     form = noise.get("form")
     if form in ("auto", "proportional", "additive"):
         parts = []
-        for c, a, b in zip(channels, noise.get("a", []), noise.get("b", [])):
+        for c, a, b in zip(channels, noise.get("a", []), noise.get("b", []), strict=False):
             parts.append(f"{c}: {100 * b:.3g}% + {a:.3g}/sr" if form == "auto" else
                          f"{c}: {100 * b:.3g}%" if form == "proportional" else f"{c}: {a:.3g}/sr")
         return f"{form}, sigma^2 = a^2 + (b rho)^2 estimated: " + "; ".join(parts)

@@ -90,16 +90,16 @@ def compiled_call(key, fn, *args):
     return out, t1 - t0, time.perf_counter() - t1
 
 
-def lm_options(o: "SolverOptions"):
+def lm_options(o: SolverOptions):
     return (o.max_iter, o.ftol, o.xtol, o.gtol, o.lam0)
 
 
-def run_lm(normal_equations, u, o: "SolverOptions"):
+def run_lm(normal_equations, u, o: SolverOptions):
     """fitter's Levenberg-Marquardt with the options ``o``: the one place its arguments are spelled."""
     return levenberg_marquardt(normal_equations, u, *lm_options(o))
 
 
-def lm_output(u, cost, A, it, result, seconds, compile_seconds) -> "SolverOutput":
+def lm_output(u, cost, A, it, result, seconds, compile_seconds) -> SolverOutput:
     return SolverOutput(np.asarray(u), int(it), converged(result), RESULTS[result], seconds, compile_seconds,
                         (float(cost), np.asarray(A)))
 

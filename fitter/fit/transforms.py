@@ -2,8 +2,8 @@
 
 ``linear`` scale: ``p = lo + (hi - lo) * sigmoid(u)``.
 ``log`` scale:    ``p = exp(log lo + (log hi - log lo) * sigmoid(u))`` (positive, scale-free).
-Solvers work on ``u``; the physical value never leaves its bounds.  Solvers that take bounds
-natively (``jaxopt-lbfgsb``, ``scipy-trf``) get the same bounds in physical space from here too.
+Solvers work on ``u``; the physical value never leaves its bounds.  The one solver that takes
+bounds natively (``jaxopt-lbfgsb``) gets the same bounds in physical space from here too.
 """
 from __future__ import annotations
 
@@ -12,10 +12,6 @@ import jax.numpy as jnp
 import numpy as np
 
 U_EDGE = 14.0  # |u| beyond this is "at the bound" (sigmoid within 1e-6 of 0 or 1)
-
-
-def _ends(lo, hi, log):
-    return (jnp.log(lo), jnp.log(hi)) if log else (lo, hi)
 
 
 @jax.jit

@@ -6,12 +6,12 @@ constants reader, which returns :class:`OpticalConstants`.
 """
 from __future__ import annotations
 
+from ..errors import FitterError
+from ..measurement import Measurement
 from . import alta, exr, merl, optical, spectral, tabular  # noqa: F401  (registers the formats)
 from ._registry import FORMATS, Format, detect
 from ._registry import read as _read
 from .optical import OpticalConstants
-from ..errors import FitterError
-from ..measurement import Measurement
 
 
 def load(path, format: str | None = None, options: dict | None = None) -> Measurement:

@@ -27,7 +27,7 @@ import numpy as np
 
 from .. import geometry
 from ..errors import InputError
-from ..measurement import Meta, Measurement
+from ..measurement import Measurement, Meta
 from ._registry import Format, register
 
 INPUTS = {"ISOTROPIC_TL_TV_PROJ_DPHI": 3, "COS_TH": 1, "RUSIN_TH_TD_PD": 3}

@@ -35,7 +35,7 @@ import numpy as np
 from .. import geometry
 from ..atomic import atomic_path
 from ..errors import InputError
-from ..measurement import Grid, Meta, Measurement
+from ..measurement import Grid, Measurement, Meta
 from ._registry import Format, register
 
 PARAMS = {"theta_h_theta_d": ("theta_h", "theta_d"), "stark_2d": ("h_p", "b")}

@@ -22,7 +22,7 @@ import numpy as np
 from .. import geometry
 from ..atomic import atomic_path
 from ..errors import InputError
-from ..measurement import Grid, Meta, Measurement
+from ..measurement import Grid, Measurement, Meta
 from ._registry import Format, register
 
 N_TH, N_TD, N_PD = 90, 90, 180
@@ -66,18 +66,6 @@ def bin_centres():
     return th, td, pd
 
 
-def bin_solid_angles():
-    """Relative solid-angle measure of each bin, shape (90, 90, 180)."""
-    th, td, _ = bin_centres()
-    edges_h = (np.arange(N_TH + 1) / N_TH) ** 2 * (np.pi / 2)
-    dth = np.diff(edges_h)
-    dtd = np.pi / 2 / N_TD
-    dpd = np.pi / N_PD
-    w_h = np.sin(th) * dth
-    w_d = 4.0 * np.cos(td) * np.sin(td) * dtd * dpd
-    return np.broadcast_to((w_h[:, None] * w_d[None, :])[:, :, None], SHAPE)
-
-
 def _split(flat):
     i_th, rest = np.divmod(flat, N_TD * N_PD)
     i_td, i_pd = np.divmod(rest, N_PD)
@@ -97,7 +85,9 @@ def grid_directions(flat, chunk: int = 1 << 16):
 
 
 def grid_solid_angles(flat):
-    """:func:`bin_solid_angles` gathered at the given flat indices, without the full table."""
+    """Relative solid-angle measure of the bins at the given flat indices: the Rusinkiewicz change of
+    variables ``4 cos theta_d sin theta_h sin theta_d dtheta_h dtheta_d dphi_d`` (phi_h integrated
+    out) by the midpoint rule on each bin, computed in chunks without the full table."""
     th, td, _ = bin_centres()
     edges_h = (np.arange(N_TH + 1) / N_TH) ** 2 * (np.pi / 2)
     w_h = np.sin(th) * np.diff(edges_h)
@@ -208,7 +198,7 @@ def write_merl(measurement: Measurement, path) -> Path:
     grid = measurement.meta.grid
     if grid is None or grid.parameterisation != "merl_th_td_pd":
         raise InputError(path, "only MERL-gridded measurements can be written as MERL; "
-                               "evaluate a model on the grid instead (fitter.io.merl.model_table)")
+                               "tabulate a fitted model instead (brdf-fit export FIT.json --format merl)")
     table = -np.ones((3, N_BINS))
     ok = measurement.mask
     table[:, grid.index[ok]] = measurement.values[ok].T

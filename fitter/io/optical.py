@@ -109,7 +109,7 @@ class OpticalConstants:
                 "range_um": [lo, hi], "blocks": [b.kind if b.kind != "formula" else
                                                  f"formula {b.formula}" for b in self.blocks],
                 "absorbing": self._block("k") is not None,
-                "samples": {f"{lv:.4g}um": [float(nv), float(kv)] for lv, nv, kv in zip(lam, n, k)}}
+                "samples": {f"{lv:.4g}um": [float(nv), float(kv)] for lv, nv, kv in zip(lam, n, k, strict=False)}}
 
 
 def _table(path, text, ncols, block_no):
@@ -152,12 +152,11 @@ def read_optical(path: Path) -> OpticalConstants:
             w = kind[-1]
             blocks.append(_Block(w, (w,), t[0, 0], t[-1, 0], table=t))
         elif kind.startswith("formula"):
-            try:
-                num = int(kind.split()[1])
-                assert 1 <= num <= 9
-            except (IndexError, ValueError, AssertionError):
+            parts = kind.split()
+            num = int(parts[1]) if len(parts) == 2 and parts[1].isdigit() else 0
+            if not 1 <= num <= 9:
                 raise InputError(path, f"unknown dispersion formula '{kind}' (known: formula 1-9)",
-                                 field=f"DATA[{i}].type") from None
+                                 field=f"DATA[{i}].type")
             try:
                 coeff = np.asarray(str(entry["coefficients"]).split(), float)
                 lo, hi = (float(v) for v in str(entry["wavelength_range"]).split())

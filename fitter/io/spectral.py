@@ -24,7 +24,7 @@ from types import MappingProxyType
 import numpy as np
 
 from ..errors import InputError
-from ..measurement import Meta, Measurement
+from ..measurement import Measurement, Meta
 from ._registry import Format, register
 
 _RCOL = re.compile(r"^R\s*(\d+(?:\.\d+)?)\s*nm$", re.I)

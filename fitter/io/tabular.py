@@ -29,7 +29,7 @@ import numpy as np
 
 from .. import geometry
 from ..errors import InputError
-from ..measurement import Meta, Measurement
+from ..measurement import Measurement, Meta
 from ._registry import Format, register
 
 QUANTITIES = {"brdf": "none", "brdf*cos_o": "cos_o", "brdf*cos_i": "cos_i"}

@@ -101,7 +101,7 @@ class Plausibility:
 @x64
 def plausibility(model, params, n_pairs=4000, angles_deg=(0, 15, 30, 45, 60, 75, 85), seed=0,
                  tol=1e-9) -> Plausibility:
-    """Check non-negativity, reciprocity and energy conservation of ``model`` at ``params``."""
+    """Check non-negativity, reciprocity (to a relative ``tol``) and energy conservation of ``model``."""
     rng = np.random.default_rng(seed)
     wi, wo = random_directions(rng, n_pairs), random_directions(rng, n_pairs)
     a = np.asarray(model(params, jnp.asarray(wi), jnp.asarray(wo)))
@@ -110,6 +110,6 @@ def plausibility(model, params, n_pairs=4000, angles_deg=(0, 15, 30, 45, 60, 75,
     rec_err = float(np.abs(a - b).max() / scale)
     alb = directional_albedo(model, params, np.radians(angles_deg))
     max_alb = float(alb.max())
-    return Plausibility(bool(a.min() >= 0), float(a.min()), rec_err < 1e-9, rec_err,
+    return Plausibility(bool(a.min() >= 0), float(a.min()), rec_err < tol, rec_err,
                         max_alb <= 1.0 + 1e-3, max_alb,
-                        {str(d): [float(x) for x in row] for d, row in zip(angles_deg, alb)})
+                        {str(d): [float(x) for x in row] for d, row in zip(angles_deg, alb, strict=False)})

@@ -23,10 +23,10 @@ class ParamSpec:
     units: str = ""
     doc: str = ""
 
-    def prefixed(self, prefix: str) -> "ParamSpec":
+    def prefixed(self, prefix: str) -> ParamSpec:
         return replace(self, name=f"{prefix}{self.name}") if prefix else self
 
-    def with_default(self, value: float) -> "ParamSpec":
+    def with_default(self, value: float) -> ParamSpec:
         return replace(self, default=float(value))
 
 

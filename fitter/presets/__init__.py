@@ -21,16 +21,16 @@ escaped by the XML writers.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from .._x64 import x64
 from ..atomic import write_bytes, write_text
 from ..fit.result import FitResult
 from ..naming import confined
 from ..registry import Registry
-from ._common import fitted
+from ._common import Fitted, fitted, identifier
 from .formats import json_files, materialx_files, merl_table, mitsuba_files
 from .shaders import osl_files, rsl_files, vex_files
 
@@ -89,4 +89,4 @@ def export(result: FitResult, formats, out_dir, name: str | None = None) -> list
     return written
 
 
-__all__ = ["PRESETS", "export", "parse_formats"]
+__all__ = ["PRESETS", "Fitted", "export", "fitted", "identifier", "parse_formats"]

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..fit import fit
 from ..fit.losses import LOSSES, Loss
-from ..measurement import Meta, Measurement
+from ..measurement import Measurement, Meta
 from ..models.albedo import random_directions
 from ._common import Fitted
 

@@ -10,8 +10,8 @@ Shaders shade ``Cf = sum over lights Cl * pi * rho(L, V) * max(N.L, 0)`` (the se
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -178,13 +178,14 @@ def rho_function(f: Fitted, d: Dialect) -> str:
             ("let", "rho", d.make_color("0.0 * ci", "0.0 * ci", "0.0 * ci") if d.name == "python" else
              f"{d.color}(0)" if d.name != "vex" else "set(0.0, 0.0, 0.0)", "color")]
     for t in f.model.terms:
-        ident = lambda name: (t.prefix + name).replace(".", "_")  # noqa: E731
+        ident = lambda name, t=t: (t.prefix + name).replace(".", "_")  # noqa: E731
         if not t.lobe.specular:
             body.append(("add", "rho", f"{ident('kd')} / PI"))
             continue
         width = [w for w in ("exponent", "rough", "alpha") if t.prefix + w in kinds][0]
         if kinds[t.prefix + width] == "color":  # untied: the lobe per channel
-            lobe = d.make_color(*(_scalar_lobe(t, lambda nm, i=i: d.comp(ident(nm), i) if nm == width else ident(nm))
+            lobe = d.make_color(*(_scalar_lobe(t, lambda nm, i=i, ident=ident, width=width:
+                                               d.comp(ident(nm), i) if nm == width else ident(nm))
                                   for i in range(3)))
         else:
             lobe = f"({_scalar_lobe(t, ident)})"
@@ -215,7 +216,7 @@ def python_rho(f: Fitted):
     src = "\n\n".join(s for s in (helpers_source(f, PYTHON), rho_function(f, PYTHON)) if s)
     src = src.replace("pow(", "np.power(").replace("sqrt(", "np.sqrt(").replace("exp(", "np.exp(")
     src = src.replace("max(", "np.maximum(").replace("min(", "np.minimum(")
-    src = src.replace("np.np.", "np.").replace("np.maximum(np.", "np.maximum(np.")
+    src = src.replace("np.np.", "np.")
     ns = {"np": np, "_normalize": lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)}
     exec(compile(src, "<fitter generated>", "exec"), ns)  # noqa: S102 - our own generated source
     params = shader_params(f)

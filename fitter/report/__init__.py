@@ -45,7 +45,7 @@ SPHERE_CAPTION = "lit sphere: data (left) | fit (right), one directional light, 
 
 def model_function(result: FitResult):
     """``fn(wi, wo) -> (N, C)`` evaluating the fitted model."""
-    from ..presets._common import fitted
+    from ..presets import fitted
 
     f = fitted(result)
     values = {k: np.asarray(v) for k, v in f.values.items()}
@@ -83,7 +83,6 @@ def _corner(result, out_dir, stem, notes):
     from types import SimpleNamespace
 
     from ..uncertainty.plots import corner_plot
-
     from ..uncertainty.posterior import load_chain
 
     d = post["diagnostics"]

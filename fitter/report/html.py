@@ -65,7 +65,7 @@ def _param_rows(result) -> str:
         post_txt = "-"
         if post:
             post_txt = "; ".join(f"{m:.5g} [{a:.5g}, {b:.5g}]" for m, a, b in
-                                 zip(*(np.atleast_1d(np.asarray(post[k], float)) for k in ("median", "p16", "p84"))))
+                                 zip(*(np.atleast_1d(np.asarray(post[k], float)) for k in ("median", "p16", "p84")), strict=False))
         bound = ""
         if p.at_bound and any(p.at_bound):
             bound = " (at a bound)"

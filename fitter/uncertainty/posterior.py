@@ -48,10 +48,9 @@ from .._x64 import x64
 from ..errors import FitterError
 from ..fit import transforms
 from ..fit.engine import prepare
-from ..fit.solvers import SolverOptions, run_lm
 from ..fit.problem import build_problem
 from ..fit.result import FitResult
-from ..fit.solvers import cost_jit
+from ..fit.solvers import SolverOptions, cost_jit, run_lm
 from ..measurement import Measurement
 
 LOG_SIGMA_RANGE = (-30.0, 10.0)
@@ -403,9 +402,9 @@ def attach(result: FitResult, post: Posterior) -> FitResult:
         idx = [i for i, lab in enumerate(post.names) if lab == name or lab.startswith(name + "[")]
         if not idx:
             continue
-        pick = lambda key: [s[key][i] for i in idx] if p.per_channel else s[key][idx[0]]  # noqa: E731
+        pick = lambda key, idx=idx, p=p: [s[key][i] for i in idx] if p.per_channel else s[key][idx[0]]  # noqa: E731
         spread = [flat_fraction(s["p2.5"][i], s["p97.5"][i], p.min, p.max) for i in idx]
-        flat += [post.names[i] for i, f in zip(idx, spread) if f > FLAT_FRACTION]
+        flat += [post.names[i] for i, f in zip(idx, spread, strict=False) if f > FLAT_FRACTION]
         undetermined = any(f > FLAT_FRACTION for f in spread)
         params[name] = dataclasses.replace(
             p, posterior={k: pick(k) for k in ("median", "p16", "p84", "p2.5", "p97.5", "std")},
