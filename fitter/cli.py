@@ -119,53 +119,63 @@ def parse_values(pairs: list[str] | None, what: str) -> dict:
     return out
 
 
+def _help(field: str, sub: str | None = None) -> str:
+    """An option's help text: the settings model's own description (one source for CLI and YAML)."""
+    from .settings import FitSettings
+
+    f = FitSettings.model_fields[field]
+    if sub is not None:
+        f = type(f.default_factory() if f.default_factory else f.default).model_fields[sub]
+    text = f.description or ""
+    return text[0].upper() + text[1:] + "." if text else ""
+
+
+def _default(field: str, sub: str | None = None):
+    from .settings import FitSettings
+
+    f = FitSettings.model_fields[field]
+    if sub is not None:
+        base = f.default_factory() if f.default_factory else f.default
+        return getattr(base, sub)
+    return f.default_factory() if f.default_factory else f.default
+
+
 @app.command()
 def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, ALTA .dat, CSV table, EXR slice, ...)."),
-        model: str = typer.Option(None, "--model", "-m", help="Model spec, e.g. 'lambert+ggx*fresnel', "
-                                  "'lambert+blinn-phong*fresnel', 'lambert+ggx*fresnel+ggx*fresnel'. "
-                                  "Default: lambert+ggx*fresnel (see `brdf-fit models`)."),
+        model: Optional[str] = typer.Option(None, "--model", "-m", help=_help("model") + " Default: "
+                                            + _default("model") + " (see `brdf-fit models`)."),
         models: Optional[str] = typer.Option(None, "--models", metavar="A,B,...|auto",
                                              help="Fit several models and rank them by BIC, each with its "
                                                   "verdict ('auto': lambert, lambert+ggx*fresnel, "
                                                   "lambert+beckmann*fresnel, lambert+blinn-phong-normalized*schlick, "
                                                   "lambert+ggx*fresnel+ggx*fresnel). Presets and the report "
                                                   "are written for the best."),
-        loss: str = typer.Option(None, "--loss", "-l", help="l2 (default: unbiased with the noise model) | ngan | "
-                                 "log | cuberoot | relative."),
-        noise: str = typer.Option("auto", "--noise", help="auto (default: estimate sigma^2 = a^2 + (b rho)^2 "
-                                  "from the residuals, or use the file's sigma columns) | proportional | additive "
-                                  "| sigma | none (unweighted, robust errors)."),
-        solver: str = typer.Option(None, "--solver", "-s", help="lm (default, fastest) | optx-lm | optx-dogleg | "
-                                   "optx-bfgs | jaxopt-lm | jaxopt-lbfgsb | scipy-trf."),
+        loss: str = typer.Option(_default("loss"), "--loss", "-l", help=_help("loss")),
+        noise: str = typer.Option(_default("noise"), "--noise", help=_help("noise")),
+        solver: str = typer.Option(_default("solver"), "--solver", "-s", help=_help("solver")),
         out_dir: Path = typer.Option(Path("fits"), "--out", "-o", help="Folder for NAME.fit.json."),
         name: Optional[str] = typer.Option(None, "--name", "-n", help="Output name (default: the input's name)."),
-        fix: Optional[list[str]] = typer.Option(None, "--fix", metavar="NAME=VALUE",
-                                                help="Hold a parameter, e.g. --fix k=0 or --fix eta=1.5,1.5,1.5."),
-        init: Optional[list[str]] = typer.Option(None, "--init", metavar="NAME=VALUE",
-                                                 help="Start a parameter here instead of the data-driven guess."),
-        untie: Optional[list[str]] = typer.Option(None, "--untie", metavar="NAME",
-                                                  help="Fit a shape parameter (exponent, rough, alpha) per channel."),
-        robust: Optional[str] = typer.Option(None, "--robust", help="huber | cauchy: down-weight outliers."),
-        f_scale: float = typer.Option(1.0, "--f-scale", help="Residual scale of the robust loss."),
-        starts: int = typer.Option(1, "--starts", min=1, help="Random restarts around the guess; best wins."),
-        uncertainty: str = typer.Option("laplace", "--uncertainty", "-u",
-                                        help="none | laplace (standard errors from J^T J, default) | mcmc (emcee "
-                                             "posterior, corner plot, chain saved for resuming)."),
-        walkers: int = typer.Option(32, "--walkers", min=4, help="emcee walkers (mcmc)."),
-        steps: int = typer.Option(2000, "--steps", min=10, help="emcee steps per walker (mcmc)."),
-        seed: int = typer.Option(0, "--seed", help="Random seed: the same seed gives the same chain."),
+        fix: Optional[list[str]] = typer.Option(None, "--fix", metavar="NAME=VALUE", help=_help("fix")),
+        init: Optional[list[str]] = typer.Option(None, "--init", metavar="NAME=VALUE", help=_help("init")),
+        untie: Optional[list[str]] = typer.Option(None, "--untie", metavar="NAME", help=_help("untie")),
+        robust: Optional[str] = typer.Option(None, "--robust", help=_help("robust")),
+        f_scale: float = typer.Option(_default("f_scale"), "--f-scale", help=_help("f_scale")),
+        starts: int = typer.Option(_default("starts"), "--starts", min=1, help=_help("starts")),
+        uncertainty: str = typer.Option(_default("uncertainty"), "--uncertainty", "-u", help=_help("uncertainty")),
+        walkers: int = typer.Option(_default("mcmc", "walkers"), "--walkers", min=4, help=_help("mcmc", "walkers")),
+        steps: int = typer.Option(_default("mcmc", "steps"), "--steps", min=10, help=_help("mcmc", "steps")),
+        seed: int = typer.Option(_default("mcmc", "seed"), "--seed", help=_help("mcmc", "seed")),
         export_formats: Optional[str] = typer.Option(None, "--export", "-e", metavar="FORMATS",
-                                                     help="Also write presets: vex,rsl,osl,mtlx,mitsuba,json,merl."),
-        spectral: str = typer.Option("reduce-first", "--spectral", help="For spectral data: reduce-first (reduce "
-                                     "to RGB, then fit) or per-band (fit each band, then reduce the parameters)."),
+                                                     help=_help("exports") + " Comma-separated."),
+        spectral: str = typer.Option(_default("spectral", "method"), "--spectral", help=_help("spectral", "method")),
         space: str = SpaceOpt, illuminant: str = IlluminantOpt, observer: str = ObserverOpt,
         adaptation: str = AdaptOpt,
-        report: bool = typer.Option(False, "--report", "-r", help="Also write OUT/NAME.report.html with polar "
-                                    "plots, theta_h x theta_d maps, lit spheres (PNG + EXR) and the corner plot."),
+        report: bool = typer.Option(False, "--report", "-r", help=_help("report")),
         format: Optional[str] = FormatOpt, option: Optional[list[str]] = OptionOpt,
         json_out: bool = typer.Option(False, "--json", help="Print the result JSON instead of the report.")):
     """Fit a model to a measurement: prints an lmfit-style report (values, standard errors,
-    correlations, all metrics) and writes OUT/NAME.fit.json atomically.
+    correlations, goodness of fit, the noise model and a verdict on the fit) and writes
+    OUT/NAME.fit.json atomically.
 
     Spectral measurements (a spectrophotometer export, a table with wavelength channels) are
     fitted in RGB: --spectral, --space, --illuminant, --observer and --adaptation say how, and the
@@ -173,80 +183,40 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
 
     Example: brdf-fit fit data/gold-ggx.binary.gz --model lambert+ggx*fresnel --loss ngan
     """
-    from . import atomic
-    from .fit import DEFAULT_LOSS, DEFAULT_MODEL, DEFAULT_SOLVER
-    from .fit import fit as run_fit
-    from .io import load
-    from .naming import confined, safe_name, stem_of
-    from .spectral import METHODS, fit_spectral_with_data, is_spectral
+    from .naming import safe_name, stem_of
+    from .settings import validated
+    from .workflow import finish, fit_measurement, load_input
 
-    if export_formats:
-        from .presets import parse_formats
-
-        parse_formats(export_formats)  # unknown names fail before any work or any file
-    if uncertainty not in ("none", "laplace", "mcmc"):
-        raise FitterError(f"--uncertainty must be none, laplace or mcmc, not '{uncertainty}'")
-    from .fit.noise import NOISE_MODELS
-
-    if noise not in NOISE_MODELS:
-        raise FitterError(f"--noise must be one of {', '.join(NOISE_MODELS)}, not '{noise}'")
     if models and model:
         raise FitterError("give --model or --models, not both")
-    specs = _model_list(models) if models else [model or DEFAULT_MODEL]
-    measurement = load(path, format, parse_options(option))
-    kwargs = dict(loss=loss or DEFAULT_LOSS, solver=solver or DEFAULT_SOLVER, noise=noise,
-                  fix=parse_values(fix, "--fix"), init=parse_values(init, "--init"),
-                  untie=tuple(untie or ()), robust=robust, f_scale=f_scale, starts=starts,
-                  command="brdf-fit " + " ".join(sys.argv[1:]))
-    spectral_data = is_spectral(measurement)
-    if spectral_data and spectral not in METHODS:
-        raise FitterError(f"--spectral must be one of {', '.join(METHODS)}, not '{spectral}'")
-    fitted_data = measurement
-    results = []
-    for spec in specs:
-        if spectral_data:
-            settings = colour_settings(space, illuminant, observer, adaptation)
-            r, fitted_data = fit_spectral_with_data(measurement, spectral, settings, model=spec, **kwargs)
-        else:
-            r = run_fit(measurement, spec, **kwargs)
-        results.append(r)
-    measurement = fitted_data
-    stem = safe_name(name or stem_of(path))
-    if len(results) > 1:
-        result = _rank_models(results, out_dir, stem)
+    exports = [x.strip() for x in (export_formats or "").split(",") if x.strip()]
+    if export_formats is not None and not exports:
+        raise FitterError("--export takes a comma-separated list of preset formats (see `brdf-fit formats`)")
+    settings = validated(model=model, loss=loss, noise=noise, solver=solver, robust=robust, f_scale=f_scale,
+                         fix=parse_values(fix, "--fix"), init=parse_values(init, "--init"), untie=list(untie or ()),
+                         starts=starts, uncertainty=uncertainty, mcmc={"walkers": walkers, "steps": steps, "seed": seed},
+                         exports=exports, report=report, format=format, options=parse_options(option),
+                         spectral={"method": spectral, "space": space, "illuminant": illuminant,
+                                   "observer": observer, "adaptation": adaptation})
+    specs = _model_list(models) if models else [settings.model]
+    command = "brdf-fit " + " ".join(sys.argv[1:])
+    measurement = load_input(path, settings)
+    fitted = [fit_measurement(measurement, settings, command, spec) for spec in specs]
+    label = name or stem_of(path)
+    stem = safe_name(label)
+    if len(fitted) > 1:
+        best = _rank_models([r for r, _ in fitted], out_dir, stem)
+        result, data = next((r, d) for r, d in fitted if r is best)
     else:
-        result = results[0]
-    target = confined(out_dir, stem + ".fit.json")
-    if uncertainty == "none":
-        import dataclasses
-
-        result = dataclasses.replace(
-            result, correlation={"names": [], "matrix": []},
-            parameters={n: dataclasses.replace(p, stderr=None) for n, p in result.parameters.items()})
-    elif uncertainty == "mcmc":
-        from .batch.tasks import check_posterior_data
-
-        check_posterior_data(result, measurement)
-        result = _posterior(measurement, result, out_dir, stem, walkers, steps, seed)
-    atomic.write_text(target, result.dumps())
+        result, data = fitted[0]
+    outcome = finish(result, data, settings, out_dir, label, progress=err.is_terminal)
     if json_out:
-        out.print_json(result.dumps())
+        out.print_json(outcome.result.dumps())
     else:
-        out.print(result.report(), highlight=False, markup=False, soft_wrap=True)
-        err.print(f"wrote {target}")
-        _print_verdict(result)
-    written = []
-    if export_formats:
-        from .presets import export as write_presets
-
-        written = write_presets(result, export_formats, out_dir, name or stem_of(path))
-        for p in written:
-            err.print(f"wrote {p}")
-    if report:
-        from .report import build_report
-
-        rep = build_report(result, measurement, out_dir, stem, presets=written)
-        err.print(f"wrote {rep.html}")
+        out.print(outcome.result.report(), highlight=False, markup=False, soft_wrap=True)
+        _print_verdict(outcome.result)
+    for p in outcome.files:
+        err.print(f"wrote {p}")
 
 
 AUTO_MODELS = ("lambert", "lambert+ggx*fresnel", "lambert+beckmann*fresnel",
@@ -303,24 +273,15 @@ def _print_verdict(result):
         err.print(f"  try: {escape('; '.join(v['suggestions']))}", highlight=False, soft_wrap=True)
 
 
-def _posterior(measurement, result, out_dir, stem, walkers, steps, seed):
-    from .naming import confined
-    from .uncertainty import attach, sample_posterior
-    from .uncertainty.plots import corner_plot
-
-    post = sample_posterior(measurement, result, walkers=walkers, steps=steps, seed=seed,
-                            chain_path=confined(out_dir, stem + ".chain.npz"), progress=err.is_terminal)
-    png = corner_plot(post, confined(out_dir, stem + ".corner.png"))
-    err.print(f"wrote {png}")
-    return attach(result, post)
-
-
 @app.command()
 def posterior(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written by `brdf-fit fit`."),
               data: Optional[Path] = typer.Option(None, "--data", "-d", help="The measurement the fit was made on "
                                                   "(default: the path recorded in the fit)."),
-              walkers: int = typer.Option(32, "--walkers", min=4), steps: int = typer.Option(2000, "--steps", min=10),
-              seed: int = typer.Option(0, "--seed"), format: Optional[str] = FormatOpt,
+              walkers: int = typer.Option(_default("mcmc", "walkers"), "--walkers", min=4,
+                                          help=_help("mcmc", "walkers")),
+              steps: int = typer.Option(_default("mcmc", "steps"), "--steps", min=10, help=_help("mcmc", "steps")),
+              seed: int = typer.Option(_default("mcmc", "seed"), "--seed", help=_help("mcmc", "seed")),
+              format: Optional[str] = FormatOpt,
               option: Optional[list[str]] = OptionOpt):
     """Sample the posterior of a saved fit with emcee (resumes a saved chain), add the summaries
     to the fit's JSON and write a corner plot beside it."""
@@ -328,13 +289,17 @@ def posterior(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written
     from .fit import FitResult
     from .io import load
     from .naming import stem_of
+    from .settings import validated
     from .uncertainty import check_data
+    from .workflow import posterior as run_posterior
 
     result = FitResult.load(fit_json)
     src = data or Path(result.data.get("path", ""))
     measurement = load(src, format, parse_options(option))
     check_data(result, measurement)
-    result = _posterior(measurement, result, fit_json.parent, stem_of(fit_json), walkers, steps, seed)
+    s = validated(mcmc={"walkers": walkers, "steps": steps, "seed": seed})
+    result, png = run_posterior(result, measurement, fit_json.parent, stem_of(fit_json), s, progress=err.is_terminal)
+    err.print(f"wrote {png}")
     atomic.write_text(fit_json, result.dumps())
     out.print(result.report(), highlight=False, markup=False, soft_wrap=True)
     err.print(f"updated {fit_json}")

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import DATA
 
 from fitter.batch import load_job, plan, run_job
 from fitter.errors import InputError
@@ -247,3 +248,27 @@ def test_ctrl_c_stops_cleanly_and_keeps_finished_fits(tmp_path):
     for n in done:
         json.loads((out / f"{n}.fit.json").read_text())
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_one_settings_model_behind_the_cli_and_the_yaml(tmp_path):
+    """The batch schema's layer is FitSettings made optional (untie and init included), a task's
+    resolved settings are FitSettings' defaults where nothing is set, and the CLI's help text is
+    the settings model's own description."""
+    from typer.testing import CliRunner
+
+    from fitter.batch.schema import Input, Settings
+    from fitter.cli import app
+    from fitter.settings import FitSettings
+
+    assert set(Settings.model_fields) == set(FitSettings.model_fields) | {"models"}
+    assert {"untie", "init", "noise"} <= set(Input.model_fields)
+    (tmp_path / "a.csv").write_text((DATA / "red-plastic.csv").read_text())
+    job = tmp_path / "job.yaml"
+    job.write_text("inputs:\n  - path: a.csv\n  - path: a.csv\n    name: b\n    untie: [alpha]\n    init: {kd: 0.5}\n")
+    tasks = plan(load_job(job), job)
+    defaults = FitSettings().model_dump()
+    assert tasks[0].settings == defaults
+    assert tasks[1].settings["untie"] == ["alpha"] and tasks[1].settings["init"] == {"kd": 0.5}
+    help_text = CliRunner().invoke(app, ["fit", "--help"], terminal_width=200).output
+    desc = FitSettings.model_fields["noise"].description
+    assert desc.split(" (")[0] in " ".join(help_text.split())

@@ -110,4 +110,4 @@ def test_noise_options_are_checked(tmp_path, capsys):
     assert e.value.code == 2 and "needs sigma columns" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
         main(["fit", str(DATA / "grey-felt.alta"), "--noise", "bogus", "-o", str(tmp_path)])
-    assert e.value.code == 2 and "--noise must be one of" in capsys.readouterr().err
+    assert e.value.code == 2 and "--noise: Input should be" in capsys.readouterr().err

@@ -10,126 +10,24 @@ from __future__ import annotations
 
 import glob as globmod
 from pathlib import Path
-from typing import Literal, Optional, Union
+from typing import Literal, Optional
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from ..errors import FitterError, InputError, suggest
+from ..errors import InputError, suggest
+from ..settings import Mcmc, Spectral, check_in, layer_model  # noqa: F401  (re-exported for the schema)
 
-Observer = Literal["2", "10"]
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-def _check_model(spec: str) -> str:
-    from ..models.model import parse_model
-
-    try:
-        parse_model(spec, 3)
-    except FitterError as e:
-        raise ValueError(str(e)) from None
-    return spec
-
-
-def _check_in(kind: str, registry):
-    def check(name):
-        if name is not None and name not in registry:
-            close = suggest(name, list(registry))
-            raise ValueError(f"unknown {kind} '{name}'" + (f"; did you mean '{close}'?" if close else "") +
-                             f" (known: {', '.join(sorted(registry))})")
-        return name
-    return check
-
-
-class Spectral(_Strict):
-    """How spectral inputs become RGB (see `brdf-fit fit --help`)."""
-
-    method: Literal["reduce-first", "per-band"] = "reduce-first"
-    space: str = "sRGB"
-    illuminant: str = "D65"
-    observer: Observer = "2"
-    adaptation: str = "Bradford"
-
-    @model_validator(mode="after")
-    def _valid(self):
-        from ..colour import ColourSettings
-
-        try:
-            ColourSettings(self.space, self.illuminant, self.observer, self.adaptation)
-        except FitterError as e:
-            raise ValueError(str(e)) from None
-        return self
-
-
-class Mcmc(_Strict):
-    walkers: int = Field(32, ge=4)
-    steps: int = Field(2000, ge=10)
-    seed: int = 0
-
-
-class Settings(_Strict):
-    """What one fit does.  Every key may be set in ``defaults`` and overridden per input."""
-
-    model: Optional[str] = Field(None, description="model spec, e.g. lambert+ggx*fresnel")
-    models: Optional[list[str]] = Field(None, description="a model sweep: fit each, rank them")
-    loss: Optional[str] = None
-    noise: Optional[Literal["auto", "proportional", "additive", "sigma", "none"]] = Field(
-        None, description="noise model: auto (estimate sigma^2 = a^2 + (b rho)^2, or the file's sigma), "
-                          "proportional, additive, sigma, none")
-    solver: Optional[str] = None
-    robust: Optional[Literal["huber", "cauchy"]] = None
-    f_scale: Optional[float] = Field(None, gt=0)
-    fix: Optional[dict[str, Union[float, list[float]]]] = None
-    starts: Optional[int] = Field(None, ge=1)
-    uncertainty: Optional[Literal["none", "laplace", "mcmc"]] = None
-    mcmc: Optional[Mcmc] = None
-    exports: Optional[list[str]] = Field(None, description="preset formats: vex, rsl, osl, mtlx, mitsuba, json, merl")
-    report: Optional[bool] = None
-    spectral: Optional[Spectral] = None
-    format: Optional[str] = Field(None, description="force the input format (see `brdf-fit formats`)")
-    options: Optional[dict[str, str]] = Field(None, description="reader options, as -O KEY=VALUE")
-
-    @field_validator("model")
-    @classmethod
-    def _model(cls, v):
-        return None if v is None else _check_model(v)
-
-    @field_validator("models")
-    @classmethod
-    def _models(cls, v):
-        if v is not None:
-            if not v:
-                raise ValueError("a sweep needs at least one model")
-            for spec in v:
-                _check_model(spec)
-        return v
-
-    @field_validator("loss", "solver", "format")
-    @classmethod
-    def _registered(cls, v, info):
-        from ..fit.losses import LOSSES
-        from ..fit.solvers import SOLVERS
-        from ..io import FORMATS
-
-        registry = {"loss": LOSSES, "solver": SOLVERS, "format": FORMATS}[info.field_name]
-        return _check_in(info.field_name, registry)(v)
-
-    @field_validator("exports")
-    @classmethod
-    def _exports(cls, v):
-        from ..presets import PRESETS
-
-        for name in v or ():
-            _check_in("preset format", PRESETS)(name)
-        return v
+Settings = layer_model("Settings")
 
 
 class Input(Settings):
     path: str = Field(..., description="a file or a glob (relative to the job file)")
     name: Optional[str] = Field(None, description="output name (one file only; default from the template)")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 class Output(_Strict):
@@ -159,7 +57,7 @@ class Job(_Strict):
     def _rank(cls, v):
         from ..fit.losses import METRICS
 
-        return _check_in("ranking", ("aic", "bic", *METRICS))(v)
+        return check_in("ranking", ("aic", "bic", *METRICS))(v)
 
 
 # -- YAML with line numbers -------------------------------------------------------------------

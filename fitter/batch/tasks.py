@@ -52,32 +52,25 @@ def model_tag(spec: str) -> str:
     return safe_name(spec.replace("+", "_").replace("*", "x"))
 
 
-DEFAULTS = {"loss": None, "noise": "auto", "solver": None, "robust": None, "f_scale": 1.0, "fix": {}, "starts": 1,
-            "uncertainty": "laplace", "mcmc": {"walkers": 32, "steps": 2000, "seed": 0}, "exports": [],
-            "report": False, "spectral": {"method": "reduce-first", "space": "sRGB", "illuminant": "D65",
-                                          "observer": "2", "adaptation": "Bradford"},
-            "format": None, "options": {}}
-
-
 def _resolve(job: Job, inp) -> tuple[dict, list[str], bool]:
-    from ..fit import DEFAULT_LOSS, DEFAULT_MODEL, DEFAULT_SOLVER
+    """The input's complete settings (job defaults, then the input's own), its models and whether
+    they form a sweep.  Every default comes from :class:`fitter.settings.FitSettings`."""
+    from ..settings import merged
 
-    s = dict(DEFAULTS)
-    for layer in (job.defaults, inp):
-        for k, v in layer.model_dump(exclude_none=True, exclude={"path", "name"}).items():
-            s[k] = v
-    s["loss"] = s["loss"] or DEFAULT_LOSS
-    s["solver"] = s["solver"] or DEFAULT_SOLVER
-    sweep = "models" in s and bool(s["models"])
-    if "models" in inp.model_dump(exclude_none=True):
-        models = inp.models
-    elif inp.model is not None:
-        models, sweep = [inp.model], False  # an input's own model overrides a default sweep
+    layers = [layer.model_dump(exclude_none=True, exclude={"path", "name"}) for layer in (job.defaults, inp)]
+    sweep = bool(layers[0].get("models"))
+    if "models" in layers[1]:
+        models, sweep = layers[1]["models"], True
+    elif "model" in layers[1]:
+        models, sweep = [layers[1]["model"]], False  # an input's own model overrides a default sweep
     else:
-        models = s.get("models") or [s.get("model") or DEFAULT_MODEL]
-    s.pop("models", None)
-    s.pop("model", None)
-    return s, list(dict.fromkeys(models)), sweep
+        models = layers[0].get("models") or [layers[0].get("model")]
+    for layer in layers:
+        layer.pop("models", None)
+        layer.pop("model", None)
+    settings = merged(*layers).model_dump()
+    models = [m or settings["model"] for m in models]
+    return settings, list(dict.fromkeys(models)), sweep and len(models) > 0
 
 
 def plan(job: Job, job_path, command: str = "brdf-fit batch") -> list[Task]:
@@ -127,88 +120,27 @@ def _now() -> str:
     return datetime.datetime.now(datetime.UTC).isoformat(timespec="milliseconds")
 
 
-def _load(t: dict):
-    from ..io import load
+def _settings(t: dict):
+    from ..settings import FitSettings
 
-    s = t["settings"]
-    return load(t["input"], s["format"], s["options"])
-
-
-def _fit_kwargs(t: dict) -> dict:
-    s = t["settings"]
-    return dict(model=s["model"], loss=s["loss"], solver=s["solver"], noise=s.get("noise", "auto"),
-                fix=s["fix"] or None,
-                robust=s["robust"], f_scale=s["f_scale"], starts=s["starts"], command=t["command"])
+    return FitSettings.model_validate(t["settings"])
 
 
-def _spectral_fit(t: dict, m):
-    """``(result, measurement the result describes)`` for a spectral input, else ``(None, m)``."""
-    from ..colour import ColourSettings
-    from ..spectral import fit_spectral_with_data, is_spectral
-
-    if not is_spectral(m):
-        return None, m
-    sp = t["settings"]["spectral"]
-    cs = ColourSettings(sp["space"], sp["illuminant"], sp["observer"], sp["adaptation"])
-    return fit_spectral_with_data(m, sp["method"], cs, **_fit_kwargs(t))
-
-
-def check_posterior_data(result, m) -> None:
-    """A posterior needs the data the parameters were fitted to: not so after a per-band fit."""
-    if tuple(m.channels) != tuple(result.channels):
-        raise FitterError("uncertainty mcmc needs the data the parameters were fitted to; a per-band "
-                          "spectral fit's RGB parameters are reduced, not fitted: use spectral method "
-                          "reduce-first for a posterior")
-
-
-def _finish_task(t: dict, m, result, started: str, t0: float) -> dict:
-    """Uncertainty, the fit JSON, presets and the report for one fitted task."""
-    import dataclasses
-
-    from ..atomic import write_text
-
-    s = t["settings"]
-    out_dir = Path(t["out_dir"])
-    name = t["name"]
-    if s["uncertainty"] == "none":
-        result = dataclasses.replace(result, correlation={"names": [], "matrix": []},
-                                     parameters={n: dataclasses.replace(p, stderr=None)
-                                                 for n, p in result.parameters.items()})
-    elif s["uncertainty"] == "mcmc":
-        check_posterior_data(result, m)
-        from ..uncertainty import attach, sample_posterior
-        from ..uncertainty.plots import corner_plot
-
-        mc = s["mcmc"]
-        post = sample_posterior(m, result, walkers=mc["walkers"], steps=mc["steps"], seed=mc["seed"],
-                                chain_path=confined(out_dir, name + ".chain.npz"), progress=False)
-        corner_plot(post, confined(out_dir, name + ".corner.png"))
-        result = attach(result, post)
-    outputs = []
-    presets = []
-    if s["exports"]:
-        from ..presets import export
-
-        presets = export(result, s["exports"], out_dir, name)
-    thumb = None
-    if s["report"]:
-        from ..report import build_report
-
-        rep = build_report(result, m, out_dir, name, presets=presets)
-        outputs += [str(rep.html)]
-        thumb = str(rep.thumbnail) if rep.thumbnail else None
-    # the fit JSON last: its presence (with the manifest) is what marks the task done
-    write_text(t["result_path"], result.dumps())
-    outputs = [t["result_path"]] + [str(p) for p in presets] + outputs
+def _entry(t: dict, outcome, started: str, t0: float) -> dict:
+    """The manifest record of a finished task."""
+    result = outcome.result
     k = sum(int(np.size(p.value)) for p in result.parameters.values() if p.vary)
-    return {"name": name, "status": "done", "started": started, "finished": _now(),
-            "seconds": time.perf_counter() - t0, "outputs": outputs, "metrics": result.metrics,
-            "objective": result.objective, "n_residuals": int(result.data["samples"]) * len(result.channels),
-            "n_params": k, "model": result.model, "warnings": list(result.warnings), "thumbnail": thumb,
+    rep = outcome.report
+    return {"name": t["name"], "status": "done", "started": started, "finished": _now(),
+            "seconds": time.perf_counter() - t0, "outputs": [str(p) for p in outcome.files],
+            "metrics": result.metrics, "objective": result.objective,
+            "n_residuals": int(result.data["samples"]) * len(result.channels),
+            "n_params": k, "model": result.model, "warnings": list(result.warnings),
+            "thumbnail": str(rep.thumbnail) if rep is not None and rep.thumbnail else None,
             "aic": result.aic, "bic": result.bic, "redchi": result.redchi,
             "verdict": (result.verdict or {}).get("grade"),
             "verdict_summary": (result.verdict or {}).get("summary"),
-            "report": (name + ".report.html") if s["report"] else None}
+            "report": (t["name"] + ".report.html") if rep is not None else None}
 
 
 def _failed(t: dict, e: BaseException, started: str, t0: float) -> dict:
@@ -219,16 +151,15 @@ def _failed(t: dict, e: BaseException, started: str, t0: float) -> dict:
 
 
 def run_task(t: dict) -> dict:
-    """Fit one task end to end; never raises for bad input (the outcome says ``failed``)."""
-    from ..fit import fit
+    """Fit one task end to end (:func:`fitter.workflow.run`); never raises for bad input (the
+    outcome says ``failed``)."""
+    from ..workflow import run
 
     started, t0 = _now(), time.perf_counter()
     try:
-        m = _load(t)
-        result, m = _spectral_fit(t, m)
-        if result is None:
-            result = fit(m, **_fit_kwargs(t))
-        return _finish_task(t, m, result, started, t0)
+        outcome = run(t["input"], _settings(t), t["out_dir"], t["name"], command=t["command"],
+                      fit_path=t["result_path"])
+        return _entry(t, outcome, started, t0)
     except Exception as e:  # one bad input fails alone
         return _failed(t, e, started, t0)
 
@@ -239,12 +170,13 @@ def run_group(tasks: list[dict]) -> list[dict]:
         return [run_task(tasks[0])]
     from ..fit import fit_batch
     from ..spectral import is_spectral
+    from ..workflow import finish, load_input
 
     started, t0 = _now(), time.perf_counter()
     loaded, outcomes = [], {}
     for t in tasks:
         try:
-            m = _load(t)
+            m = load_input(t["input"], _settings(t))
             if is_spectral(m):
                 outcomes[t["name"]] = run_task(t)
             else:
@@ -252,18 +184,19 @@ def run_group(tasks: list[dict]) -> list[dict]:
         except Exception as e:
             outcomes[t["name"]] = _failed(t, e, started, t0)
     if loaded:
-        kw = _fit_kwargs(loaded[0][0])
+        s = _settings(loaded[0][0])
         try:
-            results = fit_batch([m for _, m in loaded], kw["model"], kw["loss"], noise=kw["noise"], fix=kw["fix"],
-                                robust=kw["robust"], f_scale=kw["f_scale"], command=kw["command"])
+            results = fit_batch([m for _, m in loaded], s.model, s.loss, noise=s.noise, fix=dict(s.fix) or None,
+                                robust=s.robust, f_scale=s.f_scale, command=loaded[0][0]["command"])
         except Exception:  # the batched solve failed as a whole: fit one by one, so each fails alone
             results = [None] * len(loaded)
-        for (t, m), r in zip(loaded, results, strict=False):
+        for (t, m), r in zip(loaded, results, strict=True):
             if r is None:
                 outcomes[t["name"]] = run_task(t)
                 continue
             try:
-                outcomes[t["name"]] = _finish_task(t, m, r, started, t0)
+                outcome = finish(r, m, _settings(t), t["out_dir"], t["name"], fit_path=t["result_path"])
+                outcomes[t["name"]] = _entry(t, outcome, started, t0)
             except Exception as e:
                 outcomes[t["name"]] = _failed(t, e, started, t0)
     return [outcomes[t["name"]] for t in tasks]

@@ -17,6 +17,7 @@ from ..errors import FitterError
 from ..measurement import Measurement
 from ..models.albedo import plausibility
 from ..models.model import Model, parse_model
+from ..settings import DEFAULT_LOSS, DEFAULT_MODEL, DEFAULT_NOISE, DEFAULT_SOLVER  # noqa: E402  (one source)
 from . import noise as noise_model
 from . import transforms
 from .adequacy import assess, identifiability
@@ -27,11 +28,6 @@ from .losses import LOSSES, METRICS, metrics
 from .problem import build_problem
 from .result import FitResult, ParameterResult
 from .solvers import SOLVERS, SolverOptions, compiled_call, cost_jit, lm_output, rho_jit, run_lm, sandwich_jit
-
-DEFAULT_MODEL = "lambert+ggx*fresnel"
-DEFAULT_LOSS = "l2"
-DEFAULT_SOLVER = "lm"
-DEFAULT_NOISE = "auto"
 
 
 def conventions(model: Model, colour_space) -> dict:

@@ -29,7 +29,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
-NOISE_MODELS = ("auto", "proportional", "additive", "sigma", "none")
 A_FLOOR = 1e-6  # additive floor, relative to a channel's median |value|, for "proportional"
 B_MIN, B_MAX = 1e-7, 20.0
 MAX_SAMPLES = 200_000  # residuals used for the estimate (a seeded subsample beyond this)

@@ -128,8 +128,8 @@ class Model:
         """rho(wi, wo) in 1/sr, shape (N, C); wi, wo are (N, 3) unit vectors, z-up (jitted, float64).
 
         Parameter values may be anything array-like (numbers, lists, arrays)."""
-        p = {k: jnp.asarray(np.asarray(v, float)) for k, v in p.items()}
-        return _jitted(self)(p, jnp.asarray(np.asarray(wi, float)), jnp.asarray(np.asarray(wo, float)))
+        p = {k: jnp.asarray(v, dtype=float) for k, v in p.items()}  # lists, numbers, arrays, tracers
+        return _jitted(self)(p, jnp.asarray(wi, dtype=float), jnp.asarray(wo, dtype=float))
 
 
 @functools.lru_cache(maxsize=128)

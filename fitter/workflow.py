@@ -1,0 +1,122 @@
+"""The one fit workflow, ``run(path, settings, out_dir)``: load, fit, uncertainty, presets, report,
+and the fit JSON written last (its presence marks the work done).  ``brdf-fit fit`` and every
+batch task call it; :mod:`fitter.settings` says what each setting means.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import FitterError
+from .settings import FitSettings
+
+
+@dataclass
+class Outcome:
+    """What one run produced."""
+
+    result: object  # FitResult
+    measurement: object  # the data the result describes (reduced to RGB for a reduce-first fit)
+    fit_path: Path | None = None
+    presets: list = field(default_factory=list)
+    report: object = None  # fitter.report.Report or None
+    images: list = field(default_factory=list)  # other pictures (the corner plot)
+
+    @property
+    def files(self) -> list:
+        """Every file written, the fit JSON first."""
+        out = [self.fit_path] if self.fit_path else []
+        out += list(self.images) + list(self.presets)
+        if self.report is not None:
+            out.append(self.report.html)
+        return out
+
+
+def load_input(path, s: FitSettings):
+    from .io import load
+
+    return load(path, s.format, dict(s.options))
+
+
+def fit_measurement(m, s: FitSettings, command: str | None = None, model: str | None = None,
+                    source_sha256: str | None = None):
+    """``(result, the data it describes)`` for one model (``s.model`` unless ``model`` is given);
+    spectral measurements are fitted as ``s.spectral`` says."""
+    from .fit import fit
+    from .spectral import fit_spectral_with_data, is_spectral
+
+    kwargs = dict(model=model or s.model, loss=s.loss, solver=s.solver, noise=s.noise, fix=dict(s.fix) or None,
+                  init=dict(s.init) or None, untie=tuple(s.untie), robust=s.robust, f_scale=s.f_scale,
+                  starts=s.starts, command=command)
+    if is_spectral(m):
+        return fit_spectral_with_data(m, s.spectral.method, s.spectral.colour(), **kwargs)
+    return fit(m, source_sha256=source_sha256, **kwargs), m
+
+
+def without_errors(result):
+    """The result with its standard errors and correlations removed (``uncertainty: none``)."""
+    return dataclasses.replace(result, correlation={"names": [], "matrix": []},
+                               parameters={n: dataclasses.replace(p, stderr=None, stderr_model=None,
+                                                                  stderr_robust=None)
+                                           for n, p in result.parameters.items()})
+
+
+def check_posterior_data(result, m) -> None:
+    """A posterior needs the data the parameters were fitted to: not so after a per-band fit."""
+    if tuple(m.channels) != tuple(result.channels):
+        raise FitterError("uncertainty mcmc needs the data the parameters were fitted to; a per-band "
+                          "spectral fit's RGB parameters are reduced, not fitted: use spectral method "
+                          "reduce-first for a posterior")
+
+
+def posterior(result, m, out_dir, stem: str, s: FitSettings, progress: bool = False):
+    """``(result with the posterior attached, corner plot path)``; the chain is saved beside."""
+    from .naming import confined
+    from .uncertainty import attach, sample_posterior
+    from .uncertainty.plots import corner_plot
+
+    check_posterior_data(result, m)
+    post = sample_posterior(m, result, walkers=s.mcmc.walkers, steps=s.mcmc.steps, seed=s.mcmc.seed,
+                            chain_path=confined(out_dir, stem + ".chain.npz"), progress=progress)
+    png = corner_plot(post, confined(out_dir, stem + ".corner.png"))
+    return attach(result, post), png
+
+
+def finish(result, m, s: FitSettings, out_dir, name: str, progress: bool = False,
+           fit_path=None) -> Outcome:
+    """Uncertainty, presets and report for a fitted ``result``; the fit JSON is written last."""
+    from .atomic import write_text
+    from .naming import confined, safe_name
+
+    out_dir = Path(out_dir)
+    stem = safe_name(name)
+    images = []
+    if s.uncertainty == "none":
+        result = without_errors(result)
+    elif s.uncertainty == "mcmc":
+        result, png = posterior(result, m, out_dir, stem, s, progress)
+        images.append(png)
+    presets = []
+    if s.exports:
+        from .presets import export
+
+        presets = export(result, s.exports, out_dir, name)
+    report = None
+    if s.report:
+        from .report import build_report
+
+        report = build_report(result, m, out_dir, stem, presets=presets)
+    target = Path(fit_path) if fit_path else confined(out_dir, stem + ".fit.json")
+    write_text(target, result.dumps())
+    return Outcome(result, m, target, presets, report, images)
+
+
+def run(path, s: FitSettings, out_dir, name: str | None = None, command: str | None = None,
+        progress: bool = False, fit_path=None) -> Outcome:
+    """Load ``path``, fit it as ``s`` says and write everything into ``out_dir``."""
+    from .naming import stem_of
+
+    m = load_input(path, s)
+    result, data = fit_measurement(m, s, command)
+    return finish(result, data, s, out_dir, name or stem_of(path), progress, fit_path)
