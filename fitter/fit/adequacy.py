@@ -202,6 +202,10 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
             level = "inadequate" if not 1 / 3 <= ratio <= 3 else "questionable"
             reasons.append((level, f"{name}: the data are {ratio:.2g}x the fit there"))
             extra_advice.append(advice[name])
+    misfit = bool(reasons)  # the reasons so far are about the model; those below about the solve
+    if int(stats.get("nfree", 1)) <= 0:
+        reasons.append(("questionable", "no degrees of freedom are left: the fit interpolates the data, so "
+                                        "nothing here can judge it"))
     if not converged:
         reasons.append(("questionable", "the solver did not converge"))
     if at_bound:
@@ -210,7 +214,7 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
         reasons.append(("questionable", "some parameters are not determined by the data"))
     levels = {lvl for lvl, _ in reasons}
     grade = "inadequate" if "inadequate" in levels else "questionable" if levels else "good"
-    suggestions = list(dict.fromkeys(extra_advice + (_suggest(model) if grade != "good" else [])))
+    suggestions = list(dict.fromkeys(extra_advice + (_suggest(model) if misfit else [])))
     texts = [t for _, t in sorted(reasons, key=lambda r: r[0] != "inadequate")]
     if grade == "good":
         summary = "the fit matches the data to within the estimated noise"

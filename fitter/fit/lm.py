@@ -22,6 +22,7 @@ import jax.numpy as jnp
 
 STALL_DAMPING = 1e16
 EXACT_REDUCTION = 1e-20  # a cost reduced 1e20-fold is zero to the precision of float64 residuals
+EXACT_COST = 1e-28  # or a cost at float64's rounding floor (exact data from the start)
 
 
 class RESULTS(eqx.Enumeration):
@@ -94,7 +95,7 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
         scale = jnp.sqrt(jnp.maximum(jnp.diag(A), 1e-300))
         small_grad = jnp.max(jnp.abs(g) / scale) <= gtol * jnp.sqrt(jnp.maximum(2 * cost, 1e-300))
         f_conv = ok & (actual <= ftol * s.cost)
-        result = RESULTS.where(cost <= EXACT_REDUCTION * cost0, RESULTS.exact,
+        result = RESULTS.where((cost <= EXACT_REDUCTION * cost0) | (cost <= EXACT_COST), RESULTS.exact,
                  RESULTS.where(f_conv, RESULTS.ftol,
                  RESULTS.where(ok & small_step, RESULTS.xtol,
                  RESULTS.where(small_grad, RESULTS.gtol,
@@ -102,7 +103,7 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
                  RESULTS.where(lam > STALL_DAMPING, RESULTS.stalled, RESULTS.running))))))
         return LMState(u, cost, A, g, lam, nu, it, result)
 
-    start = RESULTS.where(cost0 <= 0, RESULTS.exact,
+    start = RESULTS.where(cost0 <= EXACT_COST, RESULTS.exact,
                           RESULTS.where(jnp.isfinite(cost0), RESULTS.running, RESULTS.nonfinite))
     s0 = LMState(u0, cost0, A0, g0, jnp.asarray(lam0, u0.dtype), jnp.asarray(2.0, u0.dtype),
                  jnp.asarray(0), start)

@@ -29,6 +29,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
+from ..settings import NOISE
+
+NOISE_MODELS = NOISE  # the one list of noise forms (fitter.settings)
+
 A_FLOOR = 1e-6  # additive floor, relative to a channel's median |value|, for "proportional"
 B_MIN, B_MAX = 1e-7, 20.0
 MAX_SAMPLES = 200_000  # residuals used for the estimate (a seeded subsample beyond this)
