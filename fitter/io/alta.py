@@ -28,11 +28,11 @@ import numpy as np
 from .. import geometry
 from ..errors import InputError
 from ..measurement import Measurement, Meta
+from ._common import GRAZING_COS, divide_cosine, is_number
 from ._registry import Format, register
 
 INPUTS = {"ISOTROPIC_TL_TV_PROJ_DPHI": 3, "COS_TH": 1, "RUSIN_TH_TD_PD": 3}
 OUTPUTS = ("INV_STERADIAN", "INV_STERADIAN_COSINE_FACTOR", "RGB_COLOR")
-GRAZING_COS = 1e-3
 
 
 def _directions(param: str, x: np.ndarray, theta_d: float):
@@ -106,7 +106,7 @@ def read_alta(path: Path, theta_d: float | str = 0.0, param_in: str | None = Non
             try:
                 rows.append([float(p) for p in parts])
             except ValueError:
-                bad = next(p for p in parts if not _is_float(p))
+                bad = next(p for p in parts if not is_number(p))
                 raise InputError(path, f"non-numeric value '{bad}'", line=lineno) from None
     if n_cols is None:
         raise InputError(path, "no data rows (is this an ALTA file with a #DIM header?)")
@@ -126,12 +126,9 @@ def read_alta(path: Path, theta_d: float | str = 0.0, param_in: str | None = Non
     stored = "none"
     if out == "INV_STERADIAN_COSINE_FACTOR":
         stored = "cos_o"
-        cos_o = wo[:, 2]
-        grazing = cos_o < GRAZING_COS
-        mask &= ~grazing
-        y = y / np.where(grazing, 1.0, cos_o)[:, None]
-        if grazing.any():
-            notes.append(f"{int(grazing.sum())} samples at grazing view (cos theta_o < {GRAZING_COS})"
+        y, _, mask, n_grazing = divide_cosine(y, wo[:, 2], mask)
+        if n_grazing:
+            notes.append(f"{n_grazing} samples at grazing view (cos theta_o < {GRAZING_COS})"
                          " cannot be divided by the cosine and are masked")
     below = (wi[:, 2] <= 0) | (wo[:, 2] <= 0)
     if below.any():
@@ -149,14 +146,6 @@ def read_alta(path: Path, theta_d: float | str = 0.0, param_in: str | None = Non
                 stored_cosine=stored, notes=tuple(notes),
                 extra=MappingProxyType({"param_in": param, "param_out": out, **extra}))
     return Measurement(wi, wo, y, channels, mask, meta)
-
-
-def _is_float(s: str) -> bool:
-    try:
-        float(s)
-        return True
-    except ValueError:
-        return False
 
 
 def _line_of(path, first_data_line, row_index):

@@ -36,6 +36,7 @@ from .. import geometry
 from ..atomic import atomic_path
 from ..errors import InputError
 from ..measurement import Grid, Measurement, Meta
+from ._common import divide_cosine
 from ._registry import Format, register
 
 PARAMS = {"theta_h_theta_d": ("theta_h", "theta_d"), "stark_2d": ("h_p", "b")}
@@ -130,8 +131,7 @@ def read_exr(path: Path, parameterisation=None, x_range=None, y_range=None, phi_
     stored = "none"
     if qty == "brdf*cos_o":
         stored = "cos_o"
-        valid &= wo[:, 2] > 1e-3
-        values = values / np.where(valid, wo[:, 2], 1.0)[:, None]
+        values, _, valid, _ = divide_cosine(values, wo[:, 2], valid)
     flat = np.flatnonzero(valid)
     grid = Grid(param, ("y", "x"), (rows, cols), (y, x), flat.astype(np.int32))
     notes = []

@@ -25,18 +25,12 @@ import numpy as np
 
 from ..errors import InputError
 from ..measurement import Measurement, Meta
+from ._common import is_number, sniff_separator
 from ._registry import Format, register
 
 _RCOL = re.compile(r"^R\s*(\d+(?:\.\d+)?)\s*nm$", re.I)
 DEVICE_FIELDS = ("Illuminant", "Observer", "X", "Y", "Z", "Measurement Mode", "Nix Device",
                  "User Color Name")
-
-
-def _sep_of(line: str) -> str | None:
-    for sep in ("\t", ";", ","):
-        if sep in line:
-            return sep
-    return None
 
 
 def _num(path, s, lineno, field):
@@ -72,10 +66,10 @@ def read_spectral(path: Path) -> Measurement:
         sep = lines[0].strip()[4:5] or ";"
     # Nix dialect: find the header row with R<nnn> nm columns
     for hi, line in enumerate(lines):
-        cells = [c.strip().strip('"') for c in line.split(sep or _sep_of(line) or ",")]
+        cells = [c.strip().strip('"') for c in line.split(sep or sniff_separator(line) or ",")]
         rcols = [(j, float(_RCOL.match(c).group(1))) for j, c in enumerate(cells) if _RCOL.match(c)]
         if len(rcols) >= 3:
-            return _read_nix(path, lines, hi, cells, rcols, sep or _sep_of(line))
+            return _read_nix(path, lines, hi, cells, rcols, sep or sniff_separator(line))
     return _read_two_column(path, lines)
 
 
@@ -109,7 +103,7 @@ def _read_two_column(path, lines):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
-        cells = [c.strip() for c in (s.split(_sep_of(s)) if _sep_of(s) else s.split())]
+        cells = [c.strip() for c in (s.split(sniff_separator(s)) if sniff_separator(s) else s.split())]
         if len(cells) != 2:
             raise InputError(path, f"expected 2 columns (wavelength, reflectance), found {len(cells)}"
                                    " (not a spectral table)", line=lineno)
@@ -119,7 +113,7 @@ def _read_two_column(path, lines):
             if not header_seen and not wl:
                 header_seen = True
                 continue
-            bad = cells[0] if not _isnum(cells[0]) else cells[1]
+            bad = cells[0] if not is_number(cells[0]) else cells[1]
             raise InputError(path, f"non-numeric value '{bad}'", line=lineno) from None
         wl.append(a)
         r.append(b)
@@ -135,14 +129,6 @@ def _read_two_column(path, lines):
         r = r / 100.0
         notes.append("reflectance read as percent (maximum above 1.5)")
     return _measurement(path, wl, r[None, :], notes, {"dialect": "two-column"})
-
-
-def _isnum(s):
-    try:
-        float(s)
-        return True
-    except ValueError:
-        return False
 
 
 def _sniff(head: bytes) -> bool:

@@ -30,12 +30,12 @@ import numpy as np
 from .. import geometry
 from ..errors import InputError
 from ..measurement import Measurement, Meta
+from ._common import divide_cosine, is_number, sniff_separator
 from ._registry import Format, register
 
 QUANTITIES = {"brdf": "none", "brdf*cos_o": "cos_o", "brdf*cos_i": "cos_i"}
 ANGLE_COLS = ("theta_i", "phi_i", "theta_o", "phi_o")
 VECTOR_COLS = ("wi_x", "wi_y", "wi_z", "wo_x", "wo_y", "wo_z")
-GRAZING_COS = 1e-3
 _WAVELENGTH = re.compile(r"^(?:nm)?(\d+(?:\.\d+)?)(?:nm)?$", re.I)
 
 
@@ -43,16 +43,26 @@ def _split(line: str, sep: str | None) -> list[str]:
     return [c.strip() for c in (line.split(sep) if sep else line.split())]
 
 
-def _sniff_sep(header: str) -> str | None:
-    for sep in ("\t", ";", ","):
-        if sep in header:
-            return sep
-    return None
-
-
 def read_table(path: Path) -> Measurement:
+    """Read a fitter table (see the module docstring): header, directions, channels, cosine."""
+    meta_kv, header, header_line, data, lines = _rows(path)
+    col = {name: data[:, j] for j, name in enumerate(header)}
+    wi, wo, used = _directions(path, col, meta_kv, header_line, lines)
+    values, channel_names, wavelengths, sigma, weight = _channels(path, header, col, used, header_line, lines)
+    stored, values, sigma, mask, notes = _cosine(path, meta_kv, wi, wo, values, sigma)
+    cs = meta_kv.get("colour_space", meta_kv.get("color_space", "linear-srgb")) if len(channel_names) == 3 else None
+    meta = Meta(source=str(path), format="table", colour_space=cs, stored_cosine=stored,
+                wavelengths_nm=wavelengths, notes=tuple(notes),
+                extra=MappingProxyType({k: v for k, v in meta_kv.items()
+                                        if k not in ("quantity", "angles", "colour_space")}))
+    return Measurement(wi, wo, values, channel_names, mask, meta, sigma=sigma, weight=weight)
+
+
+def _rows(path: Path):
+    """``(metadata, header, header line, data (N, K), line number of each row)``."""
     meta_kv: dict[str, str] = {}
     header = None
+    header_line = 0
     sep = None
     rows: list[list[float]] = []
     lines: list[int] = []
@@ -67,7 +77,7 @@ def read_table(path: Path) -> Measurement:
                     meta_kv[key.strip().lower()] = value.strip()
                 continue
             if header is None:
-                sep = _sniff_sep(s)
+                sep = sniff_separator(s)
                 header = [c.lower() if c.lower() not in ("r", "g", "b", "y") else c.upper()
                           for c in _split(s, sep)]
                 header_line = lineno
@@ -82,7 +92,7 @@ def read_table(path: Path) -> Measurement:
             try:
                 rows.append([float(c) for c in cells])
             except ValueError:
-                j = next(j for j, c in enumerate(cells) if not _isnum(c))
+                j = next(j for j, c in enumerate(cells) if not is_number(c))
                 raise InputError(path, f"non-numeric value '{cells[j]}'", line=lineno,
                                  field=header[j]) from None
             lines.append(lineno)
@@ -95,67 +105,67 @@ def read_table(path: Path) -> Measurement:
     if bad.any():
         r, c = np.argwhere(bad)[0]
         raise InputError(path, f"{data[r, c]} is not a finite number", line=lines[r], field=header[c])
-    col = {name: data[:, j] for j, name in enumerate(header)}
+    return meta_kv, header, header_line, data, lines
 
-    # directions
+
+def _directions(path, col, meta_kv, header_line, lines):
+    """``(wi, wo, columns used)`` from unit-vector columns or angle columns (with their unit)."""
     units_decl = meta_kv.get("angles", "").lower()
     if units_decl not in ("", "degrees", "deg", "radians", "rad"):
         raise InputError(path, f"'# angles: {units_decl}' must be degrees or radians", field="angles")
-    used = set()
-    if all(c in col for c in VECTOR_COLS[:3] + VECTOR_COLS[3:]):
+    if all(c in col for c in VECTOR_COLS):
         wi = np.stack([col[c] for c in VECTOR_COLS[:3]], -1)
         wo = np.stack([col[c] for c in VECTOR_COLS[3:]], -1)
-        used |= set(VECTOR_COLS)
         for name, w in (("wi", wi), ("wo", wo)):
             err = np.abs(np.linalg.norm(w, axis=-1) - 1)
             if (err > 1e-3).any():
                 r = int(np.argmax(err > 1e-3))
                 raise InputError(path, f"{name} is not a unit vector (length "
                                        f"{np.linalg.norm(w[r]):.4g})", line=lines[r], field=name)
-        wi, wo = geometry.normalize(wi), geometry.normalize(wo)
-    else:
-        ang = {}
-        for base in ANGLE_COLS:
-            found = [(n, u) for n, u in ((base, None), (base + "_deg", "deg"), (base + "_rad", "rad"))
-                     if n in col]
-            if not found:
-                if base.startswith("phi"):
-                    continue
-                raise InputError(path, f"missing column '{base}' (or give unit vectors "
-                                       f"{', '.join(VECTOR_COLS)})", line=header_line, field=base)
-            name, unit = found[0]
-            unit = unit or ({"degrees": "deg", "radians": "rad"}.get(units_decl, units_decl) or None)
-            if unit is None:
-                raise InputError(path, f"angle unit of '{name}' is not stated: add '# angles: degrees'"
-                                       " (or radians) or name the column theta_i_deg / theta_i_rad",
-                                 field=name)
-            v = col[name]
-            used.add(name)
-            if unit == "deg":
-                v = np.radians(v)
-            ang[base] = (v, name, unit)
-        for base in ("theta_i", "theta_o"):
-            v, name, unit = ang[base]
-            lim = np.pi / 2
-            out = np.flatnonzero((v < -1e-9) | (v > lim + 1e-9))
-            if out.size:
-                r = int(out[0])
-                shown = np.degrees(v[r]) if unit == "deg" else v[r]
-                hint = " (is this column in degrees?)" if unit == "rad" and v[r] <= 90 else ""
-                raise InputError(path, f"{shown:g} is outside [0, {90 if unit == 'deg' else 'pi/2'}]"
-                                       f"{hint}", line=lines[r], field=name)
-        phi_i = ang.get("phi_i", (np.zeros(len(data)),))[0]
-        phi_o = ang.get("phi_o", (np.full(len(data), np.pi),))[0]
-        wi = geometry.spherical_to_vector(ang["theta_i"][0], phi_i)
-        wo = geometry.spherical_to_vector(ang["theta_o"][0], phi_o)
+        return geometry.normalize(wi), geometry.normalize(wo), set(VECTOR_COLS)
+    used = set()
+    ang = {}
+    for base in ANGLE_COLS:
+        found = [(n, u) for n, u in ((base, None), (base + "_deg", "deg"), (base + "_rad", "rad")) if n in col]
+        if not found:
+            if base.startswith("phi"):
+                continue
+            raise InputError(path, f"missing column '{base}' (or give unit vectors "
+                                   f"{', '.join(VECTOR_COLS)})", line=header_line, field=base)
+        name, unit = found[0]
+        unit = unit or ({"degrees": "deg", "radians": "rad"}.get(units_decl, units_decl) or None)
+        if unit is None:
+            raise InputError(path, f"angle unit of '{name}' is not stated: add '# angles: degrees'"
+                                   " (or radians) or name the column theta_i_deg / theta_i_rad", field=name)
+        v = col[name]
+        used.add(name)
+        if unit == "deg":
+            v = np.radians(v)
+        ang[base] = (v, name, unit)
+    for base in ("theta_i", "theta_o"):
+        v, name, unit = ang[base]
+        out = np.flatnonzero((v < -1e-9) | (v > np.pi / 2 + 1e-9))
+        if out.size:
+            r = int(out[0])
+            shown = np.degrees(v[r]) if unit == "deg" else v[r]
+            hint = " (is this column in degrees?)" if unit == "rad" and v[r] <= 90 else ""
+            raise InputError(path, f"{shown:g} is outside [0, {90 if unit == 'deg' else 'pi/2'}]{hint}",
+                             line=lines[r], field=name)
+    n = len(ang["theta_i"][0])
+    phi_i = ang.get("phi_i", (np.zeros(n),))[0]
+    phi_o = ang.get("phi_o", (np.full(n, np.pi),))[0]
+    wi = geometry.spherical_to_vector(ang["theta_i"][0], phi_i)
+    wo = geometry.spherical_to_vector(ang["theta_o"][0], phi_o)
+    return wi, wo, used
 
-    # channels, sigma, weight
+
+def _channels(path, header, col, used, header_line, lines):
+    """``(values, channel names, wavelengths or None, sigma or None, weight or None)``."""
     sigma_cols = [c for c in header if c.startswith("sigma")]
-    used |= set(sigma_cols) | ({"weight"} & set(header))
+    used = used | set(sigma_cols) | ({"weight"} & set(header))
     channels = [c for c in header if c not in used]
     if not channels:
-        raise InputError(path, "no value columns (expected R,G,B, Y, or wavelength columns)",
-                         line=header_line)
+        raise InputError(path, "no value columns (expected R,G,B, Y, or wavelength columns)", line=header_line)
     values = np.stack([col[c] for c in channels], -1)
     wavelengths = None
     if all(_WAVELENGTH.match(c) for c in channels):
@@ -180,7 +190,11 @@ def read_table(path: Path) -> Measurement:
     if weight is not None and (weight < 0).any():
         r = int(np.argmax(weight < 0))
         raise InputError(path, "weight must be >= 0", line=lines[r], field="weight")
+    return values, channel_names, wavelengths, sigma, weight
 
+
+def _cosine(path, meta_kv, wi, wo, values, sigma):
+    """``(stored cosine, values, sigma, mask, notes)``: BRDF x cos divided back to the BRDF."""
     quantity = meta_kv.get("quantity", "brdf").replace(" ", "").lower()
     if quantity not in QUANTITIES:
         raise InputError(path, f"'# quantity: {quantity}' must be one of {', '.join(QUANTITIES)}",
@@ -189,34 +203,12 @@ def read_table(path: Path) -> Measurement:
     mask = (wi[:, 2] > 0) & (wo[:, 2] > 0)
     notes = []
     if stored != "none":
-        c = (wo if stored == "cos_o" else wi)[:, 2]
-        grazing = c < GRAZING_COS
-        mask &= ~grazing
-        c = np.where(grazing, 1.0, c)[:, None]
-        values = values / c
-        if sigma is not None:
-            sigma = sigma / c
-        if grazing.any():
-            notes.append(f"{int(grazing.sum())} grazing samples cannot be divided by the cosine; masked")
-    if (~mask).any() and stored == "none":
+        values, sigma, mask, n_grazing = divide_cosine(values, (wo if stored == "cos_o" else wi)[:, 2], mask, sigma)
+        if n_grazing:
+            notes.append(f"{n_grazing} grazing samples cannot be divided by the cosine; masked")
+    elif (~mask).any():
         notes.append(f"{int((~mask).sum())} samples at or below the horizon are masked")
-    if len(channel_names) == 3:
-        cs = meta_kv.get("colour_space", meta_kv.get("color_space", "linear-srgb"))
-    else:
-        cs = None
-    meta = Meta(source=str(path), format="table", colour_space=cs, stored_cosine=stored,
-                wavelengths_nm=wavelengths, notes=tuple(notes),
-                extra=MappingProxyType({k: v for k, v in meta_kv.items()
-                                        if k not in ("quantity", "angles", "colour_space")}))
-    return Measurement(wi, wo, values, channel_names, mask, meta, sigma=sigma, weight=weight)
-
-
-def _isnum(s: str) -> bool:
-    try:
-        float(s)
-        return True
-    except ValueError:
-        return False
+    return stored, values, sigma, mask, notes
 
 
 def write_table(measurement: Measurement, path) -> Path:
