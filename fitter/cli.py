@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -13,6 +14,12 @@ from rich.markup import escape
 from rich.table import Table
 
 from .errors import FitterError
+
+
+def dumps_strict(obj) -> str:
+    from .fit.result import dumps_strict as strict
+
+    return strict(obj)
 
 app = typer.Typer(
     name="brdf-fit",
@@ -68,7 +75,7 @@ def info(path: Path = typer.Argument(..., help="A measurement or optical-constan
     obj = load_any(path, format, parse_options(option))
     summary = obj.summary()
     if json_out:
-        out.print_json(json.dumps(summary))
+        out.print_json(dumps_strict(summary))
         return
     if isinstance(obj, OpticalConstants):
         out.print(f"[bold]{path}[/]: optical constants ({', '.join(summary['blocks'])}), "
@@ -115,6 +122,8 @@ def parse_values(pairs: list[str] | None, what: str) -> dict:
             nums = [float(x) for x in value.split(",")]
         except ValueError:
             raise FitterError(f"{what} {key}: '{value}' is not a number or a comma-separated list") from None
+        if not all(math.isfinite(x) for x in nums):
+            raise FitterError(f"{what} {key}: '{value}' is not a finite number")
         out[key.strip()] = nums[0] if len(nums) == 1 else nums
     return out
 
@@ -496,7 +505,7 @@ def ior(path: Path = typer.Argument(..., help="A refractiveindex.info YAML file 
     res = reduce_optical_constants(load_optical_constants(path),
                                    colour_settings(space, illuminant, observer, adaptation), method, gamut)
     if json_out:
-        out.print_json(json.dumps(res.to_json()))
+        out.print_json(dumps_strict(res.to_json()))
     else:
         out.print(res.report(), highlight=False, markup=False, soft_wrap=True)
     for p in export_ior(res, export_formats, out_dir, name or stem_of(path)):
@@ -534,6 +543,18 @@ def formats():
     out.print(t)
 
 
+def _click_kind(e: BaseException) -> str | None:
+    """``"usage"`` for a click usage error (bad option, missing argument, unknown command, bad
+    value), ``"abort"`` for an abort, else None: by the classes' names in the exception's MRO, so
+    both click and the copy typer vendors are recognised."""
+    names = {c.__name__ for c in type(e).__mro__}
+    if "Abort" in names:
+        return "abort"
+    if names & {"UsageError", "ClickException"} and hasattr(e, "format_message"):
+        return "usage"
+    return None
+
+
 def main(argv=None):
     """Entry point: one-line errors and exit code 2 for bad input, never a traceback."""
     try:
@@ -548,13 +569,15 @@ def main(argv=None):
         sys.exit(130)
     except SystemExit:
         raise
-    except Exception as e:  # click usage errors and the like
-        import click
-
-        if isinstance(e, click.exceptions.ClickException):
-            e.show()
-            sys.exit(e.exit_code)
-        if isinstance(e, click.exceptions.Abort):
+    except Exception as e:  # usage errors from click, or from the copy of click typer carries
+        kind = _click_kind(e)
+        if kind == "usage":
+            ctx = getattr(e, "ctx", None)
+            where = f" (see `{ctx.command_path} --help`)" if ctx is not None and getattr(ctx, "command_path", None) \
+                else " (see `brdf-fit --help`)"
+            err.print(f"[red]error:[/] {escape(e.format_message())}{escape(where)}", highlight=False, soft_wrap=True)
+            sys.exit(2)
+        if kind == "abort":
             sys.exit(130)
         if os.environ.get("FITTER_DEBUG"):
             raise

@@ -245,3 +245,78 @@ def test_ior_presets_parse_for_hostile_names(tmp_path):
     res = reduce_optical_constants(oc)
     for name in ("---", "x*/y", "<!--"):
         _parse_all(export_ior(res, "json,mitsuba,mtlx,osl,vex,rsl", tmp_path, name))
+
+
+# -- refusals: exit 2, one line, naming what is wrong ------------------------------------------
+def _main(args, capsys):
+    from fitter.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(args)
+    err = capsys.readouterr().err
+    return e.value.code, err
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["fit", "--bogus", "x"], "No such option: --bogus"),
+    (["nosuch"], "No such command 'nosuch'"),
+    (["fit"], "Missing argument 'path'"),
+    (["fit", "data/grey-felt.alta", "--starts", "abc"], "Invalid value for '--starts'"),
+    (["fit", "data/grey-felt.alta", "--fix", "kd=nan"], "--fix kd: 'nan' is not a finite number"),
+    (["fit", "data/grey-felt.alta", "--f-scale", "-1"], "--f-scale"),
+    (["fit", "data/grey-felt.alta", "--spectral", "bogus"], "--spectral.method"),
+    (["fit", "data/grey-felt.alta", "-m", ""], "empty model spec"),
+    (["fit", "data/grey-felt.alta", "--export", ""], "--export takes a comma-separated list"),
+    (["fit", "data/grey-felt.alta", "--init", "kd=3"], "initial value of 'kd' = 3.0 is outside its bounds"),
+    (["fit", "data/grey-felt.alta", "--init", "kd=0.3", "--fix", "kd=0.3"], "both to --init and to --fix"),
+])
+def test_careless_command_lines_are_one_line_refusals(args, needle, capsys, tmp_path, monkeypatch):
+    from conftest import ROOT
+
+    monkeypatch.chdir(ROOT)
+    code, err = _main(args + (["-o", str(tmp_path)] if args[0] == "fit" and len(args) > 1 else []), capsys)
+    assert code == 2, err
+    assert needle in err and "internal error" not in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) <= 3  # one message (rich may wrap it on a narrow terminal)
+    assert not list(tmp_path.glob("*.json"))  # nothing written before the refusal
+
+
+def test_export_with_no_format_is_refused(small_fit, tmp_path, capsys):
+    _, r = small_fit
+    fj = tmp_path / "m.fit.json"
+    fj.write_text(r.dumps())
+    code, err = _main(["export", str(fj), "--format", "", "-o", str(tmp_path / "p")], capsys)
+    assert code == 2 and "no preset format given" in err and not (tmp_path / "p").exists()
+
+
+@pytest.mark.parametrize("yaml_text,needle", [
+    ("inputs:\n  - path: a.csv\n    model: lambert\n    model: lambert+ggx*fresnel\n", "key 'model' appears twice"),
+    ("inputs:\n  - path: a.csv\noutput:\n  name: '{stem.__class__}'\n", "{stem.__class__} is not allowed"),
+    ("inputs:\n  - path: a.csv\noutput:\n  name: '{stem:>3500000000}'\n", "is not allowed"),
+    ("inputs:\n  - path: a.csv\noutput:\n  name: '{nope}'\n", "{nope} is not allowed"),
+])
+def test_job_files_that_are_not_what_they_claim(tmp_path, yaml_text, needle):
+    from conftest import DATA
+
+    from fitter.batch import load_job
+    from fitter.errors import InputError
+
+    (tmp_path / "a.csv").write_text((DATA / "red-plastic.csv").read_text())
+    job = tmp_path / "job.yaml"
+    job.write_text(yaml_text)
+    with pytest.raises(InputError, match="job.yaml:[0-9]+: ") as e:
+        load_job(job)
+    assert needle in str(e.value)
+
+
+def test_outputs_respect_the_umask(tmp_path):
+    import os
+
+    from fitter.atomic import write_text
+
+    old = os.umask(0o022)
+    try:
+        p = write_text(tmp_path / "x.json", "{}")
+    finally:
+        os.umask(old)
+    assert (p.stat().st_mode & 0o777) == 0o644  # not mkstemp's 0600

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from ..atomic import write_text
 from ..errors import FitterError
+from ..fit.result import dumps_strict
 from .schema import Job
 from .tasks import Task, file_sha256, plan, run_group
 
@@ -55,8 +56,8 @@ class Manifest:
                                  "model": task.settings["model"], "group": task.group, **outcome}
 
     def save(self, job_path) -> None:
-        write_text(self.path, json.dumps({"schema": MANIFEST_SCHEMA, "job": str(job_path), "tasks": self.tasks},
-                                         indent=1, default=str))
+        write_text(self.path, dumps_strict({"schema": MANIFEST_SCHEMA, "job": str(job_path), "tasks": self.tasks},
+                                           indent=1))
 
 
 @dataclass
@@ -319,7 +320,7 @@ def run_job(job: Job, job_path, *, workers: int | None = None, scheduler: str | 
     rankings = rank(manifest.tasks, tasks, job.rank_by)
     manifest.save(job_path)
     if rankings:
-        write_text(out_dir / "sweep.json", json.dumps(
+        write_text(out_dir / "sweep.json", dumps_strict(
             {"rank_by": job.rank_by, "groups": {g: [{"name": n, "model": manifest.tasks[n]["model"],
                                                       "aic": manifest.tasks[n]["aic"], "bic": manifest.tasks[n]["bic"],
                                                       "metrics": manifest.tasks[n]["metrics"]} for n in order]

@@ -35,6 +35,26 @@ class Output(_Strict):
     name: str = Field("{stem}", description="name template: {stem}, {model}, {index}; a sweep appends "
                                             "-{model} unless {model} is used")
 
+    @field_validator("name")
+    @classmethod
+    def _template(cls, v):
+        """Only the documented fields, plain: no format spec, conversion or attribute access (a width
+        of 3.5e9 would allocate 3.5 GB; ``{stem.__class__}`` would reach into objects)."""
+        import string
+
+        try:
+            parts = list(string.Formatter().parse(v))
+        except ValueError as e:
+            raise ValueError(f"bad template: {e}") from None
+        for _, field_name, spec, conversion in parts:
+            if field_name is None:
+                continue
+            if field_name not in ("stem", "model", "index") or spec or conversion:
+                shown = "{" + field_name + (f"!{conversion}" if conversion else "") + (f":{spec}" if spec else "") + "}"
+                raise ValueError(f"template field {shown} is not allowed: use {{stem}}, {{model}} or {{index}}, "
+                                 "without format specs")
+        return v
+
 
 class Job(_Strict):
     """A batch job: defaults, inputs, output, execution."""
@@ -75,6 +95,25 @@ def _lines(node, path=(), out=None):
         for i, v in enumerate(node.value):
             _lines(v, path + (i,), out)
     return out
+
+
+def _duplicate_key(node, path=()):
+    """``(yaml path, key, line)`` of the first key repeated in a mapping, or None."""
+    if isinstance(node, yaml.MappingNode):
+        seen = set()
+        for k, v in node.value:
+            if k.value in seen:
+                return path, k.value, k.start_mark.line + 1
+            seen.add(k.value)
+            found = _duplicate_key(v, path + (k.value,))
+            if found:
+                return found
+    elif isinstance(node, yaml.SequenceNode):
+        for i, v in enumerate(node.value):
+            found = _duplicate_key(v, path + (i,))
+            if found:
+                return found
+    return None
 
 
 def _dotted(loc) -> str:
@@ -136,6 +175,10 @@ def load_job(path) -> Job:
     if not isinstance(data, dict):
         raise InputError(path, "a job file is a mapping with at least 'inputs'", line=1)
     lines = _lines(node) if node is not None else {}
+    dup = _duplicate_key(node) if node is not None else None
+    if dup is not None:
+        raise InputError(path, f"{_dotted(dup[0])}: key '{dup[1]}' appears twice (YAML would silently keep the "
+                               "last one)", line=dup[2])
     try:
         job = Job.model_validate(data)
     except ValidationError as e:

@@ -298,6 +298,12 @@ def prepare(measurement, model, loss, fix, init, untie, seed, guess=True):
     guess = model.check_values(initial_guess(model, v, loss, seed=seed) if guess else {})
     user = model.check_values(init or {})
     for name in (init or {}):
+        if name in fixed:
+            raise FitterError(f"'{name}' is given both to --init and to --fix: a fixed parameter has no start")
+        spec = model.param(name)
+        if np.any(user[name] < spec.lower) or np.any(user[name] > spec.upper) or not np.all(np.isfinite(user[name])):
+            raise FitterError(f"initial value of '{name}' = {init[name]} is outside its bounds "
+                              f"[{spec.lower:g}, {spec.upper:g}]")
         guess[name] = user[name]
     fixed_values = model.check_values(fixed)
     for name in fixed:

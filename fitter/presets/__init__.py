@@ -27,6 +27,7 @@ from pathlib import Path
 
 from .._x64 import x64
 from ..atomic import write_bytes, write_text
+from ..errors import FitterError
 from ..fit.result import FitResult
 from ..naming import confined
 from ..registry import Registry
@@ -64,6 +65,8 @@ def parse_formats(spec, registry: Registry | None = None) -> list[str]:
     registry = PRESETS if registry is None else registry
     names = [s.strip() for part in ([spec] if isinstance(spec, str) else spec) for s in str(part).split(",")]
     names = [n for n in names if n]
+    if not names:
+        raise FitterError(f"no {registry.kind} given (known: {', '.join(registry.names())})")
     for n in names:
         registry[n]
     return list(dict.fromkeys(names))

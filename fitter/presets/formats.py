@@ -1,12 +1,12 @@
 """Mitsuba 3 XML, MaterialX, JSON and MERL presets."""
 from __future__ import annotations
 
-import json
 import xml.etree.ElementTree as ET
 
 import numpy as np
 
 from ..errors import FitterError
+from ..fit.result import dumps_strict
 from ._common import Fitted, fmt, header_lines, identifier
 from .closures import closure_form
 from .seed import seed_presets
@@ -144,7 +144,7 @@ def json_files(f: Fitted) -> dict[str, str]:
                              "kd": None if form.kd is None else _rgb3(form.kd).tolist(),
                              "ks": _rgb3(form.ks).tolist(), "eta": _rgb3(form.eta).tolist(),
                              "k": _rgb3(form.k).tolist()}}
-    return {f"{shader_name(f)}.preset.json": json.dumps(d, indent=2)}
+    return {f"{shader_name(f)}.preset.json": dumps_strict(d)}
 
 
 # -- MERL -----------------------------------------------------------------------------------------
