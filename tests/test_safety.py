@@ -320,3 +320,26 @@ def test_outputs_respect_the_umask(tmp_path):
     finally:
         os.umask(old)
     assert (p.stat().st_mode & 0o777) == 0o644  # not mkstemp's 0600
+
+
+def test_damaged_files_and_bad_options_are_one_line_refusals(tmp_path, capsys):
+    from conftest import DATA
+
+    trunc = tmp_path / "t.binary.gz"
+    trunc.write_bytes((DATA / "gold-ggx.binary.gz").read_bytes()[:5000])
+    bad_yaml = tmp_path / "s.yml"
+    bad_yaml.write_text('DATA:\n  - "just a string"\n')
+    not_utf8 = tmp_path / "u.yml"
+    not_utf8.write_bytes(b"\xff\xfe DATA:\n")
+    bomb = tmp_path / "bomb.yml"
+    lines = ['a0: &a0 ["x","x","x","x","x","x","x","x","x","x"]']
+    lines += [f"a{i}: &a{i} [" + ",".join([f"*a{i - 1}"] * 10) + "]" for i in range(1, 8)]
+    bomb.write_text("\n".join(lines) + "\nDATA: [*a7]\n")  # 10^8 nodes once expanded
+    cases = [(["info", str(trunc)], "damaged or truncated gzip"),
+             (["info", str(bad_yaml)], "DATA[0] is a str"),
+             (["info", str(not_utf8)], "not UTF-8 text"),
+             (["info", str(bomb)], "expands to more than"),
+             (["info", str(DATA / "grey-felt.alta"), "-O", "theta_d=abc"], "option theta_d must be a number")]
+    for args, needle in cases:
+        code, err = _main(args, capsys)
+        assert code == 2 and needle in err and "internal error" not in err, (args, err)

@@ -164,14 +164,9 @@ def load_job(path) -> Job:
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "no such job file")
-    text = path.read_text(encoding="utf-8")
-    try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        raise InputError(path, f"invalid YAML: {getattr(e, 'problem', None) or e}",
-                         line=mark.line + 1 if mark else None) from None
+    from ..io._common import safe_yaml
+
+    data, node = safe_yaml(path)
     if not isinstance(data, dict):
         raise InputError(path, "a job file is a mapping with at least 'inputs'", line=1)
     lines = _lines(node) if node is not None else {}

@@ -2,6 +2,8 @@
 division of ``BRDF x cos`` by its cosine (with the grazing samples it cannot divide masked)."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 GRAZING_COS = 1e-3  # below this cosine a BRDF x cos sample cannot be divided back to a BRDF
@@ -34,3 +36,69 @@ def divide_cosine(values, cos, mask, sigma=None):
     values = np.asarray(values, float) / c
     sigma = None if sigma is None else np.asarray(sigma, float) / c
     return values, sigma, np.asarray(mask, bool) & ~grazing, int((grazing & np.asarray(mask, bool)).sum())
+
+
+MAX_YAML_NODES = 200_000  # a refractiveindex.info file has a few dozen; a job file a few hundred
+
+
+def safe_yaml(path, text: str | None = None):
+    """``(data, node)`` of a YAML file read with the safe loader, after checking that expanding
+    its aliases stays below ``MAX_YAML_NODES`` nodes (an alias bomb is a few lines that expand to
+    billions); any problem is one :class:`InputError` line."""
+    import yaml
+
+    from ..errors import InputError
+
+    if text is None:
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+        except UnicodeDecodeError as e:
+            raise InputError(path, f"not UTF-8 text (byte {e.start})") from None
+    try:
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        raise InputError(path, f"invalid YAML: {getattr(e, 'problem', None) or e}",
+                         line=mark.line + 1 if mark else None) from None
+    if node is not None and _expanded_size(node, {}) > MAX_YAML_NODES:
+        raise InputError(path, f"YAML expands to more than {MAX_YAML_NODES:,} nodes through its aliases; "
+                               "refusing to build it")
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:  # constructor errors (bad tags ...)
+        mark = getattr(e, "problem_mark", None)
+        raise InputError(path, f"invalid YAML: {getattr(e, 'problem', None) or e}",
+                         line=mark.line + 1 if mark else None) from None
+    return data, node
+
+
+def _expanded_size(node, memo) -> int:
+    """Nodes the node graph expands to (aliases counted at every use), memoised by node."""
+    key = id(node)
+    if key in memo:
+        return memo[key]
+    memo[key] = MAX_YAML_NODES + 1  # a cycle counts as too large
+    children = []
+    if isinstance(node.value, list):
+        for item in node.value:
+            children.extend(item if isinstance(item, tuple) else (item,))
+    total = 1
+    for c in children:
+        total += _expanded_size(c, memo)
+        if total > MAX_YAML_NODES:
+            break
+    memo[key] = total
+    return total
+
+
+def option_float(path, name: str, value) -> float:
+    """A reader option or header attribute that must be a number, or one line naming it."""
+    from ..errors import InputError
+
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InputError(path, f"option {name} must be a number, got '{value}'", field=name) from None
+    if not np.isfinite(x):
+        raise InputError(path, f"option {name} must be a finite number, got '{value}'", field=name)
+    return x

@@ -28,7 +28,7 @@ import numpy as np
 from .. import geometry
 from ..errors import InputError
 from ..measurement import Measurement, Meta
-from ._common import GRAZING_COS, divide_cosine, is_number
+from ._common import GRAZING_COS, divide_cosine, is_number, option_float
 from ._registry import Format, register
 
 INPUTS = {"ISOTROPIC_TL_TV_PROJ_DPHI": 3, "COS_TH": 1, "RUSIN_TH_TD_PD": 3}
@@ -62,7 +62,7 @@ def _check_range(path, name, values, lo, hi, first_line):
 
 def read_alta(path: Path, theta_d: float | str = 0.0, param_in: str | None = None,
               param_out: str | None = None) -> Measurement:
-    theta_d = float(theta_d)
+    theta_d = option_float(path, "theta_d", theta_d)
     header: dict[str, str] = {}
     rows: list[list[float]] = []
     first_data_line = None

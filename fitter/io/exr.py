@@ -36,7 +36,7 @@ from .. import geometry
 from ..atomic import atomic_path
 from ..errors import InputError
 from ..measurement import Grid, Measurement, Meta
-from ._common import divide_cosine
+from ._common import divide_cosine, option_float
 from ._registry import Format, register
 
 PARAMS = {"theta_h_theta_d": ("theta_h", "theta_d"), "stark_2d": ("h_p", "b")}
@@ -109,7 +109,7 @@ def read_exr(path: Path, parameterisation=None, x_range=None, y_range=None, phi_
                else DEFAULT_RANGES[param][0])
     yr = _pair(path, "y_range", attr("y_range", y_range) if attr("y_range", y_range) is not None
                else DEFAULT_RANGES[param][1])
-    pd = float(attr("phi_d", phi_d) if attr("phi_d", phi_d) is not None else np.pi / 2)
+    pd = option_float(path, "phi_d", attr("phi_d", phi_d) if attr("phi_d", phi_d) is not None else np.pi / 2)
     mapping = str(attr("theta_h_mapping", theta_h_mapping) or "linear")
     if mapping not in ("linear", "merl"):
         raise InputError(path, f"theta_h_mapping must be linear or merl, got '{mapping}'",

@@ -106,7 +106,17 @@ def _is_gz(path: Path) -> bool:
 
 
 def _read_body(path: Path) -> np.ndarray:
-    """The raw table, shape (3, N_BINS), after checking header and size before allocating."""
+    """The raw table, shape (3, N_BINS), after checking header and size before allocating; a
+    damaged or truncated gzip stream is one line (typer would turn its EOFError into an abort)."""
+    import zlib
+
+    try:
+        return _read_body_unchecked(path)
+    except (EOFError, gzip.BadGzipFile, zlib.error) as e:
+        raise InputError(path, f"damaged or truncated gzip data ({type(e).__name__}: {e})") from None
+
+
+def _read_body_unchecked(path: Path) -> np.ndarray:
     gz = _is_gz(path)
     opener = gzip.open if gz else open
     with opener(path, "rb") as f:

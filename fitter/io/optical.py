@@ -12,9 +12,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from ..errors import FitterError, InputError
+from ._common import safe_yaml
 from ._registry import Format, register
 
 
@@ -133,16 +133,14 @@ def _table(path, text, ncols, block_no):
 
 
 def read_optical(path: Path) -> OpticalConstants:
-    try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        raise InputError(path, f"invalid YAML: {getattr(e, 'problem', e)}",
-                         line=mark.line + 1 if mark else None) from None
+    doc, _ = safe_yaml(path)
     if not isinstance(doc, dict) or "DATA" not in doc or not isinstance(doc["DATA"], list):
         raise InputError(path, "not a refractiveindex.info file: no DATA list", field="DATA")
     blocks = []
     for i, entry in enumerate(doc["DATA"]):
+        if not isinstance(entry, dict):
+            raise InputError(path, f"DATA[{i}] is a {type(entry).__name__}, not a block with 'type' and 'data'",
+                             field=f"DATA[{i}]")
         kind = str(entry.get("type", "")).strip()
         if kind == "tabulated nk":
             t = _table(path, entry.get("data", ""), 3, i)
