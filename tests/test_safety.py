@@ -151,6 +151,20 @@ def test_fit_json_missing_parameter_and_extra_posterior_markup(small_fit):
         FitResult.from_json(d, "x")
 
 
+def test_older_fit_files_with_nan_error_bars_still_load_and_infinity_does_not(small_fit, tmp_path):
+    _, r = small_fit
+    d = json.loads(r.dumps())
+    d["parameters"]["kd"]["stderr"] = [float("nan"), 0.1, 0.2]
+    old = tmp_path / "old.fit.json"
+    old.write_text(json.dumps(d))  # Python's json writes NaN, as fitter did before
+    assert "NaN" in old.read_text()
+    assert np.isnan(FitResult.load(old).parameters["kd"].stderr[0])
+    d["parameters"]["kd"]["value"] = [float("inf"), 0.2, 0.3]
+    old.write_text(json.dumps(d))
+    with pytest.raises(FitterError, match="Infinity is not valid JSON"):
+        FitResult.load(old)
+
+
 def test_fitter_writes_strict_json(small_fit, tmp_path):
     _, r = small_fit
     d = json.loads(r.dumps())

@@ -53,6 +53,10 @@ def dumps_strict(obj, indent=2) -> str:
 
 
 def _refuse_constant(name):
+    """``NaN`` (written by fitter before its JSON was strict, for an error bar it could not give) is
+    read as null; ``Infinity`` is refused."""
+    if name == "NaN":
+        return None
     raise ValueError(f"{name} is not valid JSON (fitter writes null for a value that is not a number)")
 
 
