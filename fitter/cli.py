@@ -182,16 +182,12 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
         report: bool = typer.Option(False, "--report", "-r", help=_help("report")),
         format: Optional[str] = FormatOpt, option: Optional[list[str]] = OptionOpt,
         json_out: bool = typer.Option(False, "--json", help="Print the result JSON instead of the report.")):
-    """Fit a model to a measurement: prints an lmfit-style report (values, standard errors,
-    correlations, goodness of fit, the noise model and a verdict on the fit) and writes
-    OUT/NAME.fit.json atomically.
+    """Fit a model to a measurement: prints an lmfit-style report (values, standard errors, correlations, goodness of fit, the noise model and a verdict on the fit) and writes OUT/NAME.fit.json atomically.
 
-    Spectral measurements (a spectrophotometer export, a table with wavelength channels) are
-    fitted in RGB: --spectral, --space, --illuminant, --observer and --adaptation say how, and the
-    result records it. A scan with one reading gives the Lambert albedo: --model lambert.
+    Spectral measurements (a spectrophotometer export, a table with wavelength channels) are fitted in RGB: --spectral, --space, --illuminant, --observer and --adaptation say how, and the result records it. A scan with one reading gives the Lambert albedo: --model lambert.
 
     Example: brdf-fit fit data/gold-ggx.binary.gz --model lambert+ggx*fresnel --loss ngan
-    """
+    """  # noqa: E501  (one line per paragraph: the help wraps them to the terminal)
     from .naming import safe_name, stem_of
     from .settings import validated
     from .workflow import finish, fit_measurement, load_input
