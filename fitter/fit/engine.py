@@ -27,7 +27,7 @@ from .lm import outcome_at
 from .losses import LOSSES, METRICS, metrics
 from .problem import build_problem
 from .result import FitResult, ParameterResult
-from .solvers import SOLVERS, SolverOptions, compiled_call, cost_jit, lm_output, rho_jit, run_lm, sandwich_jit
+from .solvers import SOLVERS, SolverOptions, compiled_call, cost_jit, lm_output, run_lm, sandwich_jit
 
 
 def conventions(model: Model, colour_space) -> dict:
@@ -320,15 +320,15 @@ def prepare(measurement, model, loss, fix, init, untie, seed, guess=True):
 
 
 
-def model_rho(v: Measurement, model, loss, layout, u, robust=None, f_scale=1.0) -> np.ndarray:
-    """``(N, C)`` model values at every valid sample for unbounded parameters ``u``."""
-    prob = build_problem(v, model, loss, layout, robust, f_scale)
-    return np.asarray(rho_jit(prob, jnp.asarray(u)))[:v.n_samples]
+def model_rho(v: Measurement, model, layout, u) -> np.ndarray:
+    """``(N, C)`` model values at every valid sample for unbounded parameters ``u`` (the model
+    evaluated directly: no problem, padding or transformed data to build for it)."""
+    return np.asarray(model(layout.unpack(jnp.asarray(u)), v.wi, v.wo))
 
 
-def weight_by_noise(v, model, loss, layout, u, form, robust=None, f_scale=1.0, seed=0):
+def weight_by_noise(v, model, layout, u, form, seed=0):
     """``(measurement with sigma from the noise model at u, the estimate, rho at u)``."""
-    rho = model_rho(v, model, loss, layout, u, robust, f_scale)
+    rho = model_rho(v, model, layout, u)
     est = noise_model.estimate(v.values - rho, rho, form, seed)
     return _with_sigma(v, est.sigma(rho)), est, rho
 
@@ -448,7 +448,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
         u0, solved = coarse_start(data, model, loss, layout, u0, coarse_starts, seed, robust, f_scale, options)
     est = None
     if estimated:
-        data, est, rho = weight_by_noise(v, model, loss, layout, u0, form, robust, f_scale, seed)
+        data, est, rho = weight_by_noise(v, model, layout, u0, form, seed)
         if noise_model.negligible(v.values - rho, v.values):
             form, estimated, est, data = "none", False, None, dataclasses.replace(v, sigma=None)
 
@@ -464,7 +464,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     iterations = out.iterations
     if estimated:  # iteratively reweighted: refit while the noise estimate moves the weights by > 10%
         for _ in range(2):
-            new_data, new_est, rho = weight_by_noise(v, model, loss, layout, out.u, form, robust, f_scale, seed)
+            new_data, new_est, rho = weight_by_noise(v, model, layout, out.u, form, seed)
             if not noise_model.changed(est, new_est, rho):
                 est = new_est
                 break
@@ -516,7 +516,7 @@ def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS
                               f_scale, options)
         est = None
         if form in ("auto", "proportional", "additive"):
-            d, est, _ = weight_by_noise(v, model_obj, loss_obj, lay, u_c, form, robust, f_scale, seed)
+            d, est, _ = weight_by_noise(v, model_obj, lay, u_c, form, seed)
         starts_u.append(u_c)
         datas.append(d)
         ests.append(est)

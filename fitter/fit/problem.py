@@ -145,10 +145,6 @@ class Problem:
         B = gather(parts[3]) if with_meat else None
         return 0.5 * parts[2].sum(), A, g, B
 
-    def model_values(self, u):
-        """rho of the model at every (padded) sample, (Np, C)."""
-        return self.model.eval_features(self.layout.unpack(u), self.feats)
-
 
 jax.tree_util.register_dataclass(
     Problem, data_fields=["feats", "td", "rw", "fixed_pc", "n", "sum_scale"],  # n is data: no recompile per size

@@ -256,7 +256,8 @@ class FitResult:
                     lines.append(f"    {lab + ':':<16} {v:.6g} (fixed)")
                     continue
                 if not p.determined:
-                    txt = f"{v:.6g} (not determined: trades off with {', '.join(p.tradeoff) or 'others'})"
+                    own = [t for t in p.tradeoff if not p.per_channel or t.endswith(f"[{self.channels[i]}]")]
+                    txt = f"{v:.6g} (not determined: trades off with {', '.join(own or p.tradeoff) or 'others'})"
                 elif errs is not None and np.isfinite(errs[i]):
                     pct = f" ({abs(errs[i] / v) * 100:.2f}%)" if v != 0 else ""
                     txt = f"{v:.6g} +/- {errs[i]:.3g}{pct}"

@@ -216,7 +216,6 @@ _residuals_jit = jax.jit(lambda prob, u: prob.residuals(u))
 _jacobian_jit = jax.jit(lambda prob, u: jax.jacfwd(prob.residuals)(u))
 normal_equations_jit = jax.jit(lambda prob, u: prob.normal_equations(u))
 sandwich_jit = jax.jit(lambda prob, u: prob.sandwich_terms(u))
-rho_jit = jax.jit(lambda prob, u: prob.model_values(u))
 cost_jit = jax.jit(lambda prob, u: prob.cost(u))
 
 
