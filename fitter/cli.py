@@ -134,7 +134,7 @@ def _help(field: str, sub: str | None = None) -> str:
 
     f = FitSettings.model_fields[field]
     if sub is not None:
-        f = type(f.default_factory() if f.default_factory else f.default).model_fields[sub]
+        f = f.annotation.model_fields[sub]  # the sub-model's own field (building it would validate it)
     text = f.description or ""
     return text[0].upper() + text[1:] + "." if text else ""
 
@@ -144,8 +144,7 @@ def _default(field: str, sub: str | None = None):
 
     f = FitSettings.model_fields[field]
     if sub is not None:
-        base = f.default_factory() if f.default_factory else f.default
-        return getattr(base, sub)
+        f = f.annotation.model_fields[sub]
     return f.default_factory() if f.default_factory else f.default
 
 
@@ -190,6 +189,7 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
     """  # noqa: E501  (one line per paragraph: the help wraps them to the terminal)
     from .naming import safe_name, stem_of
     from .settings import validated
+    from .timing import TerminalProgress, recording
     from .workflow import finish, fit_measurement, load_input
 
     if models and model:
@@ -205,16 +205,18 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
                                    "observer": observer, "adaptation": adaptation})
     specs = _model_list(models) if models else [settings.model]
     command = "brdf-fit " + " ".join(sys.argv[1:])
-    measurement = load_input(path, settings)
-    fitted = [fit_measurement(measurement, settings, command, spec) for spec in specs]
-    label = name or stem_of(path)
-    stem = safe_name(label)
-    if len(fitted) > 1:
-        best = _rank_models([r for r, _ in fitted], out_dir, stem)
-        result, data = next((r, d) for r, d in fitted if r is best)
-    else:
-        result, data = fitted[0]
-    outcome = finish(result, data, settings, out_dir, label, progress=err.is_terminal)
+    with recording(TerminalProgress(err) if err.is_terminal else None) as timings:
+        measurement = load_input(path, settings)
+        fitted = [fit_measurement(measurement, settings, command, spec) for spec in specs]
+        label = name or stem_of(path)
+        stem = safe_name(label)
+        if len(fitted) > 1:
+            best = _rank_models([r for r, _ in fitted], out_dir, stem)
+            result, data = next((r, d) for r, d in fitted if r is best)
+        else:
+            result, data = fitted[0]
+        outcome = finish(result, data, settings, out_dir, label, progress=err.is_terminal)
+    err.print(timings.summary(), highlight=False, markup=False)
     if json_out:
         out.print_json(outcome.result.dumps())
     else:
@@ -537,6 +539,53 @@ def formats():
         t.add_row(name, " ".join(f.suffixes), f.description, "yes" if f.write else "no",
                   ", ".join(f.options) or "-")
     out.print(t)
+
+
+@app.callback()
+def _options(cache_dir: Optional[Path] = typer.Option(
+        None, "--cache-dir", metavar="DIR",
+        help="Folder for compiled solvers, shared by every later run (default: $FITTER_CACHE_DIR, else the "
+             "user cache folder; 'off' compiles afresh each time). See `brdf-fit cache info`.")):
+    """The options every command shares."""
+    from .cache import ENV
+
+    if cache_dir is not None:
+        os.environ[ENV] = str(cache_dir)  # this process and the batch workers it starts
+
+
+cache_app = typer.Typer(help="The compilation cache: fits compile their solvers once per machine and load "
+                             "them from here afterwards.", no_args_is_help=True)
+app.add_typer(cache_app, name="cache")
+
+
+@cache_app.command("info")
+def cache_info(json_out: bool = typer.Option(False, "--json", help="Print JSON for machines.")):
+    """Where the cache is, and how many entries and bytes each release holds."""
+    from .cache import info as cache_summary
+
+    s = cache_summary()
+    if json_out:
+        out.print_json(dumps_strict(s))
+        return
+    if not s["enabled"]:
+        out.print(f"the compilation cache is off (${s['env']} is set to off)")
+        return
+    out.print(f"cache folder [bold]{escape(s['location'])}[/]  ({s['entries']} entries for this release; "
+              f"{s['bytes'] / 1e6:.1f} MB in all)", highlight=False)
+    t = Table("release", "entries", "MB")
+    for name, v in s["versions"].items():
+        t.add_row(escape(name), str(v["entries"]), f"{v['bytes'] / 1e6:.1f}")
+    if s["versions"]:
+        out.print(t)
+
+
+@cache_app.command("clear")
+def cache_clear(old: bool = typer.Option(False, "--old", help="Keep this release's entries; drop older ones.")):
+    """Delete the cached executables (the next fit compiles again, then caches)."""
+    from .cache import clear, root
+
+    n = clear(old_only=old)
+    err.print(f"removed {n} release folder{'s' if n != 1 else ''} from {root()}")
 
 
 def _click_kind(e: BaseException) -> str | None:

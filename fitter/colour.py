@@ -24,9 +24,16 @@ import numpy as np
 
 from .errors import FitterError, UnknownNameError
 
-with warnings.catch_warnings():
-    warnings.simplefilter("ignore")
-    import colour
+
+@lru_cache(maxsize=1)
+def _colour():
+    """colour-science, imported on first use (it takes most of a second, and matplotlib with it)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import colour
+
+    return colour
+
 
 # working-space names users type -> colour-science colourspace names
 SPACES = {"srgb": "sRGB", "linear-srgb": "sRGB", "rec709": "sRGB", "acescg": "ACEScg",
@@ -34,6 +41,7 @@ SPACES = {"srgb": "sRGB", "linear-srgb": "sRGB", "rec709": "sRGB", "acescg": "AC
 SPACE_NAMES = {"sRGB": "linear sRGB (Rec.709 primaries, D65)", "ACEScg": "ACEScg (AP1 primaries, ACES white)",
                "Display P3": "linear Display P3 (P3 primaries, D65)"}
 OBSERVERS = {"2": "CIE 1931 2 Degree Standard Observer", "10": "CIE 1964 10 Degree Standard Observer"}
+COMMON_ILLUMINANTS = ("D65", "D50", "A", "E")  # in colour-science's table: no import to check them
 ADAPTATIONS = ("Bradford", "CAT02", "CAT16", "Von Kries", "XYZ Scaling", "none")
 GRID_NM = np.arange(360.0, 831.0, 1.0)
 
@@ -68,9 +76,9 @@ class ColourSettings:
         if obs not in OBSERVERS:
             raise UnknownNameError("observer", str(self.observer), OBSERVERS)
         object.__setattr__(self, "observer", obs)
-        if self.illuminant not in colour.SDS_ILLUMINANTS:
+        if self.illuminant not in COMMON_ILLUMINANTS and self.illuminant not in _colour().SDS_ILLUMINANTS:
             raise UnknownNameError("illuminant", self.illuminant,
-                                   [k for k in colour.SDS_ILLUMINANTS if len(k) <= 6])
+                                   [k for k in _colour().SDS_ILLUMINANTS if len(k) <= 6])
         if self.adaptation not in ADAPTATIONS:
             raise UnknownNameError("chromatic adaptation", self.adaptation, ADAPTATIONS)
 
@@ -89,6 +97,7 @@ class ColourSettings:
 @lru_cache(maxsize=32)
 def _grid_weights(settings: ColourSettings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(W_xyz (3, G), M (3, 3), white_xyz)``: ``XYZ = W_xyz @ R(GRID_NM)``, ``RGB = M @ XYZ``."""
+    colour = _colour()
     cmfs = colour.MSDS_CMFS[OBSERVERS[settings.observer]].copy().align(colour.SpectralShape(360, 830, 1))
     ill = colour.SDS_ILLUMINANTS[settings.illuminant].copy().align(colour.SpectralShape(360, 830, 1))
     cmf = np.asarray(cmfs.values, float).T  # (3, G)
@@ -148,12 +157,13 @@ def reducer(wavelengths_nm, settings: ColourSettings | None = None) -> Reducer:
 
 def xyz_to_lab(xyz, settings: ColourSettings) -> np.ndarray:
     """CIE L*a*b* relative to the illuminant's white (XYZ scaled so that white has Y = 1)."""
+    colour = _colour()
     _, _, white = _grid_weights(settings)
     return np.asarray(colour.XYZ_to_Lab(np.asarray(xyz, float), colour.XYZ_to_xy(white)))
 
 
 def delta_e2000(lab1, lab2) -> np.ndarray:
-    return np.asarray(colour.delta_E(lab1, lab2, method="CIE 2000"))
+    return np.asarray(_colour().delta_E(lab1, lab2, method="CIE 2000"))
 
 
 def rgb_to_xyz(rgb, settings: ColourSettings) -> np.ndarray:
@@ -168,6 +178,7 @@ def luminance_weights(settings: ColourSettings) -> np.ndarray:
 
 def dominant_wavelengths(settings: ColourSettings) -> np.ndarray:
     """Dominant wavelength (nm) of each primary of the working space, against its white."""
+    colour = _colour()
     cs = colour.RGB_COLOURSPACES[settings.space]
     cmfs = colour.MSDS_CMFS[OBSERVERS[settings.observer]]
     out = []

@@ -142,6 +142,28 @@ class Measurement:
                 "theta_o": np.arccos(np.clip(self.wo[:, 2], -1, 1)),
                 "theta_h": th, "theta_d": td, "phi_d": pd}
 
+    def coverage_deg(self) -> dict[str, list[float]]:
+        """``[min, max]`` of theta_i, theta_o, theta_h and theta_d over the valid samples (degrees),
+        from ranges alone: theta = arccos(z) is monotonic, and a table on a Rusinkiewicz grid
+        (MERL) has its angles in its bin centres, so no angle is computed per sample there."""
+        m = self.mask
+        if not m.any():
+            return {}
+        deg = lambda lo, hi: [float(np.degrees(lo)), float(np.degrees(hi))]  # noqa: E731
+        out = {}
+        for k, w in (("theta_i", self.wi), ("theta_o", self.wo)):
+            z = np.clip(w[m, 2], -1, 1)
+            out[k] = deg(np.arccos(z.max()), np.arccos(z.min()))
+        g = self.meta.grid
+        if g is not None and g.axes == ("theta_h", "theta_d", "phi_d"):
+            idx = np.unravel_index(g.index[m], g.shape)
+            for a, k in ((0, "theta_h"), (1, "theta_d")):
+                out[k] = deg(g.coords[a][idx[a].min()], g.coords[a][idx[a].max()])
+        else:
+            th, _, td, _ = geometry.directions_to_rusinkiewicz(self.wi[m], self.wo[m])
+            out.update(theta_h=deg(th.min(), th.max()), theta_d=deg(td.min(), td.max()))
+        return out
+
     def to_jax(self):
         """``(wi, wo, values, mask)`` as JAX arrays (zero-copy on CPU where the buffers allow)."""
         import jax.numpy as jnp
@@ -159,8 +181,7 @@ class Measurement:
     def summary(self) -> dict[str, Any]:
         """The facts ``brdf-fit info`` prints (JSON-ready)."""
         m = self.mask
-        ang = {k: np.degrees(v[m]) for k, v in self.angles().items()} if m.any() else {}
-        coverage = {k: [float(v.min()), float(v.max())] for k, v in ang.items() if k != "phi_d"}
+        coverage = self.coverage_deg()
         vals = self.values[m]
         value_range = {c: [float(vals[:, j].min()), float(vals[:, j].max())] if len(vals) else None
                        for j, c in enumerate(self.channels)}

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from .errors import FitterError
 from .settings import FitSettings
+from .timing import current, stage
 
 
 @dataclass
@@ -36,7 +37,10 @@ class Outcome:
 def load_input(path, s: FitSettings):
     from .io import load
 
-    return load(path, s.format, dict(s.options))
+    with stage("load") as st:
+        m = load(path, s.format, dict(s.options))
+        st["detail"] = f"{m.n_valid:,} valid samples, {m.n_channels} channels"
+    return m
 
 
 def fit_measurement(m, s: FitSettings, command: str | None = None, model: str | None = None,
@@ -95,19 +99,26 @@ def finish(result, m, s: FitSettings, out_dir, name: str, progress: bool = False
     if s.uncertainty == "none":
         result = without_errors(result)
     elif s.uncertainty == "mcmc":
-        result, png = posterior(result, m, out_dir, stem, s, progress)
+        with stage("posterior"):
+            result, png = posterior(result, m, out_dir, stem, s, progress)
         images.append(png)
     presets = []
     if s.exports:
         from .presets import export
 
-        presets = export(result, s.exports, out_dir, name)
+        with stage("export") as st:
+            presets = export(result, s.exports, out_dir, name)
+            st["detail"] = ", ".join(s.exports)
     report = None
     if s.report:
         from .report import build_report
 
-        report = build_report(result, m, out_dir, stem, presets=presets)
+        with stage("report"):
+            report = build_report(result, m, out_dir, stem, presets=presets)
     target = Path(fit_path) if fit_path else confined(out_dir, stem + ".fit.json")
+    t = current()
+    if t is not None:
+        result = dataclasses.replace(result, timings=t.to_json())
     write_text(target, result.dumps())
     return Outcome(result, m, target, presets, report, images)
 

@@ -1,4 +1,7 @@
+import atexit
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import jax
@@ -7,6 +10,11 @@ import pytest
 
 jax.config.update("jax_enable_x64", True)
 os.environ.setdefault("MPLBACKEND", "Agg")
+# one compilation cache for the whole run (this process and every CLI subprocess), never the
+# user's own; a developer may point FITTER_CACHE_DIR at a lasting folder to reuse it across runs
+if "FITTER_CACHE_DIR" not in os.environ:
+    os.environ["FITTER_CACHE_DIR"] = tempfile.mkdtemp(prefix="fitter-test-cache-")
+    atexit.register(shutil.rmtree, os.environ["FITTER_CACHE_DIR"], True)
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"

@@ -10,9 +10,12 @@ by a killed run) are removed on start.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import signal
+import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field
@@ -241,6 +244,37 @@ def _groups(todo: list[Task], job: Job) -> list[list[Task]]:
     return out + singles
 
 
+class _Flag:
+    def __init__(self):
+        self.set = False
+
+    def __bool__(self):
+        return self.set
+
+
+@contextlib.contextmanager
+def _interrupt_flag():
+    """A flag that Ctrl-C sets, besides raising KeyboardInterrupt as usual.  Python raises it at the
+    next bytecode, which may be inside a finaliser or a callback that swallows it ("Exception
+    ignored in ..."), and the batch would then run to the end; the driver checks the flag after
+    each task, so the interrupt is never lost."""
+    flag = _Flag()
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield flag  # not ours to change (a worker thread, or SIGINT ignored or handled by the caller)
+        return
+
+    def handler(signum, frame):
+        flag.set = True
+        signal.default_int_handler(signum, frame)
+
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def run_job(job: Job, job_path, *, workers: int | None = None, scheduler: str | None = None,
             force: bool = False, dry_run: bool = False, executor: str | None = None, progress=None,
             command: str = "brdf-fit batch") -> Summary:
@@ -279,34 +313,37 @@ def run_job(job: Job, job_path, *, workers: int | None = None, scheduler: str | 
         progress.start(len(tasks), len(tasks) - len(todo))
     ex = None
     try:
-        if groups:
-            ex = (_InProcess() if executor == "local" and workers == 1 else
-                  _Pool(min(workers, len(groups))) if executor == "local" else _Dask(workers, scheduler))
-        pending = {}
-        queue = list(groups)
-        window = max(1, workers) * (2 if executor == "dask" else 1)
-        while queue or pending:
-            while queue and len(pending) < window:
-                g = queue.pop(0)
-                for t in g:
-                    if progress is not None:
-                        progress.begin(t.name)
-                pending[ex.submit(run_group, [t.to_dict() for t in g])] = g
-            done = ex.wait(list(pending))
-            for f in done:
-                g = pending.pop(f)
-                try:
-                    outcomes = f.result()
-                except Exception as e:  # a worker died (killed, out of memory): those tasks fail alone
-                    outcomes = [{"name": t.name, "status": "failed", "model": t.settings["model"],
-                                 "message": f"worker lost: {type(e).__name__}: {e}"} for t in g]
-                for o in outcomes:
-                    t = by_name[o["name"]]
-                    manifest.record(t, sha[t.input], o)
-                    status[t.name] = o["status"]
-                    if progress is not None:
-                        progress.end(t.name, o)
-                manifest.save(job_path)
+        with _interrupt_flag() as stop:
+            if groups:
+                ex = (_InProcess() if executor == "local" and workers == 1 else
+                      _Pool(min(workers, len(groups))) if executor == "local" else _Dask(workers, scheduler))
+            pending = {}
+            queue = list(groups)
+            window = max(1, workers) * (2 if executor == "dask" else 1)
+            while queue or pending:
+                while queue and len(pending) < window:
+                    g = queue.pop(0)
+                    for t in g:
+                        if progress is not None:
+                            progress.begin(t.name)
+                    pending[ex.submit(run_group, [t.to_dict() for t in g])] = g
+                done = ex.wait(list(pending))
+                for f in done:
+                    g = pending.pop(f)
+                    try:
+                        outcomes = f.result()
+                    except Exception as e:  # a worker died (killed, out of memory): those tasks fail alone
+                        outcomes = [{"name": t.name, "status": "failed", "model": t.settings["model"],
+                                     "message": f"worker lost: {type(e).__name__}: {e}"} for t in g]
+                    for o in outcomes:
+                        t = by_name[o["name"]]
+                        manifest.record(t, sha[t.input], o)
+                        status[t.name] = o["status"]
+                        if progress is not None:
+                            progress.end(t.name, o)
+                    manifest.save(job_path)
+                if stop:  # Ctrl-C arrived where Python could not raise it (a finaliser swallows it)
+                    raise KeyboardInterrupt
     except KeyboardInterrupt:
         summary.interrupted = True
         if ex is not None:

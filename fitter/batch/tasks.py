@@ -153,12 +153,14 @@ def _failed(t: dict, e: BaseException, started: str, t0: float) -> dict:
 def run_task(t: dict) -> dict:
     """Fit one task end to end (:func:`fitter.workflow.run`); never raises for bad input (the
     outcome says ``failed``)."""
+    from ..timing import recording
     from ..workflow import run
 
     started, t0 = _now(), time.perf_counter()
     try:
-        outcome = run(t["input"], _settings(t), t["out_dir"], t["name"], command=t["command"],
-                      fit_path=t["result_path"])
+        with recording():  # the task's stages go into its fit JSON
+            outcome = run(t["input"], _settings(t), t["out_dir"], t["name"], command=t["command"],
+                          fit_path=t["result_path"])
         return _entry(t, outcome, started, t0)
     except Exception as e:  # one bad input fails alone
         return _failed(t, e, started, t0)

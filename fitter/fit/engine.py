@@ -18,13 +18,14 @@ from ..measurement import Measurement
 from ..models.albedo import plausibility
 from ..models.model import Model, parse_model
 from ..settings import DEFAULT_LOSS, DEFAULT_MODEL, DEFAULT_NOISE, DEFAULT_SOLVER  # noqa: E402  (one source)
+from ..timing import stage
 from . import noise as noise_model
 from . import transforms
 from .adequacy import assess, identifiability
 from .init import initial_guess
 from .layout import make_layout
 from .lm import outcome_at
-from .losses import LOSSES, METRICS, metrics
+from .losses import LOSSES, metrics
 from .problem import build_problem
 from .result import FitResult, ParameterResult
 from .solvers import SOLVERS, SolverOptions, compiled_call, cost_jit, lm_output, run_lm, sandwich_jit
@@ -200,12 +201,10 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
                                                 spec.units)
     if not out.converged:
         warnings.append(f"solver did not converge: {out.message}")
-    values = {n: jnp.asarray(p.value) for n, p in params.items()}
-    rho_m = np.asarray(model(values, jnp.asarray(v.wi), jnp.asarray(v.wo)))
-    sa = jnp.asarray(v.solid_angle) if v.solid_angle is not None else jnp.ones(v.n_samples)
-    met = metrics(jnp.asarray(rho_m), jnp.asarray(v.values), jnp.asarray(v.wi[:, 2]), sa,
-                  jnp.ones(v.n_samples, bool))
-    met = {k: float(met[k]) for k in METRICS}
+    values = {n: np.asarray(p.value) for n, p in params.items()}
+    rho_m = model(values, v.wi, v.wo)
+    sa = v.solid_angle if v.solid_angle is not None else np.ones(v.n_samples)
+    met = metrics(rho_m, v.values, v.wi[:, 2], sa, np.ones(v.n_samples, bool))
     pl = plausibility(model, {n: np.asarray(x) for n, x in values.items()})
     if not pl.plausible:
         why = [w for w, ok in (("negative values", pl.non_negative), ("not reciprocal", pl.reciprocal),
@@ -433,7 +432,8 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     """
     solver_entry = SOLVERS[solver]
     options = options or SolverOptions()
-    v, model, loss, layout, guess = prepare(measurement, model, loss, fix, init, untie, seed)
+    with stage("initial guess"):
+        v, model, loss, layout, guess = prepare(measurement, model, loss, fix, init, untie, seed)
     form = _noise_form(noise, v)
     estimated = form in ("auto", "proportional", "additive")
     if form == "none":
@@ -445,17 +445,23 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     u0 = start_point(layout, guess)
     solved = None
     if coarse_starts > 0:
-        u0, solved = coarse_start(data, model, loss, layout, u0, coarse_starts, seed, robust, f_scale, options)
+        with stage("coarse solve") as st:
+            u0, solved = coarse_start(data, model, loss, layout, u0, coarse_starts, seed, robust, f_scale, options)
+            st["detail"] = f"{coarse_starts} starts on {min(v.n_samples, COARSE_SAMPLES):,} samples"
     est = None
     if estimated:
-        data, est, rho = weight_by_noise(v, model, layout, u0, form, seed)
+        with stage("noise model"):
+            data, est, rho = weight_by_noise(v, model, layout, u0, form, seed)
         if noise_model.negligible(v.values - rho, v.values):
             form, estimated, est, data = "none", False, None, dataclasses.replace(v, sigma=None)
 
     def solve(d, u_start):
-        prob = build_problem(d, model, loss, layout, robust, f_scale)
-        return prob, solve_releasing_bounds(lambda x: solver_entry.run(prob, x, options),
-                                            lambda o: _cost(prob, o), u_start)
+        with stage("solve") as st:
+            prob = build_problem(d, model, loss, layout, robust, f_scale)
+            o = solve_releasing_bounds(lambda x: solver_entry.run(prob, x, options), lambda o: _cost(prob, o),
+                                       u_start)
+            st["detail"] = f"{o.iterations} iterations, cost {_cost(prob, o):.4g}"
+        return prob, o
 
     if solved is not None and solver == "lm" and not estimated:  # the coarse solve was the full one
         problem, out = build_problem(data, model, loss, layout, robust, f_scale), solved
@@ -464,7 +470,8 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     iterations = out.iterations
     if estimated:  # iteratively reweighted: refit while the noise estimate moves the weights by > 10%
         for _ in range(2):
-            new_data, new_est, rho = weight_by_noise(v, model, layout, out.u, form, seed)
+            with stage("noise model"):
+                new_data, new_est, rho = weight_by_noise(v, model, layout, out.u, form, seed)
             if not noise_model.changed(est, new_est, rho):
                 est = new_est
                 break
@@ -474,14 +481,16 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     if starts > 1:
         rng = np.random.default_rng(seed)
         best_cost = _cost(problem, out)
-        for _ in range(starts - 1):
-            trial = solver_entry.run(problem, u0 + rng.normal(0, 1.0, u0.shape), options)
-            c = _cost(problem, trial)
-            if np.isfinite(c) and c < best_cost * (1 - 1e-9):
-                out, best_cost = trial, c
+        with stage("restarts"):
+            for _ in range(starts - 1):
+                trial = solver_entry.run(problem, u0 + rng.normal(0, 1.0, u0.shape), options)
+                c = _cost(problem, trial)
+                if np.isfinite(c) and c < best_cost * (1 - 1e-9):
+                    out, best_cost = trial, c
     out = dataclasses.replace(out, iterations=iterations)
-    result = _finish(data, model, loss, solver, layout, problem, out, guess, robust, command,
-                     noise_form=form, noise_est=est, source=source_sha256)
+    with stage("errors"):
+        result = _finish(data, model, loss, solver, layout, problem, out, guess, robust, command,
+                         noise_form=form, noise_est=est, source=source_sha256)
     if starts > 1:
         result = dataclasses.replace(result, solver={**result.solver, "starts": starts})
     return result

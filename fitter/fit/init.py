@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.optimize import nnls
 
+from .._shapes import UP, bucket, pad_rows
 from ..measurement import Measurement
 from ..models.fresnel import gulbrandsen_to_nk
 from ..models.lobes import features
@@ -37,9 +38,10 @@ def _subsample(m: Measurement, n_max: int, seed: int = 0):
     return v.wi, v.wo, v.values, v.solid_angle
 
 
-def _bases(model: Model, params: dict, f):
-    """Each term's value with its amplitude set to 1: (terms, N, C)."""
-    return np.asarray(_bases_jit(model)({k: jnp.asarray(v) for k, v in params.items()}, f))
+def _bases(model: Model, params: dict, f, n: int):
+    """Each term's value with its amplitude set to 1: (terms, N, C), at the first ``n`` of the
+    (padded) feature rows."""
+    return np.asarray(_bases_jit(model)({k: np.asarray(v, float) for k, v in params.items()}, f))[:, :n]
 
 
 @functools.lru_cache(maxsize=32)
@@ -71,10 +73,16 @@ def _amplitudes(B, d, w):
     return a
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _residual(loss: Loss, m, d, cos_i):
+    return loss.residual(m, d, cos_i, 1.0)
+
+
 def _score(B, a, d, cos_i, loss: Loss, sa):
     """The loss per channel for amplitudes ``a``: (C,)."""
     m = np.einsum("tnc,tc->nc", B, a)
-    r = np.asarray(loss.residual(jnp.asarray(m), jnp.asarray(d), jnp.asarray(cos_i)[:, None], 1.0))
+    n, t = len(d), bucket(len(d))  # padded: one executable for every table size
+    r = np.asarray(_residual(loss, pad_rows(m, t), pad_rows(d, t), pad_rows(cos_i, t)[:, None]))[:n]
     w = np.ones(len(d)) if sa is None or not loss.solid_angle else sa
     return (w[:, None] * r * r).sum(0)
 
@@ -95,7 +103,8 @@ def fresnel_candidates(kind: str):
 
 def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max: int = 20000) -> dict:
     wi, wo, d, sa = _subsample(m, n_max, seed)
-    f = features(jnp.asarray(wi), jnp.asarray(wo))
+    n = len(wi)
+    f = features(pad_rows(wi, bucket(n), UP), pad_rows(wo, bucket(n), UP))
     cos_i = wi[:, 2]
     C = model.n_channels
     p = model.defaults()
@@ -117,7 +126,7 @@ def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max
         grids = [g[::2] for g in grids]
 
     def evaluate(q):
-        B = _bases(model, q, f)
+        B = _bases(model, q, f, n)
         a = _amplitudes(B, d, w)
         return a, _score(B, a, d, cos_i, loss, sa)
 

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..registry import Registry
 
@@ -92,9 +93,16 @@ def robustify(r, kind: str | None, f_scale: float):
     return r * jnp.sqrt(ratio)
 
 
-def metrics(rho_m, rho_d, cos_i, solid_angle, mask):
-    """All metrics (see module docstring), arrays (N, C), mask (N,)."""
-    return _metrics(rho_m, rho_d, cos_i, solid_angle, mask)
+def metrics(rho_m, rho_d, cos_i, solid_angle, mask) -> dict[str, float]:
+    """All metrics (see module docstring), arrays (N, C), mask (N,); the rows are padded to a bucket
+    length (masked out) so that one executable serves every table size."""
+    from .._shapes import bucket, pad_rows
+
+    n = len(mask)
+    t = bucket(n)
+    out = _metrics(*(pad_rows(np.asarray(a, float), t) for a in (rho_m, rho_d, cos_i, solid_angle)),
+                   pad_rows(np.asarray(mask, bool), t, False))
+    return {k: float(v) for k, v in out.items()}
 
 
 @jax.jit

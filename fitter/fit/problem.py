@@ -16,23 +16,25 @@ Two views of the residuals, one definition:
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from .._shapes import CHUNK, UP, bucket, pad_rows
 from ..measurement import Measurement
 from ..models.lobes import Features, features
 from ..models.model import Model
 from .layout import Layout
 from .losses import REL_FLOOR, Loss, robustify
 
-CHUNK = 16384
-
 
 def chunk_size(n: int) -> int:
-    """Samples per chunk of the normal-equation pass: 16384, or the next power of two for small data."""
-    return int(min(CHUNK, max(256, 1 << max(int(n) - 1, 1).bit_length())))
+    """Samples per chunk of the normal-equation pass: 16384, or the (power-of-two) bucket of small
+    data; the padded length :func:`fitter._shapes.bucket` is a whole number of chunks."""
+    return min(CHUNK, bucket(n))
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,7 +43,7 @@ class Problem:
     model1: Model  # the same model for one channel
     loss: Loss
     layout: Layout
-    feats: Features  # arrays (Np,), padded to a multiple of CHUNK
+    feats: Features  # arrays (Np,), padded to a bucket length (fitter._shapes)
     td: jnp.ndarray  # (C, Np) transformed data
     rw: jnp.ndarray  # (C, Np) residual multipliers; 0 for padding and masked samples
     fixed_pc: dict  # name -> (C,) values of fixed per-channel parameters
@@ -151,47 +153,43 @@ jax.tree_util.register_dataclass(
     meta_fields=["model", "model1", "loss", "layout", "robust", "f_scale", "chunk"])
 
 
-def _pad(a, n_pad, value):
-    a = jnp.asarray(a)
-    if n_pad == 0:
-        return a
-    pad = [(0, n_pad)] + [(0, 0)] * (a.ndim - 1)
-    return jnp.pad(a, pad, constant_values=value)
+@functools.partial(jax.jit, static_argnames=("loss", "has_sigma"))
+def _data_arrays(wi, wo, d, w, w_sum, sigma, loss: Loss, has_sigma: bool):
+    """Features, transformed data and residual multipliers of padded rows (zero weight), in one
+    compiled call per bucket length: no eager operation on data-sized arrays.  ``w_sum`` is the
+    weights' sum over the real rows (NumPy's), so that padding cannot even reorder that sum."""
+    f = features(wi, wo)
+    cos_i = wi[:, 2:3]
+    # normalise so that the objective is a mean over samples (tolerances are then scale-free)
+    rw = jnp.sqrt(w / jnp.maximum(w_sum, 1e-300))[:, None] * jnp.ones_like(d)
+    if loss.relative:
+        rw = rw / (d + REL_FLOOR)
+        td = d
+    else:
+        td = loss.transform(d, cos_i)
+    if has_sigma:
+        # the residual's standard deviation in the loss's space: relative residuals are
+        # (rho_m - rho_d) / (rho_d + floor), so their sd is sigma / (rho_d + floor)
+        scale = sigma / (d + REL_FLOOR) if loss.relative else jnp.abs(loss.derivative(d, cos_i)) * sigma
+        rw = rw / jnp.maximum(scale, 1e-300) * jnp.sqrt(w_sum)  # chi-square: undo the mean
+    return f, td.T, rw.T
 
 
 def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: Layout,
                   robust=None, f_scale=1.0) -> Problem:
     m = measurement.valid()
     n = m.n_samples
-    chunk = chunk_size(n)
-    n_pad = (-n) % chunk
-    if n == 0:
-        n_pad = chunk
-    f = features(jnp.asarray(m.wi), jnp.asarray(m.wo))
-    f = Features(*(_pad(a, n_pad, 1.0) for a in (f.cos_i, f.cos_o, f.cos_h, f.cos_d, f.cos_r)))
-    d = jnp.asarray(m.values)  # (N, C)
-    cos_i = jnp.asarray(m.wi[:, 2])[:, None]
-    w = jnp.ones(n) if m.weight is None else jnp.asarray(m.weight)
+    total = bucket(n)  # padded rows: zero weight, directions along the normal
+    w = np.ones(n) if m.weight is None else np.asarray(m.weight, float)
     if loss.solid_angle and m.solid_angle is not None:
-        w = w * jnp.asarray(m.solid_angle) / jnp.asarray(m.solid_angle).mean()
-    # normalise so that the objective is a mean over samples (tolerances are then scale-free)
-    rw = jnp.sqrt(w / jnp.maximum(w.sum(), 1e-300))[:, None] * jnp.ones_like(d)
-    if loss.relative:
-        rw = rw / (d + REL_FLOOR)
-        td = d
-    else:
-        td = loss.transform(d, cos_i)
-    sum_scale = float(n)  # residuals above are divided by sqrt(n) (a mean over samples)
-    if m.sigma is not None:
-        sum_scale = 1.0  # a chi-square: the residuals are already standardised
-        s = jnp.asarray(m.sigma)
-        # the residual's standard deviation in the loss's space: relative residuals are
-        # (rho_m - rho_d) / (rho_d + floor), so their sd is s / (rho_d + floor)
-        scale = s / (d + REL_FLOOR) if loss.relative else jnp.abs(loss.derivative(d, cos_i)) * s
-        rw = rw / jnp.maximum(scale, 1e-300) * jnp.sqrt(w.sum())  # chi-square: undo the mean
-    td = _pad(td, n_pad, 0.0).T
-    rw = _pad(rw, n_pad, 0.0).T
+        w = w * np.asarray(m.solid_angle) / np.asarray(m.solid_angle).mean()
+    sigma = np.ones_like(m.values) if m.sigma is None else np.asarray(m.sigma, float)
+    f, td, rw = _data_arrays(pad_rows(m.wi, total, UP), pad_rows(m.wo, total, UP),
+                             pad_rows(np.asarray(m.values, float), total), pad_rows(w, total), float(w.sum()),
+                             pad_rows(sigma, total, 1.0), loss, m.sigma is not None)
+    # residuals are divided by sqrt(n) (a mean over samples), unless sigma makes them a chi-square
+    sum_scale = float(n) if m.sigma is None else 1.0
     fixed_pc = {p.name: jnp.asarray(layout.values[p.name]) for p in model.params
                 if p.per_channel and not layout.vary[p.name]}
     return Problem(model, dataclasses.replace(model, n_channels=1), loss, layout, f, td, rw, fixed_pc, n,
-                   robust, f_scale, chunk, sum_scale)
+                   robust, f_scale, chunk_size(n), sum_scale)

@@ -116,6 +116,7 @@ class FitResult:
     statistics: dict = field(default_factory=dict)  # lmfit's ndata, nvarys, nfree, chisqr, redchi, aic, bic
     noise: dict | None = None  # the noise model and its estimate (see fitter.fit.noise)
     verdict: dict | None = None  # model adequacy (see fitter.fit.adequacy)
+    timings: dict | None = None  # wall-clock stages of the run that wrote it (see fitter.timing)
 
     # -- lmfit's names --------------------------------------------------------------------------
     @property
@@ -157,7 +158,8 @@ class FitResult:
                 "data": self.data, "provenance": self.provenance, "correlation": self.correlation,
                 "warnings": list(self.warnings), "plausibility": self.plausibility,
                 "conventions": self.conventions, **({"extra": self.extra} if self.extra else {}),
-                "statistics": self.statistics, "noise": self.noise, "verdict": self.verdict}
+                "statistics": self.statistics, "noise": self.noise, "verdict": self.verdict,
+                **({"timings": self.timings} if self.timings else {})}
 
     def dumps(self) -> str:
         """Strict JSON (no NaN or Infinity: values that are not numbers are written as null)."""
@@ -185,7 +187,7 @@ class FitResult:
                    tuple(d.get("warnings", ())), d.get("plausibility"), d.get("conventions", {}),
                    d.get("extra") or {},
                    {k: (float("nan") if v is None else v) for k, v in (d.get("statistics") or {}).items()},
-                   d.get("noise"), d.get("verdict"))
+                   d.get("noise"), d.get("verdict"), d.get("timings"))
 
     @classmethod
     def load(cls, path) -> FitResult:

@@ -113,6 +113,12 @@ class Plausibility(_Open):
     min_value: NumOrNull = None
 
 
+class Timings(_Closed):
+    stages: dict[Annotated[str, Field(max_length=64)], NumOrNull]
+    compile: NumOrNull = None
+    total: NumOrNull = None
+
+
 class FitJSON(_Closed):
     schema_: Literal["fitter.fit/1"] = Field(alias="schema")
     model: Annotated[str, Field(min_length=1, max_length=1000)]
@@ -137,6 +143,7 @@ class FitJSON(_Closed):
     statistics: Optional[dict[str, NumOrNull]] = None
     noise: Optional[dict[str, Any]] = None
     verdict: Optional[dict[str, Any]] = None
+    timings: Optional[Timings] = None
 
 
 def _where(loc) -> str:

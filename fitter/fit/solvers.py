@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..registry import Registry
+from ..timing import add_compile
 from . import transforms
 from .lm import RESULTS, converged, levenberg_marquardt
 
@@ -81,6 +82,7 @@ def compiled_call(key, fn, *args):
     if compiled is None:
         compiled = jax.jit(fn).lower(*args).compile()
         _COMPILED[sig] = compiled
+        add_compile(time.perf_counter() - t0)
         while len(_COMPILED) > COMPILED_MAX:
             _COMPILED.popitem(last=False)
     else:

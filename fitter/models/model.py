@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._shapes import UP, bucket, pad_rows
 from .._x64 import x64
 from ..errors import FitterError, UnknownNameError
 from ..registry import Registry
@@ -127,9 +128,20 @@ class Model:
     def __call__(self, p: dict, wi, wo):
         """rho(wi, wo) in 1/sr, shape (N, C); wi, wo are (N, 3) unit vectors, z-up (jitted, float64).
 
-        Parameter values may be anything array-like (numbers, lists, arrays)."""
-        p = {k: jnp.asarray(v, dtype=float) for k, v in p.items()}  # lists, numbers, arrays, tracers
-        return _jitted(self)(p, jnp.asarray(wi, dtype=float), jnp.asarray(wo, dtype=float))
+        Parameter values may be anything array-like (numbers, lists, arrays).  Concrete directions
+        are padded to a bucket length (:mod:`fitter._shapes`) and the result, a NumPy array, cut
+        back, so tables of any size share one executable; traced ones are evaluated as they are."""
+        if any(isinstance(x, jax.core.Tracer) for x in (wi, wo, *p.values())):
+            p = {k: jnp.asarray(v, dtype=float) for k, v in p.items()}
+            return _jitted(self)(p, jnp.asarray(wi, dtype=float), jnp.asarray(wo, dtype=float))
+        wi, wo = np.asarray(wi, float), np.asarray(wo, float)
+        if wi.ndim != 2 or wi.shape != wo.shape:
+            return np.asarray(_jitted(self)({k: np.asarray(v, float) for k, v in p.items()}, wi, wo))
+        n = wi.shape[0]
+        total = bucket(n)
+        out = _jitted(self)({k: np.asarray(v, float) for k, v in p.items()}, pad_rows(wi, total, UP),
+                            pad_rows(wo, total, UP))
+        return np.asarray(out)[:n]
 
 
 @functools.lru_cache(maxsize=128)

@@ -1,0 +1,169 @@
+"""Compile once: bucketed shapes (padding that changes no result), no recompilation for a second
+table size, and the persistent compilation cache (fitter.cache, `brdf-fit cache`).  Speed itself is
+measured in benchmarks/, never asserted here."""
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from fitter import _shapes, cache, synthetic
+from fitter.fit import fit, problem
+from fitter.models.model import parse_model
+
+P = {"kd": [0.3, 0.2, 0.1], "ks": [0.8, 0.7, 0.5], "alpha": 0.2, "eta": [0.2, 0.4, 1.4], "k": [3.5, 2.6, 1.9]}
+SPEC = "lambert+ggx*fresnel"
+
+
+def test_buckets_cover_and_waste_little():
+    sizes = np.unique(np.r_[np.arange(1, 5000, 7), np.geomspace(5000, 3e6, 400).astype(int)])
+    b = np.array([_shapes.bucket(n) for n in sizes])
+    assert np.all(b >= sizes) and np.all(np.diff(b) >= 0)
+    big = sizes > 16 * _shapes.CHUNK
+    assert np.all(b[big] % _shapes.CHUNK == 0) and np.all(b[big] / sizes[big] <= 1.0625 + 1e-12)
+    assert np.all(b[~big] / sizes[~big] <= np.maximum(2.0, 256.0 / sizes[~big]))
+    # a few executables serve every size: 1,000 sizes from 1 to 3 million fall in about 80 buckets
+    assert len(set(b)) < 100
+
+
+class _Compiles:
+    """Counts XLA compilations and persistent-cache loads while active (both mean a new executable)."""
+
+    def __init__(self):
+        self.on, self.events = False, []
+        jax.monitoring.register_event_duration_secs_listener(self._duration)
+        jax.monitoring.register_event_listener(self._event)
+
+    def _duration(self, name, secs, **kw):
+        if self.on and name == "/jax/core/compile/backend_compile_duration":
+            self.events.append(name)
+
+    def _event(self, name, **kw):
+        if self.on and name == "/jax/compilation_cache/cache_hits":
+            self.events.append(name)
+
+    def __enter__(self):
+        self.events, self.on = [], True
+        return self
+
+    def __exit__(self, *exc):
+        self.on = False
+
+
+@pytest.fixture(scope="module")
+def compiles():
+    return _Compiles()
+
+
+def test_a_second_table_size_compiles_nothing(compiles):
+    """Two tables of different sizes in one bucket: the second fit (guess, coarse starts, noise
+    model, solve, errors, metrics) runs entirely on executables the first one made."""
+    a = synthetic.scattered_measurement(SPEC, P, n=2600, noise=0.03, seed=1)
+    b = synthetic.scattered_measurement(SPEC, P, n=3700, noise=0.03, seed=2)
+    assert a.n_valid != b.n_valid and _shapes.bucket(a.n_valid) == _shapes.bucket(b.n_valid)
+    fit(a, SPEC)
+    with compiles as c:
+        r = fit(b, SPEC)
+    assert r.verdict["grade"] != "inadequate"
+    assert c.events == [], f"{len(c.events)} compilations for a second table size"
+
+
+def test_padding_changes_no_result(monkeypatch):
+    """Three more chunks of zero-weight padding: every number of the result is bit for bit the same
+    (the sums gain exact zeros, the chunks keep their size)."""
+    m = synthetic.scattered_measurement(SPEC, P, n=20000, noise=0.03, seed=3)  # 2 chunks: a real loop
+    base = fit(m, SPEC, coarse_starts=0)
+    orig = _shapes.bucket
+    monkeypatch.setattr(problem, "bucket", lambda n: orig(n) + 3 * min(_shapes.CHUNK, orig(n)))
+    monkeypatch.setattr(problem, "chunk_size", lambda n: min(_shapes.CHUNK, orig(n)))
+    padded = fit(m, SPEC, coarse_starts=0)
+    assert problem.bucket(m.n_valid) > orig(m.n_valid)
+    for name, p in base.parameters.items():
+        q = padded.parameters[name]
+        assert (q.value, q.stderr, q.stderr_robust) == (p.value, p.stderr, p.stderr_robust), name
+    assert padded.statistics == base.statistics and padded.metrics == base.metrics
+    assert padded.objective == base.objective and padded.correlation == base.correlation
+
+
+def test_model_on_padded_rows_equals_traced_evaluation():
+    model = parse_model(SPEC, 3)
+    m = synthetic.scattered_measurement(SPEC, P, n=777, seed=4)
+    direct = model(P, m.wi, m.wo)
+    traced = jax.jit(lambda wi, wo: model(P, wi, wo))(m.wi, m.wo)  # tracers: evaluated unpadded
+    assert direct.shape == (m.n_samples, 3)
+    np.testing.assert_allclose(direct, np.asarray(traced), rtol=1e-14, atol=0)
+
+
+def _brdf(*args, env):
+    return subprocess.run([sys.executable, "-m", "fitter.cli", *map(str, args)], capture_output=True, text=True,
+                          env=env, timeout=600)
+
+
+def _entries(folder):
+    return sorted(p.name for p in folder.rglob("*-cache"))
+
+
+def test_cache_fills_once_and_a_second_process_compiles_nothing(tmp_path):
+    from conftest import DATA
+
+    env = {**os.environ, cache.ENV: str(tmp_path / "xla")}
+    args = ("fit", DATA / "red-plastic.csv", "--model", "lambert+blinn-phong", "-o", tmp_path / "fits")
+    first = _brdf(*args, env=env)
+    assert first.returncode == 0, first.stderr
+    folder = tmp_path / "xla" / engine_version_key()
+    made = _entries(folder)
+    assert len(made) > 5 and oct(folder.stat().st_mode & 0o777) == "0o700"
+    second = _brdf(*args, env=env)
+    assert second.returncode == 0, second.stderr
+    assert _entries(folder) == made  # every executable came from the cache: nothing new was compiled
+    a = json.loads((tmp_path / "fits" / "red-plastic.fit.json").read_text())
+    info = _brdf("cache", "info", "--json", env=env)
+    s = json.loads(info.stdout)
+    assert s["location"] == str(folder) and s["entries"] == len(made) and s["bytes"] > 0
+    assert a["parameters"]["kd"]["value"]  # the fit itself is whole
+    cleared = _brdf("cache", "clear", env=env)
+    assert cleared.returncode == 0 and not folder.exists()
+
+
+def engine_version_key():
+    return cache.version_key()
+
+
+def test_concurrent_processes_share_an_empty_cache(tmp_path):
+    """Two fits started together on one empty cache (JAX's file lock guards every read and write):
+    both succeed with the same numbers, and the cache is then complete for a third."""
+    from conftest import DATA
+
+    env = {**os.environ, cache.ENV: str(tmp_path / "xla")}
+    procs = [subprocess.Popen([sys.executable, "-m", "fitter.cli", "fit", str(DATA / "red-plastic.csv"), "--model",
+                               "lambert+blinn-phong", "-o", str(tmp_path / f"fits{i}")], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
+    for p in procs:
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+        assert "Error reading persistent compilation cache" not in err
+    vals = [json.loads((tmp_path / f"fits{i}" / "red-plastic.fit.json").read_text())["parameters"] for i in range(2)]
+    assert vals[0] == vals[1]
+
+
+def test_cache_off_writes_nothing(tmp_path):
+    from conftest import DATA
+
+    env = {**os.environ, cache.ENV: "off", "HOME": str(tmp_path / "home"), "XDG_CACHE_HOME": str(tmp_path / "c")}
+    r = _brdf("--cache-dir", "off", "fit", DATA / "red-plastic.csv", "--model", "lambert", "-o", tmp_path / "f",
+              env=env)
+    assert r.returncode == 0, r.stderr
+    assert not (tmp_path / "c").exists() and not (tmp_path / "home").exists()
+    info = _brdf("cache", "info", env=env)
+    assert "off" in info.stdout
+
+
+def test_the_callers_own_jax_cache_is_respected(tmp_path):
+    code = ("import jax, sys; jax.config.update('jax_compilation_cache_dir', sys.argv[1]); "
+            "from fitter import cache; print(cache.enable()); print(jax.config.jax_compilation_cache_dir)")
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "mine")], capture_output=True, text=True,
+                       env={**os.environ, cache.ENV: str(tmp_path / "fitters")}, timeout=120)
+    assert r.stdout.split() == ["None", str(tmp_path / "mine")]
