@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
+import socket
 import tempfile
 from pathlib import Path
 
@@ -12,11 +14,13 @@ def atomic_path(path, suffix: str = ""):
     """Yield a temporary path beside ``path``; on success fsync it and rename it into place.
 
     The temporary name starts with ``.`` and ends with ``.tmp`` so that it never looks like a
-    result.  On error the temporary file is removed and ``path`` is untouched.
+    result, and names its writer (``~HOST-PID~``) so that a cleanup removes only the temporaries
+    of writers that are gone (:func:`stale`).  On error the temporary file is removed and ``path``
+    is untouched.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f"{suffix}.tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.~{owner()}~", suffix=f"{suffix}.tmp", dir=path.parent)
     os.close(fd)
     os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a result gets what any new file would
     try:
@@ -34,6 +38,42 @@ def atomic_path(path, suffix: str = ""):
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def owner() -> str:
+    """This writer, as temporary names carry it: ``HOST-PID`` (host without ``~`` or ``/``)."""
+    host = socket.gethostname().replace("~", "_").replace("/", "_") or "localhost"
+    return f"{host}-{os.getpid()}"
+
+
+_OWNER = re.compile(r"~([^~/]+)-(\d+)~")
+FOREIGN_AGE = 24 * 3600.0  # seconds after which another host's temporary counts as abandoned
+
+
+def stale(tmp: Path, now: float | None = None) -> bool:
+    """Whether the temporary ``tmp`` was left by a writer that is gone: a process of this host that
+    no longer runs, another host's file older than a day, or an unnamed (older fitter's) one older
+    than an hour.  A live writer's file is never stale, so two runs cannot delete each other's."""
+    import time
+
+    now = time.time() if now is None else now
+    try:
+        age = now - tmp.stat().st_mtime
+    except OSError:
+        return False
+    m = _OWNER.search(tmp.name)
+    if m is None:
+        return age > 3600.0
+    host, pid = m.group(1), int(m.group(2))
+    if host != owner().rsplit("-", 1)[0]:
+        return age > FOREIGN_AGE
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:  # another user's live process
+        return False
+    return False
 
 
 def _umask() -> int:

@@ -187,7 +187,7 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
 
     Example: brdf-fit fit data/gold-ggx.binary.gz --model lambert+ggx*fresnel --loss ngan
     """  # noqa: E501  (one line per paragraph: the help wraps them to the terminal)
-    from .naming import safe_name, stem_of
+    from .naming import safe_name, stem_of, writable_folder
     from .settings import validated
     from .timing import TerminalProgress, recording
     from .workflow import finish, fit_measurement, load_input
@@ -204,6 +204,7 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
                          spectral={"method": spectral, "space": space, "illuminant": illuminant,
                                    "observer": observer, "adaptation": adaptation})
     specs = _model_list(models) if models else [settings.model]
+    writable_folder(out_dir)
     command = "brdf-fit " + " ".join(sys.argv[1:])
     with recording(TerminalProgress(err) if err.is_terminal else None) as timings:
         measurement = load_input(path, settings)
@@ -362,20 +363,22 @@ def report_cmd(fit_json: Path = typer.Argument(..., help="A NAME.fit.json writte
 def export(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written by `brdf-fit fit`."),
            format: str = typer.Option("json", "--format", "-f", metavar="FORMATS",
                                       help="Comma-separated: vex, rsl, osl, mtlx, mitsuba, json, merl."),
-           out_dir: Path = typer.Option(Path("presets"), "--out", "-o", help="Folder for the preset files."),
+           out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Folder for the preset files "
+                                                  "(default: the fit's own folder, where `fit --export` writes them)."),
            name: Optional[str] = typer.Option(None, "--name", "-n", help="Material name (default: the fit's).")):
     """Write renderer presets from a saved fit: the seed's VEX/RSL shaders' parameters and
     self-contained shaders, OSL, MaterialX, Mitsuba 3 XML, JSON, or the fitted model as a MERL table.
     Every file states its conventions and, where the target cannot express the fit exactly, the
     error of the best approximation."""
     from .fit import FitResult
-    from .naming import stem_of
+    from .naming import stem_of, writable_folder
     from .presets import export as write_presets
     from .presets import parse_formats
 
     parse_formats(format)
     result = FitResult.load(fit_json)
-    for p in write_presets(result, format, out_dir, name or stem_of(fit_json)):
+    target = writable_folder(out_dir or fit_json.parent)
+    for p in write_presets(result, format, target, name or stem_of(fit_json)):
         out.print(f"wrote {p}")
 
 
@@ -461,6 +464,8 @@ def batch(job_file: Optional[Path] = typer.Argument(None, help="A batch job YAML
               f"results in {summary.out_dir} (index.html, manifest.json)")
     if summary.interrupted:
         err.print("interrupted: finished fits are kept; run the same command again to resume")
+    elif summary.aborted:
+        err.print(f"[red]error:[/] {escape(summary.aborted)}", highlight=False, soft_wrap=True)
     elif summary.failures:
         err.print(f"[red]{len(summary.failures)} fit(s) failed[/] (see the table)")
     if summary.exit_code:
@@ -614,6 +619,10 @@ def main(argv=None):
         sys.exit(130)
     except SystemExit:
         raise
+    except OSError as e:  # the filesystem (a full disk, a folder removed underneath): one line, not a traceback
+        where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+        err.print(f"[red]error:[/] {escape(where)}{escape(e.strerror or str(e))}", highlight=False, soft_wrap=True)
+        sys.exit(1)
     except Exception as e:  # usage errors from click, or from the copy of click typer carries
         kind = _click_kind(e)
         if kind == "usage":

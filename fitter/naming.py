@@ -25,6 +25,26 @@ def confined(directory, filename: str) -> Path:
     return target
 
 
+def writable_folder(directory, option: str = "--out") -> Path:
+    """``directory``, created if need be, after checking that files can be written there: asked
+    before any work, so a fit is never computed only to fail at its last step."""
+    import os
+    import tempfile
+
+    d = Path(directory)
+    if d.exists() and not d.is_dir():
+        raise FitterError(f"{option} {d}: is a file, not a folder")
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=d):
+            pass
+    except OSError as e:
+        raise FitterError(f"{option} {d}: cannot write there ({e.strerror or e})") from None
+    if not os.access(d, os.W_OK | os.X_OK):
+        raise FitterError(f"{option} {d}: cannot write there (permission denied)")
+    return d
+
+
 def stem_of(path) -> str:
     name = Path(path).name
     for suf in (".binary.gz", ".fit.json"):

@@ -66,6 +66,7 @@ BAD = [
     ({"inputs": [{"path": "in/m00.csv", "exports": ["mitsuba", "mtlxx"]}]}, 3, r"unknown preset format 'mtlxx'"),
     ({"inputs": [{"path": "in/nothere.csv"}]}, 2, r"inputs\[0\]\.path: no such file: 'in/nothere.csv'"),
     ({"inputs": [{"path": "in/*.exr"}]}, 2, r"inputs\[0\]\.path: glob matches no file"),
+    ({"inputs": [{"path": "/proc/**/*.csv"}]}, 2, r"inputs\[0\]\.path: '/proc/\*\*/\*\.csv' walks a system folder"),
     ({"inputs": [{"path": "in/m00.csv"}], "rank_by": "aicc"}, 3, r"rank_by: unknown ranking 'aicc'; did you mean 'aic'\?"),
     ({"inputs": []}, 1, r"inputs: "),
 ]
@@ -272,3 +273,71 @@ def test_one_settings_model_behind_the_cli_and_the_yaml(tmp_path):
     help_text = CliRunner().invoke(app, ["fit", "--help"], terminal_width=200).output
     desc = FitSettings.model_fields["noise"].description
     assert desc.split(" (")[0] in " ".join(help_text.split())
+
+
+# -- data safety: one run per output folder, temporaries of live writers kept, lost Dask workers --
+def test_globs_are_bounded_in_files_and_time(tmp_path, monkeypatch):
+    from fitter.batch import schema
+
+    make_inputs(tmp_path / "in", 3, samples=50)
+    monkeypatch.setattr(schema, "MAX_GLOB_FILES", 2)
+    with pytest.raises(schema.GlobError, match="matches more than 2 files"):
+        schema.expand(tmp_path, "in/*.csv")
+    monkeypatch.setattr(schema, "MAX_GLOB_FILES", 100)
+    monkeypatch.setattr(schema, "MAX_GLOB_SECONDS", -1.0)
+    with pytest.raises(schema.GlobError, match="still being listed"):
+        schema.expand(tmp_path, "**/*.csv")
+
+
+def test_a_second_run_on_a_locked_folder_is_refused_and_touches_nothing(tmp_path):
+    from fitter.batch.runner import folder_lock
+
+    make_inputs(tmp_path / "in", 2, samples=300)
+    job_path = write_job(tmp_path / "job.yaml", _job(tmp_path, workers=1))
+    out = tmp_path / "out"
+    out.mkdir()
+    with folder_lock(out):  # what a running batch holds
+        r = _cli("batch", job_path)
+        assert r.returncode == 2 and "in use by another batch run" in r.stderr and f"-{os.getpid()}" in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+        assert sorted(p.name for p in out.iterdir()) == [".fitter-batch.lock"]
+    r = _cli("batch", job_path)  # the holder is gone: the folder is free again
+    assert r.returncode == 0, r.stderr
+
+
+def test_cleanup_removes_only_the_temporaries_of_writers_that_are_gone(tmp_path):
+    from fitter.atomic import owner
+
+    make_inputs(tmp_path / "in", 1, samples=300)
+    job_path = write_job(tmp_path / "job.yaml", _job(tmp_path, workers=1))
+    out = tmp_path / "out"
+    out.mkdir()
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    host = owner().rsplit("-", 1)[0]
+    files = {"live": f".m00.fit.json.~{owner()}~a1.tmp",  # another run of this host, still writing
+             "dead": f".m00.fit.json.~{host}-{int(dead.stdout)}~b2.tmp",
+             "foreign": ".m00.fit.json.~some-other-host-1~c3.tmp",  # a Dask worker elsewhere, recent
+             "old-unnamed": ".m00.fit.json.d4.tmp"}
+    for name in files.values():
+        (out / name).write_text("partial")
+    two_hours_ago = time.time() - 7200
+    os.utime(out / files["old-unnamed"], (two_hours_ago, two_hours_ago))
+    s = run_job(load_job(job_path), job_path)
+    assert s.exit_code == 0
+    left = {k for k, name in files.items() if (out / name).exists()}
+    assert left == {"live", "foreign"}
+    assert any("removed 2 temporary" in n for n in s.notes)
+
+
+def test_a_dask_cluster_without_workers_times_out_cleanly(tmp_path, monkeypatch):
+    distributed = pytest.importorskip("distributed")
+    make_inputs(tmp_path / "in", 2, samples=300)
+    job_path = write_job(tmp_path / "job.yaml", {**_job(tmp_path), "executor": "dask"})
+    monkeypatch.setenv("FITTER_DASK_WORKER_TIMEOUT", "2")
+    with distributed.LocalCluster(n_workers=0, dashboard_address=None, host="127.0.0.1") as cluster:
+        t = time.perf_counter()
+        s = run_job(load_job(job_path), job_path, scheduler=cluster.scheduler_address)
+        took = time.perf_counter() - t
+    assert s.exit_code == 1 and not s.interrupted and "no worker for 2 s" in s.aborted and "resume" in s.aborted
+    assert took < 60 and set(s.status.values()) == {"not run"}
+    assert (tmp_path / "out" / "index.html").exists()  # the summary and index are still written

@@ -2,7 +2,9 @@
 page raw, and every file fitter writes parses with a strict parser of its language."""
 import html
 import json
+import os
 import pickle
+import time
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
@@ -357,3 +359,212 @@ def test_damaged_files_and_bad_options_are_one_line_refusals(tmp_path, capsys):
     for args, needle in cases:
         code, err = _main(args, capsys)
         assert code == 2 and needle in err and "internal error" not in err, (args, err)
+
+
+# -- wrong acceptances: each refused with its file, line or field --------------------------------
+TABLE_HEAD = "# fitter-table 1\n# quantity: brdf\n# angles: degrees\n"
+
+
+def _table(header="theta_i,phi_i,theta_o,phi_o,R,G,B", rows=None):
+    rows = rows or [f"{10 + i},0,{20 + i},180,0.{i + 1},0.2,0.3" for i in range(6)]
+    return TABLE_HEAD + header + "\n" + "\n".join(rows) + "\n"
+
+
+ALTA_HEAD = "#DIM 3 1\n#PARAM_IN RUSIN_TH_TD_PD\n#PARAM_OUT INV_STERADIAN\n"
+WRONG = {
+    "digit separator": ("t.csv", _table(rows=["10,0,20,180,1_000,0.2,0.3"]), "'1_000' is not a plain number"),
+    "unnamed column": ("t.csv", _table("theta_i,phi_i,theta_o,phi_o,R,,B"), "column 6 has no name"),
+    "misspelt weight": ("t.csv", _table("theta_i,phi_i,theta_o,phi_o,R,G,B,wieght",
+                                        [f"{10 + i},0,{20 + i},180,0.1,0.2,0.3,1" for i in range(4)]),
+                        "did you mean 'weight'"),
+    "all weights zero": ("t.csv", _table("theta_i,phi_i,theta_o,phi_o,R,G,B,weight",
+                                         [f"{10 + i},0,{20 + i},180,0.1,0.2,0.3,0" for i in range(4)]),
+                         "every weight is 0"),
+    "not a wavelength": ("t.csv", _table("theta_i,phi_i,theta_o,phi_o,1e9nm", ["10,0,20,180,0.2"]),
+                         "looks like a wavelength"),
+    "negative wavelength column": ("t.csv", _table("theta_i,phi_i,theta_o,phi_o,-500nm", ["10,0,20,180,0.2"]),
+                                   "looks like a wavelength"),
+    "azimuth of 1e300": ("t.csv", _table(rows=["10,1e300,20,180,0.1,0.2,0.3"]), "not an azimuth"),
+    "BRDF of 1e300": ("t.csv", _table(rows=["10,0,20,180,1e300,0.2,0.3", "12,0,22,180,0.1,0.2,0.3"]),
+                      "not a plausible BRDF"),
+    "all negative": ("t.csv", _table(rows=[f"{10 + i},0,20,180,-0.1,-0.2,-0.3" for i in range(3)]),
+                     "is zero or negative: nothing to fit"),
+    "all zero": ("t.csv", _table(rows=[f"{10 + i},0,20,180,0,0,0" for i in range(3)]), "is zero: nothing to fit"),
+    "ALTA zero outputs": ("a.alta", "#DIM 3 0\n#PARAM_IN RUSIN_TH_TD_PD\n#PARAM_OUT INV_STERADIAN\n0.1 0.2 0.3\n",
+                          "#DIM says 0 outputs"),
+    "ALTA negative outputs": ("a.alta", "#DIM 3 -2\n#PARAM_IN RUSIN_TH_TD_PD\n#PARAM_OUT INV_STERADIAN\n0.1 0.2 0.3\n",
+                              "#DIM says -2 outputs"),
+    "ALTA theta_h of 10 rad": ("a.alta", ALTA_HEAD + "0.1 0.2 0.3 0.5\n10 0.2 0.3 0.5\n", "theta_h = 10 outside"),
+    "optical n < 0": ("o.yml", "DATA:\n  - type: tabulated nk\n    data: |\n      0.4 -1.5 3.0\n      0.7 1.2 3.0\n",
+                      "n = -1.5 must be positive"),
+    "optical k < 0": ("o.yml", "DATA:\n  - type: tabulated nk\n    data: |\n      0.4 1.5 -3\n      0.7 1.2 3.0\n",
+                      "k = -3 must be >= 0"),
+    "one spectral cell of 500": ("s.spd", "wavelength,reflectance\n" + "".join(f"{w},0.4\n" for w in range(400, 700, 10))
+                                 + "700,500\n", "reflectance 500 (the scan's other values are fractions)"),
+    "negative wavelengths": ("s.spd", "wavelength,reflectance\n" + "".join(f"{w},0.4\n" for w in range(-300, 0, 30)),
+                             "are not where reflectance is measured"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(WRONG))
+def test_wrong_acceptances_are_refused_with_a_reason(case, tmp_path, capsys):
+    name, text, needle = WRONG[case]
+    path = tmp_path / name
+    path.write_text(text)
+    code, err = _main(["info", str(path)], capsys)
+    assert code == 2 and needle in err and "internal error" not in err, err
+    assert len(err.strip().splitlines()) == 1 and str(path) in err
+
+
+def test_one_percent_scan_with_a_true_value_above_one_hundred_is_still_percent(tmp_path):
+    """A scan in percent (median above 1.5) with one fluorescent reading of 120% is read, not refused."""
+    from fitter import load
+
+    path = tmp_path / "p.spd"
+    path.write_text("wavelength,reflectance\n" + "".join(f"{w},40\n" for w in range(400, 700, 10)) + "700,120\n")
+    m = load(path)
+    assert np.isclose(m.values.max() * np.pi, 1.2) and any("percent" in n for n in m.meta.notes)
+
+
+def test_output_folder_problems_are_found_before_any_work(tmp_path, capsys):
+    from conftest import DATA
+
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    t = time.perf_counter()
+    code, err = _main(["fit", str(DATA / "grey-felt.alta"), "-m", "lambert", "-o", str(afile)], capsys)
+    assert code == 2 and "is a file, not a folder" in err and time.perf_counter() - t < 5
+    locked = tmp_path / "ro"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        if os.access(locked, os.W_OK):  # root writes anywhere: /proc refuses everyone
+            locked = Path("/proc/fitter-out")
+        code, err = _main(["fit", str(DATA / "grey-felt.alta"), "-m", "lambert", "-o", str(locked)], capsys)
+        assert code == 2 and "cannot write there" in err, err
+    finally:
+        (tmp_path / "ro").chmod(0o700)
+
+
+def test_a_fit_without_values_is_refused_by_every_reader(small_fit, tmp_path, capsys):
+    d = json.loads(small_fit[1].dumps())
+    d["parameters"]["kd"]["value"] = [None, 0.2, 0.1] if isinstance(d["parameters"]["kd"]["value"], list) else None
+    path = tmp_path / "nan.fit.json"
+    path.write_text(json.dumps(d))
+    for cmd in (["report", str(path)], ["export", str(path), "--format", "json"], ["posterior", str(path)]):
+        code, err = _main(cmd, capsys)
+        assert code == 2 and "field parameters.kd.value" in err and "valid number" in err, (cmd, err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["nan.fit.json"]  # nothing written
+
+
+def test_filesystem_errors_are_one_line(tmp_path, capsys, monkeypatch):
+    """A full disk (ENOSPC) while writing: one line, exit 1, and no partial file left behind."""
+    import errno
+
+    from conftest import DATA
+
+    from fitter import atomic
+
+    real = atomic.atomic_path
+
+    class Full:
+        def __init__(self, path, suffix=""):
+            self.cm = real(path, suffix)
+
+        def __enter__(self):
+            return self.cm.__enter__()
+
+        def __exit__(self, *exc):
+            err = OSError(errno.ENOSPC, "No space left on device", "fits/x.fit.json")
+            self.cm.__exit__(OSError, err, None)
+            raise err
+
+    monkeypatch.setattr(atomic, "atomic_path", Full)
+    out = tmp_path / "fits"
+    code, err = _main(["fit", str(DATA / "grey-felt.alta"), "-m", "lambert", "-o", str(out)], capsys)
+    assert code == 1 and "No space left on device" in err and "internal error" not in err
+    assert list(out.iterdir()) == []
+
+
+# -- fuzzing the text readers: any text is a Measurement or one clean refusal, never a traceback --
+_CELL = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.integers(-10**400, 10**400).map(str),
+                  st.sampled_from(["", " ", "nan", "-inf", "1_000", "1e309", "0x10", "١٢", "1,5", "--", "#", "\x00"]),
+                  st.text(max_size=6))
+@st.composite
+def _mutated(draw, lines):
+    """``lines`` (a valid file) with 0-3 mutations: a cell replaced by a hostile one, a cell dropped
+    or added, a line removed or duplicated.  About a third of the examples stay valid."""
+    lines = list(lines)
+    for _ in range(draw(st.integers(0, 3))):
+        k = draw(st.integers(0, len(lines) - 1))
+        cells = lines[k].split(",") if "," in lines[k] else lines[k].split(" ")
+        sep = "," if "," in lines[k] else " "
+        op = draw(st.sampled_from(["cell", "cell", "drop", "add", "remove line", "duplicate line"]))
+        j = draw(st.integers(0, len(cells) - 1))
+        if op == "cell":
+            cells[j] = draw(_CELL)
+        elif op == "drop" and len(cells) > 1:
+            del cells[j]
+        elif op == "add":
+            cells.insert(j, draw(_CELL))
+        if op in ("cell", "drop", "add"):
+            lines[k] = sep.join(cells)
+        elif op == "remove line" and len(lines) > 2:
+            del lines[k]
+        elif op == "duplicate line":
+            lines.insert(k, lines[k])
+    return "\n".join(lines) + "\n"
+
+
+@st.composite
+def _table_text(draw):
+    rows = draw(st.lists(st.tuples(st.floats(0, 89), st.floats(-180, 180), st.floats(0, 89), st.floats(-180, 180),
+                                   st.floats(0, 5), st.floats(0.01, 5)), min_size=1, max_size=6))
+    head = ["# fitter-table 1", "# quantity: brdf", "# angles: degrees", "theta_i,phi_i,theta_o,phi_o,R,G,B"]
+    return draw(_mutated(head + [",".join(f"{x:.6g}" for x in r[:5]) + f",{r[5]:.6g},{r[4]:.6g}" for r in rows]))
+
+
+@st.composite
+def _alta_text(draw):
+    rows = draw(st.lists(st.tuples(st.floats(0, 1.5), st.floats(0, 1.5), st.floats(0, 3.1), st.floats(0.01, 9)),
+                         min_size=1, max_size=6))
+    head = ["#DIM 3 1", "#PARAM_IN RUSIN_TH_TD_PD", "#PARAM_OUT INV_STERADIAN"]
+    return draw(_mutated(head + [" ".join(f"{x:.6g}" for x in r) for r in rows]))
+
+
+def _read_or_refuse(tmp_path, name, text):
+    from fitter import load
+    from fitter.errors import FitterError
+
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8", errors="surrogatepass")
+    try:
+        m = load(path)
+    except FitterError as e:
+        assert "\n" not in str(e).strip(), str(e)
+        return
+    assert np.isfinite(m.values[m.mask]).all() and np.isfinite(m.wi).all() and np.isfinite(m.wo).all()
+    assert (m.wi[m.mask, 2] > 0).all() and (m.wo[m.mask, 2] > 0).all()
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(text=_table_text())
+def test_fuzzed_tables_load_or_are_refused_cleanly(tmp_path, text):
+    _read_or_refuse(tmp_path, "fuzz.csv", text)
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(text=_alta_text())
+def test_fuzzed_alta_files_load_or_are_refused_cleanly(tmp_path, text):
+    _read_or_refuse(tmp_path, "fuzz.alta", text)
+
+
+def test_exr_ranges_beyond_their_axis_are_refused_not_wrapped(capsys):
+    from conftest import DATA
+
+    exr = str(DATA / "blue-paint-slice.exr")
+    for opt, needle in (("x_range=0,3.5", "x_range 0,3.5 lies outside [0, 1.5708]"),
+                        ("y_range=0,90", "y_range 0,90 lies outside"), ("phi_d=100", "phi_d 100 is more than a turn"),
+                        ("x_range=0,inf", "lies outside")):
+        code, err = _main(["info", exr, "-O", opt], capsys)
+        assert code == 2 and needle in err, (opt, err)

@@ -72,6 +72,7 @@ class Summary:
     interrupted: bool = False
     seconds: float = 0.0
     notes: list = field(default_factory=list)
+    aborted: str | None = None  # why the run stopped early without an interrupt (no Dask worker left)
 
     @property
     def failures(self) -> list[tuple[str, str]]:
@@ -79,7 +80,7 @@ class Summary:
 
     @property
     def exit_code(self) -> int:
-        return 130 if self.interrupted else (1 if self.failures else 0)
+        return 130 if self.interrupted else (1 if self.failures or self.aborted else 0)
 
 
 # -- ranking ------------------------------------------------------------------------------------
@@ -184,6 +185,10 @@ class _Pool(_Local):
             self.ex.shutdown(wait=True)
 
 
+class WorkersLost(FitterError):
+    pass
+
+
 class _Dask:
     def __init__(self, workers: int, scheduler: str | None):
         try:
@@ -205,9 +210,26 @@ class _Dask:
         return self.client.submit(fn, arg, pure=False)
 
     def wait(self, futures):
+        """The futures done next; ``WorkersLost`` when the cluster has had no worker for
+        ``FITTER_DASK_WORKER_TIMEOUT`` seconds (default 120): a scheduler whose workers all vanished
+        would otherwise be waited on forever."""
         from distributed import wait as dask_wait
 
-        return dask_wait(futures, return_when="FIRST_COMPLETED").done
+        limit = float(os.environ.get("FITTER_DASK_WORKER_TIMEOUT", "120"))
+        alone_since = None
+        while True:
+            try:
+                return dask_wait(futures, timeout=min(5.0, limit), return_when="FIRST_COMPLETED").done
+            except TimeoutError:
+                pass
+            workers = self.client.scheduler_info().get("workers", {})
+            if workers:
+                alone_since = None
+                continue
+            alone_since = alone_since or time.monotonic()
+            if time.monotonic() - alone_since >= limit:
+                raise WorkersLost(f"the Dask cluster has had no worker for {limit:g} s ({self.client.scheduler.address}); "
+                                  "finished fits are kept: run the job again to resume")
 
     def close(self, cancel=False):
         self.client.close()
@@ -216,14 +238,47 @@ class _Dask:
 
 
 def _clean_temporaries(out_dir: Path) -> int:
+    """Remove the temporary files of writers that are gone (never a live run's: :func:`stale`)."""
+    from ..atomic import stale
+
     n = 0
     for p in out_dir.glob(".*.tmp"):
-        try:
-            p.unlink()
-            n += 1
-        except OSError:
-            pass
+        if stale(p):
+            with contextlib.suppress(OSError):
+                p.unlink()
+                n += 1
     return n
+
+
+LOCK = ".fitter-batch.lock"
+
+
+@contextlib.contextmanager
+def folder_lock(out_dir: Path):
+    """Hold ``OUT/.fitter-batch.lock`` (an advisory ``flock`` with the holder's host and pid in it)
+    for the run: a second batch on the same output folder is refused with one line naming the
+    holder, instead of interleaving its manifest writes with ours.  The operating system drops
+    the lock when its holder exits, however it exits, so a killed run never leaves it stuck."""
+    import fcntl
+
+    from ..atomic import owner
+
+    path = out_dir / LOCK
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        holder = os.pread(fd, 200, 0).decode("utf-8", "replace").strip() or "unknown"
+        os.close(fd)
+        raise FitterError(f"{out_dir} is in use by another batch run ({holder}); wait for it to finish, "
+                          "or give this job another output folder (output.dir)") from None
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"pid {owner()}\n".encode(), 0)
+        yield
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
 
 
 def _groups(todo: list[Task], job: Job) -> list[list[Task]]:
@@ -279,10 +334,20 @@ def run_job(job: Job, job_path, *, workers: int | None = None, scheduler: str | 
             force: bool = False, dry_run: bool = False, executor: str | None = None, progress=None,
             command: str = "brdf-fit batch") -> Summary:
     """Run (or with ``dry_run`` only plan) a job.  ``progress`` is a :class:`Progress`-like object
-    with ``start(total, done)``, ``begin(name)``, ``end(name, outcome)`` and ``stop()``."""
+    with ``start(total, done)``, ``begin(name)``, ``end(name, outcome)`` and ``stop()``.  A run
+    holds the output folder's lock (:func:`folder_lock`) from reading the manifest to writing the
+    index, so two runs on one folder cannot lose each other's entries."""
     t_start = time.perf_counter()
     tasks = plan(job, job_path, command)
     out_dir = Path(tasks[0].out_dir)
+    if dry_run:
+        return _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, True, executor, progress)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with folder_lock(out_dir):
+        return _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, False, executor, progress)
+
+
+def _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, dry_run, executor, progress):
     executor = "dask" if scheduler else (executor or job.executor)
     workers = workers or job.workers or os.cpu_count() or 1
     scheduler = scheduler or job.scheduler
@@ -303,7 +368,6 @@ def run_job(job: Job, job_path, *, workers: int | None = None, scheduler: str | 
     if dry_run:
         summary.seconds = time.perf_counter() - t_start
         return summary
-    out_dir.mkdir(parents=True, exist_ok=True)
     removed = _clean_temporaries(out_dir)
     if removed:
         summary.notes.append(f"removed {removed} temporary file(s) left by an interrupted run")
@@ -344,8 +408,9 @@ def run_job(job: Job, job_path, *, workers: int | None = None, scheduler: str | 
                     manifest.save(job_path)
                 if stop:  # Ctrl-C arrived where Python could not raise it (a finaliser swallows it)
                     raise KeyboardInterrupt
-    except KeyboardInterrupt:
-        summary.interrupted = True
+    except (KeyboardInterrupt, WorkersLost) as e:
+        summary.interrupted = isinstance(e, KeyboardInterrupt)
+        summary.aborted = None if summary.interrupted else str(e)
         if ex is not None:
             ex.close(cancel=True)
             ex = None

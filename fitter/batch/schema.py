@@ -9,6 +9,7 @@ Paths in a job file are relative to the job file's folder.  YAML is read with th
 from __future__ import annotations
 
 import glob as globmod
+import os
 from pathlib import Path
 from typing import Literal, Optional
 
@@ -185,7 +186,10 @@ def load_job(path) -> Job:
         raise InputError(path, f"{_dotted(loc)}: {_message(first, Job)}{more}", line=line) from None
     base = path.resolve().parent
     for i, inp in enumerate(job.inputs):
-        matches = expand(base, inp.path)
+        try:
+            matches = expand(base, inp.path)
+        except GlobError as e:
+            raise InputError(path, f"inputs[{i}].path: {e}", line=lines.get(("inputs", i, "path"))) from None
         if not matches:
             what = "glob matches no file" if globmod.has_magic(inp.path) else "no such file"
             raise InputError(path, f"inputs[{i}].path: {what}: '{inp.path}' (relative to {base})",
@@ -196,12 +200,38 @@ def load_job(path) -> Job:
     return job
 
 
+MAX_GLOB_FILES = 100_000  # files one input's glob may match
+MAX_GLOB_SECONDS = 20.0  # and the time it may take to list them
+SYSTEM_FOLDERS = ("/proc", "/sys", "/dev")
+
+
+class GlobError(ValueError):
+    pass
+
+
 def expand(base: Path, pattern: str) -> list[Path]:
+    """The files ``pattern`` names (a path or a glob, relative to ``base``), bounded: a glob that
+    walks a system folder, matches more than ``MAX_GLOB_FILES`` files or takes more than
+    ``MAX_GLOB_SECONDS`` to list raises :class:`GlobError` instead of running on (a recursive
+    glob over /proc never ends)."""
+    import time
+
     p = Path(pattern).expanduser()
     full = p if p.is_absolute() else base / p
-    if globmod.has_magic(pattern):
-        return sorted(Path(x) for x in globmod.glob(str(full), recursive=True) if Path(x).is_file())
-    return [full] if full.is_file() else []
+    if not globmod.has_magic(pattern):
+        return [full] if full.is_file() else []
+    root = Path(os.path.abspath(str(full).split("*")[0].split("?")[0].split("[")[0] or "/"))
+    if any(root == Path(d) or Path(d) in root.parents for d in SYSTEM_FOLDERS):
+        raise GlobError(f"'{pattern}' walks a system folder ({root}): not measurement data")
+    out, t0 = [], time.monotonic()
+    for i, x in enumerate(globmod.iglob(str(full), recursive=True)):
+        if i % 256 == 0 and time.monotonic() - t0 > MAX_GLOB_SECONDS:
+            raise GlobError(f"'{pattern}' was still being listed after {MAX_GLOB_SECONDS:g} s: narrow it")
+        if Path(x).is_file():
+            out.append(Path(x))
+            if len(out) > MAX_GLOB_FILES:
+                raise GlobError(f"'{pattern}' matches more than {MAX_GLOB_FILES:,} files: narrow it")
+    return sorted(out)
 
 
 def json_schema() -> dict:

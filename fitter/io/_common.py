@@ -18,6 +18,19 @@ def is_number(s: str) -> bool:
         return False
 
 
+def check_number_text(path, line: str, lineno: int, cells=None, header=None) -> None:
+    """Refuse number spellings that Python's ``float`` accepts and a data file never means: digit
+    separators (``1_000``) and non-ASCII digits; named by line (and column, when known)."""
+    from ..errors import InputError
+
+    if "_" not in line and line.isascii():
+        return
+    bad = next((j for j, c in enumerate(cells or [line]) if "_" in c or not c.isascii()), 0)
+    cell = (cells or [line])[bad].strip()
+    raise InputError(path, f"'{cell}' is not a plain number (digit separators and non-ASCII digits are "
+                           "not read)", line=lineno, field=header[bad] if header and bad < len(header) else None)
+
+
 def sniff_separator(line: str) -> str | None:
     """The cell separator of a header or data line: tab, semicolon or comma (in that order of
     preference), else None (runs of spaces)."""

@@ -69,4 +69,31 @@ def read(path, format: str | None = None, options: dict | None = None):
     if unknown:
         raise FitterError(f"format '{fmt.name}' takes no option {', '.join(sorted(unknown))}"
                           f" (it takes: {', '.join(fmt.options) or 'none'})")
-    return fmt.read(Path(path), **options)
+    obj = fmt.read(Path(path), **options)
+    if hasattr(obj, "values") and hasattr(obj, "mask"):
+        plausible_values(path, obj)
+    return obj
+
+
+MAX_BRDF = 1e10  # 1/sr: a mirror-like MERL peak is about 1e4; beyond this a table is not a BRDF
+
+
+def plausible_values(path, m) -> None:
+    """Refuse what no reflectance is, whatever the format: values beyond ``MAX_BRDF`` (a table of
+    1e300 would make every metric infinite), and data with no positive valid value (all zero or
+    all negative: nothing to fit).  Some negative values are legitimate noise and stay (``info``
+    counts them)."""
+    import numpy as np
+
+    v = m.values[m.mask]
+    if not v.size:
+        return
+    big = np.abs(v) > MAX_BRDF
+    if big.any():
+        i, c = np.argwhere(big)[0]
+        row = int(np.flatnonzero(m.mask)[i])
+        raise InputError(path, f"sample {row + 1}, channel {m.channels[c]}: {v[i, c]:g} is not a plausible BRDF "
+                               f"value (|value| > {MAX_BRDF:g} 1/sr; is the file scaled?)")
+    if not (v > 0).any():
+        what = "zero" if not (v < 0).any() else "zero or negative"
+        raise InputError(path, f"every valid value ({v.size:,} of them) is {what}: nothing to fit")

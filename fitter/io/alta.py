@@ -28,7 +28,7 @@ import numpy as np
 from .. import geometry
 from ..errors import InputError
 from ..measurement import Measurement, Meta
-from ._common import GRAZING_COS, divide_cosine, is_number, option_float
+from ._common import GRAZING_COS, check_number_text, divide_cosine, is_number, option_float
 from ._registry import Format, register
 
 INPUTS = {"ISOTROPIC_TL_TV_PROJ_DPHI": 3, "COS_TH": 1, "RUSIN_TH_TD_PD": 3}
@@ -57,7 +57,7 @@ def _check_range(path, name, values, lo, hi, first_line):
         i = int(bad[0])
         hint = " (degrees where radians are required?)" if values[i] > hi and hi < 7 else ""
         raise InputError(path, f"{name} = {values[i]:g} outside [{lo:g}, {hi:g}]{hint}",
-                         line=first_line + i, field=name)
+                         line=_line_of(path, first_line, i), field=name)
 
 
 def read_alta(path: Path, theta_d: float | str = 0.0, param_in: str | None = None,
@@ -83,6 +83,9 @@ def read_alta(path: Path, theta_d: float | str = 0.0, param_in: str | None = Non
                     n_in, n_out = (int(v) for v in header["DIM"].split())
                 except ValueError:
                     raise InputError(path, f"bad #DIM line '{header['DIM']}'", field="DIM") from None
+                if not 1 <= n_out <= 4096:
+                    raise InputError(path, f"#DIM says {n_out} outputs: a BRDF file has at least one value "
+                                           "column (and at most 4096)", field="DIM")
                 param = param_in or (header.get("PARAM_IN", "").split() or [""])[0]
                 if param not in INPUTS:
                     raise InputError(path, f"unknown ALTA input parameterisation '{param or '(none)'}'"
@@ -101,6 +104,7 @@ def read_alta(path: Path, theta_d: float | str = 0.0, param_in: str | None = Non
                 n_cols = n_in + n_out
                 first_data_line = lineno
             parts = s.split()
+            check_number_text(path, s, lineno, parts)
             if len(parts) != n_cols:
                 raise InputError(path, f"expected {n_cols} columns, found {len(parts)}", line=lineno)
             try:
@@ -120,6 +124,10 @@ def read_alta(path: Path, theta_d: float | str = 0.0, param_in: str | None = Non
         _check_range(path, "theta_v", np.hypot(x[:, 1], x[:, 2]), 0, np.pi / 2, first_data_line)
     elif param == "COS_TH":
         _check_range(path, "cos_theta_h", x[:, 0], 0, 1, first_data_line)
+    else:  # Rusinkiewicz angles, radians
+        _check_range(path, "theta_h", x[:, 0], 0, np.pi / 2, first_data_line)
+        _check_range(path, "theta_d", x[:, 1], 0, np.pi / 2, first_data_line)
+        _check_range(path, "phi_d", x[:, 2], -2 * np.pi, 2 * np.pi, first_data_line)
     wi, wo, _ = _directions(param, x, theta_d)
     notes = []
     mask = np.ones(len(data), bool)

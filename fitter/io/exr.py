@@ -114,6 +114,15 @@ def read_exr(path: Path, parameterisation=None, x_range=None, y_range=None, phi_
     if mapping not in ("linear", "merl"):
         raise InputError(path, f"theta_h_mapping must be linear or merl, got '{mapping}'",
                          field="theta_h_mapping")
+    limits = {"theta_h_theta_d": ((0.0, 1.0) if mapping == "merl" else (0.0, np.pi / 2), (0.0, np.pi / 2)),
+              "stark_2d": ((0.0, 1.0), (0.0, 1.0))}[param]
+    for name, (lo, hi), (a, b) in (("x_range", xr, limits[0]), ("y_range", yr, limits[1])):
+        if lo < a - 1e-9 or hi > b + 1e-9:  # beyond its axis, an angle would wrap round silently
+            raise InputError(path, f"{name} {lo:g},{hi:g} lies outside [{a:g}, {b:.6g}], the axis of a {param} "
+                                   f"slice{' (u = sqrt(theta_h / (pi/2)))' if mapping == 'merl' and name == 'x_range' else ''}"
+                                   " (radians for angles)", field=name)
+    if not -2 * np.pi <= pd <= 2 * np.pi:
+        raise InputError(path, f"phi_d {pd:g} is more than a turn from 0 (radians)", field="phi_d")
     qty = str(attr("quantity", quantity) or "brdf")
     if qty not in ("brdf", "brdf*cos_o"):
         raise InputError(path, f"quantity must be brdf or brdf*cos_o, got '{qty}'", field="quantity")

@@ -99,6 +99,9 @@ class OpticalConstants:
         n = self._block("n").eval("n", lam)
         kb = self._block("k")
         k = kb.eval("k", lam) if kb is not None else np.zeros_like(lam)
+        if not (np.all(np.isfinite(n)) and np.all(n > 0)):  # a dispersion formula outside its validity
+            i = int(np.argmax(~(np.isfinite(n) & (n > 0))))
+            raise FitterError(f"{self.source}: the dispersion formula gives n = {n[i]:g} at {lam[i]:g} um")
         return n, k
 
     def summary(self) -> dict:
@@ -112,7 +115,23 @@ class OpticalConstants:
                 "samples": {f"{lv:.4g}um": [float(nv), float(kv)] for lv, nv, kv in zip(lam, n, k, strict=False)}}
 
 
-def _table(path, text, ncols, block_no):
+def _table(path, text, names, block_no):
+    """Rows ``wavelength_um value...`` of one tabulated block; ``names`` are the value columns
+    (``("n", "k")``, ``("n",)``, ``("k",)``): wavelengths must be positive, n positive, k >= 0."""
+    t = _numbers(path, text, 1 + len(names), block_no)
+    where = f"DATA[{block_no}]"
+    checks = [(0, "wavelength", t[:, 0] <= 0, "must be positive (micrometres)")]
+    checks += [(j, name, t[:, j] <= 0 if name == "n" else t[:, j] < 0,
+                "must be positive (a negative index is not a reflecting surface)" if name == "n" else
+                "must be >= 0 (k < 0 would be a gain medium)") for j, name in enumerate(names, 1)]
+    for j, name, bad, why in checks:
+        if bad.any():
+            r = int(np.argmax(bad))
+            raise InputError(path, f"{where} row {r + 1}: {name} = {t[r, j]:g} {why}", field=f"{where}.data")
+    return t
+
+
+def _numbers(path, text, ncols, block_no):
     rows = []
     for i, line in enumerate(str(text).strip().splitlines(), 1):
         parts = line.split()
@@ -143,11 +162,11 @@ def read_optical(path: Path) -> OpticalConstants:
                              field=f"DATA[{i}]")
         kind = str(entry.get("type", "")).strip()
         if kind == "tabulated nk":
-            t = _table(path, entry.get("data", ""), 3, i)
+            t = _table(path, entry.get("data", ""), ("n", "k"), i)
             blocks.append(_Block("nk", ("n", "k"), t[0, 0], t[-1, 0], table=t))
         elif kind in ("tabulated n", "tabulated k"):
-            t = _table(path, entry.get("data", ""), 2, i)
             w = kind[-1]
+            t = _table(path, entry.get("data", ""), (w,), i)
             blocks.append(_Block(w, (w,), t[0, 0], t[-1, 0], table=t))
         elif kind.startswith("formula"):
             parts = kind.split()
@@ -161,6 +180,9 @@ def read_optical(path: Path) -> OpticalConstants:
             except (KeyError, ValueError):
                 raise InputError(path, "formula block needs numeric 'coefficients' and "
                                        "'wavelength_range'", field=f"DATA[{i}]") from None
+            if not 0 < lo < hi:
+                raise InputError(path, f"DATA[{i}]: wavelength_range {lo:g} {hi:g} must be positive and increasing",
+                                 field=f"DATA[{i}].wavelength_range")
             blocks.append(_Block("formula", ("n",), lo, hi, formula=num, coefficients=coeff))
         else:
             raise InputError(path, f"unknown DATA type '{kind}' (known: tabulated nk, tabulated n, "

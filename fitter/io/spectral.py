@@ -40,6 +40,26 @@ def _num(path, s, lineno, field):
         raise InputError(path, f"non-numeric value '{s}'", line=lineno, field=field) from None
 
 
+MAX_REFLECTANCE = 1.5  # fluorescent or retro-reflective samples exceed 1 a little; nothing reaches 1.5
+
+
+def _fraction(path, refl, notes):
+    """Reflectance as a fraction.  A scan is in percent when its *typical* value (the median) is
+    above 1.5, so one mistyped cell cannot rescale a whole scan; then a value that is not a
+    reflectance in the scan's own unit (above 150% or 1.5) is refused, not scaled."""
+    refl = np.asarray(refl, float)
+    percent = np.median(refl) > MAX_REFLECTANCE
+    if percent:
+        refl = refl / 100.0
+        notes.append("reflectance read as percent (median above 1.5)")
+    if (refl > MAX_REFLECTANCE).any():
+        v = refl.flat[int(np.argmax(refl > MAX_REFLECTANCE))] * (100.0 if percent else 1.0)
+        unit = "%" if percent else " (the scan's other values are fractions)"
+        raise InputError(path, f"reflectance {v:g}{unit} is not a reflectance: above "
+                               f"{MAX_REFLECTANCE * (100 if percent else 1):g}{'%' if percent else ''}")
+    return refl
+
+
 def _measurement(path, wavelengths, refl, notes, extra):
     wavelengths = np.asarray(wavelengths, float)
     refl = np.atleast_2d(np.asarray(refl, float))
@@ -49,6 +69,9 @@ def _measurement(path, wavelengths, refl, notes, extra):
         raise InputError(path, "negative reflectance")
     if np.any(np.diff(wavelengths) <= 0):
         raise InputError(path, "wavelengths must increase")
+    if wavelengths.min() < 100 or wavelengths.max() > 20000:
+        raise InputError(path, f"wavelengths {wavelengths.min():g}-{wavelengths.max():g} nm are not where "
+                               "reflectance is measured (100-20000 nm)")
     n = refl.shape[0]
     z = np.tile([0.0, 0.0, 1.0], (n, 1))
     meta = Meta(source=str(path), format="spectral", colour_space=None,
@@ -87,11 +110,7 @@ def _read_nix(path, lines, hi, header, rcols, sep):
         device.append({f: cells[header.index(f)] for f in DEVICE_FIELDS if f in header})
     if not scans:
         raise InputError(path, "header row but no scan rows", line=hi + 1)
-    refl = np.asarray(scans)
-    notes = []
-    if refl.max() > 1.5:
-        refl = refl / 100.0
-        notes.append("reflectance read as percent (maximum above 1.5)")
+    refl = _fraction(path, np.asarray(scans), notes := [])
     return _measurement(path, wl, refl, notes, {"device": tuple(MappingProxyType(d) for d in device),
                                                 "dialect": "nix"})
 
@@ -125,9 +144,7 @@ def _read_two_column(path, lines):
     if wl.max() < 10:
         wl = wl * 1000.0
         notes.append("wavelengths read as micrometres (all below 10)")
-    if r.max() > 1.5:
-        r = r / 100.0
-        notes.append("reflectance read as percent (maximum above 1.5)")
+    r = _fraction(path, r, notes)
     return _measurement(path, wl, r[None, :], notes, {"dialect": "two-column"})
 
 

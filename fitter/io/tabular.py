@@ -22,6 +22,7 @@
 from __future__ import annotations
 
 import re
+from array import array
 from pathlib import Path
 from types import MappingProxyType
 
@@ -30,7 +31,7 @@ import numpy as np
 from .. import geometry
 from ..errors import InputError
 from ..measurement import Measurement, Meta
-from ._common import divide_cosine, is_number, sniff_separator
+from ._common import check_number_text, divide_cosine, is_number, sniff_separator
 from ._registry import Format, register
 
 QUANTITIES = {"brdf": "none", "brdf*cos_o": "cos_o", "brdf*cos_i": "cos_i"}
@@ -58,14 +59,21 @@ def read_table(path: Path) -> Measurement:
     return Measurement(wi, wo, values, channel_names, mask, meta, sigma=sigma, weight=weight)
 
 
+BLOCK = 65536
+
+
 def _rows(path: Path):
     """``(metadata, header, header line, data (N, K), line number of each row)``."""
     meta_kv: dict[str, str] = {}
     header = None
     header_line = 0
     sep = None
+    # streamed: rows are parsed into blocks of BLOCK rows, each kept as a float64 array, so a large
+    # file costs about its size in float64 (twice, briefly, for the final join), not its size in
+    # Python floats and lists
     rows: list[list[float]] = []
-    lines: list[int] = []
+    blocks: list[np.ndarray] = []
+    lines = array("l")
     with open(path, encoding="utf-8-sig", errors="replace") as f:
         for lineno, raw in enumerate(f, 1):
             s = raw.strip()
@@ -81,16 +89,23 @@ def _rows(path: Path):
                 header = [c.lower() if c.lower() not in ("r", "g", "b", "y") else c.upper()
                           for c in _split(s, sep)]
                 header_line = lineno
+                if "" in header:
+                    raise InputError(path, f"column {header.index('') + 1} has no name (name every column: "
+                                           "R,G,B, Y, 550nm, sigma_R, weight ...)", line=lineno)
                 if len(set(header)) != len(header):
                     dup = next(c for c in header if header.count(c) > 1)
                     raise InputError(path, f"column '{dup}' appears twice", line=lineno)
                 continue
             cells = _split(s, sep)
+            check_number_text(path, s, lineno, cells, header)
             if len(cells) != len(header):
                 raise InputError(path, f"row has {len(cells)} cells, header has {len(header)}",
                                  line=lineno)
             try:
                 rows.append([float(c) for c in cells])
+                if len(rows) >= BLOCK:
+                    blocks.append(np.asarray(rows, float))
+                    rows = []
             except ValueError:
                 j = next(j for j, c in enumerate(cells) if not is_number(c))
                 raise InputError(path, f"non-numeric value '{cells[j]}'", line=lineno,
@@ -98,9 +113,12 @@ def _rows(path: Path):
             lines.append(lineno)
     if header is None:
         raise InputError(path, "no header row")
-    if not rows:
+    if rows:
+        blocks.append(np.asarray(rows, float))
+    if not blocks:
         raise InputError(path, "header but no data rows", line=header_line)
-    data = np.asarray(rows)
+    data = blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
+    del blocks, rows
     bad = ~np.isfinite(data)
     if bad.any():
         r, c = np.argwhere(bad)[0]
@@ -151,6 +169,15 @@ def _directions(path, col, meta_kv, header_line, lines):
             hint = " (is this column in degrees?)" if unit == "rad" and v[r] <= 90 else ""
             raise InputError(path, f"{shown:g} is outside [0, {90 if unit == 'deg' else 'pi/2'}]{hint}",
                              line=lines[r], field=name)
+    for base in ("phi_i", "phi_o"):
+        if base in ang:
+            v, name, unit = ang[base]
+            out = np.flatnonzero(np.abs(v) > 4 * np.pi + 1e-9)
+            if out.size:
+                r = int(out[0])
+                shown = np.degrees(v[r]) if unit == "deg" else v[r]
+                raise InputError(path, f"{shown:g} is more than two turns ({720 if unit == 'deg' else '4 pi'}) "
+                                       "from 0: not an azimuth", line=lines[r], field=name)
     n = len(ang["theta_i"][0])
     phi_i = ang.get("phi_i", (np.zeros(n),))[0]
     phi_o = ang.get("phi_o", (np.full(n, np.pi),))[0]
@@ -166,6 +193,7 @@ def _channels(path, header, col, used, header_line, lines):
     channels = [c for c in header if c not in used]
     if not channels:
         raise InputError(path, "no value columns (expected R,G,B, Y, or wavelength columns)", line=header_line)
+    _check_channel_names(path, channels, header_line)
     values = np.stack([col[c] for c in channels], -1)
     wavelengths = None
     if all(_WAVELENGTH.match(c) for c in channels):
@@ -190,7 +218,38 @@ def _channels(path, header, col, used, header_line, lines):
     if weight is not None and (weight < 0).any():
         r = int(np.argmax(weight < 0))
         raise InputError(path, "weight must be >= 0", line=lines[r], field="weight")
+    if weight is not None and not (weight > 0).any():
+        raise InputError(path, "every weight is 0: no sample would count in the fit", line=header_line,
+                         field="weight")
     return values, channel_names, wavelengths, sigma, weight
+
+
+RESERVED = ("weight", "sigma", "theta_i", "theta_o", "phi_i", "phi_o", "wi_x", "wi_y", "wi_z", "wo_x", "wo_y",
+            "wo_z")
+
+
+def _check_channel_names(path, channels, header_line):
+    """A value column whose name is a near miss of a reserved one (``wieght``, ``sigma-R``) or that
+    looks like a wavelength it is not (``1e9nm``, ``-500nm``) would be fitted as a channel: refuse."""
+    import difflib
+
+    for c in channels:
+        if c.upper() in ("R", "G", "B", "Y"):
+            continue
+        m = _WAVELENGTH.match(c)
+        if m is not None:
+            if not 100.0 <= float(m.group(1)) <= 20000.0:
+                raise InputError(path, f"column '{c}': {float(m.group(1)):g} nm is not a wavelength a "
+                                       "reflectance is measured at (100-20000 nm)", line=header_line, field=c)
+            continue
+        if c.endswith("nm"):
+            raise InputError(path, f"column '{c}' looks like a wavelength but is not one (write e.g. 550nm)",
+                             line=header_line, field=c)
+        close = difflib.get_close_matches(c.replace("-", "_"), RESERVED + tuple(f"sigma_{x}" for x in "rgby"),
+                                          n=1, cutoff=0.75)
+        if close:
+            raise InputError(path, f"column '{c}' would be fitted as a value channel; did you mean "
+                                   f"'{close[0]}'?", line=header_line, field=c)
 
 
 def _cosine(path, meta_kv, wi, wo, values, sigma):
