@@ -7,13 +7,27 @@ posteriors, model evaluation, presets, reports) run with 64-bit JAX for the dura
 (:mod:`fitter._x64`), since BRDF tables span six orders of magnitude and the normal equations sum a
 million terms, which float32 cannot do faithfully.
 """
+from typing import TYPE_CHECKING
+
 from ._lazy import attributes
 from ._version import __version__
 from .errors import FitterError, InputError
 
-# the readers (and NumPy) load on first use, so `brdf-fit --help` is quick
-__getattr__ = attributes(__name__, {"load": "io", "load_optical_constants": "io", "save": "io",
-                                    "Measurement": "measurement"})
+if TYPE_CHECKING:  # what the lazy names are, for type checkers and editors
+    from .fit import FitResult, fit
+    from .io import load, load_optical_constants, save
+    from .measurement import Measurement
+    from .models import parse_model
+    from .presets import export
+    from .report import build_report
+    from .uncertainty import sample_posterior
 
-__all__ = ["FitterError", "InputError", "Measurement", "__version__", "load",
-           "load_optical_constants", "save"]
+# the entry points load on first use (and JAX, NumPy, matplotlib with them), so `brdf-fit --help`
+# is quick; ``fitter.fit(m)`` works whether ``fitter.fit`` is this function or the subpackage
+__getattr__ = attributes(__name__, {"load": "io", "load_optical_constants": "io", "save": "io",
+                                    "Measurement": "measurement", "fit": "fit", "FitResult": "fit",
+                                    "parse_model": "models", "export": "presets", "build_report": "report",
+                                    "sample_posterior": "uncertainty"})
+
+__all__ = ["FitResult", "FitterError", "InputError", "Measurement", "__version__", "build_report", "export", "fit",
+           "load", "load_optical_constants", "parse_model", "sample_posterior", "save"]

@@ -341,3 +341,25 @@ def test_a_dask_cluster_without_workers_times_out_cleanly(tmp_path, monkeypatch)
     assert s.exit_code == 1 and not s.interrupted and "no worker for 2 s" in s.aborted and "resume" in s.aborted
     assert took < 60 and set(s.status.values()) == {"not run"}
     assert (tmp_path / "out" / "index.html").exists()  # the summary and index are still written
+
+
+def test_a_full_disk_ends_the_batch_with_its_summary(tmp_path, monkeypatch):
+    """ENOSPC on the run's own files (manifest, index): the run still ends with every task's status,
+    exit 1, and notes that say which files were not written (a task whose own files fail is a
+    failed task: test_safety's full-disk test)."""
+    import errno
+
+    from fitter.batch import runner
+
+    make_inputs(tmp_path / "in", 2, samples=300)
+    job_path = write_job(tmp_path / "job.yaml", _job(tmp_path, workers=1))
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(runner.Manifest, "save", full)
+    monkeypatch.setattr(runner, "write_index", full)
+    s = run_job(load_job(job_path), job_path)
+    assert s.exit_code == 1 and set(s.status.values()) == {"done"}
+    assert s.write_errors == ["manifest.json not written: No space left on device",
+                              "index.html not written: No space left on device"]

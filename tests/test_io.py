@@ -12,6 +12,8 @@ from fitter import geometry
 from fitter.errors import FitterError, InputError
 from fitter.io import exr, merl
 
+pytestmark = pytest.mark.xdist_group("io")  # its module fixture is computed once
+
 
 def lambert_like_table():
     """A (3, 90, 90, 180) table with a known closed form and the below-horizon bins at -1."""

@@ -18,6 +18,8 @@ from fitter.report import batch_index, build_report
 from fitter.synthetic import scattered_measurement
 from fitter.uncertainty import attach, sample_posterior
 
+pytestmark = pytest.mark.xdist_group("report")  # its module fixture is computed once
+
 SIZE = 96
 
 

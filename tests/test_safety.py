@@ -23,6 +23,8 @@ from fitter.synthetic import scattered_measurement
 from fitter.uncertainty import sample_posterior
 from fitter.uncertainty.posterior import load_chain
 
+pytestmark = pytest.mark.xdist_group("safety")  # its module fixture is computed once
+
 MARKUP = '<script>alert("x")</script><img src=x onerror=alert(1)>'
 
 

@@ -14,6 +14,8 @@ from fitter import _shapes, cache, synthetic
 from fitter.fit import fit, problem
 from fitter.models.model import parse_model
 
+pytestmark = pytest.mark.xdist_group("speed")  # its module fixture is computed once
+
 P = {"kd": [0.3, 0.2, 0.1], "ks": [0.8, 0.7, 0.5], "alpha": 0.2, "eta": [0.2, 0.4, 1.4], "k": [3.5, 2.6, 1.9]}
 SPEC = "lambert+ggx*fresnel"
 

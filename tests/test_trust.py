@@ -12,6 +12,8 @@ from fitter.cli import main
 from fitter.fit import FitResult, fit
 from fitter.synthetic import scattered_measurement
 
+pytestmark = pytest.mark.xdist_group("trust")  # its module fixture is computed once
+
 
 @pytest.fixture(scope="module")
 def blue_paint():

@@ -63,6 +63,18 @@ class Manifest:
                                            indent=1))
 
 
+def _keep_going(summary, what: str, fn, *args) -> None:
+    """``fn(*args)``; a filesystem error (a full disk) becomes a note in the summary, so the run still
+    ends with its table and exit code; the previous file stays whole (writes are atomic)."""
+    try:
+        fn(*args)
+    except OSError as e:
+        note = f"{what} not written: {e.strerror or e}"
+        if note not in summary.write_errors:
+            summary.write_errors.append(note)
+            summary.notes.append(note)
+
+
 @dataclass
 class Summary:
     tasks: list[Task]
@@ -73,6 +85,7 @@ class Summary:
     seconds: float = 0.0
     notes: list = field(default_factory=list)
     aborted: str | None = None  # why the run stopped early without an interrupt (no Dask worker left)
+    write_errors: list = field(default_factory=list)  # the run's own files it could not write (a full disk)
 
     @property
     def failures(self) -> list[tuple[str, str]]:
@@ -80,7 +93,7 @@ class Summary:
 
     @property
     def exit_code(self) -> int:
-        return 130 if self.interrupted else (1 if self.failures or self.aborted else 0)
+        return 130 if self.interrupted else (1 if self.failures or self.aborted or self.write_errors else 0)
 
 
 # -- ranking ------------------------------------------------------------------------------------
@@ -405,7 +418,7 @@ def _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, 
                         status[t.name] = o["status"]
                         if progress is not None:
                             progress.end(t.name, o)
-                    manifest.save(job_path)
+                    _keep_going(summary, "manifest.json", manifest.save, job_path)
                 if stop:  # Ctrl-C arrived where Python could not raise it (a finaliser swallows it)
                     raise KeyboardInterrupt
     except (KeyboardInterrupt, WorkersLost) as e:
@@ -420,14 +433,14 @@ def _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, 
         if progress is not None:
             progress.stop()
     rankings = rank(manifest.tasks, tasks, job.rank_by)
-    manifest.save(job_path)
+    _keep_going(summary, "manifest.json", manifest.save, job_path)
     if rankings:
-        write_text(out_dir / "sweep.json", dumps_strict(
+        _keep_going(summary, "sweep.json", write_text, out_dir / "sweep.json", dumps_strict(
             {"rank_by": job.rank_by, "groups": {g: [{"name": n, "model": manifest.tasks[n]["model"],
                                                       "aic": manifest.tasks[n]["aic"], "bic": manifest.tasks[n]["bic"],
                                                       "metrics": manifest.tasks[n]["metrics"]} for n in order]
                                                  for g, order in rankings.items()}}, indent=1))
-    write_index(summary)
+    _keep_going(summary, "index.html", write_index, summary)
     summary.seconds = time.perf_counter() - t_start
     return summary
 
