@@ -11,6 +11,7 @@ sums they join gain exact zeros (tested bit for bit in ``tests/test_speed.py``).
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 CHUNK = 16384
 
@@ -25,7 +26,7 @@ def bucket(n: int) -> int:
     return -(-chunks // step) * step * CHUNK
 
 
-def pad_rows(a, total: int, value=0.0) -> np.ndarray:
+def pad_rows(a: ArrayLike, total: int, value: float | np.ndarray = 0.0) -> np.ndarray:
     """``a`` (NumPy) padded along its first axis to ``total`` rows of ``value``."""
     a = np.asarray(a)
     extra = total - a.shape[0]

@@ -25,7 +25,7 @@ def _context():
 
     if hasattr(jax, "enable_x64"):  # jax >= 0.7
         return jax.enable_x64(True)
-    from jax.experimental import enable_x64  # older jax
+    from jax.experimental import enable_x64  # older jax  # pyright: ignore[reportAttributeAccessIssue]
 
     return enable_x64()
 

@@ -47,7 +47,7 @@ def version_key() -> str:
 
     from ._version import __version__
 
-    return f"fitter-{__version__}-jax-{jax.__version__}-jaxlib-{jaxlib.__version__}"
+    return f"fitter-{__version__}-jax-{jax.__version__}-jaxlib-{jaxlib.__version__}"  # pyright: ignore[reportPrivateImportUsage]
 
 
 def location() -> Path | None:
@@ -63,10 +63,10 @@ def enable() -> Path | None:
     already, or the folder cannot be created (a read-only home: fitter then just compiles)."""
     global _enabled
     if _enabled is not False:
-        return _enabled or None
+        return _enabled if isinstance(_enabled, Path) else None
     import jax
 
-    if jax.config.jax_compilation_cache_dir:  # the caller's own choice wins
+    if jax.config.jax_compilation_cache_dir:  # the caller's own choice wins  # pyright: ignore[reportAttributeAccessIssue]
         _enabled = None
         return None
     path = location()
@@ -105,7 +105,8 @@ def clear(old_only: bool = False) -> int:
     base = root()
     if base is None or not base.is_dir():
         return 0
-    keep = location().name if old_only else None
+    here = location()
+    keep = here.name if old_only and here is not None else None
     n = 0
     for d in base.iterdir():
         if d.is_dir() and d.name.startswith("fitter-") and d.name != keep:

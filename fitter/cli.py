@@ -6,7 +6,7 @@ import math
 import os
 import sys
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import typer
 from rich.console import Console
@@ -134,7 +134,7 @@ def _help(field: str, sub: str | None = None) -> str:
 
     f = FitSettings.model_fields[field]
     if sub is not None:
-        f = f.annotation.model_fields[sub]  # the sub-model's own field (building it would validate it)
+        f = _sub_model(f).model_fields[sub]  # the sub-model's own field (building it would validate it)
     text = f.description or ""
     return text[0].upper() + text[1:] + "." if text else ""
 
@@ -144,8 +144,13 @@ def _default(field: str, sub: str | None = None):
 
     f = FitSettings.model_fields[field]
     if sub is not None:
-        f = f.annotation.model_fields[sub]
-    return f.default_factory() if f.default_factory else f.default
+        f = _sub_model(f).model_fields[sub]
+    return f.get_default(call_default_factory=True)
+
+
+def _sub_model(f) -> Any:
+    """The pydantic model class a nested settings field holds (Mcmc, Spectral)."""
+    return f.annotation
 
 
 @app.command()
@@ -629,7 +634,8 @@ def main(argv=None):
             ctx = getattr(e, "ctx", None)
             where = f" (see `{ctx.command_path} --help`)" if ctx is not None and getattr(ctx, "command_path", None) \
                 else " (see `brdf-fit --help`)"
-            err.print(f"[red]error:[/] {escape(e.format_message())}{escape(where)}", highlight=False, soft_wrap=True)
+            message = e.format_message()  # pyright: ignore[reportAttributeAccessIssue]  (a click exception)
+            err.print(f"[red]error:[/] {escape(message)}{escape(where)}", highlight=False, soft_wrap=True)
             sys.exit(2)
         if kind == "abort":
             sys.exit(130)

@@ -16,6 +16,8 @@ vector.
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 
@@ -28,22 +30,22 @@ def _xp(*arrays):
     return np
 
 
-def dot(a, b):
+def dot(a, b) -> Any:
     """Dot product over the last axis."""
     return (a * b).sum(axis=-1)
 
 
-def normalize(v):
+def normalize(v) -> Any:
     xp = _xp(v)
     return v / xp.sqrt(dot(v, v))[..., None]
 
 
-def half_vector(wi, wo):
+def half_vector(wi, wo) -> Any:
     """``h = normalize(wi + wo)``: Blinn's halfway vector."""
     return normalize(wi + wo)
 
 
-def reflect(w, n=None):
+def reflect(w, n=None) -> Any:
     """Mirror reflection of ``w`` about ``n`` (default the normal +z): ``2 (n.w) n - w``.
 
     ``w`` points away from the surface (as ``wi`` does); the seed writes this ``reflect(-L, N)``.
@@ -54,14 +56,14 @@ def reflect(w, n=None):
     return 2.0 * dot(n, w)[..., None] * n - w
 
 
-def spherical_to_vector(theta, phi):
+def spherical_to_vector(theta, phi) -> Any:
     """Unit vector from polar angle ``theta`` and azimuth ``phi`` (radians), z-up."""
     xp = _xp(theta, phi)
     s = xp.sin(theta)
     return xp.stack([s * xp.cos(phi), s * xp.sin(phi), xp.cos(theta) + 0.0 * phi], axis=-1)
 
 
-def vector_to_spherical(v):
+def vector_to_spherical(v) -> Any:
     """``(theta, phi)`` of unit vectors ``v``; ``phi`` in ``(-pi, pi]``."""
     xp = _xp(v)
     theta = xp.arccos(xp.clip(v[..., 2], -1.0, 1.0))
@@ -69,21 +71,21 @@ def vector_to_spherical(v):
     return theta, phi
 
 
-def _rotate_z(v, angle):
+def _rotate_z(v, angle) -> Any:
     xp = _xp(v, angle)
     c, s = xp.cos(angle), xp.sin(angle)
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
     return xp.stack([c * x - s * y, s * x + c * y, z], axis=-1)
 
 
-def _rotate_y(v, angle):
+def _rotate_y(v, angle) -> Any:
     xp = _xp(v, angle)
     c, s = xp.cos(angle), xp.sin(angle)
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
     return xp.stack([c * x + s * z, y, -s * x + c * z], axis=-1)
 
 
-def rusinkiewicz_to_directions(theta_h, theta_d, phi_d, phi_h=0.0):
+def rusinkiewicz_to_directions(theta_h, theta_d, phi_d, phi_h=0.0) -> Any:
     """Directions ``(wi, wo)`` from half/difference angles (radians).
 
     ``h = (sin theta_h cos phi_h, sin theta_h sin phi_h, cos theta_h)``; the difference vector
@@ -102,7 +104,7 @@ def rusinkiewicz_to_directions(theta_h, theta_d, phi_d, phi_h=0.0):
     return wi, wo
 
 
-def directions_to_rusinkiewicz(wi, wo):
+def directions_to_rusinkiewicz(wi, wo) -> Any:
     """``(theta_h, phi_h, theta_d, phi_d)`` of direction pairs (radians)."""
     h = half_vector(wi, wo)
     theta_h, phi_h = vector_to_spherical(h)
@@ -111,6 +113,6 @@ def directions_to_rusinkiewicz(wi, wo):
     return theta_h, phi_h, theta_d, phi_d
 
 
-def cos_theta(w):
+def cos_theta(w) -> Any:
     """Cosine of the polar angle: ``N . w`` with ``N = +z``."""
     return w[..., 2]

@@ -105,12 +105,14 @@ class FitSettings(Strict):
     uncertainty: Literal["none", "laplace", "mcmc"] = Field(
         "laplace", description="none | laplace (standard errors, default) | mcmc (emcee posterior, corner plot, "
                                "chain saved for resuming)")
-    mcmc: Mcmc = Field(default_factory=Mcmc, description="posterior sampling (uncertainty mcmc)")
+    mcmc: Mcmc = Field(default_factory=lambda: Mcmc(),  # pyright: ignore[reportCallIssue]
+                       description="posterior sampling (uncertainty mcmc)")
     exports: list[str] = Field(default_factory=list, description="preset formats: vex, rsl, osl, mtlx, mitsuba, "
                                                                 "json, merl")
     report: bool = Field(False, description="also write NAME.report.html with polar plots, theta_h x theta_d "
                                             "maps, lit spheres (PNG + EXR) and the corner plot")
-    spectral: Spectral = Field(default_factory=Spectral, description="how spectral inputs become RGB")
+    spectral: Spectral = Field(default_factory=lambda: Spectral(),  # pyright: ignore[reportCallIssue]
+                               description="how spectral inputs become RGB")
     format: Optional[str] = Field(None, description="force the input format (see `brdf-fit formats`)")
     options: dict[str, str] = Field(default_factory=dict, description="reader options, as -O KEY=VALUE")
 
@@ -176,8 +178,9 @@ def layer_model(name: str = "Settings"):
     fields = {n: (Optional[f.annotation], Field(None, description=f.description))
               for n, f in FitSettings.model_fields.items()}
     fields["models"] = (Optional[list[str]], Field(None, description="a model sweep: fit each, rank them"))
-    return create_model(name, __base__=Strict, __validators__=_layer_validators(), __doc__=(
-        "What one fit does.  Every key may be set in ``defaults`` and overridden per input."), **fields)
+    doc = "What one fit does.  Every key may be set in ``defaults`` and overridden per input."
+    return create_model(name, __base__=Strict, __validators__=_layer_validators(), __doc__=doc,  # pyright: ignore
+                        **fields)  # pyright: ignore
 
 
 def merged(*layers: dict) -> FitSettings:

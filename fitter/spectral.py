@@ -40,6 +40,7 @@ def is_spectral(m: Measurement) -> bool:
 
 
 def _reduce_first_extra(m: Measurement, settings: ColourSettings) -> dict:
+    assert m.meta.wavelengths_nm is not None  # a spectral measurement
     return {"colour": settings.to_dict(),
             "spectral": {"method": "reduce-first", "bands": len(m.channels),
                          "range_nm": [m.meta.wavelengths_nm[0], m.meta.wavelengths_nm[-1]]}}

@@ -7,21 +7,25 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from .errors import FitterError
 from .settings import FitSettings
 from .timing import current, stage
+
+if TYPE_CHECKING:
+    from .fit.result import FitResult
 
 
 @dataclass
 class Outcome:
     """What one run produced."""
 
-    result: object  # FitResult
-    measurement: object  # the data the result describes (reduced to RGB for a reduce-first fit)
+    result: FitResult
+    measurement: Any  # the data the result describes (reduced to RGB for a reduce-first fit)
     fit_path: Path | None = None
     presets: list = field(default_factory=list)
-    report: object = None  # fitter.report.Report or None
+    report: Any = None  # fitter.report.Report or None
     images: list = field(default_factory=list)  # other pictures (the corner plot)
 
     @property
@@ -50,7 +54,7 @@ def fit_measurement(m, s: FitSettings, command: str | None = None, model: str | 
     from .fit import fit
     from .spectral import fit_spectral_with_data, is_spectral
 
-    kwargs = dict(model=model or s.model, loss=s.loss, solver=s.solver, noise=s.noise, fix=dict(s.fix) or None,
+    kwargs: dict[str, Any] = dict(model=model or s.model, loss=s.loss, solver=s.solver, noise=s.noise, fix=dict(s.fix) or None,
                   init=dict(s.init) or None, untie=tuple(s.untie), robust=s.robust, f_scale=s.f_scale,
                   starts=s.starts, command=command)
     if is_spectral(m):

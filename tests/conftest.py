@@ -31,3 +31,9 @@ def shared():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+def pytest_collection_modifyitems(items):
+    """Slow tests first (stable order otherwise): on several workers the longest ones then run side
+    by side from the start instead of ending the run one after another."""
+    items.sort(key=lambda item: 0 if item.get_closest_marker("slow") else 1)

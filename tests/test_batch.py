@@ -111,6 +111,7 @@ def test_hostile_names_stay_in_the_output_folder(tmp_path):
 
 
 # -- running ----------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_bad_input_fails_alone_resume_and_force(tmp_path):
     make_inputs(tmp_path / "in", 3, samples=400)
     (tmp_path / "in" / "m99.csv").write_text("# fitter-table 1\ntheta_i,phi_i,theta_o,phi_o,R\n1,2,3\n")
@@ -172,6 +173,7 @@ def _values(out: Path, names):
     return res
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_equals_local_executor(tmp_path):
     pytest.importorskip("distributed")
     make_inputs(tmp_path / "in", 4, samples=400)
@@ -188,6 +190,7 @@ def test_dask_local_cluster_equals_local_executor(tmp_path):
         np.testing.assert_allclose(vb[n], va[n], rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_sigkill_loses_nothing_finished(tmp_path):
     make_inputs(tmp_path / "in", 8, samples=3000)
     job_path = write_job(tmp_path / "job.yaml", _job(tmp_path, workers=1))
@@ -224,6 +227,7 @@ def test_sigkill_loses_nothing_finished(tmp_path):
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_cleanly_and_keeps_finished_fits(tmp_path):
     make_inputs(tmp_path / "in", 6, samples=3000)
     job_path = write_job(tmp_path / "job.yaml", _job(tmp_path, workers=1))

@@ -144,6 +144,7 @@ def test_changing_the_space_changes_only_the_rgb_numbers(shared):
         assert fits[sp].model == fits["sRGB"].model and fits[sp].channels == ("R", "G", "B")
 
 
+@pytest.mark.slow
 def test_per_band_and_reduce_first_agree_on_a_spectral_brdf(shared):
     wl = np.linspace(400.0, 700.0, 7)
     oc = load_optical_constants(shared / "refractiveindex_info" / "Cu_Johnson.yml")
@@ -165,6 +166,7 @@ def test_per_band_and_reduce_first_agree_on_a_spectral_brdf(shared):
     assert reduce_measurement(m).meta.wavelengths_nm is None
 
 
+@pytest.mark.slow
 def test_ior_cli_writes_presets_mitsuba_reads(shared, tmp_path):
     mi = pytest.importorskip("mitsuba")
     src = shared / "refractiveindex_info" / "Cu_Johnson.yml"

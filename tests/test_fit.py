@@ -57,6 +57,7 @@ def test_second_order_solvers_recover_exactly(spec, solver):
     assert_recovered(r, truth_of(spec), 1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("solver", ["optx-bfgs", "jaxopt-lbfgsb"])
 def test_first_order_solvers_recover_a_small_model(solver):
     spec = "lambert+blinn-phong"
@@ -80,6 +81,7 @@ def test_noisy_fit_lies_within_three_standard_errors():
     assert z.mean() < 1.5  # and the errors are not absurdly large either: mean |z| ~ 0.8 for N(0, 1)
 
 
+@pytest.mark.slow
 def test_all_solvers_reach_the_same_optimum():
     spec = "lambert+blinn-phong-normalized"
     truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
@@ -94,6 +96,7 @@ def test_all_solvers_reach_the_same_optimum():
         assert abs(c - ref) <= 1e-6 * ref, (name, c, ref)
 
 
+@pytest.mark.slow
 def test_mitsuba_table_in_merl_layout_recovers_alpha(tmp_path):
     mi = pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
     mi.set_variant("scalar_rgb")
@@ -226,6 +229,7 @@ def test_small_data_are_solved_once_and_outcomes_are_true():
     assert not converged(outcome) and RESULTS[outcome].startswith(("stalled", "stopped"))
 
 
+@pytest.mark.slow
 def test_import_changes_no_process_setting_and_fits_are_float64_anyway():
     """Run where nobody has switched JAX to 64 bits (the conftest does, for the other tests):
     importing fitter leaves the mode alone, and a fit, a model evaluation and a posterior still

@@ -139,6 +139,7 @@ def test_batch_index_sorts_and_embeds(gold, tmp_path):
     assert "b&lt;script&gt;" in html and "sortable" in html
 
 
+@pytest.mark.slow
 def test_cli_fit_report_and_report_command(tmp_path):
     src = DATA / "red-plastic.csv"
     run = subprocess.run([sys.executable, "-m", "fitter.cli", "fit", str(src), "-m", "lambert+blinn-phong",

@@ -108,6 +108,7 @@ def _entries(folder):
     return sorted(p.name for p in folder.rglob("*-cache"))
 
 
+@pytest.mark.slow
 def test_cache_fills_once_and_a_second_process_compiles_nothing(tmp_path):
     from conftest import DATA
 
@@ -134,6 +135,7 @@ def engine_version_key():
     return cache.version_key()
 
 
+@pytest.mark.slow
 def test_concurrent_processes_share_an_empty_cache(tmp_path):
     """Two fits started together on one empty cache (JAX's file lock guards every read and write):
     both succeed with the same numbers, and the cache is then complete for a third."""
@@ -151,6 +153,7 @@ def test_concurrent_processes_share_an_empty_cache(tmp_path):
     assert vals[0] == vals[1]
 
 
+@pytest.mark.slow
 def test_cache_off_writes_nothing(tmp_path):
     from conftest import DATA
 

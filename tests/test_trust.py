@@ -38,6 +38,7 @@ def test_a_fit_that_does_not_fit_says_so_everywhere(blue_paint, tmp_path):
     assert ">inadequate<" in index_page([row])
 
 
+@pytest.mark.slow
 def test_the_true_model_gets_a_good_verdict_and_calibrated_noise():
     """No false alarm: grey felt is lambert+beckmann*dielectric with 2% multiplicative noise."""
     r = fit(fitter.load(DATA / "grey-felt.alta"), "lambert+beckmann*dielectric")
@@ -62,6 +63,7 @@ def test_sigma_columns_are_used_and_judged(tmp_path):
     assert bad.verdict["grade"] == "inadequate" and any("sigma" in x for x in bad.verdict["reasons"])
 
 
+@pytest.mark.slow
 def test_retro_reflection_is_named(shared):
     m = fitter.load(shared / "alta_measured" / "retro-gray-tape.dat",
                     options={"param_out": "INV_STERADIAN_COSINE_FACTOR"})

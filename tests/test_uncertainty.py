@@ -44,6 +44,7 @@ def test_linear_gaussian_posterior_matches_the_analytic_one():
     assert abs(s["median"][3] - np.log(scale)) < 0.02  # the noise scale is recovered
 
 
+@pytest.mark.slow
 def test_laplace_and_mcmc_agree_on_a_well_conditioned_problem():
     spec = "lambert+blinn-phong-normalized"
     truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
@@ -55,6 +56,7 @@ def test_laplace_and_mcmc_agree_on_a_well_conditioned_problem():
     assert np.all(np.abs(sd / laplace - 1) < 0.2), sd / laplace
 
 
+@pytest.mark.slow
 def test_mcmc_reveals_the_eta_k_correlation():
     spec = "blinn-phong-normalized*fresnel"
     truth = {"ks": np.array([1.0]), "exponent": np.array(40.0), "eta": np.array([0.6]), "k": np.array([2.5])}
@@ -92,6 +94,7 @@ def _coverage(steps: int, adapted: bool):
     return in68, in95
 
 
+@pytest.mark.slow
 def test_adapted_chains_are_calibrated_too():
     """68% and 95% intervals over 200 checks (see _coverage) for chains long enough (2,000 steps) to
     use the covariance-adapted Metropolis moves after 500 stretch steps.  Tolerance: the 99.9%
@@ -103,6 +106,7 @@ def test_adapted_chains_are_calibrated_too():
     assert in95 >= 180, in95
 
 
+@pytest.mark.slow
 def test_same_seed_same_chain_and_resume(tmp_path):
     spec = "lambert+blinn-phong-normalized"
     truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
@@ -119,6 +123,7 @@ def test_same_seed_same_chain_and_resume(tmp_path):
     assert not np.array_equal(c.samples, a.samples)
 
 
+@pytest.mark.slow
 def test_reduction_keeps_the_optimum_and_the_width():
     from fitter.synthetic import merl_measurement
 
@@ -145,6 +150,7 @@ def test_wrong_data_is_refused():
         check_data(r, lambert_gaussian(n=300, seed=5))
 
 
+@pytest.mark.slow
 def test_cli_fit_mcmc_and_posterior_command(tmp_path):
     src = ROOT / "data" / "grey-felt.alta"
     run = lambda *a: subprocess.run([sys.executable, str(ROOT / "cli.py"), *map(str, a)], capture_output=True,  # noqa

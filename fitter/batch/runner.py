@@ -216,7 +216,8 @@ class _Dask:
                 raise FitterError(f"cannot reach the Dask scheduler at {scheduler}: {e}") from None
         else:
             self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=None, host="127.0.0.1", env=worker_env(workers))
+                                        dashboard_address=None, host="127.0.0.1",  # pyright: ignore[reportArgumentType]
+                                        env=worker_env(workers))
             self.client = Client(self.cluster)
 
     def submit(self, fn, arg):
@@ -232,16 +233,17 @@ class _Dask:
         alone_since = None
         while True:
             try:
-                return dask_wait(futures, timeout=min(5.0, limit), return_when="FIRST_COMPLETED").done
+                done = dask_wait(futures, timeout=min(5.0, limit), return_when="FIRST_COMPLETED")
+                return done.done  # pyright: ignore[reportAttributeAccessIssue]  (a sync client returns the named tuple)
             except TimeoutError:
                 pass
-            workers = self.client.scheduler_info().get("workers", {})
-            if workers:
+            info = self.client.scheduler_info()
+            if info.get("workers"):
                 alone_since = None
                 continue
             alone_since = alone_since or time.monotonic()
             if time.monotonic() - alone_since >= limit:
-                raise WorkersLost(f"the Dask cluster has had no worker for {limit:g} s ({self.client.scheduler.address}); "
+                raise WorkersLost(f"the Dask cluster has had no worker for {limit:g} s ({info.get('address', '?')}); "
                                   "finished fits are kept: run the job again to resume")
 
     def close(self, cancel=False):
@@ -398,6 +400,7 @@ def _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, 
             queue = list(groups)
             window = max(1, workers) * (2 if executor == "dask" else 1)
             while queue or pending:
+                assert ex is not None  # there are groups
                 while queue and len(pending) < window:
                     g = queue.pop(0)
                     for t in g:

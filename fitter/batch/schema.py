@@ -62,9 +62,9 @@ class Job(_Strict):
 
     version: Literal[1] = 1
     description: str = ""
-    defaults: Settings = Settings()
+    defaults: Settings = Field(default_factory=lambda: Settings())  # pyright: ignore[reportInvalidTypeForm]  (built by layer_model)
     inputs: list[Input] = Field(..., min_length=1)
-    output: Output = Output()
+    output: Output = Field(default_factory=lambda: Output())  # pyright: ignore[reportCallIssue]
     rank_by: str = Field("aic", description="sweep ranking: aic, bic or a metric (ngan, log, cuberoot, "
                                             "relative, l2); lower is better")
     executor: Literal["local", "dask"] = "local"

@@ -6,6 +6,7 @@ import datetime
 import math
 import sys
 import time
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -25,7 +26,7 @@ from .adequacy import assess, identifiability
 from .init import initial_guess
 from .layout import make_layout
 from .lm import outcome_at
-from .losses import LOSSES, metrics
+from .losses import LOSSES, Loss, metrics
 from .problem import build_problem
 from .result import FitResult, ParameterResult
 from .solvers import SOLVERS, SolverOptions, compiled_call, cost_jit, lm_output, run_lm, sandwich_jit
@@ -280,7 +281,7 @@ def _with_sigma(v: Measurement, sigma) -> Measurement:
     return dataclasses.replace(v, sigma=np.asarray(sigma, float))
 
 
-def prepare(measurement, model, loss, fix, init, untie, seed, guess=True):
+def prepare(measurement, model, loss, fix, init, untie, seed, guess=True) -> tuple[Measurement, Model, Loss, Any, dict]:
     """``(valid measurement, Model, Loss, Layout, guess)``: everything a fit needs before solving."""
     if not isinstance(measurement, Measurement):
         raise TypeError("fit() takes a fitter.Measurement (use fitter.load(path))")
@@ -408,7 +409,7 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
 
 
 @x64
-def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str = DEFAULT_LOSS,
+def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str | Loss = DEFAULT_LOSS,
         solver: str = DEFAULT_SOLVER, *, noise: str = DEFAULT_NOISE, fix: dict | None = None,
         init: dict | None = None, untie=(), robust: str | None = None, f_scale: float = 1.0, starts: int = 1,
         seed: int = 0, coarse_starts: int = COARSE_STARTS, options: SolverOptions | None = None,
@@ -472,6 +473,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
         for _ in range(2):
             with stage("noise model"):
                 new_data, new_est, rho = weight_by_noise(v, model, layout, out.u, form, seed)
+            assert est is not None  # estimated: the first estimate exists
             if not noise_model.changed(est, new_est, rho):
                 est = new_est
                 break

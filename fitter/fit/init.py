@@ -142,12 +142,14 @@ def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max
                 best = (q, a, sc)
         return best
 
-    q, a, score = width_search(p)
+    searched = width_search(p)
+    assert searched is not None  # the grid has at least one point
+    q, a, score = searched
     # Fresnel per channel: the candidate with the lowest loss in that channel (channels are
     # independent once the shared width is fixed), then the width once more
     fres_terms = [t for t in model.terms if t.fresnel is not None]
     if fres_terms:
-        kinds = {t.fresnel.name for t in fres_terms}
+        kinds = {t.fresnel.name for t in fres_terms if t.fresnel is not None}
         cands = fresnel_candidates(sorted(kinds)[0]) if len(kinds) == 1 else [{}]
         best_c = np.full(C, np.inf)
         chosen = {}
@@ -164,7 +166,9 @@ def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max
                     if any(name == t.prefix + k for t in fres_terms for k in cand):
                         chosen.setdefault(name, np.array(trial[name], float))[c] = trial[name][c]
         q.update(chosen)
-        q, a, score = width_search(q)
+        searched = width_search(q)
+        assert searched is not None
+        q, a, score = searched
     for j, name in enumerate(amp_names):
         spec = model.param(name)
         q[name] = np.clip(a[j], max(spec.lower, 1e-6), spec.upper * 0.999)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Float
 
 from .._shapes import CHUNK, UP, bucket, pad_rows
 from ..measurement import Measurement
@@ -44,8 +45,8 @@ class Problem:
     loss: Loss
     layout: Layout
     feats: Features  # arrays (Np,), padded to a bucket length (fitter._shapes)
-    td: jnp.ndarray  # (C, Np) transformed data
-    rw: jnp.ndarray  # (C, Np) residual multipliers; 0 for padding and masked samples
+    td: Float[Array, "C Np"]  # transformed data
+    rw: Float[Array, "C Np"]  # residual multipliers; 0 for padding and masked samples
     fixed_pc: dict  # name -> (C,) values of fixed per-channel parameters
     n: int  # valid samples (before padding)
     robust: str | None = None
@@ -89,7 +90,7 @@ class Problem:
         return u[self.layout.local_index]  # (C, L)
 
     # -- full residual vector (generic solvers) --------------------------------------------
-    def residuals(self, u):
+    def residuals(self, u: Float[Array, " P"]) -> Float[Array, " CNp"]:
         r = jax.vmap(self._channel_residual, in_axes=(0, 0, None, 0, 0))(
             self.local_u(u), self.fixed_pc, self.feats, self.td, self.rw)
         return r.reshape(-1)
@@ -99,7 +100,7 @@ class Problem:
         return 0.5 * jnp.dot(r, r)
 
     # -- normal equations (fast solver, standard errors) -----------------------------------
-    def normal_equations(self, u):
+    def normal_equations(self, u: Float[Array, " P"]) -> tuple[Float[Array, ""], Float[Array, "P P"], Float[Array, " P"]]:
         """``(cost, A = J^T J, g = J^T r)`` in the unbounded coordinates ``u``."""
         return self._passes(u, False)[:3]
 
@@ -144,7 +145,7 @@ class Problem:
 
         A = gather(parts[0])
         g = jnp.zeros(P).at[idx].add(parts[1])
-        B = gather(parts[3]) if with_meat else None
+        B = gather(parts[3]) if with_meat else None  # pyright: ignore[reportGeneralTypeIssues]  (4 parts with meat)
         return 0.5 * parts[2].sum(), A, g, B
 
 

@@ -315,4 +315,4 @@ def _noise_text(noise: dict, channels) -> str:
                          f"{c}: {100 * b:.3g}%" if form == "proportional" else f"{c}: {a:.3g}/sr")
         return f"{form}, sigma^2 = a^2 + (b rho)^2 estimated: " + "; ".join(parts)
     return {"sigma": "the file's sigma columns (errors scaled by the reduced chi-square)",
-            "none": "none (unweighted; robust sandwich errors)"}.get(form, str(form))
+            "none": "none (unweighted; robust sandwich errors)"}.get(str(form), str(form))

@@ -205,7 +205,8 @@ def _scipy_trf(problem, u0, o: SolverOptions):
     jax.block_until_ready((_residuals_jit(problem, u0), _jacobian_jit(problem, u0)))
     t1 = time.perf_counter()
     r = least_squares(lambda u: np.asarray(_residuals_jit(problem, jnp.asarray(u))), np.asarray(u0),
-                      jac=lambda u: np.asarray(_jacobian_jit(problem, jnp.asarray(u))), method="trf",
+                      jac=lambda u: np.asarray(_jacobian_jit(problem, jnp.asarray(u))),  # pyright: ignore[reportArgumentType]
+                      method="trf",
                       x_scale="jac",
                       ftol=o.ftol, xtol=o.xtol, gtol=o.gtol, max_nfev=o.max_iter * 5)
     # trf evaluates the Jacobian once per iteration: njev counts iterations (nfev counts evaluations)

@@ -62,7 +62,9 @@ class _Block:
 
     def eval(self, what: str, lam: np.ndarray) -> np.ndarray:
         if self.kind == "formula":
+            assert self.formula is not None and self.coefficients is not None
             return _formula(self.formula, self.coefficients, lam)
+        assert self.table is not None
         col = 1 if (self.kind != "nk" or what == "n") else 2
         return np.interp(lam, self.table[:, 0], self.table[:, col])
 
@@ -75,15 +77,20 @@ class OpticalConstants:
     blocks: tuple[_Block, ...]
     references: str = ""
 
-    def _block(self, what):
+    def _block(self, what) -> _Block | None:
         for b in self.blocks:
             if what in b.provides:
                 return b
         return None
 
+    def _n_block(self) -> _Block:
+        b = self._block("n")
+        assert b is not None  # read_optical refuses a file without one
+        return b
+
     @property
     def range_um(self) -> tuple[float, float]:
-        b = self._block("n")
+        b = self._n_block()
         lo, hi = b.lo, b.hi
         kb = self._block("k")
         if kb is not None:
@@ -96,7 +103,7 @@ class OpticalConstants:
         if lam.min() < lo - 1e-9 or lam.max() > hi + 1e-9:
             raise FitterError(f"{self.source}: wavelengths {lam.min():g}-{lam.max():g} um lie "
                               f"outside the data's range {lo:g}-{hi:g} um")
-        n = self._block("n").eval("n", lam)
+        n = self._n_block().eval("n", lam)
         kb = self._block("k")
         k = kb.eval("k", lam) if kb is not None else np.zeros_like(lam)
         if not (np.all(np.isfinite(n)) and np.all(n > 0)):  # a dispersion formula outside its validity

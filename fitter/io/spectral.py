@@ -90,7 +90,7 @@ def read_spectral(path: Path) -> Measurement:
     # Nix dialect: find the header row with R<nnn> nm columns
     for hi, line in enumerate(lines):
         cells = [c.strip().strip('"') for c in line.split(sep or sniff_separator(line) or ",")]
-        rcols = [(j, float(_RCOL.match(c).group(1))) for j, c in enumerate(cells) if _RCOL.match(c)]
+        rcols = [(j, float(m.group(1))) for j, c in enumerate(cells) if (m := _RCOL.match(c))]
         if len(rcols) >= 3:
             return _read_nix(path, lines, hi, cells, rcols, sep or sniff_separator(line))
     return _read_two_column(path, lines)

@@ -196,8 +196,9 @@ def _channels(path, header, col, used, header_line, lines):
     _check_channel_names(path, channels, header_line)
     values = np.stack([col[c] for c in channels], -1)
     wavelengths = None
-    if all(_WAVELENGTH.match(c) for c in channels):
-        wavelengths = tuple(float(_WAVELENGTH.match(c).group(1)) for c in channels)
+    matches = [_WAVELENGTH.match(c) for c in channels]
+    if all(matches):
+        wavelengths = tuple(float(m.group(1)) for m in matches if m)
         channel_names = tuple(f"{w:g}nm" for w in wavelengths)
     else:
         channel_names = tuple(channels)

@@ -6,6 +6,7 @@ One implementation each, used by every model, preset and test.
 from __future__ import annotations
 
 import abc
+from typing import Any
 
 import jax.numpy as jnp
 
@@ -100,7 +101,7 @@ class FresnelTerm(abc.ABC):
         """The term's parameters (unprefixed)."""
 
     @abc.abstractmethod
-    def __call__(self, p: dict, cos_d):
+    def __call__(self, p: dict, cos_d) -> Any:
         """Reflectance at ``cos_d = wi . H``, shape broadcasting with the channels."""
 
 

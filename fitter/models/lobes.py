@@ -25,10 +25,13 @@ including the irradiance cosine, so the seed's own lobes carry ``1 / cos theta_i
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import jax
 import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
 
 from .. import geometry
 from .microfacet import DISTRIBUTIONS
@@ -41,14 +44,14 @@ BLINN_SCALE = 2.83  # the seed's 2 sqrt(2) ~ 2.83: exponent = 2.83 / rough
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class Features:
-    cos_i: object  # N . wi
-    cos_o: object  # N . wo
-    cos_h: object  # N . H
-    cos_d: object  # wi . H  (= wo . H)
-    cos_r: object  # wo . reflect(wi, N)  (the seed's V.R)
+    cos_i: Float[Array, " N"]  # N . wi
+    cos_o: Float[Array, " N"]  # N . wo
+    cos_h: Float[Array, " N"]  # N . H
+    cos_d: Float[Array, " N"]  # wi . H  (= wo . H)
+    cos_r: Float[Array, " N"]  # wo . reflect(wi, N)  (the seed's V.R)
 
 
-def features(wi, wo) -> Features:
+def features(wi: Float[ArrayLike, "N 3"], wo: Float[ArrayLike, "N 3"]) -> Features:
     """The dot products of every direction pair (jitted; usable inside other transformations)."""
     return _features(jnp.asarray(wi), jnp.asarray(wo))
 
@@ -88,7 +91,7 @@ class Lobe(abc.ABC):
         """The lobe's own parameters (unprefixed)."""
 
     @abc.abstractmethod
-    def __call__(self, p: dict, f: Features):
+    def __call__(self, p: dict, f: Features) -> Any:
         """rho of the lobe without Fresnel, shape (N, C) or (N, 1)."""
 
 
@@ -112,8 +115,8 @@ class PowerLobe(Lobe):
     reciprocal: bool
     cosine: str  # "cos_r" or "cos_h"
     width: ParamSpec
-    exponent: callable  # width value -> exponent n
-    norm: callable  # n -> normalisation
+    exponent: Callable  # width value -> exponent n
+    norm: Callable  # n -> normalisation
     seed: bool  # divide by cos(theta_i)
     ks_upper: float
 

@@ -14,6 +14,7 @@ Smith form ``G = G1(wi, h) G1(wo, h)``, as in Mitsuba 3; ``G1`` is zero where ``
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import jax.numpy as jnp
@@ -55,8 +56,8 @@ def g1_beckmann(cos_v, cos_vh, alpha):
 @dataclass(frozen=True)
 class Distribution:
     name: str
-    D: callable
-    G1: callable
+    D: Callable
+    G1: Callable
 
     def G(self, cos_i, cos_o, cos_d, alpha):
         """Separable Smith shadowing-masking; ``cos_d = wi.h = wo.h``."""

@@ -17,10 +17,13 @@ from __future__ import annotations
 import functools
 import re
 from dataclasses import dataclass, replace
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.core import Tracer
+from jaxtyping import Array, ArrayLike, Float
 
 from .._shapes import UP, bucket, pad_rows
 from .._x64 import x64
@@ -111,9 +114,9 @@ class Model:
                                   f" ({self.n_channels} channels), got {a.size}") from None
         return out
 
-    def eval_features(self, p: dict, f: Features):
+    def eval_features(self, p: dict, f: Features) -> Float[Array, "N C"]:
         """rho (1/sr), shape (N, C), from precomputed direction features."""
-        total = 0.0
+        total: Any = 0.0
         for t in self.terms:
             local = {name[len(t.prefix):]: p[name] for name in p if name.startswith(t.prefix)} \
                 if t.prefix else p
@@ -125,13 +128,13 @@ class Model:
         return jnp.broadcast_to(total, (n, self.n_channels))
 
     @x64
-    def __call__(self, p: dict, wi, wo):
+    def __call__(self, p: dict, wi: Float[ArrayLike, "N 3"], wo: Float[ArrayLike, "N 3"]) -> Float[np.ndarray, "N C"]:
         """rho(wi, wo) in 1/sr, shape (N, C); wi, wo are (N, 3) unit vectors, z-up (jitted, float64).
 
         Parameter values may be anything array-like (numbers, lists, arrays).  Concrete directions
         are padded to a bucket length (:mod:`fitter._shapes`) and the result, a NumPy array, cut
         back, so tables of any size share one executable; traced ones are evaluated as they are."""
-        if any(isinstance(x, jax.core.Tracer) for x in (wi, wo, *p.values())):
+        if any(isinstance(x, Tracer) for x in (wi, wo, *p.values())):
             p = {k: jnp.asarray(v, dtype=float) for k, v in p.items()}
             return _jitted(self)(p, jnp.asarray(wi, dtype=float), jnp.asarray(wo, dtype=float))
         wi, wo = np.asarray(wi, float), np.asarray(wo, float)

@@ -42,7 +42,7 @@ def closure_form(f: Fitted, distributions=("ggx", "beckmann")) -> ClosureForm:
     if _expressible(f) and [t for t in f.model.terms if t.lobe.specular][0].lobe.name in distributions:
         t = [t for t in f.model.terms if t.lobe.specular][0]
         v = f.values
-        k = v["k"] if t.fresnel.name == "fresnel" else np.zeros(C)
+        k = v["k"] if t.fresnel is not None and t.fresnel.name == "fresnel" else np.zeros(C)
         form = dict(exact=True, error=0.0, note=f"exact: the fit is a {t.lobe.name} conductor lobe"
                     + (" plus Lambert" if diffuse else ""), distribution=t.lobe.name,
                     kd=v.get("kd"), ks=np.asarray(v["ks"]), alpha=float(v["alpha"]), eta=np.asarray(v["eta"]),
@@ -59,4 +59,4 @@ def closure_form(f: Fitted, distributions=("ggx", "beckmann")) -> ClosureForm:
            f'{rgb(form["eta"])}, {rgb(form["k"])}, "{form["distribution"]}")')
     if form["kd"] is not None:
         osl = f"{rgb(form['kd'])} * diffuse(N) + {osl}"
-    return ClosureForm(osl=osl, **form)
+    return ClosureForm(osl=osl, **form)  # pyright: ignore[reportArgumentType]  (form's keys are the fields)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from typing import Any
 
 import numpy as np
 
@@ -69,7 +70,7 @@ def mitsuba_files(f: Fitted) -> dict[str, str]:
 
 
 # -- MaterialX ------------------------------------------------------------------------------------
-def materialx():
+def materialx() -> Any:
     """The MaterialX module, or a one-line error saying how to get it."""
     try:
         import MaterialX

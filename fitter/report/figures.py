@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -78,7 +79,7 @@ def polar_plot(model_fn, lookup, channels, path, incidences=INCIDENCES_DEG, titl
         pos = np.concatenate([fit[fit > 0], dat[np.isfinite(dat) & (dat > 0)]])
         floor = max(float(pos.min()) if pos.size else top * 1e-4, top * 1e-4)
         for row, scale in enumerate(("linear", "log")):
-            ax = fig.add_subplot(2, k, row * k + j + 1, projection="polar")
+            ax: Any = fig.add_subplot(2, k, row * k + j + 1, projection="polar")  # a PolarAxes
             ax.set_theta_zero_location("N")
             ax.set_theta_direction(-1)
             ax.set_thetamin(-90)
@@ -149,18 +150,18 @@ def halfdiff_map(model_fn, lookup, path, title="") -> Path:
     seq = matplotlib.colormaps["magma"].with_extremes(bad="0.75")
     div = matplotlib.colormaps["RdBu_r"].with_extremes(bad="0.75")
     fig = _figure(14, 4.6)
-    ext = [0, th.size, 0, td.size]
-    axes = [fig.add_axes([x, 0.14, 0.24, 0.72]) for x in (0.04, 0.33, 0.68)]
+    ext = (0.0, float(th.size), 0.0, float(td.size))
+    axes = [fig.add_axes((x, 0.14, 0.24, 0.72)) for x in (0.04, 0.33, 0.68)]
     im = None
     for ax, img, name in ((axes[0], ld, "data"), (axes[1], lf, "fit")):
         im = ax.imshow(np.ma.masked_invalid(img), origin="lower", cmap=seq, vmin=vmin, vmax=vmax, extent=ext,
                        aspect="auto", interpolation="nearest")
         ax.set_title(f"log10 rho, {name}", fontsize=10)
-    fig.colorbar(im, cax=fig.add_axes([0.58, 0.14, 0.01, 0.72]), label="log10 rho (1/sr), channel mean")
+    fig.colorbar(im, cax=fig.add_axes((0.58, 0.14, 0.01, 0.72)), label="log10 rho (1/sr), channel mean")
     im2 = axes[2].imshow(np.ma.masked_invalid(ratio), origin="lower", cmap=div, vmin=-lim, vmax=lim, extent=ext,
                          aspect="auto", interpolation="nearest")
     axes[2].set_title("log10(fit / data)", fontsize=10)
-    fig.colorbar(im2, cax=fig.add_axes([0.93, 0.14, 0.01, 0.72]), label="log10 ratio")
+    fig.colorbar(im2, cax=fig.add_axes((0.93, 0.14, 0.01, 0.72)), label="log10 ratio")
     deg = np.array([0, 2, 10, 20, 40, 60, 90])
     for ax in axes:
         ax.set_xticks(np.sqrt(np.radians(deg) / (np.pi / 2)) * th.size)
@@ -227,6 +228,7 @@ def lit_sphere(fn, size: int, lights="key") -> SphereImage:
             missing[np.flatnonzero(lit)[bad]] = True
             val[lit] = np.nan_to_num(rho) * e * wi[lit, 2:3]
         total = val if total is None else total + val
+    assert total is not None  # at least one light
     img = np.zeros((size, size, total.shape[1]))
     img[inside] = total
     return SphereImage(img, inside, int(missing.sum()))

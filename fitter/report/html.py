@@ -180,7 +180,7 @@ def index_page(rows: list[dict], title: str = "fitter batch") -> str:
     for r in rows:
         thumb = f'<img src="{data_uri(r["thumbnail"])}" style="height:64px">' if r.get("thumbnail") else ""
         link = f'<a href="{e(r["report"])}">{e(r["name"])}</a>' if r.get("report") else e(r["name"])
-        metrics = r.get("metrics") if isinstance(r.get("metrics"), dict) else {}
+        metrics = r["metrics"] if isinstance(r.get("metrics"), dict) else {}
         cells = "".join(f'<td class=num data-v="{num(metrics.get(m, float("nan")), ".17g")}">'
                         f'{num(metrics.get(m, float("nan")), ".4g")}</td>' for m in metric_names)
         rank = r.get("rank")

@@ -31,15 +31,15 @@ class DataLookup:
         grid = self.m.meta.grid
         self.max_distance = max_distance
         self._merl = grid is not None and grid.parameterisation.startswith("merl")
-        if self._merl:
+        if self._merl and grid is not None:
             from ..io import merl
 
             self._table = np.full((merl.N_BINS, self.m.n_channels), np.nan)
             self._table[grid.index] = self.m.values
         else:
-            from scipy.spatial import cKDTree
+            from scipy.spatial import KDTree  # the compiled tree (scipy >= 1.6)
 
-            self._tree = cKDTree(_features(self.m.wi, self.m.wo))
+            self._tree = KDTree(_features(self.m.wi, self.m.wo))
 
     def __call__(self, wi, wo) -> np.ndarray:
         """``(N, C)`` measured rho at the pairs (NaN where there is no data)."""

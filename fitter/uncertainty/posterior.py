@@ -39,6 +39,7 @@ import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -228,9 +229,9 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
                                    sampler.random_state)
             n = min(block, steps - done, (adapt - done) if done < adapt else steps)
             sampler.reset()
-            state = sampler.run_mcmc(start, n, progress=False)
-            chains.append(sampler.get_chain())
-            lps.append(sampler.get_log_prob())
+            state: Any = sampler.run_mcmc(start, n, progress=False)
+            chains.append(np.asarray(sampler.get_chain()))
+            lps.append(np.asarray(sampler.get_log_prob()))
             start = state.coords
             done += n
             bar.update(task, completed=done)
@@ -382,7 +383,7 @@ def load_chain(path) -> SavedChain:
 def _rhat(chain):
     """ArviZ's rank-normalised split R-hat per parameter, where ArviZ is installed."""
     try:
-        import arviz as az
+        import arviz as az  # pyright: ignore[reportMissingImports]
     except ImportError:
         return None
     try:
