@@ -46,8 +46,7 @@ def rows(quick: bool, work: Path):
     out = work / "out"
     yield "brdf-fit --help", brdf("--help"), False
     yield "brdf-fit info (full MERL table)", brdf("info", GOLD), False
-    yield "brdf-fit fit (full MERL table)", brdf("fit", GOLD, "--model", "lambert+blinn-phong*fresnel", "--loss",
-                                                 "ngan", "-o", out), True
+    yield "brdf-fit fit (full MERL table, default model lambert+ggx*fresnel)", brdf("fit", GOLD, "-o", out), True
     if quick:
         return
     yield "brdf-fit fit --report --export mitsuba,mtlx,osl,vex,rsl,json (gold)", brdf(

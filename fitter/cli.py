@@ -222,7 +222,7 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
         else:
             result, data = fitted[0]
         outcome = finish(result, data, settings, out_dir, label, progress=err.is_terminal)
-    err.print(timings.summary(), highlight=False, markup=False)
+    err.print(timings.summary(), highlight=False, markup=False, soft_wrap=True)
     if json_out:
         out.print_json(outcome.result.dumps())
     else:

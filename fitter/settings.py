@@ -142,9 +142,11 @@ def _registered(v, field_name):
 
 
 def _exports(v):
+    if not v:
+        return v  # no presets: nothing to import (the writers pull in the approximation fits)
     from .presets import PRESETS
 
-    for name in v or ():
+    for name in v:
         check_in("preset format", PRESETS)(name)
     return v
 
