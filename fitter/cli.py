@@ -26,7 +26,7 @@ app = typer.Typer(
     help="Fit analytic reflectance models (Lambert, Phong, Blinn-Phong, Fresnel, microfacet) to "
          "measured BRDF data, with error bars, and export presets for renderers.\n\n"
          "Start with `brdf-fit info FILE` to see what a measurement holds, then `brdf-fit fit FILE`.",
-    no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+    no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False, rich_markup_mode=None,
 )
 out = Console()
 err = Console(stderr=True)
@@ -136,7 +136,7 @@ def _help(field: str, sub: str | None = None) -> str:
     if sub is not None:
         f = _sub_model(f).model_fields[sub]  # the sub-model's own field (building it would validate it)
     text = f.description or ""
-    return text[0].upper() + text[1:] + "." if text else ""
+    return text + "." if text else ""  # as written: a value such as l2 or lm keeps its case
 
 
 def _default(field: str, sub: str | None = None):

@@ -205,7 +205,7 @@ def test_cli_fit_writes_json_and_reports(tmp_path):
 
 
 def test_small_data_are_solved_once_and_outcomes_are_true():
-    """Up to 20,000 samples the multi-start solve runs on all the data with the full tolerances: the
+    """Up to 16,384 samples (one chunk) the multi-start solve runs on all the data with the full tolerances: the
     fit reports that solve's own outcome.  Restarted at its own optimum, LM may find no better step:
     it then says it stalled, and does not claim a convergence test passed."""
     import jax.numpy as jnp

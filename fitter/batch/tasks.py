@@ -49,7 +49,9 @@ class Task:
 
 
 def model_tag(spec: str) -> str:
-    return safe_name(spec.replace("+", "_").replace("*", "x"))
+    """A model spec as a file-name part: ``+`` becomes ``_``, ``*`` becomes ``-``
+    (``lambert+ggx*dielectric`` -> ``lambert_ggx-dielectric``), so the terms stay readable."""
+    return safe_name(spec.replace("+", "_").replace("*", "-"))
 
 
 def _resolve(job: Job, inp) -> tuple[dict, list[str], bool]:

@@ -341,7 +341,7 @@ def start_point(layout, guess) -> np.ndarray:
 
 U_START = 6.0
 COARSE_STARTS = 4
-COARSE_SAMPLES = 20000
+COARSE_SAMPLES = 16384  # one whole chunk (fitter._shapes): a subsample of 20,000 would pad to 32,768
 
 
 def _release_bounds(u):
@@ -424,7 +424,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     ``untie`` makes shape parameters (exponent, rough, alpha) per channel, ``robust`` is
     ``huber`` or ``cauchy`` (scale ``f_scale``), ``starts > 1`` adds random restarts around the guess
     (the best result wins).  Before the full solve, ``coarse_starts`` starts (the data-driven
-    guess and random perturbations of it) are solved on a subsample of at most 20,000 samples in
+    guess and random perturbations of it) are solved on a subsample of at most 16,384 samples in
     one vmapped call, and the full solve begins from the best of them: a fit that would settle in
     a poor local minimum from the guess alone (e.g. a diffuse albedo driven to zero while eta and
     k compensate) usually finds the right basin there, at a small cost.

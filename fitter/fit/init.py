@@ -5,7 +5,7 @@ width they follow from a non-negative linear least-squares solve per channel.  T
 
 1. Fresnel terms at neutral values (dielectric eta 1.5, small k; Schlick r0 0.04);
 2. a grid search over each lobe's width (``exponent``, ``rough`` or ``alpha``) on a random
-   subsample of at most 20,000 samples, with the amplitudes solved at each grid point and the
+   subsample of at most 16,384 samples, with the amplitudes solved at each grid point and the
    candidate scored by the fit's own loss;
 3. eta and k (or r0) per channel: a short list of candidates from dielectrics (eta 1.2-2.5) to
    bright metals (normal-incidence reflectance F0 0.3-0.97 with Gulbrandsen edge tints 0.2 and
@@ -101,7 +101,7 @@ def fresnel_candidates(kind: str):
     return out
 
 
-def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max: int = 20000) -> dict:
+def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max: int = 16384) -> dict:
     wi, wo, d, sa = _subsample(m, n_max, seed)
     n = len(wi)
     f = features(pad_rows(wi, bucket(n), UP), pad_rows(wo, bucket(n), UP))

@@ -74,8 +74,10 @@ def stratified_subsample(m: Measurement, n: int, seed: int = 0) -> Measurement:
     _, start, counts = np.unique(cell[srt], return_index=True, return_counts=True)
     k = np.floor(frac * counts + rng.uniform(size=counts.size)).astype(np.int64)
     rank_in_cell = np.arange(srt.size) - np.repeat(start, counts)
-    idx = np.sort(srt[rank_in_cell < np.repeat(k, counts)])
-    return v.subset(idx)
+    idx = srt[rank_in_cell < np.repeat(k, counts)]
+    if idx.size > n:  # the random rounding can overshoot by a few: keep exactly n (a whole bucket)
+        idx = rng.choice(idx, n, replace=False)
+    return v.subset(np.sort(idx))
 
 
 @dataclass
@@ -139,7 +141,7 @@ def _log_prob(problem, X, lo, hi, log, scale, M):
 
 @x64
 def sample_posterior(measurement: Measurement, result: FitResult, walkers: int = 32, steps: int = 2000,
-                     seed: int = 0, reduce: int = 20000, chain_path=None, progress: bool = True,
+                     seed: int = 0, reduce: int = 16384, chain_path=None, progress: bool = True,
                      block: int = 100, adapt: int | None = None) -> Posterior:
     """Sample the posterior of ``result``'s varying parameters (and a noise scale) with emcee.
 

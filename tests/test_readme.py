@@ -1,0 +1,40 @@
+"""The README's usage section runs as written: every command line of its first ``bash`` block, in
+order (later lines read what earlier ones wrote), in a temporary copy of the repository's data,
+each exiting 0.  None is skipped; the quick start's install commands are not part of it (CI runs
+the test command itself, .ci/run)."""
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import ROOT
+
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("readme")]
+
+
+def usage_lines() -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    section = text[text.index("## Using it"):]
+    block = re.search(r"```bash\n(.*?)```", section, re.S).group(1)
+    return [line.strip() for line in block.splitlines() if line.strip() and not line.strip().startswith("#")]
+
+
+def test_the_usage_section_is_what_the_test_runs():
+    lines = usage_lines()
+    assert len(lines) >= 12 and all(line.startswith("brdf-fit ") for line in lines)
+
+
+def test_every_usage_line_runs_as_written(tmp_path):
+    shutil.copytree(ROOT / "data", tmp_path / "data")
+    shutil.copytree(ROOT / "configs", tmp_path / "configs")
+    env = {**os.environ, "PATH": str(Path(sys.executable).parent) + os.pathsep + os.environ["PATH"],
+           "COLUMNS": "80"}
+    for line in usage_lines():
+        r = subprocess.run(["bash", "-c", line], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, f"{line}\n{r.stderr[-2000:]}"
+        assert "Traceback" not in r.stderr, line
+    assert (tmp_path / "fits" / "gold-ggx.fit.json").exists() and (tmp_path / "presets").is_dir()
+    assert list((tmp_path / "fits").glob("red-plastic.corner.png"))
