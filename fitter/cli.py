@@ -192,6 +192,7 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
 
     Example: brdf-fit fit data/gold-ggx.binary.gz --model lambert+ggx*fresnel --loss ngan
     """  # noqa: E501  (one line per paragraph: the help wraps them to the terminal)
+    from .batch.tasks import file_sha256
     from .naming import safe_name, stem_of, writable_folder
     from .settings import validated
     from .timing import TerminalProgress, recording
@@ -213,7 +214,8 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
     command = "brdf-fit " + " ".join(sys.argv[1:])
     with recording(TerminalProgress(err) if err.is_terminal else None) as timings:
         measurement = load_input(path, settings)
-        fitted = [fit_measurement(measurement, settings, command, spec) for spec in specs]
+        sha = file_sha256(path)  # the file's own hash (what sha256sum prints), beside the data's
+        fitted = [fit_measurement(measurement, settings, command, spec, source_sha256=sha) for spec in specs]
         label = name or stem_of(path)
         stem = safe_name(label)
         if len(fitted) > 1:

@@ -83,6 +83,11 @@ class Measurement:
     weight: np.ndarray | None = None
     solid_angle: np.ndarray | None = None
 
+    def __repr__(self) -> str:
+        return (f"<Measurement {self.meta.source} ({self.meta.format}): {self.n_samples:,} samples, "
+                f"{self.n_valid:,} valid, channels {', '.join(self.channels[:8])}"
+                f"{', ...' if len(self.channels) > 8 else ''}>")
+
     def __post_init__(self):
         n = self.values.shape[0]
         for name in ("wi", "wo", "values", "sigma", "weight", "solid_angle"):

@@ -130,8 +130,9 @@ def finish(result, m, s: FitSettings, out_dir, name: str, progress: bool = False
 def run(path, s: FitSettings, out_dir, name: str | None = None, command: str | None = None,
         progress: bool = False, fit_path=None) -> Outcome:
     """Load ``path``, fit it as ``s`` says and write everything into ``out_dir``."""
+    from .batch.tasks import file_sha256
     from .naming import stem_of
 
     m = load_input(path, s)
-    result, data = fit_measurement(m, s, command)
+    result, data = fit_measurement(m, s, command, source_sha256=file_sha256(path))
     return finish(result, data, s, out_dir, name or stem_of(path), progress, fit_path)

@@ -300,6 +300,27 @@ class FitResult:
             lines.append(f"warning: {w}")
         return "\n".join(lines)
 
+    def eval(self, wi, wo) -> np.ndarray:
+        """The fitted BRDF at direction pairs ``wi``, ``wo`` ((N, 3) unit vectors, z-up): (N, C) in 1/sr."""
+        from ..models.model import parse_model
+
+        untie = tuple(n for n, p in self.parameters.items() if p.per_channel and n.split(".")[-1] in
+                      ("exponent", "rough", "alpha"))
+        model = parse_model(self.model, len(self.channels), untie)
+        return model(self.values(), wi, wo)
+
+    def _repr_html_(self) -> str:
+        """A notebook's view: the report's parameter table, the verdict and the goodness of fit."""
+        from ..report.html import e, num, param_rows
+
+        grade = (self.verdict or {}).get("grade", "?")
+        reasons = "; ".join((self.verdict or {}).get("reasons", []))
+        return (f"<p><b>{e(self.model)}</b> on <code>{e(self.data.get('path'))}</code>: verdict <b>{e(grade)}</b>"
+                f"{' (' + e(reasons) + ')' if reasons else ''}; redchi {num(self.redchi, '.4g')}, "
+                f"AIC {num(self.aic, '.6g')}, BIC {num(self.bic, '.6g')}</p>"
+                "<table><tr><th>parameter</th><th>value</th><th>std. error</th><th>posterior median [16%, 84%]</th>"
+                f"<th>bounds</th><th>units</th></tr>{param_rows(self)}</table>")
+
     def __repr__(self) -> str:
         grade = (self.verdict or {}).get("grade", "?")
         return (f"<FitResult {self.model} on {self.data.get('path')}: {self.data.get('samples')} samples x "

@@ -58,7 +58,7 @@ def _fmt(v, digits=6):
     return ", ".join("n/a" if not np.isfinite(x) else f"{x:.{digits}g}" for x in a)
 
 
-def _param_rows(result) -> str:
+def param_rows(result) -> str:
     rows = []
     for name, p in result.parameters.items():
         post = p.posterior
@@ -116,7 +116,8 @@ def fit_page(result, images: dict, presets: list, out_dir: Path, name: str, note
 <h1>{e(name)}: {e(result.model)}</h1>
 <p><code>{e(result.formula)}</code></p>
 <p>Source <code>{e(result.data.get('path'))}</code> ({e(result.data.get('format'))},
-{num(result.data.get('samples'), ',')} samples, sha256 <code>{e(str(result.data.get('sha256'))[:16])}</code>);
+{num(result.data.get('samples'), ',')} samples, file sha256 <code>{e(str(result.data.get('file_sha256') or 'not recorded'))}</code>,
+data sha256 <code>{e(str(result.data.get('sha256'))[:16])}</code>);
 channels {e(', '.join(result.channels))}; colour space {e(result.colour_space)}.
 Loss <b>{e(result.loss)}</b> ({e(result.loss_definition)}){', robust ' + e(result.robust) if result.robust else ''};
 solver {e(solver.get('name'))}, {'converged' if solver.get('converged') else '<b>NOT converged</b>'} in
@@ -126,7 +127,7 @@ solver {e(solver.get('name'))}, {'converged' if solver.get('converged') else '<b
 <h2>Parameters</h2>
 <table><thead><tr><th>parameter</th><th>value</th><th>std. error (Laplace)</th>
 <th>posterior median [16%, 84%]</th><th>bounds</th><th>units</th></tr></thead><tbody>
-{_param_rows(result)}
+{param_rows(result)}
 </tbody></table>
 <h2>Metrics</h2><table><tbody>{metric_rows}</tbody></table>
 <p>Plausibility: non-negative {e(pl.get('non_negative'))}, reciprocal {e(pl.get('reciprocal'))},
