@@ -11,7 +11,7 @@ from typing import Any, Optional
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.table import Table
+from rich.table import Column, Table
 
 from .errors import FitterError
 
@@ -450,7 +450,10 @@ def batch(job_file: Optional[Path] = typer.Argument(None, help="A batch job YAML
     prog = _BatchProgress(err) if (err.is_terminal and not dry_run) else None
     summary = run_job(job, job_file, workers=workers, scheduler=scheduler, force=not resume, dry_run=dry_run,
                       progress=prog, command="brdf-fit " + " ".join(sys.argv[1:]))
-    t = Table("fit", "model", "status", "verdict", "rank", job.rank_by, "seconds", "message", title=f"{job_file}")
+    t = Table(title=f"{job_file}")
+    for col in ("fit", "model", "status", "verdict", "rank", job.rank_by, "seconds", "message"):
+        # names and messages fold onto more lines instead of being cut (lambert+b... would hide which lobe)
+        t.add_column(col, overflow="fold", ratio=3 if col in ("model", "message") else None)
     for task in summary.tasks:
         e = summary.entries.get(task.name, {})
         st = summary.status[task.name]
@@ -527,12 +530,12 @@ def models():
     """List the lobes and Fresnel terms a model spec can combine, with their parameters."""
     from .models import FRESNEL, LOBE_REGISTRY
 
-    t = Table("lobe", "formula (rho, 1/sr)", "parameters", "reciprocal")
+    t = Table(*(Column(c, overflow="fold") for c in ("lobe", "formula (rho, 1/sr)", "parameters", "reciprocal")))
     for name, factory in LOBE_REGISTRY.items():
         lobe = factory()
         t.add_row(name, lobe.formula, ", ".join(p.name for p in lobe.params()), "yes" if lobe.reciprocal else "no")
     out.print(t)
-    t = Table("Fresnel term (after *)", "formula", "parameters")
+    t = Table(*(Column(c, overflow="fold") for c in ("Fresnel term (after *)", "formula", "parameters")))
     for name, cls in FRESNEL.items():
         term = cls()
         t.add_row(name, term.formula, ", ".join(p.name for p in term.params()))
@@ -546,10 +549,11 @@ def formats():
     """List the input formats, their suffixes and reader options."""
     from .io import FORMATS
 
-    t = Table("name", "suffixes", "reads", "writes", "options")
+    t = Table(*(Column(c, overflow="fold", no_wrap=c in ("name", "options")) for c in
+                ("name", "suffixes", "reads", "writes", "options")))
     for name, f in FORMATS.items():
         t.add_row(name, " ".join(f.suffixes), f.description, "yes" if f.write else "no",
-                  ", ".join(f.options) or "-")
+                  "\n".join(f.options) or "-")  # one per line: names never split
     out.print(t)
 
 
