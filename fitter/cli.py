@@ -232,6 +232,18 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
         _print_verdict(outcome.result)
     for p in outcome.files:
         err.print(f"wrote {p}")
+    _print_fidelity(outcome.result, settings.exports, label)
+
+
+def _print_fidelity(result, formats, name) -> None:
+    """How faithful each preset written is (exact, or its approximation's error), on stderr."""
+    if not formats:
+        return
+    from .presets import fidelity
+
+    for line in fidelity(result, formats, name):
+        colour = "green" if ": exact" in line or line.endswith("exact (the fitted model tabulated)") else "yellow"
+        err.print(f"[{colour}]preset[/] {escape(line)}", highlight=False, soft_wrap=True)
 
 
 AUTO_MODELS = ("lambert", "lambert+ggx*fresnel", "lambert+beckmann*fresnel",
@@ -387,6 +399,7 @@ def export(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written by
     target = writable_folder(out_dir or fit_json.parent)
     for p in write_presets(result, format, target, name or stem_of(fit_json)):
         out.print(f"wrote {p}")
+    _print_fidelity(result, format, name or stem_of(fit_json))
 
 
 class _BatchProgress:

@@ -62,3 +62,25 @@ def test_the_fit_records_the_files_own_hash(tmp_path):
         assert e.code in (0, None)
     d = json.loads((tmp_path / "red-plastic.fit.json").read_text())
     assert d["data"]["file_sha256"] == hashlib.sha256(src.read_bytes()).hexdigest()
+
+
+def test_the_terminal_says_how_faithful_each_preset_is(tmp_path, capsys):
+    """An exact GGX conductor fit: the Mitsuba closure is exact, the classic Phong shader is an
+    approximation, and the error printed is the one the preset files carry."""
+    from fitter.cli import main
+    from fitter.presets import fidelity, fitted
+    from fitter.presets.seed import seed_presets
+
+    m = scattered_measurement(SPEC, TRUTH, n=800, seed=3)
+    r = fitter.fit(m, SPEC, noise="none")
+    lines = dict(line.split(": ", 1) for line in fidelity(r, "mitsuba,vex,merl"))
+    assert lines["mitsuba"] == "exact" and lines["merl"].startswith("exact")
+    phong = next(s for s in seed_presets(fitted(r)) if s.shader == "Phong")
+    assert not phong.exact and f"Phong approximate, error {phong.error:.3g}" in lines["vex"]
+    path = tmp_path / "x.fit.json"
+    path.write_text(r.dumps())
+    try:
+        main(["export", str(path), "--format", "vex", "-o", str(tmp_path / "p")])
+    except SystemExit as e:
+        assert e.code in (0, None)
+    assert f"Phong approximate, error {phong.error:.3g}" in capsys.readouterr().err

@@ -92,4 +92,33 @@ def export(result: FitResult, formats, out_dir, name: str | None = None) -> list
     return written
 
 
-__all__ = ["PRESETS", "Fitted", "export", "fitted", "identifier", "parse_formats"]
+@x64
+def fidelity(result: FitResult, formats, name: str | None = None) -> list[str]:
+    """One line per format saying whether its preset reproduces the fit exactly, and where it does
+    not, the relative RMS error of ``pi rho cos(theta_i)`` of what it approximates (the same numbers
+    the files' headers and the JSON state; the approximations are computed once and shared)."""
+    from .closures import closure_form
+    from .seed import seed_presets
+
+    f = fitted(result, name)
+
+    def closure() -> str:
+        form = closure_form(f)
+        return "exact" if form.exact else f"approximate, relative RMS error {form.error:.3g} ({form.note})"
+
+    def seed() -> str:
+        return "; ".join(s.shader + (" exact" if s.exact else f" approximate, error {s.error:.3g}")
+                         for s in seed_presets(f))
+
+    lines = []
+    for fmt in parse_formats(formats):
+        text = {"mitsuba": closure, "mtlx": closure, "osl": lambda: "fitter_rho() exact; closure " + closure(),
+                "vex": lambda: "the fitted shader exact; the classic shaders: " + seed(),
+                "rsl": lambda: "the fitted shader exact; the classic shaders: " + seed(),
+                "json": lambda: "the fitted parameters exact; the classic-shader mappings: " + seed(),
+                "merl": lambda: "exact (the fitted model tabulated)"}[fmt]()
+        lines.append(f"{fmt}: {text}")
+    return lines
+
+
+__all__ = ["PRESETS", "Fitted", "export", "fidelity", "fitted", "identifier", "parse_formats"]
