@@ -84,3 +84,9 @@ def test_the_terminal_says_how_faithful_each_preset_is(tmp_path, capsys):
     except SystemExit as e:
         assert e.code in (0, None)
     assert f"Phong approximate, error {phong.error:.3g}" in capsys.readouterr().err
+
+
+def test_presets_write_negligible_values_as_zero():
+    from fitter.presets._common import fmt
+
+    assert fmt(2.6e-210) == "0" and fmt(-1e-13) == "0" and fmt(0.5) == "0.5" and fmt(1.5e-9) == "1.5e-09"

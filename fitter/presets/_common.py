@@ -59,7 +59,10 @@ def fitted(result: FitResult, name: str | None = None) -> Fitted:
 
 
 def fmt(v, digits=9) -> str:
-    return f"{float(v):.{digits}g}"
+    """A number as a preset writes it: 9 significant digits, and magnitudes below 1e-12 (an
+    extinction of 2.6e-210 left by a dielectric fit) written as 0, which is what they mean."""
+    x = float(v)
+    return "0" if abs(x) < 1e-12 else f"{x:.{digits}g}"
 
 
 def _colour_text(c: dict) -> str:
