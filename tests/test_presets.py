@@ -241,3 +241,40 @@ def test_hostile_names_give_valid_inert_output(tmp_path, name):
             assert not ET.fromstring(text).findall(".//shape")
         if p.name.endswith(".json"):
             assert json.loads(text)["material"] == name
+
+
+def _mitsuba_reflectances(text):
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(text)
+    return root, [np.array([float(x) for x in e.get("value").split(",")]) for e in root.iter("rgb")
+                  if e.get("name") in ("reflectance", "specular_reflectance", "color")]
+
+
+def test_mitsuba_presets_are_artist_editable(tmp_path):
+    """GGX's fit (max kd + max ks = 1.3 > 1) needs one unbounded texture, said in the weights; a fit
+    with kd + ks <= 1 gets plain colours at or below 1 and a meaningful blend weight; a pure
+    conductor is a plain roughconductor.  All three still evaluate exactly in Mitsuba."""
+    dim = ("lambert+ggx*fresnel", {"kd": [0.1, 0.2, 0.3], "ks": [0.6, 0.5, 0.4], "alpha": 0.2,
+                                   "eta": [1.5, 1.3, 0.9], "k": [0.3, 1.5, 2.5]})
+    metal = ("ggx*fresnel", {"ks": [0.9, 0.8, 0.7], "alpha": 0.25, "eta": [0.2, 0.4, 1.4], "k": [3.5, 2.6, 1.9]})
+    L, V = pairs(9, 800)
+    for case, name in ((dim, "dim"), (metal, "metal"), (GGX, "bright")):
+        spec, truth = case  # fitted here: fit_of caches by spec, and dim shares GGX's
+        f = fitted(fit(scattered_measurement(spec, arr(truth), n=1500, seed=3), spec, loss="l2"))
+        (path,) = export(f.result, "mitsuba", tmp_path, name)
+        text = path.read_text()
+        root, refl = _mitsuba_reflectances(text)
+        if name == "metal":
+            assert root.get("type") == "roughconductor" and "blendbsdf" not in text
+        else:
+            assert root.get("type") == "blendbsdf"
+            weight = float(root.find("float[@name='weight']").get("value"))
+            kd, ks = np.max(f.values["kd"]), np.max(f.values["ks"])
+            assert abs(weight - ks / (kd + ks)) < 1e-6  # the conductor's share of the reflectance
+        if name != "bright":
+            assert "unbounded" not in text and all(r.max() <= 1.0 for r in refl), refl
+        theirs = mitsuba_eval(text, L, V)
+        ours = np.asarray(f.model(f.values, L, V)) * L[:, 2:3]
+        big = (theirs > 1e-4 * theirs.max()).all(-1)
+        np.testing.assert_allclose(ours[big], theirs[big], rtol=1e-4)

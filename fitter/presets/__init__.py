@@ -9,7 +9,7 @@ rsl         NAME.sl (self-contained shader), NAME.rib (its Surface line and the 
             RSL_* shaders' Surface lines)
 osl         NAME.osl (fitter_rho() exact; closure output: diffuse + conductor_bsdf)     OSL
 mtlx        NAME.mtlx (oren_nayar_diffuse_bsdf + color3 x conductor_bsdf), validated     MaterialX
-mitsuba     NAME.mitsuba.xml (blendbsdf of diffuse and roughconductor)                   Mitsuba 3
+mitsuba     NAME.mitsuba.xml (roughconductor, or blendbsdf of diffuse and it)           Mitsuba 3
 json        NAME.preset.json (every parameter with uncertainty, formula, conventions)    any
 merl        NAME.binary (the fitted model tabulated in MERL layout)                      MERL tools
 ==========  ==========================================================================  ==========

@@ -20,40 +20,51 @@ def _rgb3(a):
 
 # -- Mitsuba 3 ------------------------------------------------------------------------------------
 def mitsuba_bsdf_element(f: Fitted):
-    """``(element, form)``: a Mitsuba 3 BSDF reproducing the fit (kd/pi + ks * roughconductor).
+    """``(element, form)``: a Mitsuba 3 BSDF reproducing the fit (kd/pi + ks * roughconductor), in
+    the form an artist can edit.
 
-    ``blendbsdf`` with weight 1/2 averages its two children, so the diffuse reflectance is
-    ``2 kd`` and the conductor's ``specular_reflectance`` is ``2 ks``: the sum is exact.  Those two
-    are ``srgb`` textures with ``unbounded`` set, since Mitsuba refuses reflectances above 1 (the
-    values are linear RGB with sRGB primaries, as every colour here)."""
+    A pure conductor is a plain ``roughconductor``.  With a diffuse term, ``blendbsdf`` with weight
+    ``w`` gives ``w diffuse(kd / w) + (1 - w) roughconductor(ks / (1 - w))``, which is exact for any
+    ``w``; fitter takes ``w = max kd / (max kd + max ks)``, so both children's reflectances stay at
+    or below 1 (plain, editable colours) whenever ``kd + ks <= 1``.  Only a fit brighter than that
+    needs reflectances above 1: they are then ``srgb`` textures with ``unbounded`` set (Mitsuba
+    refuses them otherwise), and the header says so.  Colours are linear RGB with sRGB primaries."""
     form = closure_form(f)
 
     def rgb(parent, name, value):
         ET.SubElement(parent, "rgb", name=name, value=", ".join(fmt(x) for x in _rgb3(value)))
 
-    def unbounded(parent, name, value):
+    def reflectance(parent, name, value):
+        if np.max(value) <= 1.0:
+            rgb(parent, name, value)
+            return
         t = ET.SubElement(parent, "texture", type="srgb", name=name)
         rgb(t, "color", value)
         ET.SubElement(t, "boolean", name="unbounded", value="true")
 
-    def conductor(scale):
+    def conductor(ks):
         c = ET.Element("bsdf", type="roughconductor")
         ET.SubElement(c, "string", name="distribution", value=form.distribution)
         ET.SubElement(c, "float", name="alpha", value=fmt(form.alpha))
         rgb(c, "eta", form.eta)
         rgb(c, "k", form.k)
-        unbounded(c, "specular_reflectance", scale * form.ks)
+        reflectance(c, "specular_reflectance", ks)
         return c
 
     ident = identifier(f.name, prefix="")
-    if form.kd is None:
-        root = conductor(1.0)
+    ks = np.asarray(form.ks, float)
+    kd = None if form.kd is None else np.asarray(form.kd, float)
+    a, b = (0.0 if kd is None else float(np.max(kd))), float(np.max(ks))
+    if a <= 0.0:
+        root = conductor(ks)
     else:
+        w = a / (a + b)
         root = ET.Element("bsdf", type="blendbsdf")
-        ET.SubElement(root, "float", name="weight", value="0.5")
+        ET.SubElement(root, "float", name="weight", value=fmt(1.0 - w))  # the second child's weight
         d = ET.SubElement(root, "bsdf", type="diffuse")
-        unbounded(d, "reflectance", 2.0 * np.asarray(form.kd))
-        root.append(conductor(2.0))
+        assert kd is not None
+        reflectance(d, "reflectance", kd / w)
+        root.append(conductor(ks / (1.0 - w) if b > 0 else ks))
     root.set("id", ident)
     return root, form
 
