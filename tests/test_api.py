@@ -90,3 +90,17 @@ def test_presets_write_negligible_values_as_zero():
     from fitter.presets._common import fmt
 
     assert fmt(2.6e-210) == "0" and fmt(-1e-13) == "0" and fmt(0.5) == "0.5" and fmt(1.5e-9) == "1.5e-09"
+
+
+def test_plot_returns_the_report_figures():
+    from conftest import DATA
+
+    from fitter.fit import fit
+
+    m = fitter.load(DATA / "blue-paint-slice.exr")
+    r = fit(m, "lambert+blinn-phong-normalized")
+    figs = r.plot(m)
+    assert set(figs) == {"polar", "halfdiff"}
+    assert type(figs["polar"]).__name__ == "Figure" and len(figs["polar"].axes) >= 8
+    assert len(figs["halfdiff"].axes) >= 3  # data, fit, ratio (and colour bars)
+    assert set(r.plot()) == {"polar"}  # without data: the fit only

@@ -309,6 +309,14 @@ class FitResult:
         model = parse_model(self.model, len(self.channels), untie)
         return model(self.values(), wi, wo)
 
+    def plot(self, measurement=None) -> dict:
+        """The report's figures (matplotlib ``Figure`` objects, for a notebook): ``"polar"`` (in-plane
+        plots, data as points when ``measurement`` is given) and, for gridded data, ``"halfdiff"``."""
+        from .._x64 import x64
+        from ..report import figures_of
+
+        return x64(figures_of)(self, measurement, self.model)
+
     def _repr_html_(self) -> str:
         """A notebook's view: the report's parameter table, the verdict and the goodness of fit."""
         from ..report.html import e, num, param_rows

@@ -103,6 +103,20 @@ def _corner(result, out_dir, stem, notes):
 
 
 @x64
+def figures_of(result: FitResult, measurement: Measurement | None = None, title: str = "") -> dict:
+    """The report's plots as matplotlib figures (for a notebook): the in-plane polar plots, and for
+    gridded data the theta_h x theta_d map of data, fit and their ratio."""
+    fn = model_function(result)
+    lookup = None
+    if measurement is not None:
+        measurement = matching_data(result, measurement)
+        lookup = DataLookup(measurement)
+    out = {"polar": figures.polar_plot(fn, lookup, result.channels, None, title=title)}
+    if measurement is not None and measurement.meta.grid is not None:
+        out["halfdiff"] = figures.halfdiff_map(fn, lookup, None, title=title)
+    return out
+
+
 def build_report(result: FitResult, measurement: Measurement | None, out_dir, name: str,
                  presets=(), size: int = 256, lights="key") -> Report:
     """Write every picture and the HTML page for one fit (see the module doc)."""

@@ -42,7 +42,10 @@ def _figure(w, h):
     return fig
 
 
-def _save(fig, path) -> Path:
+def _save(fig, path) -> Any:
+    """The figure written to ``path`` as PNG (atomically), or the figure itself when ``path`` is None."""
+    if path is None:
+        return fig
     path = Path(path)
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, format="png", dpi=100)
@@ -65,7 +68,7 @@ def in_plane(theta_i_deg, theta_v_deg):
     return wi, wo
 
 
-def polar_plot(model_fn, lookup, channels, path, incidences=INCIDENCES_DEG, title="") -> Path:
+def polar_plot(model_fn, lookup, channels, path, incidences=INCIDENCES_DEG, title="") -> Any:
     """In-plane slices: data as points, fit as lines, per channel; top row linear, bottom log."""
     k = len(incidences)
     fig = _figure(3.2 * k, 7.0)
@@ -131,7 +134,7 @@ def halfdiff_grid(n_h=90, n_d=90):
     return th, td, wi, wo
 
 
-def halfdiff_map(model_fn, lookup, path, title="") -> Path:
+def halfdiff_map(model_fn, lookup, path, title="") -> Any:
     """log10 of the channel mean: data | fit (shared colour bar) | log10(fit/data), at phi_d = 90."""
     th, td, wi, wo = halfdiff_grid()
     shape = (td.size, th.size)
