@@ -539,6 +539,47 @@ def ior(path: Path = typer.Argument(..., help="A refractiveindex.info YAML file 
 
 
 @app.command()
+def convert(src: Path = typer.Argument(..., help="A measurement file, or a NAME.fit.json to tabulate."),
+            dst: Path = typer.Argument(..., help="The file to write; its format from --to or its suffix."),
+            to: Optional[str] = typer.Option(None, "--to", "-t", help="Output format: merl, table, alta, exr."),
+            format: Optional[str] = FormatOpt, option: Optional[list[str]] = OptionOpt):
+    """Convert between the formats fitter reads and writes (ALTA's data2data and brdf2brdf), or tabulate a fitted model.
+
+    A measurement keeps its samples: MERL to the CSV table or ALTA text, a table to ALTA, an EXR slice to a table. A fit (NAME.fit.json) is tabulated at the MERL bin centres (merl, table, alta) or on a 90 x 90 theta_h x theta_d slice at phi_d = 90 deg (exr). The output is written atomically; the same refusals as the loaders apply.
+
+    Example: brdf-fit convert data/gold-ggx.binary.gz gold.alta
+    """  # noqa: E501
+    from .io import FORMATS, load, save
+
+    out_fmt = FORMATS[to] if to else detect_output(dst)
+    if out_fmt.write is None:
+        writable = ", ".join(n for n, f in FORMATS.items() if f.write is not None)
+        raise FitterError(f"format '{out_fmt.name}' cannot be written (writable: {writable})")
+    if str(src).endswith(".fit.json"):
+        from .fit import FitResult
+        from .synthetic import tabulate
+
+        m = tabulate(FitResult.load(src), "exr" if out_fmt.name == "exr" else "merl")
+    else:
+        m = load(src, format, parse_options(option))
+    save(m, dst, out_fmt.name)
+    err.print(f"wrote {dst} ({out_fmt.name}, {m.n_valid:,} samples)")
+
+
+def detect_output(dst: Path):
+    """The writable format whose suffix ``dst`` ends with (longest suffix first: .binary.gz)."""
+    from .io import FORMATS
+
+    name = dst.name.lower()
+    hits = sorted(((sfx, f) for _, f in FORMATS.items() if f.write is not None for sfx in f.suffixes
+                   if name.endswith(sfx)), key=lambda t: -len(t[0]))
+    if not hits:
+        writable = ", ".join(f"{n} ({' '.join(f.suffixes)})" for n, f in FORMATS.items() if f.write is not None)
+        raise FitterError(f"{dst}: no writable format has this suffix; give --to (writable: {writable})")
+    return hits[0][1]
+
+
+@app.command()
 def models():
     """List the lobes and Fresnel terms a model spec can combine, with their parameters."""
     from .models import FRESNEL, LOBE_REGISTRY

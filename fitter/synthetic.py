@@ -63,3 +63,32 @@ def scattered_measurement(spec: str, params: dict, n: int = 2000, noise: float =
                 wavelengths_nm=None if wavelengths_nm is None else tuple(float(w) for w in wavelengths_nm),
                 notes=(f"synthetic: {spec} at {params}, noise {noise}, seed {seed}",))
     return Measurement(wi, wo, values, tuple(channels), np.ones(len(wi), bool), meta, sigma=sigma)
+
+
+def tabulate(result, layout: str = "merl") -> Measurement:
+    """A fitted model as a measurement: at the MERL bin centres above the horizon (``merl``), or on
+    a 90 x 90 theta_h x theta_d slice at phi_d = 90 degrees with MERL's theta_h spacing (``exr``)."""
+    from types import MappingProxyType
+
+    channels = tuple(result.channels)
+    source = f"fitted {result.model} ({result.data.get('path')})"
+    if layout == "merl":
+        wi, wo = merl.table_directions()
+        ok = (wi[:, 2] > 1e-6) & (wo[:, 2] > 1e-6)
+        flat = np.flatnonzero(ok)
+        grid = Grid("merl_th_td_pd", ("theta_h", "theta_d", "phi_d"), merl.SHAPE, merl.bin_centres(),
+                    flat.astype(np.int32))
+        meta = Meta(source=source, format="merl", grid=grid, colour_space=result.colour_space)
+        return Measurement(wi[ok], wo[ok], np.maximum(result.eval(wi[ok], wo[ok]), 0.0), channels,
+                           np.ones(flat.size, bool), meta, solid_angle=merl.grid_solid_angles(flat))
+    from .io.exr import slice_directions
+
+    x_range, y_range, phi_d = (0.0, 1.0), (0.0, np.pi / 2), np.pi / 2
+    wi, wo, valid, (x, y) = slice_directions("theta_h_theta_d", (90, 90), x_range, y_range, phi_d, "merl")
+    flat = np.flatnonzero(valid)
+    grid = Grid("theta_h_theta_d", ("y", "x"), (90, 90), (y, x), flat.astype(np.int32))
+    meta = Meta(source=source, format="exr", grid=grid, colour_space=result.colour_space,
+                extra=MappingProxyType({"parameterisation": "theta_h_theta_d", "x_range": x_range,
+                                        "y_range": y_range, "phi_d": phi_d, "theta_h_mapping": "merl"}))
+    return Measurement(wi[flat], wo[flat], np.maximum(result.eval(wi[flat], wo[flat]), 0.0), channels,
+                       np.ones(flat.size, bool), meta)

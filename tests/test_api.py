@@ -104,3 +104,55 @@ def test_plot_returns_the_report_figures():
     assert type(figs["polar"]).__name__ == "Figure" and len(figs["polar"].axes) >= 8
     assert len(figs["halfdiff"].axes) >= 3  # data, fit, ratio (and colour bars)
     assert set(r.plot()) == {"polar"}  # without data: the fit only
+
+
+def _run(args, capsys):
+    from fitter.cli import main
+
+    try:
+        main([str(a) for a in args])
+        code = 0
+    except SystemExit as e:
+        code = e.code or 0
+    return code, capsys.readouterr().err
+
+
+def test_convert_round_trips_samples_through_alta_and_the_table(tmp_path, capsys):
+    from conftest import DATA
+
+    from fitter import geometry
+
+    src = fitter.load(DATA / "red-plastic.csv")
+    assert _run(["convert", DATA / "red-plastic.csv", tmp_path / "rp.alta"], capsys)[0] == 0
+    assert _run(["convert", tmp_path / "rp.alta", tmp_path / "back.csv"], capsys)[0] == 0
+    back = fitter.load(tmp_path / "back.csv")
+    np.testing.assert_allclose(back.values, src.values, rtol=1e-15)
+    a = geometry.directions_to_rusinkiewicz(src.wi, src.wo)
+    b = geometry.directions_to_rusinkiewicz(back.wi, back.wo)
+    for k in (0, 2):  # theta_h, theta_d: isotropic ALTA keeps them; phi_h is not stored
+        np.testing.assert_allclose(b[k], a[k], atol=1e-9)
+    np.testing.assert_allclose(np.cos(b[3]), np.cos(a[3]), atol=1e-9)  # phi_d, up to its sign convention
+
+
+def test_convert_tabulates_a_fit_in_merl_and_exr(tmp_path, capsys):
+    m = scattered_measurement(SPEC, TRUTH, n=600, seed=5)
+    r = fitter.fit(m, SPEC, noise="none")
+    fit_json = tmp_path / "x.fit.json"
+    fit_json.write_text(r.dumps())
+    for out in ("x.binary", "x.exr"):
+        code, err = _run(["convert", fit_json, tmp_path / out], capsys)
+        assert code == 0, err
+        t = fitter.load(tmp_path / out)
+        want = r.eval(t.wi, t.wo)
+        np.testing.assert_allclose(t.values, want, rtol=1e-6 if out.endswith("exr") else 1e-12, atol=1e-12)
+    assert fitter.load(tmp_path / "x.binary").n_valid > 1_000_000
+
+
+def test_convert_refuses_cleanly(tmp_path, capsys):
+    from conftest import DATA
+
+    code, err = _run(["convert", DATA / "grey-felt.alta", tmp_path / "x.foo"], capsys)
+    assert code == 2 and "no writable format has this suffix" in err
+    code, err = _run(["convert", DATA / "grey-felt.alta", tmp_path / "x.binary"], capsys)
+    assert code == 2 and "only MERL-gridded measurements" in err
+    assert not list(tmp_path.iterdir())

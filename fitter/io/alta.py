@@ -175,5 +175,26 @@ def _sniff(head: bytes) -> bool:
     return head.lstrip().startswith(b"#") and b"#DIM" in head and b"#PARAM_IN" in head
 
 
-register(Format("alta", "ALTA text BRDF samples", (".dat", ".alta"), read_alta, _sniff,
+def write_alta(measurement: Measurement, path) -> Path:
+    """Write the valid samples as ALTA text (``RUSIN_TH_TD_PD`` in, ``INV_STERADIAN`` out: BRDF
+    values in 1/sr, Rusinkiewicz angles in radians; phi_h is not stored, so the data are taken as
+    isotropic, as the parameterisation assumes), atomically."""
+    from ..atomic import write_text
+
+    v = measurement.valid()
+    th, _, td, pd = geometry.directions_to_rusinkiewicz(v.wi, v.wo)
+    pd = np.mod(pd, 2 * np.pi)
+    lines = [f"#DIM 3 {v.n_channels}", "#PARAM_IN RUSIN_TH_TD_PD", "#PARAM_OUT INV_STERADIAN",
+             f'#ORIGIN "fitter: {comment_text(v.meta.source)}"']
+    body = np.column_stack([th, td, pd, v.values])
+    lines += [" ".join(f"{x:.17g}" for x in row) for row in body]
+    return write_text(path, "\n".join(lines) + "\n")
+
+
+def comment_text(s: str) -> str:
+    """One printable line without quotes, for a header field."""
+    return "".join(ch if 32 <= ord(ch) < 127 and ch != '"' else "?" for ch in str(s))[:200]
+
+
+register(Format("alta", "ALTA text BRDF samples (read/write)", (".dat", ".alta"), read_alta, _sniff, write_alta,
                 options=("theta_d", "param_in", "param_out")))
