@@ -330,6 +330,14 @@ def posterior(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written
     atomic.write_text(fit_json, result.dumps())
     out.print(result.report(), highlight=False, markup=False, soft_wrap=True)
     err.print(f"updated {fit_json}")
+    stem = stem_of(fit_json)
+    if (fit_json.parent / f"{stem}.report.html").exists():  # a report beside the fit would be stale
+        from .presets import identifier
+        from .report import build_report
+
+        presets = sorted(p for p in fit_json.parent.glob(identifier(stem) + "*") if p.is_file())
+        rep = build_report(result, measurement, fit_json.parent, stem, presets=presets)
+        err.print(f"updated {rep.html} (with the posterior)")
 
 
 @app.command("report")

@@ -156,7 +156,7 @@ def test_cli_fit_mcmc_and_posterior_command(tmp_path):
     run = lambda *a: subprocess.run([sys.executable, str(ROOT / "cli.py"), *map(str, a)], capture_output=True,  # noqa
                                     text=True, timeout=600)
     r = run("fit", src, "--model", "lambert+beckmann*dielectric", "--out", tmp_path, "-u", "mcmc", "--steps", "300",
-            "--walkers", "16")
+            "--walkers", "16", "--report")
     assert r.returncode == 0, r.stderr
     d = json.loads((tmp_path / "grey-felt.fit.json").read_text())
     assert "posterior" in d["parameters"]["alpha"] and d["extra"]["posterior"]["diagnostics"]["steps"] == 300
@@ -166,3 +166,5 @@ def test_cli_fit_mcmc_and_posterior_command(tmp_path):
     assert r.returncode == 0, r.stderr
     d = json.loads((tmp_path / "grey-felt.fit.json").read_text())
     assert d["extra"]["posterior"]["diagnostics"]["steps"] == 400
+    page = (tmp_path / "grey-felt.report.html").read_text()  # the report beside it is regenerated
+    assert "16 walkers x 400 steps" in page and "x 300 steps" not in page
