@@ -126,7 +126,10 @@ def test_bad_input_fails_alone_resume_and_force(tmp_path):
     for n in ("m00", "m01", "m02"):
         d = json.loads((tmp_path / "out" / f"{n}.fit.json").read_text())
         assert d["parameters"]["alpha"]["value"] == pytest.approx(0.2, rel=0.1)
-    assert (tmp_path / "out" / "index.html").exists()
+    page = (tmp_path / "out" / "index.html").read_text()
+    assert "<title>fitter batch: job.yaml</title>" in page  # the job, not the output folder's name
+    failed_row = next(row for row in page.split("<tr>") if ">m99<" in row)
+    assert "nan" not in failed_row.replace('data-v="nan"', "") and "m99.csv" in failed_row  # its message, no nans
     # resume: nothing done is recomputed; a changed input is
     job = load_job(job_path)
     make_inputs(tmp_path / "in2", 1, samples=300)

@@ -86,6 +86,7 @@ class Summary:
     notes: list = field(default_factory=list)
     aborted: str | None = None  # why the run stopped early without an interrupt (no Dask worker left)
     write_errors: list = field(default_factory=list)  # the run's own files it could not write (a full disk)
+    title: str = ""  # the job's description (or its file name), for the index page
 
     @property
     def failures(self) -> list[tuple[str, str]]:
@@ -379,7 +380,8 @@ def _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, 
         else:
             status[t.name] = "would run" if dry_run else "not run"
             todo.append(t)
-    summary = Summary(tasks, status, manifest.tasks, out_dir, notes=list(manifest.notes))
+    summary = Summary(tasks, status, manifest.tasks, out_dir, notes=list(manifest.notes),
+                      title=job.description or Path(job_path).name)
     if dry_run:
         summary.seconds = time.perf_counter() - t_start
         return summary
@@ -461,4 +463,5 @@ def write_index(summary: Summary) -> Path:
                      "thumbnail": thumb if thumb and Path(thumb).exists() else None,
                      "rank": e.get("rank"), "best": e.get("best", False), "verdict": e.get("verdict"),
                      "aic": e.get("aic"), "bic": e.get("bic")})
-    return batch_index(rows, summary.out_dir / "index.html", title=f"fitter batch: {summary.out_dir.name}")
+    return batch_index(rows, summary.out_dir / "index.html",
+                       title=f"fitter batch: {summary.title or summary.out_dir.name}")

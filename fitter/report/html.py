@@ -172,6 +172,14 @@ def write_fit_page(path, *args, **kwargs) -> Path:
     return write_text(path, fit_page(*args, **kwargs))
 
 
+def _shown(value, spec) -> str:
+    """A table cell's text: blank for a number that is missing or not finite (a failed fit's row
+    shows its message, not a line of nan)."""
+    if value is None or (isinstance(value, float) and not np.isfinite(value)):
+        return ""
+    return num(value, spec)
+
+
 def index_page(rows: list[dict], title: str = "fitter batch") -> str:
     """One row per fit: ``{"name", "report" (relative href), "thumbnail" (png path or None),
     "model", "status", "metrics": {...}, "message"}``; metric columns sort on click."""
@@ -183,10 +191,10 @@ def index_page(rows: list[dict], title: str = "fitter batch") -> str:
         link = f'<a href="{e(r["report"])}">{e(r["name"])}</a>' if r.get("report") else e(r["name"])
         metrics = r["metrics"] if isinstance(r.get("metrics"), dict) else {}
         cells = "".join(f'<td class=num data-v="{num(metrics.get(m, float("nan")), ".17g")}">'
-                        f'{num(metrics.get(m, float("nan")), ".4g")}</td>' for m in metric_names)
+                        f'{_shown(metrics.get(m), ".4g")}</td>' for m in metric_names)
         rank = r.get("rank")
         grade = r.get("verdict")
-        ic = "".join(f'<td class=num data-v="{num(r.get(k, float("nan")), ".17g")}">{num(r.get(k, ""), ".6g")}</td>'
+        ic = "".join(f'<td class=num data-v="{num(r.get(k, float("nan")), ".17g")}">{_shown(r.get(k), ".6g")}</td>'
                      for k in ("aic", "bic"))
         body.append(f"<tr><td>{thumb}</td><td>{link}</td><td>{e(r.get('model', ''))}</td>"
                     f"<td style=\"background:{GRADE_STYLE.get(str(grade), '#fff').split(';')[0]}\">"
