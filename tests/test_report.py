@@ -72,6 +72,8 @@ def test_report_images_sizes_and_html(gold, tmp_path):
         assert metric in text
     assert "fitter_gold.mitsuba.xml" in page.links
     assert "colour_space" in text and "light_units" in text  # the conventions table
+    a, b, c = r.correlated_pairs()[0]  # the strongest correlation, as the terminal lists it
+    assert "Correlations" in text and f"C({a}, {b}) = {c:+.4f}" in r.report() and f"{c:+.4f}" in text
 
 
 def test_lit_sphere_exr_is_the_models_radiance(gold, tmp_path):

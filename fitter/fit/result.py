@@ -268,13 +268,9 @@ class FitResult:
                 if p.init is not None:
                     txt += f" (init = {np.atleast_1d(np.asarray(p.init, float))[min(i, np.size(p.init) - 1)]:.4g})"
                 lines.append(f"    {lab + ':':<16} {txt}")
-        corr = self.correlation
-        if corr.get("names"):
-            C = np.asarray(corr["matrix"], float)
-            pairs = [(abs(C[i, j]), corr["names"][i], corr["names"][j], C[i, j])
-                     for i in range(len(C)) for j in range(i + 1, len(C)) if abs(C[i, j]) >= min_correl]
+        if self.correlation.get("names"):
             lines.append(f"[[Correlations]] (unreported correlations are < {min_correl:.3f})")
-            for _, a, b, c in sorted(pairs, reverse=True)[:20]:
+            for a, b, c in self.correlated_pairs(min_correl):
                 lines.append(f"    C({a}, {b}) = {c:+.4f}")
         post = self.extra.get("posterior") if self.extra else None
         if post:
@@ -308,6 +304,17 @@ class FitResult:
                       ("exponent", "rough", "alpha"))
         model = parse_model(self.model, len(self.channels), untie)
         return model(self.values(), wi, wo)
+
+    def correlated_pairs(self, min_correl: float = 0.1, limit: int = 20) -> list[tuple[str, str, float]]:
+        """``(a, b, C_ab)`` for the most correlated element pairs, strongest first (lmfit's report)."""
+        corr = self.correlation
+        if not corr.get("names"):
+            return []
+        C = np.asarray(corr["matrix"], float)
+        names = corr["names"]
+        pairs = [(abs(C[i, j]), names[i], names[j], C[i, j])
+                 for i in range(len(C)) for j in range(i + 1, len(C)) if abs(C[i, j]) >= min_correl]
+        return [(a, b, float(c)) for _, a, b, c in sorted(pairs, reverse=True)[:limit]]
 
     def plot(self, measurement=None) -> dict:
         """The report's figures (matplotlib ``Figure`` objects, for a notebook): ``"polar"`` (in-plane

@@ -129,6 +129,7 @@ solver {e(solver.get('name'))}, {'converged' if solver.get('converged') else '<b
 <th>posterior median [16%, 84%]</th><th>bounds</th><th>units</th></tr></thead><tbody>
 {param_rows(result)}
 </tbody></table>
+{_correlation_section(result)}
 <h2>Metrics</h2><table><tbody>{metric_rows}</tbody></table>
 <p>Plausibility: non-negative {e(pl.get('non_negative'))}, reciprocal {e(pl.get('reciprocal'))},
 energy-conserving {e(pl.get('energy_conserving'))} (max directional albedo {num(pl.get('max_albedo', float('nan')), '.4g')}).</p>
@@ -143,6 +144,16 @@ energy-conserving {e(pl.get('energy_conserving'))} (max directional albedo {num(
 
 GRADE_STYLE = {"good": "#e8f5e9;border-left:4px solid #2e7d32", "questionable": "#fff4e5;border-left:4px solid "
                "#f0a020", "inadequate": "#fdecea;border-left:4px solid #c62828"}
+
+
+def _correlation_section(result) -> str:
+    """The strongest parameter correlations (|C| >= 0.1), as the terminal report lists them."""
+    pairs = result.correlated_pairs(0.1)
+    if not pairs:
+        return ""
+    rows = "".join(f"<tr><td>{e(a)}</td><td>{e(b)}</td><td class=num>{num(c, '+.4f')}</td></tr>" for a, b, c in pairs)
+    return ("<h2>Correlations</h2><p>From the model-based covariance; |C| below 0.1 not listed, strongest first.</p>"
+            f"<table><thead><tr><th>parameter</th><th>with</th><th>C</th></tr></thead><tbody>{rows}</tbody></table>")
 
 
 def _trust_section(result) -> str:
