@@ -471,10 +471,14 @@ def batch(job_file: Optional[Path] = typer.Argument(None, help="A batch job YAML
     prog = _BatchProgress(err) if (err.is_terminal and not dry_run) else None
     summary = run_job(job, job_file, workers=workers, scheduler=scheduler, force=not resume, dry_run=dry_run,
                       progress=prog, command="brdf-fit " + " ".join(sys.argv[1:]))
-    t = Table(title=f"{job_file}")
-    for col in ("fit", "model", "status", "verdict", "rank", job.rank_by, "seconds", "message"):
-        # names and messages fold onto more lines instead of being cut (lambert+b... would hide which lobe)
-        t.add_column(col, overflow="fold", ratio=3 if col in ("model", "message") else None)
+    from rich import box
+
+    t = Table(title=f"{job_file}", box=box.SIMPLE_HEAD)  # no vertical rules: the columns need the room
+    failed = any(st == "failed" for st in summary.status.values())
+    for col in ("fit", "model", "status", "verdict", "rank", job.rank_by, "seconds") + (("message",) if failed else ()):
+        # everything folds onto more lines instead of being cut (lambert+b... would hide which lobe);
+        # names keep a readable width, and the message column appears only when a fit failed
+        t.add_column(col, overflow="fold", min_width=11 if col in ("fit", "model") else None)
     for task in summary.tasks:
         e = summary.entries.get(task.name, {})
         st = summary.status[task.name]
@@ -486,7 +490,7 @@ def batch(job_file: Optional[Path] = typer.Argument(None, help="A batch job YAML
         t.add_row(task.name, task.settings["model"], f"[{colour}]{st}[/]", f"[{gcol}]{escape(grade)}[/]", rank,
                   "" if val is None or st in ("would run", "not run") else f"{val:.6g}",
                   f"{e.get('seconds', 0):.1f}" if st in ("done", "failed") else "",
-                  escape(e.get("message", "")) if st == "failed" else "")
+                  *((escape(e.get("message", "")) if st == "failed" else "",) if failed else ()))
     out.print(t)
     for note in summary.notes:
         err.print(f"note: {note}")
