@@ -13,23 +13,31 @@ from .measurement import Grid, Measurement, Meta
 from .models.model import parse_model
 
 
-def merl_measurement(spec: str, params: dict, noise: float = 0.0, seed: int = 0,
-                     source: str = "synthetic") -> Measurement:
-    """A full MERL-layout measurement of ``spec`` at ``params`` (bins above the horizon only)."""
+def merl_layout(values_of, channels, source: str, notes=(), colour_space="linear-srgb") -> Measurement:
+    """A measurement on the MERL grid (the bins above the horizon), with ``values_of(wi, wo)``."""
     wi, wo = merl.table_directions()
     ok = (wi[:, 2] > 1e-6) & (wo[:, 2] > 1e-6)
     flat = np.flatnonzero(ok)
-    model = parse_model(spec, 3)
-    values = np.asarray(model(params, wi[ok], wo[ok]))
-    if noise:
-        values = values * (1.0 + noise * np.random.default_rng(seed).standard_normal(values.shape))
-    values = np.maximum(values, 0.0)
     grid = Grid("merl_th_td_pd", ("theta_h", "theta_d", "phi_d"), merl.SHAPE, merl.bin_centres(),
                 flat.astype(np.int32))
-    meta = Meta(source=source, format="merl", grid=grid,
-                notes=(f"synthetic: {spec} at {params}, noise {noise}, seed {seed}",))
-    return Measurement(wi[ok], wo[ok], values, ("R", "G", "B"), np.ones(flat.size, bool), meta,
-                       solid_angle=merl.grid_solid_angles(flat))
+    meta = Meta(source=source, format="merl", grid=grid, colour_space=colour_space, notes=tuple(notes))
+    return Measurement(wi[ok], wo[ok], np.maximum(values_of(wi[ok], wo[ok]), 0.0), tuple(channels),
+                       np.ones(flat.size, bool), meta, solid_angle=merl.grid_solid_angles(flat))
+
+
+def merl_measurement(spec: str, params: dict, noise: float = 0.0, seed: int = 0,
+                     source: str = "synthetic") -> Measurement:
+    """A full MERL-layout measurement of ``spec`` at ``params`` (bins above the horizon only)."""
+    model = parse_model(spec, 3)
+
+    def values_of(wi, wo):
+        values = np.asarray(model(params, wi, wo))
+        if noise:
+            values = values * (1.0 + noise * np.random.default_rng(seed).standard_normal(values.shape))
+        return values
+
+    return merl_layout(values_of, ("R", "G", "B"), source,
+                       (f"synthetic: {spec} at {params}, noise {noise}, seed {seed}",))
 
 
 def scattered_measurement(spec: str, params: dict, n: int = 2000, noise: float = 0.0, seed: int = 0,
@@ -73,14 +81,7 @@ def tabulate(result, layout: str = "merl") -> Measurement:
     channels = tuple(result.channels)
     source = f"fitted {result.model} ({result.data.get('path')})"
     if layout == "merl":
-        wi, wo = merl.table_directions()
-        ok = (wi[:, 2] > 1e-6) & (wo[:, 2] > 1e-6)
-        flat = np.flatnonzero(ok)
-        grid = Grid("merl_th_td_pd", ("theta_h", "theta_d", "phi_d"), merl.SHAPE, merl.bin_centres(),
-                    flat.astype(np.int32))
-        meta = Meta(source=source, format="merl", grid=grid, colour_space=result.colour_space)
-        return Measurement(wi[ok], wo[ok], np.maximum(result.eval(wi[ok], wo[ok]), 0.0), channels,
-                           np.ones(flat.size, bool), meta, solid_angle=merl.grid_solid_angles(flat))
+        return merl_layout(result.eval, channels, source, colour_space=result.colour_space)
     from .io.exr import slice_directions
 
     x_range, y_range, phi_d = (0.0, 1.0), (0.0, np.pi / 2), np.pi / 2

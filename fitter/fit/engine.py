@@ -461,7 +461,8 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
             prob = build_problem(d, model, loss, layout, robust, f_scale)
             o = solve_releasing_bounds(lambda x: solver_entry.run(prob, x, options), lambda o: _cost(prob, o),
                                        u_start)
-            st["detail"] = f"{o.iterations} iterations, cost {_cost(prob, o):.4g}"
+            # the cost where the solver has it; another full pass only to print it is not worth it
+            st["detail"] = f"{o.iterations} iterations" + (f", cost {o.normal[0]:.4g}" if o.normal else "")
         return prob, o
 
     if solved is not None and solver == "lm" and not estimated:  # the coarse solve was the full one
