@@ -236,12 +236,16 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
 
 
 def _print_fidelity(result, formats, name) -> None:
-    """How faithful each preset written is (exact, or its approximation's error), on stderr."""
+    """How faithful each preset written is (exact, or its approximation's error), on stderr: the
+    lines the export recorded in the result, else computed here."""
     if not formats:
         return
-    from .presets import fidelity
+    lines = (result.extra or {}).get("preset_fidelity")
+    if lines is None:
+        from .presets import fidelity
 
-    for line in fidelity(result, formats, name):
+        lines = fidelity(result, formats, name)
+    for line in lines:
         colour = "green" if ": exact" in line or line.endswith("exact (the fitted model tabulated)") else "yellow"
         err.print(f"[{colour}]preset[/] {escape(line)}", highlight=False, soft_wrap=True)
 
@@ -611,8 +615,20 @@ def models():
 
 
 @app.command()
-def formats():
-    """List the input formats, their suffixes and reader options."""
+def formats(presets: bool = typer.Option(False, "--presets",
+                                         help="List the preset formats --export takes instead, with the files "
+                                              "each writes and what it expresses exactly.")):
+    """List the input formats, their suffixes and reader options (--presets: the preset formats)."""
+    if presets:
+        from .presets import PRESETS
+
+        t = Table(*(Column(c, overflow="fold", no_wrap=c == "name") for c in ("name", "target", "exact for")))
+        for name, p in PRESETS.items():
+            t.add_row(name, p.description, p.exact)
+        out.print(t)
+        out.print("Where a target cannot express the fit, its own parameters are fitted to the fitted model "
+                  "and the file, the terminal and the JSON state the relative RMS error.")
+        return
     from .io import FORMATS
 
     t = Table(*(Column(c, overflow="fold", no_wrap=c in ("name", "options")) for c in

@@ -108,11 +108,14 @@ def finish(result, m, s: FitSettings, out_dir, name: str, progress: bool = False
         images.append(png)
     presets = []
     if s.exports:
-        from .presets import export
+        from .presets import export, fidelity
 
         with stage("export") as st:
             presets = export(result, s.exports, out_dir, name)
             st["detail"] = ", ".join(s.exports)
+            # how faithful each preset is: in the fit JSON, the report and on the terminal
+            lines = fidelity(result, s.exports, name)
+            result = dataclasses.replace(result, extra={**(result.extra or {}), "preset_fidelity": lines})
     report = None
     if s.report:
         from .report import build_report

@@ -12,7 +12,14 @@ mtlx        NAME.mtlx (oren_nayar_diffuse_bsdf + color3 x conductor_bsdf), valid
 mitsuba     NAME.mitsuba.xml (roughconductor, or blendbsdf of diffuse and it)           Mitsuba 3
 json        NAME.preset.json (every parameter with uncertainty, formula, conventions)    any
 merl        NAME.binary (the fitted model tabulated in MERL layout)                      MERL tools
+openpbr     NAME.openpbr.mtlx (open_pbr_surface, its own parameters fitted), validated   MaterialX
+stdsurface  NAME.stdsurface.mtlx (standard_surface, its own parameters fitted)           MaterialX
+usd         NAME.usda (sphere + Material: UsdPreviewSurface and the OpenPBR node)        USD
+gltf        NAME.gltf (sphere + metallic-roughness material, KHR ior/specular if useful) glTF 2.0
 ==========  ==========================================================================  ==========
+
+The last four are uber-shaders: their own parameters are fitted to the fitted model
+(:mod:`.uber`), and the error is stated in each file and on the terminal.
 
 Every file's header states the conventions CONVENTIONS.md lists; where a target cannot express the
 fitted model, the target's own model is fitted to it over the hemisphere and the error is stated.
@@ -21,6 +28,7 @@ escaped by the XML writers.
 """
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +40,7 @@ from ..fit.result import FitResult
 from ..naming import confined
 from ..registry import Registry
 from ._common import Fitted, fitted, identifier
+from .artist import TARGETS, fidelity_line, gltf_files, openpbr_files, stdsurface_files, usd_files
 from .formats import json_files, materialx_files, merl_table, mitsuba_files
 from .shaders import osl_files, rsl_files, vex_files
 
@@ -41,6 +50,7 @@ class PresetFormat:
     name: str
     description: str
     files: Callable  # Fitted -> {filename: text}
+    exact: str = ""  # what it expresses exactly (brdf-fit formats --presets)
 
 
 def _merl_files(f):
@@ -50,13 +60,21 @@ def _merl_files(f):
 
 
 PRESETS: Registry[PresetFormat] = Registry("preset format")
-for _p in (PresetFormat("vex", "Houdini VEX shader + seed VEX_* presets", vex_files),
-           PresetFormat("rsl", "RenderMan RSL shader + RIB Surface lines", rsl_files),
-           PresetFormat("osl", "OSL shader (exact function, closure form)", osl_files),
-           PresetFormat("mtlx", "MaterialX document (validated)", materialx_files),
-           PresetFormat("mitsuba", "Mitsuba 3 BSDF XML", mitsuba_files),
-           PresetFormat("json", "JSON: parameters, uncertainties, conventions", json_files),
-           PresetFormat("merl", "MERL .binary table of the fitted model", _merl_files)):
+_CLOSURE = "Lambert + GGX or Beckmann x complex Fresnel (eta, k per channel); others fitted, error stated"
+_SHADER = "every fitted model (the shader evaluates its formula); the classic shaders their own models"
+for _p in (PresetFormat("vex", "Houdini VEX shader + seed VEX_* presets", vex_files, _SHADER),
+           PresetFormat("rsl", "RenderMan RSL shader + RIB Surface lines", rsl_files, _SHADER),
+           PresetFormat("osl", "OSL shader (exact function, closure form)", osl_files,
+                        "every fitted model (fitter_rho); closure: " + _CLOSURE),
+           PresetFormat("mtlx", "MaterialX document (validated)", materialx_files, _CLOSURE),
+           PresetFormat("mitsuba", "Mitsuba 3 BSDF XML", mitsuba_files, _CLOSURE),
+           PresetFormat("json", "JSON: parameters, uncertainties, conventions", json_files,
+                        "every fitted model (its parameters and formula)"),
+           PresetFormat("merl", "MERL .binary table of the fitted model", _merl_files,
+                        "every fitted model (tabulated at the MERL bins)"),
+           *(PresetFormat(t.name, t.title, files, t.exact) for t, files in (
+               (TARGETS["openpbr"], openpbr_files), (TARGETS["stdsurface"], stdsurface_files),
+               (TARGETS["usd"], usd_files), (TARGETS["gltf"], gltf_files)))):
     PRESETS.register(_p.name, _p)
 
 
@@ -116,7 +134,7 @@ def fidelity(result: FitResult, formats, name: str | None = None) -> list[str]:
                 "vex": lambda: "the fitted shader exact; the classic shaders: " + seed(),
                 "rsl": lambda: "the fitted shader exact; the classic shaders: " + seed(),
                 "json": lambda: "the fitted parameters exact; the classic-shader mappings: " + seed(),
-                "merl": lambda: "exact (the fitted model tabulated)"}[fmt]()
+                "merl": lambda: "exact (the fitted model tabulated)"}.get(fmt, functools.partial(fidelity_line, f, fmt))()
         lines.append(f"{fmt}: {text}")
     return lines
 

@@ -1,0 +1,454 @@
+"""The uber-shaders artists use, each fitted in its own parameters.
+
+A look-dev artist sets the parameters of an uber-shader, not a ``conductor_bsdf`` network.  For
+each target here the target's BRDF is written from its reference, and its own parameters are
+fitted to the fitted model over the hemisphere (on the pairs of :mod:`.approx`).  The error
+stated is the relative RMS difference of ``rho cos(theta_i)`` integrated over all pairs of
+directions by quadrature (:func:`hemisphere_error`): a number a second evaluation reproduces,
+where a Monte Carlo estimate over a few thousand pairs moves by 20% from one set of pairs to the
+next on a sharp highlight.
+
+========================  ===================================================================
+target                    BRDF (reflection only; coat, sheen, transmission, thin film at 0)
+========================  ===================================================================
+OpenPBR Surface           MaterialX 1.39 ``open_pbr_surface`` nodegraph: mix by base_metalness of
+                          an F82-tint ``generalized_schlick_bsdf`` (color0 = base_color,
+                          color82 = specular_color) and a ``dielectric_bsdf`` (specular_ior,
+                          tint specular_color) layered over Lambert (base_color)
+Standard Surface          MaterialX ``standard_surface``: mix by metalness of a
+                          ``conductor_bsdf`` whose n, k come from ``artistic_ior`` (Gulbrandsen:
+                          reflectivity base_color, edge specular_color) and a ``dielectric_bsdf``
+                          (specular_IOR, tint specular_color) layered over Lambert
+UsdPreviewSurface         MaterialX's ``ND_UsdPreviewSurface`` nodegraph, either workflow: metallic
+                          (Schlick F0 from ior and metallic, artistic-ior conductor) or specular
+                          (Schlick F0 = specularColor) over Lambert diffuseColor
+glTF 2.0                  the specification's appendix B: mix(dielectric_brdf, metal_brdf,
+                          metallic), Schlick Fresnel, GGX with separable Smith G;
+                          ``KHR_materials_ior`` and ``KHR_materials_specular`` where they help
+========================  ===================================================================
+
+Every microfacet lobe is GGX with alpha = roughness^2.  The MaterialX closures are as
+``pbrlib/genglsl`` evaluates them: height-correlated Smith G, the energy compensation
+``1 + F (1 - E(mu_o)) / E(mu_o)`` and, for a layer, the base scaled by ``1 - E_top(mu_o)``
+(directional albedo by MaterialX's analytic fit ``mx_ggx_dir_albedo_analytic``).  Diffuse
+roughness is 0 (Oren-Nayar at 0 is Lambert); weights (base, specular) are 1.
+"""
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._x64 import x64
+from ..fit.lm import levenberg_marquardt
+from ..fit.transforms import to_physical, to_unbounded
+from ..models.fresnel import fresnel_complex, fresnel_dielectric
+from ..models.lobes import Features, features
+from ._common import Fitted
+
+_EPS = 1e-6
+
+
+# -- microfacet pieces, as MaterialX's pbrlib/genglsl/lib/mx_microfacet_specular.glsl ---------------
+def ggx_ndf(cos_h, alpha):
+    a2 = alpha * alpha
+    c2 = cos_h * cos_h
+    return jnp.where(cos_h > 0, a2 / (jnp.pi * (c2 * (a2 - 1.0) + 1.0) ** 2), 0.0)
+
+
+def smith_g2_correlated(cos_i, cos_o, alpha):
+    """MaterialX's ``mx_ggx_smith_G2``: height-correlated masking-shadowing."""
+    a2 = alpha * alpha
+    li = jnp.sqrt(a2 + (1.0 - a2) * cos_i ** 2)
+    lo = jnp.sqrt(a2 + (1.0 - a2) * cos_o ** 2)
+    return 2.0 * cos_i * cos_o / (li * cos_o + lo * cos_i)
+
+
+def smith_g1(c, alpha):
+    a2 = alpha * alpha
+    return 2.0 * c / (c + jnp.sqrt(a2 + (1.0 - a2) * c * c))
+
+
+_ALBEDO_FIT = np.array([  # mx_ggx_dir_albedo_analytic: rows 1, x, y, xy, x2, y2, x2y, xy2, x2y2
+    [0.1003, 0.9345, 1.0, 1.0], [-0.6303, -2.323, -1.765, 0.2281], [9.748, 2.229, 8.263, 15.94],
+    [-2.038, -3.748, 11.53, -55.83], [29.34, 1.424, 28.96, 13.08], [-8.245, -0.7684, -7.507, 41.26],
+    [-26.44, 1.436, -36.11, 54.9], [19.99, 0.2913, 15.86, 300.2], [-5.448, 0.6286, 33.37, -285.1]])
+
+
+def dir_albedo(mu, alpha, f0, f90):
+    """GGX directional albedo with Schlick Fresnel (F0, F90), MaterialX's rational fit; mu (N, 1)."""
+    x, y = mu, alpha
+    basis = jnp.stack([jnp.ones_like(x), x, y + 0 * x, x * y, x * x, y * y + 0 * x, x * x * y, x * y * y,
+                       x * x * y * y], -1)
+    r = basis @ jnp.asarray(_ALBEDO_FIT)
+    a = jnp.clip(r[..., 0] / r[..., 2], 0.0, 1.0)
+    b = jnp.clip(r[..., 1] / r[..., 3], 0.0, 1.0)
+    return f0 * a + f90 * b
+
+
+def energy_compensation(mu, alpha, F):
+    e = dir_albedo(mu, alpha, 1.0, 1.0)
+    return 1.0 + F * (1.0 - e) / e
+
+
+def schlick(c, f0, f90, exponent=5.0):
+    return f0 + (f90 - f0) * jnp.clip(1.0 - c, 0.0, 1.0) ** exponent
+
+
+def fresnel_f82(c, f0, f82):
+    """MaterialX's ``mx_fresnel_hoffman_schlick`` (F90 = 1, exponent 5): Schlick with the F82 tint."""
+    mu_bar = 1.0 / 7.0
+    a = schlick(mu_bar, f0, 1.0) * (1.0 - f82) / (mu_bar * (1.0 - mu_bar) ** 6)
+    x = jnp.clip(c, 0.0, 1.0)
+    return schlick(x, f0, 1.0) - a * x * (1.0 - x) ** 6
+
+
+def artistic_ior(reflectivity, edge):
+    """MaterialX's ``mx_artistic_ior`` (Gulbrandsen 2014): (n, k) from reflectivity and edge colour."""
+    r = jnp.clip(reflectivity, 0.0, 0.99)
+    n_min = (1.0 - r) / (1.0 + r)
+    n_max = (1.0 + jnp.sqrt(r)) / (1.0 - jnp.sqrt(r))
+    n = n_max + (n_min - n_max) * edge
+    k2 = ((n + 1.0) ** 2 * r - (n - 1.0) ** 2) / (1.0 - r)
+    return n, jnp.sqrt(jnp.maximum(k2, 1e-300))
+
+
+@dataclass(frozen=True)
+class _Geo:
+    """Per-pair cosines as columns (N, 1), clamped the way the closures clamp them."""
+
+    ci: jnp.ndarray
+    co: jnp.ndarray
+    ch: jnp.ndarray
+    cd: jnp.ndarray
+    on: jnp.ndarray
+
+
+def _geo(f: Features) -> _Geo:
+    col = lambda x: jnp.clip(x, _EPS, 1.0)[:, None]  # noqa: E731
+    return _Geo(col(f.cos_i), col(f.cos_o), f.cos_h[:, None], col(f.cos_d),
+                ((f.cos_i > 0) & (f.cos_o > 0))[:, None])
+
+
+def _micro(g: _Geo, alpha, F, G):
+    """F D G comp / (4 cos_i cos_o) and comp."""
+    comp = energy_compensation(g.co, alpha, F)
+    return F * ggx_ndf(g.ch, alpha) * G / (4.0 * g.ci * g.co) * comp, comp
+
+
+def mx_dielectric(g: _Geo, alpha, ior, tint):
+    """``dielectric_bsdf`` reflection: (rho, throughput)."""
+    F = fresnel_dielectric(g.cd, ior)
+    rho, comp = _micro(g, alpha, F, smith_g2_correlated(g.ci, g.co, alpha))
+    f0 = ((ior - 1.0) / (ior + 1.0)) ** 2
+    return rho * tint, 1.0 - dir_albedo(g.co, alpha, f0, 1.0) * comp
+
+
+def mx_schlick(g: _Geo, alpha, color0, color90, color82=None):
+    """``generalized_schlick_bsdf`` reflection: (rho, throughput, the channel mean as MaterialX does).
+    With ``color82`` the Fresnel is the F82-tint form (F90 = 1 there)."""
+    F = fresnel_f82(g.cd, color0, color82) if color82 is not None else schlick(g.cd, color0, color90)
+    rho, comp = _micro(g, alpha, F, smith_g2_correlated(g.ci, g.co, alpha))
+    e = jnp.mean(dir_albedo(g.co, alpha, color0, color90) * comp, axis=-1, keepdims=True)
+    return rho, 1.0 - e
+
+
+def mx_conductor(g: _Geo, alpha, n, k):
+    F = fresnel_complex(g.cd, n, k)
+    return _micro(g, alpha, F, smith_g2_correlated(g.ci, g.co, alpha))[0]
+
+
+# -- the targets' BRDFs: p (parameter name -> array) and features -> rho (N, C) -----------------
+def openpbr_rho(p: dict, f: Features):
+    g = _geo(f)
+    a = p["specular_roughness"] ** 2
+    metal, _ = mx_schlick(g, a, p["base_color"], 1.0, p["specular_color"])
+    spec, through = mx_dielectric(g, a, p["specular_ior"], p["specular_color"])
+    dielectric = spec + through * p["base_color"] / jnp.pi
+    m = p["base_metalness"]
+    return jnp.where(g.on, m * metal + (1.0 - m) * dielectric, 0.0)
+
+
+def stdsurface_rho(p: dict, f: Features):
+    g = _geo(f)
+    a = p["specular_roughness"] ** 2
+    n, k = artistic_ior(p["base_color"], p["specular_color"])
+    metal = mx_conductor(g, a, n, k)
+    spec, through = mx_dielectric(g, a, p["specular_IOR"], p["specular_color"])
+    dielectric = spec + through * p["base_color"] / jnp.pi
+    m = p["metalness"]
+    return jnp.where(g.on, m * metal + (1.0 - m) * dielectric, 0.0)
+
+
+def usd_metallic_rho(p: dict, f: Features):
+    g = _geo(f)
+    a = p["roughness"] ** 2
+    m, c = p["metallic"], p["diffuseColor"]
+    r2 = ((1.0 - p["ior"]) / (1.0 + p["ior"])) ** 2
+    scm = m * c + (1.0 - m)
+    f0 = m * scm + (1.0 - m) * scm * r2
+    spec, through = mx_schlick(g, a, f0, scm, None)
+    n, k = artistic_ior(c, c)
+    metal = mx_conductor(g, a, n, k)
+    return jnp.where(g.on, m * metal + (1.0 - m) * (spec + through * c / jnp.pi), 0.0)
+
+
+def usd_specular_rho(p: dict, f: Features):
+    g = _geo(f)
+    a = p["roughness"] ** 2
+    spec, through = mx_schlick(g, a, p["specularColor"], 1.0, None)
+    return jnp.where(g.on, spec + through * p["diffuseColor"] / jnp.pi, 0.0)
+
+
+def gltf_rho(p: dict, f: Features):
+    """glTF 2.0 appendix B (with KHR_materials_ior / _specular when ``ior``, ``specular`` are given)."""
+    ci, co = f.cos_i[:, None], f.cos_o[:, None]
+    on = (ci > 0) & (co > 0)
+    ci, co = jnp.clip(ci, _EPS, 1.0), jnp.clip(co, _EPS, 1.0)
+    a = p["roughness"] ** 2
+    s = ggx_ndf(f.cos_h[:, None], a) * smith_g1(ci, a) * smith_g1(co, a) / (4.0 * ci * co)
+    c, m = p["baseColor"], p["metallic"]
+    vh = jnp.abs(f.cos_d)[:, None]
+    ior = p.get("ior", 1.5)
+    w = p.get("specular", 1.0)
+    f0 = jnp.minimum(((ior - 1.0) / (ior + 1.0)) ** 2 * p.get("specularColor", 1.0), 1.0) * w
+    fd = schlick(vh, f0, w)
+    dielectric = (1.0 - fd) * c / jnp.pi + fd * s
+    metal = schlick(vh, c, 1.0) * s
+    return jnp.where(on, (1.0 - m) * dielectric + m * metal, 0.0)
+
+
+# -- the fit --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Param:
+    name: str
+    colour: bool  # one value per channel
+    lower: float
+    upper: float
+    start: float  # where a fit starts unless a variant's start says otherwise
+
+
+@dataclass(frozen=True, eq=False)  # hashed by identity: the compiled solver is cached per variant
+class Variant:
+    """One parameterisation of a target: its BRDF, its free parameters and its starts."""
+
+    label: str
+    rho: Callable
+    params: tuple[Param, ...]
+    starts: tuple[dict, ...]
+
+
+@dataclass(frozen=True)
+class Target:
+    name: str  # the --export name
+    title: str
+    variants: tuple[Variant, ...]
+    exact: str  # what it expresses exactly
+    note: str  # its conventions, one line
+
+
+@dataclass(frozen=True)
+class UberFit:
+    target: Target
+    variant: Variant
+    values: dict  # name -> float or (C,) array
+    error: float  # relative RMS of pi rho cos(theta_i) over the hemisphere, independent pairs
+    clamped: tuple[str, ...]  # parameters at a bound of what the target accepts
+
+    def rho(self, wi, wo):
+        return evaluate(self.variant, self.values, wi, wo)
+
+
+_ROUGH = Param("specular_roughness", False, 0.02, 1.0, 0.5)
+OPENPBR = Target("openpbr", "MaterialX OpenPBR Surface (open_pbr_surface)", (Variant(
+    "", openpbr_rho,
+    (Param("base_color", True, 0.0, 1.0, 0.5), Param("base_metalness", False, 0.0, 1.0, 0.5),
+     Param("specular_color", True, 0.0, 1.0, 0.9), _ROUGH, Param("specular_ior", False, 1.0001, 5.0, 1.5)),
+    ({"base_metalness": 0.02, "specular_roughness": 0.3}, {"base_metalness": 0.98, "specular_roughness": 0.3},
+     {"base_metalness": 0.02, "specular_roughness": 0.7}, {"base_metalness": 0.98, "specular_roughness": 0.7})),),
+    "its own BRDF only (F82-tint metal; GGX dielectric layered over Lambert, as MaterialX layers it)",
+    "specular_roughness = sqrt(GGX alpha); base_weight = specular_weight = 1, base_diffuse_roughness = 0")
+STDSURFACE = Target("stdsurface", "Autodesk Standard Surface (standard_surface)", (Variant(
+    "", stdsurface_rho,
+    (Param("base_color", True, 0.0, 1.0, 0.5), Param("metalness", False, 0.0, 1.0, 0.5),
+     Param("specular_color", True, 0.0, 1.0, 0.9), _ROUGH, Param("specular_IOR", False, 1.0001, 5.0, 1.5)),
+    ({"metalness": 0.02, "specular_roughness": 0.3}, {"metalness": 0.98, "specular_roughness": 0.3},
+     {"metalness": 0.02, "specular_roughness": 0.7}, {"metalness": 0.98, "specular_roughness": 0.7})),),
+    "its own BRDF only (conductor with n, k from two colours, Gulbrandsen; GGX dielectric over Lambert)",
+    "specular_roughness = sqrt(GGX alpha); base = specular = 1, diffuse_roughness = 0")
+_USD_ROUGH = Param("roughness", False, 0.02, 1.0, 0.5)
+USD = Target("usd", "USD UsdPreviewSurface", (
+    Variant("metallic workflow", usd_metallic_rho,
+            (Param("diffuseColor", True, 0.0, 1.0, 0.5), Param("metallic", False, 0.0, 1.0, 0.5), _USD_ROUGH,
+             Param("ior", False, 1.0001, 5.0, 1.5)),
+            ({"metallic": 0.02, "roughness": 0.3}, {"metallic": 0.98, "roughness": 0.3},
+             {"metallic": 0.02, "roughness": 0.7}, {"metallic": 0.98, "roughness": 0.7})),
+    Variant("specular workflow", usd_specular_rho,
+            (Param("diffuseColor", True, 0.0, 1.0, 0.5), Param("specularColor", True, 0.0, 1.0, 0.5), _USD_ROUGH),
+            ({"roughness": 0.3, "specularColor": 0.1}, {"roughness": 0.3, "specularColor": 0.8},
+             {"roughness": 0.7, "specularColor": 0.1}, {"roughness": 0.7, "specularColor": 0.8}))),
+    "its own BRDF only (Schlick GGX over Lambert; the specular workflow takes any F0 colour)",
+    "roughness = sqrt(GGX alpha); the better of the metallic and specular workflows is written")
+_GLTF_CORE = (Param("baseColor", True, 0.0, 1.0, 0.5), Param("metallic", False, 0.0, 1.0, 0.5),
+              Param("roughness", False, 0.02, 1.0, 0.5))
+_GLTF_STARTS = ({"metallic": 0.02, "roughness": 0.3}, {"metallic": 0.98, "roughness": 0.3},
+                {"metallic": 0.02, "roughness": 0.7}, {"metallic": 0.98, "roughness": 0.7})
+GLTF = Target("gltf", "glTF 2.0 metallic-roughness", (
+    Variant("core", gltf_rho, _GLTF_CORE, _GLTF_STARTS),
+    Variant("KHR_materials_ior + KHR_materials_specular", gltf_rho,
+            (*_GLTF_CORE, Param("ior", False, 1.0001, 5.0, 1.5), Param("specular", False, 0.0, 1.0, 0.9),
+             Param("specularColor", True, 0.0, 5.0, 1.0)), _GLTF_STARTS)),
+    "its own BRDF only (Lambert x (1 - F) + Schlick GGX with fitter's separable Smith G)",
+    "roughness = sqrt(GGX alpha); separable Smith G; the extensions only where they lower the error")
+
+TARGETS = {t.name: t for t in (OPENPBR, STDSURFACE, USD, GLTF)}
+EXTENSION_GAIN = 0.8  # the extensions are written when they cut the error by at least 20%
+
+
+@functools.lru_cache(maxsize=16)
+def _eval(variant: Variant):
+    return jax.jit(lambda p, wi, wo: variant.rho(p, features(wi, wo)))
+
+
+def _layout(variant: Variant, C: int):
+    sizes = [C if q.colour else 1 for q in variant.params]
+    lo = np.concatenate([np.full(s, q.lower) for q, s in zip(variant.params, sizes, strict=True)])
+    hi = np.concatenate([np.full(s, q.upper) for q, s in zip(variant.params, sizes, strict=True)])
+    log = np.zeros(len(lo), bool)  # every parameter here is on a linear scale
+    return sizes, lo, hi, log
+
+
+def _unpack(variant: Variant, sizes, x):
+    out, i = {}, 0
+    for q, s in zip(variant.params, sizes, strict=True):
+        out[q.name] = x[i:i + s] if q.colour else x[i]
+        i += s
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _solver(variant: Variant, C: int):
+    sizes, lo, hi, log = _layout(variant, C)
+
+    def residual(u, feats, d, w):
+        p = _unpack(variant, sizes, to_physical(u, lo, hi, log))
+        return ((variant.rho(p, feats) - d) * w).ravel()
+
+    def normal_equations(u, feats, d, w):
+        r = residual(u, feats, d, w)
+        J = jax.jacfwd(residual)(u, feats, d, w)
+        return 0.5 * r @ r, J.T @ J, J.T @ r
+
+    def solve(u0, feats, d, w):
+        return levenberg_marquardt(lambda u: normal_equations(u, feats, d, w), u0, max_iter=300)
+
+    return jax.jit(jax.vmap(solve, in_axes=(0, None, None, None)))
+
+
+def _start(variant: Variant, sizes, lo, hi, log, start: dict) -> np.ndarray:
+    x = [np.full(s, float(start.get(q.name, q.start))) for q, s in zip(variant.params, sizes, strict=True)]
+    return to_unbounded(np.concatenate(x), lo, hi, log)
+
+
+@x64
+def evaluate(variant: Variant, values: dict, wi, wo) -> np.ndarray:
+    """rho (N, C) of the variant's BRDF at ``values`` (jitted)."""
+    return np.asarray(_eval(variant)({k: jnp.asarray(v, float) for k, v in values.items()},
+                                     jnp.asarray(wi, float), jnp.asarray(wo, float)))
+
+
+@x64
+def fit_variant(f: Fitted, variant: Variant) -> tuple[dict, float, tuple[str, ...]]:
+    from .approx import sample_pairs
+
+    C = f.n_channels
+    wi, wo = sample_pairs(6000, 1)
+    d = np.asarray(f.model(f.values, wi, wo))
+    w = wi[:, 2:3] / max(float(np.sqrt(np.mean((d * wi[:, 2:3]) ** 2))), 1e-300)
+    sizes, lo, hi, log = _layout(variant, C)
+    u0 = np.stack([_start(variant, sizes, lo, hi, log, s) for s in variant.starts])
+    u, cost, _, _, _ = _solver(variant, C)(jnp.asarray(u0), features(wi, wo), jnp.asarray(d), jnp.asarray(w))
+    best = int(np.nanargmin(np.asarray(cost)))
+    x = np.asarray(to_physical(u[best], lo, hi, log))
+    values = {k: np.asarray(v, float) for k, v in _unpack(variant, sizes, x).items()}
+    span = hi - lo
+    # a colour or weight at 0, or at 1 where 1 is its top, is an ordinary value; a roughness at its
+    # floor, an ior at 1 or 5, a specularColor at 5 are where the range fitted cut the fit short
+    cut = ((x - lo < 1e-4 * span) & (lo != 0.0)) | ((hi - x < 1e-4 * span) & (hi != 1.0))
+    names = [q.name for q, s in zip(variant.params, sizes, strict=True) for _ in range(s)]
+
+    def cost(x_):
+        r = (evaluate(variant, _unpack(variant, sizes, x_), wi, wo) - d) * w
+        return float((r * r).sum())
+
+    def binding(i):  # the bound matters: stepping 10% of the range inwards costs 1% more
+        x_ = x.copy()
+        x_[i] += 0.1 * span[i] * (1 if x[i] - lo[i] < hi[i] - x[i] else -1)
+        return cost(x_) > 1.01 * cost(x)
+
+    clamped = tuple(dict.fromkeys(n for i, (n, c) in enumerate(zip(names, cut, strict=True)) if c and binding(i)))
+    return values, hemisphere_error(functools.partial(evaluate, variant, values), f), clamped
+
+
+def quadrature(n_h: int = 96, n_d: int = 48, n_phi: int = 96):
+    """Pairs of directions above the horizon and their weights, a midpoint rule on the
+    Rusinkiewicz angles: theta_h = (pi/2) t^2 (dense at the specular peak), theta_d and phi_d
+    uniform, with ``d wi d wo = 4 cos(theta_d) d omega_h d omega_d`` (isotropy: phi_h integrated
+    out).  The weights of 1 over all pairs sum to (2 pi)^2 to 1e-3 at these sizes."""
+    from .. import geometry
+
+    t = (np.arange(n_h) + 0.5) / n_h
+    th, dth = 0.5 * np.pi * t * t, np.pi * t / n_h
+    td = (np.arange(n_d) + 0.5) / n_d * (np.pi / 2)
+    pd = (np.arange(n_phi) + 0.5) / n_phi * (2 * np.pi)
+    TH, TD, PD = np.meshgrid(th, td, pd, indexing="ij")
+    w = 4 * np.cos(TD) * np.sin(TH) * np.sin(TD) * dth[:, None, None] * (np.pi / 2 / n_d) * (2 * np.pi / n_phi)
+    wi, wo = (np.asarray(x) for x in geometry.rusinkiewicz_to_directions(TH.ravel(), TD.ravel(), PD.ravel()))
+    keep = (wi[:, 2] > 0) & (wo[:, 2] > 0)
+    return wi[keep], wo[keep], 2 * np.pi * w.ravel()[keep]
+
+
+def hemisphere_error(rho: Callable, f: Fitted) -> float:
+    """Relative RMS difference of ``rho cos(theta_i)`` from the fitted model's, integrated over all
+    pairs of directions above the horizon (d wi d wo) by :func:`quadrature`."""
+    wi, wo, w = _QUADRATURE()
+    a = np.asarray(rho(wi, wo)) * wi[:, 2:3]
+    b = np.asarray(f.model(f.values, wi, wo)) * wi[:, 2:3]
+    return float(np.sqrt((w[:, None] * (a - b) ** 2).sum() / max((w[:, None] * b * b).sum(), 1e-300)))
+
+
+_QUADRATURE = functools.lru_cache(maxsize=1)(quadrature)
+
+
+def fit_target(f: Fitted, name: str) -> UberFit:
+    """The target's best parameters for the fit (each variant fitted, the best one kept; glTF's
+    extensions only where they lower the error by 5%).  Computed once per fit and target."""
+    from .approx import _key
+
+    key = _key(f, "uber:" + name, None)
+    if key not in _FITS:
+        target = TARGETS[name]
+        fits = [(v, *fit_variant(f, v)) for v in target.variants]
+        if name == "gltf":
+            core, ext = fits
+            chosen = ext if ext[2] < EXTENSION_GAIN * core[2] else core
+        else:
+            chosen = min(fits, key=lambda t: t[2])
+        variant, values, err, clamped = chosen
+        if len(_FITS) >= 32:
+            _FITS.pop(next(iter(_FITS)))
+        _FITS[key] = UberFit(target, variant, values, err, clamped)
+    return _FITS[key]
+
+
+_FITS: dict = {}
+
+
+def rgb(v) -> list[float]:
+    """A parameter value as three channel values (one channel repeated)."""
+    a = np.atleast_1d(np.asarray(v, float))
+    return [float(x) for x in (np.repeat(a, 3) if a.size == 1 else a[:3])]

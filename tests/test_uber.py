@@ -1,0 +1,367 @@
+"""Uber-shader presets (OpenPBR, Standard Surface, UsdPreviewSurface, glTF 2.0): each file loads in
+its real library, and the error it states matches an independent evaluation of the target's BRDF.
+
+The BRDFs here are written again from the references in vector form (half vectors, complex
+arithmetic for the conductor, Smith G through Lambda) and read their parameters from the files,
+not from the fit; the one table they share with MaterialX, the directional-albedo fit, is read
+from MaterialX's own GLSL source in the installed package."""
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import fitter
+from fitter.fit import fit
+from fitter.presets import PRESETS, export, fidelity
+from fitter.presets.artist import uv_sphere
+from fitter.synthetic import scattered_measurement
+
+mx = pytest.importorskip("MaterialX", reason="the test extra installs materialx")
+ROOT = Path(__file__).resolve().parents[1]
+UBER = "openpbr,stdsurface,usd,gltf"
+
+CASES = {
+    "conductor": ("ggx*fresnel", {"ks": [1.0, 1.0, 1.0], "alpha": 0.25, "eta": [0.2, 0.4, 1.4], "k": [3.5, 2.6, 1.9]}),
+    "dielectric": ("lambert+ggx*dielectric", {"kd": [0.5, 0.1, 0.1], "ks": [1.0, 1.0, 1.0], "alpha": 0.15,
+                                             "eta": [1.5, 1.5, 1.5]}),
+}
+_FITS: dict = {}
+
+
+def fit_case(name):
+    if name not in _FITS:
+        if name in CASES:
+            spec, truth = CASES[name]
+            m = scattered_measurement(spec, {k: np.asarray(v, float) for k, v in truth.items()}, n=1500, seed=3,
+                                      source=f"synthetic {name}")
+            _FITS[name] = fit(m, spec, loss="l2")
+        elif name == "gold-ggx":
+            m = fitter.load(ROOT / "data" / "gold-ggx.binary.gz").subsample(20000, 0)
+            _FITS[name] = fit(m)
+        else:
+            _FITS[name] = fit(fitter.load(ROOT / "data" / name), "lambert+ggx*fresnel")
+    return _FITS[name]
+
+
+# -- the references, in vector form --------------------------------------------------------------
+def _dirs(L, V):
+    H = L + V
+    H /= np.linalg.norm(H, axis=1, keepdims=True)
+    return L[:, 2:3], V[:, 2:3], H[:, 2:3], np.sum(V * H, axis=1, keepdims=True)
+
+
+def ndf(nh, a):
+    return a * a / (np.pi * (nh * nh * (a * a - 1) + 1) ** 2)
+
+
+def lam(c, a):
+    return 0.5 * (np.sqrt(1 + a * a * (1 - c * c) / (c * c)) - 1)
+
+
+def fresnel_nk(c, n, k):
+    eta = np.asarray(n) + 1j * np.asarray(k)
+    ct = np.sqrt(1 - (1 - c * c) / eta ** 2)
+    rs = (c - eta * ct) / (c + eta * ct)
+    rp = (eta * c - ct) / (eta * c + ct)
+    return 0.5 * (np.abs(rs) ** 2 + np.abs(rp) ** 2)
+
+
+def _albedo_table():
+    src = (Path(mx.__file__).parent / "libraries/pbrlib/genglsl/lib/mx_microfacet_specular.glsl").read_text()
+    body = src[src.index("mx_ggx_dir_albedo_analytic"):]
+    body = body[:body.index("AB")]
+    return np.array([[float(x) for x in v.split(",")] for v in re.findall(r"vec4\(([^)]*)\)", body)])
+
+
+TABLE = _albedo_table()
+
+
+def albedo(mu, a, f0, f90):
+    x, y = mu, a
+    terms = [1, x, y, x * y, x * x, y * y, x * x * y, x * y * y, x * x * y * y]
+    r = sum(t[..., None] * row for t, row in zip(np.broadcast_arrays(*[np.asarray(t, float) + 0 * x for t in terms]),
+                                                 TABLE, strict=True))
+    return f0 * np.clip(r[..., 0] / r[..., 2], 0, 1)[..., None] + f90 * np.clip(r[..., 1] / r[..., 3], 0, 1)[..., None]
+
+
+def microfacet(L, V, a, F):
+    """MaterialX's GGX reflection with height-correlated G and energy compensation (rho, 1/sr)."""
+    nl, nv, nh, vh = _dirs(L, V)
+    ess = albedo(nv[:, 0], a, 1.0, 1.0)
+    comp = 1 + F * (1 - ess) / ess
+    return F * ndf(nh, a) / (1 + lam(nl, a) + lam(nv, a)) / (4 * nl * nv) * comp, comp
+
+
+def gulbrandsen(r, g):
+    r = np.clip(r, 0, 0.99)
+    n = g * (1 - r) / (1 + r) + (1 - g) * (1 + np.sqrt(r)) / (1 - np.sqrt(r))
+    k = np.sqrt(np.maximum(((n + 1) ** 2 * r - (n - 1) ** 2) / (1 - r), 0))
+    return n, k
+
+
+def layered_dielectric(L, V, a, ior, tint, base):
+    vh = _dirs(L, V)[3]
+    spec, comp = microfacet(L, V, a, fresnel_nk(vh, ior, 0.0))
+    f0 = ((ior - 1) / (ior + 1)) ** 2
+    return spec * tint + (1 - albedo(V[:, 2], a, f0, 1.0) * comp) * base / np.pi
+
+
+def openpbr(p, L, V):
+    a = p["specular_roughness"] ** 2
+    vh = _dirs(L, V)[3]
+    f0, tint = p["base_color"], p["specular_color"]
+    x = np.clip(vh, 0, 1)
+    schl = lambda c: f0 + (1 - f0) * (1 - c) ** 5  # noqa: E731
+    F = schl(x) - schl(1 / 7) * (1 - tint) / ((1 / 7) * (6 / 7) ** 6) * x * (1 - x) ** 6
+    metal = microfacet(L, V, a, F)[0]
+    m = p["base_metalness"]
+    return m * metal + (1 - m) * layered_dielectric(L, V, a, p["specular_ior"], tint, f0)
+
+
+def stdsurface(p, L, V):
+    a = p["specular_roughness"] ** 2
+    vh = _dirs(L, V)[3]
+    metal = microfacet(L, V, a, fresnel_nk(vh, *gulbrandsen(p["base_color"], p["specular_color"])))[0]
+    m = p["metalness"]
+    return m * metal + (1 - m) * layered_dielectric(L, V, a, p["specular_IOR"], p["specular_color"], p["base_color"])
+
+
+def preview_surface(p, L, V):
+    a = p["roughness"] ** 2
+    vh = np.clip(_dirs(L, V)[3], 0, 1)
+    c = p["diffuseColor"]
+    if p["useSpecularWorkflow"]:
+        f0, f90, m = p["specularColor"], np.ones(3), 0.0
+    else:
+        m = p["metallic"]
+        f90 = m * c + (1 - m)
+        f0 = f90 * (m + (1 - m) * ((1 - p["ior"]) / (1 + p["ior"])) ** 2)
+    spec, comp = microfacet(L, V, a, f0 + (f90 - f0) * (1 - vh) ** 5)
+    through = 1 - np.mean(albedo(V[:, 2], a, f0, f90) * comp, axis=1, keepdims=True)
+    metal = microfacet(L, V, a, fresnel_nk(vh, *gulbrandsen(c, c)))[0]
+    return m * metal + (1 - m) * (spec + through * c / np.pi)
+
+
+def gltf(material, L, V):
+    pbr = material["pbrMetallicRoughness"]
+    c, m, a = np.array(pbr["baseColorFactor"][:3]), pbr["metallicFactor"], pbr["roughnessFactor"] ** 2
+    ext = material.get("extensions", {})
+    ior = ext.get("KHR_materials_ior", {}).get("ior", 1.5)
+    spec = ext.get("KHR_materials_specular", {})
+    w, tint = spec.get("specularFactor", 1.0), np.array(spec.get("specularColorFactor", [1.0, 1.0, 1.0]))
+    nl, nv, nh, vh = _dirs(L, V)
+    s = ndf(nh, a) / (1 + lam(nl, a)) / (1 + lam(nv, a)) / (4 * nl * nv)
+    f0 = np.minimum(((ior - 1) / (ior + 1)) ** 2 * tint, 1) * w
+    fd = f0 + (w - f0) * (1 - np.abs(vh)) ** 5
+    fm = c + (1 - c) * (1 - np.abs(vh)) ** 5
+    return (1 - m) * ((1 - fd) * c / np.pi + fd * s) + m * fm * s
+
+
+# -- reading the files back ----------------------------------------------------------------------
+def mtlx_doc(path):
+    lib = mx.createDocument()
+    mx.loadLibraries(mx.getDefaultDataLibraryFolders(), mx.getDefaultDataSearchPath(), lib)
+    doc = mx.createDocument()
+    doc.importLibrary(lib)
+    mx.readFromXmlString(doc, path.read_text())
+    ok, msg = doc.validate()
+    assert ok, msg
+    return doc
+
+
+def mtlx_params(doc, category):
+    (node,) = [n for n in doc.getNodes() if n.getCategory() == category]
+    out = {}
+    for i in node.getInputs():
+        v = i.getValue()
+        out[i.getName()] = np.array([v[0], v[1], v[2]]) if i.getType() == "color3" else float(v)
+    return out
+
+
+def stated(text):
+    return float(re.search(r"over the hemisphere = ([0-9.]+(?:e[+-]?[0-9]+)?)", text).group(1))
+
+
+def _grid(n=128):
+    """All pairs of directions above the horizon on a finer Rusinkiewicz grid than the stated
+    error's (n x n/2 x n midpoints, theta_h = (pi/2) t^2), with d wi d wo = 4 cos(theta_d) d h d d."""
+    t = (np.arange(n) + 0.5) / n
+    th, td, pd = np.meshgrid(0.5 * np.pi * t ** 2, (np.arange(n // 2) + 0.5) / (n // 2) * np.pi / 2,
+                             t * 2 * np.pi, indexing="ij")
+    w = 4 * np.cos(td) * np.sin(th) * np.sin(td) * (np.pi * t / n)[:, None, None]
+    h = np.stack([np.sin(th), 0 * th, np.cos(th)], -1).reshape(-1, 3)
+    d = np.stack([np.sin(td) * np.cos(pd), np.sin(td) * np.sin(pd), np.cos(td)], -1).reshape(-1, 3)
+    # wi: d rotated about y by theta_h; wo: its mirror about h
+    c, s = np.cos(th).ravel(), np.sin(th).ravel()
+    L = np.stack([c * d[:, 0] + s * d[:, 2], d[:, 1], -s * d[:, 0] + c * d[:, 2]], -1)
+    V = 2 * np.sum(L * h, axis=1, keepdims=True) * h - L
+    keep = (L[:, 2] > 0) & (V[:, 2] > 0)
+    return L[keep], V[keep], w.ravel()[keep]
+
+
+GRID = _grid()
+
+
+def independent_error(rho, f):
+    L, V, w = GRID
+    ours = np.broadcast_to(np.asarray(f.model(f.values, L, V)), (len(L), 3)) * L[:, 2:3]
+    theirs = np.broadcast_to(rho(L, V), (len(L), 3)) * L[:, 2:3]
+    return float(np.sqrt((w[:, None] * (theirs - ours) ** 2).sum() / (w[:, None] * ours ** 2).sum()))
+
+
+def usd_inputs(path, context=""):
+    from pxr import Usd, UsdShade
+
+    stage = Usd.Stage.Open(str(path))
+    name = stage.GetDefaultPrim().GetName()
+    material = UsdShade.Material(stage.GetPrimAtPath(f"/{name}/Looks/{name}"))
+    shader = material.ComputeSurfaceSource(context)[0]
+    values = {}
+    for i in shader.GetInputs():
+        v = i.Get()
+        values[i.GetBaseName()] = np.array(list(v), float) if hasattr(v, "__len__") else float(v)
+    return shader.GetIdAttr().Get(), values, stage
+
+
+# -- the checks ----------------------------------------------------------------------------------
+SAMPLES = ["conductor", "dielectric", "gold-ggx", "red-plastic.csv"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", SAMPLES)
+def test_stated_errors_match_independent_evaluations(tmp_path, case):
+    from fitter.presets._common import fitted
+
+    r = fit_case(case)
+    f = fitted(r, case)
+    paths = {p.name.split(".", 1)[1]: p for p in export(r, UBER, tmp_path, case)}
+    checks = []
+    for key, category, rho in (("openpbr.mtlx", "open_pbr_surface", openpbr),
+                               ("stdsurface.mtlx", "standard_surface", stdsurface)):
+        text = paths[key].read_text()
+        p = mtlx_params(mtlx_doc(paths[key]), category)
+        checks.append((key, stated(text), independent_error(lambda L, V, p=p, rho=rho: rho(p, L, V), f)))
+    sid, p, stage = usd_inputs(paths["usda"])
+    assert sid == "UsdPreviewSurface"
+    p.setdefault("useSpecularWorkflow", 0.0)
+    checks.append(("usda", stated(stage.GetRootLayer().documentation),
+                   independent_error(lambda L, V: preview_surface(p, L, V), f)))
+    material = json.loads(paths["gltf"].read_text())["materials"][0]
+    checks.append(("gltf", material["extras"]["approximation_error"],
+                   independent_error(lambda L, V: gltf(material, L, V), f)))
+    for key, said, measured in checks:
+        assert abs(measured - said) <= 0.1 * said + 1e-4, (case, key, said, measured)
+    # a shipped metal and plastic are well within reach of every target
+    if case in ("gold-ggx", "dielectric", "conductor"):
+        assert max(s for _, s, _ in checks) < 0.15, checks
+
+
+def test_uber_targets_expose_the_physics():
+    """A conductor fit comes out metallic with its colour, a dielectric fit non-metallic with its
+    albedo and a plausible ior, in every target's own parameters."""
+    from fitter.presets._common import fitted
+    from fitter.presets.uber import fit_target
+
+    metal, plastic = fitted(fit_case("conductor")), fitted(fit_case("dielectric"))
+    metal_key = {"openpbr": "base_metalness", "stdsurface": "metalness", "gltf": "metallic"}
+    colour_key = {"openpbr": "base_color", "stdsurface": "base_color", "gltf": "baseColor", "usd": "diffuseColor"}
+    for t in ("openpbr", "stdsurface", "gltf"):
+        assert fit_target(metal, t).values[metal_key[t]] > 0.85, t
+        assert fit_target(plastic, t).values[metal_key[t]] < 0.15, t
+        c = fit_target(plastic, t).values[colour_key[t]]
+        assert c[0] > 3 * c[1] and abs(c[0] - 0.5) < 0.08, (t, c)  # kd = (0.5, 0.1, 0.1)
+    for t, key in (("openpbr", "specular_roughness"), ("gltf", "roughness"), ("usd", "roughness")):
+        assert abs(fit_target(metal, t).values[key] - 0.5) < 0.05, t  # alpha 0.25 = 0.5^2
+    assert 1.35 < fit_target(plastic, "openpbr").values["specular_ior"] < 1.75
+
+
+def test_materialx_uber_documents_generate_glsl_and_osl(tmp_path):
+    from MaterialX import PyMaterialXGenGlsl as mx_glsl
+    from MaterialX import PyMaterialXGenOsl as mx_osl
+    from MaterialX import PyMaterialXGenShader as mx_gen
+
+    r = fit_case("dielectric")
+    for path in export(r, "openpbr,stdsurface", tmp_path, "plastic"):
+        doc = mtlx_doc(path)
+        (material,) = doc.getMaterialNodes()
+        for gen, stage in ((mx_glsl.GlslShaderGenerator.create(), mx_gen.PIXEL_STAGE),
+                           (mx_osl.OslShaderGenerator.create(), mx_gen.PIXEL_STAGE)):
+            ctx = mx_gen.GenContext(gen)
+            ctx.registerSourceCodeSearchPath(mx.getDefaultDataSearchPath())
+            shader = gen.generate(material.getName(), material, ctx)
+            src = shader.getSourceCode(stage)
+            assert len(src) > 1000 and ("open_pbr" in src or "standard_surface" in src), (path.name, gen)
+
+
+def test_usd_preset_reads_back_and_validates(tmp_path):
+    pytest.importorskip("pxr", reason="the test extra installs usd-core")
+    from pxr import UsdGeom, UsdShade, UsdValidation
+
+    (path,) = export(fit_case("dielectric"), "usd", tmp_path, 'red "plastic" </x>')
+    sid, _, stage = usd_inputs(path)
+    assert sid == "UsdPreviewSurface"
+    mid, mvals, _ = usd_inputs(path, "mtlx")
+    assert mid == "ND_open_pbr_surface_surfaceshader"
+    nodedef = mtlx_doc_library().getNodeDef(mid)
+    assert nodedef is not None and all(nodedef.getInput(k) is not None for k in mvals)
+    sphere = [p for p in stage.Traverse() if p.IsA(UsdGeom.Sphere)]
+    (bound,) = [UsdShade.MaterialBindingAPI(p).ComputeBoundMaterial()[0] for p in sphere]
+    assert bound.GetPrim().IsValid()
+    registry = UsdValidation.ValidationRegistry()
+    errors = UsdValidation.ValidationContext(registry.GetOrLoadAllValidators()).Validate(stage)
+    # usd-core's wheel has no usdMtlx plug-in, so the MaterialX node id is unknown to its shader
+    # registry (checked above against MaterialX's own library instead); nothing else may fail
+    rest = [e for e in errors if not (e.GetName() == "MissingShaderIdInRegistry" and mid in e.GetMessage())]
+    assert not rest, [e.GetMessage() for e in rest]
+
+
+def mtlx_doc_library():
+    lib = mx.createDocument()
+    mx.loadLibraries(mx.getDefaultDataLibraryFolders(), mx.getDefaultDataSearchPath(), lib)
+    return lib
+
+
+def gltf_validator():
+    node = shutil.which("node")
+    module = ROOT / ".ci" / "node" / "node_modules" / "gltf-validator"
+    assert node and module.is_dir(), "the README's test command installs gltf-validator with npm"
+    return node, module
+
+
+def test_gltf_preset_passes_the_khronos_validator(tmp_path):
+    node, module = gltf_validator()
+    paths = export(fit_case("dielectric"), "gltf", tmp_path, "plastic") + \
+        export(fit_case("conductor"), "gltf", tmp_path / "metal", "metal")
+    script = ("const v = require(process.argv[1]); const fs = require('fs');"
+              "v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])), {format: 'gltf'})"
+              ".then(r => console.log(JSON.stringify(r.issues)))")
+    for path in paths:
+        out = subprocess.run([node, "-e", script, str(module), str(path)], capture_output=True, text=True,
+                             timeout=120, check=True)
+        issues = json.loads(out.stdout)
+        assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
+        doc = json.loads(path.read_text())
+        material = doc["materials"][0]
+        assert ("extensions" in material) == ("extensionsUsed" in doc)
+
+
+def test_sphere_mesh_faces_outwards():
+    pos, idx = uv_sphere()
+    a, b, c = (pos[idx.reshape(-1, 3)[:, i]] for i in range(3))
+    n = np.cross(b - a, c - a)
+    assert np.all(np.sum(n * (a + b + c), axis=1) > 0) and np.all(np.linalg.norm(n, axis=1) > 1e-6)
+    np.testing.assert_allclose(np.linalg.norm(pos, axis=1), 1, rtol=1e-6)
+
+
+def test_every_preset_says_how_faithful_it_is():
+    lines = fidelity(fit_case("dielectric"), PRESETS.names(), "plastic")
+    assert len(lines) == len(PRESETS.names())
+    for line in lines:
+        name = line.split(":")[0]
+        assert name in PRESETS.names()
+        if name in UBER.split(","):
+            assert re.search(r"relative RMS error [0-9.e-]+", line), line
