@@ -4,6 +4,7 @@ each exiting 0.  None is skipped; the quick start's install commands are not par
 the test command itself, .ci/run)."""
 import os
 import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -27,14 +28,31 @@ def test_the_usage_section_is_what_the_test_runs():
     assert len(lines) >= 12 and all(line.startswith("brdf-fit ") for line in lines)
 
 
-def test_every_usage_line_runs_as_written(tmp_path):
+def test_every_usage_line_runs_as_written(tmp_path, monkeypatch, capsys):
+    """The first line runs as a real process through the installed ``brdf-fit`` script (the entry
+    point, the shell); the others through the same ``main`` in this process, so the fits share
+    their compiled solvers instead of compiling them once per line."""
+    from fitter.cli import main
+
     shutil.copytree(ROOT / "data", tmp_path / "data")
     shutil.copytree(ROOT / "configs", tmp_path / "configs")
     env = {**os.environ, "PATH": str(Path(sys.executable).parent) + os.pathsep + os.environ["PATH"],
            "COLUMNS": "80"}
-    for line in usage_lines():
-        r = subprocess.run(["bash", "-c", line], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
-        assert r.returncode == 0, f"{line}\n{r.stderr[-2000:]}"
-        assert "Traceback" not in r.stderr, line
+    first, *rest = usage_lines()
+    r = subprocess.run(["bash", "-c", first], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, f"{first}\n{r.stderr[-2000:]}"
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("COLUMNS", "80")
+    for line in rest:
+        words = shlex.split(line, comments=True)
+        assert words[0] == "brdf-fit", line
+        try:
+            main(words[1:])
+            code = 0
+        except SystemExit as e:
+            code = e.code or 0
+        captured = capsys.readouterr()
+        assert code == 0, f"{line}\n{captured.err[-2000:]}"
+        assert "Traceback" not in captured.err, line
     assert (tmp_path / "fits" / "gold-ggx.fit.json").exists() and (tmp_path / "presets").is_dir()
     assert list((tmp_path / "fits").glob("red-plastic.corner.png"))

@@ -22,7 +22,7 @@ from fitter.synthetic import scattered_measurement
 
 mx = pytest.importorskip("MaterialX", reason="the test extra installs materialx")
 ROOT = Path(__file__).resolve().parents[1]
-UBER = "openpbr,stdsurface,usd,gltf"
+UBER = "openpbr,stdsurface,usd,gltf,mitsuba-principled"
 
 CASES = {
     "conductor": ("ggx*fresnel", {"ks": [1.0, 1.0, 1.0], "alpha": 0.25, "eta": [0.2, 0.4, 1.4], "k": [3.5, 2.6, 1.9]}),
@@ -258,6 +258,38 @@ def test_stated_errors_match_independent_evaluations(tmp_path, case):
     # a shipped metal and plastic are well within reach of every target
     if case in ("gold-ggx", "dielectric", "conductor"):
         assert max(s for _, s, _ in checks) < 0.15, checks
+
+
+def mitsuba_rho(xml, L, V):
+    """rho of a Mitsuba 3 BSDF, evaluated by Mitsuba itself (scalar_rgb): eval / cos(theta of L)."""
+    mi = pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
+    mi.set_variant("scalar_rgb")
+    bsdf, ctx = mi.load_string(xml), mi.BSDFContext()
+    out = np.empty((len(L), 3))
+    si = mi.SurfaceInteraction3f()
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+    for j in range(len(L)):
+        si.wi = mi.Vector3f(*V[j])
+        out[j] = np.asarray(bsdf.eval(ctx, si, mi.Vector3f(*L[j])))
+    return out / L[:, 2:3]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["conductor", "dielectric"])
+def test_mitsuba_principled_error_matches_mitsuba_itself(tmp_path, case):
+    from fitter.presets._common import fitted
+
+    r = fit_case(case)
+    (path,) = export(r, "mitsuba-principled", tmp_path, case)
+    text = path.read_text()
+    L, V, w = _grid(48)
+    f = fitted(r, case)
+    ours = np.broadcast_to(np.asarray(f.model(f.values, L, V)), (len(L), 3)) * L[:, 2:3]
+    theirs = mitsuba_rho(text, L, V) * L[:, 2:3]
+    measured = float(np.sqrt((w[:, None] * (theirs - ours) ** 2).sum() / (w[:, None] * ours ** 2).sum()))
+    said = stated(text)
+    assert abs(measured - said) <= 0.1 * said + 1e-4, (said, measured)
+    assert said < 0.15
 
 
 def test_uber_targets_expose_the_physics():

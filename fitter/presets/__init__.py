@@ -18,7 +18,8 @@ usd         NAME.usda (sphere + Material: UsdPreviewSurface and the OpenPBR node
 gltf        NAME.gltf (sphere + metallic-roughness material, KHR ior/specular if useful) glTF 2.0
 ==========  ==========================================================================  ==========
 
-The last four are uber-shaders: their own parameters are fitted to the fitted model
+``mitsuba-principled`` writes NAME.principled.xml, Mitsuba 3's ``principled`` BSDF.  These last five
+are uber-shaders: their own parameters are fitted to the fitted model
 (:mod:`.uber`), and the error is stated in each file and on the terminal.
 
 Every file's header states the conventions CONVENTIONS.md lists; where a target cannot express the
@@ -40,7 +41,7 @@ from ..fit.result import FitResult
 from ..naming import confined
 from ..registry import Registry
 from ._common import Fitted, fitted, identifier
-from .artist import TARGETS, fidelity_line, gltf_files, openpbr_files, stdsurface_files, usd_files
+from .artist import TARGETS, fidelity_line, gltf_files, openpbr_files, principled_files, stdsurface_files, usd_files
 from .formats import json_files, materialx_files, merl_table, mitsuba_files
 from .shaders import osl_files, rsl_files, vex_files
 
@@ -74,7 +75,8 @@ for _p in (PresetFormat("vex", "Houdini VEX shader + seed VEX_* presets", vex_fi
                         "every fitted model (tabulated at the MERL bins)"),
            *(PresetFormat(t.name, t.title, files, t.exact) for t, files in (
                (TARGETS["openpbr"], openpbr_files), (TARGETS["stdsurface"], stdsurface_files),
-               (TARGETS["usd"], usd_files), (TARGETS["gltf"], gltf_files)))):
+               (TARGETS["usd"], usd_files), (TARGETS["gltf"], gltf_files),
+               (TARGETS["mitsuba-principled"], principled_files)))):
     PRESETS.register(_p.name, _p)
 
 

@@ -6,6 +6,7 @@
 - ``usd``: ``NAME.usda``, a unit sphere bound to a Material whose ``outputs:surface`` is a
   ``UsdPreviewSurface`` and whose ``outputs:mtlx:surface`` is the OpenPBR node beside it (USD's
   own encoding of a MaterialX material, the render context ``mtlx``);
+- ``mitsuba-principled``: ``NAME.principled.xml``, a Mitsuba 3 ``principled`` BSDF;
 - ``gltf``: ``NAME.gltf``, a UV sphere (32 x 16, positions and normals in a data URI) with a
   metallic-roughness material, ``KHR_materials_ior`` and ``KHR_materials_specular`` where they
   lower the error.
@@ -227,6 +228,23 @@ def gltf_files(f: Fitted) -> dict[str, str]:
     return {f"{shader_name(f)}.gltf": json.dumps(gltf_document(f, fit_target(f, "gltf")), indent=1)}
 
 
+# -- Mitsuba 3 principled -------------------------------------------------------------------------
+def principled_files(f: Fitted) -> dict[str, str]:
+    import xml.etree.ElementTree as ET
+
+    u = fit_target(f, "mitsuba-principled")
+    root = ET.Element("bsdf", type="principled", id=identifier(f.name, prefix=""), version="3.0.0")
+    for line in _header(f, u):
+        root.append(ET.Comment(" " + line + " "))
+    v = u.values
+    ET.SubElement(root, "rgb", name="base_color", value=", ".join(fmt(x) for x in rgb(v["base_color"])))
+    for name in ("metallic", "roughness", "specular"):
+        ET.SubElement(root, "float", name=name, value=fmt(v[name]))
+    ET.indent(root)
+    xml = '<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+    return {f"{shader_name(f)}.principled.xml": xml}
+
+
 def fidelity_line(f: Fitted, target: str) -> str:
     u = fit_target(f, target)
     line = "approximate, " + summary(u)
@@ -235,5 +253,5 @@ def fidelity_line(f: Fitted, target: str) -> str:
     return line
 
 
-__all__ = ["TARGETS", "fidelity_line", "gltf_document", "gltf_files", "openpbr_files", "stdsurface_files",
-           "summary", "usd_files", "uv_sphere"]
+__all__ = ["TARGETS", "fidelity_line", "gltf_document", "gltf_files", "openpbr_files", "principled_files",
+           "stdsurface_files", "summary", "usd_files", "uv_sphere"]

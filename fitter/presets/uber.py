@@ -25,6 +25,8 @@ UsdPreviewSurface         MaterialX's ``ND_UsdPreviewSurface`` nodegraph, either
 glTF 2.0                  the specification's appendix B: mix(dielectric_brdf, metal_brdf,
                           metallic), Schlick Fresnel, GGX with separable Smith G;
                           ``KHR_materials_ior`` and ``KHR_materials_specular`` where they help
+Mitsuba 3 principled      Mitsuba's principled.cpp: Burley diffuse + retro-reflection, GGX with
+                          separable Smith G, (1 - metallic) dielectric + metallic Schlick Fresnel
 ========================  ===================================================================
 
 Every microfacet lobe is GGX with alpha = roughness^2.  The MaterialX closures are as
@@ -222,6 +224,27 @@ def gltf_rho(p: dict, f: Features):
     return jnp.where(on, (1.0 - m) * dielectric + m * metal, 0.0)
 
 
+def principled_rho(p: dict, f: Features):
+    """Mitsuba 3's ``principled`` (its principled.cpp, reflection with spec_trans, sheen,
+    clearcoat, spec_tint, anisotropic and flatness at 0): GGX with alpha = max(roughness^2, 0.001)
+    and separable Smith G, Fresnel (1 - metallic) F_dielectric(eta) + metallic Schlick(base_color)
+    with eta = 2 / (1 - sqrt(0.08 specular)) - 1, and Burley's diffuse with retro-reflection,
+    weighted by 1 - metallic."""
+    ci, co = f.cos_i[:, None], f.cos_o[:, None]
+    on = (ci > 0) & (co > 0)
+    ci, co = jnp.clip(ci, _EPS, 1.0), jnp.clip(co, _EPS, 1.0)
+    cd = jnp.clip(f.cos_d, 0.0, 1.0)[:, None]
+    r, m, c = p["roughness"], p["metallic"], p["base_color"]
+    a = jnp.maximum(r * r, 1e-3)
+    eta = 2.0 / (1.0 - jnp.sqrt(0.08 * p["specular"])) - 1.0
+    F = (1.0 - m) * fresnel_dielectric(cd, eta) + m * schlick(cd, c, 1.0)
+    spec = F * ggx_ndf(f.cos_h[:, None], a) * smith_g1(ci, a) * smith_g1(co, a) / (4.0 * ci * co)
+    fi, fo = (1.0 - ci) ** 5, (1.0 - co) ** 5
+    rr = 2.0 * r * cd * cd
+    diffuse = (1.0 - m) * c / jnp.pi * ((1.0 - 0.5 * fi) * (1.0 - 0.5 * fo) + rr * (fo + fi + fo * fi * (rr - 1.0)))
+    return jnp.where(on, spec + diffuse, 0.0)
+
+
 # -- the fit --------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Param:
@@ -305,7 +328,13 @@ GLTF = Target("gltf", "glTF 2.0 metallic-roughness", (
     "its own BRDF only (Lambert x (1 - F) + Schlick GGX with fitter's separable Smith G)",
     "roughness = sqrt(GGX alpha); separable Smith G; the extensions only where they lower the error")
 
-TARGETS = {t.name: t for t in (OPENPBR, STDSURFACE, USD, GLTF)}
+PRINCIPLED = Target("mitsuba-principled", "Mitsuba 3 principled", (Variant(
+    "", principled_rho,
+    (Param("base_color", True, 0.0, 1.0, 0.5), Param("metallic", False, 0.0, 1.0, 0.5),
+     Param("roughness", False, 0.0317, 1.0, 0.5), Param("specular", False, 0.001, 1.0, 0.5)), _GLTF_STARTS),),
+    "its own BRDF only (Burley diffuse with retro-reflection; GGX with dielectric-or-Schlick Fresnel)",
+    "roughness = sqrt(GGX alpha); spec_tint, sheen, clearcoat, spec_trans, anisotropic, flatness = 0")
+TARGETS = {t.name: t for t in (OPENPBR, STDSURFACE, USD, GLTF, PRINCIPLED)}
 EXTENSION_GAIN = 0.8  # the extensions are written when they cut the error by at least 20%
 
 

@@ -139,6 +139,12 @@ def _log_prob(problem, X, lo, hi, log, scale, M):
     return jax.vmap(one)(X)
 
 
+@jax.jit
+def _log_prob_rows(X, fixed):
+    problem, lo, hi, log, scale, M = fixed
+    return _log_prob(problem, X, lo, hi, log, scale, M)
+
+
 @x64
 def sample_posterior(measurement: Measurement, result: FitResult, walkers: int = 32, steps: int = 2000,
                      seed: int = 0, reduce: int = 16384, chain_path=None, progress: bool = True,
@@ -191,7 +197,10 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
     ndim = x_opt.size
     walkers = max(int(walkers), 2 * ndim + 2)
     bounds = tuple(jnp.asarray(a) for a in (layout.lo, layout.hi, layout.log))
-    log_prob = lambda X: np.asarray(_log_prob(problem, jnp.asarray(X), *bounds, scale, float(M)))  # noqa: E731
+    # one jitted call per half-ensemble: the walkers go in as NumPy (no eager conversion op) and the
+    # arguments that never change are bound once
+    fixed = (problem, *bounds, jnp.asarray(scale, float), jnp.asarray(float(M)))
+    log_prob = lambda X: np.asarray(_log_prob_rows(np.asarray(X, float), fixed))  # noqa: E731
 
     rng = np.random.default_rng(seed)
     # the chain samples the reduced posterior, which is centred on the reduced optimum: start there
