@@ -248,6 +248,8 @@ def _print_fidelity(result, formats, name) -> None:
     for line in lines:
         colour = "green" if ": exact" in line or line.endswith("exact (the fitted model tabulated)") else "yellow"
         err.print(f"[{colour}]preset[/] {escape(line)}", highlight=False, soft_wrap=True)
+    for line in (result.extra or {}).get("preset_renders") or []:
+        err.print(escape(line), highlight=False, soft_wrap=True)
 
 
 AUTO_MODELS = ("lambert", "lambert+ggx*fresnel", "lambert+beckmann*fresnel",

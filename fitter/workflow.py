@@ -122,6 +122,8 @@ def finish(result, m, s: FitSettings, out_dir, name: str, progress: bool = False
 
         with stage("report"):
             report = build_report(result, m, out_dir, stem, presets=presets)
+        if report.renders:  # the Mitsuba presets rendered against the fit: in the JSON and on the terminal
+            result = dataclasses.replace(result, extra={**(result.extra or {}), "preset_renders": report.renders})
     target = Path(fit_path) if fit_path else confined(out_dir, stem + ".fit.json")
     t = current()
     if t is not None:

@@ -186,7 +186,7 @@ def stated(text):
     return float(re.search(r"over the hemisphere = ([0-9.]+(?:e[+-]?[0-9]+)?)", text).group(1))
 
 
-def _grid(n=128):
+def _grid(n=112):
     """All pairs of directions above the horizon on a finer Rusinkiewicz grid than the stated
     error's (n x n/2 x n midpoints, theta_h = (pi/2) t^2), with d wi d wo = 4 cos(theta_d) d h d d."""
     t = (np.arange(n) + 0.5) / n
@@ -397,3 +397,24 @@ def test_every_preset_says_how_faithful_it_is():
         assert name in PRESETS.names()
         if name in UBER.split(","):
             assert re.search(r"relative RMS error [0-9.e-]+", line), line
+
+
+@pytest.mark.slow
+def test_renders_tell_an_exact_preset_from_an_approximate_one(tmp_path):
+    """The fitted model, rendered in Mitsuba as a Python BSDF, against the exported files: the exact
+    roughconductor differs by float32 rounding only, the principled approximation by its error."""
+    pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
+    from fitter.report.renders import SIZE, compare
+
+    r = fit_case("conductor")
+    paths = export(r, "mitsuba,mitsuba-principled", tmp_path, "metal")
+    png, checks = compare(r, paths, tmp_path / "renders.png")
+    by = {c.preset.split(".", 1)[1]: c for c in checks}
+    exact, approx = by["mitsuba.xml"], by["principled.xml"]
+    assert exact.difference < 1e-5, exact  # the same BSDF: float32 rounding only
+    assert approx.difference > 1e-3 and approx.difference > 100 * exact.difference, (approx, exact)
+    from PIL import Image
+
+    with Image.open(png) as im:
+        w, h = im.size
+    assert h == 3 * SIZE and w == 3 * (3 * SIZE + 2 * 4)

@@ -34,6 +34,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from .._x64 import x64
 from ..atomic import write_bytes, write_text
 from ..errors import FitterError
@@ -124,7 +126,10 @@ def fidelity(result: FitResult, formats, name: str | None = None) -> list[str]:
 
     def closure() -> str:
         form = closure_form(f)
-        return "exact" if form.exact else f"approximate, relative RMS error {form.error:.3g} ({form.note})"
+        text = "exact" if form.exact else f"approximate, relative RMS error {form.error:.3g} ({form.note})"
+        if not np.any(np.asarray(form.k) > 1e-6):  # a dielectric written as a conductor with k = 0
+            text += "; a dielectric: mitsuba-principled, openpbr or gltf give parameters an artist can edit"
+        return text
 
     def seed() -> str:
         return "; ".join(s.shader + (" exact" if s.exact else f" approximate, error {s.error:.3g}")

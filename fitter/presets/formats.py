@@ -98,14 +98,19 @@ def materialx_document(f: Fitted):
 
     form = closure_form(f, distributions=("ggx",))
     doc = mx.createDocument()
-    head = header_lines(f, "MaterialX 1.39 (conductor_bsdf roughness is the GGX alpha)", form.note, form.error)
+    note = form.note
+    alpha = form.alpha
+    if alpha > 1.0:  # MaterialX's closures clamp roughness to [eps, 1]: say so rather than let them
+        note += f"; GGX alpha {fmt(alpha, 4)} is beyond MaterialX's limit and is written clamped to 1"
+        alpha = 1.0
+    head = header_lines(f, "MaterialX 1.39 (conductor_bsdf roughness is the GGX alpha)", note, form.error)
     doc.addChildOfCategory("comment").setDocString(" | ".join(head))
     base = mx.createValidName(identifier(f.name, prefix="fitter_"))
     c3 = lambda a: mx.Color3(*(float(x) for x in _rgb3(a)))  # noqa: E731
     cond = doc.addNode("conductor_bsdf", base + "_conductor", "BSDF")
     cond.setInputValue("ior", c3(form.eta))
     cond.setInputValue("extinction", c3(form.k))
-    cond.setInputValue("roughness", mx.Vector2(form.alpha, form.alpha))
+    cond.setInputValue("roughness", mx.Vector2(alpha, alpha))
     cond.setInputValue("distribution", "ggx")
     spec = doc.addNode("multiply", base + "_specular", "BSDF")
     spec.setConnectedNode("in1", cond)

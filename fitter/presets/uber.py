@@ -45,6 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._shapes import UP, pad_rows
 from .._x64 import x64
 from ..fit.lm import levenberg_marquardt
 from ..fit.transforms import to_physical, to_unbounded
@@ -375,7 +376,7 @@ def _solver(variant: Variant, C: int):
     def solve(u0, feats, d, w):
         return levenberg_marquardt(lambda u: normal_equations(u, feats, d, w), u0, max_iter=300)
 
-    return jax.jit(jax.vmap(solve, in_axes=(0, None, None, None)))
+    return jax.jit(solve)  # one start per call: a vmapped while-loop took longer to compile than to run
 
 
 def _start(variant: Variant, sizes, lo, hi, log, start: dict) -> np.ndarray:
@@ -383,11 +384,20 @@ def _start(variant: Variant, sizes, lo, hi, log, start: dict) -> np.ndarray:
     return to_unbounded(np.concatenate(x), lo, hi, log)
 
 
+EVAL_ROWS = 8192  # evaluate() runs in blocks of this many pairs: one executable per variant
+
+
 @x64
 def evaluate(variant: Variant, values: dict, wi, wo) -> np.ndarray:
-    """rho (N, C) of the variant's BRDF at ``values`` (jitted)."""
-    return np.asarray(_eval(variant)({k: jnp.asarray(v, float) for k, v in values.items()},
-                                     jnp.asarray(wi, float), jnp.asarray(wo, float)))
+    """rho (N, C) of the variant's BRDF at ``values`` (jitted, in padded blocks of EVAL_ROWS)."""
+    wi, wo = np.asarray(wi, float), np.asarray(wo, float)
+    p = {k: jnp.asarray(v, float) for k, v in values.items()}
+    out = []
+    for i in range(0, len(wi), EVAL_ROWS):
+        a, b = wi[i:i + EVAL_ROWS], wo[i:i + EVAL_ROWS]
+        block = _eval(variant)(p, pad_rows(a, EVAL_ROWS, UP), pad_rows(b, EVAL_ROWS, UP))
+        out.append(np.asarray(block)[:len(a)])
+    return np.concatenate(out) if out else np.zeros((0, 1))
 
 
 @x64
@@ -400,9 +410,10 @@ def fit_variant(f: Fitted, variant: Variant) -> tuple[dict, float, tuple[str, ..
     w = wi[:, 2:3] / max(float(np.sqrt(np.mean((d * wi[:, 2:3]) ** 2))), 1e-300)
     sizes, lo, hi, log = _layout(variant, C)
     u0 = np.stack([_start(variant, sizes, lo, hi, log, s) for s in variant.starts])
-    u, cost, _, _, _ = _solver(variant, C)(jnp.asarray(u0), features(wi, wo), jnp.asarray(d), jnp.asarray(w))
-    best = int(np.nanargmin(np.asarray(cost)))
-    x = np.asarray(to_physical(u[best], lo, hi, log))
+    solve, feats = _solver(variant, C), features(wi, wo)
+    runs = [solve(jnp.asarray(s), feats, jnp.asarray(d), jnp.asarray(w)) for s in u0]
+    u, _, _, _, _ = min(runs, key=lambda r: float(r[1]) if np.isfinite(float(r[1])) else np.inf)
+    x = np.asarray(to_physical(u, lo, hi, log))
     values = {k: np.asarray(v, float) for k, v in _unpack(variant, sizes, x).items()}
     span = hi - lo
     # a colour or weight at 0, or at 1 where 1 is its top, is an ordinary value; a roughness at its

@@ -13,7 +13,7 @@
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +34,7 @@ class Report:
     images: dict = field(default_factory=dict)  # caption -> png
     exr: list = field(default_factory=list)
     notes: list = field(default_factory=list)
+    renders: list = field(default_factory=list)  # one line per Mitsuba preset rendered against the fit
 
     @property
     def thumbnail(self) -> Path | None:
@@ -149,12 +150,20 @@ def build_report(result: FitResult, measurement: Measurement | None, out_dir, na
             notes.append(f"lit sphere: {data_img.missing} pixels have no measured value nearby (shown black)")
     png, _ = figures.sphere_pngs(spheres, confined(out_dir, stem + ".sphere.png"))
     images[SPHERE_CAPTION if lookup is not None else "lit sphere: fit, one directional light, sRGB-encoded"] = png
+    from .renders import compare
+
+    png, renders = compare(result, presets, confined(out_dir, stem + ".renders.png"))
+    if png is not None:
+        images["Mitsuba 3 renders: the fitted model | " + " | ".join(c.preset for c in renders)] = png
     corner = _corner(result, out_dir, stem, notes)
     if corner is not None:
         images["posterior corner plot (red: optimum)"] = corner
     page = confined(out_dir, stem + ".report.html")
+    lines = [c.line() for c in renders]
+    if lines:
+        result = replace(result, extra={**(result.extra or {}), "preset_renders": lines})
     write_fit_page(page, result, images, list(presets), out_dir, name, notes)
-    return Report(page, images, exr, notes)
+    return Report(page, images, exr, notes, lines)
 
 
 def batch_index(rows: list[dict], path, title: str = "fitter batch") -> Path:

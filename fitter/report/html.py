@@ -89,7 +89,7 @@ def fit_page(result, images: dict, presets: list, out_dir: Path, name: str, note
                    for cap, p in images.items())
     links = "".join(f'<li><a href="{e(Path(p).name)}">{e(Path(p).name)}</a></li>' for p in presets) or \
         "<li>none written (use --export)</li>"
-    fidelity = (result.extra or {}).get("preset_fidelity") or []
+    fidelity = [*((result.extra or {}).get("preset_fidelity") or []), *((result.extra or {}).get("preset_renders") or [])]
     if fidelity:
         links += "</ul><p>How faithful each is (relative RMS error of pi rho cos(theta_i) over the hemisphere " \
                  "where it approximates the fit):</p><ul>" + "".join(f"<li>{e(x)}</li>" for x in fidelity)
