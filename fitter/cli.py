@@ -240,11 +240,14 @@ def _print_fidelity(result, formats, name) -> None:
     lines the export recorded in the result, else computed here."""
     if not formats:
         return
-    lines = (result.extra or {}).get("preset_fidelity")
-    if lines is None:
+    from .presets import parse_formats
+
+    wanted = parse_formats(formats)
+    lines = [x for x in (result.extra or {}).get("preset_fidelity") or [] if x.split(":", 1)[0] in wanted]
+    if [x.split(":", 1)[0] for x in lines] != wanted:  # a saved fit exported again, other formats
         from .presets import fidelity
 
-        lines = fidelity(result, formats, name)
+        lines = fidelity(result, wanted, name)
     for line in lines:
         colour = "green" if ": exact" in line or line.endswith("exact (the fitted model tabulated)") else "yellow"
         err.print(f"[{colour}]preset[/] {escape(line)}", highlight=False, soft_wrap=True)
@@ -395,12 +398,16 @@ def report_cmd(fit_json: Path = typer.Argument(..., help="A NAME.fit.json writte
 @app.command()
 def export(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written by `brdf-fit fit`."),
            format: str = typer.Option("json", "--format", "-f", metavar="FORMATS",
-                                      help="Comma-separated: vex, rsl, osl, mtlx, mitsuba, json, merl."),
+                                      help="Comma-separated: vex, rsl, osl, mtlx, mitsuba, json, merl, openpbr, "
+                                           "stdsurface, usd, gltf, mitsuba-principled (see `brdf-fit "
+                                           "formats --presets`)."),
            out_dir: Optional[Path] = typer.Option(None, "--out", "-o", help="Folder for the preset files "
                                                   "(default: the fit's own folder, where `fit --export` writes them)."),
            name: Optional[str] = typer.Option(None, "--name", "-n", help="Material name (default: the fit's).")):
     """Write renderer presets from a saved fit: the seed's VEX/RSL shaders' parameters and
-    self-contained shaders, OSL, MaterialX, Mitsuba 3 XML, JSON, or the fitted model as a MERL table.
+    self-contained shaders, OSL, MaterialX, Mitsuba 3 XML, JSON, the fitted model as a MERL table, or
+    the uber-shaders artists set (OpenPBR, Standard Surface, UsdPreviewSurface, glTF 2.0, Mitsuba
+    principled) with their own parameters fitted.
     Every file states its conventions and, where the target cannot express the fit exactly, the
     error of the best approximation."""
     from .fit import FitResult

@@ -108,7 +108,8 @@ class FitSettings(Strict):
     mcmc: Mcmc = Field(default_factory=lambda: Mcmc(),  # pyright: ignore[reportCallIssue]
                        description="posterior sampling (uncertainty mcmc)")
     exports: list[str] = Field(default_factory=list, description="preset formats: vex, rsl, osl, mtlx, mitsuba, "
-                                                                "json, merl")
+                                                                "json, merl, openpbr, stdsurface, usd, gltf, "
+                                                                "mitsuba-principled (brdf-fit formats --presets)")
     report: bool = Field(False, description="also write NAME.report.html with polar plots, theta_h x theta_d "
                                             "maps, lit spheres (PNG + EXR) and the corner plot")
     spectral: Spectral = Field(default_factory=lambda: Spectral(),  # pyright: ignore[reportCallIssue]

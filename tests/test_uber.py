@@ -418,3 +418,19 @@ def test_renders_tell_an_exact_preset_from_an_approximate_one(tmp_path):
     with Image.open(png) as im:
         w, h = im.size
     assert h == 3 * SIZE and w == 3 * (3 * SIZE + 2 * 4)
+
+
+def test_fit_json_and_terminal_state_each_presets_error(tmp_path, capsys):
+    """`fit --export` records the lines in the fit JSON and prints them; `export` of the saved fit
+    in other formats prints the lines of those formats, not the recorded ones."""
+    from fitter.cli import main
+
+    main(["fit", str(ROOT / "data" / "red-plastic.csv"), "-o", str(tmp_path), "--export", "openpbr,mitsuba"])
+    err = capsys.readouterr().err
+    saved = json.loads((tmp_path / "red-plastic.fit.json").read_text())
+    lines = saved["extra"]["preset_fidelity"]
+    assert [x.split(":")[0] for x in lines] == ["openpbr", "mitsuba"]
+    assert all(f"preset {x}" in " ".join(err.split()) for x in lines), err
+    main(["export", str(tmp_path / "red-plastic.fit.json"), "--format", "gltf", "-o", str(tmp_path / "again")])
+    err = capsys.readouterr().err
+    assert "preset gltf: approximate" in err and "preset openpbr" not in err, err
