@@ -51,29 +51,20 @@ from ..fit.lm import levenberg_marquardt
 from ..fit.transforms import to_physical, to_unbounded
 from ..models.fresnel import fresnel_complex, fresnel_dielectric
 from ..models.lobes import Features, features
+from ..models.microfacet import d_ggx, g1_ggx
 from ._common import Fitted
 
 _EPS = 1e-6
 
 
-# -- microfacet pieces, as MaterialX's pbrlib/genglsl/lib/mx_microfacet_specular.glsl ---------------
-def ggx_ndf(cos_h, alpha):
-    a2 = alpha * alpha
-    c2 = cos_h * cos_h
-    return jnp.where(cos_h > 0, a2 / (jnp.pi * (c2 * (a2 - 1.0) + 1.0) ** 2), 0.0)
-
-
+# -- microfacet pieces, as MaterialX's pbrlib/genglsl/lib/mx_microfacet_specular.glsl (GGX D and the
+# separable G1 are fitter's own, models/microfacet.py) ----------------------------------------------
 def smith_g2_correlated(cos_i, cos_o, alpha):
     """MaterialX's ``mx_ggx_smith_G2``: height-correlated masking-shadowing."""
     a2 = alpha * alpha
     li = jnp.sqrt(a2 + (1.0 - a2) * cos_i ** 2)
     lo = jnp.sqrt(a2 + (1.0 - a2) * cos_o ** 2)
     return 2.0 * cos_i * cos_o / (li * cos_o + lo * cos_i)
-
-
-def smith_g1(c, alpha):
-    a2 = alpha * alpha
-    return 2.0 * c / (c + jnp.sqrt(a2 + (1.0 - a2) * c * c))
 
 
 _ALBEDO_FIT = np.array([  # mx_ggx_dir_albedo_analytic: rows 1, x, y, xy, x2, y2, x2y, xy2, x2y2
@@ -140,7 +131,7 @@ def _geo(f: Features) -> _Geo:
 def _micro(g: _Geo, alpha, F, G):
     """F D G comp / (4 cos_i cos_o) and comp."""
     comp = energy_compensation(g.co, alpha, F)
-    return F * ggx_ndf(g.ch, alpha) * G / (4.0 * g.ci * g.co) * comp, comp
+    return F * d_ggx(g.ch, alpha) * G / (4.0 * g.ci * g.co) * comp, comp
 
 
 def mx_dielectric(g: _Geo, alpha, ior, tint):
@@ -213,7 +204,8 @@ def gltf_rho(p: dict, f: Features):
     on = (ci > 0) & (co > 0)
     ci, co = jnp.clip(ci, _EPS, 1.0), jnp.clip(co, _EPS, 1.0)
     a = p["roughness"] ** 2
-    s = ggx_ndf(f.cos_h[:, None], a) * smith_g1(ci, a) * smith_g1(co, a) / (4.0 * ci * co)
+    cd = f.cos_d[:, None]
+    s = d_ggx(f.cos_h[:, None], a) * g1_ggx(ci, cd, a) * g1_ggx(co, cd, a) / (4.0 * ci * co)
     c, m = p["baseColor"], p["metallic"]
     vh = jnp.abs(f.cos_d)[:, None]
     ior = p.get("ior", 1.5)
@@ -239,7 +231,7 @@ def principled_rho(p: dict, f: Features):
     a = jnp.maximum(r * r, 1e-3)
     eta = 2.0 / (1.0 - jnp.sqrt(0.08 * p["specular"])) - 1.0
     F = (1.0 - m) * fresnel_dielectric(cd, eta) + m * schlick(cd, c, 1.0)
-    spec = F * ggx_ndf(f.cos_h[:, None], a) * smith_g1(ci, a) * smith_g1(co, a) / (4.0 * ci * co)
+    spec = F * d_ggx(f.cos_h[:, None], a) * g1_ggx(ci, cd, a) * g1_ggx(co, cd, a) / (4.0 * ci * co)
     fi, fo = (1.0 - ci) ** 5, (1.0 - co) ** 5
     rr = 2.0 * r * cd * cd
     diffuse = (1.0 - m) * c / jnp.pi * ((1.0 - 0.5 * fi) * (1.0 - 0.5 * fo) + rr * (fo + fi + fo * fi * (rr - 1.0)))
