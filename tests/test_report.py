@@ -162,3 +162,14 @@ def test_cli_fit_report_and_report_command(tmp_path):
     nomtlx = subprocess.run([sys.executable, "-c", code, str(tmp_path / "red-plastic.fit.json"), str(tmp_path / "x")],
                             capture_output=True, text=True)
     assert nomtlx.returncode == 2 and "brdf-fitter[validate]" in nomtlx.stderr and "Traceback" not in nomtlx.stderr
+
+
+@pytest.mark.parametrize("floor, top", [(0.09, 0.12), (1e-3, 40.0), (0.2, 0.21), (1e-9, 1e-8)])
+def test_log_polar_axes_are_readable(floor, top):
+    """Every log panel spans at least a decade and labels at least two ticks inside its range."""
+    from fitter.report.figures import log_axis
+
+    lo, hi, ticks, labels = log_axis(floor, top)
+    assert hi - lo >= 1.0 and lo <= np.log10(floor) and hi >= np.log10(top)
+    assert len(ticks) >= 2 and len(labels) == len(ticks) and all(lo <= t <= hi for t in ticks)
+    assert len(set(labels)) == len(labels)

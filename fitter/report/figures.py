@@ -97,12 +97,11 @@ def polar_plot(model_fn, lookup, channels, path, incidences=INCIDENCES_DEG, titl
                     ok = np.isfinite(dat[:, c])
                     ax.plot(np.radians(tv_dat[ok]), dat[ok, c], ".", color=col, ms=3, label=f"data {channels[c]}")
             if scale == "log":
-                lo, hi = np.log10(floor), np.log10(top * 1.5)
+                lo, hi, ticks, labels = log_axis(floor, top)
                 ax.set_rlim(lo, hi)
-                ticks = np.arange(np.ceil(lo), np.floor(hi) + 1)
-                ticks = ticks[::max(1, int(np.ceil(len(ticks) / 3)))]
                 ax.set_rticks(ticks)
-                ax.set_yticklabels([f"1e{int(t)}" for t in ticks], fontsize=7)
+                ax.set_yticklabels(labels)
+                ax.tick_params(axis="y", labelsize=7)
             else:
                 ax.set_rlim(0, top * 1.08)
                 from matplotlib.ticker import MaxNLocator
@@ -120,6 +119,21 @@ def polar_plot(model_fn, lookup, channels, path, incidences=INCIDENCES_DEG, titl
                  "orange marker = light; positive angles = specular side", fontsize=10)
     fig.subplots_adjust(left=0.03, right=0.98, top=0.88, bottom=0.08, wspace=0.3, hspace=0.3)
     return _save(fig, path)
+
+
+def log_axis(floor: float, top: float):
+    """``(lo, hi, ticks, labels)`` of a log10 radial axis from ``floor`` to ``top``: at least one
+    decade wide (a nearly flat BRDF otherwise filled the panel with a blob and small differences
+    between channels looked like factors of two), with at least two labelled ticks (decades when
+    the range holds two, else values between)."""
+    hi = float(np.log10(top * 1.5))
+    lo = min(float(np.log10(floor)), hi - 1.0)
+    ticks = np.arange(np.ceil(lo), np.floor(hi) + 1)
+    if len(ticks) >= 2:
+        ticks = ticks[::max(1, int(np.ceil(len(ticks) / 3)))]
+        return lo, hi, ticks, [f"1e{int(t)}" for t in ticks]
+    ticks = np.linspace(lo, hi, 4)[1:-1]
+    return lo, hi, ticks, [f"{10 ** t:.2g}" for t in ticks]
 
 
 # -- theta_h x theta_d maps ---------------------------------------------------------------------
