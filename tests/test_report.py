@@ -173,3 +173,20 @@ def test_log_polar_axes_are_readable(floor, top):
     assert hi - lo >= 1.0 and lo <= np.log10(floor) and hi >= np.log10(top)
     assert len(ticks) >= 2 and len(labels) == len(ticks) and all(lo <= t <= hi for t in ticks)
     assert len(set(labels)) == len(labels)
+
+
+def test_an_empty_share_of_the_data_sphere_is_stated(tmp_path):
+    """Scattered data that miss half the directions: the report says what share of the data
+    sphere is empty, not only a pixel count."""
+    from fitter.fit import fit
+    from fitter.report import build_report
+    from fitter.synthetic import scattered_measurement
+
+    truth = {"kd": np.array([0.4]), "ks": np.array([0.3]), "exponent": np.array(20.0)}
+    m = scattered_measurement("lambert+blinn-phong-normalized", truth, n=600, seed=1, channels=("Y",))
+    m = m.subset(np.flatnonzero(m.wo[:, 0] > 0.2))  # nothing seen from the -x half
+    r = fit(m, "lambert+blinn-phong-normalized", loss="l2")
+    rep = build_report(r, m, tmp_path, "half", size=48)
+    (note,) = [n for n in rep.notes if n.startswith("lit sphere:")]
+    share = int(note.split("%")[0].split()[-1])
+    assert 5 <= share <= 100 and "shown black" in note, note

@@ -147,7 +147,9 @@ def build_report(result: FitResult, measurement: Measurement | None, out_dir, na
         exr.insert(0, figures.write_sphere_exr(confined(out_dir, stem + ".sphere-data.exr"), data_img, lights,
                                                "measured data (MERL bin lookup or nearest sample)"))
         if data_img.missing:
-            notes.append(f"lit sphere: {data_img.missing} pixels have no measured value nearby (shown black)")
+            share = data_img.missing / max(int(data_img.inside.sum()), 1)
+            notes.append(f"lit sphere: {share:.0%} of the data sphere ({data_img.missing} pixels) has no measured "
+                         "value nearby and is shown black: the measurement does not cover those directions")
     png, _ = figures.sphere_pngs(spheres, confined(out_dir, stem + ".sphere.png"))
     images[SPHERE_CAPTION if lookup is not None else "lit sphere: fit, one directional light, sRGB-encoded"] = png
     from .renders import compare
