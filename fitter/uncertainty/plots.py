@@ -42,7 +42,8 @@ def corner_plot(post, path, max_params: int = 14) -> Path:
                     ax.set_xlabel(names[j], fontsize=8)
                 if j == 0 and i > 0:
                     ax.set_ylabel(names[i], fontsize=8)
-    fig.suptitle("posterior; red: the fit's optimum", fontsize=9)
+    fig.suptitle("emcee posterior samples; red lines and squares: the least-squares optimum; dashed: the "
+                 "16%, 50% and 84% quantiles (titles: median and the distances to them)", fontsize=9)
     path = Path(path)
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=80, format="png")
