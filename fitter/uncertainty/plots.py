@@ -20,8 +20,11 @@ def corner_plot(post, path, max_params: int = 14) -> Path:
     k = s.shape[1]
     fig = Figure(figsize=(max(2.0 * k, 4.0), max(2.0 * k, 4.0)))
     FigureCanvasAgg(fig)
+    dashed = ""
     try:
         import corner
+
+        dashed = "; dashed: the 16%, 50% and 84% quantiles (titles: median and the distances to them)"
 
         corner.corner(s, labels=names, truths=truths, truth_color="tab:red", quantiles=[0.16, 0.5, 0.84],
                       show_titles=True, title_fmt=".4g", label_kwargs={"fontsize": 8}, fig=fig)
@@ -42,8 +45,7 @@ def corner_plot(post, path, max_params: int = 14) -> Path:
                     ax.set_xlabel(names[j], fontsize=8)
                 if j == 0 and i > 0:
                     ax.set_ylabel(names[i], fontsize=8)
-    fig.suptitle("emcee posterior samples; red lines and squares: the least-squares optimum; dashed: the "
-                 "16%, 50% and 84% quantiles (titles: median and the distances to them)", fontsize=9)
+    fig.suptitle("emcee posterior samples; red lines and squares: the least-squares optimum" + dashed, fontsize=9)
     path = Path(path)
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=80, format="png")
