@@ -496,7 +496,7 @@ def batch(job_file: Optional[Path] = typer.Argument(None, help="A batch job YAML
         e = summary.entries.get(task.name, {})
         st = summary.status[task.name]
         val = e.get(job.rank_by) if job.rank_by in ("aic", "bic") else (e.get("metrics") or {}).get(job.rank_by)
-        colour = {"done": "green", "skipped": "cyan", "up to date": "cyan", "failed": "red"}.get(st, "yellow")
+        colour = {"done": "green", "cached": "cyan", "up to date": "cyan", "failed": "red"}.get(st, "yellow")
         rank = "" if e.get("rank") is None else f"{e['rank']}{' *best*' if e.get('best') else ''}"
         grade = e.get("verdict") or ""
         gcol = {"good": "green", "questionable": "yellow", "inadequate": "red"}.get(grade, "white")

@@ -135,8 +135,13 @@ def test_bad_input_fails_alone_resume_and_force(tmp_path):
     make_inputs(tmp_path / "in2", 1, samples=300)
     os.replace(tmp_path / "in2" / "m00.csv", tmp_path / "in" / "m01.csv")
     s = run_job(job, job_path, workers=1)
-    assert s.status == {"m00": "skipped", "m01": "done", "m02": "skipped", "m99": "failed"}
+    assert s.status == {"m00": "cached", "m01": "done", "m02": "cached", "m99": "failed"}
     assert s.entries["m00"]["finished"] == manifest["m00"]["finished"]
+    # a cached fit's row shows the earlier run's results, not a blank "skipped"
+    cached_row = next(row for row in (tmp_path / "out" / "index.html").read_text().split("<tr>") if ">m00<" in row)
+    assert "<td>cached</td>" in cached_row, cached_row
+    l2 = manifest["m00"]["metrics"]["l2"]
+    assert f"{l2:.17g}" in cached_row and manifest["m00"]["verdict"] in cached_row, cached_row
     s = run_job(job, job_path, workers=1, force=True)
     assert s.status["m00"] == "done" and s.entries["m00"]["finished"] != manifest["m00"]["finished"]
     assert not list((tmp_path / "out").glob(".*.tmp"))

@@ -78,7 +78,7 @@ def _keep_going(summary, what: str, fn, *args) -> None:
 @dataclass
 class Summary:
     tasks: list[Task]
-    status: dict  # name -> "done" | "skipped" | "failed" | "would run" | "up to date" | "not run"
+    status: dict  # name -> "done" | "cached" | "failed" | "would run" | "up to date" | "not run"
     entries: dict  # name -> manifest entry
     out_dir: Path
     interrupted: bool = False
@@ -376,7 +376,8 @@ def _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, 
     todo = []
     for t in tasks:
         if not force and manifest.up_to_date(t, sha[t.input]):
-            status[t.name] = "up to date" if dry_run else "skipped"
+            # an earlier run's fit, still valid: its results stay in the summary and the index
+            status[t.name] = "up to date" if dry_run else "cached"
         else:
             status[t.name] = "would run" if dry_run else "not run"
             todo.append(t)
