@@ -37,3 +37,17 @@ def pytest_collection_modifyitems(items):
     """Slow tests first (stable order otherwise): on several workers the longest ones then run side
     by side from the start instead of ending the run one after another."""
     items.sort(key=lambda item: 0 if item.get_closest_marker("slow") else 1)
+
+
+def materialx_document(text: str):
+    """A MaterialX document read from ``text`` with the standard data libraries imported, after
+    it validates (the check every MaterialX preset test makes)."""
+    mx = pytest.importorskip("MaterialX", reason="the test extra installs materialx")
+    lib = mx.createDocument()
+    mx.loadLibraries(mx.getDefaultDataLibraryFolders(), mx.getDefaultDataSearchPath(), lib)
+    doc = mx.createDocument()
+    doc.importLibrary(lib)
+    mx.readFromXmlString(doc, text)
+    ok, msg = doc.validate()
+    assert ok, msg
+    return doc

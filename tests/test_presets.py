@@ -5,6 +5,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
+from conftest import materialx_document
 
 import fitter
 from fitter.fit import fit
@@ -170,16 +171,9 @@ def test_mitsuba_xml_states_the_error_of_an_approximated_fit(tmp_path):
 
 # -- MaterialX ------------------------------------------------------------------------------
 def test_materialx_validates_and_reads_back(tmp_path):
-    mx = pytest.importorskip("MaterialX", reason="the test extra installs materialx")
     f = fitted(fit_of(GGX))
     (path,) = export(f.result, "mtlx", tmp_path, "ggx")
-    lib = mx.createDocument()
-    mx.loadLibraries(mx.getDefaultDataLibraryFolders(), mx.getDefaultDataSearchPath(), lib)
-    doc = mx.createDocument()
-    doc.importLibrary(lib)
-    mx.readFromXmlString(doc, path.read_text())
-    ok, msg = doc.validate()
-    assert ok, msg
+    doc = materialx_document(path.read_text())
     nodes = {n.getCategory(): n for n in doc.getNodes()}
     v = f.values
     np.testing.assert_allclose(list(nodes["conductor_bsdf"].getInputValue("ior")), v["eta"], rtol=1e-6)

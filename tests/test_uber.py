@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import materialx_document
 
 import fitter
 from fitter.fit import fit
@@ -163,14 +164,7 @@ def gltf(material, L, V):
 
 # -- reading the files back ----------------------------------------------------------------------
 def mtlx_doc(path):
-    lib = mx.createDocument()
-    mx.loadLibraries(mx.getDefaultDataLibraryFolders(), mx.getDefaultDataSearchPath(), lib)
-    doc = mx.createDocument()
-    doc.importLibrary(lib)
-    mx.readFromXmlString(doc, path.read_text())
-    ok, msg = doc.validate()
-    assert ok, msg
-    return doc
+    return materialx_document(path.read_text())
 
 
 def mtlx_params(doc, category):
@@ -338,7 +332,8 @@ def test_usd_preset_reads_back_and_validates(tmp_path):
     assert sid == "UsdPreviewSurface"
     mid, mvals, _ = usd_inputs(path, "mtlx")
     assert mid == "ND_open_pbr_surface_surfaceshader"
-    nodedef = mtlx_doc_library().getNodeDef(mid)
+    library = materialx_document('<?xml version="1.0"?><materialx version="1.39"/>')  # the libraries alone
+    nodedef = library.getNodeDef(mid)
     assert nodedef is not None and all(nodedef.getInput(k) is not None for k in mvals)
     sphere = [p for p in stage.Traverse() if p.IsA(UsdGeom.Sphere)]
     (bound,) = [UsdShade.MaterialBindingAPI(p).ComputeBoundMaterial()[0] for p in sphere]
@@ -349,12 +344,6 @@ def test_usd_preset_reads_back_and_validates(tmp_path):
     # registry (checked above against MaterialX's own library instead); nothing else may fail
     rest = [e for e in errors if not (e.GetName() == "MissingShaderIdInRegistry" and mid in e.GetMessage())]
     assert not rest, [e.GetMessage() for e in rest]
-
-
-def mtlx_doc_library():
-    lib = mx.createDocument()
-    mx.loadLibraries(mx.getDefaultDataLibraryFolders(), mx.getDefaultDataSearchPath(), lib)
-    return lib
 
 
 def gltf_validator():

@@ -157,25 +157,30 @@ def mx_conductor(g: _Geo, alpha, n, k):
 
 
 # -- the targets' BRDFs: p (parameter name -> array) and features -> rho (N, C) -----------------
+def _over_lambert(spec, through, colour):
+    """A specular layer over a Lambert base, as MaterialX's ``layer`` combines them."""
+    return spec + through * colour / jnp.pi
+
+
+def _metal_or_layered(g: _Geo, m, metal, spec, through, colour):
+    """``mix(fg=metal, bg=layer(spec, Lambert(colour)), metalness m)``: the three MaterialX targets' base."""
+    return jnp.where(g.on, m * metal + (1.0 - m) * _over_lambert(spec, through, colour), 0.0)
+
+
 def openpbr_rho(p: dict, f: Features):
     g = _geo(f)
     a = p["specular_roughness"] ** 2
     metal, _ = mx_schlick(g, a, p["base_color"], 1.0, p["specular_color"])
     spec, through = mx_dielectric(g, a, p["specular_ior"], p["specular_color"])
-    dielectric = spec + through * p["base_color"] / jnp.pi
-    m = p["base_metalness"]
-    return jnp.where(g.on, m * metal + (1.0 - m) * dielectric, 0.0)
+    return _metal_or_layered(g, p["base_metalness"], metal, spec, through, p["base_color"])
 
 
 def stdsurface_rho(p: dict, f: Features):
     g = _geo(f)
     a = p["specular_roughness"] ** 2
-    n, k = artistic_ior(p["base_color"], p["specular_color"])
-    metal = mx_conductor(g, a, n, k)
+    metal = mx_conductor(g, a, *artistic_ior(p["base_color"], p["specular_color"]))
     spec, through = mx_dielectric(g, a, p["specular_IOR"], p["specular_color"])
-    dielectric = spec + through * p["base_color"] / jnp.pi
-    m = p["metalness"]
-    return jnp.where(g.on, m * metal + (1.0 - m) * dielectric, 0.0)
+    return _metal_or_layered(g, p["metalness"], metal, spec, through, p["base_color"])
 
 
 def usd_metallic_rho(p: dict, f: Features):
@@ -184,18 +189,16 @@ def usd_metallic_rho(p: dict, f: Features):
     m, c = p["metallic"], p["diffuseColor"]
     r2 = ((1.0 - p["ior"]) / (1.0 + p["ior"])) ** 2
     scm = m * c + (1.0 - m)
-    f0 = m * scm + (1.0 - m) * scm * r2
-    spec, through = mx_schlick(g, a, f0, scm, None)
-    n, k = artistic_ior(c, c)
-    metal = mx_conductor(g, a, n, k)
-    return jnp.where(g.on, m * metal + (1.0 - m) * (spec + through * c / jnp.pi), 0.0)
+    spec, through = mx_schlick(g, a, m * scm + (1.0 - m) * scm * r2, scm, None)
+    metal = mx_conductor(g, a, *artistic_ior(c, c))
+    return _metal_or_layered(g, m, metal, spec, through, c)
 
 
 def usd_specular_rho(p: dict, f: Features):
     g = _geo(f)
     a = p["roughness"] ** 2
     spec, through = mx_schlick(g, a, p["specularColor"], 1.0, None)
-    return jnp.where(g.on, spec + through * p["diffuseColor"] / jnp.pi, 0.0)
+    return jnp.where(g.on, _over_lambert(spec, through, p["diffuseColor"]), 0.0)
 
 
 def gltf_rho(p: dict, f: Features):
@@ -449,8 +452,25 @@ def hemisphere_error(rho: Callable, f: Fitted) -> float:
     pairs of directions above the horizon (d wi d wo) by :func:`quadrature`."""
     wi, wo, w = _QUADRATURE()
     a = np.asarray(rho(wi, wo)) * wi[:, 2:3]
-    b = np.asarray(f.model(f.values, wi, wo)) * wi[:, 2:3]
+    b = _fitted_on_quadrature(f)
     return float(np.sqrt((w[:, None] * (a - b) ** 2).sum() / max((w[:, None] * b * b).sum(), 1e-300)))
+
+
+_ON_QUADRATURE: dict = {}
+
+
+def _fitted_on_quadrature(f: Fitted) -> np.ndarray:
+    """The fitted model's ``rho cos(theta_i)`` on the quadrature, once per fit (every variant of
+    every target compares against the same values)."""
+    from .approx import _key
+
+    key = _key(f, "quadrature", None)
+    if key not in _ON_QUADRATURE:
+        if len(_ON_QUADRATURE) >= 4:
+            _ON_QUADRATURE.pop(next(iter(_ON_QUADRATURE)))
+        wi, wo, _ = _QUADRATURE()
+        _ON_QUADRATURE[key] = np.asarray(f.model(f.values, wi, wo)) * wi[:, 2:3]
+    return _ON_QUADRATURE[key]
 
 
 _QUADRATURE = functools.lru_cache(maxsize=1)(quadrature)
