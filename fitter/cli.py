@@ -484,27 +484,7 @@ def batch(job_file: Optional[Path] = typer.Argument(None, help="A batch job YAML
     prog = _BatchProgress(err) if (err.is_terminal and not dry_run) else None
     summary = run_job(job, job_file, workers=workers, scheduler=scheduler, force=not resume, dry_run=dry_run,
                       progress=prog, command="brdf-fit " + " ".join(sys.argv[1:]))
-    from rich import box
-
-    t = Table(title=f"{job_file}", box=box.SIMPLE_HEAD)  # no vertical rules: the columns need the room
-    failed = any(st == "failed" for st in summary.status.values())
-    for col in ("fit", "model", "status", "verdict", "rank", job.rank_by, "seconds") + (("message",) if failed else ()):
-        # everything folds onto more lines instead of being cut (lambert+b... would hide which lobe);
-        # names keep a readable width, and the message column appears only when a fit failed
-        t.add_column(col, overflow="fold", min_width=11 if col in ("fit", "model") else None)
-    for task in summary.tasks:
-        e = summary.entries.get(task.name, {})
-        st = summary.status[task.name]
-        val = e.get(job.rank_by) if job.rank_by in ("aic", "bic") else (e.get("metrics") or {}).get(job.rank_by)
-        colour = {"done": "green", "cached": "cyan", "up to date": "cyan", "failed": "red"}.get(st, "yellow")
-        rank = "" if e.get("rank") is None else f"{e['rank']}{' *best*' if e.get('best') else ''}"
-        grade = e.get("verdict") or ""
-        gcol = {"good": "green", "questionable": "yellow", "inadequate": "red"}.get(grade, "white")
-        t.add_row(task.name, task.settings["model"], f"[{colour}]{st}[/]", f"[{gcol}]{escape(grade)}[/]", rank,
-                  "" if val is None or st in ("would run", "not run") else f"{val:.6g}",
-                  f"{e.get('seconds', 0):.1f}" if st in ("done", "failed") else "",
-                  *((escape(e.get("message", "")) if st == "failed" else "",) if failed else ()))
-    out.print(t)
+    out.print(batch_table(summary, job, str(job_file), out.width))
     for note in summary.notes:
         err.print(f"note: {note}")
     n = {k: sum(1 for v in summary.status.values() if v == k) for k in set(summary.status.values())}
@@ -518,6 +498,74 @@ def batch(job_file: Optional[Path] = typer.Argument(None, help="A batch job YAML
         err.print(f"[red]{len(summary.failures)} fit(s) failed[/] (see the table)")
     if summary.exit_code:
         raise typer.Exit(summary.exit_code)
+
+
+def break_at(text: str, width: int, after: str = "+*-_") -> str:
+    """``text`` on lines of at most ``width`` characters, broken after the characters in ``after``
+    (a model name splits between its lobes, ``lambert+`` / ``beckmann*dielectric``, never inside a
+    word); a piece longer than ``width`` is cut where it must be."""
+    pieces, cur = [], ""
+    for ch in text:
+        cur += ch
+        if ch in after:
+            pieces.append(cur)
+            cur = ""
+    pieces.append(cur)
+    lines = [""]
+    for p in filter(None, pieces):
+        if lines[-1] and len(lines[-1]) + len(p) > width:
+            lines.append("")
+        while len(lines[-1]) + len(p) > width:
+            room = width - len(lines[-1])
+            lines[-1] += p[:room]
+            p = p[room:]
+            lines.append("")
+        lines[-1] += p
+    return "\n".join(x for x in lines if x)
+
+
+def batch_table(summary, job, title: str, width: int) -> Table:
+    """The batch summary in ``width`` columns.  When every column fits at its natural width, one
+    column each; otherwise the fit, its model (and a failed fit's message) share one column, one
+    line each, broken between their parts (:func:`break_at`), and ``seconds`` goes first."""
+    from rich import box
+
+    rows = []
+    for task in summary.tasks:
+        e = summary.entries.get(task.name, {})
+        st = summary.status[task.name]
+        val = e.get(job.rank_by) if job.rank_by in ("aic", "bic") else (e.get("metrics") or {}).get(job.rank_by)
+        rows.append({"fit": task.name, "model": task.settings["model"], "status": st, "verdict": e.get("verdict") or "",
+                     "rank": "" if e.get("rank") is None else f"{e['rank']}{' *best*' if e.get('best') else ''}",
+                     job.rank_by: "" if val is None or st in ("would run", "not run") else f"{val:.6g}",
+                     "seconds": f"{e.get('seconds', 0):.1f}" if st in ("done", "failed") else "",
+                     "message": e.get("message", "") if st == "failed" else ""})
+    short = ["status", "verdict", "rank", job.rank_by, "seconds"]
+
+    def span(cols):  # a SIMPLE_HEAD table's width: each cell padded by one space a side, plus the rules
+        return sum(max([len(c)] + [len(r[c]) for r in rows]) for c in cols) + 3 * len(cols) + 1
+
+    wide = ["fit", "model", *short] + (["message"] if any(r["message"] for r in rows) else [])
+    stacked = span(wide) > width
+    if stacked and span(["fit", *short]) - max(len(r["fit"]) for r in rows) + 24 > width:
+        short.remove("seconds")  # the footer has the total
+    cols = ["fit / model" if stacked else "fit", *([] if stacked else ["model"]), *short,
+            *([] if stacked else wide[7:])]
+    room = max(width - span(short) - 3, 16)
+    t = Table(title=title, box=box.SIMPLE_HEAD)  # no vertical rules: the columns need the room
+    for c in cols:
+        t.add_column(c, overflow="fold", no_wrap=c in short, max_width=room if stacked and c == "fit / model" else None)
+    for r in rows:
+        colour = {"done": "green", "cached": "cyan", "up to date": "cyan", "failed": "red"}.get(r["status"], "yellow")
+        gcol = {"good": "green", "questionable": "yellow", "inadequate": "red"}.get(r["verdict"], "white")
+        cells = {"status": f"[{colour}]{r['status']}[/]", "verdict": f"[{gcol}]{escape(r['verdict'])}[/]"}
+        if stacked:
+            name = escape(break_at(r["fit"], room)) + "\n[dim]" + escape(break_at(r["model"], room)) + "[/]"
+            if r["message"]:
+                name += f"\n[red]{escape(r['message'])}[/]"
+            cells["fit / model"] = name
+        t.add_row(*(cells.get(c, escape(r.get(c, ""))) for c in cols))
+    return t
 
 
 @app.command()

@@ -2,8 +2,10 @@
 ``fitter.fit`` callable, one naming rule, help without stray type tags, the file's own hash."""
 import hashlib
 import json
+import re
 
 import numpy as np
+import pytest
 
 import fitter
 from fitter.batch.tasks import model_tag
@@ -21,7 +23,8 @@ def test_reprs_are_short_and_the_html_view_escapes():
     assert len(repr(r)) < 300 and "verdict" in repr(r)
     page = r._repr_html_()
     assert "<table>" in page and "<b>bold</b>" not in page and "&lt;b&gt;bold" in page
-    assert page.count("<tr>") == 1 + len(r.parameters)
+    rows = sum(int(np.size(p.value)) for p in r.parameters.values())  # a row per value: per channel for kd, ks
+    assert page.count("<tr>") == 1 + rows and rows > len(r.parameters)
 
 
 def test_result_eval_is_the_fitted_model():
@@ -48,6 +51,39 @@ def test_help_has_no_stray_type_tags_and_fits_80_columns(capsys):
         out = capsys.readouterr().out
         assert "Usage: " in out
         assert "<bool>" not in out and max(len(line) for line in out.splitlines()) <= 80, args
+
+
+@pytest.mark.parametrize("width", [80, 120, 200])
+def test_the_batch_summary_fits_the_terminal_and_never_cuts_a_name(width):
+    """80, 120 and 200 columns: no line is wider than the terminal, every part of a model name
+    (``lambert+``, ``beckmann*``, ``dielectric``) is on one line, and a failed fit's message is
+    there in full."""
+    import io
+    from types import SimpleNamespace
+
+    from rich.console import Console
+
+    from fitter.cli import batch_table
+
+    models = ["lambert+beckmann*dielectric", "lambert+blinn-phong-normalized", "lambert+ggx*fresnel"]
+    names = [f"red-plastic-{model_tag(x)}" for x in models]
+    msg = "data.csv:12: field 'theta_i': expected a number, found 'abc'"
+    tasks = [SimpleNamespace(name=n, settings={"model": x}) for n, x in zip(names, models, strict=True)]
+    entries = {names[0]: {"aic": -29308.0, "rank": 1, "best": True, "verdict": "questionable", "seconds": 8.8},
+               names[1]: {"aic": -20843.5, "rank": 2, "verdict": "inadequate", "seconds": 9.1},
+               names[2]: {"message": msg, "seconds": 0.1}}
+    summary = SimpleNamespace(tasks=tasks, entries=entries,
+                              status={names[0]: "done", names[1]: "cached", names[2]: "failed"})
+    console = Console(width=width, file=io.StringIO(), record=True)
+    console.print(batch_table(summary, SimpleNamespace(rank_by="aic"), "job.yaml", width))
+    text = console.export_text()
+    lines = text.splitlines()
+    assert max(len(line) for line in lines) <= width
+    for x in [*models, *names]:
+        for part in re.split(r"(?<=[+*_-])", x):
+            assert any(part in line for line in lines), (part, text)
+    assert msg in " ".join(" ".join(line.split()) for line in lines) or msg in " ".join(text.split())
+    assert "1 *best*" in text and "questionable" in text and "-29308" in text
 
 
 def test_the_fit_records_the_files_own_hash(tmp_path):
@@ -100,7 +136,8 @@ def test_plot_returns_the_report_figures():
     m = fitter.load(DATA / "blue-paint-slice.exr")
     r = fit(m, "lambert+blinn-phong-normalized")
     figs = r.plot(m)
-    assert set(figs) == {"polar", "halfdiff"}
+    assert set(figs) == {"polar", "halfdiff", "residuals"}
+    assert len(figs["residuals"].axes) == 3
     assert type(figs["polar"]).__name__ == "Figure" and len(figs["polar"].axes) >= 8
     assert len(figs["halfdiff"].axes) >= 3  # data, fit, ratio (and colour bars)
     assert set(r.plot()) == {"polar"}  # without data: the fit only

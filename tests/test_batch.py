@@ -375,3 +375,30 @@ def test_a_full_disk_ends_the_batch_with_its_summary(tmp_path, monkeypatch):
     assert s.exit_code == 1 and set(s.status.values()) == {"done"}
     assert s.write_errors == ["manifest.json not written: No space left on device",
                               "index.html not written: No space left on device"]
+
+
+def test_a_sweeps_models_are_drawn_over_its_data_in_the_index(tmp_path):
+    """The sweep overlay: one line per model, best first, labelled with its rank and score, over the
+    data, and shown on the batch index page."""
+    from fitter.batch.runner import draw_sweeps, write_index
+    from fitter.fit.result import FitResult
+    from fitter.io import load
+    from fitter.report import sweep_figure
+
+    make_inputs(tmp_path / "in", 1, samples=400)
+    doc = _job(tmp_path, workers=1, rank_by="bic")
+    doc["defaults"] = {"loss": "log", "models": ["lambert", "lambert+ggx"]}
+    job_path = write_job(tmp_path / "job.yaml", doc)
+    s = run_job(load_job(job_path), job_path)
+    order = [x["name"] for x in json.loads((tmp_path / "out" / "sweep.json").read_text())["groups"]["m00"]]
+    draw_sweeps(s, {"m00": order}, {t.name: t for t in s.tasks}, "bic")
+    png = tmp_path / "out" / "m00.sweep.png"
+    assert s.sweeps == {"m00.csv": png} and png.stat().st_size > 10_000
+    page = write_index(s).read_text()
+    assert "<h2>Sweeps</h2>" in page and page.count("data:image/png;base64,") == 1  # no thumbnails without reports
+    fits = [(n, FitResult.load(tmp_path / "out" / f"{n}.fit.json")) for n in order]
+    fig = sweep_figure(fits, load(tmp_path / "in" / "m00.csv"), None)
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert labels == [*order, "data"] and order[0] == "m00-lambert_ggx"
+    lines = [ln for ln in fig.axes[0].get_lines() if ln.get_label() in order]
+    assert len(lines) == 2 and all(np.isfinite(ln.get_ydata()).all() for ln in lines)

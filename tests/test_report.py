@@ -2,6 +2,7 @@
 radiance, the HTML parses and holds what it must, and nothing needs a display or ``corner``."""
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from html.parser import HTMLParser
@@ -58,14 +59,15 @@ def test_report_images_sizes_and_html(gold, tmp_path):
     preset = tmp_path / "fitter_gold.mitsuba.xml"
     preset.write_text("<bsdf/>")
     rep = build_report(r, m, tmp_path, "gold", presets=[preset], size=SIZE)
-    assert set(rep.images.values()) == {tmp_path / f"gold.{k}.png" for k in ("polar", "halfdiff", "sphere")}
+    assert set(rep.images.values()) == {tmp_path / f"gold.{k}.png" for k in ("polar", "halfdiff", "residuals", "sphere")}
     _not_blank(tmp_path / "gold.polar.png", (1600, 700))
     _not_blank(tmp_path / "gold.halfdiff.png", (1400, 460))
+    _not_blank(tmp_path / "gold.residuals.png", (1400, 440))
     _not_blank(tmp_path / "gold.sphere.png", (2 * SIZE + 8, SIZE))
     page = _Page()
     page.feed(rep.html.read_text())
     text = " ".join(page.text)
-    assert len(page.imgs) == 3 and all(s.startswith("data:image/png;base64,") for s in page.imgs)
+    assert len(page.imgs) == 4 and all(s.startswith("data:image/png;base64,") for s in page.imgs)
     for name in r.parameters:
         assert name in text
     for metric in r.metrics:
@@ -125,7 +127,7 @@ def test_report_with_posterior_and_without_corner(tmp_path, monkeypatch):
     assert "halfdiff" not in " ".join(str(p) for p in rep.images.values())  # scattered: no map
     page = _Page()
     page.feed(rep.html.read_text())
-    assert "posterior median" in " ".join(page.text) and len(page.imgs) == 3
+    assert "posterior median" in " ".join(page.text) and len(page.imgs) == 4  # polar, residuals, sphere, corner
 
 
 def test_batch_index_sorts_and_embeds(gold, tmp_path):
@@ -190,3 +192,67 @@ def test_an_empty_share_of_the_data_sphere_is_stated(tmp_path):
     (note,) = [n for n in rep.notes if n.startswith("lit sphere:")]
     share = int(note.split("%")[0].split()[-1])
     assert 5 <= share <= 100 and "shown black" in note, note
+
+
+def test_residual_profiles_are_binned_quantiles():
+    """A residual of exactly 0.1 below theta 30 deg and 0 above, with spread: the binned medians
+    and bands find both, and bins with too few values are left empty."""
+    from fitter.report.figures import binned_quantiles
+
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0, 60, 20000)
+    y = np.where(x < 30, 0.1, 0.0) + rng.normal(0, 0.01, x.size)
+    centres, lo, mid, hi = binned_quantiles(x, y, np.arange(0, 92, 2.0))
+    inner = centres < 28
+    assert np.allclose(mid[inner], 0.1, atol=0.003) and np.allclose(mid[(centres > 32) & (centres < 60)], 0, atol=0.003)
+    assert np.allclose((hi - lo)[centres < 60], 0.02, rtol=0.25)  # 16-84% of N(0, 0.01) is 2 sigma wide
+    assert np.isnan(mid[centres > 60]).all()
+
+
+def test_directional_albedo_of_data_and_fit(gold):
+    """The data's albedo through the MERL bin lookup equals a plain midpoint integration of the same
+    lookup over (theta_o, phi_o), and a constant rho gives its analytic albedo pi rho; directions
+    with no data leave the data albedo out instead of counting them as black."""
+    from fitter.report.figures import albedo_curves
+    from fitter.report.lookup import DataLookup
+
+    m, _ = gold
+    lookup = DataLookup(m)
+    const = lambda wi, wo: np.full((len(wi), 3), 0.25 / np.pi)
+    a_fit, a_dat, covered = albedo_curves(const, lookup, [10.0, 40.0, 70.0])
+    assert np.allclose(a_fit, 0.25, rtol=2e-3)
+    n_t, n_p = 180, 360
+    t = (np.arange(n_t) + 0.5) * (np.pi / 2 / n_t)
+    ph = (np.arange(n_p) + 0.5) * (2 * np.pi / n_p)
+    T, P = np.meshgrid(t, ph, indexing="ij")
+    wo = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1).reshape(-1, 3)
+    w = (np.cos(T) * np.sin(T) * (np.pi / 2 / n_t) * (2 * np.pi / n_p)).reshape(-1)
+    for k, ti in enumerate((10.0, 40.0, 70.0)):
+        wi = np.tile([np.sin(np.radians(ti)), 0.0, np.cos(np.radians(ti))], (len(wo), 1))
+        ref = np.nansum(lookup(wi, wo) * w[:, None], axis=0)
+        assert covered[k] > 0.98 and np.allclose(a_dat[k], ref, rtol=0.02), (ti, a_dat[k], ref)
+    half = lambda wi, wo: np.where(wo[:, :1] > 0, 0.25 / np.pi, np.nan) * np.ones((1, 3))
+    _, a_half, cov_half = albedo_curves(const, half, [30.0])
+    assert np.isnan(a_half).all() and 0.3 < cov_half[0] < 0.7
+
+
+def test_parameter_table_has_one_number_per_cell():
+    """A narrow window (900 px) must not break numbers: each cell holds one number and does not wrap,
+    per-channel parameters get a row per channel, and wide tables scroll instead of squeezing."""
+    from types import SimpleNamespace
+
+    from fitter.report.html import CSS, param_table
+
+    p = SimpleNamespace(value=[1.234567e-05, 0.5, 0.25], stderr=[1e-7, 2e-3, 3e-3], posterior=None, at_bound=None,
+                        vary=True, determined=True, tradeoff=(), min=0.0, max=1.0, units="1/sr")
+    q = SimpleNamespace(value=12.5, stderr=0.5, posterior={"median": 12.4, "p16": 12.0, "p84": 12.9}, at_bound=None,
+                        vary=True, determined=True, tradeoff=(), min=1.0, max=1e4, units="")
+    r = SimpleNamespace(parameters={"kd": p, "exponent": q}, channels=("R", "G", "B"))
+    page = _Page()
+    html_text = param_table(r)
+    page.feed(html_text)
+    assert html_text.count("<tr>") == 1 + 3 + 1 and 'class=scroll' in html_text
+    cells = [re.sub(r"\[[^\]]*\]", "", c.split("</td>")[0]) for c in re.split(r"<td class=num[^>]*>", html_text)[1:]]
+    assert len(cells) == (3 * 3 + 1) + (3 + 1) and all(", " not in c for c in cells)  # one number (or one interval) per cell
+    assert "1.23457e-05" in html_text and "12.4 [12, 12.9]" in html_text
+    assert "white-space:nowrap" in CSS.split("td.num{")[1].split("}")[0] and "overflow-x:auto" in CSS

@@ -87,6 +87,7 @@ class Summary:
     aborted: str | None = None  # why the run stopped early without an interrupt (no Dask worker left)
     write_errors: list = field(default_factory=list)  # the run's own files it could not write (a full disk)
     title: str = ""  # the job's description (or its file name), for the index page
+    sweeps: dict = field(default_factory=dict)  # input file name -> its sweep overlay (png), for the index page
 
     @property
     def failures(self) -> list[tuple[str, str]]:
@@ -446,9 +447,35 @@ def _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, 
                                                       "aic": manifest.tasks[n]["aic"], "bic": manifest.tasks[n]["bic"],
                                                       "metrics": manifest.tasks[n]["metrics"]} for n in order]
                                                  for g, order in rankings.items()}}, indent=1))
+        reported = {g: order for g, order in rankings.items() if by_name[order[0]].settings.get("report")}
+        _keep_going(summary, "sweep plots", draw_sweeps, summary, reported, by_name, job.rank_by)
     _keep_going(summary, "index.html", write_index, summary)
     summary.seconds = time.perf_counter() - t_start
     return summary
+
+
+def draw_sweeps(summary: Summary, rankings: dict, by_name: dict, rank_by: str) -> None:
+    """``GROUP.sweep.png`` for each ranked group (``{group: names best first}``): its models over its
+    data (run for the groups whose tasks write reports)."""
+    from ..fit.result import FitResult
+    from ..naming import confined
+    from ..report import sweep_figure
+    from ..settings import FitSettings
+    from ..workflow import load_input
+
+    for group, order in rankings.items():
+        first = by_name[order[0]]
+        try:
+            fits = []
+            for i, n in enumerate(order):
+                e = summary.entries[n]
+                score = e[rank_by] if rank_by in ("aic", "bic") else e["metrics"][rank_by]
+                fits.append((f"{i + 1}. {e['model']} ({rank_by} {score:.6g})", FitResult.load(by_name[n].result_path)))
+            m = load_input(first.input, FitSettings.model_validate(first.settings))
+            summary.sweeps[Path(first.input).name] = sweep_figure(
+                fits, m, confined(summary.out_dir, group + ".sweep.png"), title=Path(first.input).name)
+        except FitterError as e:
+            summary.notes.append(f"sweep plot of {Path(first.input).name} not drawn: {e}")
 
 
 def write_index(summary: Summary) -> Path:
@@ -465,4 +492,4 @@ def write_index(summary: Summary) -> Path:
                      "rank": e.get("rank"), "best": e.get("best", False), "verdict": e.get("verdict"),
                      "aic": e.get("aic"), "bic": e.get("bic")})
     return batch_index(rows, summary.out_dir / "index.html",
-                       title=f"fitter batch: {summary.title or summary.out_dir.name}")
+                       title=f"fitter batch: {summary.title or summary.out_dir.name}", sweeps=summary.sweeps)

@@ -326,15 +326,13 @@ class FitResult:
 
     def _repr_html_(self) -> str:
         """A notebook's view: the report's parameter table, the verdict and the goodness of fit."""
-        from ..report.html import e, num, param_rows
+        from ..report.html import e, num, param_table
 
         grade = (self.verdict or {}).get("grade", "?")
         reasons = "; ".join((self.verdict or {}).get("reasons", []))
         return (f"<p><b>{e(self.model)}</b> on <code>{e(self.data.get('path'))}</code>: verdict <b>{e(grade)}</b>"
                 f"{' (' + e(reasons) + ')' if reasons else ''}; redchi {num(self.redchi, '.4g')}, "
-                f"AIC {num(self.aic, '.6g')}, BIC {num(self.bic, '.6g')}</p>"
-                "<table><tr><th>parameter</th><th>value</th><th>std. error</th><th>posterior median [16%, 84%]</th>"
-                f"<th>bounds</th><th>units</th></tr>{param_rows(self)}</table>")
+                f"AIC {num(self.aic, '.6g')}, BIC {num(self.bic, '.6g')}</p>" + param_table(self))
 
     def __repr__(self) -> str:
         grade = (self.verdict or {}).get("grade", "?")

@@ -3,18 +3,21 @@
 * ``NAME.polar.png``: in-plane slices at 15-75 degrees incidence, data points and fit lines, linear
   and log scale;
 * ``NAME.halfdiff.png`` (gridded data): theta_h x theta_d maps of data, fit and log ratio;
+* ``NAME.residuals.png`` (with data): log10(fit/data) against theta_h and theta_d, and the
+  directional albedo of data and fit against incidence;
 * ``NAME.sphere.png`` (data | fit, tone-mapped sRGB) and ``NAME.sphere-data.exr``,
   ``NAME.sphere-fit.exr`` (linear radiance, same camera and lights);
 * ``NAME.corner.png`` when the fit has a posterior whose chain file is readable;
 * ``NAME.report.html``: one self-contained page (images embedded) with the parameter table,
   metrics, conventions, warnings and links to the presets.
 
-``batch_index(rows, path)`` writes a batch's index page.  Geometry and units: :mod:`.figures`.
+``batch_index(rows, path)`` writes a batch's index page, ``sweep_figure`` a sweep's overlay.  Geometry and units: :mod:`.figures`.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -41,6 +44,8 @@ class Report:
         return next((p for cap, p in self.images.items() if cap.startswith("lit sphere")), None)
 
 
+RESIDUALS_CAPTION = ("residuals: log10(fit / data) against theta_h and theta_d (0 = perfect), directional "
+                     "albedo of data (points) and fit (lines) against incidence")
 SPHERE_CAPTION = "lit sphere: data (left) | fit (right), one directional light, shared exposure, sRGB-encoded"
 
 
@@ -106,7 +111,8 @@ def _corner(result, out_dir, stem, notes):
 @x64
 def figures_of(result: FitResult, measurement: Measurement | None = None, title: str = "") -> dict:
     """The report's plots as matplotlib figures (for a notebook): the in-plane polar plots, and for
-    gridded data the theta_h x theta_d map of data, fit and their ratio."""
+    gridded data the theta_h x theta_d map of data, fit and their ratio, and with data the residual
+    views (against theta_h and theta_d, directional albedo against incidence)."""
     fn = model_function(result)
     lookup = None
     if measurement is not None:
@@ -115,6 +121,8 @@ def figures_of(result: FitResult, measurement: Measurement | None = None, title:
     out = {"polar": figures.polar_plot(fn, lookup, result.channels, None, title=title)}
     if measurement is not None and measurement.meta.grid is not None:
         out["halfdiff"] = figures.halfdiff_map(fn, lookup, None, title=title)
+    if measurement is not None:
+        out["residuals"] = figures.residual_views(fn, lookup, measurement, result.channels, None, title=title)
     return out
 
 
@@ -138,6 +146,9 @@ def build_report(result: FitResult, measurement: Measurement | None, out_dir, na
     if measurement is not None and measurement.meta.grid is not None:
         images["theta_h x theta_d: data | fit | log ratio"] = figures.halfdiff_map(
             fn, lookup, confined(out_dir, stem + ".halfdiff.png"), title=name)
+    if measurement is not None:
+        images[RESIDUALS_CAPTION] = figures.residual_views(
+            fn, lookup, measurement, result.channels, confined(out_dir, stem + ".residuals.png"), title=name)
     fit_img = figures.lit_sphere(fn, size, lights)
     spheres = [fit_img]
     exr = [figures.write_sphere_exr(confined(out_dir, stem + ".sphere-fit.exr"), fit_img, lights, "fitted model")]
@@ -168,8 +179,17 @@ def build_report(result: FitResult, measurement: Measurement | None, out_dir, na
     return Report(page, images, exr, notes, lines)
 
 
-def batch_index(rows: list[dict], path, title: str = "fitter batch") -> Path:
-    return write_text(path, index_page(rows, title))
+@x64
+def sweep_figure(fits: list, measurement: Measurement | None, path, title: str = "") -> Any:
+    """One input's sweep in one picture (``NAME.sweep.png``): ``fits`` is ``[(label, FitResult)]``
+    best first; every model's in-plane curve over the data (:func:`figures.sweep_overlay`)."""
+    lookup = DataLookup(matching_data(fits[0][1], measurement)) if measurement is not None else None
+    return figures.sweep_overlay([(label, model_function(r)) for label, r in fits], lookup, path, title=title)
 
 
-__all__ = ["Report", "batch_index", "build_report", "model_function"]
+def batch_index(rows: list[dict], path, title: str = "fitter batch", sweeps: dict | None = None) -> Path:
+    """The batch's index page; ``sweeps``: ``{input file name: sweep png}`` shown below the table."""
+    return write_text(path, index_page(rows, title, sweeps or {}))
+
+
+__all__ = ["Report", "batch_index", "build_report", "model_function", "sweep_figure"]

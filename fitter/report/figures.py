@@ -315,3 +315,134 @@ def write_sphere_exr(path, image: SphereImage, lights, what: str) -> Path:
     with atomic_path(path, suffix=".exr") as tmp:
         OpenEXR.File(header, chans).write(str(tmp))
     return path
+
+
+# -- residual views ------------------------------------------------------------------------------
+RESIDUAL_SAMPLES = 200_000  # at most this many measured pairs feed the residual profiles (a fixed subsample)
+ALBEDO_COVERAGE = 0.98  # data albedo only at incidences where the data cover this share of the cos-weighted hemisphere
+
+
+def binned_quantiles(x, y, edges, min_count: int = 3):
+    """``(centres, q16, q50, q84)`` of ``y`` in the bins ``edges`` of ``x``; bins holding fewer
+    than ``min_count`` finite values give NaN."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = np.isfinite(x) & np.isfinite(y)
+    idx = np.digitize(x[ok], edges) - 1
+    yy = y[ok]
+    out = np.full((3, len(edges) - 1), np.nan)
+    for b in range(len(edges) - 1):
+        v = yy[idx == b]
+        if v.size >= min_count:
+            out[:, b] = np.percentile(v, (16, 50, 84))
+    return 0.5 * (edges[1:] + edges[:-1]), out[0], out[1], out[2]
+
+
+def albedo_curves(model_fn, lookup, angles_deg, n_theta: int = 48, n_phi: int = 64):
+    """``(fit (A, C), data (A, C), covered (A,))`` directional albedo ``integral rho cos theta_o
+    d omega_o`` at each incidence, by the half-vector rule of :mod:`fitter.models.albedo`.  The
+    data's albedo sums the measured values at the same nodes; it is NaN where the measured nodes
+    carry less than :data:`ALBEDO_COVERAGE` of the cos-weighted hemisphere (an unmeasured node is
+    not filled with anything)."""
+    from ..models.albedo import _albedo_rule
+
+    fit, data, covered = [], [], []
+    for t in angles_deg:
+        wi, wo, w = _albedo_rule(np.radians(t), n_theta, n_phi)
+        cw = w * wo[:, 2]
+        fit.append(cw @ _eval(model_fn, wi, wo))
+        if lookup is None:
+            data.append(np.full(fit[-1].shape, np.nan))
+            covered.append(0.0)
+            continue
+        d = lookup(wi, wo)
+        seen = np.isfinite(d).all(axis=1)
+        share = float(cw[seen].sum() / cw.sum())
+        covered.append(share)
+        data.append(cw[seen] @ d[seen] if share >= ALBEDO_COVERAGE else np.full(d.shape[1], np.nan))
+    return np.asarray(fit), np.asarray(data), np.asarray(covered)
+
+
+def residual_views(model_fn, lookup, measurement, channels, path, title="") -> Any:
+    """Where the fit misses: log10(fit / data) of every measured pair against theta_h and against
+    theta_d (median per 2-degree bin, band 16-84%), and the directional albedo of data and fit
+    against incidence."""
+    from ..geometry import directions_to_rusinkiewicz
+
+    m = measurement.valid()
+    if m.n_samples > RESIDUAL_SAMPLES:
+        m = m.subsample(RESIDUAL_SAMPLES, seed=0)
+    fit = _eval(model_fn, m.wi, m.wo)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where((fit > 0) & (m.values > 0), np.log10(fit / m.values), np.nan)
+    th, _, td, _ = directions_to_rusinkiewicz(m.wi, m.wo)
+    cols = _colours(channels)
+    fig = _figure(14, 4.4)
+    axes = [fig.add_axes((x, 0.14, 0.255, 0.68)) for x in (0.065, 0.39, 0.715)]
+    edges = np.arange(0.0, 92.0, 2.0)
+    for ax, angle, name in ((axes[0], th, "theta_h"), (axes[1], td, "theta_d")):
+        for c, col in enumerate(cols):
+            x, lo, mid, hi = binned_quantiles(np.degrees(angle), ratio[:, c], edges)
+            ax.fill_between(x, lo, hi, color=col, alpha=0.15, lw=0)
+            ax.plot(x, mid, color=col, lw=1.3, label=channels[c])
+        ax.axhline(0.0, color="0.3", lw=0.8, ls="--")
+        ax.set_xlim(0, 90)
+        ax.set_xlabel(f"{name} (deg)", fontsize=9)
+        ax.set_title(f"log10(fit / data) against {name}", fontsize=10)
+        ax.tick_params(labelsize=8)
+    axes[0].set_ylabel("median per 2-deg bin, band 16-84%", fontsize=9)
+    axes[0].legend(fontsize=8, frameon=False)
+    angles = np.arange(0.0, 87.5, 2.5)
+    a_fit, a_dat, covered = albedo_curves(model_fn, lookup, angles)
+    for c, col in enumerate(cols):
+        axes[2].plot(angles, a_fit[:, c], color=col, lw=1.3, label=f"fit {channels[c]}")
+        axes[2].plot(angles, a_dat[:, c], "o", color=col, ms=3, label=f"data {channels[c]}")
+    shown = np.isfinite(a_dat).all(axis=1)
+    axes[2].set_title("directional albedo against incidence\n" + (
+        "data: points, fit: lines" if shown.all() else
+        f"fit only: the data cover < {ALBEDO_COVERAGE:.0%} of the hemisphere" if not shown.any() else
+        f"data points where they cover >= {ALBEDO_COVERAGE:.0%} of the hemisphere"), fontsize=10)
+    axes[2].set_xlabel("theta_i (deg)", fontsize=9)
+    axes[2].set_xlim(0, 90)
+    axes[2].tick_params(labelsize=8)
+    fig.suptitle((title + ": " if title else "") + f"residuals of {m.n_samples:,} measured pairs"
+                 f"{' (a fixed subsample)' if measurement.n_valid > m.n_samples else ''}; lines at 0 = a perfect fit",
+                 fontsize=10)
+    return _save(fig, path)
+
+
+def sweep_overlay(models, lookup, path, incidences=(30, 60), title="") -> Any:
+    """A sweep's models in one log polar plot per incidence: ``models`` is ``[(label, fn)]`` best
+    first; the channel mean of each model as a line, the data's as points."""
+    k = len(incidences)
+    fig = _figure(4.6 * k, 5.0)
+    tv_fit = np.linspace(-89.5, 89.5, 359)
+    tv_dat = np.arange(-88.0, 89.0, 2.0)
+    for j, ti in enumerate(incidences):
+        curves = [_eval(fn, *in_plane(ti, tv_fit)).mean(axis=1) for _, fn in models]
+        dat = lookup(*in_plane(ti, tv_dat)).mean(axis=1) if lookup is not None else np.full(tv_dat.size, np.nan)
+        pos = np.concatenate([*(c[c > 0] for c in curves), dat[np.isfinite(dat) & (dat > 0)]])
+        top = float(pos.max()) if pos.size else 1.0
+        floor = max(float(pos.min()) if pos.size else top * 1e-4, top * 1e-4)
+        ax: Any = fig.add_subplot(1, k, j + 1, projection="polar")
+        ax.set_theta_zero_location("N")
+        ax.set_theta_direction(-1)
+        ax.set_thetamin(-90)
+        ax.set_thetamax(90)
+        for i, ((label, _), c) in enumerate(zip(models, curves, strict=True)):
+            ax.plot(np.radians(tv_fit), np.log10(np.maximum(c, floor)), color=f"C{i}", lw=1.4, label=label)
+        ok = np.isfinite(dat) & (dat > 0)
+        ax.plot(np.radians(tv_dat[ok]), np.log10(dat[ok]), ".", color="k", ms=4, label="data")
+        lo, hi, ticks, labels = log_axis(floor, top)
+        ax.set_rlim(lo, hi)
+        ax.set_rticks(ticks)
+        ax.set_yticklabels(labels)
+        ax.tick_params(labelsize=7)
+        ax.set_rlabel_position(-80)
+        ax.set_title(f"theta_i = {ti} deg, log", fontsize=9)
+        if j == 0:
+            handles, labels = ax.get_legend_handles_labels()
+            fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 3), fontsize=8, frameon=False)
+    fig.suptitle((title + ": " if title else "") + "every model of the sweep, channel mean of rho (1/sr) in the "
+                 "plane of incidence; best first", fontsize=10)
+    fig.subplots_adjust(left=0.04, right=0.96, top=0.86, bottom=0.2, wspace=0.3)
+    return _save(fig, path)

@@ -15,7 +15,8 @@ body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;mar
 color:#222;padding:0 1em}
 h1{font-size:1.5em}h2{font-size:1.15em;margin-top:1.6em;border-bottom:1px solid #ddd}
 table{border-collapse:collapse;font-size:.9em}td,th{border:1px solid #ddd;padding:.25em .6em;text-align:left}
-th{background:#f4f4f4}td.num{font-family:ui-monospace,Menlo,monospace;text-align:right}
+th{background:#f4f4f4}td.num{font-family:ui-monospace,Menlo,monospace;text-align:right;white-space:nowrap}
+.scroll{overflow-x:auto;max-width:100%}pre{white-space:pre-wrap;overflow-wrap:anywhere}
 .warn{background:#fff4e5;border-left:4px solid #f0a020;padding:.4em .8em;margin:.3em 0}
 img{max-width:100%;border:1px solid #eee}figure{margin:1em 0}figcaption{font-size:.85em;color:#555}
 th.sortable{cursor:pointer}th.sortable:after{content:" \\2195";color:#aaa}
@@ -51,31 +52,53 @@ def data_uri(png: Path) -> str:
     return "data:image/png;base64," + base64.b64encode(Path(png).read_bytes()).decode("ascii")
 
 
-def _fmt(v, digits=6):
-    a = np.atleast_1d(np.asarray(v, float)) if v is not None else None
-    if a is None:
-        return "-"
-    return ", ".join("n/a" if not np.isfinite(x) else f"{x:.{digits}g}" for x in a)
+def _values(v) -> list:
+    return [] if v is None else [float(x) for x in np.atleast_1d(np.asarray(v, float))]
+
+
+def _fmt(x, digits=6) -> str:
+    return "n/a" if x is None or not np.isfinite(x) else f"{x:.{digits}g}"
 
 
 def param_rows(result) -> str:
+    """One row per value: a per-channel parameter gets a row per channel (its name spans them), so
+    no cell packs three numbers that wrap at a narrow width."""
     rows = []
     for name, p in result.parameters.items():
-        post = p.posterior
-        post_txt = "-"
-        if post:
-            post_txt = "; ".join(f"{m:.5g} [{a:.5g}, {b:.5g}]" for m, a, b in
-                                 zip(*(np.atleast_1d(np.asarray(post[k], float)) for k in ("median", "p16", "p84")), strict=False))
+        value = _values(p.value)
+        n = len(value)
+        stderr = _values(p.stderr)
+        post = p.posterior or {}
+        med, lo, hi = (_values(post.get(k)) for k in ("median", "p16", "p84"))
         bound = ""
         if p.at_bound and any(p.at_bound):
             bound = " (at a bound)"
         if p.vary and not p.determined:
             bound += f" (not determined: trades off with {', '.join(p.tradeoff) or 'others'})"
-        rows.append(f"<tr><td>{e(name)}</td><td class=num>{e(_fmt(p.value))}</td>"
-                    f"<td class=num>{('not determined' if not p.determined else e(_fmt(p.stderr, 3))) if p.vary else 'fixed'}</td>"
-                    f"<td class=num>{e(post_txt)}</td><td class=num>[{num(p.min, 'g')}, {num(p.max, 'g')}]"
-                    f"{e(bound)}</td><td>{e(p.units or '')}</td></tr>")
+        channels = list(result.channels) if n == len(result.channels) and n > 1 else [""] * n
+        for i in range(n):
+            if not p.vary:
+                err = "fixed"
+            elif not p.determined:
+                err = "not determined"
+            else:
+                err = _fmt(stderr[i] if i < len(stderr) else None, 3)
+            post_txt = f"{_fmt(med[i], 5)} [{_fmt(lo[i], 5)}, {_fmt(hi[i], 5)}]" if i < len(med) else "-"
+            head = (f"<td rowspan={n}>{e(name)}</td>" if i == 0 else "")
+            tail = (f"<td class=num rowspan={n}>[{num(p.min, 'g')}, {num(p.max, 'g')}]{e(bound)}</td>"
+                    f"<td rowspan={n}>{e(p.units or '')}</td>" if i == 0 else "")
+            rows.append(f"<tr>{head}<td>{e(channels[i])}</td><td class=num>{e(_fmt(value[i]))}</td>"
+                        f"<td class=num>{e(err)}</td><td class=num>{e(post_txt)}</td>{tail}</tr>")
     return "\n".join(rows)
+
+
+PARAM_HEAD = ("<tr><th>parameter</th><th>channel</th><th>value</th><th>std. error (Laplace)</th>"
+              "<th>posterior median [16%, 84%]</th><th>bounds</th><th>units</th></tr>")
+
+
+def param_table(result) -> str:
+    """The parameter table (report and notebook), scrolling sideways in a narrow window."""
+    return f"<div class=scroll><table><thead>{PARAM_HEAD}</thead><tbody>\n{param_rows(result)}\n</tbody></table></div>"
 
 
 def fit_page(result, images: dict, presets: list, out_dir: Path, name: str, notes=()) -> str:
@@ -115,7 +138,8 @@ def fit_page(result, images: dict, presets: list, out_dir: Path, name: str, note
                      f"{e(colour['adaptation'])} adaptation</p>")
     trust_html = _trust_section(result)
     return f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>fitter report: {e(name)}</title><style>{CSS}</style></head>
+<html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width, initial-scale=1">
+<title>fitter report: {e(name)}</title><style>{CSS}</style></head>
 <body>
 <h1>{e(name)}: {e(result.model)}</h1>
 <p><code>{e(result.formula)}</code></p>
@@ -129,10 +153,7 @@ solver {e(solver.get('name'))}, {'converged' if solver.get('converged') else '<b
 {trust_html}
 <h2>Warnings</h2>{warn_html}
 <h2>Parameters</h2>
-<table><thead><tr><th>parameter</th><th>value</th><th>std. error (Laplace)</th>
-<th>posterior median [16%, 84%]</th><th>bounds</th><th>units</th></tr></thead><tbody>
-{param_rows(result)}
-</tbody></table>
+{param_table(result)}
 {_correlation_section(result)}
 <h2>Metrics</h2><table><tbody>{metric_rows}</tbody></table>
 <p>Plausibility: non-negative {e(pl.get('non_negative'))}, reciprocal {e(pl.get('reciprocal'))},
@@ -195,9 +216,18 @@ def _shown(value, spec) -> str:
     return num(value, spec)
 
 
-def index_page(rows: list[dict], title: str = "fitter batch") -> str:
+def _sweeps_section(sweeps: dict) -> str:
+    if not sweeps:
+        return ""
+    figs = "".join(f'<figure><img src="{data_uri(p)}" alt="sweep of {e(label)}"><figcaption>{e(label)}: every model '
+                   "fitted to it, best first, over the data</figcaption></figure>" for label, p in sweeps.items())
+    return f"<h2>Sweeps</h2>{figs}"
+
+
+def index_page(rows: list[dict], title: str = "fitter batch", sweeps: dict | None = None) -> str:
     """One row per fit: ``{"name", "report" (relative href), "thumbnail" (png path or None),
-    "model", "status", "metrics": {...}, "message"}``; metric columns sort on click."""
+    "model", "status", "metrics": {...}, "message"}``; metric columns sort on click.  ``sweeps``:
+    ``{input file name: png}``, one overlay of the models of each sweep, below the table."""
     metric_names = sorted({k for r in rows if isinstance(r.get("metrics"), dict) for k in r["metrics"]})
     head = "".join(f'<th class="sortable">{e(m)}</th>' for m in metric_names)
     body = []
@@ -218,11 +248,13 @@ def index_page(rows: list[dict], title: str = "fitter batch") -> str:
                     f"{' (best)' if r.get('best') is True else ''}</td>"
                     f"<td>{e(r.get('status', ''))}</td>{cells}<td>{e(r.get('message', ''))}</td></tr>")
     return f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>{e(title)}</title><style>{CSS}</style></head><body>
+<html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width, initial-scale=1">
+<title>{e(title)}</title><style>{CSS}</style></head><body>
 <h1>{e(title)}</h1><p>{len(rows)} fits. Click a metric's header to sort.</p>
-<table><thead><tr><th>sphere</th><th class="sortable">fit</th><th class="sortable">model</th>
+<div class=scroll><table><thead><tr><th>sphere</th><th class="sortable">fit</th><th class="sortable">model</th>
 <th class="sortable">verdict</th><th class="sortable">AIC</th><th class="sortable">BIC</th>
 <th class="sortable">rank</th><th class="sortable">status</th>{head}<th>message</th></tr></thead>
-<tbody>{''.join(body)}</tbody></table>
+<tbody>{''.join(body)}</tbody></table></div>
+{_sweeps_section(sweeps or {})}
 <script>{SORT_JS}</script></body></html>
 """
