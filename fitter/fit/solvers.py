@@ -6,12 +6,12 @@ optx-lm         optimistix.LevenbergMarquardt on the residual vector
 optx-dogleg     optimistix.Dogleg on the residual vector
 optx-bfgs       optimistix.BFGS on the cost 0.5 |r|^2
 jaxopt-lm       jaxopt.LevenbergMarquardt (jaxopt is unmaintained upstream: pinned to 0.8.5)
-jaxopt-lbfgsb   jaxopt.LBFGSB on the cost, with the bounds in physical space
+jaxopt-lbfgsb   jaxopt.LBFGSB on the cost, on the physical box scaled to [0, 1]
 scipy-trf       scipy.optimize.least_squares(method="trf") with the JAX Jacobian
 ==============  ============================================================================
 
 All work in the unbounded coordinates of :mod:`.transforms` except ``jaxopt-lbfgsb``, which takes
-the same bounds natively (in physical space); ``scipy-trf`` gets none, since the coordinates are
+the same bounds natively (the physical box, each parameter scaled to [0, 1]); ``scipy-trf`` gets none, since the coordinates are
 already unbounded.  Tolerances and iteration limits are explicit (``SolverOptions``): the
 libraries' defaults stop far too early for BRDF fits.  Each solver reports its own library's
 outcome: fitter's :class:`.lm.RESULTS`, optimistix's ``optx.RESULTS[...]``, jaxopt's convergence
@@ -175,25 +175,27 @@ def _jaxopt_lm(problem, u0, o: SolverOptions):
 
 
 def _jaxopt_lbfgsb(problem, u0, o: SolverOptions):
+    """L-BFGS-B on the physical box, each parameter scaled to [0, 1] (log-scaled ones in log): the
+    same bounds, but a kd of 0.3 and an exponent of 300 no longer differ in scale by 1,000, which
+    had L-BFGS-B take 4,000 iterations for a three-parameter Blinn-Phong."""
     jaxopt = _jaxopt()
 
-    lay = problem.layout
-    lo, hi, log = (jnp.asarray(a) for a in (lay.lo, lay.hi, lay.log))
-    span = hi - lo
-    # stay 1e-9 of the range inside the bounds, where the logit is finite
-    blo, bhi = lo + 1e-9 * span, hi - 1e-9 * span
-
-    cost = lambda p, prob: prob.cost(transforms.to_unbounded_jax(p, lo, hi, log))  # noqa: E731
+    eps = 1e-9  # stay inside the bounds, where the logit is finite
+    cost = lambda s, prob: prob.cost(jnp.log(s) - jnp.log1p(-s))  # noqa: E731  (u = logit s)
+    # a failed line search ends the run (at the optimum of exact data the cost cannot drop further
+    # in float64, and jaxopt otherwise repeats the failed step until maxiter: 4,000 iterations, 12 s)
     solver = jaxopt.LBFGSB(fun=cost, maxiter=o.max_iter * 20, tol=1e2 * o.gtol * _grad_scale(problem, u0),
-                           history_size=20, jit=True)
-    p0 = jnp.clip(lay.physical(jnp.asarray(u0)), blo, bhi)
-    (p, state), tc, tr = compiled_call(("jaxopt-lbfgsb", o), lambda prob, p: solver.run(p, (blo, bhi), prob),
-                                       problem, p0)
+                           history_size=20, jit=True, stop_if_linesearch_fails=True)
+    s0 = jnp.clip(jax.nn.sigmoid(jnp.asarray(u0)), eps, 1 - eps)
+    (p, state), tc, tr = compiled_call(("jaxopt-lbfgsb", o), lambda prob, s: solver.run(s, (eps, 1 - eps), prob),
+                                       problem, s0)
     it = int(state.iter_num)
     ok = float(state.error) <= solver.tol  # jaxopt's own test: projected gradient norm
-    u = transforms.to_unbounded(np.asarray(p), lay.lo, lay.hi, lay.log)
+    sc = np.asarray(p, float)
+    u = np.log(sc) - np.log1p(-sc)
+    why = "its line search found no lower cost" if bool(state.failed_linesearch) else "the iteration limit"
     return SolverOutput(u, it, ok, f"converged (projected gradient {float(state.error):.3g} <= tol)" if ok else
-                        f"stopped after {it} iterations: projected gradient {float(state.error):.3g} > tol "
+                        f"stopped after {it} iterations ({why}): projected gradient {float(state.error):.3g} > tol "
                         f"{solver.tol:.3g}", tr, tc)
 
 
