@@ -21,6 +21,8 @@ from fitter.presets import PRESETS, export, fidelity
 from fitter.presets.artist import uv_sphere
 from fitter.synthetic import scattered_measurement
 
+pytestmark = pytest.mark.xdist_group("uber")  # one process compiles each target's solver once for every case
+
 mx = pytest.importorskip("MaterialX", reason="the test extra installs materialx")
 ROOT = Path(__file__).resolve().parents[1]
 UBER = "openpbr,stdsurface,usd,gltf,mitsuba-principled"

@@ -31,7 +31,6 @@ import numpy as np
 
 from ..registry import Registry
 from ..timing import add_compile
-from . import transforms
 from .lm import RESULTS, converged, levenberg_marquardt
 
 

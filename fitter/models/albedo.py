@@ -7,6 +7,7 @@ every lobe here has at ``h = N``) and the trapezoid rule in ``phi_h``.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import jax.numpy as jnp
@@ -35,8 +36,10 @@ def _half_vector_rule(n_theta: int, n_phi: int, theta_max=None):
     return h, W.reshape(-1)
 
 
+@functools.lru_cache(maxsize=64)
 def _albedo_rule(theta_i: float, n_theta: int, n_phi: int):
-    """``(wi, wo, weight)`` with ``sum weight * f(wo) ~ integral over wo.z > 0 of f d omega_o``.
+    """``(wi, wo, weight)`` with ``sum weight * f(wo) ~ integral over wo.z > 0 of f d omega_o``
+    (cached and read-only: every plausibility check asks for the same rules).
 
     Integrates in half-vector coordinates (``d omega_o = 4 (wi.h) d omega_h``), where every lobe
     here peaks at ``h = N``; for each ``phi_h`` the horizon ``wo.z = 0`` lies at
@@ -49,7 +52,10 @@ def _albedo_rule(theta_i: float, n_theta: int, n_phi: int):
     cos_d = geometry.dot(wi, h)
     wo = geometry.reflect(wi, h)
     ok = (cos_d > 0) & (wo[:, 2] > 0)
-    return wi[ok], wo[ok], (4.0 * cos_d * w)[ok]
+    out = wi[ok], wo[ok], (4.0 * cos_d * w)[ok]
+    for a in out:
+        a.setflags(write=False)
+    return out
 
 
 @x64

@@ -347,7 +347,7 @@ def albedo_curves(model_fn, lookup, angles_deg, n_theta: int = 48, n_phi: int = 
 
     fit, data, covered = [], [], []
     for t in angles_deg:
-        wi, wo, w = _albedo_rule(np.radians(t), n_theta, n_phi)
+        wi, wo, w = _albedo_rule(float(np.radians(t)), n_theta, n_phi)
         cw = w * wo[:, 2]
         fit.append(cw @ _eval(model_fn, wi, wo))
         if lookup is None:
