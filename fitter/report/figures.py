@@ -319,6 +319,7 @@ def write_sphere_exr(path, image: SphereImage, lights, what: str) -> Path:
 
 # -- residual views ------------------------------------------------------------------------------
 RESIDUAL_SAMPLES = 200_000  # at most this many measured pairs feed the residual profiles (a fixed subsample)
+RESIDUAL_DOTS = 5_000  # of which this many are drawn as dots behind the binned medians
 ALBEDO_COVERAGE = 0.98  # data albedo only at incidences where the data cover this share of the cos-weighted hemisphere
 
 
@@ -364,8 +365,8 @@ def albedo_curves(model_fn, lookup, angles_deg, n_theta: int = 48, n_phi: int = 
 
 def residual_views(model_fn, lookup, measurement, channels, path, title="") -> Any:
     """Where the fit misses: log10(fit / data) of every measured pair against theta_h and against
-    theta_d (median per 2-degree bin, band 16-84%), and the directional albedo of data and fit
-    against incidence."""
+    theta_d (dots: up to :data:`RESIDUAL_DOTS` pairs; line: median per 2-degree bin, band 16-84%),
+    and the directional albedo of data and fit against incidence."""
     from ..geometry import directions_to_rusinkiewicz
 
     m = measurement.valid()
@@ -379,17 +380,20 @@ def residual_views(model_fn, lookup, measurement, channels, path, title="") -> A
     fig = _figure(14, 4.4)
     axes = [fig.add_axes((x, 0.14, 0.255, 0.68)) for x in (0.065, 0.39, 0.715)]
     edges = np.arange(0.0, 92.0, 2.0)
+    dots = np.random.default_rng(1).permutation(m.n_samples)[:RESIDUAL_DOTS]
     for ax, angle, name in ((axes[0], th, "theta_h"), (axes[1], td, "theta_d")):
         for c, col in enumerate(cols):
-            x, lo, mid, hi = binned_quantiles(np.degrees(angle), ratio[:, c], edges)
+            deg = np.degrees(angle)
+            ax.plot(deg[dots], ratio[dots, c], ".", color=col, ms=2.5, alpha=0.35, rasterized=True)
+            x, lo, mid, hi = binned_quantiles(deg, ratio[:, c], edges)
             ax.fill_between(x, lo, hi, color=col, alpha=0.15, lw=0)
-            ax.plot(x, mid, color=col, lw=1.3, label=channels[c])
+            ax.plot(x, mid, "o-", color=col, lw=1.3, ms=2.5, label=channels[c])  # markers: a lone bin shows
         ax.axhline(0.0, color="0.3", lw=0.8, ls="--")
         ax.set_xlim(0, 90)
         ax.set_xlabel(f"{name} (deg)", fontsize=9)
         ax.set_title(f"log10(fit / data) against {name}", fontsize=10)
         ax.tick_params(labelsize=8)
-    axes[0].set_ylabel("median per 2-deg bin, band 16-84%", fontsize=9)
+    axes[0].set_ylabel("pairs (dots); median per 2-deg bin, 16-84%", fontsize=9)
     axes[0].legend(fontsize=8, frameon=False)
     angles = np.arange(0.0, 87.5, 2.5)
     a_fit, a_dat, covered = albedo_curves(model_fn, lookup, angles)
