@@ -527,7 +527,8 @@ def break_at(text: str, width: int, after: str = "+*-_") -> str:
 def batch_table(summary, job, title: str, width: int) -> Table:
     """The batch summary in ``width`` columns.  When every column fits at its natural width, one
     column each; otherwise the fit, its model (and a failed fit's message) share one column, one
-    line each, broken between their parts (:func:`break_at`), and ``seconds`` goes first."""
+    line each, broken between their parts (:func:`break_at`), and ``seconds`` is the first column
+    to go when even that is too wide."""
     from rich import box
 
     rows = []
@@ -547,11 +548,13 @@ def batch_table(summary, job, title: str, width: int) -> Table:
 
     wide = ["fit", "model", *short] + (["message"] if any(r["message"] for r in rows) else [])
     stacked = span(wide) > width
-    if stacked and span(["fit", *short]) - max(len(r["fit"]) for r in rows) + 24 > width:
+    room = width - span(short) - 3  # what the stacked column gets
+    if stacked and room < 24:
         short.remove("seconds")  # the footer has the total
+        room = width - span(short) - 3
+    room = max(room, 16)
     cols = ["fit / model" if stacked else "fit", *([] if stacked else ["model"]), *short,
             *([] if stacked else wide[7:])]
-    room = max(width - span(short) - 3, 16)
     t = Table(title=title, box=box.SIMPLE_HEAD)  # no vertical rules: the columns need the room
     for c in cols:
         t.add_column(c, overflow="fold", no_wrap=c in short, max_width=room if stacked and c == "fit / model" else None)

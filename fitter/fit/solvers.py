@@ -11,8 +11,8 @@ scipy-trf       scipy.optimize.least_squares(method="trf") with the JAX Jacobian
 ==============  ============================================================================
 
 All work in the unbounded coordinates of :mod:`.transforms` except ``jaxopt-lbfgsb``, which takes
-the same bounds natively (the physical box, each parameter scaled to [0, 1]); ``scipy-trf`` gets none, since the coordinates are
-already unbounded.  Tolerances and iteration limits are explicit (``SolverOptions``): the
+the same bounds natively (the physical box, each parameter scaled to [0, 1]); ``scipy-trf`` gets
+none, since the coordinates are already unbounded.  Tolerances and iteration limits are explicit (``SolverOptions``): the
 libraries' defaults stop far too early for BRDF fits.  Each solver reports its own library's
 outcome: fitter's :class:`.lm.RESULTS`, optimistix's ``optx.RESULTS[...]``, jaxopt's convergence
 test on its own state (``state.error <= tol``), scipy's ``status`` (and its iteration count is the
@@ -174,9 +174,9 @@ def _jaxopt_lm(problem, u0, o: SolverOptions):
 
 
 def _jaxopt_lbfgsb(problem, u0, o: SolverOptions):
-    """L-BFGS-B on the physical box, each parameter scaled to [0, 1] (log-scaled ones in log): the
-    same bounds, but a kd of 0.3 and an exponent of 300 no longer differ in scale by 1,000, which
-    had L-BFGS-B take 4,000 iterations for a three-parameter Blinn-Phong."""
+    """L-BFGS-B on the physical box with each parameter scaled to [0, 1] (log-scaled ones in log):
+    the same bounds, with every coordinate of the same size (s = sigmoid(u), the solver's own
+    unbounded coordinate)."""
     jaxopt = _jaxopt()
 
     eps = 1e-9  # stay inside the bounds, where the logit is finite

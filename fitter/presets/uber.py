@@ -282,21 +282,25 @@ class UberFit:
         return evaluate(self.variant, self.values, wi, wo)
 
 
+def _starts(name: str, low: float = 0.02, high: float = 0.98, rough: str = "roughness") -> tuple:
+    """Every target's four starts: ``name`` low and high (dielectric-like and metal-like), each
+    smooth and rough."""
+    return tuple({name: v, rough: r} for r in (0.3, 0.7) for v in (low, high))
+
+
 _ROUGH = Param("specular_roughness", False, 0.02, 1.0, 0.5)
 OPENPBR = Target("openpbr", "MaterialX OpenPBR Surface (open_pbr_surface)", (Variant(
     "", openpbr_rho,
     (Param("base_color", True, 0.0, 1.0, 0.5), Param("base_metalness", False, 0.0, 1.0, 0.5),
      Param("specular_color", True, 0.0, 1.0, 0.9), _ROUGH, Param("specular_ior", False, 1.0001, 5.0, 1.5)),
-    ({"base_metalness": 0.02, "specular_roughness": 0.3}, {"base_metalness": 0.98, "specular_roughness": 0.3},
-     {"base_metalness": 0.02, "specular_roughness": 0.7}, {"base_metalness": 0.98, "specular_roughness": 0.7})),),
+    _starts("base_metalness", rough="specular_roughness")),),
     "its own BRDF only (F82-tint metal; GGX dielectric layered over Lambert, as MaterialX layers it)",
     "specular_roughness = sqrt(GGX alpha); base_weight = specular_weight = 1, base_diffuse_roughness = 0")
 STDSURFACE = Target("stdsurface", "Autodesk Standard Surface (standard_surface)", (Variant(
     "", stdsurface_rho,
     (Param("base_color", True, 0.0, 1.0, 0.5), Param("metalness", False, 0.0, 1.0, 0.5),
      Param("specular_color", True, 0.0, 1.0, 0.9), _ROUGH, Param("specular_IOR", False, 1.0001, 5.0, 1.5)),
-    ({"metalness": 0.02, "specular_roughness": 0.3}, {"metalness": 0.98, "specular_roughness": 0.3},
-     {"metalness": 0.02, "specular_roughness": 0.7}, {"metalness": 0.98, "specular_roughness": 0.7})),),
+    _starts("metalness", rough="specular_roughness")),),
     "its own BRDF only (conductor with n, k from two colours, Gulbrandsen; GGX dielectric over Lambert)",
     "specular_roughness = sqrt(GGX alpha); base = specular = 1, diffuse_roughness = 0")
 _USD_ROUGH = Param("roughness", False, 0.02, 1.0, 0.5)
@@ -304,18 +308,15 @@ USD = Target("usd", "USD UsdPreviewSurface", (
     Variant("metallic workflow", usd_metallic_rho,
             (Param("diffuseColor", True, 0.0, 1.0, 0.5), Param("metallic", False, 0.0, 1.0, 0.5), _USD_ROUGH,
              Param("ior", False, 1.0001, 5.0, 1.5)),
-            ({"metallic": 0.02, "roughness": 0.3}, {"metallic": 0.98, "roughness": 0.3},
-             {"metallic": 0.02, "roughness": 0.7}, {"metallic": 0.98, "roughness": 0.7})),
+            _starts("metallic")),
     Variant("specular workflow", usd_specular_rho,
             (Param("diffuseColor", True, 0.0, 1.0, 0.5), Param("specularColor", True, 0.0, 1.0, 0.5), _USD_ROUGH),
-            ({"roughness": 0.3, "specularColor": 0.1}, {"roughness": 0.3, "specularColor": 0.8},
-             {"roughness": 0.7, "specularColor": 0.1}, {"roughness": 0.7, "specularColor": 0.8}))),
+            _starts("specularColor", 0.1, 0.8))),
     "its own BRDF only (Schlick GGX over Lambert; the specular workflow takes any F0 colour)",
     "roughness = sqrt(GGX alpha); the better of the metallic and specular workflows is written")
 _GLTF_CORE = (Param("baseColor", True, 0.0, 1.0, 0.5), Param("metallic", False, 0.0, 1.0, 0.5),
               Param("roughness", False, 0.02, 1.0, 0.5))
-_GLTF_STARTS = ({"metallic": 0.02, "roughness": 0.3}, {"metallic": 0.98, "roughness": 0.3},
-                {"metallic": 0.02, "roughness": 0.7}, {"metallic": 0.98, "roughness": 0.7})
+_GLTF_STARTS = _starts("metallic")
 GLTF = Target("gltf", "glTF 2.0 metallic-roughness", (
     Variant("core", gltf_rho, _GLTF_CORE, _GLTF_STARTS),
     Variant("KHR_materials_ior + KHR_materials_specular", gltf_rho,

@@ -11,7 +11,8 @@
 * ``NAME.report.html``: one self-contained page (images embedded) with the parameter table,
   metrics, conventions, warnings and links to the presets.
 
-``batch_index(rows, path)`` writes a batch's index page, ``sweep_figure`` a sweep's overlay.  Geometry and units: :mod:`.figures`.
+``batch_index(rows, path)`` writes a batch's index page, ``sweep_figure`` a sweep's overlay.
+Geometry and units: :mod:`.figures`.
 """
 from __future__ import annotations
 
@@ -44,8 +45,10 @@ class Report:
         return next((p for cap, p in self.images.items() if cap.startswith("lit sphere")), None)
 
 
-RESIDUALS_CAPTION = ("residuals: log10(fit / data) against theta_h and theta_d (0 = perfect), directional "
-                     "albedo of data (points) and fit (lines) against incidence")
+CAPTIONS = {"polar": "in-plane polar plots, linear (top) and log (bottom)",
+            "halfdiff": "theta_h x theta_d: data | fit | log ratio",
+            "residuals": "residuals: log10(fit / data) against theta_h and theta_d (0 = perfect), directional "
+                         "albedo of data (points) and fit (lines) against incidence"}
 SPHERE_CAPTION = "lit sphere: data (left) | fit (right), one directional light, shared exposure, sRGB-encoded"
 
 
@@ -108,22 +111,32 @@ def _corner(result, out_dir, stem, notes):
                        confined(out_dir, stem + ".corner.png"))
 
 
+def _with_data(result: FitResult, measurement: Measurement | None):
+    """``(model function, the measurement in the fit's channels, its lookup)``; None for no data."""
+    if measurement is None:
+        return model_function(result), None, None
+    measurement = matching_data(result, measurement)
+    return model_function(result), measurement, DataLookup(measurement)
+
+
+def _plots(fn, lookup, measurement, channels, path, title) -> dict:
+    """The plots the report and ``result.plot()`` share, ``{key: path(key) or figure}``: polar,
+    halfdiff (gridded data), residuals (any data)."""
+    out = {"polar": figures.polar_plot(fn, lookup, channels, path("polar"), title=title)}
+    if measurement is not None and measurement.meta.grid is not None:
+        out["halfdiff"] = figures.halfdiff_map(fn, lookup, path("halfdiff"), title=title)
+    if measurement is not None:
+        out["residuals"] = figures.residual_views(fn, lookup, measurement, channels, path("residuals"), title=title)
+    return out
+
+
 @x64
 def figures_of(result: FitResult, measurement: Measurement | None = None, title: str = "") -> dict:
     """The report's plots as matplotlib figures (for a notebook): the in-plane polar plots, and for
     gridded data the theta_h x theta_d map of data, fit and their ratio, and with data the residual
     views (against theta_h and theta_d, directional albedo against incidence)."""
-    fn = model_function(result)
-    lookup = None
-    if measurement is not None:
-        measurement = matching_data(result, measurement)
-        lookup = DataLookup(measurement)
-    out = {"polar": figures.polar_plot(fn, lookup, result.channels, None, title=title)}
-    if measurement is not None and measurement.meta.grid is not None:
-        out["halfdiff"] = figures.halfdiff_map(fn, lookup, None, title=title)
-    if measurement is not None:
-        out["residuals"] = figures.residual_views(fn, lookup, measurement, result.channels, None, title=title)
-    return out
+    fn, measurement, lookup = _with_data(result, measurement)
+    return _plots(fn, lookup, measurement, result.channels, lambda key: None, title)
 
 
 def build_report(result: FitResult, measurement: Measurement | None, out_dir, name: str,
@@ -132,23 +145,10 @@ def build_report(result: FitResult, measurement: Measurement | None, out_dir, na
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = safe_name(name)
-    fn = model_function(result)
-    notes = []
-    lookup = None
-    if measurement is not None:
-        measurement = matching_data(result, measurement)
-        lookup = DataLookup(measurement)
-    else:
-        notes.append("no measurement given: the pictures show the fit only")
-    images = {}
-    images["in-plane polar plots, linear (top) and log (bottom)"] = figures.polar_plot(
-        fn, lookup, result.channels, confined(out_dir, stem + ".polar.png"), title=name)
-    if measurement is not None and measurement.meta.grid is not None:
-        images["theta_h x theta_d: data | fit | log ratio"] = figures.halfdiff_map(
-            fn, lookup, confined(out_dir, stem + ".halfdiff.png"), title=name)
-    if measurement is not None:
-        images[RESIDUALS_CAPTION] = figures.residual_views(
-            fn, lookup, measurement, result.channels, confined(out_dir, stem + ".residuals.png"), title=name)
+    fn, measurement, lookup = _with_data(result, measurement)
+    notes = [] if measurement is not None else ["no measurement given: the pictures show the fit only"]
+    plots = _plots(fn, lookup, measurement, result.channels, lambda key: confined(out_dir, f"{stem}.{key}.png"), name)
+    images = {CAPTIONS[key]: png for key, png in plots.items()}
     fit_img = figures.lit_sphere(fn, size, lights)
     spheres = [fit_img]
     exr = [figures.write_sphere_exr(confined(out_dir, stem + ".sphere-fit.exr"), fit_img, lights, "fitted model")]

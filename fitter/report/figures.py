@@ -68,6 +68,25 @@ def in_plane(theta_i_deg, theta_v_deg):
     return wi, wo
 
 
+def _half_polar(fig, *grid) -> Any:
+    """A polar axes (``fig.add_subplot(*grid)``) over the plane of incidence: 0 at the normal, the
+    specular side (positive theta_v) to the right, -90..90 degrees."""
+    ax: Any = fig.add_subplot(*grid, projection="polar")
+    ax.set_theta_zero_location("N")
+    ax.set_theta_direction(-1)
+    ax.set_thetamin(-90)
+    ax.set_thetamax(90)
+    return ax
+
+
+def _log_radius(ax, floor: float, top: float) -> None:
+    """The radial axis of a log10 panel, from :func:`log_axis`."""
+    lo, hi, ticks, labels = log_axis(floor, top)
+    ax.set_rlim(lo, hi)
+    ax.set_rticks(ticks)
+    ax.set_yticklabels(labels)
+
+
 def polar_plot(model_fn, lookup, channels, path, incidences=INCIDENCES_DEG, title="") -> Any:
     """In-plane slices: data as points, fit as lines, per channel; top row linear, bottom log."""
     k = len(incidences)
@@ -82,11 +101,7 @@ def polar_plot(model_fn, lookup, channels, path, incidences=INCIDENCES_DEG, titl
         pos = np.concatenate([fit[fit > 0], dat[np.isfinite(dat) & (dat > 0)]])
         floor = max(float(pos.min()) if pos.size else top * 1e-4, top * 1e-4)
         for row, scale in enumerate(("linear", "log")):
-            ax: Any = fig.add_subplot(2, k, row * k + j + 1, projection="polar")  # a PolarAxes
-            ax.set_theta_zero_location("N")
-            ax.set_theta_direction(-1)
-            ax.set_thetamin(-90)
-            ax.set_thetamax(90)
+            ax = _half_polar(fig, 2, k, row * k + j + 1)
             for c, col in enumerate(cols):
                 if scale == "log":
                     ax.plot(np.radians(tv_fit), np.log10(np.maximum(fit[:, c], floor)), color=col, lw=1.2)
@@ -97,10 +112,7 @@ def polar_plot(model_fn, lookup, channels, path, incidences=INCIDENCES_DEG, titl
                     ok = np.isfinite(dat[:, c])
                     ax.plot(np.radians(tv_dat[ok]), dat[ok, c], ".", color=col, ms=3, label=f"data {channels[c]}")
             if scale == "log":
-                lo, hi, ticks, labels = log_axis(floor, top)
-                ax.set_rlim(lo, hi)
-                ax.set_rticks(ticks)
-                ax.set_yticklabels(labels)
+                _log_radius(ax, floor, top)
                 ax.tick_params(axis="y", labelsize=7)
             else:
                 ax.set_rlim(0, top * 1.08)
@@ -382,8 +394,8 @@ def residual_views(model_fn, lookup, measurement, channels, path, title="") -> A
     edges = np.arange(0.0, 92.0, 2.0)
     dots = np.random.default_rng(1).permutation(m.n_samples)[:RESIDUAL_DOTS]
     for ax, angle, name in ((axes[0], th, "theta_h"), (axes[1], td, "theta_d")):
+        deg = np.degrees(angle)
         for c, col in enumerate(cols):
-            deg = np.degrees(angle)
             ax.plot(deg[dots], ratio[dots, c], ".", color=col, ms=2.5, alpha=0.35, rasterized=True)
             x, lo, mid, hi = binned_quantiles(deg, ratio[:, c], edges)
             ax.fill_between(x, lo, hi, color=col, alpha=0.15, lw=0)
@@ -427,19 +439,12 @@ def sweep_overlay(models, lookup, path, incidences=(30, 60), title="") -> Any:
         pos = np.concatenate([*(c[c > 0] for c in curves), dat[np.isfinite(dat) & (dat > 0)]])
         top = float(pos.max()) if pos.size else 1.0
         floor = max(float(pos.min()) if pos.size else top * 1e-4, top * 1e-4)
-        ax: Any = fig.add_subplot(1, k, j + 1, projection="polar")
-        ax.set_theta_zero_location("N")
-        ax.set_theta_direction(-1)
-        ax.set_thetamin(-90)
-        ax.set_thetamax(90)
+        ax = _half_polar(fig, 1, k, j + 1)
         for i, ((label, _), c) in enumerate(zip(models, curves, strict=True)):
             ax.plot(np.radians(tv_fit), np.log10(np.maximum(c, floor)), color=f"C{i}", lw=1.4, label=label)
         ok = np.isfinite(dat) & (dat > 0)
         ax.plot(np.radians(tv_dat[ok]), np.log10(dat[ok]), ".", color="k", ms=4, label="data")
-        lo, hi, ticks, labels = log_axis(floor, top)
-        ax.set_rlim(lo, hi)
-        ax.set_rticks(ticks)
-        ax.set_yticklabels(labels)
+        _log_radius(ax, floor, top)
         ax.tick_params(labelsize=7)
         ax.set_rlabel_position(-80)
         ax.set_title(f"theta_i = {ti} deg, log", fontsize=9)
