@@ -39,8 +39,14 @@ class Outcome:
 
 
 def load_input(path, s: FitSettings):
+    """The measurement at ``path``, read as ``s`` says; first, a preset ``s`` asks for that cannot be
+    written here (a missing optional module) fails in one line, before any work is done."""
     from .io import load
 
+    if s.exports:
+        from .presets import require
+
+        require(s.exports)
     with stage("load") as st:
         m = load(path, s.format, dict(s.options))
         st["detail"] = f"{m.n_valid:,} valid samples, {m.n_channels} channels"

@@ -256,3 +256,18 @@ def test_parameter_table_has_one_number_per_cell():
     assert len(cells) == (3 * 3 + 1) + (3 + 1) and all(", " not in c for c in cells)  # one number (or one interval) per cell
     assert "1.23457e-05" in html_text and "12.4 [12, 12.9]" in html_text
     assert "white-space:nowrap" in CSS.split("td.num{")[1].split("}")[0] and "overflow-x:auto" in CSS
+
+
+def test_a_preset_that_cannot_be_written_fails_before_the_fit(tmp_path, monkeypatch, capsys):
+    """Without MaterialX, ``fit --export openpbr`` is one line naming the extra, at once: nothing
+    is read, no fit runs and nothing is written."""
+    import fitter.io
+    from fitter.cli import main
+
+    monkeypatch.setitem(sys.modules, "MaterialX", None)
+    monkeypatch.setattr(fitter.io, "load", lambda *a: pytest.fail("the input was read"))
+    with pytest.raises(SystemExit) as e:
+        main(["fit", str(DATA / "red-plastic.csv"), "-o", str(tmp_path / "out"), "-e", "json,openpbr"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "openpbr preset needs MaterialX" in err and "brdf-fitter[validate]" in err
+    assert len(err.strip().splitlines()) == 1 and not any((tmp_path / "out").rglob("*"))  # no file written

@@ -54,6 +54,7 @@ class PresetFormat:
     description: str
     files: Callable  # Fitted -> {filename: text}
     exact: str = ""  # what it expresses exactly (brdf-fit formats --presets)
+    needs: str = ""  # an optional module its writer imports (checked before any fit starts)
 
 
 def _merl_files(f):
@@ -69,16 +70,16 @@ for _p in (PresetFormat("vex", "Houdini VEX shader + seed VEX_* presets", vex_fi
            PresetFormat("rsl", "RenderMan RSL shader + RIB Surface lines", rsl_files, _SHADER),
            PresetFormat("osl", "OSL shader (exact function, closure form)", osl_files,
                         "every fitted model (fitter_rho); closure: " + _CLOSURE),
-           PresetFormat("mtlx", "MaterialX document (validated)", materialx_files, _CLOSURE),
+           PresetFormat("mtlx", "MaterialX document (validated)", materialx_files, _CLOSURE, "MaterialX"),
            PresetFormat("mitsuba", "Mitsuba 3 BSDF XML", mitsuba_files, _CLOSURE),
            PresetFormat("json", "JSON: parameters, uncertainties, conventions", json_files,
                         "every fitted model (its parameters and formula)"),
            PresetFormat("merl", "MERL .binary table of the fitted model", _merl_files,
                         "every fitted model (tabulated at the MERL bins)"),
-           *(PresetFormat(t.name, t.title, files, t.exact) for t, files in (
-               (TARGETS["openpbr"], openpbr_files), (TARGETS["stdsurface"], stdsurface_files),
-               (TARGETS["usd"], usd_files), (TARGETS["gltf"], gltf_files),
-               (TARGETS["mitsuba-principled"], principled_files)))):
+           *(PresetFormat(t.name, t.title, files, t.exact, needs) for t, files, needs in (
+               (TARGETS["openpbr"], openpbr_files, "MaterialX"), (TARGETS["stdsurface"], stdsurface_files, "MaterialX"),
+               (TARGETS["usd"], usd_files, ""), (TARGETS["gltf"], gltf_files, ""),
+               (TARGETS["mitsuba-principled"], principled_files, "")))):
     PRESETS.register(_p.name, _p)
 
 
@@ -94,11 +95,24 @@ def parse_formats(spec, registry: Registry | None = None) -> list[str]:
     return list(dict.fromkeys(names))
 
 
+def require(formats) -> None:
+    """A one-line error, before any work, when a format's writer needs a module that is not
+    installed (MaterialX for mtlx, openpbr, stdsurface: the ``validate`` extra)."""
+    import importlib.util
+
+    for n in parse_formats(formats):
+        needs = PRESETS[n].needs
+        if needs and importlib.util.find_spec(needs) is None:
+            raise FitterError(f"the {n} preset needs {needs} (it builds and validates the document): "
+                              "pip install 'brdf-fitter[validate]'")
+
+
 @x64
 def export(result: FitResult, formats, out_dir, name: str | None = None) -> list[Path]:
     """Write the presets for ``formats`` (names or a comma-separated string) into ``out_dir``."""
     from ..io.merl import write_merl_table
 
+    require(formats)
     f = fitted(result, name)
     written = []
     for fmt_name in parse_formats(formats):
@@ -146,4 +160,4 @@ def fidelity(result: FitResult, formats, name: str | None = None) -> list[str]:
     return lines
 
 
-__all__ = ["PRESETS", "Fitted", "export", "fidelity", "fitted", "identifier", "parse_formats"]
+__all__ = ["PRESETS", "Fitted", "export", "fidelity", "fitted", "identifier", "parse_formats", "require"]
