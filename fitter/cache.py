@@ -93,9 +93,13 @@ def info() -> dict:
     if base.is_dir():
         for d in sorted(p for p in base.iterdir() if p.is_dir()):
             files = [f for f in d.iterdir() if f.is_file() and f.name.endswith("-cache")]
-            versions[d.name] = {"entries": len(files), "bytes": sum(f.stat().st_size for f in files)}
+            traced = d / "traced"  # fitter.traced: traced solvers, so that a process need not trace them
+            stored = [f for f in traced.iterdir() if f.name.endswith(".stablehlo")] if traced.is_dir() else []
+            versions[d.name] = {"entries": len(files), "traced": len(stored),
+                                "bytes": sum(f.stat().st_size for f in files + stored)}
     return {"enabled": True, "root": str(base), "location": str(here), "env": ENV,
             "entries": versions.get(here.name, {}).get("entries", 0) if here else 0,
+            "traced": versions.get(here.name, {}).get("traced", 0) if here else 0,
             "bytes": sum(v["bytes"] for v in versions.values()), "versions": versions}
 
 

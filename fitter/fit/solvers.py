@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import traced
 from ..registry import Registry
 from ..timing import add_compile
 from .lm import RESULTS, converged, levenberg_marquardt
@@ -73,13 +74,14 @@ def compiled_call(key, fn, *args):
 
     Executables are cached by ``key``, the arguments' tree structure (which holds the model, loss
     and layout as static data) and their shapes, so a second fit of the same kind is warm; the
-    cache keeps the ``COMPILED_MAX`` most recently used."""
+    cache keeps the ``COMPILED_MAX`` most recently used.  A new process loads them from disk
+    (:mod:`fitter.traced`: no tracing, no lowering) where an earlier one stored them."""
     leaves, tree = jax.tree_util.tree_flatten(args)
     sig = (key, tree, tuple((np.shape(x), jnp.result_type(x)) for x in leaves))
     t0 = time.perf_counter()
     compiled = _COMPILED.get(sig)
     if compiled is None:
-        compiled = jax.jit(fn).lower(*args).compile()
+        compiled = traced.load_or_compile(key, fn, args)
         _COMPILED[sig] = compiled
         add_compile(time.perf_counter() - t0)
         while len(_COMPILED) > COMPILED_MAX:
@@ -219,8 +221,24 @@ def _scipy_trf(problem, u0, o: SolverOptions):
 _residuals_jit = jax.jit(lambda prob, u: prob.residuals(u))
 _jacobian_jit = jax.jit(lambda prob, u: jax.jacfwd(prob.residuals)(u))
 normal_equations_jit = jax.jit(lambda prob, u: prob.normal_equations(u))
-sandwich_jit = jax.jit(lambda prob, u: prob.sandwich_terms(u))
-cost_jit = jax.jit(lambda prob, u: prob.cost(u))
+
+
+def _sandwich_terms(prob, u):
+    return prob.sandwich_terms(u)
+
+
+def _cost(prob, u):
+    return prob.cost(u)
+
+
+def sandwich_jit(problem, u):
+    """``problem.sandwich_terms(u)`` compiled (and stored: :func:`compiled_call`)."""
+    return compiled_call(("sandwich",), _sandwich_terms, problem, jnp.asarray(u))[0]
+
+
+def cost_jit(problem, u):
+    """``problem.cost(u)`` compiled (and stored)."""
+    return compiled_call(("cost",), _cost, problem, jnp.asarray(u))[0]
 
 
 for _s in (Solver("lm", "fitter Levenberg-Marquardt on fused normal equations (fast)", _lm),
