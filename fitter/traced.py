@@ -63,6 +63,16 @@ def digest(root: Path) -> str:
     return h.hexdigest()
 
 
+def code_id(fn) -> tuple | None:
+    """Where a function's code is (module, name, first line) when that is in fitter's own source
+    (which :func:`code_digest` covers), else None."""
+    code = getattr(fn, "__code__", None)
+    module = getattr(fn, "__module__", None) or ""
+    if code is None or not module.startswith("fitter."):
+        return None
+    return module, fn.__qualname__, code.co_firstlineno
+
+
 def folder() -> Path | None:
     """Where programs are stored (inside this release's compilation-cache folder), or None."""
     base = cache.enable()

@@ -272,3 +272,22 @@ def test_mitsuba_presets_are_artist_editable(tmp_path):
         ours = np.asarray(f.model(f.values, L, V)) * L[:, 2:3]
         big = (theirs > 1e-4 * theirs.max()).all(-1)
         np.testing.assert_allclose(ours[big], theirs[big], rtol=1e-4)
+
+
+def test_a_lambert_fit_is_exact_in_every_closure_preset(tmp_path):
+    """Lambert alone needs no conductor lobe: Mitsuba gets a plain diffuse BSDF, OSL a diffuse
+    closure, MaterialX a zero-weight conductor; each evaluates to kd / pi (Mitsuba and MaterialX
+    read back, not trusted), with no approximation fitted (it used to fit GGX to a Lambert)."""
+    spec, truth = "lambert", {"kd": [0.7, 0.5, 0.2]}
+    r = fit(scattered_measurement(spec, arr(truth), n=600, seed=4), spec, loss="l2")
+    paths = {p.suffix: p for p in export(r, ["mitsuba", "osl", "mtlx"], tmp_path, "paper")}
+    kd = np.asarray(r.parameters["kd"].value)
+    text = paths[".xml"].read_text()
+    assert ET.fromstring(text).get("type") == "diffuse" and "over the hemisphere = 0 -->" in text
+    L, V = pairs(11, 400)
+    np.testing.assert_allclose(mitsuba_eval(text, L, V), kd / np.pi * L[:, 2:3], rtol=1e-5)
+    assert "BSDF = kd * diffuse(N);" in paths[".osl"].read_text()
+    doc = materialx_document(paths[".mtlx"].read_text())
+    nodes = {n.getCategory(): n for n in doc.getNodes()}
+    np.testing.assert_allclose(list(nodes["oren_nayar_diffuse_bsdf"].getInputValue("color")), kd, rtol=1e-6)
+    assert list(nodes["multiply"].getInputValue("in2")) == [0.0, 0.0, 0.0]

@@ -13,6 +13,7 @@ from fitter.fit import fit, solvers
 from fitter.fit.engine import prepare, start_point
 from fitter.fit.losses import LOSSES
 from fitter.fit.problem import build_problem
+from fitter.presets.approx import RADIANCE
 
 pytestmark = pytest.mark.xdist_group("speed")
 
@@ -85,6 +86,7 @@ def test_the_key_changes_with_everything_the_trace_depends_on():
         "function": traced.key(site, solvers._sandwich_terms, (prob, u)),
         "model": traced.key(site, fn, _problem("lambert+beckmann*fresnel")),
         "loss": traced.key(site, fn, _problem(loss="log")),
+        "a loss of fitter's own outside the registry": traced.key(site, fn, _problem(loss=RADIANCE)),
         "fixed value": traced.key(site, fn, _problem(fix={"alpha": 0.3})),
         "another fixed value": traced.key(site, fn, _problem(fix={"alpha": 0.31})),
         "robust loss": traced.key(site, fn, (dataclasses.replace(prob, robust="huber"), u)),

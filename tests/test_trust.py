@@ -115,3 +115,25 @@ def test_noise_options_are_checked(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["fit", str(DATA / "grey-felt.alta"), "--noise", "bogus", "-o", str(tmp_path)])
     assert e.value.code == 2 and "--noise: Input should be" in capsys.readouterr().err
+
+
+def test_the_noise_likelihood_gradient_and_estimate():
+    """The analytic gradient equals central differences, and the estimate recovers a mixed noise
+    drawn with NumPy (50,000 residuals per channel: a within 6% and b within 3% of the truth)."""
+    from fitter.fit import noise
+
+    rng = np.random.default_rng(7)
+    m = rng.lognormal(-1.0, 1.5, (50_000, 2))
+    a, b = np.array([0.01, 0.002]), np.array([0.05, 0.02])
+    e = rng.normal(0.0, np.sqrt(a ** 2 + (b * m) ** 2))
+    for form in ("auto", "proportional"):
+        theta = np.log([0.02, 0.03])
+        f, g = noise._neg_log_lik(theta, e[:, 0] ** 2, m[:, 0] ** 2, form)
+        h = 1e-6
+        num = [(noise._neg_log_lik(theta + d, e[:, 0] ** 2, m[:, 0] ** 2, form)[0]
+                - noise._neg_log_lik(theta - d, e[:, 0] ** 2, m[:, 0] ** 2, form)[0]) / (2 * h)
+               for d in (np.array([h, 0.0]), np.array([0.0, h]))]
+        np.testing.assert_allclose(g, num, rtol=1e-6, atol=1e-6 * abs(f))
+    est = noise.estimate(e, m, "auto")
+    np.testing.assert_allclose(est.a, a, rtol=0.06)
+    np.testing.assert_allclose(est.b, b, rtol=0.03)

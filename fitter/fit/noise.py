@@ -64,10 +64,16 @@ class NoiseEstimate:
 
 
 def _neg_log_lik(theta, e2, m2, form):
+    """``(-log L, its gradient)`` in ``(log a, log b)``: ``var = a^2 + b^2 m^2``, and
+    ``d(-log L)/d var_i = (1 / var_i - e_i^2 / var_i^2) / 2`` (an analytic gradient: L-BFGS-B
+    then needs one evaluation per step, not three)."""
     la, lb = theta
-    var = (np.exp(2 * la) if form != "proportional" else 0.0) + (np.exp(2 * lb) * m2 if form != "additive" else 0.0)
-    var = np.maximum(var, 1e-300)
-    return 0.5 * np.sum(np.log(var) + e2 / var)
+    A = np.exp(2 * la) if form != "proportional" else 0.0
+    B = np.exp(2 * lb) if form != "additive" else 0.0
+    var = np.maximum(A + B * m2, 1e-300)
+    inv = 1.0 / var
+    w = 0.5 * (inv - e2 * inv * inv)
+    return 0.5 * np.sum(np.log(var) + e2 * inv), np.array([2.0 * A * np.sum(w), 2.0 * B * np.dot(w, m2)])
 
 
 def estimate(residuals, model_values, form: str = "auto", seed: int = 0) -> NoiseEstimate:
@@ -95,11 +101,14 @@ def estimate(residuals, model_values, form: str = "auto", seed: int = 0) -> Nois
         bounds = [(lo_a, hi_a), (np.log(B_MIN), np.log(B_MAX))]
         start = np.clip(start, [bd[0] for bd in bounds], [bd[1] for bd in bounds])
         if form == "proportional":
-            res = minimize(lambda t, lo_a=lo_a, e2=e2, m2=m2: _neg_log_lik([lo_a, t[0]], e2, m2, form), start[1:],
-                           method="L-BFGS-B", bounds=bounds[1:])
+            def prop(t, lo_a=lo_a, e2=e2, m2=m2):
+                f, g = _neg_log_lik([lo_a, t[0]], e2, m2, form)
+                return f, g[1:]
+
+            res = minimize(prop, start[1:], jac=True, method="L-BFGS-B", bounds=bounds[1:])
             a[c], b[c] = a_floor, float(np.exp(res.x[0]))
         else:
-            res = minimize(_neg_log_lik, start, args=(e2, m2, form), method="L-BFGS-B", bounds=bounds)
+            res = minimize(_neg_log_lik, start, args=(e2, m2, form), jac=True, method="L-BFGS-B", bounds=bounds)
             a[c], b[c] = float(np.exp(res.x[0])), float(np.exp(res.x[1]))
             a[c] = max(a[c], a_floor)
     return NoiseEstimate(form, a, b, int(e.shape[0]))

@@ -29,7 +29,7 @@ from ..measurement import Measurement
 from ..models.lobes import Features, features
 from ..models.model import Model
 from .layout import Layout
-from .losses import LOSSES, REL_FLOOR, Loss, robustify
+from .losses import REL_FLOOR, Loss, robustify
 
 
 def chunk_size(n: int) -> int:
@@ -58,13 +58,16 @@ class Problem:
         """What the traced code depends on besides the arrays, as plain values (their repr is
         stable across processes), for :mod:`fitter.traced`; None when the model or the loss
         holds code from outside fitter, which its source digest does not cover."""
+        from ..traced import code_id
+
         parts = [t.lobe for t in self.model.terms] + [t.fresnel for t in self.model.terms if t.fresnel]
-        builtin = all(type(x).__module__.startswith("fitter.") for x in parts)
-        if not builtin or self.loss.name not in LOSSES or LOSSES[self.loss.name] is not self.loss:
+        loss_code = (code_id(self.loss.transform), code_id(self.loss.derivative))
+        if not all(type(x).__module__.startswith("fitter.") for x in parts) or None in loss_code:
             return None
+        loss = (self.loss.name, self.loss.definition, self.loss.solid_angle, self.loss.relative, loss_code)
         return (self.model.spec, self.model.n_channels,
                 tuple((p.name, p.per_channel, p.lower, p.upper) for p in self.model.params),
-                self.loss.name, self.layout._key()[1:], self.robust, self.f_scale, self.chunk)
+                loss, self.layout._key()[1:], self.robust, self.f_scale, self.chunk)
 
     @property
     def n_residuals(self) -> int:

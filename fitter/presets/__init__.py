@@ -141,7 +141,8 @@ def fidelity(result: FitResult, formats, name: str | None = None) -> list[str]:
     def closure() -> str:
         form = closure_form(f)
         text = "exact" if form.exact else f"approximate, relative RMS error {form.error:.3g} ({form.note})"
-        if not np.any(np.asarray(form.k) > 1e-6):  # a dielectric written as a conductor with k = 0
+        specular = np.any(np.asarray(form.ks) > 0)
+        if specular and not np.any(np.asarray(form.k) > 1e-6):  # a dielectric written as a conductor with k = 0
             text += "; a dielectric: mitsuba-principled, openpbr or gltf give parameters an artist can edit"
         return text
 

@@ -3,7 +3,8 @@
 Renderers' standard closures (OSL/MaterialX ``conductor_bsdf``, Mitsuba 3 ``roughconductor``)
 express ``kd/pi + ks * GGX-or-Beckmann * F(eta, k)`` exactly.  Other fits (Phong, Blinn-Phong,
 Schlick, two lobes) are approximated by fitting ``lambert+ggx*fresnel`` to the fitted model over
-the hemisphere (see :mod:`.approx`), and the error is stated.
+the hemisphere (see :mod:`.approx`), and the error is stated.  A Lambert fit is exact with the
+conductor lobe at weight 0 (fitting one to a Lambert model took seconds and could only find 0).
 """
 from __future__ import annotations
 
@@ -39,7 +40,11 @@ def _expressible(f: Fitted) -> bool:
 def closure_form(f: Fitted, distributions=("ggx", "beckmann")) -> ClosureForm:
     C = f.n_channels
     diffuse = any(not t.lobe.specular for t in f.model.terms)
-    if _expressible(f) and [t for t in f.model.terms if t.lobe.specular][0].lobe.name in distributions:
+    if [t.lobe.name for t in f.model.terms] == ["lambert"]:  # diffuse only: the lobe has zero weight
+        form = dict(exact=True, error=0.0, note="exact: the fit is Lambert alone (the conductor lobe has weight 0)",
+                    distribution=distributions[0], kd=np.asarray(f.values["kd"]), ks=np.zeros(C), alpha=0.5,
+                    eta=np.full(C, 1.5), k=np.zeros(C))
+    elif _expressible(f) and [t for t in f.model.terms if t.lobe.specular][0].lobe.name in distributions:
         t = [t for t in f.model.terms if t.lobe.specular][0]
         v = f.values
         k = v["k"] if t.fresnel is not None and t.fresnel.name == "fresnel" else np.zeros(C)

@@ -23,7 +23,7 @@ def mitsuba_bsdf_element(f: Fitted):
     """``(element, form)``: a Mitsuba 3 BSDF reproducing the fit (kd/pi + ks * roughconductor), in
     the form an artist can edit.
 
-    A pure conductor is a plain ``roughconductor``.  With a diffuse term, ``blendbsdf`` with weight
+    A pure conductor is a plain ``roughconductor``, a Lambert fit a plain ``diffuse``.  With both, ``blendbsdf`` with weight
     ``w`` gives ``w diffuse(kd / w) + (1 - w) roughconductor(ks / (1 - w))``, which is exact for any
     ``w``; fitter takes ``w = max kd / (max kd + max ks)``, so both children's reflectances stay at
     or below 1 (plain, editable colours) whenever ``kd + ks <= 1``.  Only a fit brighter than that
@@ -57,6 +57,9 @@ def mitsuba_bsdf_element(f: Fitted):
     a, b = (0.0 if kd is None else float(np.max(kd))), float(np.max(ks))
     if a <= 0.0:
         root = conductor(ks)
+    elif b <= 0.0:  # Lambert alone: a plain diffuse BSDF
+        root = ET.Element("bsdf", type="diffuse")
+        reflectance(root, "reflectance", kd)
     else:
         w = a / (a + b)
         root = ET.Element("bsdf", type="blendbsdf")
@@ -64,7 +67,7 @@ def mitsuba_bsdf_element(f: Fitted):
         d = ET.SubElement(root, "bsdf", type="diffuse")
         assert kd is not None
         reflectance(d, "reflectance", kd / w)
-        root.append(conductor(ks / (1.0 - w) if b > 0 else ks))
+        root.append(conductor(ks / (1.0 - w)))
     root.set("id", ident)
     return root, form
 

@@ -136,7 +136,10 @@ def osl_files(f: Fitted) -> dict[str, str]:
 
 def _exact_closure(f: Fitted) -> str:
     """The closure in terms of the shader's own parameters (when it is exact)."""
-    t = [t for t in f.model.terms if t.lobe.specular][0]
+    specular = [t for t in f.model.terms if t.lobe.specular]
+    if not specular:
+        return "kd * diffuse(N)"
+    t = specular[0]
     k = "k" if t.fresnel is not None and t.fresnel.name == "fresnel" else "color(0)"
     spec = f'ks * conductor_bsdf(N, vector(0), alpha, alpha, eta, {k}, "{t.lobe.name}")'
     return f"kd * diffuse(N) + {spec}" if any(not x.lobe.specular for x in f.model.terms) else spec

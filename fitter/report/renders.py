@@ -89,7 +89,7 @@ def _register(mi, rho):
 def _scene(mi, bsdf, light):
     name, direction, irradiance = light
     return mi.load_dict({
-        "type": "scene", "integrator": {"type": "direct"},
+        "type": "scene", "integrator": {"type": "direct", "bsdf_samples": 0},  # delta lights: no BSDF rays
         "sensor": {"type": "perspective", "fov": 28,
                    "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 4.5], target=[0, 0, 0], up=[0, 1, 0]),
                    "film": {"type": "hdrfilm", "width": SIZE, "height": SIZE, "rfilter": {"type": "box"}},
