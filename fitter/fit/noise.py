@@ -35,7 +35,7 @@ NOISE_MODELS = NOISE  # the one list of noise forms (fitter.settings)
 
 A_FLOOR = 1e-6  # additive floor, relative to a channel's median |value|, for "proportional"
 B_MIN, B_MAX = 1e-7, 20.0
-MAX_SAMPLES = 200_000  # residuals used for the estimate (a seeded subsample beyond this)
+MAX_SAMPLES = 50_000  # residuals used for the estimate (a seeded subsample beyond this: b to about 0.3%)
 
 
 @dataclass(frozen=True)
@@ -71,9 +71,11 @@ def _neg_log_lik(theta, e2, m2, form):
     A = np.exp(2 * la) if form != "proportional" else 0.0
     B = np.exp(2 * lb) if form != "additive" else 0.0
     var = np.maximum(A + B * m2, 1e-300)
-    inv = 1.0 / var
-    w = 0.5 * (inv - e2 * inv * inv)
-    return 0.5 * np.sum(np.log(var) + e2 * inv), np.array([2.0 * A * np.sum(w), 2.0 * B * np.dot(w, m2)])
+    inv = np.reciprocal(var)
+    q = e2 * inv
+    f = 0.5 * (np.sum(np.log(var)) + np.sum(q))
+    w = inv * (1.0 - q)  # twice d(-log L)/d var_i
+    return f, np.array([A * np.sum(w), B * np.sum(w * m2)])  # not np.dot: BLAS threads fight XLA's
 
 
 def estimate(residuals, model_values, form: str = "auto", seed: int = 0) -> NoiseEstimate:
