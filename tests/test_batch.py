@@ -147,6 +147,7 @@ def test_bad_input_fails_alone_resume_and_force(tmp_path):
     assert not list((tmp_path / "out").glob(".*.tmp"))
 
 
+@pytest.mark.slow
 def test_sweep_ranks_the_true_model_first(tmp_path):
     make_inputs(tmp_path / "in", 1, samples=800)
     doc = _job(tmp_path, workers=1, rank_by="aic")

@@ -288,6 +288,7 @@ def test_mitsuba_principled_error_matches_mitsuba_itself(tmp_path, case):
     assert said < 0.15
 
 
+@pytest.mark.slow
 def test_uber_targets_expose_the_physics():
     """A conductor fit comes out metallic with its colour, a dielectric fit non-metallic with its
     albedo and a plausible ior, in every target's own parameters."""
