@@ -342,6 +342,7 @@ def test_cleanup_removes_only_the_temporaries_of_writers_that_are_gone(tmp_path)
     assert any("removed 2 temporary" in n for n in s.notes)
 
 
+@pytest.mark.slow
 def test_a_dask_cluster_without_workers_times_out_cleanly(tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
     make_inputs(tmp_path / "in", 2, samples=300)

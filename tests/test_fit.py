@@ -168,6 +168,7 @@ def test_result_json_round_trip_and_report():
     assert abs(C[names.index("eta[R]"), names.index("k[R]")]) > 0.5
 
 
+@pytest.mark.slow
 def test_batched_fit_equals_individual_fits():
     spec = "lambert+blinn-phong-normalized"
     ms = [scattered_measurement(spec, {"kd": np.array([0.1 + 0.1 * i] * 3), "ks": np.array([0.5, 0.6, 0.7]),
@@ -208,6 +209,7 @@ def test_cli_fit_writes_json_and_reports(tmp_path):
     assert bad.returncode == 2 and "did you mean 'blinn-phong'" in bad.stderr and "Traceback" not in bad.stderr
 
 
+@pytest.mark.slow
 def test_small_data_are_solved_once_and_outcomes_are_true():
     """Up to 16,384 samples (one chunk) the multi-start solve runs on all the data with the full tolerances: the
     fit reports that solve's own outcome.  Restarted at its own optimum, LM may find no better step:
