@@ -34,6 +34,7 @@ import functools
 import hashlib
 import os
 import pickle
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -199,7 +200,7 @@ def store(name: str, exported, proto) -> Path | None:
         blob = pickle.dumps((bytes(exported.serialize()), proto))
         where.mkdir(mode=0o700, exist_ok=True)
         path = where / (name + SUFFIX)
-        tmp = where / f".{name}.{os.getpid()}.tmp"
+        tmp = where / f".{name}.{os.getpid()}.{threading.get_ident()}.tmp"  # one writer per file
         tmp.write_bytes(blob)
         os.replace(tmp, path)
         _evict(where)
@@ -209,7 +210,11 @@ def store(name: str, exported, proto) -> Path | None:
 
 
 def _evict(where: Path) -> None:
+    """Keep the MAX_ENTRIES most recently used entries; drop temporary files a killed writer left."""
+    import time
+
     entries = sorted([*where.glob("*" + SUFFIX), *where.glob("*" + REFUSED)], key=lambda p: p.stat().st_mtime)
-    for p in entries[:max(0, len(entries) - MAX_ENTRIES)]:
+    stale = [p for p in where.glob(".*.tmp") if time.time() - p.stat().st_mtime > 3600]
+    for p in entries[:max(0, len(entries) - MAX_ENTRIES)] + stale:
         p.unlink(missing_ok=True)
 
