@@ -26,6 +26,15 @@ def bucket(n: int) -> int:
     return -(-chunks // step) * step * CHUNK
 
 
+def fine_bucket(n: int) -> int:
+    """A finer length for arrays evaluated thousands of times on one size (a posterior's samples):
+    eight steps per octave, at least 32 rows (at most 12.5% padding, against up to 2x for
+    :func:`bucket`), so that replicate data sets a few samples apart still share one executable."""
+    n = max(int(n), 1)
+    step = max(32, (1 << (n.bit_length() - 1)) // 8)
+    return -(-n // step) * step
+
+
 def pad_rows(a: ArrayLike, total: int, value: float | np.ndarray = 0.0) -> np.ndarray:
     """``a`` (NumPy) padded along its first axis to ``total`` rows of ``value``."""
     a = np.asarray(a)

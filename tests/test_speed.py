@@ -31,6 +31,24 @@ def test_buckets_cover_and_waste_little():
     assert len(set(b)) < 100
 
 
+def test_fine_buckets_cover_waste_at_most_an_eighth_and_give_the_same_cost():
+    """The posterior's finer padding: every size covered, at most 12.5% (or 31 rows) of padding,
+    and the cost of a problem padded either way is the same number."""
+    sizes = np.arange(1, 20000)
+    b = np.array([_shapes.fine_bucket(n) for n in sizes])
+    assert np.all(b >= sizes) and np.all(np.diff(b) >= 0)
+    assert np.all((b - sizes <= 31) | (b / sizes <= 1.125 + 1e-12))
+    m = synthetic.scattered_measurement(SPEC, P, n=1200, noise=0.03, seed=5)
+    from fitter.fit.engine import prepare, start_point
+    from fitter.fit.solvers import cost_jit
+
+    v, model, loss, layout, guess = prepare(m, SPEC, "l2", None, None, (), 0)
+    u = start_point(layout, guess)
+    coarse, fine = (problem.build_problem(v, model, loss, layout, fine=f) for f in (False, True))
+    assert fine.td.shape[1] == _shapes.fine_bucket(v.n_samples) < coarse.td.shape[1]
+    np.testing.assert_allclose(float(cost_jit(fine, u)), float(cost_jit(coarse, u)), rtol=1e-13)
+
+
 class _Compiles:
     """Counts XLA compilations and persistent-cache loads while active (both mean a new executable)."""
 

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._shapes import CHUNK, UP, bucket, pad_rows
+from .._shapes import CHUNK, UP, bucket, fine_bucket, pad_rows
 from ..measurement import Measurement
 from ..models.lobes import Features, features
 from ..models.model import Model
@@ -192,16 +192,16 @@ def _data_arrays(wi, wo, d, w, w_sum, sigma, loss: Loss, has_sigma: bool):
 
 
 def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: Layout,
-                  robust=None, f_scale=1.0, exact: bool = False) -> Problem:
+                  robust=None, f_scale=1.0, fine: bool = False) -> Problem:
     """The problem of ``measurement``'s valid samples, padded to their bucket length (shared
-    executables across sizes), or with ``exact`` (at most one chunk of samples) unpadded: for a
-    posterior, which evaluates the cost thousands of times on one size, padding 1,200 samples to
-    2,048 was 40% of its arithmetic."""
+    executables across sizes), or with ``fine`` (at most one chunk of samples) to the finer
+    :func:`fitter._shapes.fine_bucket`: for a posterior, which evaluates the cost thousands of
+    times on one size, padding 1,200 samples to 2,048 was 40% of its arithmetic."""
     m = measurement.valid()
     n = m.n_samples
-    if exact and n > CHUNK:
-        raise ValueError(f"an exact-size problem holds at most {CHUNK} samples, not {n}")
-    total = n if exact else bucket(n)  # padded rows: zero weight, directions along the normal
+    total = fine_bucket(n) if fine else bucket(n)  # padded rows: zero weight, directions along the normal
+    if fine and total > CHUNK:
+        raise ValueError(f"a finely padded problem holds at most {CHUNK} samples, not {n}")
     w = np.ones(n) if m.weight is None else np.asarray(m.weight, float)
     if loss.solid_angle and m.solid_angle is not None:
         w = w * np.asarray(m.solid_angle) / np.asarray(m.solid_angle).mean()
@@ -214,4 +214,4 @@ def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: La
     fixed_pc = {p.name: jnp.asarray(layout.values[p.name]) for p in model.params
                 if p.per_channel and not layout.vary[p.name]}
     return Problem(model, dataclasses.replace(model, n_channels=1), loss, layout, f, td, rw, fixed_pc, n,
-                   robust, f_scale, n if exact else chunk_size(n), sum_scale)
+                   robust, f_scale, total if fine else chunk_size(n), sum_scale)

@@ -45,7 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._shapes import CHUNK
+from .._shapes import CHUNK, fine_bucket
 from .._x64 import x64
 from ..errors import FitterError
 from ..fit import transforms
@@ -174,8 +174,8 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
     else:
         warnings_list = []
     sub = stratified_subsample(v, reduce, seed)
-    # unpadded (one chunk at most): the chain evaluates this one size thousands of times
-    problem = build_problem(sub, model, loss, layout, result.robust, exact=sub.n_samples <= CHUNK)
+    # finely padded (one chunk at most): the chain evaluates this one size thousands of times
+    problem = build_problem(sub, model, loss, layout, result.robust, fine=fine_bucket(sub.n_samples) <= CHUNK)
     full_n = v.n_samples
     scale = full_n / sub.n_samples
     M = sub.n_samples * sub.n_channels
