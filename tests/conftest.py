@@ -4,15 +4,9 @@ import shutil
 import tempfile
 from pathlib import Path
 
-# each xdist worker computes on one thread: two workers each running XLA on both cores of this
-# machine oversubscribed them (the same tests took 20-40% longer side by side)
-if os.environ.get("PYTEST_XDIST_WORKER") and "XLA_FLAGS" not in os.environ:
-    os.environ["XLA_FLAGS"] = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
-import jax  # noqa: E402  (after the thread settings above)
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import jax
+import numpy as np
+import pytest
 
 jax.config.update("jax_enable_x64", True)
 os.environ.setdefault("MPLBACKEND", "Agg")
