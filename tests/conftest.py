@@ -34,9 +34,15 @@ def rng():
 
 
 def pytest_collection_modifyitems(items):
-    """Slow tests first (stable order otherwise): on several workers the longest ones then run side
-    by side from the start instead of ending the run one after another."""
-    items.sort(key=lambda item: 0 if item.get_closest_marker("slow") else 1)
+    """Longest first (stable order otherwise): slow tests before the rest, and among them those whose
+    mark states their seconds (``@pytest.mark.slow(seconds=100)``: the few that take minutes) by
+    that estimate, so on several workers they start together at once instead of ending the run
+    one after another."""
+    def key(item):
+        mark = item.get_closest_marker("slow")
+        return -float(mark.kwargs.get("seconds", 10)) if mark is not None else 0.0
+
+    items.sort(key=key)
 
 
 def materialx_document(text: str):

@@ -227,7 +227,7 @@ def usd_inputs(path, context=""):
 SAMPLES = ["conductor", "dielectric", "gold-ggx", "red-plastic.csv"]
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=40)
 @pytest.mark.parametrize("case", SAMPLES)
 def test_stated_errors_match_independent_evaluations(tmp_path, case):
     from fitter.presets._common import fitted
