@@ -34,15 +34,16 @@ def rng():
 
 
 def pytest_collection_modifyitems(items):
-    """Longest first (stable order otherwise): slow tests before the rest, and among them those whose
-    mark states their seconds (``@pytest.mark.slow(seconds=100)``: the few that take minutes) by
-    that estimate, so on several workers they start together at once instead of ending the run
-    one after another."""
-    def key(item):
+    """The long tests first (stable order otherwise): on several workers they then run side by side
+    from the start instead of ending the run one after another.  A slow mark that states a few
+    seconds (``@pytest.mark.slow(seconds=5)``) only keeps a test out of the ``-m "not slow"``
+    development lane; putting those first too made the full run longer (three heavy tests then
+    met each other on the two workers)."""
+    def first(item):
         mark = item.get_closest_marker("slow")
-        return -float(mark.kwargs.get("seconds", 10)) if mark is not None else 0.0
+        return 0 if mark is not None and float(mark.kwargs.get("seconds", 60)) >= 10 else 1
 
-    items.sort(key=key)
+    items.sort(key=first)
 
 
 def materialx_document(text: str):

@@ -128,7 +128,7 @@ def test_presets_write_negligible_values_as_zero():
     assert fmt(2.6e-210) == "0" and fmt(-1e-13) == "0" and fmt(0.5) == "0.5" and fmt(1.5e-9) == "1.5e-09"
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 def test_plot_returns_the_report_figures():
     from conftest import DATA
 

@@ -147,7 +147,7 @@ def test_bad_input_fails_alone_resume_and_force(tmp_path):
     assert not list((tmp_path / "out").glob(".*.tmp"))
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 def test_sweep_ranks_the_true_model_first(tmp_path):
     make_inputs(tmp_path / "in", 1, samples=800)
     doc = _job(tmp_path, workers=1, rank_by="aic")
@@ -342,7 +342,7 @@ def test_cleanup_removes_only_the_temporaries_of_writers_that_are_gone(tmp_path)
     assert any("removed 2 temporary" in n for n in s.notes)
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 def test_a_dask_cluster_without_workers_times_out_cleanly(tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
     make_inputs(tmp_path / "in", 2, samples=300)

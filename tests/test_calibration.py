@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy.stats import binom
 
-pytestmark = [pytest.mark.slow(seconds=100), pytest.mark.xdist_group("calibration")]
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("calibration")]
 
 
 def binomial_range(n, p, level=0.999):

@@ -37,7 +37,7 @@ def assert_recovered(result, truth, rtol):
         np.testing.assert_allclose(got, want, rtol=rtol, err_msg=f"{result.model}: {name}")
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 @pytest.mark.parametrize("spec", list(TRUTH))
 def test_every_model_recovers_its_parameters_from_exact_data(spec):
     m = scattered_measurement(spec, truth_of(spec), n=3000, seed=5)
@@ -49,7 +49,7 @@ def test_every_model_recovers_its_parameters_from_exact_data(spec):
 SMALL = ["lambert+blinn-phong", "beckmann*dielectric"]
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 @pytest.mark.parametrize("spec", SMALL)
 @pytest.mark.parametrize("solver", ["optx-lm", "optx-dogleg", "jaxopt-lm", "scipy-trf"])
 def test_second_order_solvers_recover_exactly(spec, solver):
@@ -127,7 +127,7 @@ def test_mitsuba_table_in_merl_layout_recovers_alpha(tmp_path):
     np.testing.assert_allclose(r.parameters["kd"].value, kd, rtol=0.05)
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 def test_fix_init_untie_and_bound_warnings():
     spec = "lambert+blinn-phong-normalized"
     truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
@@ -168,7 +168,7 @@ def test_result_json_round_trip_and_report():
     assert abs(C[names.index("eta[R]"), names.index("k[R]")]) > 0.5
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 def test_batched_fit_equals_individual_fits():
     spec = "lambert+blinn-phong-normalized"
     ms = [scattered_measurement(spec, {"kd": np.array([0.1 + 0.1 * i] * 3), "ks": np.array([0.5, 0.6, 0.7]),
@@ -187,7 +187,7 @@ def test_too_few_samples():
         fit(m, "lambert+blinn-phong*fresnel")
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 def test_cli_fit_writes_json_and_reports(tmp_path):
     spec = "lambert+blinn-phong-normalized"
     m = scattered_measurement(spec, {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]),
@@ -209,7 +209,7 @@ def test_cli_fit_writes_json_and_reports(tmp_path):
     assert bad.returncode == 2 and "did you mean 'blinn-phong'" in bad.stderr and "Traceback" not in bad.stderr
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 def test_small_data_are_solved_once_and_outcomes_are_true():
     """Up to 16,384 samples (one chunk) the multi-start solve runs on all the data with the full tolerances: the
     fit reports that solve's own outcome.  Restarted at its own optimum, LM may find no better step:

@@ -263,7 +263,7 @@ def test_microfacet_conductor_agrees_with_mitsuba(dist, alpha, eta, k):
 
 
 # -- JAX transformations ---------------------------------------------------------------------
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 @pytest.mark.parametrize("spec", ALL_SPECS)
 def test_jit_vmap_jacfwd_agree_with_eager(spec, rng):
     m = parse_model(spec)

@@ -90,7 +90,7 @@ def test_exact_seed_mappings_reproduce_pi_rho_cos(case, shader):
     np.testing.assert_allclose(shaded, want, rtol=1e-6, atol=1e-12)
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 @pytest.mark.parametrize("case", [GGX, NORMALISED])
 @pytest.mark.parametrize("shader", ["Phong", "BlinnPhong"])
 def test_approximate_seed_mappings_state_their_error(case, shader):
@@ -213,7 +213,7 @@ HOSTILE = ['x"; system("rm -rf /"); //', '</bsdf><shape type="sphere"/>', "a\nb\
            "naïve ünïcødé ☃ 材料", "A" * 500, "*/ surface evil() { } /*", "--> <!-- x"]
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 @pytest.mark.parametrize("name", HOSTILE)
 def test_hostile_names_give_valid_inert_output(tmp_path, name):
     r = fit_of(GGX)

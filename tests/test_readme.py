@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from conftest import ROOT
 
-pytestmark = [pytest.mark.slow(seconds=100), pytest.mark.xdist_group("readme")]
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("readme")]
 
 
 def usage_lines() -> list[str]:

@@ -112,7 +112,7 @@ def test_lit_sphere_exr_is_the_models_radiance(gold, tmp_path):
     assert checked > 100
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 def test_report_with_posterior_and_without_corner(tmp_path, monkeypatch):
     m = scattered_measurement("lambert+blinn-phong", {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.1] * 3),
                                                       "rough": 0.2}, n=1500, noise=0.02, seed=4)

@@ -230,7 +230,7 @@ names = st.text(alphabet=st.characters(codec="utf-8", exclude_categories=("Cs",)
     st.sampled_from(["---", "a--b", "-", "--->", "x*/y", "<!-- -->", "\n\r", "]]>", '"quoted"', "a\x00b"])
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(name=names, meta=names)
 def test_every_preset_parses_for_any_name_and_metadata(small_fit, tmp_path_factory, name, meta):

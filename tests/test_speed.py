@@ -91,7 +91,7 @@ def test_a_second_table_size_compiles_nothing(compiles):
     assert c.events == [], f"{len(c.events)} compilations for a second table size"
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 def test_padding_changes_no_result(monkeypatch):
     """Three more chunks of zero-weight padding: every number of the result is bit for bit the same
     (the sums gain exact zeros, the chunks keep their size)."""

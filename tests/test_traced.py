@@ -52,7 +52,7 @@ def test_a_stored_solver_is_loaded_not_traced_and_gives_the_same_numbers(store, 
     assert sorted(p.name for p in store.glob("*" + traced.SUFFIX)) == names  # nothing new stored
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 def test_a_damaged_entry_is_a_miss_and_is_replaced(store):
     m = synthetic.scattered_measurement(SPEC, P, n=1500, noise=0.03, seed=12)
     first = fit(m, SPEC)

@@ -74,7 +74,7 @@ def test_retro_reflection_is_named(shared):
         assert any("retro-reflection" in t for t in r.verdict["suggestions"])
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 def test_parameters_the_data_cannot_determine_get_no_error_bar(shared):
     """pink felt is one theta_h slice: ks and eta (one Fresnel value per angle) trade off exactly."""
     r = fit(fitter.load(shared / "alta_measured" / "pink-felt-1d.alta"), "lambert+ggx*dielectric")
@@ -98,7 +98,7 @@ def test_exact_data_are_not_reweighted():
     np.testing.assert_allclose(r.parameters["exponent"].value, 60.0, rtol=1e-8)
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 def test_fit_models_ranks_by_bic_with_verdicts(tmp_path, capsys):
     main(["fit", str(DATA / "grey-felt.alta"), "--models", "lambert,lambert+beckmann*dielectric", "-o", str(tmp_path)])
     best = json.loads((tmp_path / "grey-felt.fit.json").read_text())

@@ -227,7 +227,7 @@ def usd_inputs(path, context=""):
 SAMPLES = ["conductor", "dielectric", "gold-ggx", "red-plastic.csv"]
 
 
-@pytest.mark.slow(seconds=40)
+@pytest.mark.slow
 @pytest.mark.parametrize("case", SAMPLES)
 def test_stated_errors_match_independent_evaluations(tmp_path, case):
     from fitter.presets._common import fitted
@@ -288,7 +288,7 @@ def test_mitsuba_principled_error_matches_mitsuba_itself(tmp_path, case):
     assert said < 0.15
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=5)
 def test_uber_targets_expose_the_physics():
     """A conductor fit comes out metallic with its colour, a dielectric fit non-metallic with its
     albedo and a plausible ior, in every target's own parameters."""

@@ -94,7 +94,7 @@ def _coverage(steps: int, adapted: bool):
     return in68, in95
 
 
-@pytest.mark.slow(seconds=100)
+@pytest.mark.slow
 def test_adapted_chains_are_calibrated_too():
     """68% and 95% intervals over 200 checks (see _coverage) for chains long enough (2,000 steps) to
     use the covariance-adapted Metropolis moves after 500 stretch steps.  Tolerance: the 99.9%
@@ -150,7 +150,7 @@ def test_wrong_data_is_refused():
         check_data(r, lambert_gaussian(n=300, seed=5))
 
 
-@pytest.mark.slow(seconds=25)
+@pytest.mark.slow
 def test_cli_fit_mcmc_and_posterior_command(tmp_path):
     src = ROOT / "data" / "grey-felt.alta"
     run = lambda *a: subprocess.run([sys.executable, str(ROOT / "cli.py"), *map(str, a)], capture_output=True,  # noqa
