@@ -1,7 +1,8 @@
 """Renders as the check a user would make: the exported Mitsuba BSDFs against the fit, in Mitsuba.
 
 A unit sphere seen by a perspective camera on +z (28 degree field of view, 40 x 40 pixels, 8 samples
-per pixel, ``direct`` integrator), lit by an environment of three directional lights (``LIGHTS``:
+per pixel, ``direct`` integrator with emitter samples only: a BSDF-sampled ray can never reach a
+delta light), lit by an environment of three directional lights (``LIGHTS``:
 key, fill and a rim light from behind), is rendered with ``scalar_rgb``:
 
 - with the fitted model itself, as a Python BSDF that evaluates the fit's own formula (the
