@@ -113,7 +113,7 @@ def load_or_compile(site: Any, fn: Callable, args: tuple) -> Callable:
     name = key(site, fn, args)
     where = folder() if name is not None else None
     if name is not None and where is not None and not (where / (name + REFUSED)).exists():
-        call = load(name, args)
+        call = load(where, name, args)
         if call is not None:
             return call
         try:
@@ -121,7 +121,7 @@ def load_or_compile(site: Any, fn: Callable, args: tuple) -> Callable:
         except Exception:  # noqa: BLE001  (jax.export refuses the program, e.g. a host callback in it)
             _touch(where / (name + REFUSED))  # so that later processes trace it once, not twice
         else:
-            store(name, exported, proto)
+            store(where, name, exported, proto)
             return call
     return jax.jit(fn).lower(*args).compile()
 
@@ -167,12 +167,11 @@ def _caller(exported, leaves, out_tree):
     return call
 
 
-def load(name: str, args: tuple):
-    """The stored program ``name`` compiled for ``args``, as a callable; None when it is missing
-    or unreadable (a bad entry is deleted; the caller then traces afresh and stores it again)."""
-    where = folder()
-    path = None if where is None else where / (name + SUFFIX)
-    if path is None or not path.is_file():
+def load(where: Path, name: str, args: tuple):
+    """The program ``name`` stored in ``where``, compiled for ``args``, as a callable; None when it
+    is missing or unreadable (a bad entry is deleted; the caller then traces afresh and stores it)."""
+    path = where / (name + SUFFIX)
+    if not path.is_file():
         return None
     try:
         import jax
@@ -187,17 +186,15 @@ def load(name: str, args: tuple):
         return None
 
 
-def store(name: str, exported, proto) -> Path | None:
-    """Write the program as entry ``name`` (atomically); returns its path, or None if it could not."""
-    where = folder()
-    if where is None:
-        return None
+def store(where: Path, name: str, exported, proto) -> Path | None:
+    """Write the program as entry ``name`` in ``where`` (atomically); returns its path, or None if
+    it could not."""
     try:
         import jax
 
-        if jax.tree_util.tree_structure(pickle.loads(pickle.dumps(proto))) != jax.tree_util.tree_structure(proto):
-            return None
         blob = pickle.dumps((bytes(exported.serialize()), proto))
+        if jax.tree_util.tree_structure(pickle.loads(blob)[1]) != jax.tree_util.tree_structure(proto):
+            return None  # the output's structure would not come back whole
         where.mkdir(mode=0o700, exist_ok=True)
         path = where / (name + SUFFIX)
         tmp = where / f".{name}.{os.getpid()}.{threading.get_ident()}.tmp"  # one writer per file
