@@ -1,3 +1,3 @@
-from fitter.cli import main
+from fitter.cli import run
 
-main()
+run()

@@ -794,5 +794,30 @@ def main(argv=None):
         sys.exit(1)
 
 
+def run() -> None:
+    """The ``brdf-fit`` command: :func:`main`, then a quick exit.  Once the output is flushed and the
+    exit handlers have run, the interpreter's own teardown (every array and XLA's client freed one
+    by one) took 0.27 s of a 5.5 s fit and writes nothing, so it is skipped; a process with other
+    threads still running (none of fitter's commands leaves one) exits the normal way."""
+    try:
+        main()
+        code = 0
+    except SystemExit as e:
+        if e.code is not None and not isinstance(e.code, int):
+            raise
+        code = e.code or 0
+    import atexit
+    import threading
+
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        sys.exit(code)
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    atexit._run_exitfuncs()  # logging's flush, dask's and jax's own handlers: all still run
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    main()
+    run()
