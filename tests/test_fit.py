@@ -268,3 +268,33 @@ print("ok")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600,
                        env={**__import__("os").environ, "JAX_ENABLE_X64": "0"})
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stderr[-3000:]
+
+
+def test_the_host_bound_transform_and_its_derivative_match_jax():
+    """The NumPy twins that map a result to physical units (no compiled program for 13 numbers)
+    agree with the jitted map and with JAX's derivative of it, on both scales and far out on
+    either side of the bounds, where a naive logistic overflows."""
+    import jax
+    import jax.numpy as jnp
+
+    from fitter._x64 import x64
+    from fitter.fit import transforms
+
+    u = np.array([-60.0, -14.0, -3.0, -1e-3, 0.0, 0.7, 5.0, 14.0, 60.0])
+    for lo, hi, log in [(0.0, 1.0, False), (1e-4, 10.0, True), (0.05, 3e4, True), (-2.0, 5.0, False)]:
+        a, b, lg = (np.full(u.shape, x) for x in (lo, hi, log))
+
+        @x64
+        def reference(a=a, b=b, lg=lg):
+            p = transforms.to_physical(jnp.asarray(u), a, b, lg)
+            grad = jax.vmap(jax.grad(lambda v, a_, b_, c_: transforms.to_physical(v, a_, b_, c_)))
+            d = grad(jnp.asarray(u), a, b, lg)
+            return np.asarray(p), np.asarray(d)
+
+        p_jax, d_jax = reference()
+        p = transforms.to_physical_host(u, a, b, lg)
+        d = transforms.dphysical_du_host(u, a, b, lg)
+        assert np.all(np.isfinite(p)) and np.all(np.isfinite(d))
+        np.testing.assert_allclose(p, p_jax, rtol=1e-13, atol=1e-300)
+        np.testing.assert_allclose(d, d_jax, rtol=1e-11, atol=1e-300)
+        assert np.all(p >= lo - 1e-15 * abs(lo)) and np.all(p <= hi + 1e-15 * abs(hi))  # exp(log hi): rounding

@@ -54,18 +54,23 @@ class Layout:
         return transforms.to_unbounded(p, self.lo, self.hi, self.log)
 
     def physical(self, u):
+        """Physical values of ``u``: NumPy for a NumPy ``u``, JAX for a JAX or traced one."""
+        if isinstance(u, np.ndarray):
+            return transforms.to_physical_host(u, self.lo, self.hi, self.log)
         return transforms.to_physical(u, self.lo, self.hi, self.log)
 
     def unpack(self, u) -> dict:
-        """u -> dict of every parameter (free ones from u, fixed ones from ``values``)."""
+        """u -> dict of every parameter (free ones from u, fixed ones from ``values``); NumPy
+        arrays for a NumPy ``u``."""
         p = self.physical(u)
+        host = isinstance(p, np.ndarray)
         out = {}
         for spec in self.model.params:
             if spec.name in self.slices:
                 a, b = self.slices[spec.name]
                 out[spec.name] = p[a:b] if spec.per_channel else p[a]
             else:
-                out[spec.name] = jnp.asarray(self.values[spec.name])
+                out[spec.name] = self.values[spec.name] if host else jnp.asarray(self.values[spec.name])
         return out
 
 

@@ -19,6 +19,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 STALL_DAMPING = 1e16
 EXACT_REDUCTION = 1e-20  # a cost reduced 1e20-fold is zero to the precision of float64 residuals
@@ -42,14 +43,20 @@ class RESULTS(eqx.Enumeration):
 CONVERGED = (RESULTS.ftol, RESULTS.xtol, RESULTS.gtol, RESULTS.exact)
 
 
+def _index(item) -> int:
+    # the item's integer on the host: comparing items with == builds a JAX array, one small
+    # compiled program per process for what is an integer comparison
+    return int(np.asarray(item._value))
+
+
 def converged(result) -> bool:
     """Whether a (concrete, scalar) outcome passed one of the convergence tests."""
-    return any(bool(result == r) for r in CONVERGED)
+    return _index(result) in {_index(r) for r in CONVERGED}
 
 
 def outcome_at(results, i: int):
-    """The ``i``-th outcome of a vmapped solve."""
-    return jax.tree_util.tree_map(lambda a: a[i], results)
+    """The ``i``-th outcome of a vmapped solve (read on the host: no device program for an index)."""
+    return jax.tree_util.tree_map(lambda a: np.asarray(a)[i], results)
 
 
 class LMState(NamedTuple):

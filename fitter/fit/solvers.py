@@ -33,6 +33,7 @@ from .. import traced
 from ..registry import Registry
 from ..timing import add_compile
 from .lm import RESULTS, converged, levenberg_marquardt
+from .transforms import sigmoid_host
 
 
 @dataclass(frozen=True)
@@ -109,7 +110,7 @@ def lm_output(u, cost, A, it, result, seconds, compile_seconds) -> SolverOutput:
 
 def _lm(problem, u0, o: SolverOptions):
     (u, cost, A, it, result), tc, tr = compiled_call(
-        ("lm", o), lambda prob, x: run_lm(prob.normal_equations, x, o), problem, jnp.asarray(u0))
+        ("lm", o), lambda prob, x: run_lm(prob.normal_equations, x, o), problem, np.asarray(u0, float))
     return lm_output(u, cost, A, it, result, tr, tc)
 
 
@@ -135,7 +136,7 @@ def _optx(kind):
             sol = fn(prob, u)
             return sol.value, sol.result, sol.stats["num_steps"]
 
-        (u, result, steps), tc, tr = compiled_call(("optx", kind, o), run_fn, problem, jnp.asarray(u0))
+        (u, result, steps), tc, tr = compiled_call(("optx", kind, o), run_fn, problem, np.asarray(u0, float))
         ok = bool(result == optx.RESULTS.successful)
         msg = "converged (optimistix RESULTS.successful)" if ok else \
             f"stopped: {optx.RESULTS[result].splitlines()[0]}"
@@ -157,7 +158,7 @@ def _jaxopt():
 def _grad_scale(problem, u0) -> float:
     """jaxopt's tolerances are absolute gradient norms: scale them by the cost at the start, so
     that a chi-square objective (large) and a mean one (small) stop at the same relative point."""
-    return max(1.0, 2.0 * float(cost_jit(problem, jnp.asarray(u0))))
+    return max(1.0, 2.0 * float(cost_jit(problem, np.asarray(u0, float))))
 
 
 def _jaxopt_lm(problem, u0, o: SolverOptions):
@@ -167,7 +168,7 @@ def _jaxopt_lm(problem, u0, o: SolverOptions):
     solver = jaxopt.LevenbergMarquardt(residual_fun=lambda u, prob: prob.residuals(u), maxiter=o.max_iter,
                                        tol=g, xtol=o.xtol, gtol=g, jit=True)
     (u, state), tc, tr = compiled_call(("jaxopt-lm", o), lambda prob, u: solver.run(u, prob), problem,
-                                       jnp.asarray(u0))
+                                       np.asarray(u0, float))
     it = int(state.iter_num)
     ok = float(state.error) <= solver.tol  # jaxopt's own stopping test (grad-l2-norm)
     return SolverOutput(np.asarray(u), it, ok, f"converged (gradient norm {float(state.error):.3g} <= tol)" if ok
@@ -187,7 +188,7 @@ def _jaxopt_lbfgsb(problem, u0, o: SolverOptions):
     # in float64, and jaxopt otherwise repeats the failed step until maxiter: 4,000 iterations, 12 s)
     solver = jaxopt.LBFGSB(fun=cost, maxiter=o.max_iter * 20, tol=1e2 * o.gtol * _grad_scale(problem, u0),
                            history_size=20, jit=True, stop_if_linesearch_fails=True)
-    s0 = jnp.clip(jax.nn.sigmoid(jnp.asarray(u0)), eps, 1 - eps)
+    s0 = np.clip(sigmoid_host(np.asarray(u0, float)), eps, 1 - eps)
     (p, state), tc, tr = compiled_call(("jaxopt-lbfgsb", o), lambda prob, s: solver.run(s, (eps, 1 - eps), prob),
                                        problem, s0)
     it = int(state.iter_num)
@@ -204,11 +205,11 @@ def _scipy_trf(problem, u0, o: SolverOptions):
     from scipy.optimize import least_squares
 
     t0 = time.perf_counter()
-    u0 = jnp.asarray(u0)
+    u0 = np.asarray(u0, float)
     jax.block_until_ready((_residuals_jit(problem, u0), _jacobian_jit(problem, u0)))
     t1 = time.perf_counter()
-    r = least_squares(lambda u: np.asarray(_residuals_jit(problem, jnp.asarray(u))), np.asarray(u0),
-                      jac=lambda u: np.asarray(_jacobian_jit(problem, jnp.asarray(u))),  # pyright: ignore[reportArgumentType]
+    r = least_squares(lambda u: np.asarray(_residuals_jit(problem, u)), np.asarray(u0),
+                      jac=lambda u: np.asarray(_jacobian_jit(problem, u)),  # pyright: ignore[reportArgumentType]
                       method="trf",
                       x_scale="jac",
                       ftol=o.ftol, xtol=o.xtol, gtol=o.gtol, max_nfev=o.max_iter * 5)
@@ -233,12 +234,12 @@ def _cost(prob, u):
 
 def sandwich_jit(problem, u):
     """``problem.sandwich_terms(u)`` compiled (and stored: :func:`compiled_call`)."""
-    return compiled_call(("sandwich",), _sandwich_terms, problem, jnp.asarray(u))[0]
+    return compiled_call(("sandwich",), _sandwich_terms, problem, np.asarray(u, float))[0]
 
 
 def cost_jit(problem, u):
     """``problem.cost(u)`` compiled (and stored)."""
-    return compiled_call(("cost",), _cost, problem, jnp.asarray(u))[0]
+    return compiled_call(("cost",), _cost, problem, np.asarray(u, float))[0]
 
 
 for _s in (Solver("lm", "fitter Levenberg-Marquardt on fused normal equations (fast)", _lm),

@@ -23,10 +23,30 @@ def to_physical(u, lo, hi, log):
     return jnp.where(log, jnp.exp(t), t)
 
 
-@jax.jit
-def dphysical_du(u, lo, hi, log):
-    """Elementwise derivative of :func:`to_physical` (the transform is diagonal)."""
-    return jax.vmap(jax.grad(lambda x, a, b, c: to_physical(x, a, b, c)))(u, lo, hi, log)
+def sigmoid_host(u):
+    e = np.exp(-np.abs(u))  # never overflows, on either side
+    return np.where(u >= 0, 1.0 / (1.0 + e), e / (1.0 + e))
+
+
+def _ends(lo, hi, log):
+    lo, hi, log = np.asarray(lo, float), np.asarray(hi, float), np.asarray(log, bool)
+    return np.where(log, np.log(np.maximum(lo, 1e-300)), lo), np.where(log, np.log(np.maximum(hi, 1e-300)), hi), log
+
+
+def to_physical_host(u, lo, hi, log) -> np.ndarray:
+    """:func:`to_physical` in NumPy, for concrete ``u`` on the host (a result's values, a
+    covariance's map): the jitted one is a compiled program per process for thirteen numbers."""
+    a, b, log = _ends(lo, hi, log)
+    t = a + (b - a) * sigmoid_host(np.asarray(u, float))
+    return np.where(log, np.exp(t), t)
+
+
+def dphysical_du_host(u, lo, hi, log) -> np.ndarray:
+    """The derivative of :func:`to_physical` (elementwise: the map is diagonal): ``(b - a) s (1 - s)``, times ``p`` on a log scale."""
+    a, b, log = _ends(lo, hi, log)
+    s = sigmoid_host(np.asarray(u, float))
+    dt = (b - a) * s * (1.0 - s)
+    return np.where(log, np.exp(a + (b - a) * s) * dt, dt)
 
 
 def to_unbounded_jax(p, lo, hi, log):

@@ -9,6 +9,7 @@ import abc
 from typing import Any
 
 import jax.numpy as jnp
+import numpy as np
 
 from ..registry import Registry
 from .params import ParamSpec
@@ -71,20 +72,28 @@ def gulbrandsen_to_nk(r, g):
     ``n = g (1-r)/(1+r) + (1-g) (1+sqrt r)/(1-sqrt r)``,
     ``k = sqrt((r (n+1)^2 - (n-1)^2) / (1 - r))``.
     """
-    r = jnp.clip(jnp.asarray(r, float), 0.0, 0.99999)
-    sr = jnp.sqrt(r)
+    xp = _xp(r, g)
+    r = xp.clip(xp.asarray(r, float), 0.0, 0.99999)
+    sr = xp.sqrt(r)
     n_min = (1.0 - r) / (1.0 + r)
     n_max = (1.0 + sr) / (1.0 - sr)
     n = g * n_min + (1.0 - g) * n_max
     k2 = (r * (n + 1.0) ** 2 - (n - 1.0) ** 2) / (1.0 - r)
-    return n, jnp.sqrt(jnp.maximum(k2, 0.0))
+    return n, xp.sqrt(xp.maximum(k2, 0.0))
+
+
+def _xp(*args):
+    """NumPy for host values (numbers, NumPy arrays), JAX otherwise: the same formula for a model
+    under trace and for a table of constants, which would cost a compiled program per operation."""
+    return np if all(isinstance(a, (int, float, np.ndarray, np.generic)) for a in args) else jnp
 
 
 def nk_to_gulbrandsen(eta, k):
     """``(eta, k)`` -> reflectivity ``r`` and edge tint ``g`` (the inverse of the map above)."""
-    eta = jnp.asarray(eta, float)
+    xp = _xp(eta, k)
+    eta = xp.asarray(eta, float)
     r = r0_from_eta(eta, k)
-    sr = jnp.sqrt(r)
+    sr = xp.sqrt(r)
     n_min = (1.0 - r) / (1.0 + r)
     n_max = (1.0 + sr) / (1.0 - sr)
     g = (n_max - eta) / (n_max - n_min)

@@ -31,6 +31,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from .. import geometry
@@ -52,8 +53,10 @@ class Features:
 
 
 def features(wi: Float[ArrayLike, "N 3"], wo: Float[ArrayLike, "N 3"]) -> Features:
-    """The dot products of every direction pair (jitted; usable inside other transformations)."""
-    return _features(jnp.asarray(wi), jnp.asarray(wo))
+    """The dot products of every direction pair (jitted; usable inside other transformations).
+    NumPy input goes to the jitted function as it is: ``jnp.asarray`` of a host array is a
+    compiled program of its own per shape."""
+    return _features(*(x if isinstance(x, np.ndarray | jax.Array) else np.asarray(x, float) for x in (wi, wo)))
 
 
 @jax.jit
