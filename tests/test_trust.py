@@ -139,3 +139,22 @@ def test_the_noise_likelihood_gradient_and_estimate():
     est = noise.estimate(e, m, "auto")
     np.testing.assert_allclose(est.a, a, rtol=0.06)
     np.testing.assert_allclose(est.b, b, rtol=0.03)
+
+
+def test_whether_the_noise_weights_changed_is_decided_as_over_every_sample():
+    """:func:`noise.changed` reads two values per channel (the smallest and the largest |rho|); it
+    must answer as the comparison of the two sigmas at every sample does, on both sides of the
+    10% threshold, with floors and proportional parts moving in either direction."""
+    from fitter.fit import noise
+
+    rng = np.random.default_rng(3)
+    rho = np.concatenate([rng.lognormal(-2.0, 2.0, (20_000, 3)), [[0.0, 1e-9, 50.0]]])
+    answers = []
+    for _ in range(400):
+        a0, b0 = rng.lognormal(-5, 1.5, 3), rng.lognormal(-3, 1.0, 3)
+        a1, b1 = a0 * rng.lognormal(0, 0.08, 3), b0 * rng.lognormal(0, 0.08, 3)
+        old, new = noise.NoiseEstimate("auto", a0, b0), noise.NoiseEstimate("auto", a1, b1)
+        brute = bool(np.max(np.abs(new.sigma(rho) / old.sigma(rho) - 1.0)) > 0.1)
+        assert noise.changed(old, new, rho) == brute
+        answers.append(brute)
+    assert 40 < sum(answers) < 360  # both answers were exercised

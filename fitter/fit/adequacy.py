@@ -87,7 +87,14 @@ def identifiability(corr, names, ok) -> Identifiability:
     return Identifiability(determined, partners, messages)
 
 
-def _angles(v):
+def _angles(v, feats=None):
+    """``(theta_h, theta_d, theta_i, theta_o)`` of every valid sample: from the fit's padded
+    direction features when given (``N.H``, ``wi.H``, ``N.wi``, ``N.wo``: the same angles without
+    rotating 3.3 M vectors again), else from the directions."""
+    if feats is not None:
+        n = v.n_samples
+        return tuple(np.arccos(np.clip(np.asarray(c)[:n], -1.0, 1.0))
+                     for c in (feats.cos_h, feats.cos_d, feats.cos_i, feats.cos_o))
     th, _, td, _ = geometry.directions_to_rusinkiewicz(v.wi, v.wo)
     ti = np.arccos(np.clip(v.wi[:, 2], -1, 1))
     to = np.arccos(np.clip(v.wo[:, 2], -1, 1))
@@ -111,8 +118,10 @@ def _suggest(model) -> list[str]:
     return list(dict.fromkeys(out))
 
 
-def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at_bound, undetermined) -> dict:
-    """The verdict on one fit (see the module docstring); JSON-ready."""
+def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at_bound, undetermined,
+           feats=None) -> dict:
+    """The verdict on one fit (see the module docstring); JSON-ready.  ``feats``: the fit's padded
+    direction features of ``v``'s valid samples, if at hand."""
     from . import noise as noise_model
 
     d = np.asarray(v.values, float)
@@ -139,7 +148,7 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
     if np.isfinite(rel) and rel > 1.0:
         reasons.append(("inadequate", f"relative RMS error {rel:.3g}"))
 
-    th, td, ti, to = _angles(v)
+    th, td, ti, to = _angles(v, feats)
     ih = np.clip((np.sqrt(th / (np.pi / 2)) * 8).astype(int), 0, 7)
     jd = np.clip((td / (np.pi / 2) * 8).astype(int), 0, 7)
     cell = ih * 8 + jd

@@ -27,7 +27,7 @@ from .init import initial_guess
 from .layout import make_layout
 from .lm import outcome_at
 from .losses import LOSSES, Loss, metrics
-from .problem import build_problem
+from .problem import build_problem, eval_padded, padded_features
 from .result import FitResult, ParameterResult
 from .solvers import SOLVERS, SolverOptions, compiled_call, cost_jit, lm_output, run_lm, sandwich_jit
 
@@ -75,7 +75,7 @@ def _parse_fix(model: Model, fix: dict | None) -> dict:
 
 
 def _map_cov(cov_u, u, lo, hi, log):
-    D = np.asarray(transforms.dphysical_du(jnp.asarray(u), lo, hi, log))
+    D = transforms.dphysical_du_host(u, lo, hi, log)
     return cov_u * np.outer(D, D)
 
 
@@ -97,7 +97,7 @@ def covariances(problem, u, n_resid, free=None):
     ``B = sum_i r_i^2 J_i J_i^T``; it holds for independent residuals of any variance, so when the
     two disagree the assumed noise model does not describe the residuals.  Elements pinned at a
     bound (``free`` False) are held fixed (rows and columns of zeros)."""
-    cost, A, B = (np.asarray(x) for x in sandwich_jit(problem, jnp.asarray(u)))
+    cost, A, B = (np.asarray(x) for x in sandwich_jit(problem, np.asarray(u, float)))
     P = A.shape[0]
     keep = np.ones(P, bool) if free is None else np.asarray(free, bool)
     lay = problem.layout
@@ -136,7 +136,7 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
             command, extra_warnings=(), noise_form="none", noise_est=None, source=None) -> FitResult:
     u = np.asarray(out.u)
     v = measurement.valid()
-    p_flat = np.asarray(layout.physical(jnp.asarray(u)))
+    p_flat = layout.physical(u)
     n_resid = problem.n_residuals
     bounds = transforms.at_bound(u)
     free = bounds == 0
@@ -203,7 +203,7 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     if not out.converged:
         warnings.append(f"solver did not converge: {out.message}")
     values = {n: np.asarray(p.value) for n, p in params.items()}
-    rho_m = model(values, v.wi, v.wo)
+    rho_m = eval_padded(model, values, problem.feats, v.n_samples)
     sa = v.solid_angle if v.solid_angle is not None else np.ones(v.n_samples)
     met = metrics(rho_m, v.values, v.wi[:, 2], sa, np.ones(v.n_samples, bool))
     pl = plausibility(model, {n: np.asarray(x) for n, x in values.items()})
@@ -217,7 +217,7 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     stats = statistics(problem, cost, n_resid, nvarys, v.sigma if weighted else None, n_noise)
     noise_json = _noise_json(noise_form, noise_est, v)
     verdict = assess(v, rho_m, model, noise_form, noise_est, stats, met, out.converged,
-                     (bounds != 0).any(), not ident.determined.all())
+                     (bounds != 0).any(), not ident.determined.all(), problem.feats)
     if verdict["grade"] != "good":
         warnings.append(verdict["summary"])
     data = {"path": v.meta.source, "format": v.meta.format, "samples": v.n_samples,
@@ -320,15 +320,16 @@ def prepare(measurement, model, loss, fix, init, untie, seed, guess=True) -> tup
 
 
 
-def model_rho(v: Measurement, model, layout, u) -> np.ndarray:
-    """``(N, C)`` model values at every valid sample for unbounded parameters ``u`` (the model
-    evaluated directly: no problem, padding or transformed data to build for it)."""
-    return np.asarray(model(layout.unpack(jnp.asarray(u)), v.wi, v.wo))
+def model_rho(v: Measurement, model, layout, u, feats=None) -> np.ndarray:
+    """``(N, C)`` model values at every valid sample for unbounded parameters ``u``, from the
+    samples' :func:`padded_features` (computed here when not given)."""
+    feats = padded_features(v) if feats is None else feats
+    return eval_padded(model, layout.unpack(np.asarray(u, float)), feats, v.valid().n_samples)
 
 
-def weight_by_noise(v, model, layout, u, form, seed=0):
+def weight_by_noise(v, model, layout, u, form, seed=0, feats=None):
     """``(measurement with sigma from the noise model at u, the estimate, rho at u)``."""
-    rho = model_rho(v, model, layout, u)
+    rho = model_rho(v, model, layout, u, feats)
     est = noise_model.estimate(v.values - rho, rho, form, seed)
     return _with_sigma(v, est.sigma(rho)), est, rho
 
@@ -353,7 +354,7 @@ def _release_bounds(u):
 
 def _cost(problem, out) -> float:
     """The objective at a solver's answer: from the solver where it has it (no extra pass)."""
-    return out.normal[0] if out.normal is not None else float(cost_jit(problem, jnp.asarray(out.u)))
+    return out.normal[0] if out.normal is not None else float(cost_jit(problem, np.asarray(out.u, float)))
 
 
 def solve_releasing_bounds(run, cost, u0, tries=2):
@@ -396,7 +397,7 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
         return jax.vmap(lambda u: run_lm(prob.normal_equations, u, o))(us)
 
     def run(us):
-        (u, c, A, it, res), tc, tr = compiled_call(("coarse", o), lm, sub, jnp.asarray(us))
+        (u, c, A, it, res), tc, tr = compiled_call(("coarse", o), lm, sub, np.asarray(us, float))
         c = np.where(np.isfinite(np.asarray(c)), np.asarray(c), np.inf)
         i = int(np.argmin(c))
         out = lm_output(np.asarray(u)[i], c[i], np.asarray(A)[i], np.asarray(it)[i], outcome_at(res, i), tr, tc)
@@ -437,6 +438,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
         v, model, loss, layout, guess = prepare(measurement, model, loss, fix, init, untie, seed)
     form = _noise_form(noise, v)
     estimated = form in ("auto", "proportional", "additive")
+    feats = padded_features(v)  # shared by every full-data problem and model evaluation below
     if form == "none":
         data = dataclasses.replace(v, sigma=None)
     elif estimated:  # first solve: weights close to a relative loss, before any residual exists
@@ -452,13 +454,13 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     est = None
     if estimated:
         with stage("noise model"):
-            data, est, rho = weight_by_noise(v, model, layout, u0, form, seed)
+            data, est, rho = weight_by_noise(v, model, layout, u0, form, seed, feats)
         if noise_model.negligible(v.values - rho, v.values):
             form, estimated, est, data = "none", False, None, dataclasses.replace(v, sigma=None)
 
     def solve(d, u_start):
         with stage("solve") as st:
-            prob = build_problem(d, model, loss, layout, robust, f_scale)
+            prob = build_problem(d, model, loss, layout, robust, f_scale, feats=feats)
             o = solve_releasing_bounds(lambda x: solver_entry.run(prob, x, options), lambda o: _cost(prob, o),
                                        u_start)
             # the cost where the solver has it; another full pass only to print it is not worth it
@@ -466,14 +468,14 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
         return prob, o
 
     if solved is not None and solver == "lm" and not estimated:  # the coarse solve was the full one
-        problem, out = build_problem(data, model, loss, layout, robust, f_scale), solved
+        problem, out = build_problem(data, model, loss, layout, robust, f_scale, feats=feats), solved
     else:
         problem, out = solve(data, u0)
     iterations = out.iterations
     if estimated:  # iteratively reweighted: refit while the noise estimate moves the weights by > 10%
         for _ in range(2):
             with stage("noise model"):
-                new_data, new_est, rho = weight_by_noise(v, model, layout, out.u, form, seed)
+                new_data, new_est, rho = weight_by_noise(v, model, layout, out.u, form, seed, feats)
             assert est is not None  # estimated: the first estimate exists
             if not noise_model.changed(est, new_est, rho):
                 est = new_est
@@ -547,7 +549,7 @@ def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS
     feats = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[s[0] for s in stacked])
     td = jnp.stack([s[1] for s in stacked])
     rw = jnp.stack([s[2] for s in stacked])
-    u0 = jnp.stack([jnp.asarray(u) for u in starts_u])
+    u0 = np.stack([np.asarray(u, float) for u in starts_u])
     base = problems[0]
 
     def one(f, t, r, u):

@@ -134,6 +134,12 @@ def provisional(values) -> NoiseEstimate:
 
 
 def changed(old: NoiseEstimate, new: NoiseEstimate, rho, tol: float = 0.1) -> bool:
-    """Whether the sigma the two estimates give at ``rho`` differ by more than ``tol`` anywhere."""
-    s0, s1 = old.sigma(rho), new.sigma(rho)
+    """Whether the sigma the two estimates give at ``rho`` differ by more than ``tol`` anywhere.
+
+    In each channel the ratio ``sqrt((a1^2 + b1^2 x) / (a0^2 + b0^2 x))`` is monotone in
+    ``x = rho^2``, so its extremes over the samples are at the smallest and the largest ``|rho|``:
+    two values per channel decide it, not a sigma for each of the samples."""
+    r = np.abs(np.asarray(rho, float))
+    ends = np.stack([r.min(axis=0), r.max(axis=0)])
+    s0, s1 = old.sigma(ends), new.sigma(ends)
     return bool(np.max(np.abs(s1 / np.maximum(s0, 1e-300) - 1.0)) > tol)

@@ -169,13 +169,31 @@ jax.tree_util.register_dataclass(
     meta_fields=["model", "model1", "loss", "layout", "robust", "f_scale", "chunk"])
 
 
+def padded_features(m: Measurement) -> Features:
+    """The direction features of ``m``'s valid samples padded to their bucket length, on the
+    device: what every problem and model evaluation of one fit shares (:func:`build_problem`'s
+    ``feats``, :func:`eval_padded`), computed once per fit instead of once per use."""
+    m = m.valid()
+    total = bucket(m.n_samples)
+    return features(pad_rows(m.wi, total, UP), pad_rows(m.wo, total, UP))
+
+
+def eval_padded(model: Model, params: dict, feats: Features, n: int) -> np.ndarray:
+    """``(n, C)`` model values at the first ``n`` rows of padded features (NumPy parameters)."""
+    return np.asarray(_eval_features(model, {k: np.asarray(v, float) for k, v in params.items()}, feats))[:n]
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _eval_features(model: Model, params, feats):
+    return model.eval_features(params, feats)
+
+
 @functools.partial(jax.jit, static_argnames=("loss", "has_sigma"))
-def _data_arrays(wi, wo, d, w, w_sum, sigma, loss: Loss, has_sigma: bool):
-    """Features, transformed data and residual multipliers of padded rows (zero weight), in one
-    compiled call per bucket length: no eager operation on data-sized arrays.  ``w_sum`` is the
-    weights' sum over the real rows (NumPy's), so that padding cannot even reorder that sum."""
-    f = features(wi, wo)
-    cos_i = wi[:, 2:3]
+def _data_arrays(cos_i, d, w, w_sum, sigma, loss: Loss, has_sigma: bool):
+    """Transformed data and residual multipliers of padded rows (zero weight), in one compiled
+    call per bucket length: no eager operation on data-sized arrays.  ``w_sum`` is the weights'
+    sum over the real rows (NumPy's), so that padding cannot even reorder that sum."""
+    cos_i = cos_i[:, None]
     # normalise so that the objective is a mean over samples (tolerances are then scale-free)
     rw = jnp.sqrt(w / jnp.maximum(w_sum, 1e-300))[:, None] * jnp.ones_like(d)
     if loss.relative:
@@ -188,30 +206,35 @@ def _data_arrays(wi, wo, d, w, w_sum, sigma, loss: Loss, has_sigma: bool):
         # (rho_m - rho_d) / (rho_d + floor), so their sd is sigma / (rho_d + floor)
         scale = sigma / (d + REL_FLOOR) if loss.relative else jnp.abs(loss.derivative(d, cos_i)) * sigma
         rw = rw / jnp.maximum(scale, 1e-300) * jnp.sqrt(w_sum)  # chi-square: undo the mean
-    return f, td.T, rw.T
+    return td.T, rw.T
 
 
 def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: Layout,
-                  robust=None, f_scale=1.0, fine: bool = False) -> Problem:
+                  robust=None, f_scale=1.0, fine: bool = False, feats: Features | None = None) -> Problem:
     """The problem of ``measurement``'s valid samples, padded to their bucket length (shared
     executables across sizes), or with ``fine`` (at most one chunk of samples) to the finer
     :func:`fitter._shapes.fine_bucket`: for a posterior, which evaluates the cost thousands of
-    times on one size, padding 1,200 samples to 2,048 was 40% of its arithmetic."""
+    times on one size, padding 1,200 samples to 2,048 was 40% of its arithmetic.  ``feats``:
+    the same samples' :func:`padded_features`, when the caller has them already."""
     m = measurement.valid()
     n = m.n_samples
     total = fine_bucket(n) if fine else bucket(n)  # padded rows: zero weight, directions along the normal
     if fine and total > CHUNK:
         raise ValueError(f"a finely padded problem holds at most {CHUNK} samples, not {n}")
+    if feats is None:
+        feats = features(pad_rows(m.wi, total, UP), pad_rows(m.wo, total, UP))
+    elif feats.cos_i.shape[0] != total:
+        raise ValueError(f"features of {feats.cos_i.shape[0]} rows for a problem of {total}")
     w = np.ones(n) if m.weight is None else np.asarray(m.weight, float)
     if loss.solid_angle and m.solid_angle is not None:
         w = w * np.asarray(m.solid_angle) / np.asarray(m.solid_angle).mean()
-    sigma = np.ones_like(m.values) if m.sigma is None else np.asarray(m.sigma, float)
-    f, td, rw = _data_arrays(pad_rows(m.wi, total, UP), pad_rows(m.wo, total, UP),
-                             pad_rows(np.asarray(m.values, float), total), pad_rows(w, total), float(w.sum()),
-                             pad_rows(sigma, total, 1.0), loss, m.sigma is not None)
+    # without sigma the array is never read: a (1, C) stand-in, not a data-sized one to pad and copy
+    sigma = np.ones((1, m.values.shape[1])) if m.sigma is None else pad_rows(np.asarray(m.sigma, float), total, 1.0)
+    td, rw = _data_arrays(feats.cos_i, pad_rows(np.asarray(m.values, float), total), pad_rows(w, total),
+                          float(w.sum()), sigma, loss, m.sigma is not None)
     # residuals are divided by sqrt(n) (a mean over samples), unless sigma makes them a chi-square
     sum_scale = float(n) if m.sigma is None else 1.0
     fixed_pc = {p.name: jnp.asarray(layout.values[p.name]) for p in model.params
                 if p.per_channel and not layout.vary[p.name]}
-    return Problem(model, dataclasses.replace(model, n_channels=1), loss, layout, f, td, rw, fixed_pc, n,
+    return Problem(model, dataclasses.replace(model, n_channels=1), loss, layout, feats, td, rw, fixed_pc, n,
                    robust, f_scale, total if fine else chunk_size(n), sum_scale)

@@ -10,7 +10,6 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass, field
 
-import jax.numpy as jnp
 import numpy as np
 
 from .. import geometry
@@ -58,15 +57,26 @@ def _albedo_rule(theta_i: float, n_theta: int, n_phi: int):
     return out
 
 
+def _evaluate_sets(model, params, pairs) -> list[np.ndarray]:
+    """``model`` at several ``(wi, wo)`` sets in one evaluation (one padded call, not a call and
+    a compiled program per set size); one ``(N_k, C)`` array per set."""
+    rho = np.asarray(model(params, np.concatenate([p[0] for p in pairs]), np.concatenate([p[1] for p in pairs])))
+    return np.split(rho, np.cumsum([len(p[0]) for p in pairs])[:-1])
+
+
+def _albedo_rules(theta_i, n_theta, n_phi):
+    return [_albedo_rule(float(t), n_theta, n_phi) for t in np.atleast_1d(theta_i)]
+
+
+def _integrate(rules, rhos) -> np.ndarray:
+    return np.asarray([(rho * (w * wo[:, 2])[:, None]).sum(0) for (_, wo, w), rho in zip(rules, rhos, strict=True)])
+
+
 @x64
 def directional_albedo(model, params, theta_i, n_theta=96, n_phi=128):
     """Directional albedo per channel, shape ``(len(theta_i), C)``; theta_i in radians."""
-    out = []
-    for t in np.atleast_1d(theta_i):
-        wi, wo, w = _albedo_rule(float(t), n_theta, n_phi)
-        rho = np.asarray(model(params, jnp.asarray(wi), jnp.asarray(wo)))
-        out.append((rho * (w * wo[:, 2])[:, None]).sum(0))
-    return np.asarray(out)
+    rules = _albedo_rules(theta_i, n_theta, n_phi)
+    return _integrate(rules, _evaluate_sets(model, params, [(wi, wo) for wi, wo, _ in rules]))
 
 
 def random_directions(rng, n):
@@ -110,11 +120,11 @@ def plausibility(model, params, n_pairs=4000, angles_deg=(0, 15, 30, 45, 60, 75,
     """Check non-negativity, reciprocity (to a relative ``tol``) and energy conservation of ``model``."""
     rng = np.random.default_rng(seed)
     wi, wo = random_directions(rng, n_pairs), random_directions(rng, n_pairs)
-    a = np.asarray(model(params, jnp.asarray(wi), jnp.asarray(wo)))
-    b = np.asarray(model(params, jnp.asarray(wo), jnp.asarray(wi)))
+    rules = _albedo_rules(np.radians(angles_deg), 96, 128)
+    a, b, *rhos = _evaluate_sets(model, params, [(wi, wo), (wo, wi)] + [(r[0], r[1]) for r in rules])
     scale = max(np.abs(a).max(), 1e-300)
     rec_err = float(np.abs(a - b).max() / scale)
-    alb = directional_albedo(model, params, np.radians(angles_deg))
+    alb = _integrate(rules, rhos)
     max_alb = float(alb.max())
     return Plausibility(bool(a.min() >= 0), float(a.min()), rec_err < tol, rec_err,
                         max_alb <= 1.0 + 1e-3, max_alb,
