@@ -298,3 +298,29 @@ def test_the_host_bound_transform_and_its_derivative_match_jax():
         np.testing.assert_allclose(p, p_jax, rtol=1e-13, atol=1e-300)
         np.testing.assert_allclose(d, d_jax, rtol=1e-11, atol=1e-300)
         assert np.all(p >= lo - 1e-15 * abs(lo)) and np.all(p <= hi + 1e-15 * abs(hi))  # exp(log hi): rounding
+
+
+def test_the_initial_guess_amplitudes_are_scipys_non_negative_least_squares():
+    """fitter's exact small NNLS (every support tried) against SciPy's ``nnls`` (the reference) on
+    problems whose optimum has every support size, collinear columns included."""
+    from scipy.optimize import nnls
+
+    from fitter.fit.init import nnls_small
+
+    rng = np.random.default_rng(5)
+    sizes = set()
+    for trial in range(300):
+        T = 1 + trial % 4
+        A = rng.lognormal(0.0, 1.0, (400, T))
+        if trial % 7 == 0 and T > 1:
+            A[:, 1] = 2.0 * A[:, 0]  # collinear: the answer is still the least-squares minimum
+        b = A @ rng.normal(0.3, 1.0, T) + rng.normal(0.0, 0.2, 400)
+        ours = nnls_small(A.T @ A, A.T @ b)
+        ref = nnls(A, b)[0]
+        assert np.all(ours >= 0)
+        r_ours, r_ref = np.sum((A @ ours - b) ** 2), np.sum((A @ ref - b) ** 2)
+        assert r_ours <= r_ref * (1 + 1e-9) + 1e-12
+        if trial % 7:
+            np.testing.assert_allclose(ours, ref, rtol=1e-6, atol=1e-8)
+        sizes.add(int((ours > 0).sum()))
+    assert sizes == {0, 1, 2, 3, 4}

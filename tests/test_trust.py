@@ -158,3 +158,37 @@ def test_whether_the_noise_weights_changed_is_decided_as_over_every_sample():
         assert noise.changed(old, new, rho) == brute
         answers.append(brute)
     assert 40 < sum(answers) < 360  # both answers were exercised
+
+
+@pytest.mark.parametrize("form", ["auto", "proportional"])
+def test_the_noise_likelihood_is_minimised_as_scipy_does(form):
+    """fitter's own two-parameter minimiser against SciPy's L-BFGS-B (the independent reference)
+    on the same likelihood and box: mixed, nearly additive, nearly proportional and bound-held
+    noise; it must reach a likelihood at least as low, at the same point."""
+    from scipy.optimize import minimize
+
+    from fitter.fit import noise
+
+    rng = np.random.default_rng(11)
+    for a, b in [(0.01, 0.05), (0.05, 1e-6), (1e-7, 0.03), (0.003, 0.2), (0.0, 0.0)]:
+        m = rng.lognormal(-1.0, 1.5, 20_000)
+        e = rng.normal(0.0, np.sqrt(a ** 2 + (b * m) ** 2 + 1e-30))
+        e2, m2 = e ** 2, m ** 2
+        lo, hi = np.log([1e-8, 1e-7]), np.log([1.0, 20.0])
+        start = np.log([0.02, 0.1])
+        free = [form != "proportional", True]
+        if form == "proportional":
+            start[0] = lo[0]
+        ours = noise.minimise_likelihood(e2, m2, form, start, lo, hi, free)
+
+        def f(t, lo=lo, e2=e2, m2=m2):
+            x = np.array([lo[0], t[0]]) if form == "proportional" else t
+            val, g = noise._neg_log_lik(x, e2, m2, form)
+            return val, (g[1:] if form == "proportional" else g)
+
+        x0 = start[1:] if form == "proportional" else start
+        bounds = list(zip(lo, hi, strict=True))[1:] if form == "proportional" else list(zip(lo, hi, strict=True))
+        ref = minimize(f, x0, jac=True, method="L-BFGS-B", bounds=bounds, options={"ftol": 1e-15, "gtol": 1e-12})
+        f_ours = f(ours[1:] if form == "proportional" else ours)[0]
+        assert f_ours <= ref.fun + 1e-9 * abs(ref.fun)
+        np.testing.assert_allclose(ours[1:] if form == "proportional" else ours, ref.x, atol=2e-3)

@@ -152,7 +152,7 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
     ih = np.clip((np.sqrt(th / (np.pi / 2)) * 8).astype(int), 0, 7)
     jd = np.clip((td / (np.pi / 2) * 8).astype(int), 0, 7)
     cell = ih * 8 + jd
-    s2 = float(np.mean(z * z))
+    s2 = float(np.einsum("ij,ij->", z, z)) / z.size  # no z * z temporary (a 26 MB array for one number)
     num, cells, worst = 0.0, 0, None
     for c in range(d.shape[1]):
         counts = np.bincount(cell, minlength=64)

@@ -5,6 +5,7 @@ import dataclasses
 import datetime
 import math
 import sys
+import threading
 import time
 from typing import Any
 
@@ -133,7 +134,8 @@ def statistics(problem, cost: float, n_resid: int, nvarys: int, sigma, noise_par
 
 
 def _finish(measurement, model, loss, solver_name, layout, problem, out, init_values, robust,
-            command, extra_warnings=(), noise_form="none", noise_est=None, source=None) -> FitResult:
+            command, extra_warnings=(), noise_form="none", noise_est=None, source=None,
+            data_sha256=None) -> FitResult:
     u = np.asarray(out.u)
     v = measurement.valid()
     p_flat = layout.physical(u)
@@ -221,7 +223,7 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     if verdict["grade"] != "good":
         warnings.append(verdict["summary"])
     data = {"path": v.meta.source, "format": v.meta.format, "samples": v.n_samples,
-            "sha256": measurement.sha256()}
+            "sha256": data_sha256() if data_sha256 is not None else measurement.sha256()}
     if source is not None:
         data["file_sha256"] = source
     return FitResult(
@@ -239,6 +241,29 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
         warnings=tuple(warnings), plausibility=pl.to_json(),
         conventions=conventions(model, v.meta.colour_space), statistics=stats, noise=noise_json,
         verdict=verdict)
+
+
+def _in_background(fn):
+    """``fn()`` started on a daemon thread; the returned callable waits for its value (or raises
+    its error).  For work that releases the interpreter lock (hashlib on large buffers)."""
+    out: dict = {}
+
+    def target():
+        try:
+            out["value"] = fn()
+        except BaseException as e:  # noqa: BLE001  (raised again where the value is asked for)
+            out["error"] = e
+
+    thread = threading.Thread(target=target, name="fitter background", daemon=True)
+    thread.start()
+
+    def result():
+        thread.join()
+        if "error" in out:
+            raise out["error"]
+        return out["value"]
+
+    return result
 
 
 def _sandwich_ratio(err, other, ok):
@@ -259,7 +284,7 @@ def _noise_json(form, est, v) -> dict:
         return {"form": "none", "formula": "no weighting: residuals homoscedastic in the loss's space",
                 "notes": ["the reported standard errors are the robust (sandwich) ones"]}
     d = est.to_json()
-    med = np.median(np.abs(v.values), axis=0)
+    med = noise_model.median_abs(v.values)
     d["a_relative_to_median"] = [float(a / m) if m > 0 else None for a, m in zip(est.a, med, strict=False)]
     return d
 
@@ -357,13 +382,13 @@ def _cost(problem, out) -> float:
     return out.normal[0] if out.normal is not None else float(cost_jit(problem, np.asarray(out.u, float)))
 
 
-def solve_releasing_bounds(run, cost, u0, tries=2):
-    """``run(u0)``; then, while parameters sit at a bound, restart with them released and keep
-    the restart if it lowers the cost.  The logistic map is flat at its ends, so a solver that
-    has pushed a parameter onto a bound cannot pull it back by itself: this tests whether the
-    bound is a real optimum or a trap on the way (a diffuse albedo sent to 0 while eta, k and ks
-    compensate is the usual one)."""
-    out = run(u0)
+def solve_releasing_bounds(run, cost, u0, tries=2, first=None):
+    """``run(u0)`` (or ``first``, its output when the caller has it); then, while parameters sit
+    at a bound, restart with them released and keep the restart if it lowers the cost.  The
+    logistic map is flat at its ends, so a solver that has pushed a parameter onto a bound cannot
+    pull it back by itself: this tests whether the bound is a real optimum or a trap on the way
+    (a diffuse albedo sent to 0 while eta, k and ks compensate is the usual one)."""
+    out = run(u0) if first is None else first
     best = cost(out)
     for _ in range(tries):
         u1 = _release_bounds(out.u if hasattr(out, "u") else out[0].u)
@@ -377,19 +402,25 @@ def solve_releasing_bounds(run, cost, u0, tries=2):
     return out
 
 
-def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, options):
+def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, options, weights=None):
     """Best of ``n_starts`` LM solves on a subsample (the guess and small perturbations of it, in
-    one vmapped call), with pinned parameters released.
+    one vmapped call), with pinned parameters released; ``weights`` (a noise estimate), when
+    given, sets the subsample's sigma (computed for its samples only).
 
     Returns ``(u, output)``: unbounded coordinates, and when the data fit in the subsample (at most
     ``COARSE_SAMPLES`` samples: the coarse solve *is* the full solve, run with the full
     tolerances) the solver output of the best start, so the fit need not solve again from its own
     optimum (which would only stall); otherwise ``output`` is None."""
     whole = v.valid().n_samples <= COARSE_SAMPLES
-    sub = build_problem(v.subsample(COARSE_SAMPLES, seed), model, loss, layout, robust, f_scale)
-    rng = np.random.default_rng(seed + 1)
-    starts = np.concatenate([u0[None], u0[None] + rng.normal(0.0, 0.5, (n_starts - 1, u0.size))])
-    starts = np.clip(starts, -U_START, U_START)
+    sub = v.subsample(COARSE_SAMPLES, seed)
+    if weights is not None:
+        sub = _with_sigma(sub, weights.sigma(sub.values))
+    sub = build_problem(sub, model, loss, layout, robust, f_scale)
+    perturb = np.random.default_rng(seed + 1).normal(0.0, 0.5, (n_starts - 1, u0.size))
+
+    def around(u):  # u and small perturbations of it (a restart from released bounds is one too)
+        return np.concatenate([u[None], np.clip(u[None] + perturb, -U_START, U_START)])
+
     o = options if whole else SolverOptions(max_iter=min(options.max_iter, 60), ftol=1e-8, xtol=1e-8, gtol=1e-8,
                                             lam0=0.1)
 
@@ -403,9 +434,8 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
         out = lm_output(np.asarray(u)[i], c[i], np.asarray(A)[i], np.asarray(it)[i], outcome_at(res, i), tr, tc)
         return out, float(c[i])
 
-    best, _ = run(starts)
-    best, _ = solve_releasing_bounds(lambda x: run(np.broadcast_to(x, starts.shape)), lambda r: r[1],
-                                     best.u)
+    first = run(around(u0))  # the best start's solve is final unless a parameter sits at a bound
+    best, _ = solve_releasing_bounds(lambda x: run(around(x)), lambda r: r[1], u0, first=first)
     return best.u, (best if whole else None)
 
 
@@ -439,17 +469,16 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     form = _noise_form(noise, v)
     estimated = form in ("auto", "proportional", "additive")
     feats = padded_features(v)  # shared by every full-data problem and model evaluation below
-    if form == "none":
-        data = dataclasses.replace(v, sigma=None)
-    elif estimated:  # first solve: weights close to a relative loss, before any residual exists
-        data = _with_sigma(v, noise_model.provisional(v.values).sigma(v.values))
-    else:
-        data = v
+    digest = _in_background(v.sha256)  # 0.08 s of hashing for a full table, beside the solves
+    data = dataclasses.replace(v, sigma=None) if form == "none" else v
+    # the first solve's weights, close to a relative loss, before any residual exists
+    first_weights = noise_model.provisional(v.values) if estimated else None
     u0 = start_point(layout, guess)
     solved = None
     if coarse_starts > 0:
         with stage("coarse solve") as st:
-            u0, solved = coarse_start(data, model, loss, layout, u0, coarse_starts, seed, robust, f_scale, options)
+            u0, solved = coarse_start(data, model, loss, layout, u0, coarse_starts, seed, robust, f_scale, options,
+                                      first_weights)
             st["detail"] = f"{coarse_starts} starts on {min(v.n_samples, COARSE_SAMPLES):,} samples"
     est = None
     if estimated:
@@ -495,7 +524,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     out = dataclasses.replace(out, iterations=iterations)
     with stage("errors"):
         result = _finish(data, model, loss, solver, layout, problem, out, guess, robust, command,
-                         noise_form=form, noise_est=est, source=source_sha256)
+                         noise_form=form, noise_est=est, source=source_sha256, data_sha256=digest)
     if starts > 1:
         result = dataclasses.replace(result, solver={**result.solver, "starts": starts})
     return result
@@ -524,10 +553,10 @@ def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS
     forms = [_noise_form(noise, v) for v, *_ in preps]
     starts_u, datas, ests = [], [], []
     for (v, _, _, lay, g), form in zip(preps, forms, strict=False):
-        d = (dataclasses.replace(v, sigma=None) if form == "none" else
-             _with_sigma(v, noise_model.provisional(v.values).sigma(v.values)) if form != "sigma" else v)
+        d = dataclasses.replace(v, sigma=None) if form == "none" else v
+        first = noise_model.provisional(v.values) if form not in ("none", "sigma") else None
         u_c, _ = coarse_start(d, model_obj, loss_obj, lay, start_point(lay, g), COARSE_STARTS, seed, robust,
-                              f_scale, options)
+                              f_scale, options, first)
         est = None
         if form in ("auto", "proportional", "additive"):
             d, est, _ = weight_by_noise(v, model_obj, lay, u_c, form, seed)

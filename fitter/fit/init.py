@@ -20,7 +20,6 @@ import itertools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.optimize import nnls
 
 from .._shapes import UP, bucket, pad_rows
 from ..measurement import Measurement
@@ -69,8 +68,37 @@ def _amplitudes(B, d, w):
     a = np.zeros((T, C))
     for c in range(C):
         sw = np.sqrt(w[:, c])
-        a[:, c] = nnls((B[:, :, c] * sw).T, d[:, c] * sw, maxiter=50 * T)[0]
+        A, b = (B[:, :, c] * sw).T, d[:, c] * sw
+        a[:, c] = nnls_small(A.T @ A, A.T @ b) if T <= NNLS_SUPPORTS else _scipy_nnls(A, b, T)
     return a
+
+
+NNLS_SUPPORTS = 4  # terms up to which every support is tried (at most 15 small solves)
+
+
+def nnls_small(G, h) -> np.ndarray:
+    """``argmin_{a >= 0} |A a - b|^2`` from ``G = A^T A`` and ``h = A^T b``, exactly, for a few
+    columns: the optimum is the unconstrained least-squares solution on its own support, so the
+    best non-negative solution over every support is it (SciPy's ``nnls``, whose import costs a
+    fit 0.2 s, gives the same answer)."""
+    T = len(h)
+    best, best_val = np.zeros(T), 0.0  # a = 0
+    for mask in range(1, 1 << T):
+        S = [i for i in range(T) if mask >> i & 1]
+        x = np.linalg.lstsq(G[np.ix_(S, S)], h[S], rcond=None)[0]
+        if np.any(x < 0) or not np.all(np.isfinite(x)):
+            continue
+        val = float(x @ G[np.ix_(S, S)] @ x - 2.0 * h[S] @ x)  # |A a - b|^2 - |b|^2
+        if val < best_val:
+            best, best_val = np.zeros(T), val
+            best[S] = x
+    return best
+
+
+def _scipy_nnls(A, b, T):
+    from scipy.optimize import nnls
+
+    return nnls(A, b, maxiter=50 * T)[0]
 
 
 @functools.partial(jax.jit, static_argnums=0)

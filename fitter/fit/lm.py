@@ -56,7 +56,7 @@ def converged(result) -> bool:
 
 def outcome_at(results, i: int):
     """The ``i``-th outcome of a vmapped solve (read on the host: no device program for an index)."""
-    return jax.tree_util.tree_map(lambda a: np.asarray(a)[i], results)
+    return jax.tree_util.tree_map(lambda a: np.asarray(np.asarray(a)[i]), results)  # 0-d: equinox reads arrays
 
 
 class LMState(NamedTuple):

@@ -24,10 +24,10 @@ The result records the form, the estimates and how they were obtained (``FitResu
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import minimize
 
 from ..settings import NOISE
 
@@ -78,6 +78,70 @@ def _neg_log_lik(theta, e2, m2, form):
     return f, np.array([A * np.sum(w), B * np.sum(w * m2)])  # not np.dot: BLAS threads fight XLA's
 
 
+def _hessian(theta, e2, m2, form):
+    """The Hessian of :func:`_neg_log_lik` in ``(log a, log b)``: with ``w = 1/v - e^2/v^2`` and
+    ``q = dw/dv = -1/v^2 + 2 e^2/v^3``, ``dv/d log a = 2A`` and ``dv/d log b = 2B m^2``."""
+    la, lb = theta
+    A = np.exp(2 * la) if form != "proportional" else 0.0
+    B = np.exp(2 * lb) if form != "additive" else 0.0
+    inv = np.reciprocal(np.maximum(A + B * m2, 1e-300))
+    w = inv * (1.0 - e2 * inv)
+    q = inv * inv * (2.0 * e2 * inv - 1.0)
+    qm = q * m2
+    h_aa = 2 * A * A * np.sum(q) + 2 * A * np.sum(w)
+    h_ab = 2 * A * B * np.sum(qm)
+    h_bb = 2 * B * B * np.sum(qm * m2) + 2 * B * np.sum(w * m2)
+    return np.array([[h_aa, h_ab], [h_ab, h_bb]])
+
+
+def minimise_likelihood(e2, m2, form, start, lo, hi, free, max_iter=200):
+    """``(log a, log b)`` minimising :func:`_neg_log_lik` in the box ``[lo, hi]`` over the ``free``
+    coordinates (the others stay at ``start``): Newton steps on the free coordinates not held at
+    a bound, damped Levenberg-Marquardt fashion until they lower the likelihood, projected into
+    the box.  Two parameters need no general optimiser (SciPy's costs a fit 0.2 s to import)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    x = np.clip(np.asarray(start, float), lo, hi)
+    free = np.asarray(free, bool)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # extreme trials are rejected below
+        return _newton_in_box(e2, m2, form, x, lo, hi, free, max_iter)
+
+
+def _newton_in_box(e2, m2, form, x, lo, hi, free, max_iter):
+    f, g = _neg_log_lik(x, e2, m2, form)
+    lam = 1e-3
+    for _ in range(max_iter):
+        g = np.where(free, g, 0.0)
+        held = ((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0))
+        act = free & ~held
+        if not act.any():
+            break
+        H = _hessian(x, e2, m2, form)[np.ix_(act, act)]
+        scale = np.maximum(np.abs(np.diag(H)), 1e-300)
+        moved = converged = False
+        while lam < 1e12:
+            M = H + lam * np.diag(scale)
+            try:
+                step = -np.linalg.solve(M, g[act])
+                if not np.all(np.isfinite(step)) or step @ g[act] >= 0:
+                    raise np.linalg.LinAlgError
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            x_new = x.copy()
+            x_new[act] = np.clip(x[act] + step, lo[act], hi[act])
+            f_new, g_new = _neg_log_lik(x_new, e2, m2, form)
+            if np.isfinite(f_new) and f_new <= f:
+                moved = bool(np.any(x_new != x))
+                converged = f - f_new <= 1e-13 * max(abs(f), 1.0) or np.max(np.abs(x_new - x)) < 1e-10
+                x, f, g = x_new, f_new, g_new
+                lam = max(lam / 10.0, 1e-12)
+                break
+            lam *= 10.0
+        if not moved or converged:
+            break
+    return x
+
+
 def estimate(residuals, model_values, form: str = "auto", seed: int = 0) -> NoiseEstimate:
     """Maximum-likelihood ``a``, ``b`` per channel from residuals ``d - rho`` and model values
     ``rho`` (both (N, C), 1/sr)."""
@@ -102,34 +166,47 @@ def estimate(residuals, model_values, form: str = "auto", seed: int = 0) -> Nois
         lo_a, hi_a = np.log(a_floor), np.log(max(100 * rms, 10 * a_floor))
         bounds = [(lo_a, hi_a), (np.log(B_MIN), np.log(B_MAX))]
         start = np.clip(start, [bd[0] for bd in bounds], [bd[1] for bd in bounds])
-        if form == "proportional":
-            def prop(t, lo_a=lo_a, e2=e2, m2=m2):
-                f, g = _neg_log_lik([lo_a, t[0]], e2, m2, form)
-                return f, g[1:]
-
-            res = minimize(prop, start[1:], jac=True, method="L-BFGS-B", bounds=bounds[1:])
-            a[c], b[c] = a_floor, float(np.exp(res.x[0]))
-        else:
-            res = minimize(_neg_log_lik, start, args=(e2, m2, form), jac=True, method="L-BFGS-B", bounds=bounds)
-            a[c], b[c] = float(np.exp(res.x[0])), float(np.exp(res.x[1]))
-            a[c] = max(a[c], a_floor)
+        proportional = form == "proportional"
+        if proportional:
+            start[0] = lo_a
+        x = minimise_likelihood(e2, m2, form, start, [bd[0] for bd in bounds], [bd[1] for bd in bounds],
+                                [not proportional, True])
+        a[c], b[c] = (a_floor if proportional else max(float(np.exp(x[0])), a_floor)), float(np.exp(x[1]))
     return NoiseEstimate(form, a, b, int(e.shape[0]))
+
+
+_MEDIANS: dict[int, tuple] = {}
+
+
+def median_abs(values) -> np.ndarray:
+    """Each channel's median ``|value|``, remembered for the read-only array it was computed for
+    (a measurement's: a fit asks for it of the same 3.3 M values four times, at 0.04 s each)."""
+    key = id(values)
+    hit = _MEDIANS.get(key)
+    if hit is not None and hit[0]() is values:
+        return hit[1]
+    med = np.median(np.abs(np.asarray(values, float)), axis=0)
+    if isinstance(values, np.ndarray) and not values.flags.writeable:
+        if len(_MEDIANS) >= 8:
+            _MEDIANS.clear()
+        _MEDIANS[key] = (weakref.ref(values), med)
+    return med
 
 
 def negligible(residuals, values, tol: float = 1e-9) -> bool:
     """Residuals at rounding level (exact synthetic data): there is no noise to estimate, and
     weights from a zero noise estimate would only amplify round-off."""
     e = np.asarray(residuals, float)
-    scale = np.maximum(np.median(np.abs(np.asarray(values, float)), axis=0), 1e-300)
+    scale = np.maximum(median_abs(values), 1e-300)
     return bool(np.all(np.sqrt(np.mean(e * e, axis=0)) <= tol * scale))
 
 
 def provisional(values) -> NoiseEstimate:
     """Weights for the first (basin-finding) solve, before any residual exists: 5% of the value
     with a floor at 1% of each channel's median, i.e. close to a relative loss."""
-    d = np.abs(np.asarray(values, float))
-    med = np.maximum(np.median(d, axis=0), 1e-300)
-    return NoiseEstimate("provisional", 0.05 * 0.01 * med, np.full(d.shape[1], 0.05), d.shape[0],
+    med = np.maximum(median_abs(values), 1e-300)
+    shape = np.shape(values)
+    return NoiseEstimate("provisional", 0.05 * 0.01 * med, np.full(shape[1], 0.05), shape[0],
                          ("provisional weights for the first solve",))
 
 
