@@ -25,7 +25,7 @@ import numpy as np
 from jax.core import Tracer
 from jaxtyping import Array, ArrayLike, Float
 
-from .._shapes import UP, bucket, pad_rows
+from .._shapes import CHUNK, UP, pad_rows
 from .._x64 import x64
 from ..errors import FitterError, UnknownNameError
 from ..registry import Registry
@@ -132,8 +132,10 @@ class Model:
         """rho(wi, wo) in 1/sr, shape (N, C); wi, wo are (N, 3) unit vectors, z-up (jitted, float64).
 
         Parameter values may be anything array-like (numbers, lists, arrays).  Concrete directions
-        are padded to a bucket length (:mod:`fitter._shapes`) and the result, a NumPy array, cut
-        back, so tables of any size share one executable; traced ones are evaluated as they are."""
+        are evaluated in blocks of :data:`fitter._shapes.CHUNK` rows (the last one padded) and the
+        result, a NumPy array, cut back, so every size shares one executable: a report's dozen
+        sizes (a polar slice, a map, a sphere) had cost a compiled program each, 50 ms apiece in
+        a new process; traced directions are evaluated as they are."""
         if any(isinstance(x, Tracer) for x in (wi, wo, *p.values())):
             p = {k: jnp.asarray(v, dtype=float) for k, v in p.items()}
             return _jitted(self)(p, jnp.asarray(wi, dtype=float), jnp.asarray(wo, dtype=float))
@@ -141,10 +143,10 @@ class Model:
         if wi.ndim != 2 or wi.shape != wo.shape:
             return np.asarray(_jitted(self)({k: np.asarray(v, float) for k, v in p.items()}, wi, wo))
         n = wi.shape[0]
-        total = bucket(n)
-        out = _jitted(self)({k: np.asarray(v, float) for k, v in p.items()}, pad_rows(wi, total, UP),
-                            pad_rows(wo, total, UP))
-        return np.asarray(out)[:n]
+        fn, params = _jitted(self), {k: np.asarray(v, float) for k, v in p.items()}
+        blocks = [fn(params, pad_rows(wi[i:i + CHUNK], CHUNK, UP), pad_rows(wo[i:i + CHUNK], CHUNK, UP))
+                  for i in range(0, max(n, 1), CHUNK)]  # all dispatched before the first is read
+        return np.concatenate([np.asarray(b) for b in blocks])[:n]
 
 
 @functools.lru_cache(maxsize=128)

@@ -48,8 +48,42 @@ def _mitsuba():
     return mi
 
 
-def _register(mi, rho):
-    """Register the fitted model as a Mitsuba BSDF (``rho(wi, wo)``: light, view; z-up)."""
+class _Values:
+    """The fitted model's values where a render asks for them, evaluated together.
+
+    ``scalar_rgb`` calls a Python BSDF once per shading point, and the fitted model in NumPy costs
+    0.13 ms a call (2.1 s for the reference render).  With delta lights only, a render asks for
+    the same ``(wi, wo)`` pairs whatever the BSDF (same scene, same seed), so the reference is
+    rendered twice: first recording the pairs (its values are zero), then, after one vectorised
+    evaluation of all of them, reading each from a table.  A pair not in the table (a render that
+    asked for another) is evaluated on its own, so the image never depends on the trick."""
+
+    def __init__(self, rho):
+        self.rho = rho
+        self.recording = True
+        self.keys: list[tuple] = []
+        self.table: dict[tuple, np.ndarray] = {}
+
+    def __call__(self, key: tuple) -> np.ndarray:
+        if self.recording:
+            self.keys.append(key)
+            return np.zeros(3)
+        v = self.table.get(key)
+        if v is None:
+            v = np.broadcast_to(np.ravel(self.rho(np.array([key[3:]]), np.array([key[:3]]))), (3,))
+        return v
+
+    def evaluate(self) -> None:
+        self.recording = False
+        if not self.keys:
+            return
+        k = np.unique(np.asarray(self.keys, float), axis=0)  # rows: wi (view), wo (light) in Mitsuba's terms
+        v = np.broadcast_to(np.asarray(self.rho(k[:, 3:], k[:, :3]), float), (len(k), 3))
+        self.table = {tuple(row): val for row, val in zip(k.tolist(), v, strict=True)}
+
+
+def _register(mi, values: _Values):
+    """Register the fitted model as a Mitsuba BSDF, its values from ``values`` (z-up)."""
 
     class FittedModel(mi.BSDF):
         def __init__(self, props):
@@ -60,9 +94,8 @@ def _register(mi, rho):
         def eval(self, ctx, si, wo, active=True):
             if si.wi.z <= 0 or wo.z <= 0:
                 return mi.Color3f(0.0)
-            v = np.ravel(rho(np.array([[wo.x, wo.y, wo.z]]), np.array([[si.wi.x, si.wi.y, si.wi.z]])))
-            v = np.broadcast_to(v, (3,)) * wo.z
-            return mi.Color3f(*(float(x) for x in v))
+            v = values((si.wi.x, si.wi.y, si.wi.z, wo.x, wo.y, wo.z)) * wo.z
+            return mi.Color3f(float(v[0]), float(v[1]), float(v[2]))
 
         def pdf(self, ctx, si, wo, active=True):
             return mi.warp.square_to_cosine_hemisphere_pdf(wo) if si.wi.z > 0 else 0.0
@@ -143,7 +176,10 @@ def compare(result, preset_paths, out_png) -> tuple[Path | None, list[RenderChec
     if not bsdfs:
         return None, []
     rho, _ = python_rho(fitted(result))
-    _register(mi, rho)
+    values = _Values(rho)
+    _register(mi, values)
+    _render(mi, {"type": _PLUGIN}, seed=0)  # records the pairs
+    values.evaluate()
     reference = _render(mi, {"type": _PLUGIN}, seed=0)
     images, checks = [reference], []
     for path, bsdf in bsdfs:
