@@ -38,6 +38,13 @@ def main():
     print(f"fitter lm   : {wall:6.2f} s wall warm (solver {r.solver['seconds']:.2f} s, "
           f"{r.solver['iterations']} iterations; first fit in the process {cold:.1f} s incl. compile); "
           f"objective {r.objective:.10g}; peak RSS {rss:,.0f} MB")
+    # the objective scipy minimises below: unweighted ngan (no noise model), timed the same way
+    fit(warm_up, SPEC, loss="ngan", noise="none")
+    t = time.perf_counter()
+    r0 = fit(m, SPEC, loss="ngan", noise="none")
+    wall0 = time.perf_counter() - t
+    print(f"fitter lm, --noise none (scipy's objective): {wall0:6.2f} s wall warm (solver "
+          f"{r0.solver['seconds']:.2f} s, {r0.solver['iterations']} iterations); objective {r0.objective:.10g}")
     for name, want in TRUTH.items():
         got = np.asarray(r.parameters[name].value)
         print(f"    {name:6} {np.array2string(np.atleast_1d(got), precision=4)}  truth "
@@ -61,10 +68,11 @@ def main():
                           args=(wi, wo, d, sqrt_w))
         t_scipy = time.perf_counter() - t
         cost_scipy = s.cost
-        rel = abs(cost_scipy - r.objective) / r.objective
+        rel = abs(cost_scipy - r0.objective) / r0.objective
         print(f"scipy trf   : {t_scipy:6.2f} s wall ({s.nfev} evaluations, status {s.status}); "
-              f"objective {cost_scipy:.10g}; |difference| {rel:.2e} relative")
-        print(f"speed-up    : {t_scipy / wall:.1f}x wall, {t_scipy / r.solver['seconds']:.1f}x solver-only")
+              f"objective {cost_scipy:.10g}; |difference| from fitter's --noise none {rel:.2e} relative")
+        print(f"speed-up    : same objective {t_scipy / wall0:.1f}x wall, {t_scipy / r0.solver['seconds']:.1f}x "
+              f"solver-only; the default fit (noise model estimated, refitted) {t_scipy / wall:.1f}x wall")
 
     if a.batch:
         k = a.batch_fraction

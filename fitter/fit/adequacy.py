@@ -118,10 +118,12 @@ def _suggest(model) -> list[str]:
     return list(dict.fromkeys(out))
 
 
-def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at_bound, undetermined,
-           feats=None) -> dict:
-    """The verdict on one fit (see the module docstring); JSON-ready.  ``feats``: the fit's padded
-    direction features of ``v``'s valid samples, if at hand."""
+def measure(v, rho_m, feats=None) -> dict:
+    """The verdict's numbers from the data and the fit (every pass over the samples, in NumPy, no
+    decision): the fraction of clearly measured samples off by more than 2x, the share of the
+    residual variance that follows (theta_h, theta_d) and its worst cell, and the data/fit ratio
+    in three regions.  ``feats``: the fit's padded direction features of ``v``'s valid samples, if at
+    hand.  Separate from :func:`assess` so that a fit can run it beside its other last passes."""
     from . import noise as noise_model
 
     d = np.asarray(v.values, float)
@@ -132,11 +134,46 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
     clear = d > 3 * sigma
     tiny = 1e-300
     lr = np.log(np.maximum(d, tiny) / np.maximum(m, tiny))
+    n_clear = int(clear.sum())
+    out: dict = {"n_clear": n_clear, "off_by": float(np.mean(np.abs(lr[clear]) > np.log(OFF_BY))) if n_clear else 0.0}
+
+    th, td, ti, to = _angles(v, feats)
+    ih = np.clip((np.sqrt(th / (np.pi / 2)) * 8).astype(int), 0, 7)
+    jd = np.clip((td / (np.pi / 2) * 8).astype(int), 0, 7)
+    cell = ih * 8 + jd
+    s2 = float(np.einsum("ij,ij->", z, z)) / z.size  # no z * z temporary (26 MB for one number)
+    num, cells, worst = 0.0, 0, None
+    counts = np.bincount(cell, minlength=64)
+    use = counts >= 10
+    for c in range(d.shape[1]):
+        sums = np.bincount(cell, weights=z[:, c], minlength=64)
+        mean = np.where(use, sums / np.maximum(counts, 1), 0.0)
+        contrib = counts * mean ** 2
+        num += float(contrib[use].sum())
+        cells += int(use.sum())
+        k = int(np.argmax(np.where(use, contrib, -1)))
+        if worst is None or contrib[k] > worst[0]:
+            worst = (float(contrib[k]), k, float(mean[k]), v.channels[c])
+    out["structure"] = max(0.0, (num - cells * s2) / max(z.size * s2, 1e-300)) if cells else 0.0
+    out["worst"] = worst
+
+    top = m >= np.quantile(m, 0.99, axis=0, keepdims=True)
+    regions = {"retro-reflection": ((td < np.radians(10)) & (th > np.radians(20)))[:, None] & clear,
+               "grazing": ((td > np.radians(70)) | (np.maximum(ti, to) > np.radians(75)))[:, None] & clear,
+               "specular peak": top & clear}
+    out["regions"] = {name: float(np.exp(np.median(lr[sel]))) for name, sel in regions.items() if sel.sum() >= 5}
+    return out
+
+
+def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at_bound, undetermined,
+           feats=None, measured: dict | None = None) -> dict:
+    """The verdict on one fit (see the module docstring); JSON-ready.  ``measured``: what
+    :func:`measure` returns for ``v`` and ``rho_m`` (computed here when not given)."""
+    mz = measure(v, rho_m, feats) if measured is None else measured
     checks: dict = {}
     reasons: list[tuple[str, str]] = []  # (level, text)
 
-    n_clear = int(clear.sum())
-    frac = float(np.mean(np.abs(lr[clear]) > np.log(OFF_BY))) if n_clear else 0.0
+    n_clear, frac = mz["n_clear"], mz["off_by"]
     checks["off_by_2x_fraction"] = frac
     checks["samples_compared"] = n_clear
     if n_clear and frac > 0.10:
@@ -148,24 +185,7 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
     if np.isfinite(rel) and rel > 1.0:
         reasons.append(("inadequate", f"relative RMS error {rel:.3g}"))
 
-    th, td, ti, to = _angles(v, feats)
-    ih = np.clip((np.sqrt(th / (np.pi / 2)) * 8).astype(int), 0, 7)
-    jd = np.clip((td / (np.pi / 2) * 8).astype(int), 0, 7)
-    cell = ih * 8 + jd
-    s2 = float(np.einsum("ij,ij->", z, z)) / z.size  # no z * z temporary (a 26 MB array for one number)
-    num, cells, worst = 0.0, 0, None
-    for c in range(d.shape[1]):
-        counts = np.bincount(cell, minlength=64)
-        sums = np.bincount(cell, weights=z[:, c], minlength=64)
-        use = counts >= 10
-        mean = np.where(use, sums / np.maximum(counts, 1), 0.0)
-        contrib = counts * mean ** 2
-        num += float(contrib[use].sum())
-        cells += int(use.sum())
-        k = int(np.argmax(np.where(use, contrib, -1)))
-        if worst is None or contrib[k] > worst[0]:
-            worst = (float(contrib[k]), k, float(mean[k]), v.channels[c])
-    structure = max(0.0, (num - cells * s2) / max(z.size * s2, 1e-300)) if cells else 0.0
+    structure, worst = mz["structure"], mz["worst"]
     checks["structure_fraction"] = structure
     if worst is not None and structure > STRUCTURE_QUESTIONABLE:
         _, k, mean_k, ch = worst
@@ -193,19 +213,12 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
                             f"the residuals are {np.sqrt(redchi):.2g}x the file's sigma (reduced chi-square "
                             f"{redchi:.3g})"))
 
-    top = m >= np.quantile(m, 0.99, axis=0, keepdims=True)
-    regions = {"retro-reflection": ((td < np.radians(10)) & (th > np.radians(20)))[:, None] & clear,
-               "grazing": ((td > np.radians(70)) | (np.maximum(ti, to) > np.radians(75)))[:, None] & clear,
-               "specular peak": top & clear}
     advice = {"retro-reflection": "no lobe in fitter models retro-reflection (light sent back towards the "
                                   "source): the fit describes the forward-scattering part only",
               "grazing": "try a Fresnel term (*fresnel) or the other microfacet distribution",
               "specular peak": "try a sharper or a second lobe (+ggx*fresnel)"}
     extra_advice = []
-    for name, sel in regions.items():
-        if sel.sum() < 5:
-            continue
-        ratio = float(np.exp(np.median(lr[sel])))
+    for name, ratio in mz["regions"].items():
         checks[f"{name.replace(' ', '_').replace('-', '_')}_ratio"] = ratio
         if not 1 / REGION_RATIO <= ratio <= REGION_RATIO:
             level = "inadequate" if not 1 / 3 <= ratio <= 3 else "questionable"

@@ -23,7 +23,7 @@ from ..settings import DEFAULT_LOSS, DEFAULT_MODEL, DEFAULT_NOISE, DEFAULT_SOLVE
 from ..timing import stage
 from . import noise as noise_model
 from . import transforms
-from .adequacy import assess, identifiability
+from .adequacy import assess, identifiability, measure
 from .init import initial_guess
 from .layout import make_layout
 from .lm import outcome_at
@@ -142,6 +142,10 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     n_resid = problem.n_residuals
     bounds = transforms.at_bound(u)
     free = bounds == 0
+    rho_m = eval_padded(model, layout.unpack(u), problem.feats, v.n_samples)
+    # the verdict's passes over the samples (NumPy, which releases the lock) on a thread, beside the
+    # standard errors' and the metrics' (XLA's threads): 0.2-0.4 s that no longer wait in line
+    measured = _in_background(lambda: measure(v, rho_m, problem.feats))
     cov_model, cov_sand, cost = covariances(problem, u, n_resid, free)
     # the reported covariance: model-based where residuals are weighted by a noise model (efficient
     # when it holds); the sandwich where no noise model is assumed (valid for any variances)
@@ -205,7 +209,6 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     if not out.converged:
         warnings.append(f"solver did not converge: {out.message}")
     values = {n: np.asarray(p.value) for n, p in params.items()}
-    rho_m = eval_padded(model, values, problem.feats, v.n_samples)
     sa = v.solid_angle if v.solid_angle is not None else np.ones(v.n_samples)
     met = metrics(rho_m, v.values, v.wi[:, 2], sa, np.ones(v.n_samples, bool))
     pl = plausibility(model, {n: np.asarray(x) for n, x in values.items()})
@@ -219,7 +222,7 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     stats = statistics(problem, cost, n_resid, nvarys, v.sigma if weighted else None, n_noise)
     noise_json = _noise_json(noise_form, noise_est, v)
     verdict = assess(v, rho_m, model, noise_form, noise_est, stats, met, out.converged,
-                     (bounds != 0).any(), not ident.determined.all(), problem.feats)
+                     (bounds != 0).any(), not ident.determined.all(), measured=measured())
     if verdict["grade"] != "good":
         warnings.append(verdict["summary"])
     data = {"path": v.meta.source, "format": v.meta.format, "samples": v.n_samples,
