@@ -233,6 +233,12 @@ def test_small_data_are_solved_once_and_outcomes_are_true():
     *_, outcome = run_lm(prob.normal_equations, jnp.asarray(u), SolverOptions(ftol=0.0, xtol=0.0, gtol=0.0))
     assert bool(outcome == RESULTS.stalled) or bool(outcome == RESULTS.max_iter), RESULTS[outcome]
     assert not converged(outcome) and RESULTS[outcome].startswith(("stalled", "stopped"))
+    # with the default tolerances the same restart is converged at once: a step whose actual and
+    # predicted reductions are both below ftol ends the solve (MINPACK's test), where the damping
+    # used to climb until rounding let a step through, or to 1e16 and a false "stalled"
+    u1, _, _, it, outcome = run_lm(prob.normal_equations, jnp.asarray(u), SolverOptions())
+    assert converged(outcome) and int(it) <= 2, (RESULTS[outcome], int(it))
+    np.testing.assert_allclose(np.asarray(u1), u, rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.slow

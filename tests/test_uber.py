@@ -412,6 +412,26 @@ def test_renders_tell_an_exact_preset_from_an_approximate_one(tmp_path):
     assert h == 3 * SIZE and w == 3 * (3 * SIZE + 2 * 4)
 
 
+def test_the_render_checks_table_answers_as_the_model_does():
+    """The reference render's shortcut (record the shading points, evaluate them together, read
+    them back) returns what evaluating each point alone returns, for recorded points (repeated ones
+    too) and for a point it never saw; while recording it returns zeros."""
+    from fitter.report.renders import _Values
+
+    def rho(wi, wo):  # light, view: a non-symmetric stand-in, so a swapped pair would show
+        return np.stack([wi[:, 2] + 2 * wo[:, 2], wi[:, 0] * wo[:, 1], np.exp(wi[:, 1] - wo[:, 0])], -1)
+
+    rng = np.random.default_rng(2)
+    keys = [tuple(x) for x in rng.normal(size=(500, 6)).tolist()]
+    keys += keys[:50]
+    values = _Values(rho)
+    assert all(np.all(values(k) == 0) for k in keys)
+    values.evaluate()
+    for k in keys + [tuple(rng.normal(size=6).tolist())]:
+        direct = rho(np.array([k[3:]]), np.array([k[:3]]))[0]
+        np.testing.assert_allclose(values(k), direct, rtol=1e-14, atol=0)  # SIMD and scalar exp may differ by an ulp
+
+
 def test_fit_json_and_terminal_state_each_presets_error(tmp_path, capsys):
     """`fit --export` records the lines in the fit JSON and prints them; `export` of the saved fit
     in other formats prints the lines of those formats, not the recorded ones."""

@@ -5,7 +5,8 @@ Each iteration makes one pass over the data that returns the cost, ``J^T J`` and
 ``(J^T J + lambda D) delta = -J^T r`` with Marquardt's scaling ``D = diag(J^T J)``.  The damping
 follows Nielsen (1999): on an accepted step ``lambda *= max(1/3, 1 - (2 rho - 1)^3)``; on a
 rejected one ``lambda *= nu, nu *= 2``.  Stopping rules, as in MINPACK: relative reduction of the
-cost below ``ftol`` on an accepted step, step below ``xtol (|u| + xtol)``, scaled gradient below
+cost below ``ftol`` on an accepted step, or actual and predicted reductions both below ``ftol``
+(a step at the cost's rounding floor), step below ``xtol (|u| + xtol)``, scaled gradient below
 ``gtol``, or ``max_iter`` passes.  When no step lowers the cost and the damping has grown past
 1e16 without any of those tests passing, the solve has *stalled*: it says so rather than claiming
 convergence.  The loop is a ``lax.while_loop``: it compiles once and can be ``vmap``-ed over many
@@ -101,7 +102,12 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
         small_step = jnp.linalg.norm(delta) <= xtol * (jnp.linalg.norm(s.u) + xtol)
         scale = jnp.sqrt(jnp.maximum(jnp.diag(A), 1e-300))
         small_grad = jnp.max(jnp.abs(g) / scale) <= gtol * jnp.sqrt(jnp.maximum(2 * cost, 1e-300))
-        f_conv = ok & (actual <= ftol * s.cost)
+        # MINPACK's ftol test as well: the actual and the predicted relative reductions both at most
+        # ftol (and the step's ratio sane).  At the float64 floor of the cost a step reduces it by
+        # exactly 0 and is rejected; without this the damping rose until rounding let a step
+        # through, three to eleven wasted passes over the data, or the solve "stalled" at its optimum
+        f_conv = (ok & (actual <= ftol * s.cost)) | (
+            (jnp.abs(actual) <= ftol * s.cost) & (predicted <= ftol * s.cost) & (0.5 * rho <= 1.0))
         result = RESULTS.where((cost <= EXACT_REDUCTION * cost0) | (cost <= EXACT_COST), RESULTS.exact,
                  RESULTS.where(f_conv, RESULTS.ftol,
                  RESULTS.where(ok & small_step, RESULTS.xtol,
