@@ -154,8 +154,9 @@ def test_seed_formulas_term_by_term(rng):
     vr, nh = np.maximum((wo * r).sum(-1), 0), np.maximum(h[:, 2], 0)
     phong = parse_model("phong")
     p = {"ks": np.array([0.3, 0.4, 0.5]), "exponent": np.array(20.0)}
+    # XLA's float64 x^20 (exp of log) and NumPy's differ by up to 2e-12 relative near 1e-75 (3 of 1500 values)
     np.testing.assert_allclose(np.asarray(phong(p, wi, wo)), p["ks"] * (vr ** 20 / wi[:, 2])[:, None],
-                               rtol=1e-12)
+                               rtol=1e-11)
     bp = parse_model("blinn-phong")
     p = {"ks": np.array([0.3, 0.4, 0.5]), "rough": np.array(0.05)}
     np.testing.assert_allclose(np.asarray(bp(p, wi, wo)),

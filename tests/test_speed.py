@@ -99,7 +99,7 @@ def test_padding_changes_no_result(monkeypatch):
     base = fit(m, SPEC, coarse_starts=0)
     orig = _shapes.bucket
     monkeypatch.setattr(problem, "bucket", lambda n: orig(n) + 3 * min(_shapes.CHUNK, orig(n)))
-    monkeypatch.setattr(problem, "chunk_size", lambda n: min(_shapes.CHUNK, orig(n)))
+    monkeypatch.setattr(problem, "chunk_size", lambda n: min(problem.PASS_CHUNK, orig(n)))  # the base fit's chunks
     padded = fit(m, SPEC, coarse_starts=0)
     assert problem.bucket(m.n_valid) > orig(m.n_valid)
     for name, p in base.parameters.items():
@@ -115,7 +115,9 @@ def test_model_on_padded_rows_equals_traced_evaluation():
     direct = model(P, m.wi, m.wo)
     traced = jax.jit(lambda wi, wo: model(P, wi, wo))(m.wi, m.wo)  # tracers: evaluated unpadded
     assert direct.shape == (m.n_samples, 3)
-    np.testing.assert_allclose(direct, np.asarray(traced), rtol=1e-14, atol=0)
+    # XLA compiles the two shapes (a padded block of 16,384 rows, 777 rows) to different loops,
+    # whose float64 pow and exp may differ in the last bits (2e-14 seen): rounding, not rows mixed
+    np.testing.assert_allclose(direct, np.asarray(traced), rtol=1e-13, atol=0)
 
 
 def _brdf(*args, env):
