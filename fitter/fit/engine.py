@@ -248,7 +248,7 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
 
 def _in_background(fn):
     """``fn()`` started on a daemon thread; the returned callable waits for its value (or raises
-    its error).  For work that releases the interpreter lock (hashlib on large buffers)."""
+    its error).  For work that releases the interpreter lock (hashlib on large buffers, NumPy loops)."""
     out: dict = {}
 
     def target():
