@@ -10,14 +10,13 @@ cost below ``ftol`` on an accepted step, or actual and predicted reductions both
 ``gtol``, or ``max_iter`` passes.  When no step lowers the cost and the damping has grown past
 1e16 without any of those tests passing, the solve has *stalled*: it says so rather than claiming
 convergence.  The loop is a ``lax.while_loop``: it compiles once and can be ``vmap``-ed over many
-measurements.  Outcomes are an :class:`equinox.Enumeration` (as optimistix's ``RESULTS``), read
-with ``RESULTS[outcome]`` for the message.
+measurements.  Outcomes are :class:`RESULTS` integers, read with ``RESULTS[outcome]`` for the
+message (optimistix's ``RESULTS`` reads the same way).
 """
 from __future__ import annotations
 
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -27,37 +26,49 @@ EXACT_REDUCTION = 1e-20  # a cost reduced 1e20-fold is zero to the precision of 
 EXACT_COST = 1e-28  # or a cost at float64's rounding floor (exact data from the start)
 
 
-class RESULTS(eqx.Enumeration):
-    """How a Levenberg-Marquardt solve ended; ``RESULTS[item]`` is the message."""
+class _Outcomes(type):
+    """``RESULTS[outcome]`` is an outcome's message; ``RESULTS.where`` selects outcomes in JAX."""
 
-    running = "running"
-    ftol = "converged: relative cost reduction below ftol"
-    xtol = "converged: step below xtol"
-    gtol = "converged: gradient below gtol"
-    exact = "converged: cost is zero to machine precision (exact data)"
-    max_iter = "stopped: max_iter reached before convergence"
-    stalled = ("stalled: no step lowers the cost any more (damping above 1e16) although no convergence "
-               "test passed; the point is a minimum only to the precision of the cost")
-    nonfinite = "stopped: the cost is not finite at the start"
+    messages: tuple[str, ...]
+
+    def __getitem__(cls, item) -> str:
+        return cls.messages[int(np.asarray(item))]
+
+    def where(cls, pred, a, b):
+        return jnp.where(pred, a, b).astype(jnp.int32)  # one dtype for the loop's carry
 
 
-CONVERGED = (RESULTS.ftol, RESULTS.xtol, RESULTS.gtol, RESULTS.exact)
+class RESULTS(metaclass=_Outcomes):
+    """How a Levenberg-Marquardt solve ended: an integer (a JAX array inside a solve, under
+    ``jit`` and ``vmap``), named here and read with ``RESULTS[outcome]`` for the message.  Plain
+    integers, not an ``equinox.Enumeration`` (optimistix's form): equinox was fitter's only use of
+    it, and importing it cost every fitting process 0.15-0.2 s."""
+
+    running, ftol, xtol, gtol, exact, max_iter, stalled, nonfinite = range(8)
+    messages = (
+        "running",
+        "converged: relative cost reduction below ftol",
+        "converged: step below xtol",
+        "converged: gradient below gtol",
+        "converged: cost is zero to machine precision (exact data)",
+        "stopped: max_iter reached before convergence",
+        "stalled: no step lowers the cost any more (damping above 1e16) although no convergence "
+        "test passed; the point is a minimum only to the precision of the cost",
+        "stopped: the cost is not finite at the start",
+    )
 
 
-def _index(item) -> int:
-    # the item's integer on the host: comparing items with == builds a JAX array, one small
-    # compiled program per process for what is an integer comparison
-    return int(np.asarray(item._value))
+CONVERGED = frozenset((RESULTS.ftol, RESULTS.xtol, RESULTS.gtol, RESULTS.exact))
 
 
 def converged(result) -> bool:
     """Whether a (concrete, scalar) outcome passed one of the convergence tests."""
-    return _index(result) in {_index(r) for r in CONVERGED}
+    return int(np.asarray(result)) in CONVERGED
 
 
 def outcome_at(results, i: int):
     """The ``i``-th outcome of a vmapped solve (read on the host: no device program for an index)."""
-    return jax.tree_util.tree_map(lambda a: np.asarray(np.asarray(a)[i]), results)  # 0-d: equinox reads arrays
+    return np.asarray(results)[i]
 
 
 class LMState(NamedTuple):
@@ -68,7 +79,7 @@ class LMState(NamedTuple):
     lam: jnp.ndarray
     nu: jnp.ndarray
     it: jnp.ndarray
-    result: RESULTS
+    result: jnp.ndarray  # a RESULTS integer
 
 
 def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-10, gtol=1e-10,
