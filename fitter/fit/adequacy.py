@@ -166,10 +166,10 @@ def measure(v, rho_m, feats=None) -> dict:
 
 
 def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at_bound, undetermined,
-           feats=None, measured: dict | None = None) -> dict:
+           measured: dict | None = None) -> dict:
     """The verdict on one fit (see the module docstring); JSON-ready.  ``measured``: what
     :func:`measure` returns for ``v`` and ``rho_m`` (computed here when not given)."""
-    mz = measure(v, rho_m, feats) if measured is None else measured
+    mz = measure(v, rho_m) if measured is None else measured
     checks: dict = {}
     reasons: list[tuple[str, str]] = []  # (level, text)
 

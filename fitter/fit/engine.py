@@ -142,7 +142,8 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     n_resid = problem.n_residuals
     bounds = transforms.at_bound(u)
     free = bounds == 0
-    rho_m = eval_padded(model, layout.unpack(u), problem.feats, v.n_samples)
+    values = layout.unpack(u)  # every parameter in physical units (NumPy)
+    rho_m = eval_padded(model, values, problem.feats, v.n_samples)
     # the verdict's passes over the samples (NumPy, which releases the lock) on a thread, beside the
     # standard errors' and the metrics' (XLA's threads): 0.2-0.4 s that no longer wait in line
     measured = _in_background(lambda: measure(v, rho_m, problem.feats))
@@ -208,10 +209,9 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
                                                 spec.units)
     if not out.converged:
         warnings.append(f"solver did not converge: {out.message}")
-    values = {n: np.asarray(p.value) for n, p in params.items()}
     sa = v.solid_angle if v.solid_angle is not None else np.ones(v.n_samples)
     met = metrics(rho_m, v.values, v.wi[:, 2], sa, np.ones(v.n_samples, bool))
-    pl = plausibility(model, {n: np.asarray(x) for n, x in values.items()})
+    pl = plausibility(model, values)
     if not pl.plausible:
         why = [w for w, ok in (("negative values", pl.non_negative), ("not reciprocal", pl.reciprocal),
                                (f"directional albedo up to {pl.max_albedo:.3f} > 1", pl.energy_conserving))
@@ -555,19 +555,20 @@ def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS
     model_obj, loss_obj = preps[0][1], preps[0][2]
     forms = [_noise_form(noise, v) for v, *_ in preps]
     starts_u, datas, ests = [], [], []
-    for (v, _, _, lay, g), form in zip(preps, forms, strict=False):
+    feats = [padded_features(v) for v, *_ in preps]  # each measurement's, shared as in fit()
+    for (v, _, _, lay, g), form, fe in zip(preps, forms, feats, strict=False):
         d = dataclasses.replace(v, sigma=None) if form == "none" else v
         first = noise_model.provisional(v.values) if form not in ("none", "sigma") else None
         u_c, _ = coarse_start(d, model_obj, loss_obj, lay, start_point(lay, g), COARSE_STARTS, seed, robust,
                               f_scale, options, first)
         est = None
         if form in ("auto", "proportional", "additive"):
-            d, est, _ = weight_by_noise(v, model_obj, lay, u_c, form, seed)
+            d, est, _ = weight_by_noise(v, model_obj, lay, u_c, form, seed, fe)
         starts_u.append(u_c)
         datas.append(d)
         ests.append(est)
-    problems = [build_problem(d, model_obj, loss_obj, lay, robust, f_scale)
-                for d, (_, _, _, lay, _) in zip(datas, preps, strict=False)]
+    problems = [build_problem(d, model_obj, loss_obj, lay, robust, f_scale, feats=fe)
+                for d, (_, _, _, lay, _), fe in zip(datas, preps, feats, strict=False)]
     n_max = max(p.td.shape[1] for p in problems)
 
     def padded(p):
