@@ -35,9 +35,15 @@ def test_linear_gaussian_posterior_matches_the_analytic_one():
     scale = np.sqrt((resid ** 2).sum() / (3 * n))
     mean = np.pi * m.values.mean(0)
     sd = np.pi * 0.01 * scale / np.sqrt(n)
-    ess = post.ess
+    # the Monte Carlo error of each median from batch means over ten contiguous stretches of the
+    # chain (a statistic of the chain itself, not emcee's tau): 4.3 of them is t(9)'s two-sided
+    # 99.8% point.  sd / sqrt(ess) was tighter than the chain's real error: across four seeds the
+    # medians strayed up to 7.3 such units, and up to 3.7 batch-means errors (which put the chain's
+    # effective size near 600, not the 2,000 emcee's tau gives)
+    batches = np.array_split(post.samples[:, :3], 10)
+    mc_se = np.std([np.median(b, axis=0) for b in batches], axis=0, ddof=1) / np.sqrt(10)
     for c in range(3):
-        assert abs(s["median"][c] - mean[c]) < 5 * sd / np.sqrt(ess) + 0.05 * sd
+        assert abs(s["median"][c] - mean[c]) < 4.3 * mc_se[c] + 0.05 * sd, (s["median"][c] - mean[c], mc_se[c], sd)
         assert abs(s["std"][c] / sd - 1) < 0.12, (s["std"][c], sd)
     corr = np.asarray(s["correlation"])[:3, :3]
     assert np.abs(corr - np.eye(3)).max() < 0.15  # independent channels
