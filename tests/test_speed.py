@@ -1,6 +1,7 @@
 """Compile once: bucketed shapes (padding that changes no result), no recompilation for a second
 table size, and the persistent compilation cache (fitter.cache, `brdf-fit cache`).  Speed itself is
 measured in benchmarks/, never asserted here."""
+import dataclasses
 import json
 import os
 import subprocess
@@ -107,6 +108,35 @@ def test_padding_changes_no_result(monkeypatch):
         assert (q.value, q.stderr, q.stderr_robust) == (p.value, p.stderr, p.stderr_robust), name
     assert padded.statistics == base.statistics and padded.metrics == base.metrics
     assert padded.objective == base.objective and padded.correlation == base.correlation
+
+
+def test_a_cos_d_table_changes_no_result():
+    """A MERL table's rows share few values of cos_d, so its features keep a table of them and
+    every Fresnel factor is gathered from it; the cost, the normal equations, the sandwich's
+    meat, the residual vector and the model values equal those computed row by row.  Scattered
+    directions keep no table."""
+    from conftest import DATA
+
+    from fitter import load
+    from fitter.fit.engine import prepare
+
+    m = load(DATA / "gold-ggx.binary.gz").valid().subsample(20000, 0)
+    v, model, loss, layout, guess = prepare(m, "lambert+ggx*fresnel+ggx*dielectric", "ngan", None, None, (), 0)
+    tabled = problem.build_problem(v, model, loss, layout)
+    f = tabled.feats
+    assert f.d_table is not None and f.d_index is not None
+    assert 4 * f.d_table.shape[0] <= f.cos_d.shape[0]
+    np.testing.assert_array_equal(np.asarray(f.d_table)[np.asarray(f.d_index)], np.asarray(f.cos_d))
+    rows = dataclasses.replace(tabled, feats=dataclasses.replace(f, d_index=None, d_table=None))
+    u = jax.numpy.asarray(layout.pack(guess))
+    for name, fn in (("normal equations", lambda p: p.normal_equations(u)), ("sandwich", lambda p: p.sandwich_terms(u)),
+                     ("residuals", lambda p: p.residuals(u)),
+                     ("model", lambda p: p.model.eval_features(layout.unpack(u), p.feats))):
+        got, want = (jax.tree.leaves(jax.jit(fn)(p)) for p in (tabled, rows))
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-13, atol=0, err_msg=name)
+    scattered = synthetic.scattered_measurement(SPEC, P, n=20000, seed=3)
+    assert problem.padded_features(scattered).d_table is None
 
 
 def test_model_on_padded_rows_equals_traced_evaluation():

@@ -570,13 +570,19 @@ def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS
     problems = [build_problem(d, model_obj, loss_obj, lay, robust, f_scale, feats=fe)
                 for d, (_, _, _, lay, _), fe in zip(datas, preps, feats, strict=False)]
     n_max = max(p.td.shape[1] for p in problems)
+    # cos_d tables in lock step only when every measurement has one, all padded to the longest
+    tabled = all(p.feats.d_table is not None for p in problems)
+    u_max = max(p.feats.d_table.shape[0] for p in problems) if tabled else 0  # pyright: ignore[reportOptionalMemberAccess]
+
+    def pad(a, k, val):
+        return jnp.pad(a, [(0, 0)] * (a.ndim - 1) + [(0, k)], constant_values=val)
 
     def padded(p):
-        k = n_max - p.td.shape[1]
-        f = p.feats
-        pad = lambda a, val: jnp.pad(a, [(0, 0)] * (a.ndim - 1) + [(0, k)], constant_values=val)  # noqa
-        return (type(f)(*(pad(a, 1.0) for a in (f.cos_i, f.cos_o, f.cos_h, f.cos_d, f.cos_r))),
-                pad(p.td, 0.0), pad(p.rw, 0.0))
+        k, f = n_max - p.td.shape[1], p.feats
+        rows = f.rows(lambda a: pad(a, k, 0 if a.dtype.kind == "i" else 1.0))  # padding rows read entry 0
+        rows = dataclasses.replace(rows, d_table=pad(f.d_table, u_max - f.d_table.shape[0], 1.0)) if tabled else \
+            dataclasses.replace(rows, d_index=None, d_table=None)
+        return rows, pad(p.td, k, 0.0), pad(p.rw, k, 0.0)
 
     stacked = [padded(p) for p in problems]
     feats = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[s[0] for s in stacked])

@@ -99,9 +99,9 @@ class Problem:
             out[spec.name] = v[None] if spec.per_channel else v
         return out
 
-    def _channel_residual(self, u_local, fixed_c, f: Features, td, rw):
+    def _channel_residual(self, u_local, fixed_c, f: Features, td, rw, fresnel=None):
         p = self.channel_params(u_local, fixed_c)
-        rho = self.model1.eval_features(p, f)[:, 0]
+        rho = self.model1.eval_features(p, f, fresnel)[:, 0]
         r = rw * (self.loss.transform(rho, f.cos_i) - td)
         return robustify(r, self.robust, self.f_scale)
 
@@ -134,15 +134,31 @@ class Problem:
         eye = jnp.eye(L)
         C_ = self.chunk
         nchunk = self.td.shape[1] // C_
+        f_all = self.feats
+        tabled = f_all.d_index is not None and f_all.d_table is not None
 
         def channel(u_l, fixed_c, td, rw):
+            if tabled:
+                # the Fresnel factors at the distinct cos_d values, and their tangents, once per
+                # pass; each chunk gathers its rows' values and tangents from these tables
+                def tables(ul):
+                    return self.model1.fresnel_tables(self.channel_params(ul, fixed_c), f_all.d_table)
+
+                tabs = tables(u_l)
+                tabs_t = jax.vmap(lambda t: jax.jvp(tables, (u_l,), (t,))[1])(eye)
+            else:
+                tabs, tabs_t = (), ()
+
             def chunk(carry, k):
                 A, g, ss = carry[:3]
                 sl = lambda a: jax.lax.dynamic_slice_in_dim(a, k * C_, C_)  # noqa: E731
-                f = Features(*(sl(a) for a in (self.feats.cos_i, self.feats.cos_o, self.feats.cos_h,
-                                                self.feats.cos_d, self.feats.cos_r)))
-                fn = lambda ul: self._channel_residual(ul, fixed_c, f, sl(td), sl(rw))  # noqa: E731
-                r, J = jax.vmap(lambda t: jax.jvp(fn, (u_l,), (t,)), out_axes=(None, 0))(eye)
+                f = f_all.rows(sl)
+
+                def fn(ul, tb):
+                    fres = tuple(x[f.d_index] for x in tb) if tabled else None
+                    return self._channel_residual(ul, fixed_c, f, sl(td), sl(rw), fres)
+
+                r, J = jax.vmap(lambda t, tt: jax.jvp(fn, (u_l, tabs), (t, tt)), out_axes=(None, 0))(eye, tabs_t)
                 if with_meat:
                     Jr = J * r[None, :]
                     B = carry[3] + Jr @ Jr.T
@@ -173,13 +189,35 @@ jax.tree_util.register_dataclass(
     meta_fields=["model", "model1", "loss", "layout", "robust", "f_scale", "chunk"])
 
 
-def padded_features(m: Measurement) -> Features:
-    """The direction features of ``m``'s valid samples padded to their bucket length, on the
-    device: what every problem and model evaluation of one fit shares (:func:`build_problem`'s
-    ``feats``, :func:`eval_padded`), computed once per fit instead of once per use."""
+def padded_features(m: Measurement, total: int | None = None) -> Features:
+    """The direction features of ``m``'s valid samples padded to their bucket length (or
+    ``total`` rows), on the device, with the table of distinct cos_d values where it pays
+    (:func:`cos_d_table`): what every problem and model evaluation of one fit shares
+    (:func:`build_problem`'s ``feats``, :func:`eval_padded`), computed once per fit instead of
+    once per use."""
     m = m.valid()
-    total = bucket(m.n_samples)
-    return features(pad_rows(m.wi, total, UP), pad_rows(m.wo, total, UP))
+    total = bucket(m.n_samples) if total is None else total
+    return cos_d_table(features(pad_rows(m.wi, total, UP), pad_rows(m.wo, total, UP)))
+
+
+TABLE_FRACTION = 4  # a cos_d table is kept when its padded length is at most a quarter of the rows'
+
+
+def cos_d_table(f: Features) -> Features:
+    """``f`` with the distinct values of cos_d (padded with 1, a bucket length) and each row's
+    index into them, when those are few (at most a quarter of the rows, after padding): a
+    Fresnel factor is then evaluated once per distinct value and gathered, the same formula at
+    the same values.  A MERL table's 1.1 M rows hold 3,228 values of cos_d, and the complex
+    Fresnel factor with its tangents was two thirds of every normal-equation pass.  Rows of
+    scattered directions have as many values as rows, and keep no table."""
+    cos_d = np.asarray(f.cos_d)
+    values, index = np.unique(cos_d, return_inverse=True)
+    size = bucket(len(values))
+    if size * TABLE_FRACTION > len(cos_d):
+        return f
+    # on the device once (device_put compiles nothing), not copied at every call
+    return dataclasses.replace(f, d_index=jax.device_put(index.astype(np.int32).reshape(cos_d.shape)),
+                               d_table=jax.device_put(pad_rows(values, size, 1.0)))
 
 
 def eval_padded(model: Model, params: dict, feats: Features, n: int) -> np.ndarray:
@@ -226,7 +264,7 @@ def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: La
     if fine and total > CHUNK:
         raise ValueError(f"a finely padded problem holds at most {CHUNK} samples, not {n}")
     if feats is None:
-        feats = features(pad_rows(m.wi, total, UP), pad_rows(m.wo, total, UP))
+        feats = padded_features(m, total)
     elif feats.cos_i.shape[0] != total:
         raise ValueError(f"features of {feats.cos_i.shape[0]} rows for a problem of {total}")
     w = np.ones(n) if m.weight is None else np.asarray(m.weight, float)

@@ -32,7 +32,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Float, Int
 
 from .. import geometry
 from .microfacet import DISTRIBUTIONS
@@ -50,6 +50,19 @@ class Features:
     cos_h: Float[Array, " N"]  # N . H
     cos_d: Float[Array, " N"]  # wi . H  (= wo . H)
     cos_r: Float[Array, " N"]  # wo . reflect(wi, N)  (the seed's V.R)
+    # optional: the distinct values of cos_d (padded) and each row's index into them, where a
+    # table has few (a MERL table's 1.1 M rows hold 3,228): a Fresnel factor, which depends on
+    # cos_d alone, is then computed once per distinct value (:func:`fitter.fit.problem.cos_d_table`)
+    d_index: Int[Array, " N"] | None = None
+    d_table: Float[Array, " U"] | None = None
+
+    def rows(self, cut) -> Features:
+        """The features of some rows, ``cut`` applied to every per-row array (the table is whole)."""
+        return Features(*(cut(getattr(self, k)) for k in ROW_FIELDS),
+                        d_index=None if self.d_index is None else cut(self.d_index), d_table=self.d_table)
+
+
+ROW_FIELDS = ("cos_i", "cos_o", "cos_h", "cos_d", "cos_r")
 
 
 def features(wi: Float[ArrayLike, "N 3"], wo: Float[ArrayLike, "N 3"]) -> Features:

@@ -114,15 +114,33 @@ class Model:
                                   f" ({self.n_channels} channels), got {a.size}") from None
         return out
 
-    def eval_features(self, p: dict, f: Features) -> Float[Array, "N C"]:
-        """rho (1/sr), shape (N, C), from precomputed direction features."""
+    @staticmethod
+    def _own(t: Term, p: dict) -> dict:
+        """A term's parameters under their unprefixed names."""
+        return {name[len(t.prefix):]: p[name] for name in p if name.startswith(t.prefix)} if t.prefix else p
+
+    def fresnel_tables(self, p: dict, cos_d) -> tuple:
+        """Each Fresnel term's reflectance (in term order) at the values ``cos_d`` (U,): arrays
+        broadcasting to ``(U, C)``."""
+        return tuple(t.fresnel(self._own(t, p), cos_d[..., None]) for t in self.terms if t.fresnel is not None)
+
+    def eval_features(self, p: dict, f: Features, fresnel: tuple | None = None) -> Float[Array, "N C"]:
+        """rho (1/sr), shape (N, C), from precomputed direction features.
+
+        ``fresnel``: the Fresnel factors at the rows, one per Fresnel term, when the caller has
+        them (the normal-equation pass gathers them from tables it differentiates once per pass);
+        otherwise they come from ``f``'s table of distinct cos_d values when it has one (the
+        same formula at the same values: one evaluation per distinct value, not per row), or are
+        computed row by row."""
+        if fresnel is None and f.d_index is not None and f.d_table is not None:
+            fresnel = tuple(tab[f.d_index] for tab in self.fresnel_tables(p, f.d_table))
         total: Any = 0.0
+        factors = iter(fresnel or ())
         for t in self.terms:
-            local = {name[len(t.prefix):]: p[name] for name in p if name.startswith(t.prefix)} \
-                if t.prefix else p
+            local = self._own(t, p)
             v = t.lobe(local, f)
             if t.fresnel is not None:
-                v = v * t.fresnel(local, f.cos_d[..., None])
+                v = v * (next(factors) if fresnel is not None else t.fresnel(local, f.cos_d[..., None]))
             total = total + v
         n = f.cos_i.shape[0]
         return jnp.broadcast_to(total, (n, self.n_channels))
