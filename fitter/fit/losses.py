@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._shapes import CHUNK, bucket, pad_rows
 from ..registry import Registry
 
 CUBE_EPS = 1e-8
@@ -57,6 +58,13 @@ class Loss:
         return sqrt_w * r
 
 
+def _cbrt(x):
+    """``x^(1/3)`` for ``x > 0`` as ``exp(log(x) / 3)``: XLA's float64 ``cbrt`` took 4-5x as long
+    on this CPU (0.09 s against 0.02 s for 6.7 M values, most of the metrics' time), for values
+    within 1.1e-15 relative of it."""
+    return jnp.exp(jnp.log(x) * (1.0 / 3.0))
+
+
 LOSSES: Registry[Loss] = Registry("loss")
 _ident = lambda rho, c: rho  # noqa: E731
 _one = lambda rho, c: jnp.ones_like(rho)  # noqa: E731
@@ -66,8 +74,8 @@ for _loss in (
     Loss("log", "log(1 + rho_m cos_i) - log(1 + rho_d cos_i) (Low et al. 2012)",
          lambda rho, c: jnp.log1p(jnp.maximum(rho * c, -0.999999)), lambda rho, c: c / (1 + rho * c)),
     Loss("cuberoot", f"(rho_m cos_i + {CUBE_EPS:g})^(1/3) - (rho_d cos_i + {CUBE_EPS:g})^(1/3) (Fores et al. 2012)",
-         lambda rho, c: jnp.cbrt(jnp.maximum(rho * c, 0.0) + CUBE_EPS),
-         lambda rho, c: c / (3 * jnp.cbrt(jnp.maximum(rho * c, 0) + CUBE_EPS) ** 2)),
+         lambda rho, c: _cbrt(jnp.maximum(rho * c, 0.0) + CUBE_EPS),
+         lambda rho, c: c / (3 * _cbrt(jnp.maximum(rho * c, 0) + CUBE_EPS) ** 2)),
     Loss("relative", f"(rho_m - rho_d) / (rho_d + {REL_FLOOR:g})", _ident, _one, relative=True),
     Loss("l2", "rho_m - rho_d", _ident, _one),
 ):
@@ -96,8 +104,6 @@ def robustify(r, kind: str | None, f_scale: float):
 def metrics(rho_m, rho_d, cos_i, solid_angle, mask) -> dict[str, float]:
     """All metrics (see module docstring), arrays (N, C), mask (N,); the rows are padded to a bucket
     length (masked out) so that one executable serves every table size."""
-    from .._shapes import bucket, pad_rows
-
     n = len(mask)
     t = bucket(n)
     out = _metrics(*(pad_rows(np.asarray(a, float), t) for a in (rho_m, rho_d, cos_i, solid_angle)),
@@ -107,15 +113,21 @@ def metrics(rho_m, rho_d, cos_i, solid_angle, mask) -> dict[str, float]:
 
 @jax.jit
 def _metrics(rho_m, rho_d, cos_i, solid_angle, mask):
-    m = mask[:, None] * jnp.ones_like(rho_d)
-    n = jnp.maximum(m.sum(), 1)
-    out = {}
-    for name in METRICS:
-        loss = LOSSES[name]
-        r = loss.residual(rho_m, rho_d, cos_i[:, None], 1.0)
-        if loss.solid_angle:
-            w = solid_angle[:, None] * m
-            out[name] = jnp.sqrt((w * r * r).sum() / jnp.maximum(w.sum(), 1e-300))
-        else:
-            out[name] = jnp.sqrt((m * r * r).sum() / n)
-    return out
+    # in steps of one chunk (a bucket length is a whole number of them): every metric's sums in
+    # one pass whose arrays stay in the cache, 0.073 s for a full MERL table against 0.141 s as
+    # whole-array operations
+    K = min(CHUNK, rho_m.shape[0])
+
+    def step(carry, k):
+        rm, rd, ci, sa, mk = (jax.lax.dynamic_slice_in_dim(a, k * K, K) for a in (rho_m, rho_d, cos_i, solid_angle, mask))
+        m = mk[:, None] * jnp.ones_like(rd)
+        w = sa[:, None] * m
+        weights = [w if LOSSES[name].solid_angle else m for name in METRICS]
+        num = jnp.stack([(wt * LOSSES[name].residual(rm, rd, ci[:, None], 1.0) ** 2).sum()
+                         for name, wt in zip(METRICS, weights, strict=True)])
+        return (carry[0] + num, carry[1] + jnp.stack([wt.sum() for wt in weights])), None
+
+    zeros = jnp.zeros(len(METRICS))
+    (num, den), _ = jax.lax.scan(step, (zeros, zeros), jnp.arange(rho_m.shape[0] // K))
+    rms = jnp.sqrt(num / jnp.maximum(den, 1e-300))
+    return {name: rms[i] for i, name in enumerate(METRICS)}
