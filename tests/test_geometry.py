@@ -71,6 +71,18 @@ def test_merl_bin_lookup_at_centres_and_edges():
     assert merl.phi_d_index(-np.pi / 2 + 1e-9) == merl.phi_d_index(np.pi / 2 + 1e-9)
 
 
+def test_merl_grid_directions_are_the_general_maps_bit_for_bit():
+    """The loader's directions read each angle's sine and cosine from a table of 90 or 180: they
+    must be the general Rusinkiewicz map's, to the last bit, at every bin (chunk edges included)."""
+    flat = np.arange(merl.N_BINS)
+    wi, wo = merl.grid_directions(flat, chunk=100_003)
+    th, td, pd = merl.bin_centres()
+    i_th, i_td, i_pd = np.unravel_index(flat, (90, 90, 180))
+    wi0, wo0 = geometry.rusinkiewicz_to_directions(th[i_th], td[i_td], pd[i_pd])
+    np.testing.assert_array_equal(wi, wi0)
+    np.testing.assert_array_equal(wo, wo0)
+
+
 def test_merl_solid_angles_integrate_to_the_full_measure():
     # integral over theta_h, theta_d in [0, pi/2], phi_d in [0, pi) of 4 cos td sin th sin td
     # = 4 * 1 * (1/2) * pi = 2 pi; midpoint rule on MERL's bins (the function the loader uses)

@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import geometry
 from ..atomic import atomic_path
 from ..errors import InputError
 from ..measurement import Grid, Measurement, Meta
@@ -74,13 +73,25 @@ def _split(flat):
 
 def grid_directions(flat, chunk: int = 1 << 16):
     """``(wi, wo)`` at the bin centres of the given flat indices (computed in chunks, so the
-    temporaries stay small next to the table)."""
+    temporaries stay small next to the table).
+
+    The arithmetic of :func:`fitter.geometry.rusinkiewicz_to_directions` (``phi_h = 0``), with
+    each angle's sine and cosine read from its axis' table (90, 90 and 180 values) instead of
+    computed for every bin: the same numbers bit for bit (tested), in a fraction of the time."""
     th, td, pd = bin_centres()
+    s_th, c_th, s_td, c_td, s_pd, c_pd = np.sin(th), np.cos(th), np.sin(td), np.cos(td), np.sin(pd), np.cos(pd)
     n = len(flat)
     wi, wo = np.empty((n, 3)), np.empty((n, 3))
     for a in range(0, n, chunk):
         i_th, i_td, i_pd = _split(np.asarray(flat[a:a + chunk], np.int64))
-        wi[a:a + chunk], wo[a:a + chunk] = geometry.rusinkiewicz_to_directions(th[i_th], td[i_td], pd[i_pd])
+        st, ct, sd = s_th[i_th], c_th[i_th], s_td[i_td]
+        dx, dy, dz = sd * c_pd[i_pd], sd * s_pd[i_pd], c_td[i_td]  # d = spherical_to_vector(td, pd)
+        x, z = ct * dx + st * dz, -st * dx + ct * dz  # d rotated about y by th (y stays dy)
+        # wo = reflect(wi, h), h = (sin th, 0, cos th): 2 (h.wi) h - wi, h.wi summed as dot() does
+        k = 2.0 * (st * x + ct * z)
+        i = slice(a, a + chunk)
+        wi[i, 0], wi[i, 1], wi[i, 2] = x, dy, z
+        wo[i, 0], wo[i, 1], wo[i, 2] = k * st - x, -dy, k * ct - z
     return wi, wo
 
 
