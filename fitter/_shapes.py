@@ -45,3 +45,11 @@ def pad_rows(a: ArrayLike, total: int, value: float | np.ndarray = 0.0) -> np.nd
 
 
 UP = np.array([0.0, 0.0, 1.0])  # a padding direction: the normal, where every model is finite
+
+
+def by_column(fn, a) -> np.ndarray:
+    """``fn`` (an array -> number reduction) of each column of a 2-D array.  NumPy reduces an
+    ``(N, 3)`` array along axis 0 with an inner loop of three: a MERL table's per-channel minimum
+    took 42 ms that way against 4.6 ms column by column."""
+    a = np.asarray(a)
+    return np.array([fn(a[:, c]) for c in range(a.shape[1])])

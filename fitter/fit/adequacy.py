@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import geometry
+from .._shapes import by_column
 
 CORR_LIMIT = 0.999
 VIF_LIMIT = 1e5
@@ -157,7 +158,7 @@ def measure(v, rho_m, feats=None) -> dict:
     out["structure"] = max(0.0, (num - cells * s2) / max(z.size * s2, 1e-300)) if cells else 0.0
     out["worst"] = worst
 
-    top = m >= np.quantile(m, 0.99, axis=0, keepdims=True)
+    top = m >= by_column(lambda x: np.quantile(x, 0.99), m)[None, :]
     regions = {"retro-reflection": ((td < np.radians(10)) & (th > np.radians(20)))[:, None] & clear,
                "grazing": ((td > np.radians(70)) | (np.maximum(ti, to) > np.radians(75)))[:, None] & clear,
                "specular peak": top & clear}

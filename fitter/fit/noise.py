@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._shapes import by_column
 from ..settings import NOISE
 
 NOISE_MODELS = NOISE  # the one list of noise forms (fitter.settings)
@@ -185,7 +186,7 @@ def median_abs(values) -> np.ndarray:
     hit = _MEDIANS.get(key)
     if hit is not None and hit[0]() is values:
         return hit[1]
-    med = np.median(np.abs(np.asarray(values, float)), axis=0)
+    med = by_column(np.median, np.abs(np.asarray(values, float)))
     if isinstance(values, np.ndarray) and not values.flags.writeable:
         if len(_MEDIANS) >= 8:
             _MEDIANS.clear()
@@ -198,7 +199,7 @@ def negligible(residuals, values, tol: float = 1e-9) -> bool:
     weights from a zero noise estimate would only amplify round-off."""
     e = np.asarray(residuals, float)
     scale = np.maximum(median_abs(values), 1e-300)
-    return bool(np.all(np.sqrt(np.mean(e * e, axis=0)) <= tol * scale))
+    return bool(np.all(np.sqrt(by_column(lambda x: np.einsum("i,i->", x, x), e) / len(e)) <= tol * scale))
 
 
 def provisional(values) -> NoiseEstimate:
@@ -217,6 +218,6 @@ def changed(old: NoiseEstimate, new: NoiseEstimate, rho, tol: float = 0.1) -> bo
     ``x = rho^2``, so its extremes over the samples are at the smallest and the largest ``|rho|``:
     two values per channel decide it, not a sigma for each of the samples."""
     r = np.abs(np.asarray(rho, float))
-    ends = np.stack([r.min(axis=0), r.max(axis=0)])
+    ends = np.stack([by_column(np.min, r), by_column(np.max, r)])
     s0, s1 = old.sigma(ends), new.sigma(ends)
     return bool(np.max(np.abs(s1 / np.maximum(s0, 1e-300) - 1.0)) > tol)
