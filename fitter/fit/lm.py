@@ -80,6 +80,8 @@ class LMState(NamedTuple):
     nu: jnp.ndarray
     it: jnp.ndarray
     result: jnp.ndarray  # a RESULTS integer
+    cost0: jnp.ndarray  # the cost at the start (the exact-data test's reference)
+    started: jnp.ndarray  # whether the start's pass is done
 
 
 def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-10, gtol=1e-10,
@@ -87,8 +89,10 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
     """Minimise 0.5 |r(u)|^2 given ``normal_equations(u) -> (cost, J^T J, J^T r)``.
 
     Returns ``(u, cost, J^T J, iterations, outcome)`` at the solution (outcome: :class:`RESULTS`).
-    """
-    cost0, A0, g0 = normal_equations(u0)
+
+    The loop's first turn makes the pass at ``u0`` itself, so the compiled program holds one copy
+    of the pass, not two (one before the loop, one inside it): the pass is nearly all of its code,
+    so the program compiles in less time on a fresh machine and loads from the cache in less."""
 
     def cond(s: LMState):
         return s.result == RESULTS.running
@@ -96,7 +100,7 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
     def body(s: LMState):
         d = jnp.maximum(jnp.diag(s.A), 1e-12 * jnp.maximum(jnp.max(jnp.diag(s.A)), 1e-300))
         M = s.A + s.lam * jnp.diag(d)
-        delta = -jax.scipy.linalg.solve(M, s.g, assume_a="pos")
+        delta = jnp.where(s.started, -jax.scipy.linalg.solve(M, s.g, assume_a="pos"), 0.0)
         u_new = s.u + delta
         cost_new, A_new, g_new = normal_equations(u_new)
         predicted = -(delta @ s.g) - 0.5 * delta @ (s.A @ delta)
@@ -119,17 +123,23 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
         # through, three to eleven wasted passes over the data, or the solve "stalled" at its optimum
         f_conv = (ok & (actual <= ftol * s.cost)) | (
             (jnp.abs(actual) <= ftol * s.cost) & (predicted <= ftol * s.cost) & (0.5 * rho <= 1.0))
-        result = RESULTS.where((cost <= EXACT_REDUCTION * cost0) | (cost <= EXACT_COST), RESULTS.exact,
+        result = RESULTS.where((cost <= EXACT_REDUCTION * s.cost0) | (cost <= EXACT_COST), RESULTS.exact,
                  RESULTS.where(f_conv, RESULTS.ftol,
                  RESULTS.where(ok & small_step, RESULTS.xtol,
                  RESULTS.where(small_grad, RESULTS.gtol,
                  RESULTS.where(it >= max_iter, RESULTS.max_iter,
                  RESULTS.where(lam > STALL_DAMPING, RESULTS.stalled, RESULTS.running))))))
-        return LMState(u, cost, A, g, lam, nu, it, result)
+        stepped = LMState(u, cost, A, g, lam, nu, it, result, s.cost0, s.started)
+        # the first turn: the start's pass, taken as the state
+        start = RESULTS.where(cost_new <= EXACT_COST, RESULTS.exact,
+                              RESULTS.where(jnp.isfinite(cost_new), RESULTS.running, RESULTS.nonfinite))
+        first = LMState(s.u, cost_new, A_new, g_new, s.lam, s.nu, s.it, start, cost_new, jnp.asarray(True))
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(s.started, a, b), stepped, first)
 
-    start = RESULTS.where(cost0 <= EXACT_COST, RESULTS.exact,
-                          RESULTS.where(jnp.isfinite(cost0), RESULTS.running, RESULTS.nonfinite))
-    s0 = LMState(u0, cost0, A0, g0, jnp.asarray(lam0, u0.dtype), jnp.asarray(2.0, u0.dtype),
-                 jnp.asarray(0), start)
+    P = u0.shape[0]
+    dtype = u0.dtype
+    s0 = LMState(u0, jnp.asarray(jnp.inf, dtype), jnp.eye(P, dtype=dtype), jnp.zeros(P, dtype),
+                 jnp.asarray(lam0, dtype), jnp.asarray(2.0, dtype), jnp.asarray(0), RESULTS.where(True, RESULTS.running, 0),
+                 jnp.asarray(jnp.inf, dtype), jnp.asarray(False))
     s = jax.lax.while_loop(cond, body, s0)
     return s.u, s.cost, s.A, s.it, s.result
