@@ -129,14 +129,15 @@ def measure(v, rho_m, feats=None) -> dict:
 
     d = np.asarray(v.values, float)
     m = np.asarray(rho_m, float)
-    sigma = v.sigma if v.sigma is not None else noise_model.estimate(d - m, m, "auto").sigma(m)
+    sigma = v.sigma if v.sigma is not None else noise_model.estimate_at(d, m, "auto").sigma(m)
     sigma = np.maximum(np.asarray(sigma, float), 1e-300)
     z = (d - m) / sigma
     clear = d > 3 * sigma
     tiny = 1e-300
-    lr = np.log(np.maximum(d, tiny) / np.maximum(m, tiny))
+    ratio = np.maximum(d, tiny) / np.maximum(m, tiny)  # data / fit; its logarithm only where it is read
     n_clear = int(clear.sum())
-    out: dict = {"n_clear": n_clear, "off_by": float(np.mean(np.abs(lr[clear]) > np.log(OFF_BY))) if n_clear else 0.0}
+    off = (ratio > OFF_BY) | (ratio < 1.0 / OFF_BY)  # |log ratio| > log 2
+    out: dict = {"n_clear": n_clear, "off_by": float(np.count_nonzero(off & clear) / n_clear) if n_clear else 0.0}
 
     th, td, ti, to = _angles(v, feats)
     ih = np.clip((np.sqrt(th / (np.pi / 2)) * 8).astype(int), 0, 7)
@@ -162,7 +163,8 @@ def measure(v, rho_m, feats=None) -> dict:
     regions = {"retro-reflection": ((td < np.radians(10)) & (th > np.radians(20)))[:, None] & clear,
                "grazing": ((td > np.radians(70)) | (np.maximum(ti, to) > np.radians(75)))[:, None] & clear,
                "specular peak": top & clear}
-    out["regions"] = {name: float(np.exp(np.median(lr[sel]))) for name, sel in regions.items() if sel.sum() >= 5}
+    out["regions"] = {name: float(np.exp(np.median(np.log(ratio[sel])))) for name, sel in regions.items()
+                      if sel.sum() >= 5}
     return out
 
 

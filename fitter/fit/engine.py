@@ -358,7 +358,7 @@ def model_rho(v: Measurement, model, layout, u, feats=None) -> np.ndarray:
 def weight_by_noise(v, model, layout, u, form, seed=0, feats=None):
     """``(measurement with sigma from the noise model at u, the estimate, rho at u)``."""
     rho = model_rho(v, model, layout, u, feats)
-    est = noise_model.estimate(v.values - rho, rho, form, seed)
+    est = noise_model.estimate_at(v.values, rho, form, seed)
     return _with_sigma(v, est.sigma(rho)), est, rho
 
 
