@@ -181,6 +181,27 @@ def test_batched_fit_equals_individual_fits():
         np.testing.assert_allclose(b.parameters["exponent"].value, single.parameters["exponent"].value, rtol=1e-4)
 
 
+@pytest.mark.slow(seconds=10)
+def test_batched_fits_of_tables_with_cos_d_tables_equal_individual_fits():
+    """Two MERL subsamples of different padded lengths: each keeps a table of its distinct cos_d
+    values, which the lock-step solve pads to one length (as it pads the rows)."""
+    from conftest import DATA
+
+    from fitter import load
+    from fitter.fit.problem import padded_features
+
+    full = load(DATA / "gold-ggx.binary.gz").valid()
+    ms = [full.subsample(n, i) for i, n in enumerate((20000, 40000))]
+    tables = [padded_features(m).d_table for m in ms]
+    assert all(t is not None for t in tables)
+    spec = "lambert+ggx*fresnel"
+    batch = fit_batch(ms, spec, loss="ngan", noise="none")
+    for m, b in zip(ms, batch, strict=True):
+        single = fit(m, spec, loss="ngan", noise="none")
+        assert abs(b.objective - single.objective) <= 1e-6 * single.objective
+        np.testing.assert_allclose(b.parameters["alpha"].value, single.parameters["alpha"].value, rtol=1e-4)
+
+
 def test_too_few_samples():
     m = scattered_measurement("lambert", {"kd": np.array([0.5, 0.5, 0.5])}, n=4, seed=1)
     with pytest.raises(FitterError, match="cannot determine 13 parameters"):
