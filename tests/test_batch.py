@@ -404,3 +404,20 @@ def test_a_sweeps_models_are_drawn_over_its_data_in_the_index(tmp_path):
     assert labels == [*order, "data"] and order[0] == "m00-lambert_ggx"
     lines = [ln for ln in fig.axes[0].get_lines() if ln.get_label() in order]
     assert len(lines) == 2 and all(np.isfinite(ln.get_ydata()).all() for ln in lines)
+
+
+def _allocator_tuned(env: dict) -> str:
+    code = "from fitter.batch.tasks import tune_allocator; print(tune_allocator(), tune_allocator())"
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return r.stdout.strip()
+
+
+def test_a_dask_workers_fixed_trim_threshold_is_undone():
+    """Dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536, which also pins glibc's mmap
+    threshold (a fit ran 2.4x slower); a task undoes it once per worker, and leaves a process
+    without that setting alone."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    linux = sys.platform.startswith("linux")
+    assert _allocator_tuned({**env, "MALLOC_TRIM_THRESHOLD_": "65536"}) == ("True True" if linux else "False False")
+    assert _allocator_tuned(env) == "False False"

@@ -8,8 +8,11 @@ output is written atomically by :mod:`fitter.atomic`.
 from __future__ import annotations
 
 import datetime
+import functools
 import hashlib
 import json
+import os
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -168,8 +171,30 @@ def run_task(t: dict) -> dict:
         return _failed(t, e, started, t0)
 
 
+@functools.cache
+def tune_allocator() -> bool:
+    """Undo a fixed glibc trim threshold in this worker, once: Dask's nanny starts every worker
+    with ``MALLOC_TRIM_THRESHOLD_=65536``, and any fixed trim threshold also fixes glibc's mmap
+    threshold at 128 KiB, so every data-sized temporary (26 MB for a MERL table's values) became
+    a fresh mapping, faulted in page by page and unmapped again.  A gold fit took 7.3 s in such a
+    process against 3.0 s, and 20 tables on a 2-worker Dask cluster twice as long as on a local
+    pool.  Arrays up to 64 MiB then come from the heap again, which keeps up to 1 GiB free before
+    trimming (more resident memory between tasks, for a fit at full speed).  True when it acted."""
+    if "MALLOC_TRIM_THRESHOLD_" not in os.environ or not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_mmap_threshold = -1, -3  # glibc's mallopt parameters
+        return bool(libc.mallopt(m_mmap_threshold, 64 << 20)) and bool(libc.mallopt(m_trim_threshold, 1 << 30))
+    except (OSError, AttributeError):  # not glibc
+        return False
+
+
 def run_group(tasks: list[dict]) -> list[dict]:
     """Several tasks with identical settings: one vmapped solve where possible (``vmap: true``)."""
+    tune_allocator()
     if len(tasks) == 1:
         return [run_task(tasks[0])]
     from ..fit import fit_batch
