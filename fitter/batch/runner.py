@@ -140,14 +140,16 @@ def rank(entries: dict, tasks: list[Task], rank_by: str) -> dict:
 
 # -- executors ----------------------------------------------------------------------------------
 def worker_env(workers: int) -> dict:
-    """The environment a worker process needs: its share of the cores (XLA otherwise takes them all
-    in every worker).  Passed to the workers only; the driver's own environment is left alone."""
+    """The environment a worker process needs: XLA's Eigen thread pool (its matrix products)
+    single-threaded when a worker has one core of its own, so that the workers do not each spread
+    over every core.  Passed to the workers only; the driver's own environment is left alone, and
+    a user's own setting of that flag is kept.  (It used to add ``intra_op_parallelism_threads=N``
+    as well: XLA reads no such flag, and without the leading ``--`` it ignored the word.)"""
     per = max(1, (os.cpu_count() or 1) // workers)
     flags = os.environ.get("XLA_FLAGS", "")
-    if "intra_op_parallelism_threads" in flags:
+    if "xla_cpu_multi_thread_eigen" in flags:
         return {"XLA_FLAGS": flags}
-    return {"XLA_FLAGS": (flags + f" --xla_cpu_multi_thread_eigen={'true' if per > 1 else 'false'} "
-                                  f"intra_op_parallelism_threads={per}").strip()}
+    return {"XLA_FLAGS": (flags + f" --xla_cpu_multi_thread_eigen={'true' if per > 1 else 'false'}").strip()}
 
 
 def _init_worker(env: dict) -> None:
