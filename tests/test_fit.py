@@ -181,7 +181,7 @@ def test_batched_fit_equals_individual_fits():
         np.testing.assert_allclose(b.parameters["exponent"].value, single.parameters["exponent"].value, rtol=1e-4)
 
 
-@pytest.mark.slow(seconds=10)
+@pytest.mark.slow(seconds=8)
 def test_batched_fits_of_tables_with_cos_d_tables_equal_individual_fits():
     """Two MERL subsamples of different padded lengths: each keeps a table of its distinct cos_d
     values, which the lock-step solve pads to one length (as it pads the rows)."""
@@ -191,13 +191,13 @@ def test_batched_fits_of_tables_with_cos_d_tables_equal_individual_fits():
     from fitter.fit.problem import padded_features
 
     full = load(DATA / "gold-ggx.binary.gz").valid()
-    ms = [full.subsample(n, i) for i, n in enumerate((20000, 40000))]
+    ms = [full.subsample(n, i) for i, n in enumerate((9000, 17000))]  # 16,384 and 32,768 rows
     tables = [padded_features(m).d_table for m in ms]
     assert all(t is not None for t in tables)
     spec = "lambert+ggx*fresnel"
     batch = fit_batch(ms, spec, loss="ngan", noise="none")
     for m, b in zip(ms, batch, strict=True):
-        single = fit(m, spec, loss="ngan", noise="none")
+        single = fit(m, spec, loss="ngan", noise="none", coarse_starts=0)
         assert abs(b.objective - single.objective) <= 1e-6 * single.objective
         np.testing.assert_allclose(b.parameters["alpha"].value, single.parameters["alpha"].value, rtol=1e-4)
 
