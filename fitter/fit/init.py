@@ -54,7 +54,7 @@ def _bases_traced(model: Model, params: dict, f):
         p = dict(params)
         amp = t.prefix + ("kd" if not t.lobe.specular else "ks")
         p[amp] = jnp.ones(model.n_channels)
-        local = {k[len(t.prefix):]: v for k, v in p.items() if k.startswith(t.prefix)} if t.prefix else p
+        local = model.term_params(t, p)
         b = t.lobe(local, f)
         if t.fresnel is not None:
             b = b * t.fresnel(local, f.cos_d[:, None])

@@ -143,29 +143,27 @@ def _newton_in_box(e2, m2, form, x, lo, hi, free, max_iter):
     return x
 
 
-def _subsample(n: int, seed: int):
-    """The rows an estimate uses: a seeded subsample of :data:`MAX_SAMPLES`, or None for all."""
-    return np.random.default_rng(seed).choice(n, MAX_SAMPLES, replace=False) if n > MAX_SAMPLES else None
+def _drawn(seed: int, *arrays):
+    """The rows an estimate uses of each array: a seeded subsample of :data:`MAX_SAMPLES` rows
+    (the same rows for arrays of one length), or all of them."""
+    n = arrays[0].shape[0]
+    if n <= MAX_SAMPLES:
+        return arrays
+    idx = np.random.default_rng(seed).choice(n, MAX_SAMPLES, replace=False)
+    return tuple(a[idx] for a in arrays)
 
 
 def estimate_at(values, model_values, form: str = "auto", seed: int = 0) -> NoiseEstimate:
     """:func:`estimate` from the data and the model values: the same samples, drawn before the
     residuals are formed (no data-sized temporaries for the 50,000 rows it reads)."""
-    d, m = np.asarray(values, float), np.asarray(model_values, float)
-    idx = _subsample(d.shape[0], seed)
-    if idx is not None:
-        d, m = d[idx], m[idx]
+    d, m = _drawn(seed, np.asarray(values, float), np.asarray(model_values, float))
     return estimate(d - m, m, form, seed)
 
 
 def estimate(residuals, model_values, form: str = "auto", seed: int = 0) -> NoiseEstimate:
     """Maximum-likelihood ``a``, ``b`` per channel from residuals ``d - rho`` and model values
     ``rho`` (both (N, C), 1/sr)."""
-    e = np.asarray(residuals, float)
-    m = np.asarray(model_values, float)
-    idx = _subsample(e.shape[0], seed)
-    if idx is not None:
-        e, m = e[idx], m[idx]
+    e, m = _drawn(seed, np.asarray(residuals, float), np.asarray(model_values, float))
     m = np.abs(m)
     C = e.shape[1]
     a, b = np.zeros(C), np.zeros(C)

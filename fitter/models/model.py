@@ -115,14 +115,14 @@ class Model:
         return out
 
     @staticmethod
-    def _own(t: Term, p: dict) -> dict:
+    def term_params(t: Term, p: dict) -> dict:
         """A term's parameters under their unprefixed names."""
         return {name[len(t.prefix):]: p[name] for name in p if name.startswith(t.prefix)} if t.prefix else p
 
     def fresnel_tables(self, p: dict, cos_d) -> tuple:
         """Each Fresnel term's reflectance (in term order) at the values ``cos_d`` (U,): arrays
         broadcasting to ``(U, C)``."""
-        return tuple(t.fresnel(self._own(t, p), cos_d[..., None]) for t in self.terms if t.fresnel is not None)
+        return tuple(t.fresnel(self.term_params(t, p), cos_d[..., None]) for t in self.terms if t.fresnel is not None)
 
     def eval_features(self, p: dict, f: Features, fresnel: tuple | None = None) -> Float[Array, "N C"]:
         """rho (1/sr), shape (N, C), from precomputed direction features.
@@ -137,7 +137,7 @@ class Model:
         total: Any = 0.0
         factors = iter(fresnel or ())
         for t in self.terms:
-            local = self._own(t, p)
+            local = self.term_params(t, p)
             v = t.lobe(local, f)
             if t.fresnel is not None:
                 v = v * (next(factors) if fresnel is not None else t.fresnel(local, f.cos_d[..., None]))
