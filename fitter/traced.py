@@ -1,15 +1,17 @@
-"""Traced solvers kept on disk, so that a new process skips tracing and lowering them as well.
+"""Compiled programs kept on disk, so that a new process neither traces, lowers nor compiles them.
 
 JAX's persistent compilation cache (:mod:`fitter.cache`) saves the XLA compile, but every process
-still traces and lowers each function to find the cache key: for the coarse multi-start solve, the
-full Levenberg-Marquardt solve and the standard errors' pass that was about 1.3 s of a 7 s
-command-line fit, paid again by every process and every batch worker.  This module stores each of
-those programs as ``jax.export`` serialised StableHLO under a key built from what the trace depends
-on; a later process deserialises it (milliseconds), and its compile is a hit in JAX's cache.  The
-process that stores a program runs the same exported program, so every process runs the same
-HLO and gets the same numbers, bit for bit (tested).
+still traces and lowers each function to find the cache key: for the solvers, the standard
+errors' pass and the dozen small programs around them (features, data transforms, model values,
+metrics) that was about 0.8 s of a command-line fit, paid again by every process and every batch
+worker.  This module stores each program's compiled executable
+(``jax.experimental.serialize_executable``) under a key built from what the trace depends on; a
+later process deserialises it and runs it at once (loading an executable is the one cost left:
+0.05-0.13 s for a solver, milliseconds for a small program).  The process that stores a program
+runs the executable it stores, so every process runs the same machine code and gets the same
+numbers, bit for bit (tested).
 
-The key must change whenever the traced program could: it holds
+The key must change whenever the compiled program could: it holds
 
 * the call site's own key (e.g. ``("lm", SolverOptions(...))``) and the function's qualified name;
 * each argument's static description (``trace_key()``: the model's spec and parameters, the loss,
@@ -17,16 +19,19 @@ The key must change whenever the traced program could: it holds
   its arrays;
 * a digest of fitter's own source files (a development checkout edited in place never loads a
   program of the old code), the jax and jaxlib versions (the folder, :func:`fitter.cache.location`),
-  the device, the ``XLA_FLAGS`` and the 64-bit mode.
+  the device, the host CPU's model and instruction-set flags (an executable compiled for one CPU
+  may not run on another sharing the folder), the ``XLA_FLAGS`` and the 64-bit mode.
 
 An argument without a ``trace_key`` (or one that returns None: a model with a lobe or a loss from
 outside fitter, whose code the digest does not cover) keeps the call in memory only.  A program
-``jax.export`` refuses (optimistix's solvers hold host callbacks) is marked so that later processes
-trace it once, not twice.  Anything that goes wrong reading or writing an entry is ignored (the
-call compiles as before); entries are written atomically and the folder keeps the
-:data:`MAX_ENTRIES` most recently used.  Like JAX's cache the folder is trusted (an entry holds a
-pickled output structure besides the StableHLO), which is why :func:`fitter.cache.enable` creates
-it private; whoever can write there can already replace JAX's cached executables.
+that cannot be serialised (a host callback in it: optimistix's solvers hold some) is marked so that
+later processes compile it the ordinary way at once.  Anything that goes wrong reading or writing
+an entry is ignored (the call compiles as before); entries are written atomically and the folder
+keeps the :data:`MAX_ENTRIES` most recently used.  Like JAX's cache the folder is trusted (an
+entry is a pickle), which is why :func:`fitter.cache.enable` creates it private; whoever can
+write there can already replace JAX's cached executables.
+
+:func:`jit` is ``jax.jit`` for fitter's small jitted functions with this store behind it.
 """
 from __future__ import annotations
 
@@ -34,7 +39,10 @@ import functools
 import hashlib
 import os
 import pickle
+import platform
+import re
 import threading
+from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -43,8 +51,8 @@ import numpy as np
 
 from . import cache
 
-SUFFIX = ".stablehlo"
-REFUSED = ".refused"  # a marker: jax.export could not serialise this program
+SUFFIX = ".xla"  # a serialised executable and its output structure
+REFUSED = ".refused"  # a marker: this program could not be serialised
 MAX_ENTRIES = 256
 FOLDER = "traced"  # inside fitter.cache.location()
 
@@ -80,6 +88,30 @@ def folder() -> Path | None:
     return None if base is None else base / FOLDER
 
 
+@functools.lru_cache(maxsize=1)
+def host_cpu() -> str:
+    """The host CPU's architecture, model name and instruction-set flags (``/proc/cpuinfo`` where
+    there is one), which compiled CPU code depends on."""
+    text = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            lines = [ln for ln in f.read(1 << 16).splitlines() if ln.startswith(("model name", "flags", "Features"))]
+        text = "\n".join(dict.fromkeys(lines))  # the first processor's lines (every core repeats them)
+    except OSError:
+        pass
+    return hashlib.sha256(f"{platform.machine()}\n{platform.processor()}\n{text}".encode()).hexdigest()
+
+
+def static_key(x) -> Any:
+    """A static argument's description for :func:`key`: its ``trace_key()``, or a plain value's
+    type and repr; None when it has neither (the call is not stored)."""
+    if hasattr(x, "trace_key"):
+        return x.trace_key()
+    if x is None or isinstance(x, bool | int | float | str):
+        return (type(x).__name__, repr(x))
+    return None
+
+
 def key(site: Any, fn: Callable, args: tuple) -> str | None:
     """The entry's name for calling ``fn(*args)`` at ``site``, or None when some argument has no
     stable description (the call is then compiled in memory only)."""
@@ -92,37 +124,36 @@ def key(site: Any, fn: Callable, args: tuple) -> str | None:
             if k is None:
                 return None
             static.append(k)
-        elif not hasattr(a, "shape"):
-            return None
         else:
             static.append("array")
     leaves = jax.tree_util.tree_flatten_with_path(args)[0]
+    if not all(hasattr(x, "shape") or isinstance(x, float | int) for _, x in leaves):
+        return None
     arrays = tuple((jax.tree_util.keystr(p), np.shape(x), str(jax.numpy.result_type(x))) for p, x in leaves)
     dev = jax.devices()[0]
     text = repr((site, fn.__module__, fn.__qualname__, tuple(static), arrays, code_digest(),
-                 dev.platform, dev.device_kind, len(jax.devices()), os.environ.get("XLA_FLAGS", ""),
+                 dev.platform, dev.device_kind, len(jax.devices()), host_cpu(), os.environ.get("XLA_FLAGS", ""),
                  bool(jax.config.read("jax_enable_x64"))))
     return hashlib.sha256(text.encode()).hexdigest()
 
 
 def load_or_compile(site: Any, fn: Callable, args: tuple) -> Callable:
     """``fn`` compiled for ``args`` as a callable: loaded from the store when an earlier process
-    stored it, else traced, stored where the call has a stable key, and compiled."""
+    stored it, else compiled, and stored where the call has a stable key."""
     import jax
 
     name = key(site, fn, args)
     where = folder() if name is not None else None
     if name is not None and where is not None and not (where / (name + REFUSED)).exists():
-        call = load(where, name, args)
+        call = load(where, name)
         if call is not None:
             return call
-        try:
-            call, exported, proto = compile_flat(fn, args)
-        except Exception:  # noqa: BLE001  (jax.export refuses the program, e.g. a host callback in it)
-            _touch(where / (name + REFUSED))  # so that later processes trace it once, not twice
+        call, blob = compile_flat(fn, args)
+        if blob is None:  # not serialisable (e.g. a host callback in it): later processes skip the try
+            _touch(where / (name + REFUSED))
         else:
-            store(where, name, exported, proto)
-            return call
+            store(where, name, blob)
+        return call
     return jax.jit(fn).lower(*args).compile()
 
 
@@ -135,11 +166,13 @@ def _touch(path: Path) -> None:
 
 
 def compile_flat(fn: Callable, args: tuple):
-    """``(call, exported, proto)``: ``fn`` traced and lowered once (``jax.export``) on the flat
-    leaves of ``args`` and compiled; ``call(*args)`` runs it with the output rebuilt.  ``proto``
-    is the output with zeros for leaves, the structure to rebuild with (a tree definition holding
-    an equinox module, a solver's outcome, does not survive pickling; its instance does)."""
+    """``(call, blob)``: ``fn`` compiled on the flat leaves of ``args``; ``call(*args)`` runs it
+    with the output rebuilt, and ``blob`` is the serialised executable with ``proto`` (the output
+    with zeros for leaves: the structure to rebuild with, since a tree definition holding an
+    equinox module, a solver's outcome, does not survive pickling while its instance does), or
+    None when the executable cannot be serialised."""
     import jax
+    from jax.experimental import serialize_executable
 
     leaves, in_tree = jax.tree_util.tree_flatten(args)
     holder = {}
@@ -149,52 +182,102 @@ def compile_flat(fn: Callable, args: tuple):
         out_leaves, holder["tree"] = jax.tree_util.tree_flatten(out)
         return out_leaves
 
-    exported = jax.export.export(jax.jit(flat))(*leaves)
+    lowered = jax.jit(flat).lower(*leaves)
+    targets = set(re.findall(r"custom_call\s*@([\w.]+)", lowered.as_text()))
+    compiled, fresh = _compile_fresh(lowered)
     tree = holder["tree"]
-    proto = jax.tree_util.tree_unflatten(tree, [0] * tree.num_leaves)
-    return _caller(exported, leaves, tree), exported, proto
+    blob = None
+    lapack = any(t.startswith("lapack_") for t in targets)
+    if fresh and all(t.startswith("lapack_") for t in targets):  # other custom calls (host callbacks): not stored
+        try:
+            proto = jax.tree_util.tree_unflatten(tree, [0] * tree.num_leaves)
+            blob = pickle.dumps((serialize_executable.serialize(compiled), proto, lapack))
+            if jax.tree_util.tree_structure(pickle.loads(blob)[1]) != tree:
+                blob = None  # the output's structure would not come back whole
+        except Exception:  # noqa: BLE001  (an unpicklable output: not stored)
+            blob = None
+    return _caller(compiled, tree), blob
 
 
-def _caller(exported, leaves, out_tree):
-    """The exported program compiled (JAX's persistent cache holds the compile) as a callable."""
+_COMPILING = threading.local()
+
+
+@functools.cache
+def _listen() -> None:
     import jax
 
-    compiled = jax.jit(exported.call).lower(*leaves).compile()
+    def on_event(event: str, **_):
+        if event == "/jax/compilation_cache/cache_hits":
+            _COMPILING.hit = True
 
+    jax.monitoring.register_event_listener(on_event)
+
+
+def _compile_fresh(lowered):
+    """``(compiled, fresh)``: the lowered program compiled without writing it to JAX's persistent
+    cache (the store is its home), and whether XLA compiled it here.  An executable JAX's cache
+    gave back must not be stored: serialised again it lacks its kernels (XLA:CPU keeps no object
+    code of a loaded executable), and a process that loads it fails with "Function ... not found"
+    (seen, and tested).  JAX's cache holds such a program only where an older fitter of the same
+    release wrote it; ``brdf-fit cache clear`` removes those."""
+    import contextlib
+
+    _listen()
+    _COMPILING.hit = False
+    try:
+        from jax._src import config as jax_config
+
+        no_write = jax_config.persistent_cache_min_compile_time_secs(float("inf"))
+    except Exception:  # noqa: BLE001  (another jax: JAX's cache then keeps a copy too)
+        no_write = contextlib.nullcontext()
+    with no_write:
+        compiled = lowered.compile()
+    return compiled, not _COMPILING.hit
+
+
+def _caller(compiled, out_tree):
     def call(*args):
+        import jax
+
         return jax.tree_util.tree_unflatten(out_tree, compiled(*jax.tree_util.tree_leaves(args)))
 
     return call
 
 
-def load(where: Path, name: str, args: tuple):
-    """The program ``name`` stored in ``where``, compiled for ``args``, as a callable; None when it
-    is missing or unreadable (a bad entry is deleted; the caller then traces afresh and stores it)."""
+def load(where: Path, name: str):
+    """The program ``name`` stored in ``where`` as a callable; None when it is missing or
+    unreadable (a bad entry is deleted; the caller then compiles afresh and stores it)."""
     path = where / (name + SUFFIX)
     if not path.is_file():
         return None
     try:
         import jax
+        from jax.experimental import serialize_executable
 
-        blob, proto = pickle.loads(path.read_bytes())
-        exported = jax.export.deserialize(bytearray(blob))
-        call = _caller(exported, jax.tree_util.tree_leaves(args), jax.tree_util.tree_structure(proto))
+        (payload, in_tree, out_tree), proto, lapack = pickle.loads(path.read_bytes())
+        if lapack:
+            _initialise_lapack()
+        compiled = serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
         os.utime(path)  # most recently used
-        return call
+        return _caller(compiled, jax.tree_util.tree_structure(proto))
     except Exception:  # noqa: BLE001  (a bad entry is a miss)
         path.unlink(missing_ok=True)
         return None
 
 
-def store(where: Path, name: str, exported, proto) -> Path | None:
-    """Write the program as entry ``name`` in ``where`` (atomically); returns its path, or None if
-    it could not."""
-    try:
-        import jax
+def _initialise_lapack() -> None:
+    """Load the LAPACK kernels XLA's CPU custom calls use (jax does it when it lowers one; an
+    executable loaded from the store calls them without any lowering, and crashes without
+    this).  0.2 s, once per process (it imports SciPy's LAPACK)."""
+    from jax._src.lax import linalg
 
-        blob = pickle.dumps((bytes(exported.serialize()), proto))
-        if jax.tree_util.tree_structure(pickle.loads(blob)[1]) != jax.tree_util.tree_structure(proto):
-            return None  # the output's structure would not come back whole
+    linalg.initialize_lapack()
+
+
+def store(where: Path, name: str, blob: bytes) -> Path | None:
+    """Write a serialised program as entry ``name`` in ``where`` (atomically); returns its path,
+    or None if it could not."""
+    try:
         where.mkdir(mode=0o700, exist_ok=True)
         path = where / (name + SUFFIX)
         tmp = where / f".{name}.{os.getpid()}.{threading.get_ident()}.tmp"  # one writer per file
@@ -202,8 +285,80 @@ def store(where: Path, name: str, exported, proto) -> Path | None:
         os.replace(tmp, path)
         _evict(where)
         return path
-    except Exception:  # noqa: BLE001  (a program that cannot be serialised is simply not stored)
+    except Exception:  # noqa: BLE001  (a program that cannot be written is simply not stored)
         return None
+
+
+class _Stored:
+    """A jitted function whose executables come from the store (see :func:`jit`)."""
+
+    MAX = 64  # executables kept per function (least recently used dropped)
+
+    def __init__(self, fn: Callable, static_argnums: tuple[int, ...]):
+        import jax
+
+        functools.update_wrapper(self, fn)
+        self.fn, self.static = fn, tuple(static_argnums)
+        self.plain = jax.jit(fn, static_argnums=self.static)  # under a trace, and for unstorable statics
+        self.memory: OrderedDict = OrderedDict()
+        self.lock = threading.Lock()
+        _STORED.append(self)
+
+    def __call__(self, *args):
+        import jax
+        from jax.core import Tracer
+
+        statics = tuple(args[i] for i in self.static)
+        dynamic = tuple(a for i, a in enumerate(args) if i not in self.static)
+        leaves, tree = jax.tree_util.tree_flatten(dynamic)
+        if any(isinstance(x, Tracer) for x in leaves):
+            return self.plain(*args)
+        sig = (statics, tree, tuple((np.shape(x), str(jax.numpy.result_type(x))) for x in leaves),
+               bool(jax.config.read("jax_enable_x64")))
+        with self.lock:
+            call = self.memory.get(sig)
+            if call is not None:
+                self.memory.move_to_end(sig)
+        if call is None:
+            static_keys = tuple(static_key(x) for x in statics)
+            if None in static_keys:
+                return self.plain(*args)
+            call = load_or_compile(("jit", static_keys), self._bound(statics), dynamic)
+            with self.lock:
+                self.memory[sig] = call
+                while len(self.memory) > self.MAX:
+                    self.memory.popitem(last=False)
+        return call(*dynamic)
+
+    def _bound(self, statics):
+        """``fn`` with the static arguments in place, named as ``fn`` (the store's key names it)."""
+        def bound(*dynamic):
+            it, st = iter(dynamic), iter(statics)
+            return self.fn(*(next(st) if i in self.static else next(it) for i in range(len(statics) + len(dynamic))))
+
+        bound.__module__, bound.__qualname__ = self.fn.__module__, self.fn.__qualname__
+        return bound
+
+
+_STORED: list[_Stored] = []
+
+
+def forget() -> None:
+    """Drop every executable :func:`jit` functions hold in memory (a test's "new process")."""
+    for f in _STORED:
+        with f.lock:
+            f.memory.clear()
+
+
+def jit(fn: Callable | None = None, *, static_argnums: int | tuple[int, ...] = ()) -> Any:
+    """``jax.jit`` (positional static arguments only) whose compiled programs are kept in the
+    store: a new process loads each (shape, statics) executable instead of tracing, lowering and
+    compiling it.  Static arguments are described by :func:`static_key` (a model, a loss, plain
+    values); one without a description, or a call under a trace, is an ordinary ``jax.jit`` call."""
+    nums = (static_argnums,) if isinstance(static_argnums, int) else tuple(static_argnums)
+    if fn is None:
+        return functools.partial(jit, static_argnums=nums)
+    return _Stored(fn, nums)
 
 
 def _evict(where: Path) -> None:
@@ -212,6 +367,7 @@ def _evict(where: Path) -> None:
 
     entries = sorted([*where.glob("*" + SUFFIX), *where.glob("*" + REFUSED)], key=lambda p: p.stat().st_mtime)
     stale = [p for p in where.glob(".*.tmp") if time.time() - p.stat().st_mtime > 3600]
+    stale += list(where.glob("*.stablehlo"))  # the StableHLO entries of releases before executables were stored
     for p in entries[:max(0, len(entries) - MAX_ENTRIES)] + stale:
         p.unlink(missing_ok=True)
 

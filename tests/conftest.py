@@ -58,3 +58,30 @@ def materialx_document(text: str):
     ok, msg = doc.validate()
     assert ok, msg
     return doc
+
+
+class Compiles:
+    """Counts XLA compilations and persistent-cache loads while active (both mean a new executable),
+    and, apart, traces to a jaxpr (``traces``: a program fitter.traced stores is loaded without one)."""
+
+    def __init__(self):
+        self.on, self.events, self.traces = False, [], []
+        jax.monitoring.register_event_duration_secs_listener(self._duration)
+        jax.monitoring.register_event_listener(self._event)
+
+    def _duration(self, name, secs, **kw):
+        if self.on and name == "/jax/core/compile/backend_compile_duration":
+            self.events.append(name)
+        if self.on and name == "/jax/core/compile/jaxpr_trace_duration":
+            self.traces.append(kw.get("fun_name", name))
+
+    def _event(self, name, **kw):
+        if self.on and name == "/jax/compilation_cache/cache_hits":
+            self.events.append(name)
+
+    def __enter__(self):
+        self.events, self.traces, self.on = [], [], True
+        return self
+
+    def __exit__(self, *exc):
+        self.on = False

@@ -59,3 +59,26 @@ def test_each_losss_derivative_is_its_transforms(name):
     rho, c = rng.lognormal(-1.0, 2.0, 400), rng.uniform(0.01, 1.0, 400)
     auto, stated = _derivatives(LOSSES[name], rho, c)
     np.testing.assert_allclose(stated, auto, rtol=1e-12)
+
+
+def test_the_lm_step_solve_equals_lapack_and_fails_as_it_does():
+    """fitter's Cholesky solve (no LAPACK custom call) against NumPy's LAPACK on random positive
+    definite systems of the LM's sizes, conditioned up to 1e10; NaN where not positive definite."""
+    import jax
+
+    from fitter.fit.lm import spd_solve
+
+    rng = np.random.default_rng(7)
+    solve = jax.jit(spd_solve)
+    for n in (1, 2, 5, 13, 31):
+        for _ in range(5):
+            q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+            m = (q * np.geomspace(1.0, 1e-10, n)) @ q.T
+            m = (m + m.T) / 2
+            b = rng.normal(size=n)
+            x = np.asarray(solve(m, b))
+            ref = np.linalg.solve(m, b)
+            # backward error at rounding level, whatever the condition number
+            assert np.linalg.norm(m @ x - b) <= 1e-14 * np.linalg.norm(m, 2) * np.linalg.norm(x) * n
+            np.testing.assert_allclose(x, ref, rtol=1e-14 * np.linalg.cond(m) * n)
+    assert np.isnan(np.asarray(solve(np.array([[1.0, 2.0], [2.0, 1.0]]), np.ones(2)))).all()

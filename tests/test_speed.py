@@ -10,8 +10,9 @@ import sys
 import jax
 import numpy as np
 import pytest
+from conftest import Compiles
 
-from fitter import _shapes, cache, synthetic
+from fitter import _shapes, cache, synthetic, traced
 from fitter.fit import fit, problem
 from fitter.models.model import parse_model
 
@@ -50,33 +51,9 @@ def test_fine_buckets_cover_waste_at_most_an_eighth_and_give_the_same_cost():
     np.testing.assert_allclose(float(cost_jit(fine, u)), float(cost_jit(coarse, u)), rtol=1e-13)
 
 
-class _Compiles:
-    """Counts XLA compilations and persistent-cache loads while active (both mean a new executable)."""
-
-    def __init__(self):
-        self.on, self.events = False, []
-        jax.monitoring.register_event_duration_secs_listener(self._duration)
-        jax.monitoring.register_event_listener(self._event)
-
-    def _duration(self, name, secs, **kw):
-        if self.on and name == "/jax/core/compile/backend_compile_duration":
-            self.events.append(name)
-
-    def _event(self, name, **kw):
-        if self.on and name == "/jax/compilation_cache/cache_hits":
-            self.events.append(name)
-
-    def __enter__(self):
-        self.events, self.on = [], True
-        return self
-
-    def __exit__(self, *exc):
-        self.on = False
-
-
 @pytest.fixture(scope="module")
 def compiles():
-    return _Compiles()
+    return Compiles()
 
 
 def test_a_second_table_size_compiles_nothing(compiles):
@@ -143,11 +120,11 @@ def test_model_on_padded_rows_equals_traced_evaluation():
     model = parse_model(SPEC, 3)
     m = synthetic.scattered_measurement(SPEC, P, n=777, seed=4)
     direct = model(P, m.wi, m.wo)
-    traced = jax.jit(lambda wi, wo: model(P, wi, wo))(m.wi, m.wo)  # tracers: evaluated unpadded
+    under_trace = jax.jit(lambda wi, wo: model(P, wi, wo))(m.wi, m.wo)  # tracers: evaluated unpadded
     assert direct.shape == (m.n_samples, 3)
     # XLA compiles the two shapes (a padded block of 16,384 rows, 777 rows) to different loops,
     # whose float64 pow and exp may differ in the last bits (2e-14 seen): rounding, not rows mixed
-    np.testing.assert_allclose(direct, np.asarray(traced), rtol=1e-13, atol=0)
+    np.testing.assert_allclose(direct, np.asarray(under_trace), rtol=1e-13, atol=0)
 
 
 def _brdf(*args, env):
@@ -156,7 +133,8 @@ def _brdf(*args, env):
 
 
 def _entries(folder):
-    return sorted(p.name for p in folder.rglob("*-cache"))
+    """JAX's cache entries and fitter's stored programs (fitter.traced): every executable on disk."""
+    return sorted(p.name for p in [*folder.rglob("*-cache"), *folder.rglob("*" + traced.SUFFIX)])
 
 
 @pytest.mark.slow
@@ -176,7 +154,7 @@ def test_cache_fills_once_and_a_second_process_compiles_nothing(tmp_path):
     a = json.loads((tmp_path / "fits" / "red-plastic.fit.json").read_text())
     info = _brdf("cache", "info", "--json", env=env)
     s = json.loads(info.stdout)
-    assert s["location"] == str(folder) and s["entries"] == len(made) and s["bytes"] > 0
+    assert s["location"] == str(folder) and s["entries"] + s["traced"] == len(made) and s["bytes"] > 0
     assert a["parameters"]["kd"]["value"]  # the fit itself is whole
     cleared = _brdf("cache", "clear", env=env)
     assert cleared.returncode == 0 and not folder.exists()

@@ -1,5 +1,6 @@
-"""Traced solvers stored on disk (fitter.traced): a later process loads them instead of tracing,
-gets the same numbers bit for bit, and never loads a program traced for something else."""
+"""Compiled programs stored on disk (fitter.traced): a later process loads them instead of tracing,
+lowering and compiling, gets the same numbers bit for bit, and never loads a program compiled for
+something else."""
 import dataclasses
 from collections import OrderedDict
 
@@ -7,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import Compiles
 
 from fitter import synthetic, traced
 from fitter.fit import fit, solvers
@@ -23,11 +25,13 @@ SPEC = "lambert+ggx*fresnel"
 
 @pytest.fixture
 def store(tmp_path, monkeypatch):
-    """An empty store, and an empty in-process executable cache: each fit below starts as a new
+    """An empty store, and empty in-process executable caches: each fit below starts as a new
     process would (with JAX's own compilation cache warm, as on a user's machine)."""
     monkeypatch.setattr(traced, "folder", lambda: tmp_path / "traced")
     monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())
-    return tmp_path / "traced"
+    traced.forget()
+    yield tmp_path / "traced"
+    traced.forget()  # nothing loaded from this test's store outlives it
 
 
 def _numbers(r):
@@ -35,19 +39,27 @@ def _numbers(r):
             r.statistics, r.metrics, r.noise, r.correlation)
 
 
-def test_a_stored_solver_is_loaded_not_traced_and_gives_the_same_numbers(store, monkeypatch):
+def test_a_stored_program_is_loaded_not_traced_and_gives_the_same_numbers(store, monkeypatch):
     m = dataclasses.replace(synthetic.scattered_measurement(SPEC, P, n=3000, noise=0.03, seed=11), sigma=None)
+    made = []  # what the fit compiles (the synthetic data's model values are stored already)
+    monkeypatch.setattr(traced, "compile_flat", lambda fn, args, f=traced.compile_flat: made.append(fn) or f(fn, args))
+    before = set(store.glob("*" + traced.SUFFIX))
     first = fit(m, SPEC)  # no sigma columns: the noise is estimated, and the refit is a full solve
     assert first.noise["form"] == "auto"
     names = sorted(p.name for p in store.glob("*" + traced.SUFFIX))
-    assert len(names) == 3  # the coarse multi-start solve, the full solve, the standard errors' pass
+    assert len(names) - len(before) == len(made) >= 9  # each compiled program is stored
+    # the coarse multi-start solve, the full solve and the standard errors' pass among them
+    assert {"coarse_start.<locals>.lm", "_lm.<locals>.<lambda>", "_sandwich_terms"} <= {f.__qualname__ for f in made}
 
     def no_tracing(fn, args):
         raise AssertionError(f"{fn.__qualname__} was traced although it is stored")
 
     monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())  # a new process's empty memory
+    traced.forget()
     monkeypatch.setattr(traced, "compile_flat", no_tracing)
-    second = fit(m, SPEC)
+    with Compiles() as c:
+        second = fit(m, SPEC)
+    assert (c.events, c.traces) == ([], [])  # no compile, no cache load, no trace: executables from the store
     assert _numbers(second) == _numbers(first)
     assert sorted(p.name for p in store.glob("*" + traced.SUFFIX)) == names  # nothing new stored
 
@@ -60,6 +72,7 @@ def test_a_damaged_entry_is_a_miss_and_is_replaced(store):
     for i, p in enumerate(entries):
         p.write_bytes(b"" if i % 2 else b"\x80\x04 not a pickle")
     solvers._COMPILED.clear()
+    traced.forget()
     second = fit(m, SPEC)
     assert _numbers(second) == _numbers(first)
     assert all(p.stat().st_size > 1000 for p in entries)  # each was traced again and rewritten
@@ -105,19 +118,20 @@ def test_code_from_outside_fitter_is_never_stored():
     assert traced.key(("cost",), solvers._cost, (prob, u, "a string")) is None
 
 
-def test_a_program_jax_export_refuses_is_traced_once_per_process(store, monkeypatch):
+def test_a_program_that_cannot_be_stored_is_traced_once_per_process(store, monkeypatch):
     """A host callback cannot be serialised: the first process marks the key, and a later one goes
-    straight to the ordinary compile (one trace, not a failed export and then a second trace)."""
+    straight to the ordinary compile (one trace, not a failed store and then a second trace)."""
     prob, u = _problem()
 
     def with_callback(p, x):
         return jax.pure_callback(lambda a: np.asarray(a) * 2.0, jax.ShapeDtypeStruct(x.shape, x.dtype), x)
 
+    stored = set(store.glob("*" + traced.SUFFIX))  # building the problem stored its small programs
     out, _, _ = solvers.compiled_call(("callback",), with_callback, prob, u)
     np.testing.assert_array_equal(np.asarray(out), 2.0 * np.asarray(u))
-    assert list(store.glob("*" + traced.REFUSED)) and not list(store.glob("*" + traced.SUFFIX))
+    assert list(store.glob("*" + traced.REFUSED)) and set(store.glob("*" + traced.SUFFIX)) == stored
     monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())
-    monkeypatch.setattr(traced, "compile_flat", lambda fn, args: pytest.fail("export tried again"))
+    monkeypatch.setattr(traced, "compile_flat", lambda fn, args: pytest.fail("store tried again"))
     out, _, _ = solvers.compiled_call(("callback",), with_callback, prob, u)
     np.testing.assert_array_equal(np.asarray(out), 2.0 * np.asarray(u))
 
@@ -137,3 +151,98 @@ def test_the_code_digest_changes_with_any_source_file(tmp_path):
     edited = traced.digest(copy)
     (copy / "models" / "new_lobe.py").write_text("")
     assert len({traced.code_digest(), edited, traced.digest(copy)}) == 3
+
+
+def test_the_key_names_the_host_cpu(monkeypatch):
+    """An executable is machine code for one CPU: a folder shared by other machines (a cluster's
+    home directory) must never hand it to a CPU with other instruction-set flags."""
+    prob, u = _problem()
+    site, fn = ("cost",), solvers._cost
+    here = traced.key(site, fn, (prob, u))
+    monkeypatch.setattr(traced, "host_cpu", lambda: "another cpu")
+    assert traced.key(site, fn, (prob, u)) not in (None, here)
+
+
+_LAPACK_CHILD = """
+import sys
+import jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_enable_x64", True)
+from fitter import traced
+from pathlib import Path
+traced.folder = lambda: Path(sys.argv[1])
+
+@traced.jit
+def solve(m, b):  # LAPACK custom calls (potrf, trsm) in the executable
+    return jax.scipy.linalg.solve(m, b, assume_a="pos")
+
+m = np.array([[4.0, 1.0], [1.0, 3.0]])
+print(repr(np.asarray(solve(m, np.array([1.0, 2.0]))).tolist()))
+"""
+
+
+def test_an_executable_calling_lapack_runs_in_a_process_that_lowered_nothing(tmp_path):
+    """XLA's CPU LAPACK kernels are loaded when jax lowers a linear-algebra call; a process that
+    only loads a stored executable never lowers one, and the executable crashed (SIGSEGV) until
+    the store loaded them first."""
+    import subprocess
+    import sys
+
+    runs = [subprocess.run([sys.executable, "-c", _LAPACK_CHILD, str(tmp_path)], capture_output=True, text=True,
+                           timeout=300) for _ in range(2)]  # the first stores, the second only loads
+    assert [r.returncode for r in runs] == [0, 0], runs[-1].stderr[-2000:]
+    assert len(list(tmp_path.glob("*" + traced.SUFFIX))) == 1
+    want = np.linalg.solve([[4.0, 1.0], [1.0, 3.0]], [1.0, 2.0])
+    for r in runs:
+        np.testing.assert_allclose(eval(r.stdout.strip()), want, rtol=1e-14)
+
+
+def test_stored_jit_under_a_trace_and_with_an_undescribed_static_is_plain_jit(store):
+    calls = []
+
+    @traced.jit(static_argnums=0)
+    def scaled(k, x):
+        calls.append(k)
+        return k.factor * x if hasattr(k, "factor") else k * x
+
+    x = np.arange(3.0)
+    np.testing.assert_array_equal(np.asarray(scaled(2.0, x)), 2.0 * x)
+    assert len(list(store.glob("*" + traced.SUFFIX))) == 1  # a float static: described, stored
+    np.testing.assert_array_equal(np.asarray(jax.jit(lambda y: scaled(3.0, y))(x)), 3.0 * x)  # under a trace
+
+    class Factor:  # no trace_key: kept in memory only
+        factor = 4.0
+
+    np.testing.assert_array_equal(np.asarray(scaled(Factor(), x)), 4.0 * x)
+    assert len(list(store.glob("*" + traced.SUFFIX))) == 1
+
+
+def test_an_executable_from_jax_cache_is_used_but_not_stored(store, monkeypatch):
+    """JAX's persistent cache may hold a program (an older fitter of the same release wrote it);
+    the executable it gives back runs, but serialised again it lacks its kernels and a process
+    loading it failed ("Function ... not found").  So such a hit is used and never stored."""
+    from fitter import cache
+
+    assert cache.enable() is not None  # the run's JAX cache (conftest)
+
+    @traced.jit
+    def shifted(x):
+        return jax.numpy.exp(x) * 3.0 - x / 7.0
+
+    x = np.linspace(0.0, 1.0, 37)
+    want = np.exp(x) * 3.0 - x / 7.0
+    writing = traced._compile_fresh
+
+    def old_fitter(lowered):  # compiles as before: into JAX's cache as well
+        return lowered.compile(), True
+
+    monkeypatch.setattr(traced, "_compile_fresh", old_fitter)
+    np.testing.assert_allclose(np.asarray(shifted(x)), want, rtol=1e-15)
+    for p in store.glob("*" + traced.SUFFIX):
+        p.unlink()
+    traced.forget()
+    monkeypatch.setattr(traced, "_compile_fresh", writing)
+    with Compiles() as c:
+        got = np.asarray(shifted(x))
+    assert "/jax/compilation_cache/cache_hits" in c.events  # it did come from JAX's cache
+    np.testing.assert_allclose(got, want, rtol=1e-15)
+    assert not list(store.glob("*" + traced.SUFFIX))

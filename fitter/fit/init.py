@@ -14,13 +14,12 @@ width they follow from a non-negative linear least-squares solve per channel.  T
 """
 from __future__ import annotations
 
-import functools
 import itertools
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import traced
 from .._shapes import UP, bucket, pad_rows
 from ..measurement import Measurement
 from ..models.fresnel import gulbrandsen_to_nk
@@ -40,14 +39,10 @@ def _subsample(m: Measurement, n_max: int, seed: int = 0):
 def _bases(model: Model, params: dict, f, n: int):
     """Each term's value with its amplitude set to 1: (terms, N, C), at the first ``n`` of the
     (padded) feature rows."""
-    return np.asarray(_bases_jit(model)({k: np.asarray(v, float) for k, v in params.items()}, f))[:, :n]
+    return np.asarray(_bases_traced(model, {k: np.asarray(v, float) for k, v in params.items()}, f))[:, :n]
 
 
-@functools.lru_cache(maxsize=32)
-def _bases_jit(model: Model):
-    return jax.jit(lambda params, f: _bases_traced(model, params, f))
-
-
+@traced.jit(static_argnums=0)
 def _bases_traced(model: Model, params: dict, f):
     out = []
     for t in model.terms:
@@ -101,7 +96,7 @@ def _scipy_nnls(A, b, T):
     return nnls(A, b, maxiter=50 * T)[0]
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@traced.jit(static_argnums=0)
 def _residual(loss: Loss, m, d, cos_i):
     return loss.residual(m, d, cos_i, 1.0)
 

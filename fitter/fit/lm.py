@@ -84,6 +84,32 @@ class LMState(NamedTuple):
     started: jnp.ndarray  # whether the start's pass is done
 
 
+def spd_solve(M, b):
+    """``M^-1 b`` for a symmetric positive definite ``M`` (P x P, P the parameter count) by a
+    Cholesky factorisation written in JAX: LAPACK's (``jax.scipy.linalg.solve(assume_a="pos")``)
+    is a custom call whose kernels a process must load first, 0.2 s of importing SciPy that an
+    executable loaded from :mod:`fitter.traced` would pay for a 13 x 13 solve.  Where ``M`` is
+    not positive definite the result is NaN, as LAPACK's is."""
+    n = M.shape[0]
+    idx = jnp.arange(n)
+
+    def column(j, L):  # L's columns before j are done; row j of L is zero from column j on
+        lj = L[j]
+        ljj = jnp.sqrt(M[j, j] - lj @ lj)
+        c = (M[:, j] - L @ lj) / ljj
+        return L.at[:, j].set(jnp.where(idx > j, c, jnp.where(idx == j, ljj, 0.0)))
+
+    L = jax.lax.fori_loop(0, n, column, jnp.zeros_like(M))
+    # L y = b, then L^T x = y; entries not yet solved are zero, so each dot sums the solved ones
+    y = jax.lax.fori_loop(0, n, lambda i, y: y.at[i].set((b[i] - L[i] @ y) / L[i, i]), jnp.zeros_like(b))
+
+    def back(k, x):
+        i = n - 1 - k
+        return x.at[i].set((y[i] - L[:, i] @ x) / L[i, i])
+
+    return jax.lax.fori_loop(0, n, back, jnp.zeros_like(b))
+
+
 def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-10, gtol=1e-10,
                         lam0=1e-1):
     """Minimise 0.5 |r(u)|^2 given ``normal_equations(u) -> (cost, J^T J, J^T r)``.
@@ -100,7 +126,7 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
     def body(s: LMState):
         d = jnp.maximum(jnp.diag(s.A), 1e-12 * jnp.maximum(jnp.max(jnp.diag(s.A)), 1e-300))
         M = s.A + s.lam * jnp.diag(d)
-        delta = jnp.where(s.started, -jax.scipy.linalg.solve(M, s.g, assume_a="pos"), 0.0)
+        delta = jnp.where(s.started, -spd_solve(M, s.g), 0.0)
         u_new = s.u + delta
         cost_new, A_new, g_new = normal_equations(u_new)
         predicted = -(delta @ s.g) - 0.5 * delta @ (s.A @ delta)

@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import traced
 from .._shapes import CHUNK, bucket, pad_rows
 from ..registry import Registry
 
@@ -45,6 +46,14 @@ class Loss:
     derivative: Callable  # dT/drho at (rho, cos_i), for sigma propagation
     solid_angle: bool = False
     relative: bool = False
+
+    def trace_key(self) -> tuple | None:
+        """What traced code depends on (for :mod:`fitter.traced`); None when the transform or
+        its derivative is code from outside fitter."""
+        from ..traced import code_id
+
+        code = (code_id(self.transform), code_id(self.derivative))
+        return None if None in code else (self.name, self.definition, self.solid_angle, self.relative, code)
 
     def residual(self, rho_m, rho_d, cos_i, sqrt_w, sigma=None):
         if self.relative:
@@ -111,7 +120,7 @@ def metrics(rho_m, rho_d, cos_i, solid_angle, mask) -> dict[str, float]:
     return {k: float(v) for k, v in out.items()}
 
 
-@jax.jit
+@traced.jit
 def _metrics(rho_m, rho_d, cos_i, solid_angle, mask):
     # in steps of one chunk (a bucket length is a whole number of them): every metric's sums in
     # one pass whose arrays stay in the cache, 0.073 s for a full MERL table against 0.141 s as

@@ -16,7 +16,6 @@ Two views of the residuals, one definition:
 from __future__ import annotations
 
 import dataclasses
-import functools
 from dataclasses import dataclass
 
 import jax
@@ -24,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .. import traced
 from .._shapes import CHUNK, UP, bucket, fine_bucket, pad_rows
 from ..measurement import Measurement
 from ..models.lobes import Features, features
@@ -62,16 +62,10 @@ class Problem:
         """What the traced code depends on besides the arrays, as plain values (their repr is
         stable across processes), for :mod:`fitter.traced`; None when the model or the loss
         holds code from outside fitter, which its source digest does not cover."""
-        from ..traced import code_id
-
-        parts = [t.lobe for t in self.model.terms] + [t.fresnel for t in self.model.terms if t.fresnel]
-        loss_code = (code_id(self.loss.transform), code_id(self.loss.derivative))
-        if not all(type(x).__module__.startswith("fitter.") for x in parts) or None in loss_code:
+        model, loss = self.model.trace_key(), self.loss.trace_key()
+        if model is None or loss is None:
             return None
-        loss = (self.loss.name, self.loss.definition, self.loss.solid_angle, self.loss.relative, loss_code)
-        return (self.model.spec, self.model.n_channels,
-                tuple((p.name, p.per_channel, p.lower, p.upper) for p in self.model.params),
-                loss, self.layout._key()[1:], self.robust, self.f_scale, self.chunk)
+        return (*model, loss, self.layout._key()[1:], self.robust, self.f_scale, self.chunk)
 
     @property
     def n_residuals(self) -> int:
@@ -225,12 +219,12 @@ def eval_padded(model: Model, params: dict, feats: Features, n: int) -> np.ndarr
     return np.asarray(_eval_features(model, {k: np.asarray(v, float) for k, v in params.items()}, feats))[:n]
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@traced.jit(static_argnums=0)
 def _eval_features(model: Model, params, feats):
     return model.eval_features(params, feats)
 
 
-@functools.partial(jax.jit, static_argnames=("loss", "has_sigma"))
+@traced.jit(static_argnums=(5, 6))
 def _data_arrays(cos_i, d, w, w_sum, sigma, loss: Loss, has_sigma: bool):
     """Transformed data and residual multipliers of padded rows (zero weight), in one compiled
     call per bucket length: no eager operation on data-sized arrays.  ``w_sum`` is the weights'

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
-from .. import geometry
+from .. import geometry, traced
 from .microfacet import DISTRIBUTIONS
 from .params import ParamSpec, kd, ks
 
@@ -72,7 +72,7 @@ def features(wi: Float[ArrayLike, "N 3"], wo: Float[ArrayLike, "N 3"]) -> Featur
     return _features(*(x if isinstance(x, np.ndarray | jax.Array) else np.asarray(x, float) for x in (wi, wo)))
 
 
-@jax.jit
+@traced.jit
 def _features(wi, wo) -> Features:
     wo = jnp.asarray(wo)
     h = geometry.half_vector(wi, wo)

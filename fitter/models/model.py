@@ -19,12 +19,12 @@ import re
 from dataclasses import dataclass, replace
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.core import Tracer
 from jaxtyping import Array, ArrayLike, Float
 
+from .. import traced
 from .._shapes import CHUNK, UP, pad_rows
 from .._x64 import x64
 from ..errors import FitterError, UnknownNameError
@@ -68,6 +68,14 @@ class Model:
 
     def __eq__(self, other):
         return isinstance(other, Model) and hash(self) == hash(other)
+
+    def trace_key(self) -> tuple | None:
+        """What traced code depends on, as plain values (for :mod:`fitter.traced`); None when a
+        term holds code from outside fitter, which the source digest does not cover."""
+        parts = [t.lobe for t in self.terms] + [t.fresnel for t in self.terms if t.fresnel]
+        if not all(type(x).__module__.startswith("fitter.") for x in parts):
+            return None
+        return (self.spec, self.n_channels, tuple((p.name, p.per_channel, p.lower, p.upper) for p in self.params))
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -167,9 +175,13 @@ class Model:
         return np.concatenate([np.asarray(b) for b in blocks])[:n]
 
 
-@functools.lru_cache(maxsize=128)
 def _jitted(model: Model):
-    return jax.jit(lambda p, wi, wo: model.eval_features(p, features(wi, wo)))
+    return functools.partial(_eval_directions, model)
+
+
+@traced.jit(static_argnums=0)
+def _eval_directions(model: Model, p, wi, wo):
+    return model.eval_features(p, features(wi, wo))
 
 
 def _normalise(spec: str) -> str:
