@@ -148,10 +148,10 @@ def load_or_compile(site: Any, fn: Callable, args: tuple) -> Callable:
         call = load(where, name)
         if call is not None:
             return call
-        call, blob = compile_flat(fn, args)
-        if blob is None:  # not serialisable (e.g. a host callback in it): later processes skip the try
+        call, blob, storable = compile_flat(fn, args)
+        if not storable:  # never serialisable (a host callback in it): later processes skip the try
             _touch(where / (name + REFUSED))
-        else:
+        elif blob is not None:
             store(where, name, blob)
         return call
     return jax.jit(fn).lower(*args).compile()
@@ -166,11 +166,12 @@ def _touch(path: Path) -> None:
 
 
 def compile_flat(fn: Callable, args: tuple):
-    """``(call, blob)``: ``fn`` compiled on the flat leaves of ``args``; ``call(*args)`` runs it
-    with the output rebuilt, and ``blob`` is the serialised executable with ``proto`` (the output
-    with zeros for leaves: the structure to rebuild with, since a tree definition holding an
-    equinox module, a solver's outcome, does not survive pickling while its instance does), or
-    None when the executable cannot be serialised."""
+    """``(call, blob, storable)``: ``fn`` compiled on the flat leaves of ``args``; ``call(*args)``
+    runs it with the output rebuilt; ``blob`` is the serialised executable with ``proto`` (the
+    output with zeros for leaves: the structure to rebuild with, since a tree definition holding an
+    equinox module, a solver's outcome, does not survive pickling while its instance does) and
+    whether it calls LAPACK, or None; ``storable`` is False for a program that can never be stored
+    (custom calls other than LAPACK's: host callbacks; an output that does not pickle)."""
     import jax
     from jax.experimental import serialize_executable
 
@@ -186,17 +187,20 @@ def compile_flat(fn: Callable, args: tuple):
     targets = set(re.findall(r"custom_call\s*@([\w.]+)", lowered.as_text()))
     compiled, fresh = _compile_fresh(lowered)
     tree = holder["tree"]
-    blob = None
-    lapack = any(t.startswith("lapack_") for t in targets)
-    if fresh and all(t.startswith("lapack_") for t in targets):  # other custom calls (host callbacks): not stored
-        try:
-            proto = jax.tree_util.tree_unflatten(tree, [0] * tree.num_leaves)
-            blob = pickle.dumps((serialize_executable.serialize(compiled), proto, lapack))
-            if jax.tree_util.tree_structure(pickle.loads(blob)[1]) != tree:
-                blob = None  # the output's structure would not come back whole
-        except Exception:  # noqa: BLE001  (an unpicklable output: not stored)
-            blob = None
-    return _caller(compiled, tree), blob
+    call = _caller(compiled, tree)
+    if not all(t.startswith("lapack_") for t in targets):
+        return call, None, False
+    if not fresh:
+        return call, None, True  # from JAX's cache: usable, not storable this time
+    try:
+        proto = jax.tree_util.tree_unflatten(tree, [0] * tree.num_leaves)
+        lapack = any(t.startswith("lapack_") for t in targets)
+        blob = pickle.dumps((serialize_executable.serialize(compiled), proto, lapack))
+        if jax.tree_util.tree_structure(pickle.loads(blob)[1]) != tree:
+            return call, None, False  # the output's structure would not come back whole
+    except Exception:  # noqa: BLE001  (an unpicklable output)
+        return call, None, False
+    return call, blob, True
 
 
 _COMPILING = threading.local()
@@ -213,13 +217,18 @@ def _listen() -> None:
     jax.monitoring.register_event_listener(on_event)
 
 
+STORE_OPTIONS = {"xla_cpu_enable_fast_math": False}  # XLA's default, set explicitly: see _compile_fresh
+
+
 def _compile_fresh(lowered):
-    """``(compiled, fresh)``: the lowered program compiled without writing it to JAX's persistent
-    cache (the store is its home), and whether XLA compiled it here.  An executable JAX's cache
-    gave back must not be stored: serialised again it lacks its kernels (XLA:CPU keeps no object
-    code of a loaded executable), and a process that loads it fails with "Function ... not found"
-    (seen, and tested).  JAX's cache holds such a program only where an older fitter of the same
-    release wrote it; ``brdf-fit cache clear`` removes those."""
+    """``(compiled, fresh)``: the lowered program compiled for the store, and whether XLA
+    compiled it here.  An executable JAX's cache gives back must not be stored: serialised again
+    it lacks its kernels (XLA:CPU keeps no object code of a loaded executable), and a process that
+    loads it fails with "Function ... not found" (seen, and tested).  So programs for the store
+    compile with :data:`STORE_OPTIONS`, XLA's default stated explicitly (the same code; a JAX cache
+    key of its own, unlike the ordinary compile an older fitter wrote to JAX's cache), without
+    writing JAX's cache (the store is their home): no JAX cache entry can answer them.  Should
+    one still (another program under that key), it is used and not stored."""
     import contextlib
 
     _listen()
@@ -231,7 +240,10 @@ def _compile_fresh(lowered):
     except Exception:  # noqa: BLE001  (another jax: JAX's cache then keeps a copy too)
         no_write = contextlib.nullcontext()
     with no_write:
-        compiled = lowered.compile()
+        try:
+            compiled = lowered.compile(STORE_OPTIONS)
+        except Exception:  # noqa: BLE001  (a backend without that option)
+            compiled = lowered.compile()
     return compiled, not _COMPILING.hit
 
 

@@ -2,6 +2,7 @@
 lowering and compiling, gets the same numbers bit for bit, and never loads a program compiled for
 something else."""
 import dataclasses
+import os
 from collections import OrderedDict
 
 import jax
@@ -216,10 +217,57 @@ def test_stored_jit_under_a_trace_and_with_an_undescribed_static_is_plain_jit(st
     assert len(list(store.glob("*" + traced.SUFFIX))) == 1
 
 
+_JAX_CACHE_CHILD = """
+import sys
+from pathlib import Path
+import jax, numpy as np
+jax.config.update("jax_enable_x64", True)
+from fitter import cache, traced
+cache.enable()  # FITTER_CACHE_DIR: JAX's cache, shared by the three processes
+traced.folder = lambda: Path(sys.argv[2])
+hits = []
+jax.monitoring.register_event_listener(lambda e, **k: hits.append(e) if e.endswith("cache_hits") else None)
+if sys.argv[1] == "old":  # an older fitter: the ordinary compile, written to JAX's cache too
+    traced._compile_fresh = lambda lowered: (lowered.compile(), True)
+
+@traced.jit
+def shifted(x):
+    return jax.numpy.exp(x) * 3.0 - x / 7.0
+
+x = np.linspace(0.0, 1.0, 37)
+print(repr(np.asarray(shifted(x)).tolist()), len(hits))
+if sys.argv[1] == "old":
+    for p in Path(sys.argv[2]).glob("*" + traced.SUFFIX):
+        p.unlink()  # its store is gone (evicted, cleared), JAX's cache keeps the program
+"""
+
+
+def test_a_program_in_jax_cache_is_compiled_afresh_for_the_store(tmp_path):
+    """JAX's cache may hold a program (an older fitter of the same release wrote it).  Serialised
+    again, the executable it gives back lacks its kernels, and a process loading that entry failed
+    ("Function ... not found").  The store's compile has a JAX cache key of its own, so it never
+    gets that executable: the entry it writes runs in a third process."""
+    import subprocess
+    import sys
+
+    env = {**os.environ, "FITTER_CACHE_DIR": str(tmp_path / "xla")}
+    runs = []
+    for mode in ("old", "new", "load"):
+        runs.append(subprocess.run([sys.executable, "-c", _JAX_CACHE_CHILD, mode, str(tmp_path / "store")], env=env,
+                                   capture_output=True, text=True, timeout=300))
+        assert runs[-1].returncode == 0, runs[-1].stderr[-2000:]
+        if mode == "old":
+            assert list((tmp_path / "xla").rglob("*-cache")) and not list((tmp_path / "store").glob("*" + traced.SUFFIX))
+    assert runs[1].stdout.split()[-1] == "0"  # the store's compile: no JAX cache hit
+    assert len(list((tmp_path / "store").glob("*" + traced.SUFFIX))) == 1
+    x = np.linspace(0.0, 1.0, 37)
+    for r in runs:
+        np.testing.assert_allclose(eval(r.stdout.rsplit(" ", 1)[0]), np.exp(x) * 3.0 - x / 7.0, rtol=1e-15)
+
+
 def test_an_executable_from_jax_cache_is_used_but_not_stored(store, monkeypatch):
-    """JAX's persistent cache may hold a program (an older fitter of the same release wrote it);
-    the executable it gives back runs, but serialised again it lacks its kernels and a process
-    loading it failed ("Function ... not found").  So such a hit is used and never stored."""
+    """The safety net under that: should JAX's cache answer the store's compile after all, the
+    executable is used, not stored, and the program not marked as unstorable."""
     from fitter import cache
 
     assert cache.enable() is not None  # the run's JAX cache (conftest)
@@ -230,12 +278,9 @@ def test_an_executable_from_jax_cache_is_used_but_not_stored(store, monkeypatch)
 
     x = np.linspace(0.0, 1.0, 37)
     want = np.exp(x) * 3.0 - x / 7.0
+    monkeypatch.setattr(traced, "STORE_OPTIONS", {})  # the store's compile under the ordinary key
     writing = traced._compile_fresh
-
-    def old_fitter(lowered):  # compiles as before: into JAX's cache as well
-        return lowered.compile(), True
-
-    monkeypatch.setattr(traced, "_compile_fresh", old_fitter)
+    monkeypatch.setattr(traced, "_compile_fresh", lambda lowered: (lowered.compile(), True))  # writes JAX's cache
     np.testing.assert_allclose(np.asarray(shifted(x)), want, rtol=1e-15)
     for p in store.glob("*" + traced.SUFFIX):
         p.unlink()
@@ -245,4 +290,4 @@ def test_an_executable_from_jax_cache_is_used_but_not_stored(store, monkeypatch)
         got = np.asarray(shifted(x))
     assert "/jax/compilation_cache/cache_hits" in c.events  # it did come from JAX's cache
     np.testing.assert_allclose(got, want, rtol=1e-15)
-    assert not list(store.glob("*" + traced.SUFFIX))
+    assert not list(store.glob("*" + traced.SUFFIX)) and not list(store.glob("*" + traced.REFUSED))

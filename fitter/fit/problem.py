@@ -270,7 +270,7 @@ def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: La
                           float(w.sum()), sigma, loss, m.sigma is not None)
     # residuals are divided by sqrt(n) (a mean over samples), unless sigma makes them a chi-square
     sum_scale = float(n) if m.sigma is None else 1.0
-    fixed_pc = {p.name: jnp.asarray(layout.values[p.name]) for p in model.params
+    fixed_pc = {p.name: np.asarray(layout.values[p.name], float) for p in model.params
                 if p.per_channel and not layout.vary[p.name]}
     return Problem(model, dataclasses.replace(model, n_channels=1), loss, layout, feats, td, rw, fixed_pc, n,
                    robust, f_scale, total if fine else chunk_size(n), sum_scale)
