@@ -1,7 +1,8 @@
-"""Atomic file writes: a result is either absent or complete, never partial."""
+"""Atomic file writes: a result is either absent or complete, never partial; and a file's hash."""
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import re
 import socket
@@ -92,3 +93,12 @@ def write_bytes(path, data: bytes) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
     return Path(path)
+
+
+def file_sha256(path, chunk: int = 1 << 22) -> str:
+    """The file's sha256, as ``sha256sum`` prints it (read in blocks)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()

@@ -192,7 +192,7 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
 
     Example: brdf-fit fit data/gold-ggx.binary.gz --model lambert+ggx*fresnel --loss ngan
     """  # noqa: E501  (one line per paragraph: the help wraps them to the terminal)
-    from .batch.tasks import file_sha256
+    from .atomic import file_sha256
     from .naming import safe_name, stem_of, writable_folder
     from .settings import validated
     from .timing import TerminalProgress, recording

@@ -141,7 +141,7 @@ def finish(result, m, s: FitSettings, out_dir, name: str, progress: bool = False
 def run(path, s: FitSettings, out_dir, name: str | None = None, command: str | None = None,
         progress: bool = False, fit_path=None) -> Outcome:
     """Load ``path``, fit it as ``s`` says and write everything into ``out_dir``."""
-    from .batch.tasks import file_sha256
+    from .atomic import file_sha256
     from .naming import stem_of
 
     m = load_input(path, s)

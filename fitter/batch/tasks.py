@@ -112,14 +112,6 @@ def plan(job: Job, job_path, command: str = "brdf-fit batch") -> list[Task]:
     return tasks
 
 
-def file_sha256(path, chunk: int = 1 << 22) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(chunk):
-            h.update(block)
-    return h.hexdigest()
-
-
 # -- the work -----------------------------------------------------------------------------------
 def _now() -> str:
     return datetime.datetime.now(datetime.UTC).isoformat(timespec="milliseconds")
