@@ -21,11 +21,11 @@ from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..atomic import write_text
+from ..atomic import file_sha256, write_text
 from ..errors import FitterError
 from ..fit.result import dumps_strict
 from .schema import Job
-from .tasks import Task, file_sha256, plan, run_group
+from .tasks import Task, plan, run_group
 
 MANIFEST = "manifest.json"
 MANIFEST_SCHEMA = "fitter.batch.manifest/1"
