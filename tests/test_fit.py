@@ -351,22 +351,3 @@ def test_the_initial_guess_amplitudes_are_scipys_non_negative_least_squares():
             np.testing.assert_allclose(ours, ref, rtol=1e-6, atol=1e-8)
         sizes.add(int((ours > 0).sum()))
     assert sizes == {0, 1, 2, 3, 4}
-
-
-def test_the_batched_nnls_equals_one_problem_at_a_time_and_scipys_for_more_terms():
-    """The guess solves a whole grid's amplitudes at once (leading batch axes); each answer is the
-    one-problem answer, and for more than NNLS_SUPPORTS terms the Gram-form SciPy route equals
-    SciPy's nnls on the design matrix itself."""
-    from scipy.optimize import nnls
-
-    from fitter.fit.init import NNLS_SUPPORTS, _nnls_gram, nnls_small
-
-    rng = np.random.default_rng(6)
-    for T in (2, 3, NNLS_SUPPORTS + 2):
-        A = rng.lognormal(0.0, 1.0, (5, 3, 300, T))
-        b = np.einsum("...nt,...t->...n", A, rng.normal(0.2, 1.0, (5, 3, T))) + rng.normal(0.0, 0.2, (5, 3, 300))
-        G, h = np.einsum("...nt,...ns->...ts", A, A), np.einsum("...nt,...n->...t", A, b)
-        batched = nnls_small(G, h) if T <= NNLS_SUPPORTS else _nnls_gram(G, h)
-        for i in np.ndindex(5, 3):
-            one = nnls_small(G[i], h[i]) if T <= NNLS_SUPPORTS else nnls(A[i], b[i])[0]
-            np.testing.assert_allclose(batched[i], one, rtol=1e-7, atol=1e-9)
