@@ -85,6 +85,8 @@ def enable() -> Path | None:
 
 def info() -> dict:
     """What the cache holds: folder, entries and bytes for this release and for older ones."""
+    from .traced import FOLDER, SUFFIX
+
     base = root()
     if base is None:
         return {"enabled": False, "root": None, "location": None, "env": ENV}
@@ -93,8 +95,8 @@ def info() -> dict:
     if base.is_dir():
         for d in sorted(p for p in base.iterdir() if p.is_dir()):
             files = [f for f in d.iterdir() if f.is_file() and f.name.endswith("-cache")]
-            traced = d / "traced"  # fitter.traced: compiled programs, so that a process need not trace them
-            stored = [f for f in traced.iterdir() if f.name.endswith(".xla")] if traced.is_dir() else []
+            traced = d / FOLDER  # fitter.traced: compiled programs, so that a process need not trace them
+            stored = [f for f in traced.iterdir() if f.name.endswith(SUFFIX)] if traced.is_dir() else []
             versions[d.name] = {"entries": len(files), "traced": len(stored),
                                 "bytes": sum(f.stat().st_size for f in files + stored)}
     return {"enabled": True, "root": str(base), "location": str(here), "env": ENV,

@@ -728,9 +728,9 @@ def cache_info(json_out: bool = typer.Option(False, "--json", help="Print JSON f
     if not s["enabled"]:
         out.print(f"the compilation cache is off (${s['env']} is set to off)")
         return
-    out.print(f"cache folder [bold]{escape(s['location'])}[/]  ({s['entries']} entries and {s['traced']} "
-              f"traced solvers for this release; {s['bytes'] / 1e6:.1f} MB in all)", highlight=False)
-    t = Table("release", "entries", "traced", "MB")
+    out.print(f"cache folder [bold]{escape(s['location'])}[/]  ({s['entries']} JAX cache entries and {s['traced']} "
+              f"stored programs for this release; {s['bytes'] / 1e6:.1f} MB in all)", highlight=False)
+    t = Table("release", "JAX entries", "programs", "MB")
     for name, v in s["versions"].items():
         t.add_row(escape(name), str(v["entries"]), str(v["traced"]), f"{v['bytes'] / 1e6:.1f}")
     if s["versions"]:

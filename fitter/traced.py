@@ -130,8 +130,14 @@ def key(site: Any, fn: Callable, args: tuple) -> str | None:
     if not all(hasattr(x, "shape") or isinstance(x, float | int) for _, x in leaves):
         return None
     arrays = tuple((jax.tree_util.keystr(p), np.shape(x), str(jax.numpy.result_type(x))) for p, x in leaves)
+    inner = getattr(fn, "__wrapped__", fn)
+    code = getattr(inner, "__code__", None)
+    if code is None:
+        return None
+    # fitter's own code is covered by the source digest; anyone else's by its bytecode and constants
+    own = code_id(inner) is not None or (code.co_code.hex(), repr(code.co_consts), code.co_names)
     dev = jax.devices()[0]
-    text = repr((site, fn.__module__, fn.__qualname__, tuple(static), arrays, code_digest(),
+    text = repr((site, fn.__module__, fn.__qualname__, own, tuple(static), arrays, code_digest(),
                  dev.platform, dev.device_kind, len(jax.devices()), host_cpu(), os.environ.get("XLA_FLAGS", ""),
                  bool(jax.config.read("jax_enable_x64"))))
     return hashlib.sha256(text.encode()).hexdigest()
@@ -349,6 +355,7 @@ class _Stored:
             return self.fn(*(next(st) if i in self.static else next(it) for i in range(len(statics) + len(dynamic))))
 
         bound.__module__, bound.__qualname__ = self.fn.__module__, self.fn.__qualname__
+        bound.__wrapped__ = self.fn  # type: ignore[attr-defined]  (what the key describes)
         return bound
 
 

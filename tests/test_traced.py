@@ -291,3 +291,18 @@ def test_an_executable_from_jax_cache_is_used_but_not_stored(store, monkeypatch)
     assert "/jax/compilation_cache/cache_hits" in c.events  # it did come from JAX's cache
     np.testing.assert_allclose(got, want, rtol=1e-15)
     assert not list(store.glob("*" + traced.SUFFIX)) and not list(store.glob("*" + traced.REFUSED))
+
+
+def test_code_from_outside_fitter_is_keyed_by_its_bytecode():
+    """A function that is not fitter's own (the source digest does not cover it) is told apart by
+    its bytecode and constants: an edit under the same name never loads the old program."""
+    prob, u = _problem()
+
+    def a(p, x):
+        return x * 2.0
+
+    def b(p, x):
+        return x * 3.0
+
+    b.__qualname__ = a.__qualname__
+    assert traced.key(("x",), a, (prob, u)) != traced.key(("x",), b, (prob, u))
