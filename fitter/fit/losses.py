@@ -50,9 +50,7 @@ class Loss:
     def trace_key(self) -> tuple | None:
         """What traced code depends on (for :mod:`fitter.traced`); None when the transform or
         its derivative is code from outside fitter."""
-        from ..traced import code_id
-
-        code = (code_id(self.transform), code_id(self.derivative))
+        code = (traced.code_id(self.transform), traced.code_id(self.derivative))
         return None if None in code else (self.name, self.definition, self.solid_angle, self.relative, code)
 
     def residual(self, rho_m, rho_d, cos_i, sqrt_w, sigma=None):
