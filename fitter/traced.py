@@ -99,7 +99,8 @@ def host_cpu() -> str:
         text = "\n".join(dict.fromkeys(lines))  # the first processor's lines (every core repeats them)
     except OSError:
         pass
-    return hashlib.sha256(f"{platform.machine()}\n{platform.processor()}\n{text}".encode()).hexdigest()
+    # not platform.processor(): on Linux it runs `uname -p` in a subprocess (13 ms), and adds nothing
+    return hashlib.sha256(f"{platform.machine()}\n{text}".encode()).hexdigest()
 
 
 def static_key(x) -> Any:
