@@ -272,3 +272,42 @@ def test_a_preset_that_cannot_be_written_fails_before_the_fit(tmp_path, monkeypa
     err = capsys.readouterr().err
     assert e.value.code == 2 and "openpbr preset needs MaterialX" in err and "brdf-fitter[validate]" in err
     assert len(err.strip().splitlines()) == 1 and not any((tmp_path / "out").rglob("*"))  # no file written
+
+
+def test_scattered_lookup_is_the_nearest_sample_or_nothing():
+    """For scattered data the lookup gives the nearest measured pair of an isotropic BRDF, found
+    here by brute force on the angles (theta_i, theta_o, phi_o - phi_i) instead of the lookup's
+    own features; a pair rotated about the normal finds its own sample, and a query with no
+    sample within ``max_distance`` gives NaN (the search is bounded, so it must still say so)."""
+    from fitter.measurement import Measurement, Meta
+    from fitter.report.lookup import DataLookup
+
+    rng = np.random.default_rng(3)
+
+    def dirs(theta, phi):
+        return np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], -1)
+
+    n = 400  # a sparse band: theta_i in 20..40 degrees only
+    ti, to = np.radians(rng.uniform(20, 40, n)), np.radians(rng.uniform(0, 80, n))
+    pi, po = rng.uniform(0, 2 * np.pi, n), rng.uniform(0, 2 * np.pi, n)
+    vals = rng.uniform(0.1, 1.0, (n, 1))
+    m = Measurement(dirs(ti, pi), dirs(to, po), vals, ("Y",), np.ones(n, bool), Meta("scattered", "synthetic"))
+    lookup = DataLookup(m, max_distance=0.06)
+    spin = rng.uniform(0, 2 * np.pi, n)  # the same pairs turned about the normal
+    assert np.allclose(lookup(dirs(ti, pi + spin), dirs(to, po + spin)), vals)
+
+    q = 300
+    qi, qo = np.radians(rng.uniform(0, 85, q)), np.radians(rng.uniform(0, 85, q))
+    qd = rng.uniform(0, 2 * np.pi, q)
+    got = lookup(dirs(qi, np.zeros(q)), dirs(qo, qd))[:, 0]
+
+    def chord(a_i, a_o, a_d, b_i, b_o, b_d):  # distance of the pairs, each turned to phi_i = 0
+        pa = np.concatenate([dirs(a_i, 0 * a_i), dirs(a_o, a_d)], -1)
+        pb = np.concatenate([dirs(b_i, 0 * b_i), dirs(b_o, b_d)], -1)
+        return np.linalg.norm(pa[:, None, [0, 2, 3, 4, 5]] - pb[None, :, [0, 2, 3, 4, 5]], axis=-1)
+
+    dist = chord(qi, qo, qd, ti, to, po - pi)
+    nearest = dist.argmin(axis=1)
+    near = dist.min(axis=1) <= 0.06
+    assert 0 < near.sum() < q  # both cases occur
+    assert np.allclose(got[near], vals[nearest[near], 0]) and np.isnan(got[~near]).all()

@@ -56,8 +56,11 @@ class DataLookup:
             flat = merl.flat_index(merl.theta_h_index(th), merl.theta_d_index(td), merl.phi_d_index(pd))
             out[up] = self._table[flat]
             return out
-        d, i = self._tree.query(_features(wi[up], wo[up]))
-        vals = self.m.values[i]
-        vals[d > self.max_distance] = np.nan
+        # the bound prunes the search: a query with no sample near (most of the hemisphere for a
+        # slice) no longer walks the whole tree; it comes back as distance inf and index n
+        d, i = self._tree.query(_features(wi[up], wo[up]), distance_upper_bound=np.nextafter(self.max_distance, np.inf))
+        near = np.isfinite(d) & (d <= self.max_distance)
+        vals = np.full((len(i), self.m.n_channels), np.nan)
+        vals[near] = self.m.values[i[near]]
         out[up] = vals
         return out
