@@ -68,23 +68,64 @@ def in_plane(theta_i_deg, theta_v_deg):
     return wi, wo
 
 
-def _half_polar(fig, *grid) -> Any:
-    """A polar axes (``fig.add_subplot(*grid)``) over the plane of incidence: 0 at the normal, the
-    specular side (positive theta_v) to the right, -90..90 degrees."""
-    ax: Any = fig.add_subplot(*grid, projection="polar")
-    ax.set_theta_zero_location("N")
-    ax.set_theta_direction(-1)
-    ax.set_thetamin(-90)
-    ax.set_thetamax(90)
-    return ax
+class HalfDisc:
+    """A half-disc over the plane of incidence, drawn on plain axes: 0 at the normal (up), the
+    specular side (positive theta_v) to the right, -90..90 degrees; the radius runs from ``lo``
+    (centre) to ``hi`` (rim).  It draws what matplotlib's polar axes drew here (rim, spokes every
+    30 degrees, rings at the radial ticks, their labels along the left baseline) at a tenth of the
+    cost: polar axes took 0.1-0.15 s a panel to build and draw, 1.1-1.7 s a report."""
+
+    def __init__(self, fig, grid: tuple, lo: float, hi: float, ticks=(), labels=()):
+        ax: Any = fig.add_subplot(*grid)
+        ax.set_aspect("equal")
+        ax.set_axis_off()
+        ax.set_xlim(-1.04, 1.04)
+        ax.set_ylim(-0.12, 1.16)
+        self.ax, self.lo, self.hi = ax, float(lo), float(hi)
+        from matplotlib.collections import LineCollection
+
+        arc = np.radians(np.linspace(-90.0, 90.0, 181))
+        rim = np.column_stack([np.sin(arc), np.cos(arc)])
+        lines: list = [rim * r for r in map(self._radius, ticks) if 0.0 < r < 1.0]
+        for deg in range(-90, 91, 30):
+            a = np.radians(deg)
+            lines.append(np.array([[0.0, 0.0], [np.sin(a), np.cos(a)]]))
+            ax.text(1.1 * np.sin(a) if abs(deg) < 90 else 1.03 * np.sign(deg), 1.1 * np.cos(a), f"{deg}\N{DEGREE SIGN}",
+                    fontsize=7, ha="center" if abs(deg) < 90 else ("left" if deg > 0 else "right"), va="center")
+        ax.add_collection(LineCollection(lines, colors="0.72", linewidths=0.7, zorder=0))
+        ax.add_collection(LineCollection([rim, np.array([[-1.0, 0.0], [1.0, 0.0]])], colors="k", linewidths=(1.0, 0.8),
+                                         zorder=1))
+        for t, lab in zip(ticks, labels, strict=True):
+            r = self._radius(t)
+            if 0.0 <= r <= 1.0:
+                ax.text(-r, -0.05, lab, fontsize=7, ha="center", va="top")
+
+    def _radius(self, r):
+        return np.clip((np.asarray(r, float) - self.lo) / (self.hi - self.lo), 0.0, 1.0)
+
+    def plot(self, theta_deg, r, *args, **kwargs):
+        """``ax.plot`` at angles ``theta_deg`` (degrees from the normal) and radii ``r``; radii outside
+        ``lo..hi`` are drawn at the centre or the rim."""
+        a, rr = np.radians(np.asarray(theta_deg, float)), self._radius(r)
+        return self.ax.plot(rr * np.sin(a), rr * np.cos(a), *args, **kwargs)
+
+    def light(self, theta_i_deg: float) -> None:
+        """The light's direction: a marker on the rim at ``-theta_i``."""
+        a = np.radians(-theta_i_deg)
+        self.ax.plot([np.sin(a)], [np.cos(a)], marker="v", color="orange", ms=8, clip_on=False, zorder=3)
+
+    def title(self, text: str) -> None:
+        # a fixed position: matplotlib's automatic one measures the (hidden) tick labels, a third of a draw
+        self.ax.set_title(text, fontsize=9, y=1.02)
 
 
-def _log_radius(ax, floor: float, top: float) -> None:
-    """The radial axis of a log10 panel, from :func:`log_axis`."""
-    lo, hi, ticks, labels = log_axis(floor, top)
-    ax.set_rlim(lo, hi)
-    ax.set_rticks(ticks)
-    ax.set_yticklabels(labels)
+def linear_axis(top: float):
+    """``(lo, hi, ticks, labels)`` of a linear radial axis from 0 to just above ``top``."""
+    from matplotlib.ticker import MaxNLocator
+
+    hi = top * 1.08 if top > 0 else 1.0
+    ticks = [t for t in MaxNLocator(3).tick_values(0.0, hi) if 0.0 <= t <= hi]
+    return 0.0, hi, ticks, [f"{t:g}" for t in ticks]
 
 
 def polar_plot(model_fn, lookup, channels, path, incidences=INCIDENCES_DEG, title="") -> Any:
@@ -101,35 +142,24 @@ def polar_plot(model_fn, lookup, channels, path, incidences=INCIDENCES_DEG, titl
         pos = np.concatenate([fit[fit > 0], dat[np.isfinite(dat) & (dat > 0)]])
         floor = max(float(pos.min()) if pos.size else top * 1e-4, top * 1e-4)
         for row, scale in enumerate(("linear", "log")):
-            ax = _half_polar(fig, 2, k, row * k + j + 1)
+            disc = HalfDisc(fig, (2, k, row * k + j + 1), *(log_axis(floor, top) if scale == "log" else linear_axis(top)))
             for c, col in enumerate(cols):
                 if scale == "log":
-                    ax.plot(np.radians(tv_fit), np.log10(np.maximum(fit[:, c], floor)), color=col, lw=1.2)
+                    disc.plot(tv_fit, np.log10(np.maximum(fit[:, c], floor)), color=col, lw=1.2)
                     ok = np.isfinite(dat[:, c]) & (dat[:, c] > 0)
-                    ax.plot(np.radians(tv_dat[ok]), np.log10(np.maximum(dat[ok, c], floor)), ".", color=col, ms=3)
+                    disc.plot(tv_dat[ok], np.log10(np.maximum(dat[ok, c], floor)), ".", color=col, ms=3)
                 else:
-                    ax.plot(np.radians(tv_fit), fit[:, c], color=col, lw=1.2, label=f"fit {channels[c]}")
+                    disc.plot(tv_fit, fit[:, c], color=col, lw=1.2, label=f"fit {channels[c]}")
                     ok = np.isfinite(dat[:, c])
-                    ax.plot(np.radians(tv_dat[ok]), dat[ok, c], ".", color=col, ms=3, label=f"data {channels[c]}")
-            if scale == "log":
-                _log_radius(ax, floor, top)
-                ax.tick_params(axis="y", labelsize=7)
-            else:
-                ax.set_rlim(0, top * 1.08)
-                from matplotlib.ticker import MaxNLocator
-
-                ax.yaxis.set_major_locator(MaxNLocator(3))
-                ax.tick_params(axis="y", labelsize=7)
-            ax.set_rlabel_position(-80)
-            ax.tick_params(axis="x", labelsize=7)
-            ax.plot([np.radians(-ti)], [ax.get_ylim()[1]], marker="v", color="orange", ms=8, clip_on=False)
-            ax.set_title(f"theta_i = {ti} deg, {scale}", fontsize=9)
+                    disc.plot(tv_dat[ok], dat[ok, c], ".", color=col, ms=3, label=f"data {channels[c]}")
+            disc.light(ti)
+            disc.title(f"theta_i = {ti} deg, {scale}")
             if j == 0 and row == 0:
-                handles, labels = ax.get_legend_handles_labels()
+                handles, labels = disc.ax.get_legend_handles_labels()
                 fig.legend(handles, labels, loc="lower center", ncol=2 * len(channels), fontsize=8, frameon=False)
     fig.suptitle((title + ": " if title else "") + "rho (1/sr) in the plane of incidence; points data, lines fit; "
                  "orange marker = light; positive angles = specular side", fontsize=10)
-    fig.subplots_adjust(left=0.03, right=0.98, top=0.88, bottom=0.08, wspace=0.3, hspace=0.3)
+    fig.subplots_adjust(left=0.03, right=0.98, top=0.88, bottom=0.08, wspace=0.22, hspace=0.3)
     return _save(fig, path)
 
 
@@ -439,19 +469,17 @@ def sweep_overlay(models, lookup, path, incidences=(30, 60), title="") -> Any:
         pos = np.concatenate([*(c[c > 0] for c in curves), dat[np.isfinite(dat) & (dat > 0)]])
         top = float(pos.max()) if pos.size else 1.0
         floor = max(float(pos.min()) if pos.size else top * 1e-4, top * 1e-4)
-        ax = _half_polar(fig, 1, k, j + 1)
+        disc = HalfDisc(fig, (1, k, j + 1), *log_axis(floor, top))
         for i, ((label, _), c) in enumerate(zip(models, curves, strict=True)):
-            ax.plot(np.radians(tv_fit), np.log10(np.maximum(c, floor)), color=f"C{i}", lw=1.4, label=label)
+            disc.plot(tv_fit, np.log10(np.maximum(c, floor)), color=f"C{i}", lw=1.4, label=label)
         ok = np.isfinite(dat) & (dat > 0)
-        ax.plot(np.radians(tv_dat[ok]), np.log10(dat[ok]), ".", color="k", ms=4, label="data")
-        _log_radius(ax, floor, top)
-        ax.tick_params(labelsize=7)
-        ax.set_rlabel_position(-80)
-        ax.set_title(f"theta_i = {ti} deg, log", fontsize=9)
+        disc.plot(tv_dat[ok], np.log10(dat[ok]), ".", color="k", ms=4, label="data")
+        disc.light(ti)
+        disc.title(f"theta_i = {ti} deg, log")
         if j == 0:
-            handles, labels = ax.get_legend_handles_labels()
+            handles, labels = disc.ax.get_legend_handles_labels()
             fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 3), fontsize=8, frameon=False)
     fig.suptitle((title + ": " if title else "") + "every model of the sweep, channel mean of rho (1/sr) in the "
-                 "plane of incidence; best first", fontsize=10)
+                 "plane of incidence; best first; orange marker = light", fontsize=10)
     fig.subplots_adjust(left=0.04, right=0.96, top=0.86, bottom=0.2, wspace=0.3)
     return _save(fig, path)

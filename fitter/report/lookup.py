@@ -59,8 +59,9 @@ class DataLookup:
         # the bound prunes the search: a query with no sample near (most of the hemisphere for a
         # slice) no longer walks the whole tree; it comes back as distance inf and index n
         d, i = self._tree.query(_features(wi[up], wo[up]), distance_upper_bound=np.nextafter(self.max_distance, np.inf))
+        d, i = np.asarray(d, float), np.asarray(i, np.intp)
         near = np.isfinite(d) & (d <= self.max_distance)
-        vals = np.full((len(i), self.m.n_channels), np.nan)
+        vals = np.full((i.size, self.m.n_channels), np.nan)
         vals[near] = self.m.values[i[near]]
         out[up] = vals
         return out
