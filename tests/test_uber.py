@@ -426,10 +426,46 @@ def test_the_render_checks_table_answers_as_the_model_does():
     keys += keys[:50]
     values = _Values(rho)
     assert all(np.all(values(k) == 0) for k in keys)
-    values.evaluate()
+    values.evaluate(np.unique(np.asarray(values.keys, float), axis=0))
     for k in keys + [tuple(rng.normal(size=6).tolist())]:
         direct = rho(np.array([k[3:]]), np.array([k[:3]]))[0]
         np.testing.assert_allclose(values(k), direct, rtol=1e-14, atol=0)  # SIMD and scalar exp may differ by an ulp
+    assert values.misses == 1  # the point it never saw
+
+
+def test_render_pairs_are_kept_and_a_damaged_entry_is_recorded_again(tmp_path, monkeypatch):
+    """The pairs a render asks for are recorded once and kept (in the process and in the cache
+    folder): a later reference render, in this process or a new one, finds every pair it asks for
+    in the table (no pair is evaluated alone), and the image is the same; a damaged cache entry is
+    recorded again, not trusted."""
+    pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
+    from fitter.presets import fitted
+    from fitter.presets.shading import python_rho
+    from fitter.report import renders
+
+    monkeypatch.setenv("FITTER_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(renders, "_PAIRS", {})
+    mi = renders._mitsuba()
+    rho, _ = python_rho(fitted(fit_case("conductor")))
+
+    def reference():
+        values = renders._Values(rho)
+        renders._register(mi, values)
+        values.evaluate(renders._pairs(mi, values))
+        return renders._render(mi, {"type": renders._PLUGIN}, seed=0), values.misses
+
+    first, misses = reference()
+    assert misses == 0
+    files = list((tmp_path / "cache").rglob("pairs-*.npy"))
+    assert len(files) == 1
+    renders._PAIRS.clear()  # as a new process: from the file
+    again, misses = reference()
+    assert misses == 0 and np.array_equal(again, first)
+    files[0].write_bytes(b"not an array")
+    renders._PAIRS.clear()
+    third, misses = reference()
+    assert misses == 0 and np.array_equal(third, first)
+    assert np.load(files[0]).shape[1] == 6  # written again
 
 
 def test_fit_json_and_terminal_state_each_presets_error(tmp_path, capsys):

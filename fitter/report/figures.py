@@ -215,11 +215,11 @@ def halfdiff_map(model_fn, lookup, path, title="") -> Any:
     for ax, img, name in ((axes[0], ld, "data"), (axes[1], lf, "fit")):
         im = ax.imshow(np.ma.masked_invalid(img), origin="lower", cmap=seq, vmin=vmin, vmax=vmax, extent=ext,
                        aspect="auto", interpolation="nearest")
-        ax.set_title(f"log10 rho, {name}", fontsize=10)
+        ax.set_title(f"log10 rho, {name}", fontsize=10, y=1.0)  # y given: no tick-label measuring
     fig.colorbar(im, cax=fig.add_axes((0.58, 0.14, 0.01, 0.72)), label="log10 rho (1/sr), channel mean")
     im2 = axes[2].imshow(np.ma.masked_invalid(ratio), origin="lower", cmap=div, vmin=-lim, vmax=lim, extent=ext,
                          aspect="auto", interpolation="nearest")
-    axes[2].set_title("log10(fit / data)", fontsize=10)
+    axes[2].set_title("log10(fit / data)", fontsize=10, y=1.0)
     fig.colorbar(im2, cax=fig.add_axes((0.93, 0.14, 0.01, 0.72)), label="log10 ratio")
     deg = np.array([0, 2, 10, 20, 40, 60, 90])
     for ax in axes:
@@ -433,7 +433,7 @@ def residual_views(model_fn, lookup, measurement, channels, path, title="") -> A
         ax.axhline(0.0, color="0.3", lw=0.8, ls="--")
         ax.set_xlim(0, 90)
         ax.set_xlabel(f"{name} (deg)", fontsize=9)
-        ax.set_title(f"log10(fit / data) against {name}", fontsize=10)
+        ax.set_title(f"log10(fit / data) against {name}", fontsize=10, y=1.0)
         ax.tick_params(labelsize=8)
     axes[0].set_ylabel("pairs (dots); median per 2-deg bin, 16-84%", fontsize=9)
     axes[0].legend(fontsize=8, frameon=False)
@@ -446,7 +446,7 @@ def residual_views(model_fn, lookup, measurement, channels, path, title="") -> A
     axes[2].set_title("directional albedo against incidence\n" + (
         "data: points, fit: lines" if shown.all() else
         f"fit only: the data cover < {ALBEDO_COVERAGE:.0%} of the hemisphere" if not shown.any() else
-        f"data points where they cover >= {ALBEDO_COVERAGE:.0%} of the hemisphere"), fontsize=10)
+        f"data points where they cover >= {ALBEDO_COVERAGE:.0%} of the hemisphere"), fontsize=10, y=1.0)
     axes[2].set_xlabel("theta_i (deg)", fontsize=9)
     axes[2].set_xlim(0, 90)
     axes[2].tick_params(labelsize=8)

@@ -53,16 +53,18 @@ class _Values:
 
     ``scalar_rgb`` calls a Python BSDF once per shading point, and the fitted model in NumPy costs
     0.13 ms a call (2.1 s for the reference render).  With delta lights only, a render asks for
-    the same ``(wi, wo)`` pairs whatever the BSDF (same scene, same seed), so the reference is
-    rendered twice: first recording the pairs (its values are zero), then, after one vectorised
-    evaluation of all of them, reading each from a table.  A pair not in the table (a render that
-    asked for another) is evaluated on its own, so the image never depends on the trick."""
+    the same ``(wi, wo)`` pairs whatever the BSDF (same scene, same seed), so the pairs are known
+    before the reference is rendered (:func:`_pairs`: recorded once by a render whose values are
+    zero, then kept for the process and in the cache folder); after one vectorised evaluation of
+    all of them, the render reads each from a table.  A pair not in the table (a render that asked
+    for another) is evaluated on its own, so the image never depends on the trick."""
 
     def __init__(self, rho):
         self.rho = rho
         self.recording = True
         self.keys: list[tuple] = []
         self.table: dict[tuple, np.ndarray] = {}
+        self.misses = 0  # pairs asked for that the table did not hold
 
     def __call__(self, key: tuple) -> np.ndarray:
         if self.recording:
@@ -70,16 +72,66 @@ class _Values:
             return np.zeros(3)
         v = self.table.get(key)
         if v is None:
+            self.misses += 1
             v = np.broadcast_to(np.ravel(self.rho(np.array([key[3:]]), np.array([key[:3]]))), (3,))
         return v
 
-    def evaluate(self) -> None:
+    def evaluate(self, pairs: np.ndarray) -> None:
+        """Tabulate the values at ``pairs`` (rows: wi (view), wo (light) in Mitsuba's terms)."""
         self.recording = False
-        if not self.keys:
+        if not len(pairs):
             return
-        k = np.unique(np.asarray(self.keys, float), axis=0)  # rows: wi (view), wo (light) in Mitsuba's terms
-        v = np.broadcast_to(np.asarray(self.rho(k[:, 3:], k[:, :3]), float), (len(k), 3))
-        self.table = {tuple(row): val for row, val in zip(k.tolist(), v, strict=True)}
+        v = np.broadcast_to(np.asarray(self.rho(pairs[:, 3:], pairs[:, :3]), float), (len(pairs), 3))
+        self.table = {tuple(row): val for row, val in zip(pairs.tolist(), v, strict=True)}
+
+
+_PAIRS: dict[str, np.ndarray] = {}
+
+
+def _scene_key(mi) -> str:
+    """What the recorded pairs depend on: Mitsuba's version and the scene (its code and constants)."""
+    import hashlib
+
+    code = [(f.__code__.co_code, repr(f.__code__.co_consts)) for f in (_scene, _render)]
+    return hashlib.sha256(repr((mi.__version__, SIZE, SPP, LIGHTS, code)).encode()).hexdigest()[:20]
+
+
+def _pairs(mi, values: _Values) -> np.ndarray:
+    """The unique ``(wi, wo)`` pairs the renders ask for: from this process, from the cache folder
+    (``renders/pairs-KEY.npy``, read without pickles), or recorded by one render with ``values``
+    (whose BSDF then returns zeros) and kept in both."""
+    key = _scene_key(mi)
+    if key in _PAIRS:
+        return _PAIRS[key]
+    from ..cache import location
+
+    folder = location()
+    path = folder / "renders" / f"pairs-{key}.npy" if folder is not None else None
+    pairs = None
+    if path is not None and path.is_file():
+        try:
+            pairs = np.load(path, allow_pickle=False)
+            if pairs.ndim != 2 or pairs.shape[1] != 6 or pairs.dtype != np.float64:
+                pairs = None
+        except (OSError, ValueError):  # a damaged entry: record again
+            pairs = None
+    if pairs is None:
+        _render(mi, {"type": _PLUGIN}, seed=0)
+        pairs = np.unique(np.asarray(values.keys, float).reshape(-1, 6), axis=0)
+        values.keys = []
+        if path is not None:
+            import io
+
+            from ..atomic import write_bytes
+
+            buf = io.BytesIO()
+            np.save(buf, pairs, allow_pickle=False)
+            try:
+                write_bytes(path, buf.getvalue())
+            except OSError:  # a read-only cache folder: keep them for this process only
+                pass
+    _PAIRS[key] = pairs
+    return pairs
 
 
 def _register(mi, values: _Values):
@@ -178,8 +230,7 @@ def compare(result, preset_paths, out_png) -> tuple[Path | None, list[RenderChec
     rho, _ = python_rho(fitted(result))
     values = _Values(rho)
     _register(mi, values)
-    _render(mi, {"type": _PLUGIN}, seed=0)  # records the pairs
-    values.evaluate()
+    values.evaluate(_pairs(mi, values))
     reference = _render(mi, {"type": _PLUGIN}, seed=0)
     images, checks = [reference], []
     for path, bsdf in bsdfs:
