@@ -69,8 +69,11 @@ def _approximate(f: Fitted, target_spec: str, fix: dict | None):
     m = Measurement(wi, wo, np.maximum(rho, 0), f.result.channels, np.ones(len(wi), bool),
                     Meta(source=f"fitted model of {f.name}", format="synthetic"))
     # a deterministic approximation, not a measurement: uniform weights (the stated error's own
-    # weighting), no noise model
-    r = fit(m, target_spec, loss=RADIANCE, noise="none", fix=fix or {}, command="preset approximation")
+    # weighting), no noise model, and one start (with the bound-release restarts): on these smooth,
+    # noise-free targets four vmapped starts never found a better optimum (13 of 13 cases, one worse)
+    # and cost 1.5-2.3x as much in lock step (1.2-1.9 s against 0.5-0.8 s for a 13-parameter
+    # conductor closure)
+    r = fit(m, target_spec, loss=RADIANCE, noise="none", fix=fix or {}, coarse_starts=1, command="preset approximation")
     from ._common import fitted
 
     g = fitted(r, f.name)
