@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -404,6 +405,38 @@ def test_a_sweeps_models_are_drawn_over_its_data_in_the_index(tmp_path):
     assert labels == [*order, "data"] and order[0] == "m00-lambert_ggx"
     lines = [ln for ln in fig.axes[0].get_lines() if ln.get_label() in order]
     assert len(lines) == 2 and all(np.isfinite(ln.get_ydata()).all() for ln in lines)
+
+
+@pytest.mark.slow(seconds=8)
+def test_a_sweep_is_drawn_once_its_fits_are_done_and_again_only_when_missing(tmp_path, monkeypatch):
+    """A sweep with reports is drawn during the run, by the executor, as soon as its fits are
+    finished (not by the driver after the run); its payload is plain data (it travels to a
+    worker).  A rerun with every fit cached draws it in the driver; a sweep whose fits all
+    failed is skipped without an error."""
+    import pickle
+
+    from fitter.batch import runner
+
+    make_inputs(tmp_path / "in", 1, samples=300)
+    doc = _job(tmp_path, workers=1, rank_by="aic")
+    doc["defaults"] = {"loss": "log", "models": ["lambert", "lambert+ggx"], "report": True, "exports": []}
+    job_path = write_job(tmp_path / "job.yaml", doc)
+    at_end, payloads = [], []
+    draw, payload = runner.draw_sweeps, runner.sweep_payload
+    monkeypatch.setattr(runner, "draw_sweeps", lambda s, rankings, *a: (at_end.append(dict(rankings)), draw(s, rankings, *a)))
+    monkeypatch.setattr(runner, "sweep_payload", lambda *a: (payloads.append(payload(*a)), payloads[-1])[1])
+    s = run_job(load_job(job_path), job_path)
+    png = tmp_path / "out" / "m00.sweep.png"
+    assert s.exit_code == 0 and s.sweeps == {"m00.csv": png} and png.stat().st_size > 10_000
+    assert at_end == [{}] and len(payloads) == 1 and pickle.loads(pickle.dumps(payloads[0])) == payloads[0]
+    assert [label.split(" ")[1] for label, _ in payloads[0]["fits"]] == ["lambert+ggx", "lambert"]
+    png.unlink()
+    s = run_job(load_job(job_path), job_path)  # all cached: nothing runs, the driver draws it
+    assert set(s.status.values()) == {"cached"} and list(at_end[-1]) == ["m00"] and png.exists()
+    entries = {"a": {"status": "failed"}, "b": {"status": "failed"}}
+    tasks = [SimpleNamespace(name=n, group="g", settings={"report": True}) for n in entries]
+    sweeps = runner._Sweeps(tasks, {"a": "failed", "b": "failed"})  # pyright: ignore[reportArgumentType]
+    assert list(sweeps.ready(entries, "aic", {t.name: t for t in tasks}, tmp_path)) == []
 
 
 def _allocator_tuned(env: dict) -> str:

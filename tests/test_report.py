@@ -60,7 +60,7 @@ def test_report_images_sizes_and_html(gold, tmp_path):
     preset.write_text("<bsdf/>")
     rep = build_report(r, m, tmp_path, "gold", presets=[preset], size=SIZE)
     assert set(rep.images.values()) == {tmp_path / f"gold.{k}.png" for k in ("polar", "halfdiff", "residuals", "sphere")}
-    _not_blank(tmp_path / "gold.polar.png", (1600, 700))
+    _not_blank(tmp_path / "gold.polar.png", (1600, 560))
     _not_blank(tmp_path / "gold.halfdiff.png", (1400, 460))
     _not_blank(tmp_path / "gold.residuals.png", (1400, 440))
     _not_blank(tmp_path / "gold.sphere.png", (2 * SIZE + 8, SIZE))

@@ -155,6 +155,23 @@ def worker_env(workers: int) -> dict:
 def _init_worker(env: dict) -> None:
     """Runs in each spawned worker before any task (and before JAX starts its backend)."""
     os.environ.update(env)
+    import atexit
+
+    atexit.register(_exit_quickly)  # registered first, so it runs after every other exit handler
+
+
+def _exit_quickly() -> None:
+    """A pool worker's last exit handler: once the others have run, leave without the interpreter's
+    teardown (every array and XLA's client freed one by one, 0.9 s of a worker that fitted and
+    reported, which the driver's shutdown waits for), as ``brdf-fit`` itself does
+    (:func:`fitter.cli.run`); a worker with other threads still running exits the normal way."""
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        return
+    import sys
+
+    for stream in (sys.stdout, sys.stderr):
+        stream.flush()
+    os._exit(0)
 
 
 class _Local:
@@ -397,12 +414,13 @@ def _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, 
     if progress is not None:
         progress.start(len(tasks), len(tasks) - len(todo))
     ex = None
+    sweeps = _Sweeps(tasks, status)
     try:
         with _interrupt_flag() as stop:
             if groups:
                 ex = (_InProcess() if executor == "local" and workers == 1 else
                       _Pool(min(workers, len(groups))) if executor == "local" else _Dask(workers, scheduler))
-            pending = {}
+            pending: dict = {}  # future -> its tasks, or the name of the sweep group it draws
             queue = list(groups)
             window = max(1, workers) * (2 if executor == "dask" else 1)
             while queue or pending:
@@ -416,6 +434,9 @@ def _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, 
                 done = ex.wait(list(pending))
                 for f in done:
                     g = pending.pop(f)
+                    if isinstance(g, str):  # a sweep plot drawn on a worker
+                        sweeps.drawn(summary, g, f)
+                        continue
                     try:
                         outcomes = f.result()
                     except Exception as e:  # a worker died (killed, out of memory): those tasks fail alone
@@ -428,6 +449,10 @@ def _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, 
                         if progress is not None:
                             progress.end(t.name, o)
                     _keep_going(summary, "manifest.json", manifest.save, job_path)
+                    # a sweep whose fits are all finished is drawn now, on a worker (which has
+                    # matplotlib and the models loaded), beside the fits still running
+                    for group, payload in sweeps.ready(manifest.tasks, job.rank_by, by_name, summary.out_dir):
+                        pending[ex.submit(draw_sweep, payload)] = group
                 if stop:  # Ctrl-C arrived where Python could not raise it (a finaliser swallows it)
                     raise KeyboardInterrupt
     except (KeyboardInterrupt, WorkersLost) as e:
@@ -449,35 +474,92 @@ def _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, 
                                                       "aic": manifest.tasks[n]["aic"], "bic": manifest.tasks[n]["bic"],
                                                       "metrics": manifest.tasks[n]["metrics"]} for n in order]
                                                  for g, order in rankings.items()}}, indent=1))
-        reported = {g: order for g, order in rankings.items() if by_name[order[0]].settings.get("report")}
+        reported = {g: order for g, order in rankings.items() if order and by_name[order[0]].settings.get("report")
+                    and g not in sweeps.finished}  # not drawn by a worker
         _keep_going(summary, "sweep plots", draw_sweeps, summary, reported, by_name, job.rank_by)
     _keep_going(summary, "index.html", write_index, summary)
     summary.seconds = time.perf_counter() - t_start
     return summary
 
 
-def draw_sweeps(summary: Summary, rankings: dict, by_name: dict, rank_by: str) -> None:
-    """``GROUP.sweep.png`` for each ranked group (``{group: names best first}``): its models over its
-    data (run for the groups whose tasks write reports)."""
+def sweep_payload(order: list, entries: dict, by_name: dict, rank_by: str, out_dir: Path) -> dict:
+    """What :func:`draw_sweep` needs for one ranked group (``order``: names best first); plain data,
+    so that it can travel to a worker."""
+    fits = []
+    for i, n in enumerate(order):
+        e = entries[n]
+        score = e[rank_by] if rank_by in ("aic", "bic") else e["metrics"][rank_by]
+        fits.append((f"{i + 1}. {e['model']} ({rank_by} {score:.6g})", str(by_name[n].result_path)))
+    first = by_name[order[0]]
+    return {"fits": fits, "input": str(first.input), "settings": first.settings, "out_dir": str(out_dir),
+            "group": first.group}
+
+
+def draw_sweep(payload: dict) -> tuple[str, str]:
+    """``GROUP.sweep.png`` of one group's models over its data: ``("png", path)``, or ``("note", why
+    not)`` when the fits or the data cannot be read.  Runs on a worker or in the driver."""
     from ..fit.result import FitResult
     from ..naming import confined
     from ..report import sweep_figure
     from ..settings import FitSettings
     from ..workflow import load_input
 
-    for group, order in rankings.items():
-        first = by_name[order[0]]
+    name = Path(payload["input"]).name
+    try:
+        fits = [(label, FitResult.load(path)) for label, path in payload["fits"]]
+        m = load_input(payload["input"], FitSettings.model_validate(payload["settings"]))
+        png = sweep_figure(fits, m, confined(payload["out_dir"], payload["group"] + ".sweep.png"), title=name)
+    except FitterError as e:
+        return "note", f"sweep plot of {name} not drawn: {e}"
+    return "png", str(png)
+
+
+class _Sweeps:
+    """The sweep groups of a run, each drawn once as soon as all its tasks have finished."""
+
+    def __init__(self, tasks: list[Task], status: dict):
+        self.status = status
+        self.groups: dict[str, list[Task]] = {}
+        for t in tasks:
+            self.groups.setdefault(t.group, []).append(t)
+        self.groups = {g: ts for g, ts in self.groups.items() if len(ts) > 1}
+        self.sent: set = set()
+        self.finished: set = set()  # drawn, or given up with a note
+
+    def ready(self, entries: dict, rank_by: str, by_name: dict, out_dir: Path):
+        """``(group, payload)`` for each group not yet sent whose tasks have all finished."""
+        for g, ts in self.groups.items():
+            if g in self.sent or any(self.status[t.name] in ("not run", "would run") for t in ts):
+                continue
+            self.sent.add(g)
+            order = rank(entries, ts, rank_by).get(g)
+            if order and by_name[order[0]].settings.get("report"):
+                yield g, sweep_payload(order, entries, by_name, rank_by, out_dir)
+
+    def drawn(self, summary: Summary, group: str, future) -> None:
         try:
-            fits = []
-            for i, n in enumerate(order):
-                e = summary.entries[n]
-                score = e[rank_by] if rank_by in ("aic", "bic") else e["metrics"][rank_by]
-                fits.append((f"{i + 1}. {e['model']} ({rank_by} {score:.6g})", FitResult.load(by_name[n].result_path)))
-            m = load_input(first.input, FitSettings.model_validate(first.settings))
-            summary.sweeps[Path(first.input).name] = sweep_figure(
-                fits, m, confined(summary.out_dir, group + ".sweep.png"), title=Path(first.input).name)
-        except FitterError as e:
-            summary.notes.append(f"sweep plot of {Path(first.input).name} not drawn: {e}")
+            kind, value = future.result()
+        except Exception as e:  # the worker died: the driver draws it at the end
+            summary.notes.append(f"sweep plot of group {group} not drawn on a worker ({type(e).__name__}: {e}); "
+                                 "drawn at the end instead")
+            return
+        self.finished.add(group)
+        if kind == "png":
+            t = self.groups[group][0]
+            summary.sweeps[Path(t.input).name] = Path(value)
+        else:
+            summary.notes.append(value)
+
+
+def draw_sweeps(summary: Summary, rankings: dict, by_name: dict, rank_by: str) -> None:
+    """``GROUP.sweep.png`` for each ranked group (``{group: names best first}``) not drawn during
+    the run (every fit cached, or the run interrupted), in this process."""
+    for order in rankings.values():
+        kind, value = draw_sweep(sweep_payload(order, summary.entries, by_name, rank_by, summary.out_dir))
+        if kind == "png":
+            summary.sweeps[Path(by_name[order[0]].input).name] = Path(value)
+        else:
+            summary.notes.append(value)
 
 
 def write_index(summary: Summary) -> Path:

@@ -68,37 +68,54 @@ def in_plane(theta_i_deg, theta_v_deg):
     return wi, wo
 
 
-class HalfDisc:
-    """A half-disc over the plane of incidence, drawn on plain axes: 0 at the normal (up), the
-    specular side (positive theta_v) to the right, -90..90 degrees; the radius runs from ``lo``
-    (centre) to ``hi`` (rim).  It draws what matplotlib's polar axes drew here (rim, spokes every
-    30 degrees, rings at the radial ticks, their labels along the left baseline) at a tenth of the
-    cost: polar axes took 0.1-0.15 s a panel to build and draw, 1.1-1.7 s a report."""
+PANEL_W, PANEL_H = 2.5, 1.75  # one half-disc's cell, in disc radii: the disc, its labels and its title
 
-    def __init__(self, fig, grid: tuple, lo: float, hi: float, ticks=(), labels=()):
-        ax: Any = fig.add_subplot(*grid)
-        ax.set_aspect("equal")
-        ax.set_axis_off()
-        ax.set_xlim(-1.04, 1.04)
-        ax.set_ylim(-0.12, 1.16)
-        self.ax, self.lo, self.hi = ax, float(lo), float(hi)
+
+def disc_panels(fig, rows: int, cols: int, rect) -> Any:
+    """One plain axes (at ``rect``, figure fractions) holding a ``rows x cols`` grid of
+    :class:`HalfDisc` panels: one axes for all, since building an axes costs 30 ms and polar axes
+    took 0.1-0.15 s a panel to build and draw."""
+    ax: Any = fig.add_axes(rect)
+    ax.set_axis_off()
+    ax.set_xlim(0.0, cols * PANEL_W)
+    ax.set_ylim(0.0, rows * PANEL_H)
+    ax.set_aspect("equal")
+    ax.panel_rows = rows
+    return ax
+
+
+class HalfDisc:
+    """A half-disc over the plane of incidence, panel ``(row, col)`` of :func:`disc_panels`: 0 at
+    the normal (up), the specular side (positive theta_v) to the right, -90..90 degrees; the
+    radius runs from ``lo`` (centre) to ``hi`` (rim).  It draws what matplotlib's polar axes drew
+    here (rim, spokes every 30 degrees, rings at the radial ticks, their labels along the left
+    baseline)."""
+
+    def __init__(self, ax, row: int, col: int, lo: float, hi: float, ticks=(), labels=()):
         from matplotlib.collections import LineCollection
 
+        self.ax, self.lo, self.hi = ax, float(lo), float(hi)
+        self.cx, self.cy = (col + 0.5) * PANEL_W, (ax.panel_rows - 1 - row) * PANEL_H + 0.2
         arc = np.radians(np.linspace(-90.0, 90.0, 181))
         rim = np.column_stack([np.sin(arc), np.cos(arc)])
         lines: list = [rim * r for r in map(self._radius, ticks) if 0.0 < r < 1.0]
         for deg in range(-90, 91, 30):
             a = np.radians(deg)
             lines.append(np.array([[0.0, 0.0], [np.sin(a), np.cos(a)]]))
-            ax.text(1.1 * np.sin(a) if abs(deg) < 90 else 1.03 * np.sign(deg), 1.1 * np.cos(a), f"{deg}\N{DEGREE SIGN}",
-                    fontsize=7, ha="center" if abs(deg) < 90 else ("left" if deg > 0 else "right"), va="center")
-        ax.add_collection(LineCollection(lines, colors="0.72", linewidths=0.7, zorder=0))
-        ax.add_collection(LineCollection([rim, np.array([[-1.0, 0.0], [1.0, 0.0]])], colors="k", linewidths=(1.0, 0.8),
-                                         zorder=1))
+            self._text(1.1 * np.sin(a) if abs(deg) < 90 else 1.03 * np.sign(deg), 1.1 * np.cos(a),
+                       f"{deg}\N{DEGREE SIGN}", fontsize=7,
+                       ha="center" if abs(deg) < 90 else ("left" if deg > 0 else "right"), va="center")
+        at = np.array([self.cx, self.cy])
+        ax.add_collection(LineCollection([xy + at for xy in lines], colors="0.72", linewidths=0.7, zorder=0))
+        ax.add_collection(LineCollection([rim + at, np.array([[-1.0, 0.0], [1.0, 0.0]]) + at], colors="k",
+                                         linewidths=(1.0, 0.8), zorder=1))
         for t, lab in zip(ticks, labels, strict=True):
             r = self._radius(t)
             if 0.0 <= r <= 1.0:
-                ax.text(-r, -0.05, lab, fontsize=7, ha="center", va="top")
+                self._text(-r, -0.05, lab, fontsize=7, ha="center", va="top")
+
+    def _text(self, x, y, text, **kwargs):
+        self.ax.text(self.cx + x, self.cy + y, text, **kwargs)
 
     def _radius(self, r):
         return np.clip((np.asarray(r, float) - self.lo) / (self.hi - self.lo), 0.0, 1.0)
@@ -107,16 +124,16 @@ class HalfDisc:
         """``ax.plot`` at angles ``theta_deg`` (degrees from the normal) and radii ``r``; radii outside
         ``lo..hi`` are drawn at the centre or the rim."""
         a, rr = np.radians(np.asarray(theta_deg, float)), self._radius(r)
-        return self.ax.plot(rr * np.sin(a), rr * np.cos(a), *args, **kwargs)
+        return self.ax.plot(self.cx + rr * np.sin(a), self.cy + rr * np.cos(a), *args, **kwargs)
 
     def light(self, theta_i_deg: float) -> None:
         """The light's direction: a marker on the rim at ``-theta_i``."""
         a = np.radians(-theta_i_deg)
-        self.ax.plot([np.sin(a)], [np.cos(a)], marker="v", color="orange", ms=8, clip_on=False, zorder=3)
+        self.ax.plot([self.cx + np.sin(a)], [self.cy + np.cos(a)], marker="v", color="orange", ms=8, clip_on=False,
+                     zorder=3)
 
     def title(self, text: str) -> None:
-        # a fixed position: matplotlib's automatic one measures the (hidden) tick labels, a third of a draw
-        self.ax.set_title(text, fontsize=9, y=1.02)
+        self._text(0.0, 1.3, text, fontsize=9, ha="center", va="bottom")
 
 
 def linear_axis(top: float):
@@ -131,7 +148,8 @@ def linear_axis(top: float):
 def polar_plot(model_fn, lookup, channels, path, incidences=INCIDENCES_DEG, title="") -> Any:
     """In-plane slices: data as points, fit as lines, per channel; top row linear, bottom log."""
     k = len(incidences)
-    fig = _figure(3.2 * k, 7.0)
+    fig = _figure(3.2 * k, 5.6)
+    ax = disc_panels(fig, 2, k, (0.02, 0.08, 0.96, 0.8))
     cols = _colours(channels)
     tv_fit = np.linspace(-89.5, 89.5, 359)
     tv_dat = np.arange(-88.0, 89.0, 2.0)
@@ -142,24 +160,23 @@ def polar_plot(model_fn, lookup, channels, path, incidences=INCIDENCES_DEG, titl
         pos = np.concatenate([fit[fit > 0], dat[np.isfinite(dat) & (dat > 0)]])
         floor = max(float(pos.min()) if pos.size else top * 1e-4, top * 1e-4)
         for row, scale in enumerate(("linear", "log")):
-            disc = HalfDisc(fig, (2, k, row * k + j + 1), *(log_axis(floor, top) if scale == "log" else linear_axis(top)))
+            disc = HalfDisc(ax, row, j, *(log_axis(floor, top) if scale == "log" else linear_axis(top)))
             for c, col in enumerate(cols):
                 if scale == "log":
                     disc.plot(tv_fit, np.log10(np.maximum(fit[:, c], floor)), color=col, lw=1.2)
                     ok = np.isfinite(dat[:, c]) & (dat[:, c] > 0)
                     disc.plot(tv_dat[ok], np.log10(np.maximum(dat[ok, c], floor)), ".", color=col, ms=3)
                 else:
-                    disc.plot(tv_fit, fit[:, c], color=col, lw=1.2, label=f"fit {channels[c]}")
+                    first = j == 0  # one legend entry per line style
+                    disc.plot(tv_fit, fit[:, c], color=col, lw=1.2, label=f"fit {channels[c]}" if first else None)
                     ok = np.isfinite(dat[:, c])
-                    disc.plot(tv_dat[ok], dat[ok, c], ".", color=col, ms=3, label=f"data {channels[c]}")
+                    disc.plot(tv_dat[ok], dat[ok, c], ".", color=col, ms=3, label=f"data {channels[c]}" if first else None)
             disc.light(ti)
             disc.title(f"theta_i = {ti} deg, {scale}")
-            if j == 0 and row == 0:
-                handles, labels = disc.ax.get_legend_handles_labels()
-                fig.legend(handles, labels, loc="lower center", ncol=2 * len(channels), fontsize=8, frameon=False)
+    handles, labels = ax.get_legend_handles_labels()  # the first panel's lines carry the labels
+    fig.legend(handles, labels, loc="lower center", ncol=2 * len(channels), fontsize=8, frameon=False)
     fig.suptitle((title + ": " if title else "") + "rho (1/sr) in the plane of incidence; points data, lines fit; "
                  "orange marker = light; positive angles = specular side", fontsize=10)
-    fig.subplots_adjust(left=0.03, right=0.98, top=0.88, bottom=0.08, wspace=0.22, hspace=0.3)
     return _save(fig, path)
 
 
@@ -461,6 +478,7 @@ def sweep_overlay(models, lookup, path, incidences=(30, 60), title="") -> Any:
     first; the channel mean of each model as a line, the data's as points."""
     k = len(incidences)
     fig = _figure(4.6 * k, 5.0)
+    ax = disc_panels(fig, 1, k, (0.03, 0.18, 0.94, 0.68))
     tv_fit = np.linspace(-89.5, 89.5, 359)
     tv_dat = np.arange(-88.0, 89.0, 2.0)
     for j, ti in enumerate(incidences):
@@ -469,17 +487,15 @@ def sweep_overlay(models, lookup, path, incidences=(30, 60), title="") -> Any:
         pos = np.concatenate([*(c[c > 0] for c in curves), dat[np.isfinite(dat) & (dat > 0)]])
         top = float(pos.max()) if pos.size else 1.0
         floor = max(float(pos.min()) if pos.size else top * 1e-4, top * 1e-4)
-        disc = HalfDisc(fig, (1, k, j + 1), *log_axis(floor, top))
+        disc = HalfDisc(ax, 0, j, *log_axis(floor, top))
         for i, ((label, _), c) in enumerate(zip(models, curves, strict=True)):
-            disc.plot(tv_fit, np.log10(np.maximum(c, floor)), color=f"C{i}", lw=1.4, label=label)
+            disc.plot(tv_fit, np.log10(np.maximum(c, floor)), color=f"C{i}", lw=1.4, label=label if j == 0 else None)
         ok = np.isfinite(dat) & (dat > 0)
-        disc.plot(tv_dat[ok], np.log10(dat[ok]), ".", color="k", ms=4, label="data")
+        disc.plot(tv_dat[ok], np.log10(dat[ok]), ".", color="k", ms=4, label="data" if j == 0 else None)
         disc.light(ti)
         disc.title(f"theta_i = {ti} deg, log")
-        if j == 0:
-            handles, labels = disc.ax.get_legend_handles_labels()
-            fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 3), fontsize=8, frameon=False)
+    handles, labels = ax.get_legend_handles_labels()  # the first panel's lines carry the labels
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 3), fontsize=8, frameon=False)
     fig.suptitle((title + ": " if title else "") + "every model of the sweep, channel mean of rho (1/sr) in the "
                  "plane of incidence; best first; orange marker = light", fontsize=10)
-    fig.subplots_adjust(left=0.04, right=0.96, top=0.86, bottom=0.2, wspace=0.3)
     return _save(fig, path)
