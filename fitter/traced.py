@@ -72,6 +72,13 @@ def digest(root: Path) -> str:
     return h.hexdigest()
 
 
+def bytecode(code) -> tuple:
+    """A code object's bytecode, constants and names, nested code (comprehensions, lambdas) by its
+    own bytecode: not by ``repr``, which names its memory address, different in every process."""
+    consts = tuple(bytecode(c) if hasattr(c, "co_code") else repr(c) for c in code.co_consts)
+    return code.co_code.hex(), consts, code.co_names
+
+
 def code_id(fn) -> tuple | None:
     """Where a function's code is (module, name, first line) when that is in fitter's own source
     (which :func:`code_digest` covers), else None."""
@@ -136,7 +143,7 @@ def key(site: Any, fn: Callable, args: tuple) -> str | None:
     if code is None:
         return None
     # fitter's own code is covered by the source digest; anyone else's by its bytecode and constants
-    own = code_id(inner) is not None or (code.co_code.hex(), repr(code.co_consts), code.co_names)
+    own = code_id(inner) is not None or bytecode(code)
     dev = jax.devices()[0]
     text = repr((site, fn.__module__, fn.__qualname__, own, tuple(static), arrays, code_digest(),
                  dev.platform, dev.device_kind, len(jax.devices()), host_cpu(), os.environ.get("XLA_FLAGS", ""),

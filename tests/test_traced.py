@@ -306,3 +306,21 @@ def test_code_from_outside_fitter_is_keyed_by_its_bytecode():
 
     b.__qualname__ = a.__qualname__
     assert traced.key(("x",), a, (prob, u)) != traced.key(("x",), b, (prob, u))
+
+
+def test_a_functions_key_is_the_same_for_the_same_code_in_another_process():
+    """Nested code (a comprehension, a lambda) is keyed by its bytecode, not by its ``repr``, which
+    names a memory address: the same source compiled twice (as in two processes) gives one key,
+    and a change inside the nested code gives another."""
+    src = "def f(p, x):\n    g = lambda y: y * {k}\n    return sum([g(x) for _ in range(2)])\n"
+
+    def make(k):
+        ns: dict = {}
+        exec(compile(src.format(k=k), "<outside fitter>", "exec"), ns)
+        return ns["f"]
+
+    one, two, other = make(2.0), make(2.0), make(3.0)
+    assert one.__code__ is not two.__code__ and repr(one.__code__.co_consts) != repr(two.__code__.co_consts)
+    assert traced.bytecode(one.__code__) == traced.bytecode(two.__code__) != traced.bytecode(other.__code__)
+    prob, u = _problem()
+    assert traced.key(("x",), one, (prob, u)) == traced.key(("x",), two, (prob, u)) != traced.key(("x",), other, (prob, u))

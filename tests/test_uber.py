@@ -9,6 +9,7 @@ import json
 import re
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -466,6 +467,9 @@ def test_render_pairs_are_kept_and_a_damaged_entry_is_recorded_again(tmp_path, m
     third, misses = reference()
     assert misses == 0 and np.array_equal(third, first)
     assert np.load(files[0]).shape[1] == 6  # written again
+    code = "from fitter.report import renders; print(renders._scene_key(renders._mitsuba()))"
+    other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert other.stdout.strip() == renders._scene_key(mi), other.stderr  # a new process finds the file
 
 
 def test_fit_json_and_terminal_state_each_presets_error(tmp_path, capsys):

@@ -92,7 +92,9 @@ def _scene_key(mi) -> str:
     """What the recorded pairs depend on: Mitsuba's version and the scene (its code and constants)."""
     import hashlib
 
-    code = [(f.__code__.co_code, repr(f.__code__.co_consts)) for f in (_scene, _render)]
+    from ..traced import bytecode
+
+    code = [bytecode(f.__code__) for f in (_scene, _render)]
     return hashlib.sha256(repr((mi.__version__, SIZE, SPP, LIGHTS, code)).encode()).hexdigest()[:20]
 
 
