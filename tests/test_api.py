@@ -139,7 +139,9 @@ def test_plot_returns_the_report_figures():
     figs = r.plot(m)
     assert set(figs) == {"polar", "halfdiff", "residuals"}
     assert len(figs["residuals"].axes) == 3
-    assert type(figs["polar"]).__name__ == "Figure" and len(figs["polar"].axes) >= 8
+    assert type(figs["polar"]).__name__ == "Figure"
+    titles = [t.get_text() for ax in figs["polar"].axes for t in ax.texts if t.get_text().startswith("theta_i =")]
+    assert len(titles) == 10 and sum("log" in t for t in titles) == 5  # five incidences, linear and log
     assert len(figs["halfdiff"].axes) >= 3  # data, fit, ratio (and colour bars)
     assert set(r.plot()) == {"polar"}  # without data: the fit only
 
