@@ -201,3 +201,36 @@ def test_the_callers_own_jax_cache_is_respected(tmp_path):
     r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "mine")], capture_output=True, text=True,
                        env={**os.environ, cache.ENV: str(tmp_path / "fitters")}, timeout=120)
     assert r.stdout.split() == ["None", str(tmp_path / "mine")]
+
+
+def test_the_full_solves_programs_are_compiled_ahead_and_change_nothing(monkeypatch):
+    """A fit whose full solve will run (more samples than the coarse subsample) makes that solve's
+    LM and sandwich programs on a thread while the coarse solve runs: both are made there, each is
+    used by the call it was made for (none is left waiting), and the fit's numbers are those of a
+    fit that makes them in line."""
+    from fitter.fit import engine, solvers
+
+    m = synthetic.scattered_measurement(SPEC, P, n=20000, noise=0.03, seed=11)
+    made = []
+    real = traced.load_or_compile
+
+    def record(site, fn, args):
+        import threading
+
+        made.append((site[0], threading.current_thread().name))
+        return real(site, fn, args)
+
+    monkeypatch.setattr(traced, "load_or_compile", record)
+    solvers._COMPILED.clear()
+    ahead = fit(m, SPEC, loss="log")
+    assert ("lm", "fitter compile ahead") in made and ("sandwich", "fitter compile ahead") in made, made
+    assert not solvers._AHEAD
+    monkeypatch.setattr(engine, "_compile_ahead", lambda *a: None)
+    solvers._COMPILED.clear()
+    made.clear()
+    inline = fit(m, SPEC, loss="log")
+    assert all(thread != "fitter compile ahead" for _, thread in made)
+    assert ahead.objective == inline.objective
+    assert {k: np.asarray(v).tolist() for k, v in ahead.values().items()} == \
+        {k: np.asarray(v).tolist() for k, v in inline.values().items()}
+    assert [p.stderr for p in ahead.parameters.values()] == [p.stderr for p in inline.parameters.values()]

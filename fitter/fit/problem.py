@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Any, cast
 
 import jax
 import jax.numpy as jnp
@@ -246,12 +247,15 @@ def _data_arrays(cos_i, d, w, w_sum, sigma, loss: Loss, has_sigma: bool):
 
 
 def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: Layout,
-                  robust=None, f_scale=1.0, fine: bool = False, feats: Features | None = None) -> Problem:
+                  robust=None, f_scale=1.0, fine: bool = False, feats: Features | None = None,
+                  shapes_only: bool = False) -> Problem:
     """The problem of ``measurement``'s valid samples, padded to their bucket length (shared
     executables across sizes), or with ``fine`` (at most one chunk of samples) to the finer
     :func:`fitter._shapes.fine_bucket`: for a posterior, which evaluates the cost thousands of
     times on one size, padding 1,200 samples to 2,048 was 40% of its arithmetic.  ``feats``:
-    the same samples' :func:`padded_features`, when the caller has them already."""
+    the same samples' :func:`padded_features`, when the caller has them already.  With
+    ``shapes_only`` the data arrays are ``jax.ShapeDtypeStruct`` (nothing computed): a problem to
+    compile programs for, not to run."""
     m = measurement.valid()
     n = m.n_samples
     total = fine_bucket(n) if fine else bucket(n)  # padded rows: zero weight, directions along the normal
@@ -265,9 +269,12 @@ def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: La
     if loss.solid_angle and m.solid_angle is not None:
         w = w * np.asarray(m.solid_angle) / np.asarray(m.solid_angle).mean()
     # without sigma the array is never read: a (1, C) stand-in, not a data-sized one to pad and copy
-    sigma = np.ones((1, m.values.shape[1])) if m.sigma is None else pad_rows(np.asarray(m.sigma, float), total, 1.0)
-    td, rw = _data_arrays(feats.cos_i, pad_rows(np.asarray(m.values, float), total), pad_rows(w, total),
-                          float(w.sum()), sigma, loss, m.sigma is not None)
+    if shapes_only:
+        td = rw = cast(Any, jax.ShapeDtypeStruct((m.values.shape[1], total), jnp.result_type(float)))
+    else:
+        sigma = np.ones((1, m.values.shape[1])) if m.sigma is None else pad_rows(np.asarray(m.sigma, float), total, 1.0)
+        td, rw = _data_arrays(feats.cos_i, pad_rows(np.asarray(m.values, float), total), pad_rows(w, total),
+                              float(w.sum()), sigma, loss, m.sigma is not None)
     # residuals are divided by sqrt(n) (a mean over samples), unless sigma makes them a chi-square
     sum_scale = float(n) if m.sigma is None else 1.0
     fixed_pc = {p.name: np.asarray(layout.values[p.name], float) for p in model.params

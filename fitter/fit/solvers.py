@@ -20,6 +20,7 @@ number of Jacobian evaluations, one per iteration, not of function evaluations).
 """
 from __future__ import annotations
 
+import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
@@ -30,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import traced
+from .._x64 import x64
 from ..registry import Registry
 from ..timing import add_compile
 from .lm import RESULTS, converged, levenberg_marquardt
@@ -70,19 +72,61 @@ _COMPILED: OrderedDict = OrderedDict()
 COMPILED_MAX = 64  # executables kept per process (least recently used dropped)
 
 
+_AHEAD: dict = {}  # signature -> Future of an executable being made on a thread (compile_ahead)
+
+
+def _signature(key, args):
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    return key, tree, tuple((np.shape(x), jnp.result_type(x)) for x in leaves)
+
+
+def compile_ahead(programs) -> None:
+    """Start making the executables of ``programs`` (``[(key, fn, args)]``, ``args`` the arrays or
+    ``jax.ShapeDtypeStruct`` of the later call) one after another on a daemon thread; a later
+    :func:`compiled_call` with the same key and shapes waits for its executable instead of
+    compiling it.  XLA compiles without the interpreter lock, so a fit's later programs compile
+    on the second core while its first ones run."""
+    from concurrent.futures import Future
+
+    todo = []
+    for key, fn, args in programs:
+        sig = _signature(key, args)
+        if sig not in _COMPILED and sig not in _AHEAD:
+            _AHEAD[sig] = Future()
+            todo.append((_AHEAD[sig], key, fn, args))
+    if not todo:
+        return
+
+    @x64  # fit's own setting: a new thread starts with the process's default
+    def work():
+        for done, key, fn, args in todo:
+            try:
+                done.set_result(traced.load_or_compile(key, fn, args))
+            except BaseException as e:  # noqa: BLE001  (the call compiles it itself)
+                done.set_exception(e)
+
+    threading.Thread(target=work, name="fitter compile ahead", daemon=True).start()
+
+
 def compiled_call(key, fn, *args):
     """Run ``fn(*args)`` compiled ahead of time, reporting compile and run time separately.
 
     Executables are cached by ``key``, the arguments' tree structure (which holds the model, loss
     and layout as static data) and their shapes, so a second fit of the same kind is warm; the
     cache keeps the ``COMPILED_MAX`` most recently used.  A new process loads them from disk
-    (:mod:`fitter.traced`: no tracing, no lowering) where an earlier one stored them."""
-    leaves, tree = jax.tree_util.tree_flatten(args)
-    sig = (key, tree, tuple((np.shape(x), jnp.result_type(x)) for x in leaves))
+    (:mod:`fitter.traced`: no tracing, no lowering) where an earlier one stored them; one being
+    made on a thread (:func:`compile_ahead`) is waited for."""
+    sig = _signature(key, args)
     t0 = time.perf_counter()
     compiled = _COMPILED.get(sig)
     if compiled is None:
-        compiled = traced.load_or_compile(key, fn, args)
+        if sig in _AHEAD:
+            try:
+                compiled = _AHEAD.pop(sig).result()
+            except Exception:  # noqa: BLE001  (made here instead)
+                compiled = None
+        if compiled is None:
+            compiled = traced.load_or_compile(key, fn, args)
         _COMPILED[sig] = compiled
         add_compile(time.perf_counter() - t0)
         while len(_COMPILED) > COMPILED_MAX:
@@ -108,9 +152,13 @@ def lm_output(u, cost, A, it, result, seconds, compile_seconds) -> SolverOutput:
                         (float(cost), np.asarray(A)))
 
 
+def lm_program(o: SolverOptions):
+    """``(key, fn)`` of fitter's LM solve with the options ``o`` (:func:`compiled_call`'s)."""
+    return ("lm", o), lambda prob, x: run_lm(prob.normal_equations, x, o)
+
+
 def _lm(problem, u0, o: SolverOptions):
-    (u, cost, A, it, result), tc, tr = compiled_call(
-        ("lm", o), lambda prob, x: run_lm(prob.normal_equations, x, o), problem, np.asarray(u0, float))
+    (u, cost, A, it, result), tc, tr = compiled_call(*lm_program(o), problem, np.asarray(u0, float))
     return lm_output(u, cost, A, it, result, tr, tc)
 
 
