@@ -541,7 +541,7 @@ class _Sweeps:
             kind, value = future.result()
         except Exception as e:  # the worker died: the driver draws it at the end
             summary.notes.append(f"sweep plot of group {group} not drawn on a worker ({type(e).__name__}: {e}); "
-                                 "drawn at the end instead")
+                                 "tried again at the end")
             return
         self.finished.add(group)
         if kind == "png":

@@ -94,6 +94,8 @@ def compile_ahead(programs) -> None:
         if sig not in _COMPILED and sig not in _AHEAD:
             _AHEAD[sig] = Future()
             todo.append((_AHEAD[sig], key, fn, args))
+    while len(_AHEAD) > COMPILED_MAX:  # one a fit never asked for (its full solve was skipped)
+        _AHEAD.pop(next(iter(_AHEAD)))
     if not todo:
         return
 

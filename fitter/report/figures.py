@@ -71,7 +71,13 @@ def in_plane(theta_i_deg, theta_v_deg):
 PANEL_W, PANEL_H = 2.5, 1.75  # one half-disc's cell, in disc radii: the disc, its labels and its title
 
 
-def disc_panels(fig, rows: int, cols: int, rect) -> Any:
+@dataclass(frozen=True)
+class Panels:
+    ax: Any  # one plain matplotlib axes
+    rows: int
+
+
+def disc_panels(fig, rows: int, cols: int, rect) -> Panels:
     """One plain axes (at ``rect``, figure fractions) holding a ``rows x cols`` grid of
     :class:`HalfDisc` panels: one axes for all, since building an axes costs 30 ms and polar axes
     took 0.1-0.15 s a panel to build and draw."""
@@ -80,8 +86,7 @@ def disc_panels(fig, rows: int, cols: int, rect) -> Any:
     ax.set_xlim(0.0, cols * PANEL_W)
     ax.set_ylim(0.0, rows * PANEL_H)
     ax.set_aspect("equal")
-    ax.panel_rows = rows
-    return ax
+    return Panels(ax, rows)
 
 
 class HalfDisc:
@@ -91,11 +96,12 @@ class HalfDisc:
     here (rim, spokes every 30 degrees, rings at the radial ticks, their labels along the left
     baseline)."""
 
-    def __init__(self, ax, row: int, col: int, lo: float, hi: float, ticks=(), labels=()):
+    def __init__(self, panels: Panels, row: int, col: int, lo: float, hi: float, ticks=(), labels=()):
         from matplotlib.collections import LineCollection
 
-        self.ax, self.lo, self.hi = ax, float(lo), float(hi)
-        self.cx, self.cy = (col + 0.5) * PANEL_W, (ax.panel_rows - 1 - row) * PANEL_H + 0.2
+        ax = self.ax = panels.ax
+        self.lo, self.hi = float(lo), float(hi)
+        self.cx, self.cy = (col + 0.5) * PANEL_W, (panels.rows - 1 - row) * PANEL_H + 0.2
         arc = np.radians(np.linspace(-90.0, 90.0, 181))
         rim = np.column_stack([np.sin(arc), np.cos(arc)])
         lines: list = [rim * r for r in map(self._radius, ticks) if 0.0 < r < 1.0]
@@ -149,7 +155,7 @@ def polar_plot(model_fn, lookup, channels, path, incidences=INCIDENCES_DEG, titl
     """In-plane slices: data as points, fit as lines, per channel; top row linear, bottom log."""
     k = len(incidences)
     fig = _figure(3.2 * k, 5.6)
-    ax = disc_panels(fig, 2, k, (0.02, 0.08, 0.96, 0.8))
+    panels = disc_panels(fig, 2, k, (0.02, 0.08, 0.96, 0.8))
     cols = _colours(channels)
     tv_fit = np.linspace(-89.5, 89.5, 359)
     tv_dat = np.arange(-88.0, 89.0, 2.0)
@@ -160,7 +166,7 @@ def polar_plot(model_fn, lookup, channels, path, incidences=INCIDENCES_DEG, titl
         pos = np.concatenate([fit[fit > 0], dat[np.isfinite(dat) & (dat > 0)]])
         floor = max(float(pos.min()) if pos.size else top * 1e-4, top * 1e-4)
         for row, scale in enumerate(("linear", "log")):
-            disc = HalfDisc(ax, row, j, *(log_axis(floor, top) if scale == "log" else linear_axis(top)))
+            disc = HalfDisc(panels, row, j, *(log_axis(floor, top) if scale == "log" else linear_axis(top)))
             for c, col in enumerate(cols):
                 if scale == "log":
                     disc.plot(tv_fit, np.log10(np.maximum(fit[:, c], floor)), color=col, lw=1.2)
@@ -173,7 +179,7 @@ def polar_plot(model_fn, lookup, channels, path, incidences=INCIDENCES_DEG, titl
                     disc.plot(tv_dat[ok], dat[ok, c], ".", color=col, ms=3, label=f"data {channels[c]}" if first else None)
             disc.light(ti)
             disc.title(f"theta_i = {ti} deg, {scale}")
-    handles, labels = ax.get_legend_handles_labels()  # the first panel's lines carry the labels
+    handles, labels = panels.ax.get_legend_handles_labels()  # the first panel's lines carry the labels
     fig.legend(handles, labels, loc="lower center", ncol=2 * len(channels), fontsize=8, frameon=False)
     fig.suptitle((title + ": " if title else "") + "rho (1/sr) in the plane of incidence; points data, lines fit; "
                  "orange marker = light; positive angles = specular side", fontsize=10)
@@ -478,7 +484,7 @@ def sweep_overlay(models, lookup, path, incidences=(30, 60), title="") -> Any:
     first; the channel mean of each model as a line, the data's as points."""
     k = len(incidences)
     fig = _figure(4.6 * k, 5.0)
-    ax = disc_panels(fig, 1, k, (0.03, 0.18, 0.94, 0.68))
+    panels = disc_panels(fig, 1, k, (0.03, 0.18, 0.94, 0.68))
     tv_fit = np.linspace(-89.5, 89.5, 359)
     tv_dat = np.arange(-88.0, 89.0, 2.0)
     for j, ti in enumerate(incidences):
@@ -487,14 +493,14 @@ def sweep_overlay(models, lookup, path, incidences=(30, 60), title="") -> Any:
         pos = np.concatenate([*(c[c > 0] for c in curves), dat[np.isfinite(dat) & (dat > 0)]])
         top = float(pos.max()) if pos.size else 1.0
         floor = max(float(pos.min()) if pos.size else top * 1e-4, top * 1e-4)
-        disc = HalfDisc(ax, 0, j, *log_axis(floor, top))
+        disc = HalfDisc(panels, 0, j, *log_axis(floor, top))
         for i, ((label, _), c) in enumerate(zip(models, curves, strict=True)):
             disc.plot(tv_fit, np.log10(np.maximum(c, floor)), color=f"C{i}", lw=1.4, label=label if j == 0 else None)
         ok = np.isfinite(dat) & (dat > 0)
         disc.plot(tv_dat[ok], np.log10(dat[ok]), ".", color="k", ms=4, label="data" if j == 0 else None)
         disc.light(ti)
         disc.title(f"theta_i = {ti} deg, log")
-    handles, labels = ax.get_legend_handles_labels()  # the first panel's lines carry the labels
+    handles, labels = panels.ax.get_legend_handles_labels()  # the first panel's lines carry the labels
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 3), fontsize=8, frameon=False)
     fig.suptitle((title + ": " if title else "") + "every model of the sweep, channel mean of rho (1/sr) in the "
                  "plane of incidence; best first; orange marker = light", fontsize=10)
