@@ -246,16 +246,18 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
         verdict=verdict)
 
 
-def _compile_ahead(data, model, loss, layout, robust, f_scale, feats, options, u0) -> None:
-    """The full problem's LM solve and sandwich (:func:`~fitter.fit.solvers.compile_ahead`), for
-    arguments shaped as the solve's will be (the noise model changes the weights' values, not
-    their shapes): a cold fit compiled them one after the other after the coarse solve (1.2 s and
-    0.7 s of XLA on this machine); a warm one loads them."""
+def _compile_ahead(data, model, loss, layout, robust, f_scale, feats, options, u0, solve: bool) -> None:
+    """The full problem's sandwich and, with ``solve``, its LM solve
+    (:func:`~fitter.fit.solvers.compile_ahead`), for arguments shaped as the later calls' will be
+    (the noise model changes the weights' values, not their shapes): a cold fit compiled them one
+    after the other after the coarse solve (1.2 s and 0.7 s of XLA on this machine); a warm one
+    loads them."""
     from .solvers import _sandwich_terms, compile_ahead, lm_program
 
     prob = build_problem(data, model, loss, layout, robust, f_scale, feats=feats, shapes_only=True)
     u = np.asarray(u0, float)
-    compile_ahead([(*lm_program(options), (prob, u)), (("sandwich",), _sandwich_terms, (prob, u))])
+    programs = [(*lm_program(options), (prob, u))] if solve else []
+    compile_ahead([*programs, (("sandwich",), _sandwich_terms, (prob, u))])
 
 
 def _in_background(fn):
@@ -489,9 +491,11 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     # the first solve's weights, close to a relative loss, before any residual exists
     first_weights = noise_model.provisional(v.values) if estimated else None
     u0 = start_point(layout, guess)
-    if solver == "lm" and (estimated or v.n_samples > COARSE_SAMPLES or coarse_starts <= 0):
-        # the full solve will run: its programs compile on the second core meanwhile
-        _compile_ahead(data, model, loss, layout, robust, f_scale, feats, options, u0)
+    # the errors' pass, and the full solve where it will certainly run (more samples than the coarse
+    # subsample), compile on the second core meanwhile; a small fit's solve may be the coarse one
+    # (when the noise proves negligible), and a compile nobody waits for would only run on
+    _compile_ahead(data, model, loss, layout, robust, f_scale, feats, options, u0,
+                   solve=solver == "lm" and (v.n_samples > COARSE_SAMPLES or coarse_starts <= 0))
     solved = None
     if coarse_starts > 0:
         with stage("coarse solve") as st:
