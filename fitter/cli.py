@@ -795,10 +795,9 @@ def main(argv=None):
 
 
 def run() -> None:
-    """The ``brdf-fit`` command: :func:`main`, then a quick exit.  Once the output is flushed and the
-    exit handlers have run, the interpreter's own teardown (every array and XLA's client freed one
-    by one) took 0.27 s of a 5.5 s fit and writes nothing, so it is skipped; a process with other
-    threads still running (none of fitter's commands leaves one) exits the normal way."""
+    """The ``brdf-fit`` command: :func:`main`, then, once the exit handlers have run, a quick exit
+    without the interpreter's teardown (:mod:`fitter._exit`); a process with other threads still
+    running (none of fitter's commands leaves one) exits the normal way."""
     try:
         main()
         code = 0
@@ -807,16 +806,15 @@ def run() -> None:
             raise
         code = e.code or 0
     import atexit
-    import threading
 
-    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+    from ._exit import leave, others_running
+
+    if others_running():
         sys.exit(code)
     for stream in (sys.stdout, sys.stderr):
         stream.flush()
     atexit._run_exitfuncs()  # logging's flush, dask's and jax's own handlers: all still run
-    for stream in (sys.stdout, sys.stderr):
-        stream.flush()
-    os._exit(code)
+    leave(code)
 
 
 if __name__ == "__main__":

@@ -162,16 +162,11 @@ def _init_worker(env: dict) -> None:
 
 def _exit_quickly() -> None:
     """A pool worker's last exit handler: once the others have run, leave without the interpreter's
-    teardown (every array and XLA's client freed one by one, 0.9 s of a worker that fitted and
-    reported, which the driver's shutdown waits for), as ``brdf-fit`` itself does
-    (:func:`fitter.cli.run`); a worker with other threads still running exits the normal way."""
-    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
-        return
-    import sys
+    teardown (:mod:`fitter._exit`; the driver's pool shutdown waited 1.37 s for it)."""
+    from .._exit import leave, others_running
 
-    for stream in (sys.stdout, sys.stderr):
-        stream.flush()
-    os._exit(0)
+    if not others_running():
+        leave(0)
 
 
 class _Local:
@@ -544,22 +539,23 @@ class _Sweeps:
                                  "tried again at the end")
             return
         self.finished.add(group)
-        if kind == "png":
-            t = self.groups[group][0]
-            summary.sweeps[Path(t.input).name] = Path(value)
-        else:
-            summary.notes.append(value)
+        _record_sweep(summary, self.groups[group][0].input, kind, value)
+
+
+def _record_sweep(summary: Summary, input_path, kind: str, value: str) -> None:
+    """:func:`draw_sweep`'s answer in the summary: the png for the index page, or the note."""
+    if kind == "png":
+        summary.sweeps[Path(input_path).name] = Path(value)
+    else:
+        summary.notes.append(value)
 
 
 def draw_sweeps(summary: Summary, rankings: dict, by_name: dict, rank_by: str) -> None:
     """``GROUP.sweep.png`` for each ranked group (``{group: names best first}``) not drawn during
     the run (every fit cached, or the run interrupted), in this process."""
     for order in rankings.values():
-        kind, value = draw_sweep(sweep_payload(order, summary.entries, by_name, rank_by, summary.out_dir))
-        if kind == "png":
-            summary.sweeps[Path(by_name[order[0]].input).name] = Path(value)
-        else:
-            summary.notes.append(value)
+        payload = sweep_payload(order, summary.entries, by_name, rank_by, summary.out_dir)
+        _record_sweep(summary, payload["input"], *draw_sweep(payload))
 
 
 def write_index(summary: Summary) -> Path:

@@ -265,13 +265,13 @@ def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: La
         feats = padded_features(m, total)
     elif feats.cos_i.shape[0] != total:
         raise ValueError(f"features of {feats.cos_i.shape[0]} rows for a problem of {total}")
-    w = np.ones(n) if m.weight is None else np.asarray(m.weight, float)
-    if loss.solid_angle and m.solid_angle is not None:
-        w = w * np.asarray(m.solid_angle) / np.asarray(m.solid_angle).mean()
-    # without sigma the array is never read: a (1, C) stand-in, not a data-sized one to pad and copy
     if shapes_only:
         td = rw = cast(Any, jax.ShapeDtypeStruct((m.values.shape[1], total), jnp.result_type(float)))
     else:
+        w = np.ones(n) if m.weight is None else np.asarray(m.weight, float)
+        if loss.solid_angle and m.solid_angle is not None:
+            w = w * np.asarray(m.solid_angle) / np.asarray(m.solid_angle).mean()
+        # without sigma the array is never read: a (1, C) stand-in, not a data-sized one to pad and copy
         sigma = np.ones((1, m.values.shape[1])) if m.sigma is None else pad_rows(np.asarray(m.sigma, float), total, 1.0)
         td, rw = _data_arrays(feats.cos_i, pad_rows(np.asarray(m.values, float), total), pad_rows(w, total),
                               float(w.sum()), sigma, loss, m.sigma is not None)
