@@ -20,7 +20,8 @@ The key must change whenever the compiled program could: it holds
 * a digest of fitter's own source files (a development checkout edited in place never loads a
   program of the old code), the jax and jaxlib versions (the folder, :func:`fitter.cache.location`),
   the device, the host CPU's model and instruction-set flags (an executable compiled for one CPU
-  may not run on another sharing the folder), the ``XLA_FLAGS`` and the 64-bit mode.
+  may not run on another sharing the folder), the ``XLA_FLAGS``, the compile options
+  (:func:`compile_options`) and the 64-bit mode.
 
 An argument without a ``trace_key`` (or one that returns None: a model with a lobe or a loss from
 outside fitter, whose code the digest does not cover) keeps the call in memory only.  A program
@@ -147,7 +148,7 @@ def key(site: Any, fn: Callable, args: tuple) -> str | None:
     dev = jax.devices()[0]
     text = repr((site, fn.__module__, fn.__qualname__, own, tuple(static), arrays, code_digest(),
                  dev.platform, dev.device_kind, len(jax.devices()), host_cpu(), os.environ.get("XLA_FLAGS", ""),
-                 bool(jax.config.read("jax_enable_x64"))))
+                 sorted(compile_options(site).items()), bool(jax.config.read("jax_enable_x64"))))
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -162,13 +163,13 @@ def load_or_compile(site: Any, fn: Callable, args: tuple) -> Callable:
         call = load(where, name)
         if call is not None:
             return call
-        call, blob, storable = compile_flat(fn, args)
+        call, blob, storable = compile_flat(fn, args, compile_options(site))
         if not storable:  # never serialisable (a host callback in it): later processes skip the try
             _touch(where / (name + REFUSED))
         elif blob is not None:
             store(where, name, blob)
         return call
-    return jax.jit(fn).lower(*args).compile()
+    return _compile_with(jax.jit(fn).lower(*args), compile_options(site))
 
 
 def _touch(path: Path) -> None:
@@ -179,7 +180,7 @@ def _touch(path: Path) -> None:
         pass
 
 
-def compile_flat(fn: Callable, args: tuple):
+def compile_flat(fn: Callable, args: tuple, options: dict | None = None):
     """``(call, blob, storable)``: ``fn`` compiled on the flat leaves of ``args``; ``call(*args)``
     runs it with the output rebuilt; ``blob`` is the serialised executable with ``proto`` (the
     output with zeros for leaves: the structure to rebuild with, since a tree definition holding an
@@ -199,7 +200,7 @@ def compile_flat(fn: Callable, args: tuple):
 
     lowered = jax.jit(flat).lower(*leaves)
     targets = set(re.findall(r"custom_call\s*@([\w.]+)", lowered.as_text()))
-    compiled, fresh = _compile_fresh(lowered)
+    compiled, fresh = _compile_fresh(lowered, STORE_OPTIONS if options is None else options)
     tree = holder["tree"]
     call = _caller(compiled, tree)
     if not all(t.startswith("lapack_") for t in targets):
@@ -232,9 +233,28 @@ def _listen() -> None:
 
 
 STORE_OPTIONS = {"xla_cpu_enable_fast_math": False}  # XLA's default, set explicitly: see _compile_fresh
+# XLA:CPU's elemental emitters instead of its newer fusion emitters: the fit path's programs compile
+# in 35-50% less time and compute the same numbers (bit for bit for GGX, within an ulp or two for
+# Beckmann's passes: tested), and most run as fast or faster (the standard errors' pass 18% faster,
+# the vmapped coarse solve 6-12%, optimistix's LM 10%).  The full-data Levenberg-Marquardt loop runs
+# 5-15% slower with them and jaxopt's gains nothing, so those sites (:data:`HOT_SITES`) keep XLA's
+# default: they are compiled once per machine and run in every warm fit.  Each program has one
+# setting (it is in the key), so every process still runs the same machine code for it.
+QUICK_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+HOT_SITES = frozenset({"lm", "jaxopt-lm", "jaxopt-lbfgsb"})
 
 
-def _compile_fresh(lowered):
+def compile_options(site: Any) -> dict:
+    """The XLA options a program of ``site`` (its key's first element names the solver or pass)
+    compiles with: :data:`QUICK_OPTIONS` on the CPU except at :data:`HOT_SITES`."""
+    import jax
+
+    name = site[0] if isinstance(site, tuple) and site else site
+    quick = jax.default_backend() == "cpu" and name not in HOT_SITES
+    return {**STORE_OPTIONS, **(QUICK_OPTIONS if quick else {})}
+
+
+def _compile_fresh(lowered, options: dict):
     """``(compiled, fresh)``: the lowered program compiled for the store, and whether XLA
     compiled it here.  An executable JAX's cache gives back must not be stored: serialised again
     it lacks its kernels (XLA:CPU keeps no object code of a loaded executable), and a process that
@@ -242,7 +262,9 @@ def _compile_fresh(lowered):
     compile with :data:`STORE_OPTIONS`, XLA's default stated explicitly (the same code; a JAX cache
     key of its own, unlike the ordinary compile an older fitter wrote to JAX's cache), without
     writing JAX's cache (the store is their home): no JAX cache entry can answer them.  Should
-    one still (another program under that key), it is used and not stored."""
+    one still (another program under that key), it is used and not stored.  ``options`` are the
+    site's (:func:`compile_options`: they include :data:`STORE_OPTIONS`); a backend that does not
+    know one compiles with its defaults."""
     import contextlib
 
     _listen()
@@ -254,11 +276,16 @@ def _compile_fresh(lowered):
     except Exception:  # noqa: BLE001  (another jax: JAX's cache then keeps a copy too)
         no_write = contextlib.nullcontext()
     with no_write:
-        try:
-            compiled = lowered.compile(STORE_OPTIONS)
-        except Exception:  # noqa: BLE001  (a backend without that option)
-            compiled = lowered.compile()
+        compiled = _compile_with(lowered, options)
     return compiled, not _COMPILING.hit
+
+
+def _compile_with(lowered, options: dict):
+    """``lowered`` compiled with ``options``, or with the backend's defaults where it refuses one."""
+    try:
+        return lowered.compile(options)
+    except Exception:  # noqa: BLE001  (a backend or jaxlib without that option)
+        return lowered.compile()
 
 
 def _caller(compiled, out_tree):

@@ -43,7 +43,7 @@ def _numbers(r):
 def test_a_stored_program_is_loaded_not_traced_and_gives_the_same_numbers(store, monkeypatch):
     m = dataclasses.replace(synthetic.scattered_measurement(SPEC, P, n=3000, noise=0.03, seed=11), sigma=None)
     made = []  # what the fit compiles (the synthetic data's model values are stored already)
-    monkeypatch.setattr(traced, "compile_flat", lambda fn, args, f=traced.compile_flat: made.append(fn) or f(fn, args))
+    monkeypatch.setattr(traced, "compile_flat", lambda fn, args, options, f=traced.compile_flat: made.append(fn) or f(fn, args, options))
     before = set(store.glob("*" + traced.SUFFIX))
     first = fit(m, SPEC)  # no sigma columns: the noise is estimated, and the refit is a full solve
     assert first.noise["form"] == "auto"
@@ -52,7 +52,7 @@ def test_a_stored_program_is_loaded_not_traced_and_gives_the_same_numbers(store,
     # the coarse multi-start solve, the full solve and the standard errors' pass among them
     assert {"coarse_start.<locals>.lm", "lm_program.<locals>.<lambda>", "_sandwich_terms"} <= {f.__qualname__ for f in made}
 
-    def no_tracing(fn, args):
+    def no_tracing(fn, args, options):
         raise AssertionError(f"{fn.__qualname__} was traced although it is stored")
 
     monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())  # a new process's empty memory
@@ -107,9 +107,55 @@ def test_the_key_changes_with_everything_the_trace_depends_on():
         "robust loss": traced.key(site, fn, (dataclasses.replace(prob, robust="huber"), u)),
         "sample bucket": traced.key(site, fn, _problem(n=40000)),
         "parameter vector": traced.key(site, fn, (prob, jnp.concatenate([u, u]))),
+        "compile options": _with_options({"xla_cpu_use_fusion_emitters": True},
+                                         lambda: traced.key(("coarse", solvers.SolverOptions()), fn, (prob, u))),
     }
     assert None not in changed.values()
     assert len(set(changed.values()) | {base}) == len(changed) + 1, changed
+
+
+def _with_options(quick, fn):
+    saved = traced.QUICK_OPTIONS
+    traced.QUICK_OPTIONS = quick
+    try:
+        return fn()
+    finally:
+        traced.QUICK_OPTIONS = saved
+
+
+def test_quick_compile_options_change_no_result():
+    """The fit path's programs compiled with the quick options (:data:`fitter.traced.QUICK_OPTIONS`)
+    and with XLA's defaults compute the same thing: the options choose how XLA emits code.  On the
+    fit's own problems, for two models: a pass's normal equations and the standard errors' terms
+    agree to rounding (a few units in the last place: the emitters may order a sum differently), and
+    the coarse multi-start solve ends at the same optimum within its tolerance."""
+    o = solvers.SolverOptions(max_iter=60, ftol=1e-10, xtol=1e-10, gtol=1e-10)
+
+    def coarse(p, xs):
+        return jax.vmap(lambda x: solvers.run_lm(p.normal_equations, x, o))(xs)
+
+    for spec, loss in ((SPEC, "ngan"), ("lambert+beckmann*fresnel", "log")):
+        prob, u = _problem(spec, loss, n=5000)
+        us = jnp.stack([u, u + 0.3, u - 0.2])
+        programs = {"normal equations": (lambda p, x: p.normal_equations(x), (prob, u)),
+                    "sandwich": (solvers._sandwich_terms, (prob, u)),
+                    "coarse": (coarse, (prob, us))}
+        got = {}
+        for name, (fn, args) in programs.items():
+            leaves, tree = jax.tree_util.tree_flatten(args)
+            lowered = jax.jit(lambda *xs, fn=fn, tree=tree: jax.tree_util.tree_leaves(
+                fn(*jax.tree_util.tree_unflatten(tree, xs)))).lower(*leaves)
+            got[name] = [[np.asarray(x) for x in lowered.compile(opts)(*leaves)]
+                         for opts in (traced.STORE_OPTIONS, traced.compile_options(("coarse",)))]
+        for name in ("normal equations", "sandwich"):
+            for a, b in zip(*got[name], strict=True):
+                np.testing.assert_allclose(b, a, rtol=0, atol=1e-14 * float(np.max(np.abs(a))), err_msg=f"{spec} {name}")
+        (u_d, c_d, *_, res_d), (u_q, c_q, *_, res_q) = got["coarse"]
+        assert all(solvers.converged(r) for r in (*res_d, *res_q))
+        np.testing.assert_allclose(c_q, c_d, rtol=1e-9)
+        np.testing.assert_allclose(u_q, u_d, rtol=0, atol=1e-6)
+    if jax.default_backend() == "cpu":
+        assert traced.compile_options(("coarse",)) != traced.compile_options(("lm",))  # the test compared something
 
 
 def test_code_from_outside_fitter_is_never_stored():
@@ -132,7 +178,7 @@ def test_a_program_that_cannot_be_stored_is_traced_once_per_process(store, monke
     np.testing.assert_array_equal(np.asarray(out), 2.0 * np.asarray(u))
     assert list(store.glob("*" + traced.REFUSED)) and set(store.glob("*" + traced.SUFFIX)) == stored
     monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())
-    monkeypatch.setattr(traced, "compile_flat", lambda fn, args: pytest.fail("store tried again"))
+    monkeypatch.setattr(traced, "compile_flat", lambda fn, args, options: pytest.fail("store tried again"))
     out, _, _ = solvers.compiled_call(("callback",), with_callback, prob, u)
     np.testing.assert_array_equal(np.asarray(out), 2.0 * np.asarray(u))
 
@@ -228,7 +274,7 @@ traced.folder = lambda: Path(sys.argv[2])
 hits = []
 jax.monitoring.register_event_listener(lambda e, **k: hits.append(e) if e.endswith("cache_hits") else None)
 if sys.argv[1] == "old":  # an older fitter: the ordinary compile, written to JAX's cache too
-    traced._compile_fresh = lambda lowered: (lowered.compile(), True)
+    traced._compile_fresh = lambda lowered, options: (lowered.compile(), True)
 
 @traced.jit
 def shifted(x):
@@ -279,8 +325,9 @@ def test_an_executable_from_jax_cache_is_used_but_not_stored(store, monkeypatch)
     x = np.linspace(0.0, 1.0, 37)
     want = np.exp(x) * 3.0 - x / 7.0
     monkeypatch.setattr(traced, "STORE_OPTIONS", {})  # the store's compile under the ordinary key
+    monkeypatch.setattr(traced, "QUICK_OPTIONS", {})
     writing = traced._compile_fresh
-    monkeypatch.setattr(traced, "_compile_fresh", lambda lowered: (lowered.compile(), True))  # writes JAX's cache
+    monkeypatch.setattr(traced, "_compile_fresh", lambda lowered, options: (lowered.compile(), True))  # writes JAX's cache
     np.testing.assert_allclose(np.asarray(shifted(x)), want, rtol=1e-15)
     for p in store.glob("*" + traced.SUFFIX):
         p.unlink()
