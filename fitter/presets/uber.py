@@ -45,6 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import traced
 from .._shapes import UP, pad_rows
 from .._x64 import x64
 from ..fit.lm import levenberg_marquardt
@@ -337,7 +338,7 @@ EXTENSION_GAIN = 0.8  # the extensions are written when they cut the error by at
 
 @functools.lru_cache(maxsize=16)
 def _eval(variant: Variant):
-    return jax.jit(lambda p, wi, wo: variant.rho(p, features(wi, wo)))
+    return traced.quick_jit(lambda p, wi, wo: variant.rho(p, features(wi, wo)))
 
 
 def _layout(variant: Variant, C: int):
@@ -372,7 +373,7 @@ def _solver(variant: Variant, C: int):
     def solve(u0, feats, d, w):
         return levenberg_marquardt(lambda u: normal_equations(u, feats, d, w), u0, max_iter=300)
 
-    return jax.jit(solve)  # one start per call: a vmapped while-loop took longer to compile than to run
+    return traced.quick_jit(solve)  # one start per call: a vmapped while-loop took longer to compile than to run
 
 
 def _start(variant: Variant, sizes, lo, hi, log, start: dict) -> np.ndarray:
