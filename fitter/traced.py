@@ -180,7 +180,7 @@ def _touch(path: Path) -> None:
         pass
 
 
-def compile_flat(fn: Callable, args: tuple, options: dict | None = None):
+def compile_flat(fn: Callable, args: tuple, options: dict):
     """``(call, blob, storable)``: ``fn`` compiled on the flat leaves of ``args``; ``call(*args)``
     runs it with the output rebuilt; ``blob`` is the serialised executable with ``proto`` (the
     output with zeros for leaves: the structure to rebuild with, since a tree definition holding an
@@ -200,7 +200,7 @@ def compile_flat(fn: Callable, args: tuple, options: dict | None = None):
 
     lowered = jax.jit(flat).lower(*leaves)
     targets = set(re.findall(r"custom_call\s*@([\w.]+)", lowered.as_text()))
-    compiled, fresh = _compile_fresh(lowered, STORE_OPTIONS if options is None else options)
+    compiled, fresh = _compile_fresh(lowered, options)
     tree = holder["tree"]
     call = _caller(compiled, tree)
     if not all(t.startswith("lapack_") for t in targets):
