@@ -351,3 +351,39 @@ def test_the_initial_guess_amplitudes_are_scipys_non_negative_least_squares():
             np.testing.assert_allclose(ours, ref, rtol=1e-6, atol=1e-8)
         sizes.add(int((ours > 0).sum()))
     assert sizes == {0, 1, 2, 3, 4}
+
+
+def test_each_coarse_start_is_solved_as_if_alone(monkeypatch):
+    """The coarse multi-start solve runs its starts one after another in one program: each start
+    ends at the optimum, cost, outcome and iteration count of the same LM run from it alone.
+    (What running them in sequence saves, against vmapped starts that all run as many passes as
+    the slowest, is measured in benchmarks/, not here.)"""
+    import jax
+    import jax.numpy as jnp
+
+    from fitter.fit import engine
+    from fitter.fit.solvers import run_lm
+
+    calls = []
+    orig = engine.compiled_call
+
+    def spy(key, fn, *args):
+        out = orig(key, fn, *args)
+        calls.append((key, args, out[0]))
+        return out
+
+    monkeypatch.setattr(engine, "compiled_call", spy)
+    spec = "lambert+ggx*fresnel"
+    m = scattered_measurement(spec, {"kd": [0.3, 0.2, 0.1], "ks": [0.8, 0.7, 0.5], "alpha": 0.2,
+                                     "eta": [0.2, 0.4, 1.4], "k": [3.5, 2.6, 1.9]}, n=3000, noise=0.03, seed=11)
+    fit(m, spec, noise="none")
+    coarse = [c for c in calls if c[0][0] == "coarse"]
+    assert coarse, "the fit ran no coarse solve"
+    (_, o), (prob, us), (u, cost, _, it, res) = coarse[0]
+    alone = jax.jit(lambda p, x: run_lm(p.normal_equations, x, o))
+    for i in range(us.shape[0]):
+        u_i, c_i, _, it_i, res_i = alone(prob, jnp.asarray(us[i]))
+        assert int(it_i) == int(np.asarray(it)[i]) and int(res_i) == int(np.asarray(res)[i]), i
+        np.testing.assert_allclose(np.asarray(u)[i], np.asarray(u_i), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(cost)[i], float(c_i), rtol=1e-12)
+    assert len(set(np.asarray(it).tolist())) > 1, "the starts took equal passes: nothing was compared"

@@ -205,10 +205,11 @@ def test_the_callers_own_jax_cache_is_respected(tmp_path):
 
 def test_the_full_solves_programs_are_compiled_ahead_and_change_nothing(monkeypatch):
     """A fit whose full solve will run (more samples than the coarse subsample) makes that solve's
-    LM and sandwich programs on a thread while the coarse solve runs: both are made there, each is
-    used by the call it was made for (none is left waiting), and the fit's numbers are those of a
-    fit that makes them in line.  A small fit whose solve may be the coarse one makes only the
-    sandwich ahead."""
+    LM and sandwich programs on a thread while the coarse solve runs, and the coarse solve's on
+    another while the guess is computed: all are made there, each is used by the call it was made
+    for (none is left waiting), and the fit's numbers are those of a fit that makes them in line.
+    A small fit whose solve may be the coarse one makes only the sandwich and the coarse solve
+    ahead."""
     from fitter.fit import engine, solvers
 
     m = synthetic.scattered_measurement(SPEC, P, n=20000, noise=0.03, seed=11)
@@ -225,13 +226,16 @@ def test_the_full_solves_programs_are_compiled_ahead_and_change_nothing(monkeypa
     solvers._COMPILED.clear()
     small = synthetic.scattered_measurement(SPEC, P, n=3000, noise=0.0, seed=12)  # negligible noise: no full solve
     fit(small, SPEC, loss="log")
-    assert ("sandwich", "fitter compile ahead") in made and not any(s == "lm" for s, _ in made), made
+    assert {("sandwich", "fitter compile ahead"), ("coarse", "fitter compile ahead")} <= set(made), made
+    assert not any(s == "lm" for s, _ in made), made
     assert not solvers._AHEAD  # nothing made that no call used
     made.clear()
     ahead = fit(m, SPEC, loss="log")
-    assert ("lm", "fitter compile ahead") in made and ("sandwich", "fitter compile ahead") in made, made
+    assert {("lm", "fitter compile ahead"), ("sandwich", "fitter compile ahead"),
+            ("coarse", "fitter compile ahead")} <= set(made), made
     assert not solvers._AHEAD
     monkeypatch.setattr(engine, "_compile_ahead", lambda *a, **k: None)
+    monkeypatch.setattr(engine, "compile_ahead", lambda programs: None)
     solvers._COMPILED.clear()
     made.clear()
     inline = fit(m, SPEC, loss="log")

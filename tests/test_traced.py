@@ -50,7 +50,7 @@ def test_a_stored_program_is_loaded_not_traced_and_gives_the_same_numbers(store,
     names = sorted(p.name for p in store.glob("*" + traced.SUFFIX))
     assert len(names) - len(before) == len(made) >= 9  # each compiled program is stored
     # the coarse multi-start solve, the full solve and the standard errors' pass among them
-    assert {"coarse_start.<locals>.lm", "lm_program.<locals>.<lambda>", "_sandwich_terms"} <= {f.__qualname__ for f in made}
+    assert {"coarse_program.<locals>.lm", "lm_program.<locals>.<lambda>", "_sandwich_terms"} <= {f.__qualname__ for f in made}
 
     def no_tracing(fn, args, options):
         raise AssertionError(f"{fn.__qualname__} was traced although it is stored")

@@ -30,7 +30,7 @@ from .lm import outcome_at
 from .losses import LOSSES, Loss, metrics
 from .problem import build_problem, eval_padded, padded_features
 from .result import FitResult, ParameterResult
-from .solvers import SOLVERS, SolverOptions, compiled_call, cost_jit, lm_output, run_lm, sandwich_jit
+from .solvers import SOLVERS, SolverOptions, compile_ahead, compiled_call, cost_jit, lm_output, run_lm, sandwich_jit
 
 
 def conventions(model: Model, colour_space) -> dict:
@@ -323,8 +323,8 @@ def _with_sigma(v: Measurement, sigma) -> Measurement:
     return dataclasses.replace(v, sigma=np.asarray(sigma, float))
 
 
-def prepare(measurement, model, loss, fix, init, untie, seed, guess=True) -> tuple[Measurement, Model, Loss, Any, dict]:
-    """``(valid measurement, Model, Loss, Layout, guess)``: everything a fit needs before solving."""
+def _parsed(measurement, model, loss, fix, untie) -> tuple[Measurement, Model, Loss, dict]:
+    """``(valid measurement, Model, Loss, fixed values)``, with the checks that need no guess."""
     if not isinstance(measurement, Measurement):
         raise TypeError("fit() takes a fitter.Measurement (use fitter.load(path))")
     v = measurement.valid()
@@ -336,6 +336,12 @@ def prepare(measurement, model, loss, fix, init, untie, seed, guess=True) -> tup
     if v.n_samples * v.n_channels < n_free:
         raise FitterError(f"{v.meta.source}: {v.n_samples} valid samples cannot determine {n_free} "
                           f"parameters of '{model.spec}'")
+    return v, model, loss, fixed
+
+
+def prepare(measurement, model, loss, fix, init, untie, seed, guess=True) -> tuple[Measurement, Model, Loss, Any, dict]:
+    """``(valid measurement, Model, Loss, Layout, guess)``: everything a fit needs before solving."""
+    v, model, loss, fixed = _parsed(measurement, model, loss, fix, untie)
     # shapes follow untie; without a data-driven guess (the caller sets the values) the defaults
     guess = model.check_values(initial_guess(model, v, loss, seed=seed) if guess else {})
     user = model.check_values(init or {})
@@ -419,33 +425,54 @@ def solve_releasing_bounds(run, cost, u0, tries=2, first=None):
     return out
 
 
-def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, options, weights=None):
+def coarse_problem(v, model, loss, layout, seed, robust, f_scale, weights):
+    """The coarse solve's problem: a seeded subsample of at most ``COARSE_SAMPLES`` samples, with
+    sigma from ``weights`` (a noise estimate) when given."""
+    sub = v.subsample(COARSE_SAMPLES, seed)
+    if weights is not None:
+        sub = _with_sigma(sub, weights.sigma(sub.values))
+    return build_problem(sub, model, loss, layout, robust, f_scale)
+
+
+def coarse_options(options: SolverOptions, whole: bool) -> SolverOptions:
+    """The fit's own options where the subsample is all the data, else looser ones (a basin, not
+    an optimum, is what the coarse solve is for)."""
+    return options if whole else SolverOptions(max_iter=min(options.max_iter, 60), ftol=1e-8, xtol=1e-8,
+                                               gtol=1e-8, lam0=0.1)
+
+
+def coarse_program(o: SolverOptions):
+    """``(key, fn)`` of the coarse multi-start solve with the options ``o``."""
+
+    def lm(prob, us):  # the starts one after another: each stops when it converges, where vmapped
+        # starts would all run as many passes as the slowest (gold: 19 passes of 4 starts for 53)
+        return jax.lax.map(lambda u: run_lm(prob.normal_equations, u, o), us)
+
+    return ("coarse", o), lm
+
+
+def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, options, weights=None, sub=None):
     """Best of ``n_starts`` LM solves on a subsample (the guess and small perturbations of it, in
-    one vmapped call), with pinned parameters released; ``weights`` (a noise estimate), when
-    given, sets the subsample's sigma (computed for its samples only).
+    one compiled call), with pinned parameters released; ``weights`` (a noise estimate), when
+    given, sets the subsample's sigma (computed for its samples only); ``sub``: that
+    subsample's problem (:func:`coarse_problem`), when the caller has made it already.
 
     Returns ``(u, output)``: unbounded coordinates, and when the data fit in the subsample (at most
     ``COARSE_SAMPLES`` samples: the coarse solve *is* the full solve, run with the full
     tolerances) the solver output of the best start, so the fit need not solve again from its own
     optimum (which would only stall); otherwise ``output`` is None."""
     whole = v.valid().n_samples <= COARSE_SAMPLES
-    sub = v.subsample(COARSE_SAMPLES, seed)
-    if weights is not None:
-        sub = _with_sigma(sub, weights.sigma(sub.values))
-    sub = build_problem(sub, model, loss, layout, robust, f_scale)
+    if sub is None:
+        sub = coarse_problem(v, model, loss, layout, seed, robust, f_scale, weights)
     perturb = np.random.default_rng(seed + 1).normal(0.0, 0.5, (n_starts - 1, u0.size))
 
     def around(u):  # u and small perturbations of it (a restart from released bounds is one too)
         return np.concatenate([u[None], np.clip(u[None] + perturb, -U_START, U_START)])
 
-    o = options if whole else SolverOptions(max_iter=min(options.max_iter, 60), ftol=1e-8, xtol=1e-8, gtol=1e-8,
-                                            lam0=0.1)
-
-    def lm(prob, us):
-        return jax.vmap(lambda u: run_lm(prob.normal_equations, u, o))(us)
+    program = coarse_program(coarse_options(options, whole))
 
     def run(us):
-        (u, c, A, it, res), tc, tr = compiled_call(("coarse", o), lm, sub, np.asarray(us, float))
+        (u, c, A, it, res), tc, tr = compiled_call(*program, sub, np.asarray(us, float))
         c = np.where(np.isfinite(np.asarray(c)), np.asarray(c), np.inf)
         i = int(np.argmin(c))
         out = lm_output(np.asarray(u)[i], c[i], np.asarray(A)[i], np.asarray(it)[i], outcome_at(res, i), tr, tc)
@@ -473,7 +500,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     ``huber`` or ``cauchy`` (scale ``f_scale``), ``starts > 1`` adds random restarts around the guess
     (the best result wins).  Before the full solve, ``coarse_starts`` starts (the data-driven
     guess and random perturbations of it) are solved on a subsample of at most 16,384 samples in
-    one vmapped call, and the full solve begins from the best of them: a fit that would settle in
+    one compiled call, and the full solve begins from the best of them: a fit that would settle in
     a poor local minimum from the guess alone (e.g. a diffuse albedo driven to zero while eta and
     k compensate) usually finds the right basin there, at a small cost.
     Returns one immutable :class:`FitResult` with values, standard errors (model-based and
@@ -482,25 +509,37 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     solver_entry = SOLVERS[solver]
     options = options or SolverOptions()
     with stage("initial guess"):
-        v, model, loss, layout, guess = prepare(measurement, model, loss, fix, init, untie, seed)
-    form = _noise_form(noise, v)
-    estimated = form in ("auto", "proportional", "additive")
-    feats = padded_features(v)  # shared by every full-data problem and model evaluation below
+        v, model, loss, fixed = _parsed(measurement, model, loss, fix, untie)
+        form = _noise_form(noise, v)
+        estimated = form in ("auto", "proportional", "additive")
+        feats = padded_features(v)  # shared by every full-data problem and model evaluation below
+        data = dataclasses.replace(v, sigma=None) if form == "none" else v
+        # the first solve's weights, close to a relative loss, before any residual exists
+        first_weights = noise_model.provisional(v.values) if estimated else None
+        sub = None
+        if coarse_starts > 0:
+            # the coarse solve's problem and program, made on a thread while the guess is computed;
+            # a layout from the defaults equals the guess's as a program's static data (the guess
+            # sets the free values, and a problem reads only the fixed ones)
+            sub = coarse_problem(data, model, loss, make_layout(model, model.check_values(fixed), set(fixed), v.channels),
+                                 seed, robust, f_scale, first_weights)
+            compile_ahead([(*coarse_program(coarse_options(options, v.n_samples <= COARSE_SAMPLES)),
+                            (sub, np.zeros((coarse_starts, sub.layout.size))))])
+        v, model, loss, layout, guess = prepare(v, model, loss, fix, init, untie, seed)
     digest = _in_background(v.sha256)  # 0.08 s of hashing for a full table, beside the solves
-    data = dataclasses.replace(v, sigma=None) if form == "none" else v
-    # the first solve's weights, close to a relative loss, before any residual exists
-    first_weights = noise_model.provisional(v.values) if estimated else None
     u0 = start_point(layout, guess)
     # the errors' pass, and the full solve where it will certainly run (more samples than the coarse
-    # subsample), compile on the second core meanwhile; a small fit's solve may be the coarse one
-    # (when the noise proves negligible), and a compile nobody waits for would only run on
+    # subsample), compile on another thread meanwhile (after the guess: beside it, with the coarse
+    # solve's compile, three threads shared two cores, and a cold fit took longer); a small fit's
+    # solve may be the coarse one (when the noise proves negligible), and a compile nobody waits
+    # for would only run on
     _compile_ahead(data, model, loss, layout, robust, f_scale, feats, options, u0,
                    solve=solver == "lm" and (v.n_samples > COARSE_SAMPLES or coarse_starts <= 0))
     solved = None
     if coarse_starts > 0:
         with stage("coarse solve") as st:
             u0, solved = coarse_start(data, model, loss, layout, u0, coarse_starts, seed, robust, f_scale, options,
-                                      first_weights)
+                                      first_weights, sub)
             st["detail"] = f"{coarse_starts} starts on {min(v.n_samples, COARSE_SAMPLES):,} samples"
     est = None
     if estimated:
