@@ -53,12 +53,36 @@ def load_input(path, s: FitSettings):
     return m
 
 
+PLOTTING = ("matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.collections", "matplotlib.ticker",
+            "PIL.Image", "PIL.PngImagePlugin")
+
+
+def later_modules(s: FitSettings) -> list[str]:
+    """The modules the stages after the fit will import, as ``s`` says (:mod:`fitter.prewarm`)."""
+    names = []
+    if s.uncertainty == "mcmc":
+        names += ["emcee", "fitter.uncertainty", "corner", *PLOTTING]
+    if s.exports:
+        names += ["fitter.presets"]
+        if "mtlx" in s.exports:
+            names += ["MaterialX"]
+    if s.report:
+        names += [*PLOTTING, "OpenEXR", "fitter.report", "fitter.report.renders"]
+        if {"mitsuba", "mitsuba-principled"} & set(s.exports):  # the report renders the Mitsuba presets
+            names += ["mitsuba"]
+    return list(dict.fromkeys(names))
+
+
 def fit_measurement(m, s: FitSettings, command: str | None = None, model: str | None = None,
                     source_sha256: str | None = None):
     """``(result, the data it describes)`` for one model (``s.model`` unless ``model`` is given);
-    spectral measurements are fitted as ``s.spectral`` says."""
+    spectral measurements are fitted as ``s.spectral`` says.  The modules the later stages need
+    are imported on a thread meanwhile (:mod:`fitter.prewarm`)."""
+    from . import prewarm
     from .fit import fit
     from .spectral import fit_spectral_with_data, is_spectral
+
+    prewarm.start(later_modules(s))
 
     kwargs: dict[str, Any] = dict(model=model or s.model, loss=s.loss, solver=s.solver, noise=s.noise, fix=dict(s.fix) or None,
                   init=dict(s.init) or None, untie=tuple(s.untie), robust=s.robust, f_scale=s.f_scale,
@@ -100,9 +124,11 @@ def posterior(result, m, out_dir, stem: str, s: FitSettings, progress: bool = Fa
 def finish(result, m, s: FitSettings, out_dir, name: str, progress: bool = False,
            fit_path=None) -> Outcome:
     """Uncertainty, presets and report for a fitted ``result``; the fit JSON is written last."""
+    from . import prewarm
     from .atomic import write_text
     from .naming import confined, safe_name
 
+    prewarm.wait()  # the modules the stages below import, when a thread is still importing them
     out_dir = Path(out_dir)
     stem = safe_name(name)
     images = []

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import prewarm
 from .._version import __version__
 from .._x64 import x64
 from ..errors import FitterError
@@ -549,6 +550,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
             form, estimated, est, data = "none", False, None, dataclasses.replace(v, sigma=None)
 
     def solve(d, u_start):
+        prewarm.go()  # the later stages' imports, beside the compiled solve (fitter.prewarm)
         with stage("solve") as st:
             prob = build_problem(d, model, loss, layout, robust, f_scale, feats=feats)
             o = solve_releasing_bounds(lambda x: solver_entry.run(prob, x, options), lambda o: _cost(prob, o),
@@ -583,6 +585,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
                 if np.isfinite(c) and c < best_cost * (1 - 1e-9):
                     out, best_cost = trial, c
     out = dataclasses.replace(out, iterations=iterations)
+    prewarm.go()  # where the coarse solve was the fit's: beside the errors' pass
     with stage("errors"):
         result = _finish(data, model, loss, solver, layout, problem, out, guess, robust, command,
                          noise_form=form, noise_est=est, source=source_sha256, data_sha256=digest)

@@ -1,0 +1,56 @@
+"""Modules a run will need after its fit, imported on a thread while the fit computes.
+
+A fit spends most of its time in XLA programs, which release the interpreter lock and leave the
+second core mostly idle; the report's plotting stack (matplotlib alone takes 0.5-0.75 s to
+import on the 2-core development machine), the posterior's emcee and the preset writers can be
+imported then instead of after it.
+
+:func:`start` makes the thread, which waits for :func:`go`: the fit calls it where its long
+compiled solves begin, since the thread's imports would only slow the NumPy work before them (a
+gold fit's initial guess took 1.5 s instead of 0.4 s with the imports beside it). :func:`wait`,
+called before the first of those modules is used, lets the thread go and joins it, so the main
+thread never imports a module the thread is still importing. An import that fails on the thread
+is ignored: the main thread's own import of the module raises the error where it always did.
+"""
+from __future__ import annotations
+
+import importlib
+import threading
+
+_THREADS: list[threading.Thread] = []
+_GO = threading.Event()
+
+
+def _import_all(names: tuple[str, ...]) -> None:
+    _GO.wait()
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except Exception:  # noqa: BLE001, S112  (the main thread's import reports it)
+            continue
+
+
+def start(names) -> None:
+    """Import ``names`` (module names, in order) on a daemon thread once :func:`go` is called;
+    nothing when all are loaded."""
+    import sys
+
+    todo = tuple(n for n in names if n not in sys.modules)
+    if not todo:
+        return
+    _GO.clear()
+    thread = threading.Thread(target=_import_all, args=(todo,), name="fitter prewarm", daemon=True)
+    thread.start()
+    _THREADS.append(thread)
+
+
+def go() -> None:
+    """Let the :func:`start` threads import: the caller is about to wait on compiled work."""
+    _GO.set()
+
+
+def wait() -> None:
+    """Let every :func:`start` thread import, and wait for it to finish."""
+    _GO.set()
+    while _THREADS:
+        _THREADS.pop().join()
