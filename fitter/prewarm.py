@@ -32,12 +32,12 @@ def _import_all(names: tuple[str, ...]) -> None:
 
 def start(names) -> None:
     """Import ``names`` (module names, in order) on a daemon thread once :func:`go` is called;
-    nothing when all are loaded."""
+    nothing when all are loaded or an earlier thread has not finished."""
     import sys
 
     todo = tuple(n for n in names if n not in sys.modules)
-    if not todo:
-        return
+    if not todo or any(t.is_alive() for t in _THREADS):
+        return  # nothing to do, or a thread still at it (a sweep's next model): the main thread imports the rest
     _GO.clear()
     thread = threading.Thread(target=_import_all, args=(todo,), name="fitter prewarm", daemon=True)
     thread.start()

@@ -31,8 +31,8 @@ def test_modules_are_imported_on_the_thread_only_after_go(tmp_path, monkeypatch)
 
 
 def test_wait_lets_a_thread_go_that_nothing_released(tmp_path, monkeypatch):
-    """A run that never reaches the solves (a spectral fit, a batch's lock-step fits) still gets
-    its modules: ``wait`` releases the thread and joins it, and does not hang."""
+    """Where no fit called ``go`` (a caller of ``finish`` with a result from elsewhere), ``wait``
+    releases the thread itself and joins it: the modules are there, and nothing hangs."""
     monkeypatch.syspath_prepend(str(tmp_path))
     c = _probe(tmp_path, "fitter_probe_c")
     try:
@@ -44,6 +44,20 @@ def test_wait_lets_a_thread_go_that_nothing_released(tmp_path, monkeypatch):
         assert not prewarm._THREADS
     finally:
         sys.modules.pop(c, None)
+
+
+def test_a_second_start_while_a_thread_waits_adds_none(tmp_path, monkeypatch):
+    """A sweep fits several models, and each fit asks for the same modules: one thread imports them."""
+    monkeypatch.syspath_prepend(str(tmp_path))
+    d = _probe(tmp_path, "fitter_probe_d")
+    try:
+        prewarm.start([d])
+        prewarm.start([d])
+        assert len(prewarm._THREADS) == 1
+        prewarm.wait()
+        assert d in sys.modules and not prewarm._THREADS
+    finally:
+        sys.modules.pop(d, None)
 
 
 def test_later_modules_follow_the_settings():
