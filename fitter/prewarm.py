@@ -15,6 +15,7 @@ is ignored: the main thread's own import of the module raises the error where it
 from __future__ import annotations
 
 import importlib
+import sys
 import threading
 
 _THREADS: list[threading.Thread] = []
@@ -33,8 +34,6 @@ def _import_all(names: tuple[str, ...]) -> None:
 def start(names) -> None:
     """Import ``names`` (module names, in order) on a daemon thread once :func:`go` is called;
     nothing when all are loaded or an earlier thread has not finished."""
-    import sys
-
     todo = tuple(n for n in names if n not in sys.modules)
     if not todo or any(t.is_alive() for t in _THREADS):
         return  # nothing to do, or a thread still at it (a sweep's next model): the main thread imports the rest

@@ -435,10 +435,10 @@ def coarse_problem(v, model, loss, layout, seed, robust, f_scale, weights):
     return build_problem(sub, model, loss, layout, robust, f_scale)
 
 
-def coarse_options(options: SolverOptions, whole: bool) -> SolverOptions:
-    """The fit's own options where the subsample is all the data, else looser ones (a basin, not
-    an optimum, is what the coarse solve is for)."""
-    return options if whole else SolverOptions(max_iter=min(options.max_iter, 60), ftol=1e-8, xtol=1e-8,
+def coarse_options(options: SolverOptions, n_samples: int) -> SolverOptions:
+    """The coarse solve's options for ``n_samples`` valid samples: the fit's own where the
+    subsample is all the data, else looser ones (a basin, not an optimum, is what it is for)."""
+    return options if n_samples <= COARSE_SAMPLES else SolverOptions(max_iter=min(options.max_iter, 60), ftol=1e-8, xtol=1e-8,
                                                gtol=1e-8, lam0=0.1)
 
 
@@ -470,7 +470,7 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
     def around(u):  # u and small perturbations of it (a restart from released bounds is one too)
         return np.concatenate([u[None], np.clip(u[None] + perturb, -U_START, U_START)])
 
-    program = coarse_program(coarse_options(options, whole))
+    program = coarse_program(coarse_options(options, v.valid().n_samples))
 
     def run(us):
         (u, c, A, it, res), tc, tr = compiled_call(*program, sub, np.asarray(us, float))
@@ -524,7 +524,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
             # sets the free values, and a problem reads only the fixed ones)
             sub = coarse_problem(data, model, loss, make_layout(model, model.check_values(fixed), set(fixed), v.channels),
                                  seed, robust, f_scale, first_weights)
-            compile_ahead([(*coarse_program(coarse_options(options, v.n_samples <= COARSE_SAMPLES)),
+            compile_ahead([(*coarse_program(coarse_options(options, v.n_samples)),
                             (sub, np.zeros((coarse_starts, sub.layout.size))))])
         v, model, loss, layout, guess = prepare(v, model, loss, fix, init, untie, seed)
     digest = _in_background(v.sha256)  # 0.08 s of hashing for a full table, beside the solves
