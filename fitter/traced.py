@@ -254,27 +254,6 @@ def compile_options(site: Any) -> dict:
     return {**STORE_OPTIONS, **(QUICK_OPTIONS if quick else {})}
 
 
-def quick_jit(fn: Callable, site: str = "quick") -> Any:
-    """``jax.jit(fn)`` compiled with :func:`compile_options` for ``site`` (the quick options
-    outside :data:`HOT_SITES`), for programs outside the store, where the jaxlib knows them."""
-    import jax
-
-    options = compile_options((site,))
-    return jax.jit(fn, compiler_options=options if _known(tuple(sorted(options.items()))) else None)
-
-
-@functools.lru_cache(maxsize=8)
-def _known(options: tuple) -> bool:
-    """Whether this backend compiles with ``options`` (a trivial program, once per process)."""
-    import jax
-
-    try:
-        jax.jit(lambda x: x + 1.0).lower(1.0).compile(dict(options))
-        return True
-    except Exception:  # noqa: BLE001  (an older jaxlib without one of them)
-        return False
-
-
 def _compile_fresh(lowered, options: dict):
     """``(compiled, fresh)``: the lowered program compiled for the store, and whether XLA
     compiled it here.  An executable JAX's cache gives back must not be stored: serialised again

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
 
 import jax
 import jax.numpy as jnp
@@ -261,6 +261,13 @@ class Variant:
     params: tuple[Param, ...]
     starts: tuple[dict, ...]
 
+    def trace_key(self) -> tuple | None:
+        """What the solve and evaluation programs depend on (for :mod:`fitter.traced`): the BRDF's
+        code, which must be fitter's own (the source digest covers it), and the parameters and
+        their ranges (the starts are arguments); None for a BRDF from outside fitter."""
+        code = traced.code_id(self.rho)
+        return None if code is None else ("uber-variant", self.label, code, tuple(map(astuple, self.params)))
+
 
 @dataclass(frozen=True)
 class Target:
@@ -336,9 +343,10 @@ TARGETS = {t.name: t for t in (OPENPBR, STDSURFACE, USD, GLTF, PRINCIPLED)}
 EXTENSION_GAIN = 0.8  # the extensions are written when they cut the error by at least 20%
 
 
-@functools.lru_cache(maxsize=16)
-def _eval(variant: Variant):
-    return traced.quick_jit(lambda p, wi, wo: variant.rho(p, features(wi, wo)))
+@traced.jit(static_argnums=0)
+def _rho(variant: Variant, p, wi, wo):
+    """The variant's BRDF at parameters ``p`` (stored: a new process loads it, no trace)."""
+    return variant.rho(p, features(wi, wo))
 
 
 def _layout(variant: Variant, C: int):
@@ -357,23 +365,24 @@ def _unpack(variant: Variant, sizes, x):
     return out
 
 
-@functools.lru_cache(maxsize=16)
-def _solver(variant: Variant, C: int):
-    sizes, lo, hi, log = _layout(variant, C)
+@traced.jit(static_argnums=0)
+def _solve(variant: Variant, u0, feats, d, w):
+    """Levenberg-Marquardt from ``u0`` (unbounded coordinates) of the weighted residuals
+    ``(rho - d) w``, one start per call: a vmapped while-loop took longer to compile than to run.
+    Stored (:mod:`fitter.traced`): a new process loads the program instead of tracing, lowering
+    and compiling it (tracing the seven variants' solves took 5 s of a warm export)."""
+    sizes, lo, hi, log = _layout(variant, d.shape[1])
 
-    def residual(u, feats, d, w):
+    def residual(u):
         p = _unpack(variant, sizes, to_physical(u, lo, hi, log))
         return ((variant.rho(p, feats) - d) * w).ravel()
 
-    def normal_equations(u, feats, d, w):
-        r = residual(u, feats, d, w)
-        J = jax.jacfwd(residual)(u, feats, d, w)
+    def normal_equations(u):
+        r = residual(u)
+        J = jax.jacfwd(residual)(u)
         return 0.5 * r @ r, J.T @ J, J.T @ r
 
-    def solve(u0, feats, d, w):
-        return levenberg_marquardt(lambda u: normal_equations(u, feats, d, w), u0, max_iter=300)
-
-    return traced.quick_jit(solve)  # one start per call: a vmapped while-loop took longer to compile than to run
+    return levenberg_marquardt(normal_equations, u0, max_iter=300)
 
 
 def _start(variant: Variant, sizes, lo, hi, log, start: dict) -> np.ndarray:
@@ -388,11 +397,11 @@ EVAL_ROWS = 8192  # evaluate() runs in blocks of this many pairs: one executable
 def evaluate(variant: Variant, values: dict, wi, wo) -> np.ndarray:
     """rho (N, C) of the variant's BRDF at ``values`` (jitted, in padded blocks of EVAL_ROWS)."""
     wi, wo = np.asarray(wi, float), np.asarray(wo, float)
-    p = {k: jnp.asarray(v, float) for k, v in values.items()}
+    p = {k: np.asarray(v, float) for k, v in values.items()}
     out = []
     for i in range(0, len(wi), EVAL_ROWS):
         a, b = wi[i:i + EVAL_ROWS], wo[i:i + EVAL_ROWS]
-        block = _eval(variant)(p, pad_rows(a, EVAL_ROWS, UP), pad_rows(b, EVAL_ROWS, UP))
+        block = _rho(variant, p, pad_rows(a, EVAL_ROWS, UP), pad_rows(b, EVAL_ROWS, UP))
         out.append(np.asarray(block)[:len(a)])
     return np.concatenate(out) if out else np.zeros((0, 1))
 
@@ -407,8 +416,8 @@ def fit_variant(f: Fitted, variant: Variant) -> tuple[dict, float, tuple[str, ..
     w = wi[:, 2:3] / max(float(np.sqrt(np.mean((d * wi[:, 2:3]) ** 2))), 1e-300)
     sizes, lo, hi, log = _layout(variant, C)
     u0 = np.stack([_start(variant, sizes, lo, hi, log, s) for s in variant.starts])
-    solve, feats = _solver(variant, C), features(wi, wo)
-    runs = [solve(jnp.asarray(s), feats, jnp.asarray(d), jnp.asarray(w)) for s in u0]
+    feats = features(wi, wo)
+    runs = [_solve(variant, s, feats, d, w) for s in u0]
     u, _, _, _, _ = min(runs, key=lambda r: float(r[1]) if np.isfinite(float(r[1])) else np.inf)
     x = np.asarray(to_physical(u, lo, hi, log))
     values = {k: np.asarray(v, float) for k, v in _unpack(variant, sizes, x).items()}
