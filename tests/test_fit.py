@@ -387,3 +387,47 @@ def test_each_coarse_start_is_solved_as_if_alone(monkeypatch):
         np.testing.assert_allclose(np.asarray(u)[i], np.asarray(u_i), rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(np.asarray(cost)[i], float(c_i), rtol=1e-12)
     assert len(set(np.asarray(it).tolist())) > 1, "the starts took equal passes: nothing was compared"
+
+
+def test_a_restart_from_a_real_bound_is_screened_out_on_the_subsample(monkeypatch):
+    """Where a parameter sits at a bound that is the optimum (no diffuse in the data: kd at 0), the
+    full-data restart from released bounds is tried on the coarse subsample first and skipped:
+    fewer full-data solves, and the same result, bit for bit, as trying it on all the data."""
+    from fitter.fit import engine
+
+    spec = "lambert+ggx*fresnel"
+    truth = {"kd": [0.0, 0.0, 0.0], "ks": [0.8, 0.7, 0.5], "alpha": 0.2, "eta": [0.2, 0.4, 1.4], "k": [3.5, 2.6, 1.9]}
+    m = scattered_measurement(spec, truth, n=20000, noise=0.03, seed=5)  # more samples than the subsample
+    lm, runs = SOLVERS["lm"], []
+    monkeypatch.setitem(SOLVERS._entries, "lm", dataclasses.replace(lm, run=lambda p, u, o: runs.append(p.n) or lm.run(p, u, o)))
+    screened = fit(m, spec)
+    n_screened, runs[:] = len(runs), []
+    monkeypatch.setattr(engine, "release_screen", lambda *a, **k: None)  # every restart on all the data
+    unscreened = fit(m, spec)
+    assert np.any(np.ravel(unscreened.parameters["kd"].at_bound) == -1)  # kd pinned at 0: a restart was due
+    assert set(runs) == {m.n_samples} and n_screened < len(runs), (n_screened, len(runs))
+    assert screened.parameters.keys() == unscreened.parameters.keys()
+    for n, p in screened.parameters.items():
+        q = unscreened.parameters[n]
+        assert np.array_equal(p.value, q.value) and np.array_equal(p.stderr, q.stderr, equal_nan=True), n
+    assert screened.statistics == unscreened.statistics
+
+
+def test_the_screen_lets_a_restart_through_where_a_bound_was_a_trap():
+    """The screen itself: at the truth with the diffuse albedo pinned at 0 (a trap: the data have
+    kd = 0.3), a restart with it released reaches a lower cost on the subsample, so it is tried."""
+    from fitter.fit import engine, transforms
+    from fitter.fit.solvers import SolverOptions
+
+    spec = "lambert+ggx*fresnel"
+    truth = {"kd": [0.3, 0.2, 0.1], "ks": [0.8, 0.7, 0.5], "alpha": 0.2, "eta": [0.2, 0.4, 1.4], "k": [3.5, 2.6, 1.9]}
+    v, model, loss, layout, _ = engine.prepare(scattered_measurement(spec, truth, n=20000, noise=0.01, seed=6), spec,
+                                               "l2", None, None, (), 0)
+    u = np.asarray(layout.pack({k: np.asarray(x, float) for k, x in truth.items()}), float)
+    a, b = layout.slices["kd"]
+    u[a:b] = -(transforms.U_EDGE + 2.0)  # pinned at kd = 0
+    u1 = engine._release_bounds(u)
+    assert u1 is not None
+    worth = engine.release_screen(v, model, loss, layout, 0, None, 1.0, SolverOptions(), engine.COARSE_STARTS)
+    assert worth(u, u1)
+    assert not worth(u1, u)  # and the other way round: the pinned start is no improvement

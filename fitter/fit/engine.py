@@ -406,17 +406,19 @@ def _cost(problem, out) -> float:
     return out.normal[0] if out.normal is not None else float(cost_jit(problem, np.asarray(out.u, float)))
 
 
-def solve_releasing_bounds(run, cost, u0, tries=2, first=None):
+def solve_releasing_bounds(run, cost, u0, tries=2, first=None, worth=None):
     """``run(u0)`` (or ``first``, its output when the caller has it); then, while parameters sit
     at a bound, restart with them released and keep the restart if it lowers the cost.  The
     logistic map is flat at its ends, so a solver that has pushed a parameter onto a bound cannot
     pull it back by itself: this tests whether the bound is a real optimum or a trap on the way
-    (a diffuse albedo sent to 0 while eta, k and ks compensate is the usual one)."""
+    (a diffuse albedo sent to 0 while eta, k and ks compensate is the usual one).  ``worth(u,
+    u1)``, when given, screens each restart first (:func:`release_screen`): False skips it."""
     out = run(u0) if first is None else first
     best = cost(out)
     for _ in range(tries):
-        u1 = _release_bounds(out.u if hasattr(out, "u") else out[0].u)
-        if u1 is None:
+        u = np.asarray(out.u if hasattr(out, "u") else out[0].u, float)
+        u1 = _release_bounds(u)
+        if u1 is None or (worth is not None and not worth(u, u1)):
             break
         trial = run(u1)
         c = cost(trial)
@@ -452,6 +454,34 @@ def coarse_program(o: SolverOptions):
     return ("coarse", o), lm
 
 
+def _perturbations(seed: int, n: int, size: int) -> np.ndarray:
+    """The coarse solve's ``n`` seeded perturbations (standard deviation 0.5 in unbounded coordinates)."""
+    return np.random.default_rng(seed + 1).normal(0.0, 0.5, (n, size))
+
+
+def release_screen(d, model, loss, layout, seed, robust, f_scale, options, n_starts):
+    """``worth(u, u1)`` for :func:`solve_releasing_bounds` on the full data ``d`` (weighted as the
+    solve is): whether a restart from ``u1`` (pinned parameters released) reaches a lower cost than
+    continuing from ``u`` on the coarse subsample, in one call of the coarse program (starts: ``u``,
+    ``u1`` and perturbations of ``u1``).  A full-data restart costs 10-50 times more, and a bound
+    that is a real optimum (a second lobe switched off, a Fresnel pinned by a misfit) sent every
+    fit of such a model through one or two restarts that changed nothing: 5 s each on a MERL table
+    with two lobes.  The subsample problem is made at the first screen, not before."""
+    program = coarse_program(coarse_options(options, d.valid().n_samples))
+    made: dict = {}
+
+    def worth(u, u1) -> bool:
+        if "sub" not in made:
+            made["sub"] = coarse_problem(d, model, loss, layout, seed, robust, f_scale, None)
+        us = np.concatenate([u[None], u1[None], np.clip(u1[None] + _perturbations(seed, n_starts - 2, u.size),
+                                                         -U_START, U_START)])
+        (_, c, *_), _, _ = compiled_call(*program, made["sub"], us)
+        c = np.where(np.isfinite(np.asarray(c)), np.asarray(c), np.inf)
+        return bool(c[1:].min() < c[0] * (1 - 1e-9))
+
+    return worth
+
+
 def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, options, weights=None, sub=None):
     """Best of ``n_starts`` LM solves on a subsample (the guess and small perturbations of it, in
     one compiled call), with pinned parameters released; ``weights`` (a noise estimate), when
@@ -465,7 +495,7 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
     whole = v.valid().n_samples <= COARSE_SAMPLES
     if sub is None:
         sub = coarse_problem(v, model, loss, layout, seed, robust, f_scale, weights)
-    perturb = np.random.default_rng(seed + 1).normal(0.0, 0.5, (n_starts - 1, u0.size))
+    perturb = _perturbations(seed, n_starts - 1, u0.size)
 
     def around(u):  # u and small perturbations of it (a restart from released bounds is one too)
         return np.concatenate([u[None], np.clip(u[None] + perturb, -U_START, U_START)])
@@ -549,12 +579,18 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
         if noise_model.negligible(v.values - rho, v.values):
             form, estimated, est, data = "none", False, None, dataclasses.replace(v, sigma=None)
 
+    # a bound-release restart of the full data is screened on the subsample first (where the
+    # coarse solve has one: more samples than it, and room for u, u1 and a perturbation)
+    screened = coarse_starts >= 3 and v.n_samples > COARSE_SAMPLES
+
     def solve(d, u_start):
         prewarm.go()  # the later stages' imports, beside the compiled solve (fitter.prewarm)
         with stage("solve") as st:
             prob = build_problem(d, model, loss, layout, robust, f_scale, feats=feats)
+            worth = release_screen(d, model, loss, layout, seed, robust, f_scale, options, coarse_starts) \
+                if screened else None
             o = solve_releasing_bounds(lambda x: solver_entry.run(prob, x, options), lambda o: _cost(prob, o),
-                                       u_start)
+                                       u_start, worth=worth)
             # the cost where the solver has it; another full pass only to print it is not worth it
             st["detail"] = f"{o.iterations} iterations" + (f", cost {o.normal[0]:.4g}" if o.normal else "")
         return prob, o
