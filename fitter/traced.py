@@ -342,6 +342,24 @@ def store(where: Path, name: str, blob: bytes) -> Path | None:
         return None
 
 
+_SCALARS = (bool, int, float, complex)
+
+
+def _leaf_signature(x) -> Any:
+    """What an executable needs of an argument leaf to accept it, for the in-memory lookup (the
+    64-bit mode beside it decides the canonical dtype): its shape, dtype and weak type, or a
+    Python scalar's type.  ``jnp.result_type`` says the same at 20 us a leaf, and a small fit calls
+    these functions 150 times with up to a dozen leaves each (a fifth of a 1,200-sample fit)."""
+    dtype = getattr(x, "dtype", None)
+    if dtype is not None:
+        return x.shape, dtype, bool(getattr(x, "weak_type", False))
+    if type(x) in _SCALARS:
+        return type(x)
+    import jax
+
+    return np.shape(x), str(jax.numpy.result_type(x))
+
+
 class _Stored:
     """A jitted function whose executables come from the store (see :func:`jit`)."""
 
@@ -366,8 +384,7 @@ class _Stored:
         leaves, tree = jax.tree_util.tree_flatten(dynamic)
         if any(isinstance(x, Tracer) for x in leaves):
             return self.plain(*args)
-        sig = (statics, tree, tuple((np.shape(x), str(jax.numpy.result_type(x))) for x in leaves),
-               bool(jax.config.read("jax_enable_x64")))
+        sig = (statics, tree, tuple(map(_leaf_signature, leaves)), bool(jax.config.read("jax_enable_x64")))
         with self.lock:
             call = self.memory.get(sig)
             if call is not None:
