@@ -149,6 +149,58 @@ def test_reduction_keeps_the_optimum_and_the_width():
     assert np.all(np.abs(np.asarray(s["median"])[:-1] - opt) < 0.5 * laplace)  # and its location
 
 
+def test_an_unreduced_table_reports_no_shift_even_with_a_parameter_at_a_bound():
+    """Data smaller than the reduction size are sampled whole: no shift of the optimum is
+    reported, and no warning tells the user to increase a reduction that did not happen (a
+    parameter at a bound, which has no standard error, had made it say 20 standard errors)."""
+    spec = "lambert+ggx*fresnel"
+    truth = {"kd": [0.3, 0.2, 0.1], "ks": [0.8, 0.7, 0.5], "alpha": 0.2, "eta": [1.5, 1.5, 1.5], "k": [0.0, 0.0, 0.0]}
+    m = scattered_measurement(spec, {k: np.asarray(v, float) for k, v in truth.items()}, n=1500, noise=0.03, seed=2)
+    r = fit(m, spec)
+    assert any(np.any(np.ravel(p.at_bound) != 0) for p in r.parameters.values() if p.at_bound is not None)
+    post = sample_posterior(m, r, walkers=30, steps=60, seed=0, progress=False)
+    assert post.reduced_to == post.full_samples == m.n_samples
+    assert post.optimum_shift_sigma == 0.0
+    assert not any("reduced table" in w for w in post.warnings), post.warnings
+
+
+def test_a_new_process_loads_the_chains_programs_and_traces_nothing(tmp_path, monkeypatch):
+    """The reduced problem's re-optimisation and the walkers' log posterior are stored programs
+    (fitter.traced): a process that finds them traces and compiles nothing, and samples the same
+    chain."""
+    from collections import OrderedDict
+
+    import jax
+    from conftest import Compiles
+
+    from fitter import traced
+    from fitter.fit import solvers
+
+    spec = "lambert+blinn-phong-normalized"
+    truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
+    m = scattered_measurement(spec, truth, n=600, noise=0.03, seed=3)
+    r = fit(m, spec, loss="log")
+    monkeypatch.setattr(traced, "folder", lambda: tmp_path / "traced")
+    monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())
+    traced.forget()
+    first = sample_posterior(m, r, walkers=20, steps=40, seed=1, progress=False)
+
+    def no_tracing(fn, args, options):
+        raise AssertionError(f"{fn.__qualname__} was traced although it is stored")
+
+    monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())  # a new process's empty memory
+    traced.forget()
+    jax.clear_caches()  # jax.jit's own in-memory programs too
+    monkeypatch.setattr(traced, "compile_flat", no_tracing)
+    try:
+        with Compiles() as c:
+            second = sample_posterior(m, r, walkers=20, steps=40, seed=1, progress=False)
+        assert (c.events, c.traces) == ([], [])
+    finally:
+        traced.forget()  # nothing loaded from this test's store outlives it
+    assert np.array_equal(second.samples, first.samples)
+
+
 def test_wrong_data_is_refused():
     m = lambert_gaussian(n=300)
     r = fit(m, "lambert", loss="l2")

@@ -45,6 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import traced
 from .._shapes import CHUNK, fine_bucket
 from .._x64 import x64
 from ..errors import FitterError
@@ -52,7 +53,7 @@ from ..fit import transforms
 from ..fit.engine import prepare
 from ..fit.problem import build_problem
 from ..fit.result import FitResult
-from ..fit.solvers import SolverOptions, cost_jit, run_lm
+from ..fit.solvers import SolverOptions, compiled_call, cost_jit, lm_program
 from ..measurement import Measurement
 
 LOG_SIGMA_RANGE = (-30.0, 10.0)
@@ -120,10 +121,10 @@ class Posterior:
                            "(log_sigma) fitted in the loss's residual space; uniform priors inside the bounds"}
 
 
-_reoptimise = jax.jit(lambda p, u: run_lm(p.normal_equations, u, SolverOptions(max_iter=50, lam0=0.1)))
+REOPTIMISE = SolverOptions(max_iter=50, lam0=0.1)  # the reduced problem's solve, from the full optimum
 
 
-@jax.jit
+@traced.jit
 def _log_prob(problem, X, lo, hi, log, scale, M):
     """log posterior of every walker (rows of X: physical parameters, then log_sigma); the prior is
     uniform in the physical parameters inside their bounds."""
@@ -138,12 +139,6 @@ def _log_prob(problem, X, lo, hi, log, scale, M):
         return jnp.where(inside & jnp.isfinite(ll), ll, -jnp.inf)
 
     return jax.vmap(one)(X)
-
-
-@jax.jit
-def _log_prob_rows(X, fixed):
-    problem, lo, hi, log, scale, M = fixed
-    return _log_prob(problem, X, lo, hi, log, scale, M)
 
 
 @x64
@@ -181,28 +176,40 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
     M = sub.n_samples * sub.n_channels
     # the reduction must not move the optimum: re-optimise the reduced problem from the optimum
     u_opt = layout.pack(opt)
-    u_sub, *_ = _reoptimise(problem, jnp.asarray(u_opt))
-    theta_sub = np.asarray(layout.physical(u_sub))
+    (u_sub, *_), _, _ = compiled_call(*lm_program(REOPTIMISE), problem, np.asarray(u_opt, float))
+    theta_sub = layout.physical(np.asarray(u_sub))  # NumPy: no jitted transform to trace
     err = np.concatenate([np.ravel(np.asarray(result.parameters[n].stderr, float)) if
                           result.parameters[n].stderr is not None else np.full(np.size(opt[n]), np.nan)
                           for n in layout.slices])
-    err = np.where(np.isfinite(err) & (err > 0), err, np.abs(theta_opt) * 1e-3 + 1e-9)
+    known = np.isfinite(err) & (err > 0)  # a parameter at a bound has no standard error
+    err = np.where(known, err, np.abs(theta_opt) * 1e-3 + 1e-9)
     # a subsample's optimum scatters around the full one by sqrt(N/n) standard errors: expected
-    # O(1) in those units; samples are recentred on the full optimum below
-    shift = float(np.nanmax(np.abs(theta_sub - theta_opt) / (err * math.sqrt(full_n / sub.n_samples))))
+    # O(1) in those units; samples are recentred on the full optimum below.  Unreduced, there is
+    # no shift to speak of (the re-optimisation only polishes the optimum), and a parameter at a
+    # bound has no error to measure it in (it had made the warning below fire for no reduction)
+    shift = 0.0
+    if sub.n_samples < full_n and known.any():
+        shift = float(np.max(np.abs(theta_sub - theta_opt)[known] / (err[known] * math.sqrt(full_n / sub.n_samples))))
     if shift > 3.0:
         warnings_list.append(f"the reduced table moves the optimum by {shift:.2f} of its own standard errors: "
                              "increase the reduction size")
-    cost_opt = float(cost_jit(problem, jnp.asarray(u_opt)))
+    cost_opt = float(cost_jit(problem, np.asarray(u_opt, float)))
     log_sigma_hat = 0.5 * math.log(max(2 * problem.sum_scale * cost_opt / M, 1e-300))
     x_opt = np.append(theta_opt, log_sigma_hat)
     ndim = x_opt.size
     walkers = max(int(walkers), 2 * ndim + 2)
-    bounds = tuple(jnp.asarray(a) for a in (layout.lo, layout.hi, layout.log))
-    # one jitted call per half-ensemble: the walkers go in as NumPy (no eager conversion op) and the
-    # arguments that never change are bound once
-    fixed = (problem, *bounds, jnp.asarray(scale, float), jnp.asarray(float(M)))
-    log_prob = lambda X: np.asarray(_log_prob_rows(np.asarray(X, float), fixed))  # noqa: E731
+    # one compiled call per half-ensemble (a stored program: a new process loads it, no trace); the
+    # walkers go in as NumPy (no eager conversion op), and the program is looked up once
+    fixed = (np.asarray(layout.lo, float), np.asarray(layout.hi, float), np.asarray(layout.log, bool),
+             np.asarray(scale, float), np.asarray(float(M)))
+    programs: dict = {}  # by the walkers' shape: half the ensemble (stretch moves), or all of it
+
+    def log_prob(X):
+        X = np.asarray(X, float)
+        call = programs.get(X.shape)
+        if call is None:
+            call = programs[X.shape] = _log_prob.program(problem, X, *fixed)
+        return np.asarray(call(problem, X, *fixed))
 
     rng = np.random.default_rng(seed)
     # the chain samples the reduced posterior, which is centred on the reduced optimum: start there
@@ -301,7 +308,7 @@ def noise_weighted(v: Measurement, model, result: FitResult, values: dict) -> Me
     if a.shape != (v.n_channels,) or b.shape != (v.n_channels,) or not (np.isfinite(a).all() and
                                                                          np.isfinite(b).all()):
         raise FitterError(f"the fit's noise estimate has {a.size} channels, the data {v.n_channels}")
-    rho = np.asarray(model({k: jnp.asarray(x) for k, x in values.items()}, jnp.asarray(v.wi), jnp.asarray(v.wo)))
+    rho = model(values, v.wi, v.wo)  # NumPy in, NumPy out (no eager conversions)
     return dataclasses.replace(v, sigma=NoiseEstimate(form, a, b).sigma(rho))
 
 
