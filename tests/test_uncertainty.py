@@ -201,6 +201,55 @@ def test_a_new_process_loads_the_chains_programs_and_traces_nothing(tmp_path, mo
     assert np.array_equal(second.samples, first.samples)
 
 
+def test_a_second_posterior_replaces_the_first_ones_warnings():
+    """Sampling a saved fit again (a longer chain, as the warning advises) replaces the earlier
+    chain's warnings instead of listing both."""
+    spec = "lambert+blinn-phong-normalized"
+    truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
+    m = scattered_measurement(spec, truth, n=600, noise=0.03, seed=3)
+    r = fit(m, spec, loss="log")
+    short = sample_posterior(m, r, walkers=20, steps=30, seed=1, progress=False)
+    longer = sample_posterior(m, r, walkers=20, steps=60, seed=2, progress=False)
+    assert short.warnings and short.warnings != longer.warnings  # chains shorter than 50 tau, each its own
+    again = attach(attach(r, short), longer)
+    assert [w for w in again.warnings if w.startswith("posterior: ")] == [f"posterior: {w}" for w in longer.warnings]
+    assert [w for w in again.warnings if not w.startswith("posterior: ")] == list(r.warnings)
+
+
+def test_the_corner_plot_keeps_corners_log_lines_off_the_terminal(tmp_path, capfd):
+    """A pair too narrow for contours makes corner log a line per panel through the root logger;
+    the plot is written, nothing reaches stderr, and logging works again afterwards."""
+    import logging
+
+    from fitter.uncertainty.plots import corner_plot
+
+    pytest.importorskip("corner", reason="the plots extra installs corner")
+    rng = np.random.default_rng(0)
+
+    def piled(c):  # nearly every sample in one bin (a parameter held at a bound), four outliers
+        x = np.full(400, c)
+        x[:4] += rng.uniform(0.0, 1.0, 4)
+        return x
+
+    samples = np.column_stack([piled(1.0), piled(2.0), rng.normal(size=400)])
+
+    class Post:
+        names = ["a", "b", "log_sigma"]
+        optimum = np.zeros(3)
+
+    Post.samples = samples
+    handler = logging.StreamHandler()
+    logging.root.addHandler(handler)
+    try:
+        out = corner_plot(Post, tmp_path / "c.png")
+        assert out.exists() and out.stat().st_size > 1000
+        assert "Too few points" not in capfd.readouterr().err
+        logging.warning("still logged")
+        assert "still logged" in capfd.readouterr().err
+    finally:
+        logging.root.removeHandler(handler)
+
+
 def test_wrong_data_is_refused():
     m = lambert_gaussian(n=300)
     r = fit(m, "lambert", loss="l2")

@@ -4,7 +4,20 @@ Drawn on a ``matplotlib.figure.Figure`` with the Agg canvas, never pyplot, so it
 leaves the user's backend (a notebook's, say) alone."""
 from __future__ import annotations
 
+import contextlib
+import logging
 from pathlib import Path
+
+
+@contextlib.contextmanager
+def _quiet_logging():
+    """Log records up to WARNING dropped while inside (a library's per-panel chatter)."""
+    previous = logging.root.manager.disable
+    logging.disable(logging.WARNING)
+    try:
+        yield
+    finally:
+        logging.disable(previous)
 
 
 def corner_plot(post, path, max_params: int = 14) -> Path:
@@ -26,8 +39,12 @@ def corner_plot(post, path, max_params: int = 14) -> Path:
 
         dashed = "; dashed: the 16%, 50% and 84% quantiles (titles: median and the distances to them)"
 
-        corner.corner(s, labels=names, truths=truths, truth_color="tab:red", quantiles=[0.16, 0.5, 0.84],
-                      show_titles=True, title_fmt=".4g", label_kwargs={"fontsize": 8}, fig=fig)
+        # corner logs "Too few points to create valid contours" through the root logger for each
+        # panel of a narrow or bound-cut pair (25 lines for one short chain): the panels still
+        # show the samples, so those lines are kept off the terminal
+        with _quiet_logging():
+            corner.corner(s, labels=names, truths=truths, truth_color="tab:red", quantiles=[0.16, 0.5, 0.84],
+                          show_titles=True, title_fmt=".4g", label_kwargs={"fontsize": 8}, fig=fig)
     except ImportError:
         axes = fig.subplots(k, k, squeeze=False)
         for i in range(k):

@@ -434,7 +434,9 @@ def attach(result: FitResult, post: Posterior) -> FitResult:
     extra["posterior"] = {"diagnostics": post.diagnostics(), "correlation": {"names": post.names,
                                                                             "matrix": s["correlation"]},
                           "noise_scale_log_sigma": {"median": s["median"][-1], "std": s["std"][-1]}}
-    warns = tuple(result.warnings) + tuple(f"posterior: {w}" for w in post.warnings)
+    # a posterior sampled again (a longer chain, another seed) replaces the earlier one's warnings
+    warns = tuple(w for w in result.warnings if not w.startswith("posterior: ")) + \
+        tuple(f"posterior: {w}" for w in post.warnings)
     if flat:
         warns += (f"posterior: {', '.join(flat)} not determined: the 95% interval covers more than "
                   f"{100 * FLAT_FRACTION:.0f}% of the allowed range (the data hardly constrain it)",)
