@@ -112,12 +112,17 @@ def test_adapted_chains_are_calibrated_too():
     assert in95 >= 180, in95
 
 
-@pytest.mark.slow
-def test_same_seed_same_chain_and_resume(tmp_path):
+def _small_fit():
+    """A 600-sample ``lambert+blinn-phong-normalized`` measurement with 3% noise, and its log-loss fit."""
     spec = "lambert+blinn-phong-normalized"
     truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
     m = scattered_measurement(spec, truth, n=600, noise=0.03, seed=3)
-    r = fit(m, spec, loss="log")
+    return m, fit(m, spec, loss="log")
+
+
+@pytest.mark.slow
+def test_same_seed_same_chain_and_resume(tmp_path):
+    m, r = _small_fit()
     a = sample_posterior(m, r, walkers=20, steps=400, seed=7, progress=False)
     b = sample_posterior(m, r, walkers=20, steps=400, seed=7, progress=False)
     assert np.array_equal(a.samples, b.samples)
@@ -176,10 +181,7 @@ def test_a_new_process_loads_the_chains_programs_and_traces_nothing(tmp_path, mo
     from fitter import traced
     from fitter.fit import solvers
 
-    spec = "lambert+blinn-phong-normalized"
-    truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
-    m = scattered_measurement(spec, truth, n=600, noise=0.03, seed=3)
-    r = fit(m, spec, loss="log")
+    m, r = _small_fit()
     monkeypatch.setattr(traced, "folder", lambda: tmp_path / "traced")
     monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())
     traced.forget()
@@ -204,10 +206,7 @@ def test_a_new_process_loads_the_chains_programs_and_traces_nothing(tmp_path, mo
 def test_a_second_posterior_replaces_the_first_ones_warnings():
     """Sampling a saved fit again (a longer chain, as the warning advises) replaces the earlier
     chain's warnings instead of listing both."""
-    spec = "lambert+blinn-phong-normalized"
-    truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
-    m = scattered_measurement(spec, truth, n=600, noise=0.03, seed=3)
-    r = fit(m, spec, loss="log")
+    m, r = _small_fit()
     short = sample_posterior(m, r, walkers=20, steps=30, seed=1, progress=False)
     longer = sample_posterior(m, r, walkers=20, steps=60, seed=2, progress=False)
     assert short.warnings and short.warnings != longer.warnings  # chains shorter than 50 tau, each its own
