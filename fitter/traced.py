@@ -376,13 +376,6 @@ class _Stored:
         _STORED.append(self)
 
     def __call__(self, *args):
-        call = self.program(*args)
-        return call(*(a for i, a in enumerate(args) if i not in self.static))
-
-    def program(self, *args) -> Callable:
-        """The callable ``self(*args)`` runs, taking the dynamic arguments only: for a loop that
-        calls one program thousands of times with arguments of the same shapes and statics (a
-        posterior's chain), which then skips the lookup."""
         import jax
         from jax.core import Tracer
 
@@ -390,7 +383,7 @@ class _Stored:
         dynamic = tuple(a for i, a in enumerate(args) if i not in self.static)
         leaves, tree = jax.tree_util.tree_flatten(dynamic)
         if any(isinstance(x, Tracer) for x in leaves):
-            return functools.partial(self._plain, statics)
+            return self.plain(*args)
         sig = (statics, tree, tuple(map(_leaf_signature, leaves)), bool(jax.config.read("jax_enable_x64")))
         with self.lock:
             call = self.memory.get(sig)
@@ -399,27 +392,19 @@ class _Stored:
         if call is None:
             static_keys = tuple(static_key(x) for x in statics)
             if None in static_keys:
-                return functools.partial(self._plain, statics)
+                return self.plain(*args)
             call = load_or_compile(("jit", static_keys), self._bound(statics), dynamic)
             with self.lock:
                 self.memory[sig] = call
                 while len(self.memory) > self.MAX:
                     self.memory.popitem(last=False)
-        return call
-
-    def _arguments(self, statics, dynamic) -> tuple:
-        """The whole argument list again, the static arguments in their places."""
-        it, st = iter(dynamic), iter(statics)
-        return tuple(next(st) if i in self.static else next(it) for i in range(len(statics) + len(dynamic)))
-
-    def _plain(self, statics, *dynamic):
-        """The ordinary ``jax.jit`` call (under a trace, or with statics the store cannot describe)."""
-        return self.plain(*self._arguments(statics, dynamic))
+        return call(*dynamic)
 
     def _bound(self, statics):
         """``fn`` with the static arguments in place, named as ``fn`` (the store's key names it)."""
         def bound(*dynamic):
-            return self.fn(*self._arguments(statics, dynamic))
+            it, st = iter(dynamic), iter(statics)
+            return self.fn(*(next(st) if i in self.static else next(it) for i in range(len(statics) + len(dynamic))))
 
         bound.__module__, bound.__qualname__ = self.fn.__module__, self.fn.__qualname__
         bound.__wrapped__ = self.fn  # type: ignore[attr-defined]  (what the key describes)

@@ -199,17 +199,10 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
     ndim = x_opt.size
     walkers = max(int(walkers), 2 * ndim + 2)
     # one compiled call per half-ensemble (a stored program: a new process loads it, no trace); the
-    # walkers go in as NumPy (no eager conversion op), and the program is looked up once
+    # walkers go in as NumPy (no eager conversion op)
     fixed = (np.asarray(layout.lo, float), np.asarray(layout.hi, float), np.asarray(layout.log, bool),
              np.asarray(scale, float), np.asarray(float(M)))
-    programs: dict = {}  # by the walkers' shape: half the ensemble (stretch moves), or all of it
-
-    def log_prob(X):
-        X = np.asarray(X, float)
-        call = programs.get(X.shape)
-        if call is None:
-            call = programs[X.shape] = _log_prob.program(problem, X, *fixed)
-        return np.asarray(call(problem, X, *fixed))
+    log_prob = lambda X: np.asarray(_log_prob(problem, np.asarray(X, float), *fixed))  # noqa: E731
 
     rng = np.random.default_rng(seed)
     # the chain samples the reduced posterior, which is centred on the reduced optimum: start there
