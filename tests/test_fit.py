@@ -353,6 +353,64 @@ def test_the_initial_guess_amplitudes_are_scipys_non_negative_least_squares():
     assert sizes == {0, 1, 2, 3, 4}
 
 
+def test_the_non_negative_least_squares_of_many_problems_at_once_are_each_ones_own():
+    """The guess solves every candidate's amplitudes in all channels in one batched call: each
+    problem's answer is the one it gets alone (a collinear problem, whose minimiser is not
+    unique, the same minimum), and a problem that is not finite gets zero amplitudes without
+    spoiling the others."""
+    from fitter.fit.init import nnls_small
+
+    rng = np.random.default_rng(11)
+    for T in (1, 2, 3, 4):
+        A = rng.lognormal(0.0, 1.0, (6, 5, 300, T))
+        A[0, 0, :, -1] = 3.0 * A[0, 0, :, 0]  # collinear when T > 1
+        b = np.einsum("kcnt,kct->kcn", A, rng.normal(0.3, 1.0, (6, 5, T))) + rng.normal(0.0, 0.2, (6, 5, 300))
+        G, h = np.einsum("kcns,kcnt->kcst", A, A), np.einsum("kcnt,kcn->kct", A, b)
+        G[5, 4, 0, 0] = np.nan
+        together = nnls_small(G, h)
+        for k in range(6):
+            for c in range(5):
+                alone = nnls_small(G[k, c], h[k, c])
+                if (k, c) == (5, 4):
+                    assert np.all(together[k, c] == 0) and np.all(alone == 0)
+                elif (k, c) == (0, 0) and T > 1:
+                    r = [np.sum((A[k, c] @ x - b[k, c]) ** 2) for x in (together[k, c], alone)]
+                    assert abs(r[0] - r[1]) <= 1e-12 * r[1]
+                else:
+                    np.testing.assert_allclose(together[k, c], alone, rtol=1e-12, atol=1e-15)
+
+
+def test_the_guess_evaluates_its_candidates_in_batches_as_if_alone():
+    """The initial guess evaluates its grid of candidate widths (and then its Fresnel candidates)
+    in calls of ``SCORED`` candidates padded with the last one: every candidate's bases and score
+    are those of a call with it alone, whatever its position in a call."""
+    from fitter.fit.init import SCORED, _amplitudes, _bases, _score
+    from fitter.fit.losses import LOSSES
+    from fitter.models import features, parse_model
+
+    model = parse_model("lambert+ggx*fresnel")
+    m = scattered_measurement("lambert+ggx*fresnel", {"kd": [0.3, 0.2, 0.1], "ks": [0.5, 0.6, 0.7], "alpha": 0.2,
+                                                      "eta": [0.2, 0.4, 1.2], "k": [3.0, 2.6, 2.2]}, n=700, noise=0.03)
+    n, t = m.n_samples, 1024
+    pad = np.tile([0.0, 0.0, 1.0], (t - n, 1))
+    f = features(np.concatenate([m.wi, pad]), np.concatenate([m.wo, pad]))
+    qs = [dict(model.defaults(), alpha=np.asarray(a), eta=np.full(3, e)) for a, e in
+          zip(np.geomspace(0.01, 1.0, SCORED + 5), np.linspace(0.3, 2.5, SCORED + 5), strict=True)]
+    w = m.wi[:, 2:3] ** 2 * np.ones_like(m.values)
+    loss = LOSSES["ngan"]
+    for chunk in (qs[:SCORED], qs[SCORED:]):
+        B = _bases(model, chunk, f, n)
+        a = _amplitudes(B, m.values, w)
+        sc = _score(B, a, m.values, m.wi[:, 2], loss, None)
+        assert B.shape == (len(chunk), 2, n, 3) and sc.shape == (len(chunk), 3)
+        for i, q in enumerate(chunk):
+            B1 = _bases(model, [q], f, n)
+            np.testing.assert_allclose(B[i], B1[0], rtol=1e-13, atol=1e-300)
+            a1 = _amplitudes(B1, m.values, w)
+            np.testing.assert_allclose(a[i], a1[0], rtol=1e-10)
+            np.testing.assert_allclose(sc[i], _score(B1, a1, m.values, m.wi[:, 2], loss, None)[0], rtol=1e-10)
+
+
 def test_each_coarse_start_is_solved_as_if_alone(monkeypatch):
     """The coarse multi-start solve runs its starts one after another in one program: each start
     ends at the optimum, cost, outcome and iteration count of the same LM run from it alone.

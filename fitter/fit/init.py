@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import itertools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -36,14 +37,24 @@ def _subsample(m: Measurement, n_max: int, seed: int = 0):
     return v.wi, v.wo, v.values, v.solid_angle
 
 
-def _bases(model: Model, params: dict, f, n: int):
-    """Each term's value with its amplitude set to 1: (terms, N, C), at the first ``n`` of the
-    (padded) feature rows."""
-    return np.asarray(_bases_traced(model, {k: np.asarray(v, float) for k, v in params.items()}, f))[:, :n]
+SCORED = 16  # candidates evaluated per call (a fixed count: one executable per table size)
+
+
+def _bases(model: Model, qs: list[dict], f, n: int):
+    """Each candidate's terms' values with their amplitudes set to 1: (K, terms, N, C), at the
+    first ``n`` of the (padded) feature rows, for ``K <= SCORED`` candidate parameter sets in one
+    call (padded to :data:`SCORED` with the last: one executable per model and table size)."""
+    K, qs = len(qs), list(qs) + [qs[-1]] * (SCORED - len(qs))
+    stacked = {k: np.stack([np.asarray(q[k], float) for q in qs]) for k in qs[0]}
+    return np.asarray(_bases_traced(model, stacked, f))[:K, :, :n]
 
 
 @traced.jit(static_argnums=0)
 def _bases_traced(model: Model, params: dict, f):
+    return jax.vmap(lambda p: _terms(model, p, f))(params)
+
+
+def _terms(model: Model, params: dict, f):
     out = []
     for t in model.terms:
         p = dict(params)
@@ -58,13 +69,18 @@ def _bases_traced(model: Model, params: dict, f):
 
 
 def _amplitudes(B, d, w):
-    """Non-negative amplitudes per channel: B (T, N, C), d (N, C), w (N, C) -> (T, C)."""
-    T, _, C = B.shape
-    a = np.zeros((T, C))
-    for c in range(C):
-        sw = np.sqrt(w[:, c])
-        A, b = (B[:, :, c] * sw).T, d[:, c] * sw
-        a[:, c] = nnls_small(A.T @ A, A.T @ b) if T <= NNLS_SUPPORTS else _scipy_nnls(A, b, T)
+    """Non-negative amplitudes per channel of ``K`` candidates: B (K, T, N, C), d (N, C), w (N, C)
+    -> (K, T, C), every candidate and channel in one batched solve."""
+    K, T, _, C = B.shape
+    if T <= NNLS_SUPPORTS:
+        G = np.einsum("ktnc,kunc,nc->kctu", B, B, w, optimize=True)  # B^T W B per candidate and channel
+        h = np.einsum("ktnc,nc->kct", B, w * d, optimize=True)
+        return nnls_small(G, h).transpose(0, 2, 1)
+    a = np.zeros((K, T, C))
+    for k in range(K):
+        for c in range(C):
+            sw = np.sqrt(w[:, c])
+            a[k, :, c] = _scipy_nnls((B[k, :, :, c] * sw).T, d[:, c] * sw, T)
     return a
 
 
@@ -72,21 +88,26 @@ NNLS_SUPPORTS = 4  # terms up to which every support is tried (at most 15 small 
 
 
 def nnls_small(G, h) -> np.ndarray:
-    """``argmin_{a >= 0} |A a - b|^2`` from ``G = A^T A`` and ``h = A^T b``, exactly, for a few
-    columns: the optimum is the unconstrained least-squares solution on its own support, so the
-    best non-negative solution over every support is it (SciPy's ``nnls``, whose import costs a
-    fit 0.2 s, gives the same answer)."""
-    T = len(h)
-    best, best_val = np.zeros(T), 0.0  # a = 0
+    """``argmin_{a >= 0} |A a - b|^2`` from ``G = A^T A`` (..., T, T) and ``h = A^T b`` (..., T),
+    exactly, for a few columns and any number of problems at once: the optimum is the
+    unconstrained least-squares solution on its own support, so the best non-negative solution
+    over every support is it (SciPy's ``nnls``, whose import costs a fit 0.2 s, gives the same
+    answer).  A problem whose ``G`` or ``h`` is not finite gets ``a = 0``."""
+    G, h = np.asarray(G, float), np.asarray(h, float)
+    T = h.shape[-1]
+    finite = np.asarray(np.all(np.isfinite(G), axis=(-2, -1)) & np.all(np.isfinite(h), axis=-1))
+    G, h = np.where(finite[..., None, None], G, 0.0), np.where(finite[..., None], h, 0.0)
+    best, best_val = np.zeros(h.shape), np.zeros(h.shape[:-1])  # a = 0
     for mask in range(1, 1 << T):
         S = [i for i in range(T) if mask >> i & 1]
-        x = np.linalg.lstsq(G[np.ix_(S, S)], h[S], rcond=None)[0]
-        if np.any(x < 0) or not np.all(np.isfinite(x)):
-            continue
-        val = float(x @ G[np.ix_(S, S)] @ x - 2.0 * h[S] @ x)  # |A a - b|^2 - |b|^2
-        if val < best_val:
-            best, best_val = np.zeros(T), val
-            best[S] = x
+        Gs, hs = G[..., S, :][..., S], h[..., S]
+        # the minimum-norm least-squares solution (lstsq's, with its singular-value cutoff)
+        x = np.einsum("...ij,...j->...i", np.linalg.pinv(Gs, rcond=np.finfo(float).eps * len(S)), hs)
+        val = np.einsum("...i,...ij,...j->...", x, Gs, x) - 2.0 * np.einsum("...i,...i->...", hs, x)
+        better = np.all(x >= 0, axis=-1) & np.all(np.isfinite(x), axis=-1) & (val < best_val) & finite
+        best_val = np.where(better, val, best_val)
+        best = np.where(better[..., None], 0.0, best)
+        best[..., S] = np.where(better[..., None], x, best[..., S])
     return best
 
 
@@ -102,12 +123,14 @@ def _residual(loss: Loss, m, d, cos_i):
 
 
 def _score(B, a, d, cos_i, loss: Loss, sa):
-    """The loss per channel for amplitudes ``a``: (C,)."""
-    m = np.einsum("tnc,tc->nc", B, a)
-    n, t = len(d), bucket(len(d))  # padded: one executable for every table size
-    r = np.asarray(_residual(loss, pad_rows(m, t), pad_rows(d, t), pad_rows(cos_i, t)[:, None]))[:n]
-    w = np.ones(len(d)) if sa is None or not loss.solid_angle else sa
-    return (w[:, None] * r * r).sum(0)
+    """The loss per channel of ``K <= SCORED`` candidates with amplitudes ``a``: B (K, T, N, C),
+    a (K, T, C) -> (K, C)."""
+    (K, _, n, C), t = B.shape, bucket(len(d))  # padded: one executable for every table size
+    m = np.zeros((SCORED, t, C))
+    m[:K, :n] = np.einsum("ktnc,ktc->knc", B, a)
+    r = np.asarray(_residual(loss, m, pad_rows(d, t), pad_rows(cos_i, t)[:, None]))[:K, :n]
+    w = np.ones(n) if sa is None or not loss.solid_angle else sa
+    return np.einsum("n,knc->kc", w, r * r)
 
 
 def fresnel_candidates(kind: str):
@@ -148,50 +171,50 @@ def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max
     if len(grids) > 1:  # keep the multi-lobe grid small, lobes ordered sharp -> broad
         grids = [g[::2] for g in grids]
 
-    def evaluate(q):
-        B = _bases(model, q, f, n)
-        a = _amplitudes(B, d, w)
-        return a, _score(B, a, d, cos_i, loss, sa)
+    def evaluate(qs):  # amplitudes (K, T, C) and scores (K, C) of K candidate parameter sets
+        out = []
+        for i in range(0, len(qs), SCORED):  # SCORED at a time: a three-lobe grid has 560 candidates
+            B = _bases(model, qs[i:i + SCORED], f, n)
+            a = _amplitudes(B, d, w)
+            out.append((a, _score(B, a, d, cos_i, loss, sa)))
+        return np.concatenate([a for a, _ in out]), np.concatenate([sc for _, sc in out])
 
     def width_search(q0):
-        best = None
-        for values in itertools.product(*grids) if grids else [()]:
-            if any(_sharpness(width_names[i][1], values[i]) < _sharpness(width_names[i + 1][1], values[i + 1])
-                   for i in range(len(values) - 1)):
-                continue
-            q = dict(q0, **{name: np.asarray(v) for (name, _), v in zip(width_names, values, strict=False)})
-            a, sc = evaluate(q)
-            if best is None or sc.sum() < best[2].sum():
-                best = (q, a, sc)
-        return best
+        qs = [dict(q0, **{name: np.asarray(v) for (name, _), v in zip(width_names, values, strict=False)})
+              for values in (itertools.product(*grids) if grids else [()])
+              if all(_sharpness(width_names[i][1], values[i]) >= _sharpness(width_names[i + 1][1], values[i + 1])
+                     for i in range(len(values) - 1))]
+        a, sc = evaluate(qs)
+        total = sc.sum(1)
+        best = int(np.argmin(np.where(np.isnan(total), np.inf, total)))  # the first of equal sums
+        return qs[best], a[best], sc[best]
 
-    searched = width_search(p)
-    assert searched is not None  # the grid has at least one point
-    q, a, score = searched
+    q, a, score = width_search(p)
     # Fresnel per channel: the candidate with the lowest loss in that channel (channels are
     # independent once the shared width is fixed), then the width once more
     fres_terms = [t for t in model.terms if t.fresnel is not None]
     if fres_terms:
         kinds = {t.fresnel.name for t in fres_terms if t.fresnel is not None}
         cands = fresnel_candidates(sorted(kinds)[0]) if len(kinds) == 1 else [{}]
-        best_c = np.full(C, np.inf)
-        chosen = {}
+        trials = []
         for cand in cands:
             trial = dict(q)
             for t in fres_terms:
                 for k, v in cand.items():
                     if t.prefix + k in trial:
                         trial[t.prefix + k] = np.full(C, v)
-            _, sc = evaluate(trial)
+            trials.append(trial)
+        _, scores = evaluate(trials)
+        best_c = np.full(C, np.inf)
+        chosen = {}
+        for trial, cand, sc in zip(trials, cands, scores, strict=True):
             for c in np.flatnonzero(sc < best_c):
                 best_c[c] = sc[c]
                 for name in trial:
                     if any(name == t.prefix + k for t in fres_terms for k in cand):
                         chosen.setdefault(name, np.array(trial[name], float))[c] = trial[name][c]
         q.update(chosen)
-        searched = width_search(q)
-        assert searched is not None
-        q, a, score = searched
+        q, a, score = width_search(q)
     for j, name in enumerate(amp_names):
         spec = model.param(name)
         q[name] = np.clip(a[j], max(spec.lower, 1e-6), spec.upper * 0.999)
