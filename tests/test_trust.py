@@ -38,6 +38,54 @@ def test_a_fit_that_does_not_fit_says_so_everywhere(blue_paint, tmp_path):
     assert ">inadequate<" in index_page([row])
 
 
+def test_the_samples_the_fit_misses_are_counted_over_all_that_stand_clear_of_the_noise_floor():
+    """The verdict counts the samples the fit misses by 2x among those whose datum stands clear of
+    the noise floor, the noise's additive part.  Not of the whole sigma a fit's data carry: its
+    proportional part scales with the fit's value, so with ``b >= 2/3`` it kept only samples the
+    fit missed, and a fit that misses a third of its samples was said to miss all of them.  The
+    truth here is counted from the data and the fit's values directly; a tenth of the samples lie
+    below the floor and are not counted."""
+    import dataclasses
+
+    from fitter.fit.adequacy import measure
+
+    v = scattered_measurement("lambert", {"kd": [0.3]}, n=4000, channels=("Y",)).valid()
+    rho, i = v.values.copy(), np.arange(v.n_samples)[:, None]
+    a = np.array([1e-3])
+    d = np.where(i % 10 == 9, 2e-3, rho * np.where(i % 10 < 3, 3.0, 1.2))  # 3/10 missed by 3x; 1/10 at 2a
+    carried = np.sqrt(a ** 2 + (0.8 * rho) ** 2)  # the sigma a fit's data carry: from the model values
+    clear, ratio = d > 3 * a, d / rho
+    truth = np.count_nonzero(clear & ((ratio > 2) | (ratio < 0.5))) / np.count_nonzero(clear)
+    assert abs(truth - 1 / 3) < 0.01 and np.all(ratio[d > 3 * carried] > 2)  # the old choice: only misses
+    got = measure(dataclasses.replace(v, values=d, sigma=carried), rho, floor=a)
+    assert got["n_clear"] == np.count_nonzero(clear)
+    assert got["off_by"] == pytest.approx(truth, abs=1e-12)
+
+
+def test_a_large_proportional_noise_reports_the_share_of_samples_missed():
+    """End to end: data that scatter by a factor exp(N(0, 1)) about a Lambert + GGX surface, fitted
+    with that model, get a proportional noise estimate above 2/3 (and an inadequate verdict: no
+    measurement is that noisy).  The share of samples off by 2x that the verdict reports is the
+    share among the data and fit values, counted directly over the samples above 3 a (the
+    log-normal scatter is not of the noise model's form, and its additive part is large: a third
+    of the samples stand clear of it)."""
+    import dataclasses
+
+    spec = "lambert+ggx"
+    v = scattered_measurement(spec, {"kd": [0.2, 0.3, 0.4], "ks": [0.5, 0.5, 0.5], "alpha": 0.3}, n=3000, seed=4).valid()
+    d = v.values * np.exp(np.random.default_rng(9).normal(0.0, 1.0, v.values.shape))
+    r = fit(dataclasses.replace(v, values=d), spec)
+    assert min(r.noise["b"]) > 2 / 3 and r.verdict["grade"] == "inadequate"
+    rho = r.eval(v.wi, v.wo)
+    off, clear = (d > 2 * rho) | (d < rho / 2), d > 3 * np.asarray(r.noise["a"])
+    direct = np.count_nonzero(off & clear) / np.count_nonzero(clear)
+    assert np.mean(clear) > 0.2 and 0.2 < direct < 0.8
+    old = d > 3 * np.sqrt(np.asarray(r.noise["a"]) ** 2 + (np.asarray(r.noise["b"]) * rho) ** 2)
+    assert np.all(off[old])  # what the whole sigma chose: misses only
+    assert r.verdict["checks"]["off_by_2x_fraction"] == pytest.approx(direct, abs=1e-9)
+    assert f"{100 * direct:.0f}% of the samples are off by more than 2x" in r.verdict["reasons"]
+
+
 @pytest.mark.slow
 def test_the_true_model_gets_a_good_verdict_and_calibrated_noise():
     """No false alarm: grey felt is lambert+beckmann*dielectric with 2% multiplicative noise."""

@@ -10,7 +10,8 @@ linearised error along a ridge is small and wrong.
 **Adequacy.**  The residuals are compared with the estimated noise:
 
 * how many samples the fit misses by more than a factor of 2 (where the datum stands clear of
-  the noise, ``rho_d > 3 sigma``), and the relative RMS error;
+  the noise floor: ``rho_d > 3 a``, the additive part of the noise, or ``3 sigma`` with a file's
+  own sigma), and the relative RMS error;
 * systematic structure: the standardised residuals averaged over 8 x 8 cells of
   ``(sqrt(theta_h), theta_d)`` (MERL's spacing); the share of the residual variance those cell
   means explain, beyond what noise alone gives, says whether a lobe is missing (noise alone
@@ -119,20 +120,29 @@ def _suggest(model) -> list[str]:
     return list(dict.fromkeys(out))
 
 
-def measure(v, rho_m, feats=None) -> dict:
+def measure(v, rho_m, feats=None, floor=None) -> dict:
     """The verdict's numbers from the data and the fit (every pass over the samples, in NumPy, no
     decision): the fraction of clearly measured samples off by more than 2x, the share of the
     residual variance that follows (theta_h, theta_d) and its worst cell, and the data/fit ratio
     in three regions.  ``feats``: the fit's padded direction features of ``v``'s valid samples, if at
-    hand.  Separate from :func:`assess` so that a fit can run it beside its other last passes."""
+    hand.  Samples are compared where the datum stands clear of the noise floor
+    (``rho_d > 3 floor``).  ``floor``: (C,) or like the values, an estimated noise model's
+    additive part ``a``; without it, ``v``'s sigma (a file's own) or, where ``v`` has none, the
+    additive part of a noise estimated here.  Never the proportional part: it scales with the
+    fit's value, so ``rho_d > 3 b rho_m`` kept only samples at least ``3 b`` times the fit, and
+    with ``b >= 2/3`` every sample compared was one the fit missed by 2x, by construction.
+    Separate from :func:`assess` so that a fit can run it beside its other last passes."""
     from . import noise as noise_model
 
     d = np.asarray(v.values, float)
     m = np.asarray(rho_m, float)
-    sigma = v.sigma if v.sigma is not None else noise_model.estimate_at(d, m, "auto").sigma(m)
+    est = noise_model.estimate_at(d, m, "auto") if v.sigma is None else None
+    sigma = v.sigma if est is None else est.sigma(m)
     sigma = np.maximum(np.asarray(sigma, float), 1e-300)
     z = (d - m) / sigma
-    clear = d > 3 * sigma
+    if floor is None:
+        floor = sigma if est is None else est.a
+    clear = d > 3 * np.broadcast_to(np.asarray(floor, float), d.shape)
     tiny = 1e-300
     ratio = np.maximum(d, tiny) / np.maximum(m, tiny)  # data / fit; its logarithm only where it is read
     n_clear = int(clear.sum())

@@ -147,7 +147,10 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     rho_m = eval_padded(model, values, problem.feats, v.n_samples)
     # the verdict's passes over the samples (NumPy, which releases the lock) on a thread, beside the
     # standard errors' and the metrics' (XLA's threads): 0.2-0.4 s that no longer wait in line
-    measured = _in_background(lambda: measure(v, rho_m, problem.feats))
+    # samples are compared where the datum stands clear of the noise floor, an estimate's additive
+    # part (with the whole sigma, a large proportional part selected the samples the fit misses)
+    floor = noise_est.a if noise_est is not None else None
+    measured = _in_background(lambda: measure(v, rho_m, problem.feats, floor))
     cov_model, cov_sand, cost = covariances(problem, u, n_resid, free)
     # the reported covariance: model-based where residuals are weighted by a noise model (efficient
     # when it holds); the sandwich where no noise model is assumed (valid for any variances)
