@@ -382,33 +382,36 @@ def test_the_non_negative_least_squares_of_many_problems_at_once_are_each_ones_o
 
 def test_the_guess_evaluates_its_candidates_in_batches_as_if_alone():
     """The initial guess evaluates its grid of candidate widths (and then its Fresnel candidates)
-    in calls of ``SCORED`` candidates padded with the last one: every candidate's bases and score
-    are those of a call with it alone, whatever its position in a call."""
-    from fitter.fit.init import SCORED, _amplitudes, _bases, _score
+    in calls of ``SCORED`` candidates padded with the last one, on rows padded with zero weight:
+    every candidate's amplitudes and score are those of a call with it alone, whatever its
+    position in a call, and the score is the loss summed over the real rows, evaluated here in
+    NumPy."""
+    from fitter.fit.init import SCORED, _evaluate
     from fitter.fit.losses import LOSSES
     from fitter.models import features, parse_model
 
     model = parse_model("lambert+ggx*fresnel")
     m = scattered_measurement("lambert+ggx*fresnel", {"kd": [0.3, 0.2, 0.1], "ks": [0.5, 0.6, 0.7], "alpha": 0.2,
                                                       "eta": [0.2, 0.4, 1.2], "k": [3.0, 2.6, 2.2]}, n=700, noise=0.03)
-    n, t = m.n_samples, 1024
+    n, t, d, cos_i = m.n_samples, 1024, m.values, m.wi[:, 2]
     pad = np.tile([0.0, 0.0, 1.0], (t - n, 1))
     f = features(np.concatenate([m.wi, pad]), np.concatenate([m.wo, pad]))
+    w = cos_i[:, None] ** 2 * np.ones_like(d)
+    rows = {"n": n, "d": np.pad(d, ((0, t - n), (0, 0))), "w": np.pad(w, ((0, t - n), (0, 0))),
+            "wd": np.pad(w * d, ((0, t - n), (0, 0))), "cos_i": np.pad(cos_i, (0, t - n)), "sw": np.pad(np.ones(n), (0, t - n))}
     qs = [dict(model.defaults(), alpha=np.asarray(a), eta=np.full(3, e)) for a, e in
           zip(np.geomspace(0.01, 1.0, SCORED + 5), np.linspace(0.3, 2.5, SCORED + 5), strict=True)]
-    w = m.wi[:, 2:3] ** 2 * np.ones_like(m.values)
     loss = LOSSES["ngan"]
     for chunk in (qs[:SCORED], qs[SCORED:]):
-        B = _bases(model, chunk, f, n)
-        a = _amplitudes(B, m.values, w)
-        sc = _score(B, a, m.values, m.wi[:, 2], loss, None)
-        assert B.shape == (len(chunk), 2, n, 3) and sc.shape == (len(chunk), 3)
+        a, sc = _evaluate(model, loss, chunk, f, rows)
+        assert a.shape == (len(chunk), 2, 3) and sc.shape == (len(chunk), 3)
         for i, q in enumerate(chunk):
-            B1 = _bases(model, [q], f, n)
-            np.testing.assert_allclose(B[i], B1[0], rtol=1e-13, atol=1e-300)
-            a1 = _amplitudes(B1, m.values, w)
+            a1, sc1 = _evaluate(model, loss, [q], f, rows)
             np.testing.assert_allclose(a[i], a1[0], rtol=1e-10)
-            np.testing.assert_allclose(sc[i], _score(B1, a1, m.values, m.wi[:, 2], loss, None)[0], rtol=1e-10)
+            np.testing.assert_allclose(sc[i], sc1[0], rtol=1e-10)
+            rho = model({**q, "kd": a1[0, 0], "ks": a1[0, 1]}, m.wi, m.wo)
+            r = (rho - d) * cos_i[:, None]  # ngan: rho cos_i (unit solid angles here)
+            np.testing.assert_allclose(sc1[0], (r * r).sum(0), rtol=1e-9)
 
 
 def test_each_coarse_start_is_solved_as_if_alone(monkeypatch):

@@ -40,18 +40,39 @@ def _subsample(m: Measurement, n_max: int, seed: int = 0):
 SCORED = 16  # candidates evaluated per call (a fixed count: one executable per table size)
 
 
-def _bases(model: Model, qs: list[dict], f, n: int):
-    """Each candidate's terms' values with their amplitudes set to 1: (K, terms, N, C), at the
-    first ``n`` of the (padded) feature rows, for ``K <= SCORED`` candidate parameter sets in one
-    call (padded to :data:`SCORED` with the last: one executable per model and table size)."""
+def _evaluate(model: Model, loss: Loss, qs: list[dict], f, rows: dict):
+    """Amplitudes ``(K, T, C)`` and loss per channel ``(K, C)`` of ``K <= SCORED`` candidate
+    parameter sets (padded to :data:`SCORED` with the last: one executable per model and table
+    size), on the padded ``rows`` of :func:`initial_guess`: the bases and their normal equations
+    in one compiled call, every candidate's and channel's non-negative amplitudes in one NumPy
+    solve, the scores in a second call."""
     K, qs = len(qs), list(qs) + [qs[-1]] * (SCORED - len(qs))
     stacked = {k: np.stack([np.asarray(q[k], float) for q in qs]) for k in qs[0]}
-    return np.asarray(_bases_traced(model, stacked, f))[:K, :, :n]
+    B, G, h = _bases_gram(model, stacked, f, rows["w"], rows["wd"])
+    T = len(model.terms)
+    if T <= NNLS_SUPPORTS:
+        a = nnls_small(np.asarray(G), np.asarray(h)).transpose(0, 2, 1)
+    else:
+        a = _scipy_amplitudes(np.asarray(B)[:, :, :rows["n"]], rows["d"][:rows["n"]], rows["w"][:rows["n"]])
+    score = _scores(loss, B, a, rows["d"], rows["cos_i"], rows["sw"])
+    return a[:K], np.asarray(score)[:K]
 
 
 @traced.jit(static_argnums=0)
-def _bases_traced(model: Model, params: dict, f):
-    return jax.vmap(lambda p: _terms(model, p, f))(params)
+def _bases_gram(model: Model, params: dict, f, w, wd):
+    """Each candidate's terms' values with their amplitudes set to 1 (K, T, N, C), and per
+    candidate and channel the normal equations of the amplitudes, ``B^T W B`` (K, C, T, T) and
+    ``B^T W d`` (K, C, T); padded rows have zero weight."""
+    B = jax.vmap(lambda p: _terms(model, p, f))(params)
+    return B, jnp.einsum("ktnc,kunc,nc->kctu", B, B, w), jnp.einsum("ktnc,nc->kct", B, wd)
+
+
+@traced.jit(static_argnums=0)
+def _scores(loss: Loss, B, a, d, cos_i, sw):
+    """Each candidate's loss per channel (K, C): ``sum_n sw_n r_n^2`` of the residuals of the
+    amplitudes ``a`` (K, T, C); padded rows (``sw = 0``) add exact zeros."""
+    r = loss.residual(jnp.einsum("ktnc,ktc->knc", B, a), d, cos_i[:, None], 1.0)
+    return jnp.einsum("n,knc->kc", sw, jnp.where(sw[:, None] > 0, r * r, 0.0))
 
 
 def _terms(model: Model, params: dict, f):
@@ -68,14 +89,10 @@ def _terms(model: Model, params: dict, f):
     return jnp.stack(out)
 
 
-def _amplitudes(B, d, w):
-    """Non-negative amplitudes per channel of ``K`` candidates: B (K, T, N, C), d (N, C), w (N, C)
-    -> (K, T, C), every candidate and channel in one batched solve."""
+def _scipy_amplitudes(B, d, w):
+    """Non-negative amplitudes per candidate and channel with SciPy's ``nnls`` (more terms than
+    :data:`NNLS_SUPPORTS`): B (K, T, N, C), d (N, C), w (N, C) -> (K, T, C)."""
     K, T, _, C = B.shape
-    if T <= NNLS_SUPPORTS:
-        G = np.einsum("ktnc,kunc,nc->kctu", B, B, w, optimize=True)  # B^T W B per candidate and channel
-        h = np.einsum("ktnc,nc->kct", B, w * d, optimize=True)
-        return nnls_small(G, h).transpose(0, 2, 1)
     a = np.zeros((K, T, C))
     for k in range(K):
         for c in range(C):
@@ -117,22 +134,6 @@ def _scipy_nnls(A, b, T):
     return nnls(A, b, maxiter=50 * T)[0]
 
 
-@traced.jit(static_argnums=0)
-def _residual(loss: Loss, m, d, cos_i):
-    return loss.residual(m, d, cos_i, 1.0)
-
-
-def _score(B, a, d, cos_i, loss: Loss, sa):
-    """The loss per channel of ``K <= SCORED`` candidates with amplitudes ``a``: B (K, T, N, C),
-    a (K, T, C) -> (K, C)."""
-    (K, _, n, C), t = B.shape, bucket(len(d))  # padded: one executable for every table size
-    m = np.zeros((SCORED, t, C))
-    m[:K, :n] = np.einsum("ktnc,ktc->knc", B, a)
-    r = np.asarray(_residual(loss, m, pad_rows(d, t), pad_rows(cos_i, t)[:, None]))[:K, :n]
-    w = np.ones(n) if sa is None or not loss.solid_angle else sa
-    return np.einsum("n,knc->kc", w, r * r)
-
-
 def fresnel_candidates(kind: str):
     """(name -> values) candidates for a Fresnel term, from dielectrics to bright metals."""
     if kind == "schlick":
@@ -171,12 +172,13 @@ def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max
     if len(grids) > 1:  # keep the multi-lobe grid small, lobes ordered sharp -> broad
         grids = [g[::2] for g in grids]
 
+    t = bucket(n)  # every data-sized array padded once: one executable for every table size
+    rows = {"n": n, "d": pad_rows(d, t), "w": pad_rows(w, t), "wd": pad_rows(w * d, t), "cos_i": pad_rows(cos_i, t),
+            "sw": pad_rows(np.ones(n) if sa is None or not loss.solid_angle else sa, t)}
+
     def evaluate(qs):  # amplitudes (K, T, C) and scores (K, C) of K candidate parameter sets
-        out = []
-        for i in range(0, len(qs), SCORED):  # SCORED at a time: a three-lobe grid has 560 candidates
-            B = _bases(model, qs[i:i + SCORED], f, n)
-            a = _amplitudes(B, d, w)
-            out.append((a, _score(B, a, d, cos_i, loss, sa)))
+        # SCORED at a time: a three-lobe grid has 560 candidates
+        out = [_evaluate(model, loss, qs[i:i + SCORED], f, rows) for i in range(0, len(qs), SCORED)]
         return np.concatenate([a for a, _ in out]), np.concatenate([sc for _, sc in out])
 
     def width_search(q0):
