@@ -380,7 +380,7 @@ def test_the_non_negative_least_squares_of_many_problems_at_once_are_each_ones_o
                     np.testing.assert_allclose(together[k, c], alone, rtol=1e-12, atol=1e-15)
 
 
-def test_the_guess_evaluates_its_candidates_in_batches_as_if_alone():
+def test_the_guess_evaluates_its_candidates_in_batches_as_if_alone(monkeypatch):
     """The initial guess evaluates its grid of candidate widths (and then its Fresnel candidates)
     in calls of ``SCORED`` candidates padded with the last one, on rows padded with zero weight:
     every candidate's amplitudes and score are those of a call with it alone, whatever its
@@ -402,6 +402,7 @@ def test_the_guess_evaluates_its_candidates_in_batches_as_if_alone():
     qs = [dict(model.defaults(), alpha=np.asarray(a), eta=np.full(3, e)) for a, e in
           zip(np.geomspace(0.01, 1.0, SCORED + 5), np.linspace(0.3, 2.5, SCORED + 5), strict=True)]
     loss = LOSSES["ngan"]
+    a_all, sc_all = _evaluate(model, loss, qs[:SCORED], f, rows)
     for chunk in (qs[:SCORED], qs[SCORED:]):
         a, sc = _evaluate(model, loss, chunk, f, rows)
         assert a.shape == (len(chunk), 2, 3) and sc.shape == (len(chunk), 3)
@@ -412,6 +413,13 @@ def test_the_guess_evaluates_its_candidates_in_batches_as_if_alone():
             rho = model({**q, "kd": a1[0, 0], "ks": a1[0, 1]}, m.wi, m.wo)
             r = (rho - d) * cos_i[:, None]  # ngan: rho cos_i (unit solid angles here)
             np.testing.assert_allclose(sc1[0], (r * r).sum(0), rtol=1e-9)
+    # a model of more terms than every support is tried for takes SciPy's nnls: the same answer
+    from fitter.fit import init
+
+    monkeypatch.setattr(init, "NNLS_SUPPORTS", 1)
+    a_scipy, sc_scipy = _evaluate(model, loss, qs[:SCORED], f, rows)
+    np.testing.assert_allclose(a_scipy, a_all, rtol=1e-7, atol=1e-12)
+    np.testing.assert_allclose(sc_scipy, sc_all, rtol=1e-9)
 
 
 def test_each_coarse_start_is_solved_as_if_alone(monkeypatch):
