@@ -121,6 +121,34 @@ def _small_fit():
 
 
 @pytest.mark.slow
+def test_the_adapted_walkers_move_independently_and_the_effective_sample_size_says_so(tmp_path):
+    """The adapted chain's Metropolis steps are drawn for each walker on its own.  emcee's
+    ``GaussianMove`` with a full covariance moves every walker by one shared step: the 32 walkers
+    then moved together like about 3, and the effective sample size, computed as for independent
+    walkers, was 10x what the scatter of 16 chains' means showed.  On one 2,000-step chain: the
+    mean of the walkers at a step varies as one walker's variance over their number (ratio 1 for
+    independent walkers, about 0.2 the estimate's spread here; 10.6 with the shared step), and the
+    reported effective sample size is not above twice one computed from the series of walker
+    means, which assumes nothing about the walkers' independence."""
+    import emcee
+
+    from fitter.uncertainty.posterior import load_chain
+
+    m, r = _small_fit()
+    path = tmp_path / "chain.npz"
+    p = sample_posterior(m, r, steps=2000, seed=5, progress=False, chain_path=path)
+    chain = load_chain(path).chain[p.discard:]
+    T, walkers, _ = chain.shape
+    mean = chain.mean(1)  # (T, ndim): the walkers' mean at each step
+    ratio = mean.var(0) * walkers / chain.reshape(-1, chain.shape[2]).var(0)
+    assert np.all(ratio < 1.8) and np.all(ratio > 0.5), ratio
+    tau_mean = emcee.autocorr.integrated_time(mean[:, None, :], tol=0)
+    ess_mean = T * chain.reshape(-1, chain.shape[2]).var(0) / (mean.var(0) * tau_mean)
+    # one series per parameter gives a noisy estimate each (793-4204 here): their median, against
+    # the reported size (which takes the slowest parameter's tau), 10x apart with the shared step
+    assert 0.2 < p.ess / np.median(ess_mean) < 2.0, (p.ess, ess_mean)
+
+
 def test_same_seed_same_chain_and_resume(tmp_path):
     m, r = _small_fit()
     a = sample_posterior(m, r, walkers=20, steps=400, seed=7, progress=False)

@@ -19,9 +19,12 @@ full table its location.
 
 Walkers start in a small ball (0.1 standard errors) around the reduced problem's optimum, inside
 the bounds.  For chains of 2,000 steps or more, the first 500 use emcee's stretch move; the
-covariance of their second half then shapes a Metropolis proposal ``N(0, 2.38^2 C / d)`` used for
-4 of 5 steps of the rest of the chain (stretch moves for the other 1), which halves the
-integrated autocorrelation time tau on the 13-parameter Fresnel fits.  (Shorter chains keep the
+covariance of their second half then shapes a Metropolis proposal ``N(0, 2.38^2 C / d)``, drawn
+for each walker on its own, used for 4 of 5 steps of the rest of the chain (stretch moves for the
+other 1), which halves the integrated autocorrelation time tau on the 13-parameter Fresnel fits.
+(Until session 15 it was emcee's ``GaussianMove``, which moves every walker by one shared draw:
+the walkers moved together, and the effective sample size was 10x too large; the coverage figures
+below are from that sampler.)  (Shorter chains keep the
 stretch move throughout: with 700 steps, adapting after 350 left too short a chain and the 95%
 intervals covered the truth in 178 of 200 checks; at 2,000 steps adaptation gives 188 of 200,
 the stretch move 182.)  The adaptation steps are
@@ -306,10 +309,18 @@ def noise_weighted(v: Measurement, model, result: FitResult, values: dict) -> Me
 
 
 def _adapted(emcee, burn, walkers, ndim, log_prob, random_state):
-    """A sampler whose Metropolis proposal has the covariance of the burn-in samples."""
+    """A sampler whose Metropolis proposal has the covariance of the burn-in samples, drawn for
+    each walker on its own.  (emcee's ``GaussianMove`` with a full covariance draws one step and
+    moves every walker by it: the walkers then moved together, the 32 of them worth about 3, and
+    the effective sample size computed as if they were independent was 10x too large.)"""
     cov = np.cov(burn.reshape(-1, ndim).T) * 2.38 ** 2 / ndim
     cov += np.eye(ndim) * 1e-12 * np.maximum(np.diag(cov).max(), 1e-300)
-    moves = [(emcee.moves.GaussianMove(cov), 0.8), (emcee.moves.StretchMove(), 0.2)]
+    chol = np.linalg.cholesky(cov)
+
+    def propose(x0, rng):  # symmetric: no proposal ratio
+        return x0 + rng.standard_normal(x0.shape) @ chol.T, np.zeros(len(x0))
+
+    moves = [(emcee.moves.MHMove(propose), 0.8), (emcee.moves.StretchMove(), 0.2)]
     s = emcee.EnsembleSampler(walkers, ndim, log_prob, vectorize=True, moves=moves)
     s.random_state = random_state
     return s
