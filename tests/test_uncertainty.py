@@ -120,7 +120,7 @@ def _small_fit():
     return m, fit(m, spec, loss="log")
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=8)
 def test_the_adapted_walkers_move_independently_and_the_effective_sample_size_says_so(tmp_path):
     """The adapted chain's Metropolis steps are drawn for each walker on its own.  emcee's
     ``GaussianMove`` with a full covariance moves every walker by one shared step: the 32 walkers
@@ -149,6 +149,7 @@ def test_the_adapted_walkers_move_independently_and_the_effective_sample_size_sa
     assert 0.2 < p.ess / np.median(ess_mean) < 2.0, (p.ess, ess_mean)
 
 
+@pytest.mark.slow
 def test_same_seed_same_chain_and_resume(tmp_path):
     m, r = _small_fit()
     a = sample_posterior(m, r, walkers=20, steps=400, seed=7, progress=False)
