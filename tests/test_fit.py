@@ -386,7 +386,7 @@ def test_the_guess_evaluates_its_candidates_in_batches_as_if_alone(monkeypatch):
     every candidate's amplitudes and score are those of a call with it alone, whatever its
     position in a call, and the score is the loss summed over the real rows, evaluated here in
     NumPy."""
-    from fitter.fit.init import SCORED, _evaluate
+    from fitter.fit.init import SCORED, _evaluate, padded_rows
     from fitter.fit.losses import LOSSES
     from fitter.models import features, parse_model
 
@@ -397,8 +397,8 @@ def test_the_guess_evaluates_its_candidates_in_batches_as_if_alone(monkeypatch):
     pad = np.tile([0.0, 0.0, 1.0], (t - n, 1))
     f = features(np.concatenate([m.wi, pad]), np.concatenate([m.wo, pad]))
     w = cos_i[:, None] ** 2 * np.ones_like(d)
-    rows = {"n": n, "d": np.pad(d, ((0, t - n), (0, 0))), "w": np.pad(w, ((0, t - n), (0, 0))),
-            "wd": np.pad(w * d, ((0, t - n), (0, 0))), "cos_i": np.pad(cos_i, (0, t - n)), "sw": np.pad(np.ones(n), (0, t - n))}
+    rows = padded_rows(d, w, cos_i)
+    assert len(rows["d"]) == t
     qs = [dict(model.defaults(), alpha=np.asarray(a), eta=np.full(3, e)) for a, e in
           zip(np.geomspace(0.01, 1.0, SCORED + 5), np.linspace(0.3, 2.5, SCORED + 5), strict=True)]
     loss = LOSSES["ngan"]

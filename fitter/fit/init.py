@@ -40,10 +40,20 @@ def _subsample(m: Measurement, n_max: int, seed: int = 0):
 SCORED = 16  # candidates evaluated per call (a fixed count: one executable per table size)
 
 
+def padded_rows(d, w, cos_i, sa=None) -> dict:
+    """The data a candidate's evaluation reads, padded once to their bucket length (one executable
+    for every table size) with zero weight: values ``d`` and linear-solve weights ``w`` (N, C),
+    cos_i (N,), and the score's per-sample weight (the solid angle ``sa``, or 1)."""
+    n = len(d)
+    t = bucket(n)
+    return {"n": n, "d": pad_rows(d, t), "w": pad_rows(w, t), "wd": pad_rows(w * d, t), "cos_i": pad_rows(cos_i, t),
+            "sw": pad_rows(np.ones(n) if sa is None else sa, t)}
+
+
 def _evaluate(model: Model, loss: Loss, qs: list[dict], f, rows: dict):
     """Amplitudes ``(K, T, C)`` and loss per channel ``(K, C)`` of ``K <= SCORED`` candidate
     parameter sets (padded to :data:`SCORED` with the last: one executable per model and table
-    size), on the padded ``rows`` of :func:`initial_guess`: the bases and their normal equations
+    size), on the :func:`padded_rows` of the guess's subsample: the bases and their normal equations
     in one compiled call, every candidate's and channel's non-negative amplitudes in one NumPy
     solve, the scores in a second call."""
     K, qs = len(qs), list(qs) + [qs[-1]] * (SCORED - len(qs))
@@ -172,9 +182,7 @@ def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max
     if len(grids) > 1:  # keep the multi-lobe grid small, lobes ordered sharp -> broad
         grids = [g[::2] for g in grids]
 
-    t = bucket(n)  # every data-sized array padded once: one executable for every table size
-    rows = {"n": n, "d": pad_rows(d, t), "w": pad_rows(w, t), "wd": pad_rows(w * d, t), "cos_i": pad_rows(cos_i, t),
-            "sw": pad_rows(np.ones(n) if sa is None or not loss.solid_angle else sa, t)}
+    rows = padded_rows(d, w, cos_i, None if sa is None or not loss.solid_angle else sa)
 
     def evaluate(qs):  # amplitudes (K, T, C) and scores (K, C) of K candidate parameter sets
         # SCORED at a time: a three-lobe grid has 560 candidates
