@@ -9,25 +9,37 @@ seconds to compile and milliseconds to load.  fitter points JAX's persistent com
 
 in a subfolder named after the fitter, jax and jaxlib versions, so a new release never loads an
 old release's entries (JAX's own key already covers the computation, the device and the flags;
-the subfolder makes ``brdf-fit cache clear`` able to drop old releases wholesale).
+the subfolder makes ``brdf-fit cache clear`` able to drop old releases wholesale).  Each release
+folder holds a marker file (:data:`MARKER`) and ``cache clear`` removes only folders that carry it:
+a user's own ``fitter-*`` folder beside them is never touched.
 
 Concurrent processes and batch workers share it safely: JAX takes a file lock around every read
 and write when the cache has a size limit (:data:`MAX_BYTES`, least recently used entries are
 evicted), which is why fitter always sets one.  The folder is created private (0700): JAX
-documents the cache as trusted, since an executable read from it runs as the user.
+documents the cache as trusted, since an executable read from it runs as the user.  So a folder
+that is not this user's own and private (:func:`untrusted`: another owner, or group or others
+may write it, or it cannot be written at all) is never used: the process compiles without a
+cache and says why in one line on standard error.
 
 The cache is switched on by the first fitter call that computes with JAX (:func:`enable`, from
 :mod:`fitter._x64`), unless the caller has already chosen a JAX cache folder, which is respected.
 """
 from __future__ import annotations
 
+import functools
 import os
+import re
 import shutil
+import stat
+import sys
 from pathlib import Path
 
 ENV = "FITTER_CACHE_DIR"
 OFF = ("", "off", "none", "0", "false")
 MAX_BYTES = 2 * 1024 ** 3
+MARKER = "fitter-release.txt"  # in each release folder fitter made: what `cache clear` may remove (a
+# name JAX's cache never uses: it treats files ending in "-cache" as its entries)
+MARKER_TEXT = "brdf-fitter compilation cache: `brdf-fit cache clear` removes this folder\n"
 _enabled: Path | None | bool = False  # False: not decided yet; None: off; Path: in use
 
 
@@ -56,11 +68,74 @@ def location() -> Path | None:
     return None if base is None else base / version_key()
 
 
+def untrusted(path: Path, private: bool = True) -> str | None:
+    """Why ``path`` (an existing folder) must not hold executables this process runs, or None:
+    it belongs to another user, group or others may write it (``private``: may open it at all),
+    or it is a link.  ``os.lstat``, so that a link planted in its place is not followed."""
+    try:
+        st = os.lstat(path)
+    except OSError as e:
+        return f"cannot be read ({e.strerror or e})"
+    if stat.S_ISLNK(st.st_mode) or not stat.S_ISDIR(st.st_mode):
+        return "is not a folder (a link or a file)"
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        return f"belongs to another user (uid {st.st_uid})"
+    open_bits = st.st_mode & (0o077 if private else 0o022)
+    if open_bits:
+        return f"is open to {'others' if private else 'others to write'} (mode {stat.S_IMODE(st.st_mode):04o})"
+    return None
+
+
+def prepare(path: Path) -> str | None:
+    """Create the release folder ``path`` (private, with its :data:`MARKER`) or check the one that
+    is there; returns why it cannot be used, or None.  The root above it must be the user's and
+    not writable by others (whoever may rename inside it may swap the release folder)."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+        path.mkdir(exist_ok=True, mode=0o700)
+    except OSError as e:
+        return f"cannot be created ({e.strerror or e})"
+    why = untrusted(path.parent, private=False)
+    if why is not None:
+        return f"{path.parent} {why}"
+    why = untrusted(path)
+    if why is not None:
+        return f"{path} {why}"
+    marker = path / MARKER
+    try:
+        if not marker.is_file():
+            marker.write_text(MARKER_TEXT)
+        probe = path / f".probe-{os.getpid()}"
+        probe.touch()
+        probe.unlink()
+    except OSError as e:  # a read-only mount: JAX's cache lock and the store's writes would fail
+        return f"{path} cannot be written ({e.strerror or e})"
+    return None
+
+
+_SAID: set[str] = set()
+
+
+def say(line: str, once: str | None = None) -> None:
+    """One line for the user on standard error, from code that keeps going (no exception); with
+    ``once``, only the first line of that kind in this process (nine damaged entries: one line)."""
+    if once is not None:
+        if once in _SAID:
+            return
+        _SAID.add(once)
+    try:
+        sys.stderr.write(f"fitter: {line}\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):  # a closed stderr
+        pass
+
+
 def enable() -> Path | None:
     """Point JAX's persistent cache at :func:`location` (once per process; idempotent).
 
     Returns the folder in use, or None when the cache is off, the caller configured JAX's cache
-    already, or the folder cannot be created (a read-only home: fitter then just compiles)."""
+    already, or the folder cannot be trusted or written (:func:`prepare`: fitter then compiles
+    without it, and says so once)."""
     global _enabled
     if _enabled is not False:
         return _enabled if isinstance(_enabled, Path) else None
@@ -71,9 +146,10 @@ def enable() -> Path | None:
         return None
     path = location()
     if path is not None:
-        try:
-            path.mkdir(parents=True, exist_ok=True, mode=0o700)
-        except OSError:
+        why = prepare(path)
+        if why is not None:
+            say(f"the compilation cache is not used: {why}; fitting without it (give --cache-dir another "
+                f"folder, or set {ENV}=off)")
             path = None
     if path is not None:
         jax.config.update("jax_compilation_cache_dir", str(path))
@@ -93,7 +169,7 @@ def info() -> dict:
     here = location()
     versions = {}
     if base.is_dir():
-        for d in sorted(p for p in base.iterdir() if p.is_dir()):
+        for d in sorted(p for p in base.iterdir() if ours(p)):
             files = [f for f in d.iterdir() if f.is_file() and f.name.endswith("-cache")]
             traced = d / FOLDER  # fitter.traced: compiled programs, so that a process need not trace them
             stored = [f for f in traced.iterdir() if f.name.endswith(SUFFIX)] if traced.is_dir() else []
@@ -105,17 +181,47 @@ def info() -> dict:
             "bytes": sum(v["bytes"] for v in versions.values()), "versions": versions}
 
 
-def clear(old_only: bool = False) -> int:
-    """Delete cached executables (every release's, or ``old_only``: all but this release's);
-    returns the number of folders removed."""
+_RELEASE = re.compile(r"fitter-[\w.+]+-jax-[\w.+]+-jaxlib-[\w.+]+")
+
+
+def ours(d: Path) -> bool:
+    """Whether ``d`` is a release folder fitter made: a real folder named ``fitter-*`` holding the
+    :data:`MARKER` file, or one an earlier release made before markers (named exactly as
+    :func:`version_key` names them, holding nothing but JAX's entries and the ``traced`` store)."""
+    if not d.name.startswith("fitter-") or d.is_symlink() or not d.is_dir():
+        return False
+    if (d / MARKER).is_file():
+        return True
+    if _RELEASE.fullmatch(d.name) is None:
+        return False
+    try:
+        return all((c.name == "traced" and c.is_dir() and not c.is_symlink())
+                   or (c.is_file() and c.name.endswith(("-cache", "-atime"))) for c in d.iterdir())
+    except OSError:
+        return False
+
+
+def _note_error(errors: list, _fn, path, exc_info) -> None:
+    errors.append(f"{path}: {getattr(exc_info[1], 'strerror', None) or exc_info[1]}")
+
+
+def clear(old_only: bool = False) -> tuple[list[Path], list[str]]:
+    """Delete cached executables (every release's, or ``old_only``: all but this release's):
+    only the folders fitter made (:func:`ours`).  Returns the folders removed and, for each one
+    that could not be removed whole, why (a read-only mount)."""
     base = root()
     if base is None or not base.is_dir():
-        return 0
+        return [], []
     here = location()
     keep = here.name if old_only and here is not None else None
-    n = 0
-    for d in base.iterdir():
-        if d.is_dir() and d.name.startswith("fitter-") and d.name != keep:
-            shutil.rmtree(d, ignore_errors=True)
-            n += 1
-    return n
+    removed, failed = [], []
+    for d in sorted(base.iterdir()):
+        if d.name == keep or not ours(d):
+            continue
+        errors: list[str] = []
+        shutil.rmtree(d, onerror=functools.partial(_note_error, errors))
+        if d.exists():
+            failed.append(f"{d} not removed ({errors[0] if errors else 'unknown error'})")
+        else:
+            removed.append(d)
+    return removed, failed

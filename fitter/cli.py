@@ -739,11 +739,16 @@ def cache_info(json_out: bool = typer.Option(False, "--json", help="Print JSON f
 
 @cache_app.command("clear")
 def cache_clear(old: bool = typer.Option(False, "--old", help="Keep this release's entries; drop older ones.")):
-    """Delete the cached executables (the next fit compiles again, then caches)."""
+    """Delete the cached executables (the next fit compiles again, then caches): only the release
+    folders fitter made, which carry its marker file; nothing else in the folder is touched."""
     from .cache import clear, root
 
-    n = clear(old_only=old)
-    err.print(f"removed {n} release folder{'s' if n != 1 else ''} from {root()}")
+    removed, failed = clear(old_only=old)
+    n = len(removed)
+    err.print(f"removed {n} release folder{'s' if n != 1 else ''} from {escape(str(root()))}", highlight=False,
+              soft_wrap=True)
+    if failed:
+        raise FitterError("; ".join(failed))
 
 
 def _click_kind(e: BaseException) -> str | None:

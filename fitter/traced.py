@@ -28,20 +28,29 @@ outside fitter, whose code the digest does not cover) keeps the call in memory o
 that cannot be serialised (a host callback in it: optimistix's solvers hold some) is marked so that
 later processes compile it the ordinary way at once.  Anything that goes wrong reading or writing
 an entry is ignored (the call compiles as before); entries are written atomically and the folder
-keeps the :data:`MAX_ENTRIES` most recently used.  Like JAX's cache the folder is trusted (an
-entry is a pickle), which is why :func:`fitter.cache.enable` creates it private; whoever can
-write there can already replace JAX's cached executables.
+keeps the :data:`MAX_ENTRIES` most recently used.
+
+An entry is a pickle, and unpickling runs code, so nothing is unpickled that this process cannot
+vouch for: the folder must be the user's own and private (:func:`fitter.cache.untrusted`, checked
+for the release folder by :func:`fitter.cache.enable` and here for the store's own folder), each
+entry file must belong to the user and be writable by nobody else, and its first bytes are
+:data:`MAGIC` and the sha256 of the entry's name and payload (:func:`seal`), checked before the
+payload is read.  An entry that fails (garbled on disk: XLA would run the damaged machine code
+and die with SIGILL; swapped with another key's entry; planted) is removed with one line on
+standard error and compiled afresh, so a damaged entry breaks no fit, not even once.
 
 :func:`jit` is ``jax.jit`` for fitter's small jitted functions with this store behind it.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import os
 import pickle
 import platform
 import re
+import stat
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
@@ -56,6 +65,7 @@ SUFFIX = ".xla"  # a serialised executable and its output structure
 REFUSED = ".refused"  # a marker: this program could not be serialised
 MAX_ENTRIES = 256
 FOLDER = "traced"  # inside fitter.cache.location()
+MAGIC = b"fitter-program/2\n"  # then the seal (32 bytes), then the payload
 
 
 @functools.lru_cache(maxsize=1)
@@ -91,9 +101,31 @@ def code_id(fn) -> tuple | None:
 
 
 def folder() -> Path | None:
-    """Where programs are stored (inside this release's compilation-cache folder), or None."""
+    """Where programs are stored (inside this release's compilation-cache folder), or None when
+    the cache is off or the store's folder is not the user's own and private (said once)."""
     base = cache.enable()
-    return None if base is None else base / FOLDER
+    if base is None:
+        return None
+    where = base / FOLDER
+    return None if _checked_folder(where) is not None else where
+
+
+@functools.lru_cache(maxsize=8)
+def _checked_folder(where: Path) -> str | None:
+    """Why the store at ``where`` must not be used (said once), or None; a folder not made yet
+    is fine (:func:`store` makes it private).  Once per folder and process: an lstat."""
+    if not where.exists() and not where.is_symlink():
+        return None
+    why = cache.untrusted(where)
+    if why is not None:
+        cache.say(f"stored programs are not used: {where} {why}; compiling them afresh")
+    return why
+
+
+def seal(name: str, payload: bytes) -> bytes:
+    """The 32 bytes that vouch for ``payload`` stored as entry ``name``: sha256 of both, so an
+    entry renamed to another key's name fails as surely as a garbled one."""
+    return hashlib.sha256(name.encode() + b"\0" + payload).digest()
 
 
 @functools.lru_cache(maxsize=1)
@@ -298,24 +330,64 @@ def _caller(compiled, out_tree):
 
 
 def load(where: Path, name: str):
-    """The program ``name`` stored in ``where`` as a callable; None when it is missing or
-    unreadable (a bad entry is deleted; the caller then compiles afresh and stores it)."""
+    """The program ``name`` stored in ``where`` as a callable; None when it is missing, or fails
+    its checks (:func:`_read_sealed`: removed, with one line), or does not load (removed; the
+    caller then compiles afresh and stores it)."""
     path = where / (name + SUFFIX)
-    if not path.is_file():
+    if _checked_folder(where) is not None:
+        return None
+    payload = _read_sealed(path, name)
+    if payload is None:
         return None
     try:
         import jax
         from jax.experimental import serialize_executable
 
-        (payload, in_tree, out_tree), proto, lapack = pickle.loads(path.read_bytes())
+        (data, in_tree, out_tree), proto, lapack = pickle.loads(payload)
         if lapack:
             _initialise_lapack()
-        compiled = serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
-        os.utime(path)  # most recently used
-        return _caller(compiled, jax.tree_util.tree_structure(proto))
-    except Exception:  # noqa: BLE001  (a bad entry is a miss)
-        path.unlink(missing_ok=True)
+        compiled = serialize_executable.deserialize_and_load(data, in_tree, out_tree)
+        call = _caller(compiled, jax.tree_util.tree_structure(proto))
+    except Exception:  # noqa: BLE001  (a sealed entry this jax cannot load is a miss)
+        _discard(path)
         return None
+    with contextlib.suppress(OSError):  # a read-only store still loads
+        os.utime(path)  # most recently used
+    return call
+
+
+def _read_sealed(path: Path, name: str) -> bytes | None:
+    """The payload of the entry at ``path`` when the file is the user's own, writable by nobody
+    else, and its seal matches ``name`` and the payload; else None (a missing file silently, a
+    failing one removed with one line on standard error)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+    except FileNotFoundError:
+        return None
+    except OSError as e:
+        cache.say(f"stored program {path.name} cannot be read ({e.strerror or e}); compiling it afresh", once="read")
+        return None
+    with os.fdopen(fd, "rb") as f:
+        st = os.fstat(f.fileno())
+        foreign = hasattr(os, "getuid") and st.st_uid != os.getuid()
+        if foreign or st.st_mode & 0o022 or not stat.S_ISREG(st.st_mode):
+            why = "belongs to another user" if foreign else "may be written by others"
+            cache.say(f"stored program {path.name} {why}; not loaded, compiling it afresh", once="owner")
+            _discard(path)
+            return None
+        blob = f.read()
+    head = len(MAGIC) + 32
+    if blob[:len(MAGIC)] != MAGIC or len(blob) <= head or blob[len(MAGIC):head] != seal(name, blob[head:]):
+        cache.say(f"stored program {path.name} failed its integrity check (damaged, or not this key's); "
+                  "removed, compiling it afresh (and any other such entry, without another line)", once="seal")
+        _discard(path)
+        return None
+    return blob[head:]
+
+
+def _discard(path: Path) -> None:
+    with contextlib.suppress(OSError):  # a read-only store keeps it, and each process skips it
+        path.unlink()
 
 
 def _initialise_lapack() -> None:
@@ -334,7 +406,8 @@ def store(where: Path, name: str, blob: bytes) -> Path | None:
         where.mkdir(mode=0o700, exist_ok=True)
         path = where / (name + SUFFIX)
         tmp = where / f".{name}.{os.getpid()}.{threading.get_ident()}.tmp"  # one writer per file
-        tmp.write_bytes(blob)
+        tmp.write_bytes(MAGIC + seal(name, blob) + blob)
+        os.chmod(tmp, 0o600)
         os.replace(tmp, path)
         _evict(where)
         return path

@@ -105,9 +105,9 @@ def _pairs(mi, values: _Values) -> np.ndarray:
     key = _scene_key(mi)
     if key in _PAIRS:
         return _PAIRS[key]
-    from ..cache import location
+    from ..cache import enable
 
-    folder = location()
+    folder = enable()  # the release folder, when it is the user's own and private
     path = folder / "renders" / f"pairs-{key}.npy" if folder is not None else None
     pairs = None
     if path is not None and path.is_file():
