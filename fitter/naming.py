@@ -7,6 +7,15 @@ from pathlib import Path
 from .errors import FitterError
 
 _BAD = re.compile(r"[^A-Za-z0-9._-]+")
+_IDENT = re.compile(r"[^A-Za-z0-9_]+")
+
+
+def identifier(name: str, prefix: str = "fitter_", max_len: int = 64) -> str:
+    """A shader/identifier-safe name: ``[A-Za-z_][A-Za-z0-9_]*``, at most ``max_len`` long.  The
+    presets' files are named by it, so two names with one identifier (``a-b``, ``a_b``) would
+    write one preset file: a batch refuses such a pair (:func:`fitter.batch.tasks.plan`)."""
+    s = _IDENT.sub("_", str(name)).strip("_") or "material"
+    return (prefix + s)[:max_len]
 
 
 def safe_name(name: str, fallback: str = "fit", max_len: int = 100) -> str:
@@ -23,6 +32,18 @@ def confined(directory, filename: str) -> Path:
     if target.parent != base:
         raise FitterError(f"output name '{filename}' would write outside {base}")
     return target
+
+
+def inside(directory, path) -> Path | None:
+    """``path`` resolved, when it names a regular file inside ``directory`` (links resolved first);
+    else None.  For paths read back from a file a user or another program may have edited (a
+    batch manifest's thumbnail): only the run's own outputs are used."""
+    try:
+        base = Path(directory).resolve()
+        target = (base / path).resolve()  # a relative path is relative to the folder
+    except (OSError, RuntimeError, ValueError, TypeError):
+        return None
+    return target if target.is_relative_to(base) and target.is_file() else None
 
 
 def writable_folder(directory, option: str = "--out") -> Path:

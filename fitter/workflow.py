@@ -1,5 +1,7 @@
-"""The one fit workflow, ``run(path, settings, out_dir)``: load, fit, uncertainty, presets, report,
-and the fit JSON written last (its presence marks the work done).  ``brdf-fit fit`` and every
+"""The one fit workflow, ``run(path, settings, out_dir)``: load, fit, uncertainty, the fit JSON,
+presets, report, and the fit JSON again with what those stages add.  The fit is written before
+anything else, so a disk that fills during the exports loses no fit; a batch task counts as done
+only when its manifest record says so and its files validate (:mod:`fitter.batch.runner`).  ``brdf-fit fit`` and every
 batch task call it; :mod:`fitter.settings` says what each setting means.
 """
 from __future__ import annotations
@@ -123,7 +125,8 @@ def posterior(result, m, out_dir, stem: str, s: FitSettings, progress: bool = Fa
 
 def finish(result, m, s: FitSettings, out_dir, name: str, progress: bool = False,
            fit_path=None) -> Outcome:
-    """Uncertainty, presets and report for a fitted ``result``; the fit JSON is written last."""
+    """Uncertainty, the fit JSON, presets and report for a fitted ``result``; the fit JSON is
+    written before the presets (a full disk there keeps the fit) and again after the report."""
     from . import prewarm
     from .atomic import write_text
     from .naming import confined, safe_name
@@ -138,6 +141,8 @@ def finish(result, m, s: FitSettings, out_dir, name: str, progress: bool = False
         with stage("posterior"):
             result, png = posterior(result, m, out_dir, stem, s, progress)
         images.append(png)
+    target = Path(fit_path) if fit_path else confined(out_dir, stem + ".fit.json")
+    write_text(target, result.dumps())
     presets = []
     if s.exports:
         from .presets import export, fidelity
@@ -156,11 +161,10 @@ def finish(result, m, s: FitSettings, out_dir, name: str, progress: bool = False
             report = build_report(result, m, out_dir, stem, presets=presets)
         if report.renders:  # the Mitsuba presets rendered against the fit: in the JSON and on the terminal
             result = dataclasses.replace(result, extra={**(result.extra or {}), "preset_renders": report.renders})
-    target = Path(fit_path) if fit_path else confined(out_dir, stem + ".fit.json")
     t = current()
     if t is not None:
         result = dataclasses.replace(result, timings=t.to_json())
-    write_text(target, result.dumps())
+    write_text(target, result.dumps())  # with the presets' fidelity, the renders and the timings
     return Outcome(result, m, target, presets, report, images)
 
 

@@ -24,6 +24,7 @@ from pathlib import Path
 from ..atomic import file_sha256, write_text
 from ..errors import FitterError
 from ..fit.result import dumps_strict
+from ..naming import inside
 from .schema import Job
 from .tasks import Task, plan, run_group
 
@@ -39,20 +40,30 @@ class Manifest:
         if self.path.exists():
             try:
                 d = json.loads(self.path.read_text())
-                self.tasks = dict(d.get("tasks", {}))
-            except (OSError, ValueError) as e:
+                tasks = d.get("tasks") if isinstance(d, dict) else None
+                if not isinstance(tasks, dict):
+                    raise ValueError("it holds no table of tasks")
+                # an entry that is not a record (an edit) is a task to compute again, not a crash
+                self.tasks = {str(k): v for k, v in tasks.items() if isinstance(v, dict)}
+            except (OSError, ValueError, RecursionError) as e:
                 self.notes.append(f"manifest {self.path} unreadable ({e}); every task will be recomputed")
 
     def up_to_date(self, task: Task, input_sha: str) -> bool:
+        """Whether the task's recorded result still stands: done with this input and configuration,
+        its fit JSON loads and validates as a fit of the task's model, and every other file it
+        wrote is still there (a fit JSON replaced by ``{}``, or a deleted preset, is computed again)."""
+        from ..fit.result import FitResult
+
         e = self.tasks.get(task.name)
         if not e or e.get("status") != "done" or e.get("input_sha256") != input_sha or \
                 e.get("config_sha256") != task.config_hash:
             return False
         try:
-            json.loads(task.result_path.read_text())
-        except (OSError, ValueError):
+            FitResult.load(task.result_path)
+        except FitterError:
             return False
-        return True
+        outputs = e.get("outputs")
+        return isinstance(outputs, list) and all(_present(Path(task.out_dir), p) for p in outputs)
 
     def record(self, task: Task, input_sha: str, outcome: dict) -> None:
         self.tasks[task.name] = {"input": task.input, "input_sha256": input_sha, "config_sha256": task.config_hash,
@@ -61,6 +72,15 @@ class Manifest:
     def save(self, job_path) -> None:
         write_text(self.path, dumps_strict({"schema": MANIFEST_SCHEMA, "job": str(job_path), "tasks": self.tasks},
                                            indent=1))
+
+
+def _present(out_dir: Path, path) -> bool:
+    """Whether ``path`` (an output a manifest records) is a non-empty file inside ``out_dir``."""
+    found = inside(out_dir, path) if isinstance(path, str) else None
+    try:
+        return found is not None and found.stat().st_size > 0
+    except OSError:
+        return False
 
 
 def _keep_going(summary, what: str, fn, *args) -> None:
@@ -158,6 +178,23 @@ def _init_worker(env: dict) -> None:
     import atexit
 
     atexit.register(_exit_quickly)  # registered first, so it runs after every other exit handler
+    _end_with(os.getppid())
+
+
+def _end_with(parent: int, every: float = 0.5) -> threading.Thread:
+    """End this process when ``parent`` does: a driver killed with -9 runs no cleanup, and its pool
+    workers would go on fitting and writing into a folder whose lock is gone (an idle worker
+    waits on its queue forever).  A daemon thread notices within ``every`` seconds that the
+    process was handed to another parent, and leaves at once: whatever the worker was writing is
+    a temporary file, removed as stale by the next run (:mod:`fitter.atomic`)."""
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(every)
+        os._exit(1)
+
+    t = threading.Thread(target=watch, name="fitter-end-with-driver", daemon=True)
+    t.start()
+    return t
 
 
 def _exit_quickly() -> None:
@@ -559,16 +596,19 @@ def draw_sweeps(summary: Summary, rankings: dict, by_name: dict, rank_by: str) -
 
 
 def write_index(summary: Summary) -> Path:
+    """``OUT/index.html``.  The manifest's paths are the run's own outputs only: a thumbnail or a
+    report link that names anything outside the output folder (an edited manifest) is left out."""
     from ..report import batch_index
 
     rows = []
     for t in summary.tasks:
         e = summary.entries.get(t.name, {})
-        thumb = e.get("thumbnail")
+        thumb, report = e.get("thumbnail"), e.get("report")
+        thumb = inside(summary.out_dir, thumb) if isinstance(thumb, str) and thumb else None
+        report = report if isinstance(report, str) and report and inside(summary.out_dir, report) else None
         rows.append({"name": t.name, "model": t.settings["model"], "status": summary.status.get(t.name),
                      "metrics": e.get("metrics") or {}, "message": e.get("message", ""),
-                     "report": e.get("report") if e.get("report") and (summary.out_dir / e["report"]).exists() else None,
-                     "thumbnail": thumb if thumb and Path(thumb).exists() else None,
+                     "report": report, "thumbnail": thumb,
                      "rank": e.get("rank"), "best": e.get("best", False), "verdict": e.get("verdict"),
                      "aic": e.get("aic"), "bic": e.get("bic")})
     return batch_index(rows, summary.out_dir / "index.html",

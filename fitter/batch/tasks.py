@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FitterError, InputError
-from ..naming import confined, safe_name, stem_of
+from ..naming import confined, identifier, safe_name, stem_of
 from .schema import Job, expand
 
 TASK_SCHEMA = "fitter.batch.task/1"
@@ -85,7 +85,7 @@ def plan(job: Job, job_path, command: str = "brdf-fit batch") -> list[Task]:
     out_dir = Path(job.output.dir).expanduser()
     out_dir = (out_dir if out_dir.is_absolute() else base / out_dir).resolve()
     tasks: list[Task] = []
-    seen: dict[str, str] = {}
+    seen: dict[tuple[str, str], tuple[str, str]] = {}  # (file, name) or (preset, identifier) -> (input, name)
     index = 0
     for i, inp in enumerate(job.inputs):
         settings, models, sweep = _resolve(job, inp)
@@ -101,10 +101,15 @@ def plan(job: Job, job_path, command: str = "brdf-fit batch") -> list[Task]:
                     name += "-" + model_tag(spec)
                 name = safe_name(name)
                 confined(out_dir, name + ".fit.json")  # refuses anything outside the output folder
-                if name in seen:
-                    raise InputError(job_path, f"inputs[{i}]: output name '{name}' is used twice ({seen[name]} "
-                                               f"and {f.name}); put {{index}} or {{model}} in output.name")
-                seen[name] = f.name
+                # the presets are named by the identifier: 'a-b' and 'a_b' would share fitter_a_b.osl
+                for taken in (("file", name), ("preset", identifier(name))):
+                    if taken in seen:
+                        other, same = seen[taken]
+                        what = f"output name '{name}'" + (f" and '{same}' share the preset name '{identifier(name)}'"
+                                                          if same != name else " is used twice")
+                        raise InputError(job_path, f"inputs[{i}]: {what} ({other} and {f.name}); put {{index}} or "
+                                                   "{model} in output.name, or rename one")
+                seen["file", name] = seen["preset", identifier(name)] = (f.name, name)
                 group = safe_name(stem if sweep else name)
                 tasks.append(Task(name, str(f.resolve()), inp.path, group, str(out_dir),
                                   {**settings, "model": spec}, command))

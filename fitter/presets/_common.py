@@ -1,7 +1,6 @@
 """What every preset shares: names made safe, the conventions header, the fitted values."""
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -9,14 +8,7 @@ import numpy as np
 from .._version import __version__
 from ..fit.result import FitResult
 from ..models.model import Model, parse_model
-
-_IDENT = re.compile(r"[^A-Za-z0-9_]+")
-
-
-def identifier(name: str, prefix: str = "fitter_", max_len: int = 64) -> str:
-    """A shader/identifier-safe name: ``[A-Za-z_][A-Za-z0-9_]*``, at most ``max_len`` long."""
-    s = _IDENT.sub("_", str(name)).strip("_") or "material"
-    return (prefix + s)[:max_len]
+from ..naming import identifier as identifier  # re-exported: the presets name files by it
 
 
 def comment_safe(text: str, max_len: int = 300) -> str:

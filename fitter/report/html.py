@@ -4,6 +4,8 @@ from __future__ import annotations
 import base64
 import html
 import json
+import os
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -48,8 +50,26 @@ def num(value, spec: str = ".6g") -> str:
     return e(value)
 
 
+MAX_IMAGE = 16 << 20  # bytes: fitter's own figures are under 1 MB
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
 def data_uri(png: Path) -> str:
-    return "data:image/png;base64," + base64.b64encode(Path(png).read_bytes()).decode("ascii")
+    """The PNG at ``png`` as a data URI, or "" (no picture) when it is not a regular PNG file of at
+    most :data:`MAX_IMAGE` bytes: a path read from a manifest may name any file (``/dev/zero``, a
+    private key), and only a picture fitter drew belongs in a page."""
+    try:
+        fd = os.open(png, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0))
+    except OSError:
+        return ""
+    with os.fdopen(fd, "rb") as f:
+        st = os.fstat(f.fileno())
+        if not stat.S_ISREG(st.st_mode) or st.st_size > MAX_IMAGE:
+            return ""
+        blob = f.read(MAX_IMAGE + 1)
+    if len(blob) > MAX_IMAGE or not blob.startswith(PNG_MAGIC):
+        return ""
+    return "data:image/png;base64," + base64.b64encode(blob).decode("ascii")
 
 
 def _values(v) -> list:
@@ -232,7 +252,8 @@ def index_page(rows: list[dict], title: str = "fitter batch", sweeps: dict | Non
     head = "".join(f'<th class="sortable">{e(m)}</th>' for m in metric_names)
     body = []
     for r in rows:
-        thumb = f'<img src="{data_uri(r["thumbnail"])}" style="height:64px">' if r.get("thumbnail") else ""
+        uri = data_uri(r["thumbnail"]) if r.get("thumbnail") else ""
+        thumb = f'<img src="{uri}" style="height:64px">' if uri else ""
         link = f'<a href="{e(r["report"])}">{e(r["name"])}</a>' if r.get("report") else e(r["name"])
         metrics = r["metrics"] if isinstance(r.get("metrics"), dict) else {}
         cells = "".join(f'<td class=num data-v="{num(metrics.get(m, float("nan")), ".17g")}">'
