@@ -20,8 +20,14 @@ def atomic_path(path, suffix: str = ""):
     is untouched.
     """
     path = Path(path)
+    if path.is_dir():
+        from .errors import FitterError
+
+        raise FitterError(f"{path} is a folder: give the name of a file to write")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.~{owner()}~", suffix=f"{suffix}.tmp", dir=path.parent)
+    # the name's first 100 characters: a valid 250-character name must not make a temporary
+    # name beyond the filesystem's 255 (NAME_MAX)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name[:100]}.~{owner()}~", suffix=f"{suffix}.tmp", dir=path.parent)
     os.close(fd)
     os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a result gets what any new file would
     try:

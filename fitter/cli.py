@@ -124,7 +124,11 @@ def parse_values(pairs: list[str] | None, what: str) -> dict:
             raise FitterError(f"{what} {key}: '{value}' is not a number or a comma-separated list") from None
         if not all(math.isfinite(x) for x in nums):
             raise FitterError(f"{what} {key}: '{value}' is not a finite number")
-        out[key.strip()] = nums[0] if len(nums) == 1 else nums
+        key = key.strip()
+        given = nums[0] if len(nums) == 1 else nums
+        if key in out and out[key] != given:
+            raise FitterError(f"{what} {key} is given twice, with different values ({out[key]} and {given})")
+        out[key] = given
     return out
 
 

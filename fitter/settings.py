@@ -8,7 +8,7 @@ pydantic: no JAX, no matplotlib.
 """
 from __future__ import annotations
 
-from typing import Literal, Optional, Union
+from typing import Annotated, Literal, Optional, Union
 
 from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
 
@@ -20,7 +20,8 @@ DEFAULT_SOLVER = "lm"
 DEFAULT_NOISE = "auto"
 NOISE = ("auto", "proportional", "additive", "sigma", "none")
 UNCERTAINTY = ("none", "laplace", "mcmc")
-Values = dict[str, Union[float, list[float]]]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Values = dict[str, Union[Finite, list[Finite]]]  # a job's `fix: {kd: .nan}` is refused with its line
 
 
 class Strict(BaseModel):
@@ -76,10 +77,21 @@ class Spectral(Strict):
         return ColourSettings(self.space, self.illuminant, self.observer, self.adaptation)
 
 
+MAX_DRAWS = 10_000_000  # walkers x steps: about 1 GB of chain for 14 parameters, hours of sampling
+
+
 class Mcmc(Strict):
-    walkers: int = Field(32, ge=4, description="emcee walkers (mcmc)")
-    steps: int = Field(2000, ge=10, description="emcee steps per walker (mcmc)")
+    walkers: int = Field(32, ge=4, le=1024, description="emcee walkers (mcmc)")
+    steps: int = Field(2000, ge=10, le=1_000_000, description="emcee steps per walker (mcmc)")
     seed: int = Field(0, description="random seed: the same seed gives the same chain")
+
+    @model_validator(mode="after")
+    def _bounded(self):
+        if self.walkers * self.steps > MAX_DRAWS:
+            raise ValueError(f"{self.walkers} walkers x {self.steps} steps = {self.walkers * self.steps:,} draws, more "
+                             f"than {MAX_DRAWS:,} (the chain alone would be {self.walkers * self.steps * 14 * 8 / 1e9:.0f} "
+                             "GB for 14 parameters): use fewer steps, or fewer walkers")
+        return self
 
 
 class FitSettings(Strict):
@@ -96,7 +108,8 @@ class FitSettings(Strict):
     solver: str = Field(DEFAULT_SOLVER, description="lm (default, fastest) | optx-lm | optx-dogleg | optx-bfgs | "
                                                     "jaxopt-lm | jaxopt-lbfgsb | scipy-trf")
     robust: Optional[Literal["huber", "cauchy"]] = Field(None, description="huber | cauchy: down-weight outliers")
-    f_scale: float = Field(1.0, gt=0, description="residual scale of the robust loss")
+    f_scale: float = Field(1.0, ge=1e-10, le=1e10, allow_inf_nan=False,
+                           description="residual scale of the robust loss")
     fix: Values = Field(default_factory=dict, description="parameters held at a value, e.g. k=0 or eta=1.5,1.5,1.5")
     init: Values = Field(default_factory=dict, description="starting values instead of the data-driven guess")
     untie: list[str] = Field(default_factory=list, description="shape parameters (exponent, rough, alpha) fitted "
@@ -208,7 +221,7 @@ def validated(**values) -> FitSettings:
         return FitSettings.model_validate({k: v for k, v in values.items() if v is not None})
     except ValidationError as e:
         err = e.errors()[0]
-        loc = ".".join(str(x) for x in err["loc"])
+        loc = ".".join(str(x) for x in err["loc"]).removeprefix("mcmc.")  # the CLI's --steps, --walkers
         msg = err["msg"].removeprefix("Value error, ")
         got = err.get("input")
         shown = f" (got {got!r})" if isinstance(got, (str, int, float)) and err["type"] != "value_error" else ""

@@ -1,4 +1,4 @@
-"""The one fit workflow, ``run(path, settings, out_dir)``: load, fit, uncertainty, the fit JSON,
+"""The one fit workflow, ``run(path, settings, out_dir)``: load, fit, the fit JSON, posterior,
 presets, report, and the fit JSON again with what those stages add.  The fit is written before
 anything else, so a disk that fills during the exports loses no fit; a batch task counts as done
 only when its manifest record says so and its files validate (:mod:`fitter.batch.runner`).  ``brdf-fit fit`` and every
@@ -10,6 +10,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from .errors import FitterError
 from .settings import FitSettings
@@ -119,14 +121,20 @@ def posterior(result, m, out_dir, stem: str, s: FitSettings, progress: bool = Fa
     check_posterior_data(result, m)
     post = sample_posterior(m, result, walkers=s.mcmc.walkers, steps=s.mcmc.steps, seed=s.mcmc.seed,
                             chain_path=confined(out_dir, stem + ".chain.npz"), progress=progress)
-    png = corner_plot(post, confined(out_dir, stem + ".corner.png"))
-    return attach(result, post), png
+    result = attach(result, post)
+    try:
+        png = corner_plot(post, confined(out_dir, stem + ".corner.png"))
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as e:  # a degenerate chain: no picture, the numbers stand
+        why = f"corner plot not drawn: {str(e).splitlines()[0] if str(e) else type(e).__name__}"
+        return dataclasses.replace(result, warnings=(*result.warnings, why)), None
+    return result, png
 
 
 def finish(result, m, s: FitSettings, out_dir, name: str, progress: bool = False,
            fit_path=None) -> Outcome:
-    """Uncertainty, the fit JSON, presets and report for a fitted ``result``; the fit JSON is
-    written before the presets (a full disk there keeps the fit) and again after the report."""
+    """The fit JSON, posterior, presets and report for a fitted ``result``: the fit JSON is written
+    first (a posterior that cannot be sampled, or a full disk in the exports, keeps the fit), again
+    with the posterior, and last with what the exports and the report add."""
     from . import prewarm
     from .atomic import write_text
     from .naming import confined, safe_name
@@ -135,14 +143,16 @@ def finish(result, m, s: FitSettings, out_dir, name: str, progress: bool = False
     out_dir = Path(out_dir)
     stem = safe_name(name)
     images = []
+    target = Path(fit_path) if fit_path else confined(out_dir, stem + ".fit.json")
     if s.uncertainty == "none":
         result = without_errors(result)
-    elif s.uncertainty == "mcmc":
+    write_text(target, result.dumps())  # the fit first: whatever fails below, it stays
+    if s.uncertainty == "mcmc":
         with stage("posterior"):
             result, png = posterior(result, m, out_dir, stem, s, progress)
-        images.append(png)
-    target = Path(fit_path) if fit_path else confined(out_dir, stem + ".fit.json")
-    write_text(target, result.dumps())
+        if png is not None:
+            images.append(png)
+        write_text(target, result.dumps())
     presets = []
     if s.exports:
         from .presets import export, fidelity

@@ -119,6 +119,9 @@ def test_markup_in_every_string_field_of_a_fit_reaches_no_page_raw(small_fit, tm
     poisoned["parameters"] = {n: {**p, "units": MARKUP} for n, p in d["parameters"].items()}
     poisoned["correlation"]["names"] = [MARKUP] * len(d["correlation"]["names"])
     poisoned["warnings"] = [MARKUP, MARKUP]
+    with pytest.raises(FitterError, match="noise.form"):  # an enumerated field takes its names only
+        FitResult.from_json(poisoned)
+    poisoned["noise"]["form"], poisoned["verdict"]["grade"] = d["noise"]["form"], d["verdict"]["grade"]
     result = FitResult.from_json(poisoned)
     page = fit_page(result, {}, [tmp_path / (MARKUP.replace("/", "_") + ".mtlx")], tmp_path, MARKUP, [MARKUP])
     assert not _raw(page)

@@ -410,7 +410,9 @@ def run_job(job: Job, job_path, *, workers: int | None = None, scheduler: str | 
     out_dir = Path(tasks[0].out_dir)
     if dry_run:
         return _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, True, executor, progress)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    from ..naming import writable_folder
+
+    writable_folder(out_dir, "output.dir")  # a file there, or no right to write: one line, before any work
     with folder_lock(out_dir):
         return _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, False, executor, progress)
 

@@ -63,7 +63,8 @@ class Job(_Strict):
     version: Literal[1] = 1
     description: str = ""
     defaults: Settings = Field(default_factory=lambda: Settings())  # pyright: ignore[reportInvalidTypeForm]  (built by layer_model)
-    inputs: list[Input] = Field(..., min_length=1)
+    inputs: list[Input] = Field(..., min_length=1, description="input files: `- a.csv` (a path or a glob) or "
+                                                               "`- {path: a.csv, model: ...}`")
     output: Output = Field(default_factory=lambda: Output())  # pyright: ignore[reportCallIssue]
     rank_by: str = Field("aic", description="sweep ranking: aic, bic or a metric (ngan, log, cuberoot, "
                                             "relative, l2); lower is better")
@@ -72,6 +73,12 @@ class Job(_Strict):
     scheduler: Optional[str] = Field(None, description="Dask scheduler address, e.g. tcp://host:8786")
     vmap: bool = Field(False, description="fit inputs that share every setting in one vmapped solve (lm)")
     vmap_group: int = Field(8, ge=2)
+
+    @field_validator("inputs", mode="before")
+    @classmethod
+    def _plain_paths(cls, v):
+        """``inputs: [a.csv, "in/*.csv"]``: a plain string is the entry's path."""
+        return [{"path": x} if isinstance(x, str) else x for x in v] if isinstance(v, list) else v
 
     @field_validator("rank_by")
     @classmethod
@@ -117,9 +124,14 @@ def _duplicate_key(node, path=()):
     return None
 
 
+_UNION_TAGS = ("float", "int", "str", "bool")  # pydantic names the branch of a Union it tried
+
+
 def _dotted(loc) -> str:
     s = ""
     for part in loc:
+        if isinstance(part, str) and (part in _UNION_TAGS or part.startswith(("list[", "function-"))):
+            continue
         s += f"[{part}]" if isinstance(part, int) else (("." if s else "") + str(part))
     return s or "(top level)"
 

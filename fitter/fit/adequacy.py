@@ -178,6 +178,10 @@ def measure(v, rho_m, feats=None, floor=None) -> dict:
     return out
 
 
+MIN_DOF = 10  # residuals beyond the parameters below which no check here means anything
+NO_INFORMATION = 10.0  # median sigma over the channel's peak: the data say nothing
+
+
 def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at_bound, undetermined,
            measured: dict | None = None) -> dict:
     """The verdict on one fit (see the module docstring); JSON-ready.  ``measured``: what
@@ -238,9 +242,20 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
             reasons.append((level, f"{name}: the data are {ratio:.2g}x the fit there"))
             extra_advice.append(advice[name])
     misfit = bool(reasons)  # the reasons so far are about the model; those below about the solve
-    if int(stats.get("nfree", 1)) <= 0:
+    nfree = stats.get("nfree")
+    if nfree is None or not np.isfinite(float(nfree)) or int(nfree) <= 0:
         reasons.append(("questionable", "no degrees of freedom are left: the fit interpolates the data, so "
                                         "nothing here can judge it"))
+    elif int(nfree) < MIN_DOF:
+        reasons.append(("questionable", f"only {int(nfree)} residuals more than parameters: too few to judge "
+                                        "the fit or its error bars"))
+    if noise_form == "sigma" and v.sigma is not None and v.n_samples:
+        top = np.max(np.abs(v.values), axis=0)
+        ratio = float(np.median(v.sigma / np.where(top > 0, top, 1.0)))
+        checks["sigma_to_peak"] = ratio
+        if ratio > NO_INFORMATION:
+            reasons.append(("questionable", f"the file's sigma is {ratio:.3g}x the largest value: the data carry "
+                                            "almost no information, so any parameters fit them"))
     if not converged:
         reasons.append(("questionable", "the solver did not converge"))
     if at_bound:

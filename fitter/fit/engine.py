@@ -327,16 +327,106 @@ def _with_sigma(v: Measurement, sigma) -> Measurement:
     return dataclasses.replace(v, sigma=np.asarray(sigma, float))
 
 
-def _parsed(measurement, model, loss, fix, untie) -> tuple[Measurement, Model, Loss, dict]:
+MAX_CHANNELS = 64  # channels fitted together: spectra are reduced or fitted band by band
+MAX_FREE = 256  # free parameters (the fit JSON's schema holds no more)
+SIGMA_RANGE = (1e-30, 1e10)  # 1/sr: below, the weights' squares overflow; above, beyond any BRDF
+
+
+def check_measurement(v: Measurement) -> None:
+    """Refuse, naming the field, what no fit can use: a hand-built measurement holds whatever its
+    caller put there, and a loader's checks never saw it (the loaders refuse the same in files).
+    ``v`` holds the valid samples only."""
+    where = v.meta.source
+    for name in ("wi", "wo", "values"):
+        a = getattr(v, name)
+        bad = ~np.isfinite(a)
+        if bad.any():
+            raise FitterError(f"{where}: {name} holds a value that is not a finite number (sample "
+                              f"{int(np.argwhere(bad)[0][0])}); mask the samples that are not data")
+    for name in ("wi", "wo"):
+        norm = np.linalg.norm(getattr(v, name), axis=1)
+        if v.n_samples and not np.all(np.abs(norm - 1.0) < 1e-6):
+            raise FitterError(f"{where}: {name} must hold unit vectors (sample {int(np.argmax(np.abs(norm - 1.0)))} "
+                              f"has length {norm[np.argmax(np.abs(norm - 1.0))]:.6g})")
+    if v.sigma is not None:
+        bad = ~np.isfinite(v.sigma) | (v.sigma < SIGMA_RANGE[0]) | (v.sigma > SIGMA_RANGE[1])
+        if bad.any():
+            i, c = (int(x) for x in np.argwhere(bad)[0])
+            raise FitterError(f"{where}: sigma {v.sigma[i, c]:.6g} (sample {i}, channel {v.channels[c]}) must be "
+                              f"a finite number in [{SIGMA_RANGE[0]:g}, {SIGMA_RANGE[1]:g}] 1/sr: no measurement is "
+                              "that precise (the weights 1/sigma would overflow), or that uncertain")
+    if v.weight is not None:
+        w = v.weight
+        if not np.all(np.isfinite(w)) or (w < 0).any():
+            raise FitterError(f"{where}: weight must be finite and >= 0 (sample {int(np.argmax(~np.isfinite(w) | (w < 0)))})")
+        if not (w > 0).any():
+            raise FitterError(f"{where}: every weight is 0: no sample would count in the fit")
+
+
+def check_choices(model: Model, fixed: dict, init: dict | None, untie) -> None:
+    """Refuse contradictory or empty choices before any work starts (a compile started on a thread
+    and abandoned by an error here would outlive the call)."""
+    untie = tuple(untie)
+    for name in dict.fromkeys(untie):
+        if untie.count(name) > 1:
+            raise FitterError(f"--untie names '{name}' twice")
+        for what, given in (("--fix", fixed), ("--init", init or {})):
+            if name in given:
+                raise FitterError(f"'{name}' is given both to --untie and to {what}: fix or start its "
+                                  "per-channel values without untying, or untie it alone")
+    values = model.check_values(fixed)
+    for name in fixed:
+        spec = model.param(name)
+        if not np.all(np.isfinite(values[name])):
+            raise FitterError(f"fixed value of '{name}' = {fixed[name]} is not a finite number")
+        if np.any(values[name] < spec.lower) or np.any(values[name] > spec.upper):
+            raise FitterError(f"fixed value of '{name}' = {fixed[name]} is outside its bounds "
+                              f"[{spec.lower:g}, {spec.upper:g}]")
+    if init:
+        start = model.check_values(init)
+        for name in init:
+            if name in fixed:
+                raise FitterError(f"'{name}' is given both to --init and to --fix: a fixed parameter has no start")
+            spec = model.param(name)
+            if not np.all(np.isfinite(start[name])) or np.any(start[name] < spec.lower) or \
+                    np.any(start[name] > spec.upper):
+                raise FitterError(f"initial value of '{name}' = {init[name]} is outside its bounds "
+                                  f"[{spec.lower:g}, {spec.upper:g}]")
+    if all(p.name in fixed for p in model.params):
+        raise FitterError(f"every parameter of '{model.spec}' is fixed: there is nothing to fit")
+
+
+def check_f_scale(f_scale) -> float:
+    """The robust loss's residual scale as a float, refused outside [1e-10, 1e10] (near zero every
+    residual is an outlier and the normal equations overflow)."""
+    try:
+        x = float(f_scale)
+    except (TypeError, ValueError):
+        raise FitterError(f"f_scale must be a number, not {f_scale!r}") from None
+    if not (np.isfinite(x) and 1e-10 <= x <= 1e10):
+        raise FitterError(f"f_scale {x:g} is outside [1e-10, 1e10]")
+    return x
+
+
+def _parsed(measurement, model, loss, fix, untie, init=None) -> tuple[Measurement, Model, Loss, dict]:
     """``(valid measurement, Model, Loss, fixed values)``, with the checks that need no guess."""
     if not isinstance(measurement, Measurement):
         raise TypeError("fit() takes a fitter.Measurement (use fitter.load(path))")
     v = measurement.valid()
+    check_measurement(v)
     if isinstance(model, str):
         model = parse_model(model, v.n_channels, tuple(untie))
     loss = LOSSES[loss] if isinstance(loss, str) else loss
     fixed = _parse_fix(model, fix)
+    check_choices(model, fixed, init, untie)
+    if v.n_channels > MAX_CHANNELS:
+        raise FitterError(f"{v.meta.source}: {v.n_channels} channels in one fit; fitter fits at most {MAX_CHANNELS} "
+                          "channels together (spectra with wavelengths are reduced to RGB or fitted band by band: "
+                          "--spectral)")
     n_free = sum(int(np.prod(model.shape_of(p))) for p in model.params if p.name not in fixed)
+    if n_free > MAX_FREE:
+        raise FitterError(f"'{model.spec}' has {n_free} free parameters for {v.n_channels} channels; fitter fits at "
+                          f"most {MAX_FREE} (the solve's memory and time grow with their square)")
     if v.n_samples * v.n_channels < n_free:
         raise FitterError(f"{v.meta.source}: {v.n_samples} valid samples cannot determine {n_free} "
                           f"parameters of '{model.spec}'")
@@ -345,31 +435,19 @@ def _parsed(measurement, model, loss, fix, untie) -> tuple[Measurement, Model, L
 
 def prepare(measurement, model, loss, fix, init, untie, seed, guess=True) -> tuple[Measurement, Model, Loss, Any, dict]:
     """``(valid measurement, Model, Loss, Layout, guess)``: everything a fit needs before solving."""
-    v, model, loss, fixed = _parsed(measurement, model, loss, fix, untie)
+    v, model, loss, fixed = _parsed(measurement, model, loss, fix, untie, init)
     # shapes follow untie; without a data-driven guess (the caller sets the values) the defaults
     guess = model.check_values(initial_guess(model, v, loss, seed=seed) if guess else {})
     user = model.check_values(init or {})
     for name in (init or {}):
-        if name in fixed:
-            raise FitterError(f"'{name}' is given both to --init and to --fix: a fixed parameter has no start")
-        spec = model.param(name)
-        if np.any(user[name] < spec.lower) or np.any(user[name] > spec.upper) or not np.all(np.isfinite(user[name])):
-            raise FitterError(f"initial value of '{name}' = {init[name]} is outside its bounds "
-                              f"[{spec.lower:g}, {spec.upper:g}]")
         guess[name] = user[name]
     fixed_values = model.check_values(fixed)
     for name in fixed:
-        spec = model.param(name)
-        if np.any(fixed_values[name] < spec.lower) or np.any(fixed_values[name] > spec.upper):
-            raise FitterError(f"fixed value of '{name}' = {fixed[name]} is outside its bounds "
-                              f"[{spec.lower:g}, {spec.upper:g}]")
         guess[name] = fixed_values[name]
     for spec in model.params:  # a guess at a bound starts just inside it
         guess[spec.name] = np.clip(guess[spec.name], spec.lower, spec.upper)
     layout = make_layout(model, guess, set(fixed), v.channels)
     return v, model, loss, layout, guess
-
-
 
 
 def model_rho(v: Measurement, model, layout, u, feats=None) -> np.ndarray:
@@ -543,7 +621,8 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     solver_entry = SOLVERS[solver]
     options = options or SolverOptions()
     with stage("initial guess"):
-        v, model, loss, fixed = _parsed(measurement, model, loss, fix, untie)
+        v, model, loss, fixed = _parsed(measurement, model, loss, fix, untie, init)
+        f_scale = check_f_scale(f_scale)
         form = _noise_form(noise, v)
         estimated = form in ("auto", "proportional", "additive")
         feats = padded_features(v)  # shared by every full-data problem and model evaluation below

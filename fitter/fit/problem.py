@@ -246,6 +246,15 @@ def _data_arrays(cos_i, d, w, w_sum, sigma, loss: Loss, has_sigma: bool):
     return td.T, rw.T
 
 
+def _relative(w: np.ndarray) -> np.ndarray:
+    """Weights divided by their mean, computed without underflow (by the largest first)."""
+    top = float(w.max(initial=0.0))
+    if not np.isfinite(top) or top <= 0:
+        raise ValueError("weights must be finite, >= 0 and not all zero")
+    w = w / top
+    return w / w.mean()
+
+
 def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: Layout,
                   robust=None, f_scale=1.0, fine: bool = False, feats: Features | None = None,
                   shapes_only: bool = False) -> Problem:
@@ -268,7 +277,9 @@ def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: La
     if shapes_only:
         td = rw = cast(Any, jax.ShapeDtypeStruct((m.values.shape[1], total), jnp.result_type(float)))
     else:
-        w = np.ones(n) if m.weight is None else np.asarray(m.weight, float)
+        # weights are relative: scaled to mean 1, so that 1e-200 everywhere is no weight at all
+        # (a chi-square scaled by 1e-200 would stop the solver at its first step)
+        w = np.ones(n) if m.weight is None else _relative(np.asarray(m.weight, float))
         if loss.solid_angle and m.solid_angle is not None:
             w = w * np.asarray(m.solid_angle) / np.asarray(m.solid_angle).mean()
         # without sigma the array is never read: a (1, C) stand-in, not a data-sized one to pad and copy

@@ -52,6 +52,38 @@ def dumps_strict(obj, indent=2) -> str:
     return json.dumps(strict_json(obj), indent=indent, allow_nan=False)
 
 
+def _direction_pairs(wi, wo) -> tuple[np.ndarray, np.ndarray]:
+    """``wi``, ``wo`` as (N, 3) unit vectors, or FitterError naming what is wrong."""
+    from ..errors import FitterError
+
+    out = []
+    for name, w in (("wi", wi), ("wo", wo)):
+        try:
+            a = np.atleast_2d(np.asarray(w, float))
+        except (TypeError, ValueError):
+            raise FitterError(f"{name} must be an array of direction vectors, shape (N, 3)") from None
+        if a.ndim != 2 or a.shape[1] != 3:
+            raise FitterError(f"{name} must have shape (N, 3) (or (3,) for one direction), not {np.shape(w)}")
+        length = np.linalg.norm(a, axis=1)
+        if not np.all(np.isfinite(a)) or np.any(length == 0):
+            raise FitterError(f"{name} holds a vector that is not finite or has no length")
+        out.append(a if np.all(np.abs(length - 1.0) < 1e-12) else a / length[:, None])  # unit input: as given
+    if out[0].shape[0] != out[1].shape[0]:
+        raise FitterError(f"wi has {out[0].shape[0]} directions and wo {out[1].shape[0]}: give one wo for each wi")
+    return out[0], out[1]
+
+
+def _unique_keys(pairs):
+    """A JSON object's pairs as a dict, refusing a key given twice (a hand edit whose second value
+    would silently win)."""
+    d = {}
+    for k, v in pairs:
+        if k in d:
+            raise ValueError(f"key '{k}' is given twice in one object")
+        d[k] = v
+    return d
+
+
 def _refuse_constant(name):
     """``NaN`` (written by fitter before its JSON was strict, for an error bar it could not give) is
     read as null; ``Infinity`` is refused."""
@@ -206,7 +238,7 @@ class FitResult:
         except UnicodeDecodeError as e:
             raise InputError(path, f"not UTF-8 text (byte {e.start})") from None
         try:
-            d = json.loads(text, parse_constant=_refuse_constant)
+            d = json.loads(text, parse_constant=_refuse_constant, object_pairs_hook=_unique_keys)
         except json.JSONDecodeError as e:
             raise InputError(path, f"invalid JSON: {e.msg}", line=e.lineno) from None
         except RecursionError:
@@ -297,9 +329,12 @@ class FitResult:
         return "\n".join(lines)
 
     def eval(self, wi, wo) -> np.ndarray:
-        """The fitted BRDF at direction pairs ``wi``, ``wo`` ((N, 3) unit vectors, z-up): (N, C) in 1/sr."""
+        """The fitted BRDF at direction pairs ``wi``, ``wo`` ((N, 3) vectors, z-up; one pair may be
+        given as two (3,) vectors; each vector is normalised): (N, C) in 1/sr.  Anything else (other
+        shapes, unequal counts, a vector that is not finite or has no length) is a FitterError."""
         from ..models.model import parse_model
 
+        wi, wo = _direction_pairs(wi, wo)
         untie = tuple(n for n, p in self.parameters.items() if p.per_channel and n.split(".")[-1] in
                       ("exponent", "rough", "alpha"))
         model = parse_model(self.model, len(self.channels), untie)

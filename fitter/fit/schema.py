@@ -9,7 +9,7 @@ written as ``null`` (see :func:`fitter.fit.result.strict_json`) and read back as
 """
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, Optional, Union
+from typing import Annotated, Literal, Optional, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -100,8 +100,40 @@ class Posterior(_Open):
     noise_scale_log_sigma: dict[str, Num]
 
 
+class Colour(_Open):
+    """``extra.colour``: the colour settings a spectral fit was reduced with (every preset states them)."""
+    space: Text
+    illuminant: Text
+    observer: Union[Text, int]
+    adaptation: Text
+    space_description: Text
+
+
+class Spectral(_Open):
+    method: Text
+    bands: Optional[Annotated[int, Field(ge=1)]] = None
+
+
 class Extra(_Open):
     posterior: Optional[Posterior] = None
+    colour: Optional[Colour] = None
+    spectral: Optional[Spectral] = None
+    preset_fidelity: Optional[list[Text]] = None
+
+
+class Noise(_Open):
+    form: Literal["auto", "proportional", "additive", "sigma", "none"]
+    a: Optional[Annotated[list[Num], Field(max_length=4096)]] = None
+    b: Optional[Annotated[list[Num], Field(max_length=4096)]] = None
+    notes: Optional[list[Text]] = None
+
+
+class Verdict(_Open):
+    grade: Literal["good", "questionable", "inadequate"]
+    reasons: list[Text] = []
+    suggestions: list[Text] = []
+    summary: Text = ""
+    checks: dict[str, Union[NumOrNull, bool, Text]] = {}
 
 
 class Plausibility(_Open):
@@ -141,8 +173,8 @@ class FitJSON(_Closed):
     conventions: dict[str, Union[Text, bool]] = {}
     extra: Optional[Extra] = None
     statistics: Optional[dict[str, NumOrNull]] = None
-    noise: Optional[dict[str, Any]] = None
-    verdict: Optional[dict[str, Any]] = None
+    noise: Optional[Noise] = None
+    verdict: Optional[Verdict] = None
     timings: Optional[Timings] = None
 
 
@@ -204,6 +236,15 @@ def _check_meaning(d: dict, source: str) -> None:
                                   + f", got {n if n is not None else 'one number'}")
         if p["min"] > p["max"]:
             raise FitterError(f"{source}: field parameters.{spec.name}: min > max")
+        # a value outside its bounds (a hand edit: alpha 0 or -0.5, kd 1e308) would reach a preset
+        # as a NaN or a black lobe: the file's bounds and the model's own both hold
+        lo, hi = max(p["min"], spec.lower), min(p["max"], spec.upper)
+        values = p["value"] if isinstance(p["value"], list) else [p["value"]]
+        for j, x in enumerate(values):
+            if not lo <= x <= hi:
+                at = f"[{j}]" if isinstance(p["value"], list) else ""
+                raise FitterError(f"{source}: field parameters.{spec.name}.value{at}: {x:g} is outside its bounds "
+                                  f"[{lo:g}, {hi:g}]")
     corr = d.get("correlation")
     if corr and (len(corr["matrix"]) != len(corr["names"]) or
                  any(len(row) != len(corr["names"]) for row in corr["matrix"])):

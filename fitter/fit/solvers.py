@@ -107,7 +107,28 @@ def compile_ahead(programs) -> None:
             except BaseException as e:  # noqa: BLE001  (the call compiles it itself)
                 done.set_exception(e)
 
-    threading.Thread(target=work, name="fitter compile ahead", daemon=True).start()
+    t = threading.Thread(target=work, name="fitter compile ahead", daemon=True)
+    with _THREADS_LOCK:
+        if not _THREADS:
+            import atexit
+
+            atexit.register(_join_compiles)
+        _THREADS[:] = [x for x in _THREADS if x.is_alive()] + [t]
+    t.start()
+
+
+_THREADS: list[threading.Thread] = []
+_THREADS_LOCK = threading.Lock()
+
+
+def _join_compiles(timeout: float = 120.0) -> None:
+    """At exit, wait for compiles still running on a thread: a daemon thread inside XLA when the
+    interpreter tears down aborts the process ("FATAL: exception not rethrown", SIGABRT), as
+    happened to a caller whose fit failed with an error while its programs compiled."""
+    with _THREADS_LOCK:
+        threads = list(_THREADS)
+    for t in threads:
+        t.join(timeout)
 
 
 def compiled_call(key, fn, *args):

@@ -37,7 +37,23 @@ def save(measurement: Measurement, path, format: str) -> None:
     if fmt.write is None:
         writable = [n for n, f in FORMATS.items() if f.write is not None]
         raise FitterError(f"format '{format}' cannot be written (writable: {', '.join(writable)})")
+    _writable_values(measurement)
     fmt.write(measurement, path)
+
+
+def _writable_values(m: Measurement) -> None:
+    """Refuse to write a table fitter's own readers would refuse (a fit edited to kd = 1e15, a lobe
+    whose peak is beyond any BRDF): values that are not finite, or beyond ``MAX_BRDF``."""
+    import numpy as np
+
+    from ._registry import MAX_BRDF
+
+    v = m.values[m.mask]
+    bad = ~np.isfinite(v) | (np.abs(v) > MAX_BRDF)
+    if bad.any():
+        i, c = (int(x) for x in np.argwhere(bad)[0])
+        raise FitterError(f"the table to write holds {v[i, c]:g} 1/sr (channel {m.channels[c]}): not a finite BRDF "
+                          f"value within {MAX_BRDF:g}, which no reader (fitter's included) accepts")
 
 
 __all__ = ["FORMATS", "Format", "OpticalConstants", "detect", "load", "load_any",

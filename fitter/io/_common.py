@@ -7,6 +7,12 @@ from pathlib import Path
 import numpy as np
 
 GRAZING_COS = 1e-3  # below this cosine a BRDF x cos sample cannot be divided back to a BRDF
+HORIZON_COS = 1e-9  # at or below this cosine a direction is on the horizon: cos(90 deg) is 6e-17, not 0
+
+
+def above_horizon(wi, wo):
+    """True where both directions are above the horizon (theta < 90 deg by more than rounding)."""
+    return (wi[..., 2] > HORIZON_COS) & (wo[..., 2] > HORIZON_COS)
 SEPARATORS = ("\t", ";", ",")
 
 

@@ -28,7 +28,7 @@ import numpy as np
 from .. import geometry
 from ..errors import InputError
 from ..measurement import Measurement, Meta
-from ._common import GRAZING_COS, check_number_text, divide_cosine, is_number, option_float
+from ._common import GRAZING_COS, above_horizon, check_number_text, divide_cosine, is_number, option_float
 from ._registry import Format, register
 
 INPUTS = {"ISOTROPIC_TL_TV_PROJ_DPHI": 3, "COS_TH": 1, "RUSIN_TH_TD_PD": 3}
@@ -138,7 +138,7 @@ def read_alta(path: Path, theta_d: float | str = 0.0, param_in: str | None = Non
         if n_grazing:
             notes.append(f"{n_grazing} samples at grazing view (cos theta_o < {GRAZING_COS})"
                          " cannot be divided by the cosine and are masked")
-    below = (wi[:, 2] <= 0) | (wo[:, 2] <= 0)
+    below = ~above_horizon(wi, wo)
     if below.any():
         mask &= ~below
         notes.append(f"{int(below.sum())} samples below the horizon are masked")

@@ -36,7 +36,7 @@ from .. import geometry
 from ..atomic import atomic_path
 from ..errors import InputError
 from ..measurement import Grid, Measurement, Meta
-from ._common import divide_cosine, option_float
+from ._common import above_horizon, divide_cosine, option_float
 from ._registry import Format, register
 
 PARAMS = {"theta_h_theta_d": ("theta_h", "theta_d"), "stark_2d": ("h_p", "b")}
@@ -76,7 +76,7 @@ def slice_directions(param, shape, x_range, y_range, phi_d=np.pi / 2, theta_h_ma
         hz = np.sqrt(np.clip(1.0 - s, 0.0, None))
         wi = np.stack([X, -Y, hz], -1)
         wo = np.stack([X, Y, hz], -1)
-    valid &= (wi[..., 2] > 0) & (wo[..., 2] > 0)
+    valid &= above_horizon(wi, wo)
     return wi.reshape(-1, 3), wo.reshape(-1, 3), valid.reshape(-1), (x, y)
 
 

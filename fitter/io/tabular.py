@@ -31,7 +31,7 @@ import numpy as np
 from .. import geometry
 from ..errors import InputError
 from ..measurement import Measurement, Meta
-from ._common import check_number_text, divide_cosine, is_number, sniff_separator
+from ._common import above_horizon, check_number_text, divide_cosine, is_number, sniff_separator
 from ._registry import Format, register
 
 QUANTITIES = {"brdf": "none", "brdf*cos_o": "cos_o", "brdf*cos_i": "cos_i"}
@@ -179,8 +179,9 @@ def _directions(path, col, meta_kv, header_line, lines):
                 raise InputError(path, f"{shown:g} is more than two turns ({720 if unit == 'deg' else '4 pi'}) "
                                        "from 0: not an azimuth", line=lines[r], field=name)
     n = len(ang["theta_i"][0])
-    phi_i = ang.get("phi_i", (np.zeros(n),))[0]
-    phi_o = ang.get("phi_o", (np.full(n, np.pi),))[0]
+    # azimuths wrapped into one turn first, so that phi and phi +- 360 deg give the same directions
+    phi_i = _one_turn(col, ang["phi_i"]) if "phi_i" in ang else np.zeros(n)
+    phi_o = _one_turn(col, ang["phi_o"]) if "phi_o" in ang else np.full(n, np.pi)
     wi = geometry.spherical_to_vector(ang["theta_i"][0], phi_i)
     wo = geometry.spherical_to_vector(ang["theta_o"][0], phi_o)
     return wi, wo, used
@@ -253,6 +254,15 @@ def _check_channel_names(path, channels, header_line):
                                    f"'{close[0]}'?", line=header_line, field=c)
 
 
+def _one_turn(col: dict, angle: tuple) -> np.ndarray:
+    """An azimuth column in radians, wrapped into [0, 2 pi) in the file's own unit (degrees wrap
+    exactly where the file wrote them: 390 and 30 are one number after it)."""
+    _, name, unit = angle
+    if unit == "deg":
+        return np.radians(np.mod(col[name], 360.0))
+    return np.mod(col[name], 2 * np.pi)
+
+
 def _cosine(path, meta_kv, wi, wo, values, sigma):
     """``(stored cosine, values, sigma, mask, notes)``: BRDF x cos divided back to the BRDF."""
     quantity = meta_kv.get("quantity", "brdf").replace(" ", "").lower()
@@ -260,7 +270,7 @@ def _cosine(path, meta_kv, wi, wo, values, sigma):
         raise InputError(path, f"'# quantity: {quantity}' must be one of {', '.join(QUANTITIES)}",
                          field="quantity")
     stored = QUANTITIES[quantity]
-    mask = (wi[:, 2] > 0) & (wo[:, 2] > 0)
+    mask = above_horizon(wi, wo)
     notes = []
     if stored != "none":
         values, sigma, mask, n_grazing = divide_cosine(values, (wo if stored == "cos_o" else wi)[:, 2], mask, sigma)

@@ -188,12 +188,18 @@ def _normalise(spec: str) -> str:
     return re.sub(r"\s+", "", spec.strip().lower())
 
 
+MAX_TERMS = 6
+
+
 def parse_model(spec: str, n_channels: int = 3, untie: tuple[str, ...] = ()) -> Model:
     """Build a :class:`Model` from its spec string (see the module docstring)."""
     s = _normalise(spec)
     if not s:
         raise FitterError("empty model spec")
     terms_src = s.split("+")
+    if len(terms_src) > MAX_TERMS:
+        raise FitterError(f"model '{spec[:80]}': {len(terms_src)} terms; fitter fits at most {MAX_TERMS} "
+                          "(each lobe adds parameters, and the solve grows with their square)")
     n_spec = 0
     parsed = []
     for src in terms_src:
@@ -225,5 +231,9 @@ def parse_model(spec: str, n_channels: int = 3, untie: tuple[str, ...] = ()) -> 
     for u in untie:
         if u not in names:
             raise UnknownNameError(f"parameter of model '{s}' (for untie)", u, names)
+        if next(p for p in params if p.name == u).per_channel:
+            shared = [p.name for p in params if not p.per_channel]
+            raise FitterError(f"'{u}' has one value per channel already; untie takes a shared shape parameter"
+                              f" ({', '.join(shared) or 'this model has none'})")
     params = tuple(replace(p, per_channel=True) if p.name in untie else p for p in params)
     return Model(s, tuple(terms), int(n_channels), params)

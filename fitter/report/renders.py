@@ -105,9 +105,11 @@ def _pairs(mi, values: _Values) -> np.ndarray:
     key = _scene_key(mi)
     if key in _PAIRS:
         return _PAIRS[key]
-    from ..cache import enable
+    from ..cache import location, prepare
 
-    folder = enable()  # the release folder, when it is the user's own and private
+    folder = location()
+    if folder is not None and prepare(folder) is not None:
+        folder = None  # not the user's own and private: pairs others may write are not the scene's
     path = folder / "renders" / f"pairs-{key}.npy" if folder is not None else None
     pairs = None
     if path is not None and path.is_file():

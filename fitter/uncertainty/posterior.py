@@ -145,6 +145,24 @@ def _log_prob(problem, X, lo, hi, log, scale, M):
 
 
 @x64
+def check_samplable(v: Measurement, result: FitResult) -> None:
+    """Refuse, before any sampling, a posterior that has nothing to sample: no degrees of freedom
+    left (the noise scale is then unknown), or data the fit reproduces exactly (a width of zero:
+    emcee's walkers cannot even be spread)."""
+    n_par = sum(int(np.size(p.value)) for p in result.parameters.values() if p.vary)
+    n_res = v.n_samples * v.n_channels
+    if n_res <= n_par:
+        raise FitterError(f"uncertainty mcmc: {n_res} residuals for {n_par} parameters leave no degrees of freedom, "
+                          "so the noise, and with it the posterior's width, is unknown")
+    chi = (result.statistics or {}).get("chisqr")
+    err = [x for p in result.parameters.values() if p.vary and p.stderr is not None
+           for x in np.ravel(np.asarray(p.stderr, float)) if np.isfinite(x)]
+    if (chi is not None and np.isfinite(chi) and chi <= 1e-20) or (err and max(err) <= 1e-12 * max(
+            1e-300, max(abs(x) for p in result.parameters.values() for x in np.ravel(np.asarray(p.value, float))))):
+        raise FitterError("uncertainty mcmc: the model reproduces the data exactly (noise-free data), so the "
+                          "posterior has no width to sample; the standard errors say the same")
+
+
 def sample_posterior(measurement: Measurement, result: FitResult, walkers: int = 32, steps: int = 2000,
                      seed: int = 0, reduce: int = 16384, chain_path=None, progress: bool = True,
                      block: int = 100, adapt: int | None = None) -> Posterior:
@@ -163,6 +181,7 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
                   in ("exponent", "rough", "alpha"))
     v, model, loss, layout, _ = prepare(measurement, result.model, result.loss, fix, None, untie, seed,
                                         guess=False)
+    check_samplable(v, result)
     opt = {n: np.asarray(p.value, float) for n, p in result.parameters.items()}
     v = noise_weighted(v, model, result, opt)
     layout = type(layout)(**{**layout.__dict__, "values": {**layout.values, **opt}})
