@@ -137,11 +137,15 @@ def test_fix_init_untie_and_bound_warnings():
     assert_recovered(r, {"kd": truth["kd"], "ks": truth["ks"]}, 1e-7)
     u = fit(m, spec, loss="l2", untie=("exponent",))
     np.testing.assert_allclose(u.parameters["exponent"].value, [60, 60, 60], rtol=1e-6)
-    # kd pinned at its bound by the data: reported, not silently printed
+    # kd held at its bound by the data (they have no diffuse part): an answer with a one-sided
+    # limit, stated where the values are, not a warning
     black = scattered_measurement("blinn-phong-normalized", {"ks": truth["ks"], "exponent": truth["exponent"]},
                                   n=1500, seed=2)
     b = fit(black, spec, loss="l2")
-    assert any("kd[R] ended at its lower bound" in w for w in b.warnings)
+    held = b.constrained()
+    assert {"kd[R]", "kd[G]", "kd[B]"} <= set(held) and not any("bound" in w for w in b.warnings)
+    assert all(0 < held[f"kd[{c}]"]["one_sided_95"] < 0.01 for c in "RGB")
+    assert "which the data favour: at most" in b.report()
     with pytest.raises(FitterError, match="unknown parameter of model .* 'alpah'"):
         fit(m, spec, fix={"alpah": 0.1})
     with pytest.raises(FitterError, match="outside its bounds"):

@@ -11,7 +11,8 @@ linearised error along a ridge is small and wrong.
 
 * how many samples the fit misses by more than a factor of 2 (where the datum stands clear of
   the noise floor: ``rho_d > 3 a``, the additive part of the noise, or ``3 sigma`` with a file's
-  own sigma), and the relative RMS error;
+  own sigma), and the typical error there: the median and 90th percentile of
+  ``|log(rho_d / rho_m)|`` (a median beyond 41%, half of log 2, is a misfit);
 * systematic structure: the standardised residuals averaged over 8 x 8 cells of
   ``(sqrt(theta_h), theta_d)`` (MERL's spacing); the share of the residual variance those cell
   means explain, beyond what noise alone gives, says whether a lobe is missing (noise alone
@@ -148,6 +149,12 @@ def measure(v, rho_m, feats=None, floor=None) -> dict:
     n_clear = int(clear.sum())
     off = (ratio > OFF_BY) | (ratio < 1.0 / OFF_BY)  # |log ratio| > log 2
     out: dict = {"n_clear": n_clear, "off_by": float(np.count_nonzero(off & clear) / n_clear) if n_clear else 0.0}
+    # the error a user can read: |log(data / fit)| where the datum clears the noise floor (a
+    # relative RMS over every sample is ruled by the darkest bins, which are noise: 1.29e+03)
+    picked = ratio[clear]
+    picked = picked[::max(1, picked.size // LOG_SAMPLES)]  # evenly strided: quantiles to about 0.3%
+    logs = np.abs(np.log(picked))
+    out["log_error"] = (float(np.median(logs)), float(np.quantile(logs, 0.9))) if logs.size else (np.nan, np.nan)
 
     th, td, ti, to = _angles(v, feats)
     ih = np.clip((np.sqrt(th / (np.pi / 2)) * 8).astype(int), 0, 7)
@@ -178,6 +185,7 @@ def measure(v, rho_m, feats=None, floor=None) -> dict:
     return out
 
 
+LOG_SAMPLES = 200_000  # samples the typical error is computed from
 MIN_DOF = 10  # residuals beyond the parameters below which no check here means anything
 NO_INFORMATION = 10.0  # median sigma over the channel's peak: the data say nothing
 
@@ -197,10 +205,11 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
         reasons.append(("inadequate", f"{100 * frac:.0f}% of the samples are off by more than {OFF_BY:g}x"))
     elif n_clear and frac > 0.03:
         reasons.append(("questionable", f"{100 * frac:.1f}% of the samples are off by more than {OFF_BY:g}x"))
-    rel = float(metrics.get("relative", np.nan))
-    checks["relative_rms"] = rel
-    if np.isfinite(rel) and rel > 1.0:
-        reasons.append(("inadequate", f"relative RMS error {rel:.3g}"))
+    med, p90 = mz.get("log_error", (np.nan, np.nan))
+    checks["log_error_median"], checks["log_error_p90"] = med, p90
+    if np.isfinite(med) and med > np.log(OFF_BY) / 2:
+        reasons.append(("inadequate", f"the fit is off by {100 * np.expm1(med):.0f}% for the median sample clear "
+                                      f"of the noise ({100 * np.expm1(p90):.0f}% at the 90th percentile)"))
 
     structure, worst = mz["structure"], mz["worst"]
     checks["structure_fraction"] = structure
@@ -259,15 +268,17 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
     if not converged:
         reasons.append(("questionable", "the solver did not converge"))
     if at_bound:
-        reasons.append(("questionable", "parameters ended at a bound"))
+        reasons.append(("questionable", "parameters ended at a bound the cost falls away from (a trap)"))
     if undetermined:
         reasons.append(("questionable", "some parameters are not determined by the data"))
     levels = {lvl for lvl, _ in reasons}
     grade = "inadequate" if "inadequate" in levels else "questionable" if levels else "good"
     suggestions = list(dict.fromkeys(extra_advice + (_suggest(model) if misfit else [])))
     texts = [t for _, t in sorted(reasons, key=lambda r: r[0] != "inadequate")]
+    typical = (f" (typical error {100 * np.expm1(med):.1f}%, 90th percentile {100 * np.expm1(p90):.1f}%, where "
+               "the data clear the noise)") if np.isfinite(med) else ""
     if grade == "good":
-        summary = "the fit matches the data to within the estimated noise"
+        summary = "the fit matches the data to within the estimated noise" + typical
     else:
         summary = (f"fit is {grade.upper() if grade == 'inadequate' else grade}: " + "; ".join(texts)
                    + (f"; try: {'; '.join(suggestions)}" if suggestions else ""))

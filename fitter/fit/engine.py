@@ -22,6 +22,7 @@ from ..models.albedo import plausibility
 from ..models.model import Model, parse_model
 from ..settings import DEFAULT_LOSS, DEFAULT_MODEL, DEFAULT_NOISE, DEFAULT_SOLVER  # noqa: E402  (one source)
 from ..timing import stage
+from . import basins as basins_mod
 from . import noise as noise_model
 from . import transforms
 from .adequacy import assess, identifiability, measure
@@ -134,6 +135,48 @@ def statistics(problem, cost: float, n_resid: int, nvarys: int, sigma, noise_par
             "aic": neg2ll + 2 * k, "bic": neg2ll + k * math.log(max(n_resid, 1)), "k": k}
 
 
+ONE_SIDED_95 = 1.6448536269514722 ** 2  # delta chi-square of a one-sided 95% limit
+
+
+def bound_checks(problem, layout, u, cost: float, nfree: int) -> dict[int, dict]:
+    """For each element of ``u`` at a bound: whether the data favour the bound (the cost rises
+    as the element moves inward by 1e-3 of its range: a constrained optimum, an answer) and, if
+    so, the one-sided 95% limit inward: where the cost has risen by ``1.645^2 / 2`` times the
+    reduced chi-square, with the other parameters held at their values (a conditional limit,
+    narrower than a profile's; 16 bisections of its logarithm).  An element the cost falls away from is a trap."""
+    u = np.asarray(u, float)
+    out = {}
+    scale = 2.0 * cost / max(nfree, 1)  # the reduced chi-square: 1 where the weights are the noise
+    target = 0.5 * ONE_SIDED_95 * scale
+    for j in np.flatnonzero(transforms.at_bound(u)):
+        lo, hi, log = layout.lo[j], layout.hi[j], bool(layout.log[j])
+        edge, other = (lo, hi) if u[j] < 0 else (hi, lo)
+        a, b = (np.log(edge), np.log(other)) if log else (edge, other)
+
+        def value(t, a=a, b=b, log=log):
+            x = a + t * (b - a)
+            return float(np.exp(x)) if log else float(x)
+
+        def rise(t, j=j, lo=lo, hi=hi, log=log):
+            w = u.copy()
+            w[j] = float(transforms.to_unbounded(value(t), lo, hi, log))
+            return float(cost_jit(problem, w)) - cost
+
+        first = rise(1e-3)
+        entry = {"bound": float(edge), "favoured": bool(first >= -1e-12 * max(abs(cost), 1.0))}
+        if entry["favoured"]:
+            t_lo, t_hi = 1e-9, 1.0
+            if rise(t_hi) < target:
+                entry["limit"] = float(other)
+            else:
+                for _ in range(16):
+                    mid = np.sqrt(t_lo * t_hi)
+                    t_lo, t_hi = (mid, t_hi) if rise(mid) < target else (t_lo, mid)
+                entry["limit"] = value(t_hi)
+        out[int(j)] = entry
+    return out
+
+
 def _finish(measurement, model, loss, solver_name, layout, problem, out, init_values, robust,
             command, extra_warnings=(), noise_form="none", noise_est=None, source=None,
             data_sha256=None) -> FitResult:
@@ -184,6 +227,8 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
             warnings.append(f"standard errors: the residuals' variance is not uniform (the homoscedastic estimate "
                             f"differs from the reported robust one by {ratio[0]:.2f}x for {label}); --noise auto "
                             "would weight the samples by their noise")
+    checked = bound_checks(problem, layout, u, cost, n_resid - int(free.sum()))
+    constrained: list[dict] = []
     params = {}
     for spec in model.params:
         if spec.name in layout.slices:
@@ -196,9 +241,17 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
                 if flag:
                     lab = layout.names[a + j]
                     edge = spec.lower if flag < 0 else spec.upper
+                    check = checked.get(a + j, {"favoured": False})
+                    if check["favoured"]:
+                        side = "at most" if flag < 0 else "at least"
+                        constrained.append({"name": lab, "bound": float(edge), "one_sided_95": check["limit"],
+                                            "text": f"{lab} is at its {'lower' if flag < 0 else 'upper'} bound "
+                                                    f"{edge:g}, which the data favour; {side} "
+                                                    f"{check['limit']:.4g} at 95% (one-sided, the others held)"})
+                        continue
                     warnings.append(f"parameter {lab} ended at its {'lower' if flag < 0 else 'upper'} "
-                                    f"bound {edge:g}: the data push it beyond the model's range, "
-                                    "so its value and error bar are not meaningful")
+                                    f"bound {edge:g} although the cost falls inside it (a trap, not an "
+                                    "optimum): its value and error bar are not meaningful")
             det = bool(ident.determined[a:b].all())
             trade = tuple(dict.fromkeys(t for j in range(a, b) for t in ident.partners[j]))
             params[spec.name] = ParameterResult(spec.name, np.asarray(val).tolist(), np.asarray(se).tolist(),
@@ -225,8 +278,9 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     n_noise = noise_est.n_params if noise_est is not None else 0
     stats = statistics(problem, cost, n_resid, nvarys, v.sigma if weighted else None, n_noise)
     noise_json = _noise_json(noise_form, noise_est, v)
+    trapped = any(not checked[j]["favoured"] for j in checked)
     verdict = assess(v, rho_m, model, noise_form, noise_est, stats, met, out.converged,
-                     (bounds != 0).any(), not ident.determined.all(), measured=measured())
+                     trapped, not ident.determined.all(), measured=measured())
     if verdict["grade"] != "good":
         warnings.append(verdict["summary"])
     data = {"path": v.meta.source, "format": v.meta.format, "samples": v.n_samples,
@@ -247,7 +301,7 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
         correlation={"names": list(layout.names), "matrix": np.round(corr, 6).tolist()},
         warnings=tuple(warnings), plausibility=pl.to_json(),
         conventions=conventions(model, v.meta.colour_space), statistics=stats, noise=noise_json,
-        verdict=verdict)
+        verdict=verdict, extra={"constrained": constrained} if constrained else {})
 
 
 def _compile_ahead(data, model, loss, layout, robust, f_scale, feats, options, u0, solve: bool) -> None:
@@ -339,15 +393,15 @@ def check_measurement(v: Measurement) -> None:
     where = v.meta.source
     for name in ("wi", "wo", "values"):
         a = getattr(v, name)
-        bad = ~np.isfinite(a)
-        if bad.any():
+        if not np.isfinite(np.sum(a)):  # one pass, no mask; the sample is looked for only on failure
             raise FitterError(f"{where}: {name} holds a value that is not a finite number (sample "
-                              f"{int(np.argwhere(bad)[0][0])}); mask the samples that are not data")
+                              f"{int(np.argwhere(~np.isfinite(a))[0][0])}); mask the samples that are not data")
     for name in ("wi", "wo"):
-        norm = np.linalg.norm(getattr(v, name), axis=1)
-        if v.n_samples and not np.all(np.abs(norm - 1.0) < 1e-6):
-            raise FitterError(f"{where}: {name} must hold unit vectors (sample {int(np.argmax(np.abs(norm - 1.0)))} "
-                              f"has length {norm[np.argmax(np.abs(norm - 1.0))]:.6g})")
+        off = np.abs(np.einsum("ij,ij->i", getattr(v, name), getattr(v, name)) - 1.0)  # |w|^2 - 1
+        if v.n_samples and not off.max() < 2e-6:
+            i = int(np.argmax(off))
+            raise FitterError(f"{where}: {name} must hold unit vectors (sample {i} has length "
+                              f"{np.sqrt(off[i] + 1.0):.6g})")
     if v.sigma is not None:
         bad = ~np.isfinite(v.sigma) | (v.sigma < SIGMA_RANGE[0]) | (v.sigma > SIGMA_RANGE[1])
         if bad.any():
@@ -640,7 +694,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
                             (sub, np.zeros((coarse_starts, sub.layout.size))))])
         v, model, loss, layout, guess = prepare(v, model, loss, fix, init, untie, seed)
     digest = _in_background(v.sha256)  # 0.08 s of hashing for a full table, beside the solves
-    u0 = start_point(layout, guess)
+    u0 = u_guess = start_point(layout, guess)
     # the errors' pass, and the full solve where it will certainly run (more samples than the coarse
     # subsample), compile on another thread meanwhile (after the guess: beside it, with the coarse
     # solve's compile, three threads shared two cores, and a cold fit took longer); a small fit's
@@ -682,17 +736,39 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     else:
         problem, out = solve(data, u0)
     iterations = out.iterations
-    if estimated:  # iteratively reweighted: refit while the noise estimate moves the weights by > 10%
+
+    def reweighted(data, est, problem, out, iterations):
+        """Iteratively reweighted: refit while the noise estimate moves the weights by > 10%."""
         for _ in range(2):
             with stage("noise model"):
                 new_data, new_est, rho = weight_by_noise(v, model, layout, out.u, form, seed, feats)
-            assert est is not None  # estimated: the first estimate exists
             if not noise_model.changed(est, new_est, rho):
-                est = new_est
-                break
+                return data, new_est, problem, out, iterations
             data, est = new_data, new_est
             problem, out = solve(data, out.u)
             iterations += out.iterations
+        return data, est, problem, out, iterations
+
+    basins = None
+    if estimated:
+        assert est is not None  # estimated: the first estimate exists
+        data, est, problem, out, iterations = reweighted(data, est, problem, out, iterations)
+        corner = basins_mod.cornered(model, layout, out.u)
+        if corner:  # other basins, chosen among by the profiled likelihood (fitter.fit.basins)
+            candidates = [("default start", (data, est, problem, out, iterations))]
+            with stage("other basins") as st:
+                _, plain = solve(dataclasses.replace(v, sigma=None), u_guess)
+                starts_alt = [("start from the unweighted optimum", plain.u)]
+                scanned = basins_mod.scan_start(v, model, layout, out.u, corner, seed)
+                if scanned is not None:
+                    starts_alt.append(("start from a per-channel Fresnel scan", scanned))
+                for name, u_s in starts_alt:
+                    d_s, est_s, _ = weight_by_noise(v, model, layout, u_s, form, seed, feats)
+                    candidates.append((name, reweighted(d_s, est_s, *solve(d_s, u_s), iterations + plain.iterations)))
+                state, basins = basins_mod.choose(candidates, v, model, layout,
+                                                  lambda u: model_rho(v, model, layout, u, feats), form, seed)
+                data, est, problem, out, iterations = state
+                st["detail"] = f"{len(candidates)} starts; {basins['chosen']} won"
     if starts > 1:
         rng = np.random.default_rng(seed)
         best_cost = _cost(problem, out)
@@ -709,7 +785,11 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
                          noise_form=form, noise_est=est, source=source_sha256, data_sha256=digest)
     if starts > 1:
         result = dataclasses.replace(result, solver={**result.solver, "starts": starts})
+    if basins is not None:
+        result = dataclasses.replace(result, solver={**result.solver, "basins": basins})
     return result
+
+
 
 
 @x64

@@ -224,6 +224,19 @@ def provisional(values) -> NoiseEstimate:
                          ("provisional weights for the first solve",))
 
 
+def profiled_nll(values, model_values, form: str = "auto", seed: int = 0) -> float:
+    """The Gaussian negative log-likelihood of the data at the model values with the noise
+    parameters at their maximum-likelihood estimate for those residuals (``sum(log var + e^2 /
+    var) / 2`` over the estimate's samples, constants dropped).  One number for comparing
+    candidate optima of one data set under one noise form: unlike each candidate's own weighted
+    cost, it cannot be lowered by a misfit that inflates its own noise estimate (a channel's
+    proportional part grown to excuse the samples it misses pays for it in ``log var``)."""
+    d, m = _drawn(seed, np.asarray(values, float), np.asarray(model_values, float))
+    est = estimate(d - m, m, form, seed)
+    var = np.maximum(est.sigma(m) ** 2, 1e-300)
+    return float(0.5 * np.sum(np.log(var) + (d - m) ** 2 / var))
+
+
 def changed(old: NoiseEstimate, new: NoiseEstimate, rho, tol: float = 0.1) -> bool:
     """Whether the sigma the two estimates give at ``rho`` differ by more than ``tol`` anywhere.
 

@@ -262,6 +262,10 @@ class FitResult:
                  f"    solver             = {s['name']}: {s['message']}",
                  f"    iterations         = {s['iterations']}",
                  f"    time               = {s['seconds']:.3f} s run + {s.get('compile_seconds', 0):.2f} s compile"]
+        b = s.get("basins")
+        if isinstance(b, dict) and b.get("chosen"):
+            lines.append(f"    starts             = {b['chosen']} won by {b.get('margin', float('nan')):.4g} in "
+                         f"-log L ({b.get('why', '')})")
         st = self.statistics or {}
         if st:
             lines += [f"    data points        = {st.get('ndata')}",
@@ -280,6 +284,7 @@ class FitResult:
         for k, v in self.metrics.items():
             lines.append(f"    {k:<18} = {v:.6g}")
         lines.append("[[Variables]]")
+        held = self.constrained()
         for n, p in self.parameters.items():
             vals = np.atleast_1d(np.asarray(p.value, float))
             errs = None if p.stderr is None else np.atleast_1d(np.asarray(p.stderr, float))
@@ -289,7 +294,11 @@ class FitResult:
                 if not p.vary:
                     lines.append(f"    {lab + ':':<16} {v:.6g} (fixed)")
                     continue
-                if not p.determined:
+                if lab in held:
+                    c = held[lab]
+                    side = "at most" if c["one_sided_95"] >= c["bound"] else "at least"
+                    txt = f"{v:.6g} (at its bound, which the data favour: {side} {c['one_sided_95']:.4g} at 95%, one-sided)"
+                elif not p.determined:
                     own = [t for t in p.tradeoff if not p.per_channel or t.endswith(f"[{self.channels[i]}]")]
                     txt = f"{v:.6g} (not determined: trades off with {', '.join(own or p.tradeoff) or 'others'})"
                 elif errs is not None and np.isfinite(errs[i]):
@@ -327,6 +336,12 @@ class FitResult:
         for w in self.warnings:
             lines.append(f"warning: {w}")
         return "\n".join(lines)
+
+    def constrained(self) -> dict[str, dict]:
+        """``{element label: {"bound", "one_sided_95", "text"}}`` for each element at a bound the
+        data favour (a constrained optimum: an answer, not a warning)."""
+        rows = (self.extra or {}).get("constrained") or []
+        return {r["name"]: r for r in rows if isinstance(r, dict) and "name" in r}
 
     def eval(self, wi, wo) -> np.ndarray:
         """The fitted BRDF at direction pairs ``wi``, ``wo`` ((N, 3) vectors, z-up; one pair may be

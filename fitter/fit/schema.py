@@ -114,8 +114,16 @@ class Spectral(_Open):
     bands: Optional[Annotated[int, Field(ge=1)]] = None
 
 
+class Constrained(_Closed):
+    name: Text
+    bound: Num
+    one_sided_95: Num
+    text: Text
+
+
 class Extra(_Open):
     posterior: Optional[Posterior] = None
+    constrained: Optional[Annotated[list[Constrained], Field(max_length=4096)]] = None
     colour: Optional[Colour] = None
     spectral: Optional[Spectral] = None
     preset_fidelity: Optional[list[Text]] = None

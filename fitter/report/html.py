@@ -91,7 +91,10 @@ def param_rows(result) -> str:
         post = p.posterior or {}
         med, lo, hi = (_values(post.get(k)) for k in ("median", "p16", "p84"))
         bound = ""
-        if p.at_bound and any(p.at_bound):
+        held = [c for c in result.constrained().values() if c["name"] == name or c["name"].startswith(name + "[")]
+        if held:
+            bound = " (" + "; ".join(c["text"] for c in held) + ")"
+        elif p.at_bound and any(p.at_bound):
             bound = " (at a bound)"
         if p.vary and not p.determined:
             bound += f" (not determined: trades off with {', '.join(p.tradeoff) or 'others'})"

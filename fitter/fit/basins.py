@@ -1,0 +1,134 @@
+"""Other basins of a conductor's Fresnel term, and the one criterion that chooses between them.
+
+``ks F(eta, k)`` has near-degenerate basins per channel: a scaled perfect mirror (eta at its lower
+bound, k at its upper: F = 1 everywhere, ``ks`` = the reflectivity) and a high-index dielectric (k
+at 0) both match a metal's normal-incidence colour and miss only its edge tint towards grazing
+angles.  Under noise weights estimated from the residuals such a misfit excuses itself: the
+channel's proportional noise grows and its grazing samples lose their weight, so its own weighted
+cost is lower than the truth's (on the issue's metal 8,801 against 8,949), while its chi-square
+under the true noise is 2.5 times the truth's.
+
+So where a fit ends with a conductor channel's eta or k at a bound (:func:`cornered`), the fit is
+started again from other basins (:func:`candidate_starts`: the unweighted optimum, and a start
+whose cornered channels take the best (reflectivity, edge tint) of a grid, Gulbrandsen 2014,
+scored channel by channel on the coarse subsample), each reweighted as the default start was,
+and the candidates are compared by one number that a misfit cannot lower:
+:func:`fitter.fit.noise.profiled_nll`, the Gaussian likelihood with the noise parameters at their
+maximum for each candidate's residuals.  The result's ``solver.basins`` says which won and by how
+much.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .. import geometry
+from ..models.fresnel import fresnel_complex, gulbrandsen_to_nk
+from ..models.model import Model
+from . import noise as noise_model
+from . import transforms
+
+GRID_R = np.linspace(0.05, 0.97, 12)  # reflectivity (normal-incidence F)
+GRID_G = np.linspace(0.02, 0.98, 9)  # edge tint
+SCAN_SAMPLES = 16384
+SHORTLIST = 4  # grid points (closest by relative least squares) whose likelihood is computed
+
+
+def _conductor_term(model: Model):
+    """The model's one conductor-Fresnel term when it has exactly one specular lobe, else None."""
+    specular = [t for t in model.terms if t.lobe.specular]
+    if len(specular) != 1 or specular[0].fresnel is None or specular[0].fresnel.name != "fresnel":
+        return None
+    return specular[0]
+
+
+def cornered(model: Model, layout, u) -> list[int]:
+    """The channels whose conductor Fresnel ended with eta or k at a bound (either end)."""
+    at = transforms.at_bound(np.asarray(u))
+    out: set[int] = set()
+    for t in model.terms:
+        if t.fresnel is None or t.fresnel.name != "fresnel":
+            continue
+        for name in (t.prefix + "eta", t.prefix + "k"):
+            if name in layout.slices:
+                a, b = layout.slices[name]
+                out |= {j for j in range(b - a) if at[a + j] != 0}
+    return sorted(out)
+
+
+def scan_start(v, model: Model, layout, u, channels: list[int], seed: int = 0):
+    """``u`` with each of ``channels`` given the best (eta, k) of the (reflectivity, edge tint) grid
+    and its kd, ks solved for it (non-negative least squares, relative weights), the closest few by
+    those weights scored by the channel's profiled likelihood on a subsample; None when the model has no single conductor
+    lobe.  The lobe's shape stays the fit's: ``S = rho_spec / F`` is its Fresnel-free part."""
+    term = _conductor_term(model)
+    if term is None or not channels:
+        return None
+    sub = v.subsample(SCAN_SAMPLES, seed)
+    values = layout.unpack(np.asarray(u, float))
+    pre = term.prefix
+    diffuse = "kd" in values
+    spec_only = {**values, **({"kd": np.zeros_like(values["kd"])} if diffuse else {}), pre + "ks": np.ones_like(values[pre + "ks"])}
+    others = {**spec_only, pre + "ks": np.zeros_like(values[pre + "ks"])}
+    rest = np.asarray(model(others, sub.wi, sub.wo))  # every other term (a lobe without a Fresnel)
+    spec = np.asarray(model(spec_only, sub.wi, sub.wo)) - rest
+    h = geometry.half_vector(sub.wi, sub.wo)
+    cos_d = np.clip(np.sum(sub.wi * h, axis=1), 1e-6, 1.0)
+    r, g = (x.ravel() for x in np.meshgrid(GRID_R, GRID_G))
+    eta_c, k_c = gulbrandsen_to_nk(r, g)
+    new = {n: np.array(x, float, copy=True) for n, x in values.items()}
+    for c in channels:
+        f_fit = np.asarray(fresnel_complex(cos_d, values[pre + "eta"][c], values[pre + "k"][c]))
+        shape = spec[:, c] / np.maximum(f_fit, 1e-12)
+        y = sub.values[:, c] - rest[:, c]
+        w = 1.0 / (0.05 * np.abs(sub.values[:, c]) + 0.01 * np.median(np.abs(sub.values[:, c])) + 1e-300)
+        basis = shape[:, None] * np.asarray(fresnel_complex(cos_d[:, None], eta_c[None, :], k_c[None, :]))
+        amps = [_nonnegative(y, basis[:, m], w, diffuse) for m in range(basis.shape[1])]
+        kd_m, ks_m = (np.array(x) for x in zip(*amps, strict=True))
+        fitted = kd_m[None, :] / np.pi + ks_m[None, :] * basis
+        sse = np.einsum("n,nm->m", w * w, (y[:, None] - fitted) ** 2)  # relative weights: the shortlist
+        best = (np.inf, 0)
+        for m in np.argsort(sse)[:SHORTLIST]:  # the likelihood decides among the closest few
+            score = noise_model.profiled_nll(sub.values[:, c:c + 1], (fitted[:, m] + rest[:, c])[:, None], "auto", seed)
+            if score < best[0]:
+                best = (score, int(m))
+        m = best[1]
+        kd, ks = float(kd_m[m]), float(ks_m[m])
+        new[pre + "eta"][c], new[pre + "k"][c] = eta_c[m], k_c[m]
+        new[pre + "ks"][c] = ks
+        if diffuse:
+            new["kd"][c] = kd
+    for spec_ in model.params:  # kept inside the bounds, off them
+        if spec_.name in layout.slices:
+            new[spec_.name] = np.clip(new[spec_.name], spec_.lower, spec_.upper)
+    return transforms.to_unbounded(np.concatenate([np.ravel(new[n]) for n in layout.slices]),
+                                   layout.lo, layout.hi, layout.log).clip(-6.0, 6.0)
+
+
+def _nonnegative(y, b, w, diffuse: bool) -> tuple[float, float]:
+    """``(kd, ks) >= 0`` minimising ``sum w^2 (y - kd/pi - ks b)^2`` (kd = 0 without a diffuse term)."""
+    wb, wy = w * b, w * y
+    if not diffuse:
+        return 0.0, max(float(wb @ wy) / max(float(wb @ wb), 1e-300), 1e-8)
+    wd = w / np.pi
+    A = np.array([[wd @ wd, wd @ wb], [wd @ wb, wb @ wb]])
+    rhs = np.array([wd @ wy, wb @ wy])
+    try:
+        kd, ks = np.linalg.solve(A, rhs)
+    except np.linalg.LinAlgError:
+        kd, ks = -1.0, -1.0
+    if kd >= 0 and ks > 0:
+        return float(kd), float(ks)
+    ks_only = max(float(rhs[1]) / max(float(A[1, 1]), 1e-300), 1e-8)  # kd at 0
+    return 0.0, ks_only
+
+
+def choose(candidates: list[tuple[str, tuple]], v, model, layout, rho_of, form: str, seed: int):
+    """The candidate (``(name, fit state)``, the state's 4th element the solver output) with the
+    lowest profiled negative log-likelihood, and the ``solver.basins`` record."""
+    nll = [noise_model.profiled_nll(v.values, rho_of(state[3].u), form, seed) for _, state in candidates]
+    won = int(np.argmin(nll))
+    others = [x for i, x in enumerate(nll) if i != won]
+    record = {"tried": [n for n, _ in candidates], "negative_log_likelihood": [float(x) for x in nll],
+              "chosen": candidates[won][0], "margin": float(min(others) - nll[won]) if others else 0.0,
+              "why": "the default start ended with a conductor channel's eta or k at a bound"}
+    return candidates[won][1], record

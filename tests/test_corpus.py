@@ -1,0 +1,93 @@
+"""Fits on data nobody tuned fitter to: BRDF values from Mitsuba 3 (a third party's code, not
+fitter's models), with noise drawn as proportional plus additive Gaussian and no sigma columns,
+fitted by the default fit with the truth's own family (benchmarks/corpus.py makes the data).
+
+The issue's metal (kd 0.08/0.06/0.03, GGX alpha 0.25, eta 0.27/0.68/1.32, k 3.61/2.62/2.29, 3,000
+MERL-like pairs, 3% + 0.002 /sr) landed in a false optimum (a channel at eta 0.02, k 20: a scaled
+perfect mirror) in 21 of 30 replicates; every replicate here must reach a likelihood no worse than
+the truth's, be graded good, and cover the truth as often as its error bars say (binomial bounds)."""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+from conftest import ROOT
+from scipy.stats import binom
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import corpus  # noqa: E402
+
+from fitter.fit import fit  # noqa: E402
+from fitter.fit.engine import bound_checks, prepare, start_point  # noqa: E402
+from fitter.fit.noise import profiled_nll  # noqa: E402
+from fitter.fit.problem import build_problem  # noqa: E402
+
+pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
+pytestmark = pytest.mark.xdist_group("corpus")
+
+METAL = corpus.conductor("issue metal", (0.27, 0.68, 1.32), (3.61, 2.62, 2.29), alpha=0.25, kd=(0.08, 0.06, 0.03))
+GOLD = corpus.conductor("gold-like", (0.18, 0.42, 1.37), (3.42, 2.35, 1.77), alpha=0.15)
+REPS = 8
+
+
+def _coverage_bounds(n: int, p: float, alpha: float = 1e-3) -> tuple[float, float]:
+    """The central 1 - alpha interval of a Binomial(n, p) count, as fractions."""
+    return binom.ppf(alpha / 2, n, p) / n, binom.ppf(1 - alpha / 2, n, p) / n
+
+
+@pytest.mark.slow(seconds=20)
+def test_the_issue_metal_reaches_its_optimum_in_every_replicate():
+    inside1 = inside2 = total = 0
+    for seed in range(REPS):
+        m, rho = corpus.measurement(METAL, "merl-like", n=3000, proportional=0.03, additive=0.002, seed=seed)
+        r = fit(m, "lambert+ggx*fresnel")
+        rm = r.eval(m.wi, m.wo)
+        assert profiled_nll(m.values, rm) <= profiled_nll(m.values, rho), seed  # no worse than the truth
+        assert np.all(np.asarray(r.parameters["k"].value) < 10), (seed, r.parameters["k"].value)  # no mirror corner
+        assert r.verdict["grade"] == "good", (seed, r.verdict["summary"])
+        for name, true in METAL.values.items():
+            z = (np.atleast_1d(r.parameters[name].value) - np.atleast_1d(true)) / np.atleast_1d(r.parameters[name].stderr)
+            inside1 += int(np.sum(np.abs(z) <= 1))
+            inside2 += int(np.sum(np.abs(z) <= 2))
+            total += z.size
+    lo1, hi1 = _coverage_bounds(total, 0.6827)
+    lo2, hi2 = _coverage_bounds(total, 0.9545)
+    assert lo1 <= inside1 / total <= hi1, (inside1, total)
+    assert lo2 <= inside2 / total <= hi2, (inside2, total)
+
+
+@pytest.mark.slow(seconds=8)
+def test_a_pure_conductor_fitted_with_a_diffuse_term_holds_kd_at_zero_as_an_answer():
+    """Mitsuba's roughconductor has no diffuse part: kd at 0 is the truth, at its bound.  It is
+    reported as a constrained optimum with a one-sided limit, and the verdict stays good, noisy
+    or noise-free; its readable error (median |log(fit / data)|) is small."""
+    for p, a in ((0.03, 0.002), (0.0, 0.0)):
+        m, _ = corpus.measurement(GOLD, "merl-like", n=3000, proportional=p, additive=a, seed=3)
+        r = fit(m, "lambert+ggx*fresnel")
+        held = r.constrained()
+        kd, se = np.asarray(r.parameters["kd"].value), np.asarray(r.parameters["kd"].stderr, float)
+        for j, c in enumerate("RGB"):  # at 0 and held there, or a noisy hair above it
+            assert f"kd[{c}]" in held or kd[j] < 3 * se[j], (c, kd, se, held)
+        assert held and all(0 < h["one_sided_95"] < 0.01 for h in held.values())
+        if not p:
+            assert len(held) == 3
+        assert r.verdict["grade"] == "good", r.verdict["summary"]
+        assert not any("bound" in w for w in r.warnings), r.warnings
+        assert r.verdict["checks"]["log_error_median"] < (0.03 if p else 1e-4)
+
+
+def test_a_bound_the_cost_falls_away_from_is_a_trap():
+    """The classifier itself, on the issue metal's data at the truth with kd[R] moved onto its
+    bound 0: moving it inward lowers the cost (a trap); held at 1e-9 of the truth's ks is not."""
+    m, _ = corpus.measurement(METAL, "merl-like", n=1200, proportional=0.03, additive=0.002, seed=11)
+    v, model, loss, layout, _ = prepare(m, "lambert+ggx*fresnel", "l2", None, METAL.values, (), 0, guess=False)
+    prob = build_problem(v, model, loss, layout)
+    u = start_point(layout, {**METAL.values})
+    lo, hi = layout.slices["kd"]
+    u[lo] = -30.0  # kd[R] at 0, while the data have 0.08
+    from fitter.fit.solvers import cost_jit
+
+    cost = float(cost_jit(prob, u))
+    checks = bound_checks(prob, layout, u, cost, prob.n_residuals - u.size)
+    assert set(checks) == {lo} and checks[lo]["favoured"] is False and "limit" not in checks[lo]
