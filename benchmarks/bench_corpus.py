@@ -2,13 +2,15 @@
 layouts, with mixed noise and noise-free, each fitted with its own family by the default fit.
 
 Per truth and layout it prints: the share of replicates whose fit reaches a likelihood no worse
-than the truth's (the noise profiled out for both: `fitter.fit.noise.profiled_nll`), the pooled
+than the truth's (the noise profiled out for both; noise-free: the fit within 0.1% of the truth
+everywhere), the pooled
 coverage of the +-1 and +-2 standard-error intervals over every element with a known true value,
 how many fits were graded good, how many ended with a conductor channel at the mirror corner
 before the second start (`solver.basins`), and the fit time (median, max) in one warm process.
 
     python benchmarks/bench_corpus.py            # 8 replicates per row
-    python benchmarks/bench_corpus.py --reps 30  # the closing note's table
+    python benchmarks/bench_corpus.py --reps 30
+    PYTHONPATH=/path/to/older/checkout python benchmarks/bench_corpus.py   # the same corpus, older code
 """
 from __future__ import annotations
 
@@ -23,7 +25,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import corpus  # noqa: E402
 
 from fitter.fit import fit  # noqa: E402
-from fitter.fit.noise import profiled_nll  # noqa: E402
+from fitter.fit.noise import estimate  # noqa: E402  (in every fitter release: the baseline runs this too)
+
+
+def profiled_nll(values, rho) -> float:
+    """The Gaussian -log L at ``rho`` with (a, b) at their maximum for its residuals (constants
+    dropped): written here, not imported, so that an older fitter can be benchmarked alike."""
+    est = estimate(values - rho, rho, "auto")
+    var = np.maximum(est.sigma(rho) ** 2, 1e-300)
+    return float(0.5 * np.sum(np.log(var) + (values - rho) ** 2 / var))
 
 TRUTHS = [
     corpus.conductor("issue metal (lambert+ggx*fresnel)", (0.27, 0.68, 1.32), (3.61, 2.62, 2.29), alpha=0.25,

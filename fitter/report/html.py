@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import write_text
+from ..fit.result import constrained_of
 
 CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:1200px;
@@ -91,7 +92,8 @@ def param_rows(result) -> str:
         post = p.posterior or {}
         med, lo, hi = (_values(post.get(k)) for k in ("median", "p16", "p84"))
         bound = ""
-        held = [c for c in result.constrained().values() if c["name"] == name or c["name"].startswith(name + "[")]
+        held = [c for c in constrained_of(getattr(result, "extra", None)).values()
+                if c["name"] == name or c["name"].startswith(name + "[")]
         if held:
             bound = " (" + "; ".join(c["text"] for c in held) + ")"
         elif p.at_bound and any(p.at_bound):
