@@ -751,8 +751,9 @@ def cache_clear(old: bool = typer.Option(False, "--old", help="Keep this release
     n = len(removed)
     err.print(f"removed {n} release folder{'s' if n != 1 else ''} from {escape(str(root()))}", highlight=False,
               soft_wrap=True)
-    if failed:
-        raise FitterError("; ".join(failed))
+    if failed:  # the filesystem refused (a read-only mount): exit 1, as for a full disk
+        err.print(f"[red]error:[/] {escape('; '.join(failed))}", highlight=False, soft_wrap=True)
+        raise typer.Exit(1)
 
 
 def _click_kind(e: BaseException) -> str | None:

@@ -201,7 +201,7 @@ def test_cache_clear_that_cannot_remove_says_so_and_fails(tmp_path, monkeypatch,
 
     monkeypatch.setattr(shutil, "rmtree", read_only_rmtree)
     code, err = _main(["cache", "clear"], capsys)
-    assert code != 0 and "removed 0 release folders" in err and "Read-only file system" in err
+    assert code == 1 and "removed 0 release folders" in err and "Read-only file system" in err
     assert len(err.strip().splitlines()) == 2 and "Traceback" not in err
 
 
