@@ -1,6 +1,6 @@
 """Where a report's time goes: each part of ``build_report`` for the shipped samples, warm (the
 second of two passes in this process), and the polar figure against its baseline, the same ten
-panels on matplotlib's polar axes (what the report drew before session 11), same data.
+panels on matplotlib's polar axes (what the report drew before commit 6c93a10), same data.
 
     python bench_report.py             # gold, red plastic, grey felt, blue paint (about 2 minutes)
 """

@@ -40,6 +40,8 @@ MAX_BYTES = 2 * 1024 ** 3
 MARKER = "fitter-release.txt"  # in each release folder fitter made: what `cache clear` may remove (a
 # name JAX's cache never uses: it treats files ending in "-cache" as its entries)
 MARKER_TEXT = "brdf-fitter compilation cache: `brdf-fit cache clear` removes this folder\n"
+STORE_FOLDER = "traced"  # fitter.traced's stored programs, inside each release folder
+STORE_SUFFIX = ".xla"  # one stored program (a serialised executable and its output structure)
 _enabled: Path | None | bool = False  # False: not decided yet; None: off; Path: in use
 
 
@@ -161,8 +163,6 @@ def enable() -> Path | None:
 
 def info() -> dict:
     """What the cache holds: folder, entries and bytes for this release and for older ones."""
-    from .traced import FOLDER, SUFFIX
-
     base = root()
     if base is None:
         return {"enabled": False, "root": None, "location": None, "env": ENV}
@@ -171,8 +171,8 @@ def info() -> dict:
     if base.is_dir():
         for d in sorted(p for p in base.iterdir() if ours(p)):
             files = [f for f in d.iterdir() if f.is_file() and f.name.endswith("-cache")]
-            traced = d / FOLDER  # fitter.traced: compiled programs, so that a process need not trace them
-            stored = [f for f in traced.iterdir() if f.name.endswith(SUFFIX)] if traced.is_dir() else []
+            traced = d / STORE_FOLDER  # fitter.traced: compiled programs, so that a process need not trace them
+            stored = [f for f in traced.iterdir() if f.name.endswith(STORE_SUFFIX)] if traced.is_dir() else []
             versions[d.name] = {"entries": len(files), "traced": len(stored),
                                 "bytes": sum(f.stat().st_size for f in files + stored)}
     return {"enabled": True, "root": str(base), "location": str(here), "env": ENV,

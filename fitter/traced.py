@@ -61,10 +61,10 @@ import numpy as np
 
 from . import cache
 
-SUFFIX = ".xla"  # a serialised executable and its output structure
+SUFFIX = cache.STORE_SUFFIX  # a serialised executable and its output structure
 REFUSED = ".refused"  # a marker: this program could not be serialised
 MAX_ENTRIES = 256
-FOLDER = "traced"  # inside fitter.cache.location()
+FOLDER = cache.STORE_FOLDER  # inside fitter.cache.location()
 MAGIC = b"fitter-program/2\n"  # then the seal (32 bytes), then the payload
 
 

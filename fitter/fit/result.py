@@ -52,12 +52,6 @@ def dumps_strict(obj, indent=2) -> str:
     return json.dumps(strict_json(obj), indent=indent, allow_nan=False)
 
 
-def constrained_of(extra) -> dict[str, dict]:
-    """:meth:`FitResult.constrained` of a result's ``extra`` (any mapping, or None)."""
-    rows = (extra or {}).get("constrained") or [] if isinstance(extra, dict) or extra is None else []
-    return {r["name"]: r for r in rows if isinstance(r, dict) and "name" in r}
-
-
 def _direction_pairs(wi, wo) -> tuple[np.ndarray, np.ndarray]:
     """``wi``, ``wo`` as (N, 3) unit vectors, or FitterError naming what is wrong."""
     from ..errors import FitterError
@@ -346,7 +340,8 @@ class FitResult:
     def constrained(self) -> dict[str, dict]:
         """``{element label: {"bound", "one_sided_95", "text"}}`` for each element at a bound the
         data favour (a constrained optimum: an answer, not a warning)."""
-        return constrained_of(self.extra)
+        rows = (self.extra or {}).get("constrained") or []
+        return {r["name"]: r for r in rows if isinstance(r, dict) and "name" in r}
 
     def eval(self, wi, wo) -> np.ndarray:
         """The fitted BRDF at direction pairs ``wi``, ``wo`` ((N, 3) vectors, z-up; one pair may be

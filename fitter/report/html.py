@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import write_text
-from ..fit.result import constrained_of
 
 CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:1200px;
@@ -92,8 +91,8 @@ def param_rows(result) -> str:
         post = p.posterior or {}
         med, lo, hi = (_values(post.get(k)) for k in ("median", "p16", "p84"))
         bound = ""
-        held = [c for c in constrained_of(getattr(result, "extra", None)).values()
-                if c["name"] == name or c["name"].startswith(name + "[")]
+        at_bounds = result.constrained() if hasattr(result, "constrained") else {}  # a FitResult's, by duck type
+        held = [c for c in at_bounds.values() if c["name"] == name or c["name"].startswith(name + "[")]
         if held:
             bound = " (" + "; ".join(c["text"] for c in held) + ")"
         elif p.at_bound and any(p.at_bound):

@@ -22,7 +22,7 @@ the bounds.  For chains of 2,000 steps or more, the first 500 use emcee's stretc
 covariance of their second half then shapes a Metropolis proposal ``N(0, 2.38^2 C / d)``, drawn
 for each walker on its own, used for 4 of 5 steps of the rest of the chain (stretch moves for the
 other 1), which halves the integrated autocorrelation time tau on the 13-parameter Fresnel fits.
-(Until session 15 it was emcee's ``GaussianMove``, which moves every walker by one shared draw:
+(Until commit e1b0e9b (2026-12-18) it was emcee's ``GaussianMove``, which moves every walker by one shared draw:
 the walkers moved together, and the effective sample size was 10x too large; the coverage figures
 below are from that sampler.)  (Shorter chains keep the
 stretch move throughout: with 700 steps, adapting after 350 left too short a chain and the 95%
