@@ -9,12 +9,12 @@ cost is lower than the truth's (on the issue's metal 8,801 against 8,949), while
 under the true noise is 2.5 times the truth's.
 
 So where a fit ends with a conductor channel's eta or k at a bound (:func:`cornered`), the fit is
-started again from other basins (:func:`candidate_starts`: the unweighted optimum, and a start
-whose cornered channels take the best (reflectivity, edge tint) of a grid, Gulbrandsen 2014,
-scored channel by channel on the coarse subsample), each reweighted as the default start was,
-and the candidates are compared by one number that a misfit cannot lower:
-:func:`fitter.fit.noise.profiled_nll`, the Gaussian likelihood with the noise parameters at their
-maximum for each candidate's residuals.  The result's ``solver.basins`` says which won and by how
+started again from another basin (:func:`scan_start`: the cornered channels take the best
+(reflectivity, edge tint) of a grid, Gulbrandsen 2014, scored channel by channel on a
+subsample), solved under the same likelihood as the default start, and the two are compared by
+the one number that likelihood gives: :func:`fitter.fit.noise.profiled_nll`, the Gaussian
+likelihood with the noise parameters at their maximum for each candidate's residuals and sigma
+at the fit's one reference.  The result's ``solver.basins`` says which won and by how
 much.
 """
 from __future__ import annotations
@@ -122,10 +122,11 @@ def _nonnegative(y, b, w, diffuse: bool) -> tuple[float, float]:
     return 0.0, ks_only
 
 
-def choose(candidates: list[tuple[str, tuple]], v, model, layout, rho_of, form: str, seed: int):
+def choose(candidates: list[tuple[str, tuple]], v, rho_of, form: str, seed: int, reference=None):
     """The candidate (``(name, fit state)``, the state's 4th element the solver output) with the
-    lowest profiled negative log-likelihood, and the ``solver.basins`` record."""
-    nll = [noise_model.profiled_nll(v.values, rho_of(state[3].u), form, seed) for _, state in candidates]
+    lowest profiled negative log-likelihood, sigma at ``reference`` (the fit's), and the
+    ``solver.basins`` record."""
+    nll = [noise_model.profiled_nll(v.values, rho_of(state[3].u), form, seed, reference) for _, state in candidates]
     won = int(np.argmin(nll))
     others = [x for i, x in enumerate(nll) if i != won]
     record = {"tried": [n for n, _ in candidates], "negative_log_likelihood": [float(x) for x in nll],

@@ -5,12 +5,21 @@ Without per-sample sigma in the file, each channel's samples are taken as indepe
     sigma_i^2 = a^2 + (b rho_i)^2
 
 an additive floor ``a`` (1/sr: detector and stray-light noise) and a proportional part ``b`` (a
-fraction of the value: source and gain fluctuations), evaluated at the *model* value ``rho_i``
-(never at the noisy datum, which would weight samples by their own noise and bias the fit).
-``a`` and ``b`` are estimated per channel by maximum likelihood from the residuals of a
-preliminary fit, then the model is refitted with weights ``1 / sigma_i^2`` propagated into the
-loss's residual space (iteratively reweighted least squares: the weights come from the previous
-fit, so the estimating equations stay unbiased).  The forms:
+fraction of the value: source and gain fluctuations).  ``rho_i`` is a *reference* value of the
+sample, the model value at the unweighted optimum, fixed for the whole fit: never the noisy
+datum (which would weight samples by their own noise and bias the fit), and never the model
+value of the candidate being judged, which would let a larger model value lower its own weight
+(a misfit that overshoots a specular peak then pays at most ``1 / b^2`` per sample there, and
+``b`` grows to excuse it: on a copper table fitted with Blinn-Phong, to 48%).
+
+With the reference fixed, the fit is one maximum-likelihood problem in the BRDF parameters and
+``(a, b)`` together, the Gaussian ``-log L = sum(log sigma_i^2 + e_i^2 / sigma_i^2) / 2``, and it is
+solved by alternating its two blocks: ``(a, b)`` per channel at their maximum for the current
+residuals, then the BRDF parameters by the weighted least squares that is the same likelihood
+for those ``(a, b)``.  Each step lowers the one criterion, so the alternation ends at its
+optimum, and every comparison of candidates (starts, basins) uses it (:func:`profiled_nll`).
+The estimate after the first round is held within what the unweighted optimum's residuals imply
+(``cap``): a fit cannot excuse a misfit by a noise larger than the plain fit needs.  The forms:
 
 =============  =================================================================================
 auto           a and b both estimated (the default without sigma columns)
@@ -20,7 +29,8 @@ sigma          the file's own sigma columns (the default when it has them)
 none           no weighting: residuals taken as homoscedastic in the loss's own space
 =============  =================================================================================
 
-The result records the form, the estimates and how they were obtained (``FitResult.noise``).
+The result records the form, the estimates, the reference and how they were obtained
+(``FitResult.noise``).
 """
 from __future__ import annotations
 
@@ -153,16 +163,29 @@ def _drawn(seed: int, *arrays):
     return tuple(a[idx] for a in arrays)
 
 
-def estimate_at(values, model_values, form: str = "auto", seed: int = 0) -> NoiseEstimate:
-    """:func:`estimate` from the data and the model values: the same samples, drawn before the
-    residuals are formed (no data-sized temporaries for the 50,000 rows it reads)."""
-    d, m = _drawn(seed, np.asarray(values, float), np.asarray(model_values, float))
-    return estimate(d - m, m, form, seed)
+def _samples(seed, values, model_values, reference):
+    """``(data, model values, reference)`` on the estimate's rows; the reference is the model
+    values where none is given."""
+    if reference is None:
+        d, m = _drawn(seed, np.asarray(values, float), np.asarray(model_values, float))
+        return d, m, m
+    return _drawn(seed, np.asarray(values, float), np.asarray(model_values, float), np.asarray(reference, float))
 
 
-def estimate(residuals, model_values, form: str = "auto", seed: int = 0) -> NoiseEstimate:
-    """Maximum-likelihood ``a``, ``b`` per channel from residuals ``d - rho`` and model values
-    ``rho`` (both (N, C), 1/sr)."""
+def estimate_at(values, model_values, form: str = "auto", seed: int = 0, reference=None,
+                cap: NoiseEstimate | None = None) -> NoiseEstimate:
+    """:func:`estimate` from the data and the model values (sigma at ``reference``, the model
+    values where it is None): the same samples, drawn before the residuals are formed (no
+    data-sized temporaries for the 50,000 rows it reads)."""
+    d, m, r = _samples(seed, values, model_values, reference)
+    return estimate(d - m, r, form, seed, cap)
+
+
+def estimate(residuals, model_values, form: str = "auto", seed: int = 0,
+             cap: NoiseEstimate | None = None) -> NoiseEstimate:
+    """Maximum-likelihood ``a``, ``b`` per channel from residuals ``d - rho`` and the values
+    ``rho`` sigma is evaluated at (both (N, C), 1/sr); with ``cap``, ``a`` and ``b`` at most
+    that estimate's (the maximum within that box)."""
     e, m = _drawn(seed, np.asarray(residuals, float), np.asarray(model_values, float))
     m = np.abs(m)
     C = e.shape[1]
@@ -174,11 +197,17 @@ def estimate(residuals, model_values, form: str = "auto", seed: int = 0) -> Nois
         rms = float(np.sqrt(np.mean(e2)))
         if form == "additive":
             a[c], b[c] = max(rms, a_floor), 0.0
+            if cap is not None:
+                a[c] = max(min(a[c], float(cap.a[c])), a_floor)
             continue
         rel = float(np.sqrt(np.mean(e2 / np.maximum(m2, scale ** 2 * 1e-4))))
         start = np.log([max(0.3 * rms, a_floor), max(rel, B_MIN)])
         lo_a, hi_a = np.log(a_floor), np.log(max(100 * rms, 10 * a_floor))
-        bounds = [(lo_a, hi_a), (np.log(B_MIN), np.log(B_MAX))]
+        lo_b, hi_b = np.log(B_MIN), np.log(B_MAX)
+        if cap is not None:
+            hi_a = max(min(hi_a, np.log(max(float(cap.a[c]), 1e-300))), lo_a)
+            hi_b = max(min(hi_b, np.log(max(float(cap.b[c]), 1e-300))), lo_b)
+        bounds = [(lo_a, hi_a), (lo_b, hi_b)]
         start = np.clip(start, [bd[0] for bd in bounds], [bd[1] for bd in bounds])
         proportional = form == "proportional"
         if proportional:
@@ -224,16 +253,18 @@ def provisional(values) -> NoiseEstimate:
                          ("provisional weights for the first solve",))
 
 
-def profiled_nll(values, model_values, form: str = "auto", seed: int = 0) -> float:
+def profiled_nll(values, model_values, form: str = "auto", seed: int = 0, reference=None) -> float:
     """The Gaussian negative log-likelihood of the data at the model values with the noise
     parameters at their maximum-likelihood estimate for those residuals (``sum(log var + e^2 /
-    var) / 2`` over the estimate's samples, constants dropped).  One number for comparing
-    candidate optima of one data set under one noise form: unlike each candidate's own weighted
-    cost, it cannot be lowered by a misfit that inflates its own noise estimate (a channel's
-    proportional part grown to excuse the samples it misses pays for it in ``log var``)."""
-    d, m = _drawn(seed, np.asarray(values, float), np.asarray(model_values, float))
-    est = estimate(d - m, m, form, seed)
-    var = np.maximum(est.sigma(m) ** 2, 1e-300)
+    var) / 2`` over the estimate's samples, constants dropped), sigma evaluated at ``reference``
+    (the model values where it is None).  One number for comparing candidate optima of one data
+    set under one noise form and one reference: unlike each candidate's own weighted cost, it
+    cannot be lowered by a misfit that inflates its own noise estimate (a channel's proportional
+    part grown to excuse the samples it misses pays for it in ``log var``), and with a common
+    reference no candidate's sigma depends on its own values."""
+    d, m, r = _samples(seed, values, model_values, reference)
+    est = estimate(d - m, r, form, seed)
+    var = np.maximum(est.sigma(r) ** 2, 1e-300)
     return float(0.5 * np.sum(np.log(var) + (d - m) ** 2 / var))
 
 

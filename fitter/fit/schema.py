@@ -134,6 +134,8 @@ class Noise(_Open):
     a: Optional[Annotated[list[Num], Field(max_length=4096)]] = None
     b: Optional[Annotated[list[Num], Field(max_length=4096)]] = None
     notes: Optional[list[Text]] = None
+    sigma_at: Optional[Text] = None
+    reference: Optional[Annotated[dict[Annotated[str, Field(max_length=64)], Values], Field(max_length=256)]] = None
 
 
 class Verdict(_Open):

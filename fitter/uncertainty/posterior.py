@@ -302,8 +302,9 @@ def noise_weighted(v: Measurement, model, result: FitResult, values: dict) -> Me
     """The measurement with the per-sample sigma the fit used: the same likelihood as the fit's.
 
     ``sigma`` columns are kept; an estimated noise model ``sigma_i^2 = a^2 + (b rho_i)^2`` is
-    evaluated at the optimum; ``none`` (or a fit from before noise models) leaves the residuals
-    unweighted, as the fit did."""
+    evaluated where the fit evaluated it: at its reference (``noise.reference``, the unweighted
+    optimum's parameters), or at the optimum for a fit that records none; ``none`` (or a fit from
+    before noise models) leaves the residuals unweighted, as the fit did."""
     import dataclasses
 
     from ..fit.noise import NoiseEstimate
@@ -323,7 +324,13 @@ def noise_weighted(v: Measurement, model, result: FitResult, values: dict) -> Me
     if a.shape != (v.n_channels,) or b.shape != (v.n_channels,) or not (np.isfinite(a).all() and
                                                                          np.isfinite(b).all()):
         raise FitterError(f"the fit's noise estimate has {a.size} channels, the data {v.n_channels}")
-    rho = model(values, v.wi, v.wo)  # NumPy in, NumPy out (no eager conversions)
+    at = values if noise.get("reference") is None else {**values, **noise["reference"]}
+    try:
+        rho = np.asarray(model(at, v.wi, v.wo), float)  # NumPy in, NumPy out (no eager conversions)
+    except (KeyError, TypeError, ValueError):
+        raise FitterError("the fit's noise reference (noise.reference) does not fit its model") from None
+    if rho.shape != v.values.shape or not np.isfinite(rho).all():
+        raise FitterError("the fit's noise reference (noise.reference) gives no finite model values")
     return dataclasses.replace(v, sigma=NoiseEstimate(form, a, b).sigma(rho))
 
 
