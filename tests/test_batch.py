@@ -165,14 +165,13 @@ def test_sweep_ranks_the_true_model_first(tmp_path):
     assert aics == sorted(aics)
 
 
-def test_vmap_groups_fit_in_one_solve(tmp_path):
-    make_inputs(tmp_path / "in", 3, samples=400)
-    job_path = write_job(tmp_path / "job.yaml", _job(tmp_path, workers=1, vmap=True))
-    s = run_job(load_job(job_path), job_path)
-    assert s.exit_code == 0
-    for n in ("m00", "m01", "m02"):
-        d = json.loads((tmp_path / "out" / f"{n}.fit.json").read_text())
-        assert d["solver"]["batched"] == 3
+def test_a_vmap_job_is_refused_with_the_line_and_why(tmp_path):
+    """``vmap: true`` asked for a second, lock-step pipeline that dropped ``untie`` and ``init``:
+    a job asking for it is refused before any work, naming the line."""
+    make_inputs(tmp_path / "in", 1, samples=400)
+    job_path = write_job(tmp_path / "job.yaml", {**_job(tmp_path, workers=1), "vmap": True})
+    with pytest.raises(InputError, match=r"job\.yaml:\d+.*vmap.*one pipeline"):
+        load_job(job_path)
 
 
 def _values(out: Path, names):

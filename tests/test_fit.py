@@ -10,7 +10,7 @@ from conftest import ROOT
 
 import fitter
 from fitter.errors import FitterError
-from fitter.fit import SOLVERS, FitResult, fit, fit_batch
+from fitter.fit import SOLVERS, FitResult, fit
 from fitter.synthetic import scattered_measurement
 
 TRUTH = {
@@ -170,40 +170,6 @@ def test_result_json_round_trip_and_report():
     names = d["correlation"]["names"]
     C = np.asarray(d["correlation"]["matrix"])
     assert abs(C[names.index("eta[R]"), names.index("k[R]")]) > 0.5
-
-
-@pytest.mark.slow(seconds=5)
-def test_batched_fit_equals_individual_fits():
-    spec = "lambert+blinn-phong-normalized"
-    ms = [scattered_measurement(spec, {"kd": np.array([0.1 + 0.1 * i] * 3), "ks": np.array([0.5, 0.6, 0.7]),
-                                       "exponent": np.array(30.0 + 20 * i)}, n=1200 + 100 * i, noise=0.02,
-                                seed=i) for i in range(3)]
-    batch = fit_batch(ms, spec, loss="log")
-    for m, b in zip(ms, batch, strict=False):
-        single = fit(m, spec, loss="log", coarse_starts=0)
-        assert abs(b.objective - single.objective) <= 1e-6 * single.objective
-        np.testing.assert_allclose(b.parameters["exponent"].value, single.parameters["exponent"].value, rtol=1e-4)
-
-
-@pytest.mark.slow(seconds=8)
-def test_batched_fits_of_tables_with_cos_d_tables_equal_individual_fits():
-    """Two MERL subsamples of different padded lengths: each keeps a table of its distinct cos_d
-    values, which the lock-step solve pads to one length (as it pads the rows)."""
-    from conftest import DATA
-
-    from fitter import load
-    from fitter.fit.problem import padded_features
-
-    full = load(DATA / "gold-ggx.binary.gz").valid()
-    ms = [full.subsample(n, i) for i, n in enumerate((9000, 17000))]  # 16,384 and 32,768 rows
-    tables = [padded_features(m).d_table for m in ms]
-    assert all(t is not None for t in tables)
-    spec = "lambert+ggx*fresnel"
-    batch = fit_batch(ms, spec, loss="ngan", noise="none")
-    for m, b in zip(ms, batch, strict=True):
-        single = fit(m, spec, loss="ngan", noise="none", coarse_starts=0)
-        assert abs(b.objective - single.objective) <= 1e-6 * single.objective
-        np.testing.assert_allclose(b.parameters["alpha"].value, single.parameters["alpha"].value, rtol=1e-4)
 
 
 def test_too_few_samples():

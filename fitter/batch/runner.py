@@ -177,6 +177,9 @@ def _init_worker(env: dict) -> None:
     os.environ.update(env)
     import atexit
 
+    from .. import cache
+
+    cache.own_process()
     atexit.register(_exit_quickly)  # registered first, so it runs after every other exit handler
     _end_with(os.getppid())
 
@@ -350,21 +353,8 @@ def folder_lock(out_dir: Path):
 
 
 def _groups(todo: list[Task], job: Job) -> list[list[Task]]:
-    if not job.vmap:
-        return [[t] for t in todo]
-    by: dict[str, list[Task]] = {}
-    singles = []
-    for t in todo:
-        s = t.settings
-        if s["solver"] == "lm" and s["uncertainty"] != "mcmc" and s["starts"] == 1:
-            key = json.dumps(s, sort_keys=True)
-            by.setdefault(key, []).append(t)
-        else:
-            singles.append([t])
-    out = []
-    for ts in by.values():
-        out += [ts[i:i + job.vmap_group] for i in range(0, len(ts), job.vmap_group)]
-    return out + singles
+    """One task per worker call: each input is fitted by the one pipeline on its own."""
+    return [[t] for t in todo]
 
 
 class _Flag:

@@ -71,14 +71,22 @@ class Job(_Strict):
     executor: Literal["local", "dask"] = "local"
     workers: Optional[int] = Field(None, ge=1, description="default: the machine's cores")
     scheduler: Optional[str] = Field(None, description="Dask scheduler address, e.g. tcp://host:8786")
-    vmap: bool = Field(False, description="fit inputs that share every setting in one vmapped solve (lm)")
-    vmap_group: int = Field(8, ge=2)
+    vmap: bool = Field(False, description="refused when true: every input is fitted by the one pipeline")
 
     @field_validator("inputs", mode="before")
     @classmethod
     def _plain_paths(cls, v):
         """``inputs: [a.csv, "in/*.csv"]``: a plain string is the entry's path."""
         return [{"path": x} if isinstance(x, str) else x for x in v] if isinstance(v, list) else v
+
+    @field_validator("vmap")
+    @classmethod
+    def _one_pipeline(cls, v):
+        if v:
+            raise ValueError("vmap: true is not offered: every input is fitted by fitter's one pipeline, which "
+                             "honours untie, init and the noise model's rounds (a lock-step vmapped solve skipped "
+                             "them); remove the key")
+        return v
 
     @field_validator("rank_by")
     @classmethod

@@ -190,39 +190,8 @@ def tune_allocator() -> bool:
 
 
 def run_group(tasks: list[dict]) -> list[dict]:
-    """Several tasks with identical settings: one vmapped solve where possible (``vmap: true``)."""
+    """Tasks run one after another in one worker call (each by :func:`run_task`)."""
     tune_allocator()
-    if len(tasks) == 1:
-        return [run_task(tasks[0])]
-    from ..fit import fit_batch
-    from ..spectral import is_spectral
-    from ..workflow import finish, load_input
+    return [run_task(t) for t in tasks]
 
-    started, t0 = _now(), time.perf_counter()
-    loaded, outcomes = [], {}
-    for t in tasks:
-        try:
-            m = load_input(t["input"], _settings(t))
-            if is_spectral(m):
-                outcomes[t["name"]] = run_task(t)
-            else:
-                loaded.append((t, m))
-        except Exception as e:
-            outcomes[t["name"]] = _failed(t, e, started, t0)
-    if loaded:
-        s = _settings(loaded[0][0])
-        try:
-            results = fit_batch([m for _, m in loaded], s.model, s.loss, noise=s.noise, fix=dict(s.fix) or None,
-                                robust=s.robust, f_scale=s.f_scale, command=loaded[0][0]["command"])
-        except Exception:  # the batched solve failed as a whole: fit one by one, so each fails alone
-            results = [None] * len(loaded)
-        for (t, m), r in zip(loaded, results, strict=True):
-            if r is None:
-                outcomes[t["name"]] = run_task(t)
-                continue
-            try:
-                outcome = finish(r, m, _settings(t), t["out_dir"], t["name"], fit_path=t["result_path"])
-                outcomes[t["name"]] = _entry(t, outcome, started, t0)
-            except Exception as e:
-                outcomes[t["name"]] = _failed(t, e, started, t0)
-    return [outcomes[t["name"]] for t in tasks]
+

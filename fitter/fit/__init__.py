@@ -9,18 +9,18 @@ from typing import TYPE_CHECKING
 from .._lazy import attributes
 
 if TYPE_CHECKING:  # what the lazy names are, for type checkers and editors
-    from .engine import DEFAULT_LOSS, DEFAULT_MODEL, DEFAULT_SOLVER, fit, fit_batch
+    from .engine import DEFAULT_LOSS, DEFAULT_MODEL, DEFAULT_SOLVER, fit
     from .losses import LOSSES, METRICS
     from .result import FitResult, ParameterResult
     from .solvers import SOLVERS, SolverOptions
 
 __getattr__ = attributes(__name__, {
-    **dict.fromkeys(("DEFAULT_LOSS", "DEFAULT_MODEL", "DEFAULT_SOLVER", "fit", "fit_batch"), "engine"),
+    **dict.fromkeys(("DEFAULT_LOSS", "DEFAULT_MODEL", "DEFAULT_SOLVER", "fit"), "engine"),
     "LOSSES": "losses", "METRICS": "losses", "FitResult": "result", "ParameterResult": "result",
     "SOLVERS": "solvers", "SolverOptions": "solvers"})
 
 __all__ = ["DEFAULT_LOSS", "DEFAULT_MODEL", "DEFAULT_SOLVER", "FitResult", "LOSSES", "METRICS",
-           "ParameterResult", "SOLVERS", "SolverOptions", "fit", "fit_batch"]
+           "ParameterResult", "SOLVERS", "SolverOptions", "fit"]
 
 
 class _Callable(types.ModuleType):

@@ -1,16 +1,15 @@
-"""The one fitting entry point, :func:`fit`, and its batched form :func:`fit_batch`."""
+"""The one fitting entry point, :func:`fit`."""
 from __future__ import annotations
 
 import dataclasses
 import datetime
+import functools
 import math
 import sys
 import threading
-import time
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .. import prewarm
@@ -511,11 +510,14 @@ def model_rho(v: Measurement, model, layout, u, feats=None) -> np.ndarray:
     return eval_padded(model, layout.unpack(np.asarray(u, float)), feats, v.valid().n_samples)
 
 
-def weight_by_noise(v, model, layout, u, form, seed=0, feats=None):
-    """``(measurement with sigma from the noise model at u, the estimate, rho at u)``."""
+def weight_by_noise(v, model, layout, u, form, seed=0, feats=None, reference=None, cap=None):
+    """``(measurement with sigma from the noise model, the estimate)``: the estimate from the
+    residuals at ``u``, sigma evaluated at ``reference`` (model values; those at ``u`` when None)
+    and within ``cap`` (:func:`fitter.fit.noise.estimate`)."""
     rho = model_rho(v, model, layout, u, feats)
-    est = noise_model.estimate_at(v.values, rho, form, seed)
-    return _with_sigma(v, est.sigma(rho)), est, rho
+    at = rho if reference is None else reference
+    est = noise_model.estimate_at(v.values, rho, form, seed, at, cap)
+    return _with_sigma(v, est.sigma(at)), est
 
 
 def start_point(layout, guess) -> np.ndarray:
@@ -563,13 +565,9 @@ def solve_releasing_bounds(run, cost, u0, tries=2, first=None, worth=None):
     return out
 
 
-def coarse_problem(v, model, loss, layout, seed, robust, f_scale, weights):
-    """The coarse solve's problem: a seeded subsample of at most ``COARSE_SAMPLES`` samples, with
-    sigma from ``weights`` (a noise estimate) when given."""
-    sub = v.subsample(COARSE_SAMPLES, seed)
-    if weights is not None:
-        sub = _with_sigma(sub, weights.sigma(sub.values))
-    return build_problem(sub, model, loss, layout, robust, f_scale)
+def coarse_problem(v, model, loss, layout, seed, robust, f_scale):
+    """The coarse solve's problem: a seeded subsample of at most ``COARSE_SAMPLES`` samples."""
+    return build_problem(v.subsample(COARSE_SAMPLES, seed), model, loss, layout, robust, f_scale)
 
 
 def coarse_options(options: SolverOptions, n_samples: int) -> SolverOptions:
@@ -579,14 +577,15 @@ def coarse_options(options: SolverOptions, n_samples: int) -> SolverOptions:
                                                gtol=1e-8, lam0=0.1)
 
 
+def _coarse_solve(o: SolverOptions, prob, us):
+    # the starts one after another: each stops when it converges, where vmapped starts would all
+    # run as many passes as the slowest
+    return jax.lax.map(lambda u: run_lm(prob.normal_equations, u, o), us)
+
+
 def coarse_program(o: SolverOptions):
     """``(key, fn)`` of the coarse multi-start solve with the options ``o``."""
-
-    def lm(prob, us):  # the starts one after another: each stops when it converges, where vmapped
-        # starts would all run as many passes as the slowest (gold: 19 passes of 4 starts for 53)
-        return jax.lax.map(lambda u: run_lm(prob.normal_equations, u, o), us)
-
-    return ("coarse", o), lm
+    return ("coarse", o), functools.partial(_coarse_solve, o)
 
 
 def _perturbations(seed: int, n: int, size: int) -> np.ndarray:
@@ -607,7 +606,7 @@ def release_screen(d, model, loss, layout, seed, robust, f_scale, options, n_sta
 
     def worth(u, u1) -> bool:
         if "sub" not in made:
-            made["sub"] = coarse_problem(d, model, loss, layout, seed, robust, f_scale, None)
+            made["sub"] = coarse_problem(d, model, loss, layout, seed, robust, f_scale)
         us = np.concatenate([u[None], u1[None], np.clip(u1[None] + _perturbations(seed, n_starts - 2, u.size),
                                                          -U_START, U_START)])
         (_, c, *_), _, _ = compiled_call(*program, made["sub"], us)
@@ -617,11 +616,10 @@ def release_screen(d, model, loss, layout, seed, robust, f_scale, options, n_sta
     return worth
 
 
-def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, options, weights=None, sub=None):
+def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, options, sub=None):
     """Best of ``n_starts`` LM solves on a subsample (the guess and small perturbations of it, in
-    one compiled call), with pinned parameters released; ``weights`` (a noise estimate), when
-    given, sets the subsample's sigma (computed for its samples only); ``sub``: that
-    subsample's problem (:func:`coarse_problem`), when the caller has made it already.
+    one compiled call), with pinned parameters released; ``sub``: that subsample's problem
+    (:func:`coarse_problem`), when the caller has made it already.
 
     Returns ``(u, output)``: unbounded coordinates, and when the data fit in the subsample (at most
     ``COARSE_SAMPLES`` samples: the coarse solve *is* the full solve, run with the full
@@ -629,7 +627,7 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
     optimum (which would only stall); otherwise ``output`` is None."""
     whole = v.valid().n_samples <= COARSE_SAMPLES
     if sub is None:
-        sub = coarse_problem(v, model, loss, layout, seed, robust, f_scale, weights)
+        sub = coarse_problem(v, model, loss, layout, seed, robust, f_scale)
     perturb = _perturbations(seed, n_starts - 1, u0.size)
 
     def around(u):  # u and small perturbations of it (a restart from released bounds is one too)
@@ -681,20 +679,18 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
         estimated = form in ("auto", "proportional", "additive")
         feats = padded_features(v)  # shared by every full-data problem and model evaluation below
         data = dataclasses.replace(v, sigma=None) if form == "none" else v
-        # the first solve's weights, close to a relative loss, before any residual exists
-        first_weights = noise_model.provisional(v.values) if estimated else None
         sub = None
         if coarse_starts > 0:
             # the coarse solve's problem and program, made on a thread while the guess is computed;
             # a layout from the defaults equals the guess's as a program's static data (the guess
             # sets the free values, and a problem reads only the fixed ones)
             sub = coarse_problem(data, model, loss, make_layout(model, model.check_values(fixed), set(fixed), v.channels),
-                                 seed, robust, f_scale, first_weights)
+                                 seed, robust, f_scale)
             compile_ahead([(*coarse_program(coarse_options(options, v.n_samples)),
                             (sub, np.zeros((coarse_starts, sub.layout.size))))])
         v, model, loss, layout, guess = prepare(v, model, loss, fix, init, untie, seed)
     digest = _in_background(v.sha256)  # 0.08 s of hashing for a full table, beside the solves
-    u0 = u_guess = start_point(layout, guess)
+    u0 = start_point(layout, guess)
     # the errors' pass, and the full solve where it will certainly run (more samples than the coarse
     # subsample), compile on another thread meanwhile (after the guess: beside it, with the coarse
     # solve's compile, three threads shared two cores, and a cold fit took longer); a small fit's
@@ -706,22 +702,15 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     if coarse_starts > 0:
         with stage("coarse solve") as st:
             u0, solved = coarse_start(data, model, loss, layout, u0, coarse_starts, seed, robust, f_scale, options,
-                                      first_weights, sub)
+                                      sub)
             st["detail"] = f"{coarse_starts} starts on {min(v.n_samples, COARSE_SAMPLES):,} samples"
-    est = None
-    if estimated:
-        with stage("noise model"):
-            data, est, rho = weight_by_noise(v, model, layout, u0, form, seed, feats)
-        if noise_model.negligible(v.values - rho, v.values):
-            form, estimated, est, data = "none", False, None, dataclasses.replace(v, sigma=None)
-
     # a bound-release restart of the full data is screened on the subsample first (where the
     # coarse solve has one: more samples than it, and room for u, u1 and a perturbation)
     screened = coarse_starts >= 3 and v.n_samples > COARSE_SAMPLES
 
-    def solve(d, u_start):
+    def solve(d, u_start, name="solve"):
         prewarm.go()  # the later stages' imports, beside the compiled solve (fitter.prewarm)
-        with stage("solve") as st:
+        with stage(name) as st:
             prob = build_problem(d, model, loss, layout, robust, f_scale, feats=feats)
             worth = release_screen(d, model, loss, layout, seed, robust, f_scale, options, coarse_starts) \
                 if screened else None
@@ -731,18 +720,34 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
             st["detail"] = f"{o.iterations} iterations" + (f", cost {o.normal[0]:.4g}" if o.normal else "")
         return prob, o
 
-    if solved is not None and solver == "lm" and not estimated:  # the coarse solve was the full one
+    # the first solve is unweighted (or weighted by the file's sigma): without a noise model, the
+    # fit; with one, its reference (fitter.fit.noise): where sigma is evaluated, the cap on the
+    # estimate, and the weighted solve's start
+    if estimated and noise_model.negligible(v.values - model_rho(v, model, layout, u0, feats), v.values):
+        estimated, form = False, "none"  # exact data: no noise to estimate, and no weights to derive from it
+    if solved is not None and solver == "lm":  # the coarse solve was the full one
         problem, out = build_problem(data, model, loss, layout, robust, f_scale, feats=feats), solved
     else:
-        problem, out = solve(data, u0)
+        problem, out = solve(data, u0, "reference solve" if estimated else "solve")
+    u_reference = out.u
+    reference = model_rho(v, model, layout, u_reference, feats) if estimated else None
+    if reference is not None and noise_model.negligible(v.values - reference, v.values):
+        estimated, form = False, "none"
+    est = cap = None
+    if estimated:
+        with stage("noise model"):
+            cap = noise_model.estimate_at(v.values, reference, form, seed)
+            data, est = _with_sigma(v, cap.sigma(reference)), cap
+        problem, out = solve(data, out.u)
     iterations = out.iterations
 
     def reweighted(data, est, problem, out, iterations):
-        """Iteratively reweighted: refit while the noise estimate moves the weights by > 10%."""
+        """The likelihood's two blocks in turn: (a, b) at their maximum for the residuals, then
+        the parameters for those weights, while the weights move by > 10% (fitter.fit.noise)."""
         for _ in range(2):
             with stage("noise model"):
-                new_data, new_est, rho = weight_by_noise(v, model, layout, out.u, form, seed, feats)
-            if not noise_model.changed(est, new_est, rho):
+                new_data, new_est = weight_by_noise(v, model, layout, out.u, form, seed, feats, reference, cap)
+            if not noise_model.changed(est, new_est, reference):
                 return data, new_est, problem, out, iterations
             data, est = new_data, new_est
             problem, out = solve(data, out.u)
@@ -754,19 +759,15 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
         assert est is not None  # estimated: the first estimate exists
         data, est, problem, out, iterations = reweighted(data, est, problem, out, iterations)
         corner = basins_mod.cornered(model, layout, out.u)
-        if corner:  # other basins, chosen among by the profiled likelihood (fitter.fit.basins)
+        scanned = basins_mod.scan_start(v, model, layout, out.u, corner, seed) if corner else None
+        if scanned is not None:  # another basin, chosen by the one likelihood (fitter.fit.basins)
             candidates = [("default start", (data, est, problem, out, iterations))]
             with stage("other basins") as st:
-                _, plain = solve(dataclasses.replace(v, sigma=None), u_guess)
-                starts_alt = [("start from the unweighted optimum", plain.u)]
-                scanned = basins_mod.scan_start(v, model, layout, out.u, corner, seed)
-                if scanned is not None:
-                    starts_alt.append(("start from a per-channel Fresnel scan", scanned))
-                for name, u_s in starts_alt:
-                    d_s, est_s, _ = weight_by_noise(v, model, layout, u_s, form, seed, feats)
-                    candidates.append((name, reweighted(d_s, est_s, *solve(d_s, u_s), iterations + plain.iterations)))
-                state, basins = basins_mod.choose(candidates, v, model, layout,
-                                                  lambda u: model_rho(v, model, layout, u, feats), form, seed)
+                d_s, est_s = weight_by_noise(v, model, layout, scanned, form, seed, feats, reference, cap)
+                candidates.append(("start from a per-channel Fresnel scan",
+                                   reweighted(d_s, est_s, *solve(d_s, scanned), iterations)))
+                state, basins = basins_mod.choose(candidates, v, lambda u: model_rho(v, model, layout, u, feats),
+                                                  form, seed, reference)
                 data, est, problem, out, iterations = state
                 st["detail"] = f"{len(candidates)} starts; {basins['chosen']} won"
     if starts > 1:
@@ -787,86 +788,14 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
         result = dataclasses.replace(result, solver={**result.solver, "starts": starts})
     if basins is not None:
         result = dataclasses.replace(result, solver={**result.solver, "basins": basins})
+    if estimated:
+        result = dataclasses.replace(result, noise={**(result.noise or {}), **_reference_json(layout, u_reference)})
     return result
 
 
-
-
-@x64
-def fit_batch(measurements, model: str = DEFAULT_MODEL, loss: str = DEFAULT_LOSS, *, noise: str = DEFAULT_NOISE,
-              fix=None, untie=(), robust=None, f_scale=1.0, seed=0, options: SolverOptions | None = None,
-              command=None) -> list[FitResult]:
-    """Fit one model to many measurements in one vmapped solve (fitter's ``lm`` solver).
-
-    The measurements must have the same channels; they are padded to a common length (padding has
-    zero weight), so the solve compiles once and runs every fit in lock step.  Each measurement
-    gets its data-driven guess and coarse multi-start first (as in :func:`fit`), so the lock-step
-    solve needs only the few full passes the slowest fit takes.
-    """
-    options = options or SolverOptions()
-    measurements = list(measurements)
-    if not measurements:
-        return []
-    chans = {m.channels for m in measurements}
-    if len(chans) > 1:
-        raise FitterError("fit_batch needs measurements with the same channels")
-    preps = [prepare(m, model, loss, fix, None, untie, seed) for m in measurements]
-    model_obj, loss_obj = preps[0][1], preps[0][2]
-    forms = [_noise_form(noise, v) for v, *_ in preps]
-    starts_u, datas, ests = [], [], []
-    feats = [padded_features(v) for v, *_ in preps]  # each measurement's, shared as in fit()
-    for (v, _, _, lay, g), form, fe in zip(preps, forms, feats, strict=False):
-        d = dataclasses.replace(v, sigma=None) if form == "none" else v
-        first = noise_model.provisional(v.values) if form not in ("none", "sigma") else None
-        u_c, _ = coarse_start(d, model_obj, loss_obj, lay, start_point(lay, g), COARSE_STARTS, seed, robust,
-                              f_scale, options, first)
-        est = None
-        if form in ("auto", "proportional", "additive"):
-            d, est, _ = weight_by_noise(v, model_obj, lay, u_c, form, seed, fe)
-        starts_u.append(u_c)
-        datas.append(d)
-        ests.append(est)
-    problems = [build_problem(d, model_obj, loss_obj, lay, robust, f_scale, feats=fe)
-                for d, (_, _, _, lay, _), fe in zip(datas, preps, feats, strict=False)]
-    n_max = max(p.td.shape[1] for p in problems)
-    # cos_d tables in lock step only when every measurement has one, all padded to the longest
-    tabled = all(p.feats.d_table is not None for p in problems)
-    u_max = max(p.feats.d_table.shape[0] for p in problems) if tabled else 0  # pyright: ignore[reportOptionalMemberAccess]
-
-    def pad(a, k, val):
-        return jnp.pad(a, [(0, 0)] * (a.ndim - 1) + [(0, k)], constant_values=val)
-
-    def padded(p):
-        k, f = n_max - p.td.shape[1], p.feats
-        rows = f.rows(lambda a: pad(a, k, 0 if a.dtype.kind == "i" else 1.0))  # padding rows read entry 0
-        rows = dataclasses.replace(rows, d_table=pad(f.d_table, u_max - f.d_table.shape[0], 1.0)) if tabled else \
-            dataclasses.replace(rows, d_index=None, d_table=None)
-        return rows, pad(p.td, k, 0.0), pad(p.rw, k, 0.0)
-
-    stacked = [padded(p) for p in problems]
-    feats = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[s[0] for s in stacked])
-    td = jnp.stack([s[1] for s in stacked])
-    rw = jnp.stack([s[2] for s in stacked])
-    u0 = np.stack([np.asarray(u, float) for u in starts_u])
-    base = problems[0]
-
-    def one(f, t, r, u):
-        prob = dataclasses.replace(base, feats=f, td=t, rw=r)
-        return run_lm(prob.normal_equations, u, options)
-
-    t0 = time.perf_counter()
-    compiled = jax.jit(jax.vmap(one)).lower(feats, td, rw, u0).compile()
-    t1 = time.perf_counter()
-    u, cost, A, it, outcomes = jax.block_until_ready(compiled(feats, td, rw, u0))
-    t2 = time.perf_counter()
-
-    results = []
-    for i, (_v, _mdl, _ls, lay, guess) in enumerate(preps):
-        out = lm_output(u[i], cost[i], A[i], it[i], outcome_at(outcomes, i), (t2 - t1) / len(preps),
-                        (t1 - t0) / len(preps))
-        prob = dataclasses.replace(problems[i], layout=lay)
-        r = _finish(datas[i], model_obj, loss_obj, "lm", lay, prob, out, guess, robust, command,
-                    noise_form=forms[i], noise_est=ests[i])
-        results.append(dataclasses.replace(r, solver={**r.solver, "batched": len(preps),
-                                                      "batch_seconds": t2 - t1}))
-    return results
+def _reference_json(layout, u) -> dict:
+    """Where the noise model's sigma is evaluated: the parameters of the unweighted optimum, from
+    which a later stage (the posterior) computes the same sigma."""
+    values = layout.unpack(np.asarray(u, float))
+    return {"sigma_at": "the model values at the unweighted optimum (the reference)",
+            "reference": {n: (np.asarray(x, float).tolist() if np.ndim(x) else float(x)) for n, x in values.items()}}
