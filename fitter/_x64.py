@@ -4,8 +4,9 @@ BRDF tables span six orders of magnitude and the normal equations sum millions o
 float32 cannot do faithfully, so every entry point that computes with JAX runs with
 ``jax_enable_x64`` on: :func:`x64` turns it on for the duration of the call when the caller has not,
 and restores the caller's setting afterwards.  Importing fitter changes nothing in the process
-(equinox's practice: adapt to the mode, never switch it for everyone).  The first such call also
-switches on the persistent compilation cache (:mod:`fitter.cache`).
+(equinox's practice: adapt to the mode, never switch it for everyone).  In fitter's own processes
+(the command line, batch workers) the first such call also points JAX's persistent compilation
+cache at fitter's folder (:mod:`fitter.cache`).
 """
 from __future__ import annotations
 
@@ -35,7 +36,8 @@ def x64(fn):
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        cache.enable()  # the persistent compilation cache, once per process (fitter.cache)
+        if cache.owned():  # JAX's process-wide cache, only in fitter's own processes (fitter.cache)
+            cache.enable()
         if _enabled():
             return fn(*args, **kwargs)
         with _context():

@@ -21,17 +21,23 @@ that is not this user's own and private (:func:`untrusted`: another owner, or gr
 may write it, or it cannot be written at all) is never used: the process compiles without a
 cache and says why in one line on standard error.
 
-The cache is switched on by the first fitter call that computes with JAX (:func:`enable`, from
-:mod:`fitter._x64`), unless the caller has already chosen a JAX cache folder, which is respected.
+JAX's cache setting holds for a whole process, so fitter points it at its folder only in
+processes it owns: the ``brdf-fit`` command and batch workers (:func:`own_process`; the first
+computation there calls :func:`enable`), unless JAX's cache folder was chosen already, which is
+respected.  In a library user's process (a notebook, a Dask worker) a fit changes no JAX
+setting: fitter's programs still load from its own store (:mod:`fitter.traced`, via
+:func:`store_root`), which holds only fitter's programs.
 """
 from __future__ import annotations
 
 import functools
+import hashlib
 import os
 import re
 import shutil
 import stat
 import sys
+import threading
 from pathlib import Path
 
 ENV = "FITTER_CACHE_DIR"
@@ -55,13 +61,35 @@ def root() -> Path | None:
     return Path(user_cache_dir("brdf-fitter", appauthor=False)) / "xla"
 
 
+TRACED_LIBRARIES = ("equinox", "optimistix", "lineax", "jaxopt", "jaxtyping")  # their code is in fitter's programs
+
+
+@functools.lru_cache(maxsize=1)
+def library_versions() -> tuple[tuple[str, str], ...]:
+    """The installed versions of the libraries whose code fitter's programs trace besides JAX's
+    (from their metadata: importing jaxopt to read its version would cost a fit 0.2 s)."""
+    from importlib import metadata
+
+    out = []
+    for name in TRACED_LIBRARIES:
+        try:
+            out.append((name, metadata.version(name)))
+        except metadata.PackageNotFoundError:
+            out.append((name, "absent"))
+    return tuple(out)
+
+
 def version_key() -> str:
+    """The release folder's name: fitter, JAX and jaxlib by version, and the other traced
+    libraries by a digest of theirs (a stored program traced with one optimistix must not run
+    under another)."""
     import jax
     import jaxlib
 
     from ._version import __version__
 
-    return f"fitter-{__version__}-jax-{jax.__version__}-jaxlib-{jaxlib.__version__}"  # pyright: ignore[reportPrivateImportUsage]
+    libs = hashlib.sha256(repr(library_versions()).encode()).hexdigest()[:12]
+    return f"fitter-{__version__}-jax-{jax.__version__}-jaxlib-{jaxlib.__version__}-libs-{libs}"  # pyright: ignore[reportPrivateImportUsage]
 
 
 def location() -> Path | None:
@@ -132,33 +160,62 @@ def say(line: str, once: str | None = None) -> None:
         pass
 
 
-def enable() -> Path | None:
-    """Point JAX's persistent cache at :func:`location` (once per process; idempotent).
+_LOCK = threading.Lock()
+_prepared: Path | None | bool = False  # False: not looked at yet
+_owned = False
 
-    Returns the folder in use, or None when the cache is off, the caller configured JAX's cache
-    already, or the folder cannot be trusted or written (:func:`prepare`: fitter then compiles
-    without it, and says so once)."""
+
+def store_root() -> Path | None:
+    """This release's folder, made private and checked (:func:`prepare`), or None when the cache
+    is off or the folder cannot be trusted or written (said once).  Nothing in JAX changes: this
+    is where fitter keeps its own stored programs (:mod:`fitter.traced`)."""
+    global _prepared
+    with _LOCK:
+        if _prepared is False:
+            path = location()
+            why = prepare(path) if path is not None else None
+            if why is not None:
+                say(f"the compilation cache is not used: {why}; fitting without it (give --cache-dir another "
+                    f"folder, or set {ENV}=off)")
+                path = None
+            _prepared = path
+        return _prepared if isinstance(_prepared, Path) else None
+
+
+def own_process() -> None:
+    """Mark this process as fitter's own (the ``brdf-fit`` command, a batch worker): its first
+    computation then points JAX's process-wide cache at fitter's folder (:func:`enable`)."""
+    global _owned
+    _owned = True
+
+
+def owned() -> bool:
+    return _owned
+
+
+def enable() -> Path | None:
+    """Point JAX's persistent cache at this release's folder (once per process; idempotent).
+
+    JAX's cache setting holds for the whole process, so fitter calls this only in processes it
+    owns (:func:`own_process`); a library user who wants every JAX program of theirs cached there
+    too may call it.  Returns the folder in use, or None when the cache is off, the caller
+    configured JAX's cache already, or the folder cannot be trusted or written."""
     global _enabled
-    if _enabled is not False:
-        return _enabled if isinstance(_enabled, Path) else None
+    with _LOCK:
+        if _enabled is not False:
+            return _enabled if isinstance(_enabled, Path) else None
     import jax
 
-    if jax.config.jax_compilation_cache_dir:  # the caller's own choice wins  # pyright: ignore[reportAttributeAccessIssue]
-        _enabled = None
-        return None
-    path = location()
-    if path is not None:
-        why = prepare(path)
-        if why is not None:
-            say(f"the compilation cache is not used: {why}; fitting without it (give --cache-dir another "
-                f"folder, or set {ENV}=off)")
-            path = None
-    if path is not None:
-        jax.config.update("jax_compilation_cache_dir", str(path))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # the small ones add up
-        jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)  # also turns on JAX's file lock
-    _enabled = path
-    return path
+    path = None if jax.config.jax_compilation_cache_dir else store_root()  # pyright: ignore[reportAttributeAccessIssue]
+    with _LOCK:
+        if _enabled is not False:  # another thread was first
+            return _enabled if isinstance(_enabled, Path) else None
+        if path is not None:
+            jax.config.update("jax_compilation_cache_dir", str(path))
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # the small ones add up
+            jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)  # also turns on JAX's file lock
+        _enabled = path
+        return path
 
 
 def info() -> dict:
@@ -181,7 +238,7 @@ def info() -> dict:
             "bytes": sum(v["bytes"] for v in versions.values()), "versions": versions}
 
 
-_RELEASE = re.compile(r"fitter-[\w.+]+-jax-[\w.+]+-jaxlib-[\w.+]+")
+_RELEASE = re.compile(r"fitter-[\w.+]+-jax-[\w.+]+-jaxlib-[\w.+]+(-libs-[0-9a-f]{12})?")
 
 
 def ours(d: Path) -> bool:

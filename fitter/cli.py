@@ -770,6 +770,9 @@ def _click_kind(e: BaseException) -> str | None:
 
 def main(argv=None):
     """Entry point: one-line errors and exit code 2 for bad input, never a traceback."""
+    from . import cache
+
+    cache.own_process()  # the command's process is fitter's: JAX's cache may be pointed at fitter's folder
     try:
         rc = app(args=argv, standalone_mode=False)
         if isinstance(rc, int) and rc:

@@ -20,6 +20,7 @@ import threading
 
 _THREADS: list[threading.Thread] = []
 _GO = threading.Event()
+_LOCK = threading.Lock()  # fits on several threads share the import thread
 
 
 def _import_all(names: tuple[str, ...]) -> None:
@@ -35,12 +36,13 @@ def start(names) -> None:
     """Import ``names`` (module names, in order) on a daemon thread once :func:`go` is called;
     nothing when all are loaded or an earlier thread has not finished."""
     todo = tuple(n for n in names if n not in sys.modules)
-    if not todo or any(t.is_alive() for t in _THREADS):
-        return  # nothing to do, or a thread still at it (a sweep's next model): the main thread imports the rest
-    _GO.clear()
-    thread = threading.Thread(target=_import_all, args=(todo,), name="fitter prewarm", daemon=True)
-    thread.start()
-    _THREADS.append(thread)
+    with _LOCK:
+        if not todo or any(t.is_alive() for t in _THREADS):
+            return  # nothing to do, or a thread still at it (a sweep's next model): the main thread imports the rest
+        _GO.clear()
+        thread = threading.Thread(target=_import_all, args=(todo,), name="fitter prewarm", daemon=True)
+        thread.start()
+        _THREADS.append(thread)
 
 
 def go() -> None:
@@ -51,5 +53,7 @@ def go() -> None:
 def wait() -> None:
     """Let every :func:`start` thread import, and wait for it to finish."""
     _GO.set()
-    while _THREADS:
-        _THREADS.pop().join()
+    with _LOCK:
+        threads, _THREADS[:] = list(_THREADS), []
+    for t in threads:
+        t.join()

@@ -103,7 +103,7 @@ def code_id(fn) -> tuple | None:
 def folder() -> Path | None:
     """Where programs are stored (inside this release's compilation-cache folder), or None when
     the cache is off or the store's folder is not the user's own and private (said once)."""
-    base = cache.enable()
+    base = cache.store_root()
     if base is None:
         return None
     where = base / FOLDER
@@ -143,6 +143,21 @@ def host_cpu() -> str:
     return hashlib.sha256(f"{platform.machine()}\n{text}".encode()).hexdigest()
 
 
+def program(fn) -> tuple[Callable, tuple]:
+    """``(function, static values)`` of a program: a module-level function, or a
+    ``functools.partial`` of one over plain values (whose reprs are part of its key).  A closure
+    is refused: the values it holds are in no key, and a stored program built from one would run
+    with the values of whichever call compiled it (a solver's tolerance, once)."""
+    inner, static = fn, ()
+    if isinstance(fn, functools.partial):
+        inner, static = fn.func, (repr(fn.args), repr(sorted(fn.keywords.items())))
+    inner = getattr(inner, "__wrapped__", inner)
+    if getattr(inner, "__closure__", None):
+        raise TypeError(f"{getattr(inner, '__qualname__', inner)!r} closes over values: a program is a module-level "
+                        "function (static values as functools.partial arguments), so that its key names them")
+    return inner, static
+
+
 def static_key(x) -> Any:
     """A static argument's description for :func:`key`: its ``trace_key()``, or a plain value's
     type and repr; None when it has neither (the call is not stored)."""
@@ -171,14 +186,18 @@ def key(site: Any, fn: Callable, args: tuple) -> str | None:
     if not all(hasattr(x, "shape") or isinstance(x, float | int) for _, x in leaves):
         return None
     arrays = tuple((jax.tree_util.keystr(p), np.shape(x), str(jax.numpy.result_type(x))) for p, x in leaves)
-    inner = getattr(fn, "__wrapped__", fn)
+    try:
+        inner, bound = program(fn)
+    except TypeError:  # a closure: its values are in no key, so it is never stored
+        return None
     code = getattr(inner, "__code__", None)
     if code is None:
         return None
     # fitter's own code is covered by the source digest; anyone else's by its bytecode and constants
     own = code_id(inner) is not None or bytecode(code)
     dev = jax.devices()[0]
-    text = repr((site, fn.__module__, fn.__qualname__, own, tuple(static), arrays, code_digest(),
+    text = repr((site, inner.__module__, inner.__qualname__, bound, own, tuple(static), arrays, code_digest(),
+                 cache.version_key(),
                  dev.platform, dev.device_kind, len(jax.devices()), host_cpu(), os.environ.get("XLA_FLAGS", ""),
                  sorted(compile_options(site).items()), bool(jax.config.read("jax_enable_x64"))))
     return hashlib.sha256(text.encode()).hexdigest()

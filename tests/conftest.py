@@ -15,6 +15,11 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 if "FITTER_CACHE_DIR" not in os.environ:
     os.environ["FITTER_CACHE_DIR"] = tempfile.mkdtemp(prefix="fitter-test-cache-")
     atexit.register(shutil.rmtree, os.environ["FITTER_CACHE_DIR"], True)
+# the test processes are fitter's own, as the command's is: JAX's cache there too (a library
+# user's process, where a fit changes no JAX setting, is tested in a subprocess: test_speed.py)
+from fitter import cache  # noqa: E402
+
+cache.own_process()
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"

@@ -244,3 +244,49 @@ def test_the_full_solves_programs_are_compiled_ahead_and_change_nothing(monkeypa
     assert {k: np.asarray(v).tolist() for k, v in ahead.values().items()} == \
         {k: np.asarray(v).tolist() for k, v in inline.values().items()}
     assert [p.stderr for p in ahead.parameters.values()] == [p.stderr for p in inline.parameters.values()]
+
+
+def test_a_fit_in_a_library_users_process_changes_no_jax_setting(tmp_path):
+    """JAX's cache folder holds for the whole process: a notebook's own programs must not land in
+    fitter's cache because it called fit().  fitter's programs still come from its store: the
+    second process compiles none of them."""
+    code = ("import jax, sys; from fitter import synthetic; from fitter.fit import fit; "
+            "m = synthetic.scattered_measurement('lambert+ggx', {'kd': [0.3, 0.2, 0.1], 'ks': [0.5, 0.5, 0.5], "
+            "'alpha': 0.2}, n=500, noise=0.02, seed=1); r = fit(m, 'lambert+ggx'); "
+            "print(jax.config.jax_compilation_cache_dir, r.timings['compile'] if r.timings else 0.0)")
+    env = {**os.environ, "FITTER_CACHE_DIR": str(tmp_path / "c")}
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+            for _ in range(2)]
+    assert all(r.returncode == 0 for r in runs), runs[-1].stderr
+    first, second = (r.stdout.split()[0] for r in runs)
+    assert first == second == "None"
+    assert list((tmp_path / "c").glob("fitter-*/traced/*"))  # fitter's own store was written and read
+    assert not list((tmp_path / "c").glob("fitter-*/*-cache"))  # nothing in JAX's cache format
+
+
+def test_two_fits_on_two_threads_give_the_numbers_of_two_fits_in_turn():
+    """A Dask worker with several threads runs fits side by side: the executables in memory, the
+    programs compiled ahead and the import thread are shared, and must stay consistent."""
+    import threading
+
+    specs = [("lambert+ggx*fresnel", P, 1500), ("lambert+blinn-phong", {"kd": [0.2, 0.2, 0.2], "ks": [0.6, 0.5, 0.4],
+                                                                      "rough": 0.1}, 900)]
+    ms = [synthetic.scattered_measurement(s, p, n=n, noise=0.03, seed=5 + i) for i, (s, p, n) in enumerate(specs)]
+    alone = [fit(m, s).values() for m, (s, _, _) in zip(ms, specs, strict=True)]
+    def one(i, out):
+        try:
+            out[i] = fit(ms[i], specs[i][0]).values()
+        except BaseException as e:  # noqa: BLE001
+            out[i] = e
+
+    for _ in range(2):
+        out: dict = {}
+        threads = [threading.Thread(target=one, args=(i, out)) for i in range(2)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(300)
+        for i in range(2):
+            assert not isinstance(out[i], BaseException), out[i]
+            for name, value in alone[i].items():
+                np.testing.assert_allclose(out[i][name], value, rtol=1e-9, atol=1e-12)

@@ -50,10 +50,10 @@ def test_a_stored_program_is_loaded_not_traced_and_gives_the_same_numbers(store,
     names = sorted(p.name for p in store.glob("*" + traced.SUFFIX))
     assert len(names) - len(before) == len(made) >= 9  # each compiled program is stored
     # the coarse multi-start solve, the full solve and the standard errors' pass among them
-    assert {"coarse_program.<locals>.lm", "lm_program.<locals>.<lambda>", "_sandwich_terms"} <= {f.__qualname__ for f in made}
+    assert {"_coarse_solve", "_lm_solve", "_sandwich_terms"} <= {traced.program(f)[0].__qualname__ for f in made}
 
     def no_tracing(fn, args, options):
-        raise AssertionError(f"{fn.__qualname__} was traced although it is stored")
+        raise AssertionError(f"{traced.program(fn)[0].__qualname__} was traced although it is stored")
 
     monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())  # a new process's empty memory
     traced.forget()
@@ -253,11 +253,8 @@ def test_an_executable_calling_lapack_runs_in_a_process_that_lowered_nothing(tmp
 
 
 def test_stored_jit_under_a_trace_and_with_an_undescribed_static_is_plain_jit(store):
-    calls = []
-
     @traced.jit(static_argnums=0)
     def scaled(k, x):
-        calls.append(k)
         return k.factor * x if hasattr(k, "factor") else k * x
 
     x = np.arange(3.0)
@@ -380,3 +377,52 @@ def test_a_functions_key_is_the_same_for_the_same_code_in_another_process():
     assert traced.bytecode(one.__code__) == traced.bytecode(two.__code__) != traced.bytecode(other.__code__)
     prob, u = _problem()
     assert traced.key(("x",), one, (prob, u)) == traced.key(("x",), two, (prob, u)) != traced.key(("x",), other, (prob, u))
+
+
+def test_a_jaxopt_solve_stops_at_its_own_tolerance_after_another_problem_of_the_same_shapes(store):
+    """jaxopt's tolerance is scaled by each problem's cost: a solve of data 1e6 times larger, of the
+    same shapes, run first, must not lend the next solve its (1e12 times looser) tolerance."""
+    spec = "lambert+blinn-phong"
+    truth = {"kd": [0.3, 0.2, 0.1], "ks": [0.8, 0.7, 0.5], "rough": 0.07}
+    small = synthetic.scattered_measurement(spec, truth, n=300, seed=3)
+    large = dataclasses.replace(small, values=small.values * 1e6)
+    for solver in ("jaxopt-lm", "jaxopt-lbfgsb"):
+        fit(large, spec, solver=solver, noise="none", coarse_starts=0, init={"rough": 0.1})
+        r = fit(small, spec, solver=solver, noise="none", coarse_starts=0, init={"rough": 0.1})
+        assert r.solver["converged"], (solver, r.solver["message"])
+        assert abs(r.parameters["rough"].value - 0.07) < 1e-4 * 0.07, (solver, r.parameters["rough"].value)
+
+
+def test_a_program_that_closes_over_values_is_refused_and_static_values_are_keyed():
+    import functools
+
+    prob, u = _problem()
+    g = 1e-3
+
+    def closure(p, x):
+        return p.cost(x) * g
+
+    assert traced.key(("x",), closure, (prob, u)) is None  # never stored
+    with pytest.raises(TypeError, match="closes over values"):
+        solvers.compiled_call(("x",), closure, prob, u)
+    one = traced.key(("x",), functools.partial(solvers._lm_solve, solvers.SolverOptions()), (prob, u))
+    two = traced.key(("x",), functools.partial(solvers._lm_solve, solvers.SolverOptions(gtol=1e-6)), (prob, u))
+    assert None not in (one, two) and one != two
+
+
+def test_a_traced_librarys_version_change_misses_the_store(monkeypatch):
+    """optimistix's code is in the stored programs: another version of it (or of equinox, lineax,
+    jaxopt, jaxtyping) means another release folder and other keys, so nothing stored is reused."""
+    from fitter import cache
+
+    prob, u = _problem()
+    site = ("lm", solvers.SolverOptions())
+    before_key, before_folder = traced.key(site, solvers._cost, (prob, u)), cache.version_key()
+    versions = dict(cache.library_versions())
+    for name in cache.TRACED_LIBRARIES:
+        changed = tuple((n, v + ".post1" if n == name else v) for n, v in versions.items())
+        monkeypatch.setattr(cache, "library_versions", lambda changed=changed: changed)
+        assert cache.version_key() != before_folder, name
+        assert traced.key(site, solvers._cost, (prob, u)) != before_key, name
+    monkeypatch.undo()
+    assert traced.key(site, solvers._cost, (prob, u)) == before_key

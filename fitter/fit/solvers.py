@@ -20,6 +20,7 @@ number of Jacobian evaluations, one per iteration, not of function evaluations).
 """
 from __future__ import annotations
 
+import functools
 import threading
 import time
 from collections import OrderedDict
@@ -73,11 +74,15 @@ COMPILED_MAX = 64  # executables kept per process (least recently used dropped)
 
 
 _AHEAD: dict = {}  # signature -> Future of an executable being made on a thread (compile_ahead)
+_LOCK = threading.Lock()  # both dictionaries: fits on several threads (a Dask worker's) share them
 
 
-def _signature(key, args):
+def _signature(key, fn, args):
+    """What an executable in memory is found by: the site key, the program's function and static
+    values (:func:`fitter.traced.program`), the arguments' tree structure and their shapes."""
     leaves, tree = jax.tree_util.tree_flatten(args)
-    return key, tree, tuple((np.shape(x), jnp.result_type(x)) for x in leaves)
+    inner, static = traced.program(fn)
+    return key, inner.__module__, inner.__qualname__, static, tree, tuple((np.shape(x), jnp.result_type(x)) for x in leaves)
 
 
 def compile_ahead(programs) -> None:
@@ -89,13 +94,14 @@ def compile_ahead(programs) -> None:
     from concurrent.futures import Future
 
     todo = []
-    for key, fn, args in programs:
-        sig = _signature(key, args)
-        if sig not in _COMPILED and sig not in _AHEAD:
-            _AHEAD[sig] = Future()
-            todo.append((_AHEAD[sig], key, fn, args))
-    while len(_AHEAD) > COMPILED_MAX:  # one a fit never asked for (its full solve was skipped)
-        _AHEAD.pop(next(iter(_AHEAD)))
+    with _LOCK:
+        for key, fn, args in programs:
+            sig = _signature(key, fn, args)
+            if sig not in _COMPILED and sig not in _AHEAD:
+                _AHEAD[sig] = Future()
+                todo.append((_AHEAD[sig], key, fn, args))
+        while len(_AHEAD) > COMPILED_MAX:  # one a fit never asked for (its full solve was skipped)
+            _AHEAD.pop(next(iter(_AHEAD)))
     if not todo:
         return
 
@@ -139,23 +145,26 @@ def compiled_call(key, fn, *args):
     cache keeps the ``COMPILED_MAX`` most recently used.  A new process loads them from disk
     (:mod:`fitter.traced`: no tracing, no lowering) where an earlier one stored them; one being
     made on a thread (:func:`compile_ahead`) is waited for."""
-    sig = _signature(key, args)
+    sig = _signature(key, fn, args)
     t0 = time.perf_counter()
-    compiled = _COMPILED.get(sig)
+    with _LOCK:
+        compiled = _COMPILED.get(sig)
+        if compiled is not None:
+            _COMPILED.move_to_end(sig)
+        ahead = _AHEAD.pop(sig, None) if compiled is None else None
     if compiled is None:
-        if sig in _AHEAD:
+        if ahead is not None:
             try:
-                compiled = _AHEAD.pop(sig).result()
+                compiled = ahead.result()
             except Exception:  # noqa: BLE001  (made here instead)
                 compiled = None
         if compiled is None:
             compiled = traced.load_or_compile(key, fn, args)
-        _COMPILED[sig] = compiled
+        with _LOCK:
+            _COMPILED[sig] = compiled
+            while len(_COMPILED) > COMPILED_MAX:
+                _COMPILED.popitem(last=False)
         add_compile(time.perf_counter() - t0)
-        while len(_COMPILED) > COMPILED_MAX:
-            _COMPILED.popitem(last=False)
-    else:
-        _COMPILED.move_to_end(sig)
     t1 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
     return out, t1 - t0, time.perf_counter() - t1
@@ -175,9 +184,13 @@ def lm_output(u, cost, A, it, result, seconds, compile_seconds) -> SolverOutput:
                         (float(cost), np.asarray(A)))
 
 
+def _lm_solve(o: SolverOptions, prob, x):
+    return run_lm(prob.normal_equations, x, o)
+
+
 def lm_program(o: SolverOptions):
     """``(key, fn)`` of fitter's LM solve with the options ``o`` (:func:`compiled_call`'s)."""
-    return ("lm", o), lambda prob, x: run_lm(prob.normal_equations, x, o)
+    return ("lm", o), functools.partial(_lm_solve, o)
 
 
 def _lm(problem, u0, o: SolverOptions):
@@ -185,29 +198,25 @@ def _lm(problem, u0, o: SolverOptions):
     return lm_output(u, cost, A, it, result, tr, tc)
 
 
+def _optx_solve(kind: str, o: SolverOptions, prob, u):
+    import optimistix as optx
+
+    if kind == "bfgs":
+        sol = optx.minimise(lambda y, p: p.cost(y), optx.BFGS(rtol=o.ftol, atol=o.ftol * 1e-3), u, args=prob,
+                            max_steps=o.max_iter * 20, throw=False)
+    else:
+        cls = optx.LevenbergMarquardt if kind == "lm" else optx.Dogleg
+        sol = optx.least_squares(lambda y, p: p.residuals(y), cls(rtol=o.xtol, atol=o.xtol * 1e-3), u, args=prob,
+                                 max_steps=o.max_iter, throw=False)
+    return sol.value, sol.result, sol.stats["num_steps"]
+
+
 def _optx(kind):
     def run(problem, u0, o: SolverOptions):
         import optimistix as optx
 
-        if kind == "bfgs":
-            solver = optx.BFGS(rtol=o.ftol, atol=o.ftol * 1e-3)
-
-            def fn(prob, u):
-                return optx.minimise(lambda y, p: p.cost(y), solver, u, args=prob,
-                                     max_steps=o.max_iter * 20, throw=False)
-        else:
-            cls = optx.LevenbergMarquardt if kind == "lm" else optx.Dogleg
-            solver = cls(rtol=o.xtol, atol=o.xtol * 1e-3)
-
-            def fn(prob, u):
-                return optx.least_squares(lambda y, p: p.residuals(y), solver, u, args=prob,
-                                          max_steps=o.max_iter, throw=False)
-
-        def run_fn(prob, u):
-            sol = fn(prob, u)
-            return sol.value, sol.result, sol.stats["num_steps"]
-
-        (u, result, steps), tc, tr = compiled_call(("optx", kind, o), run_fn, problem, np.asarray(u0, float))
+        (u, result, steps), tc, tr = compiled_call(("optx", kind, o), functools.partial(_optx_solve, kind, o),
+                                                   problem, np.asarray(u0, float))
         ok = bool(result == optx.RESULTS.successful)
         msg = "converged (optimistix RESULTS.successful)" if ok else \
             f"stopped: {optx.RESULTS[result].splitlines()[0]}"
@@ -232,44 +241,57 @@ def _grad_scale(problem, u0) -> float:
     return max(1.0, 2.0 * float(cost_jit(problem, np.asarray(u0, float))))
 
 
-def _jaxopt_lm(problem, u0, o: SolverOptions):
-    jaxopt = _jaxopt()
+def _jaxopt_lm_solve(o: SolverOptions, prob, u, tol):
+    """jaxopt's LM with its gradient tolerance ``tol`` an argument of the program (each problem
+    has its own: :func:`_grad_scale`), not a constant compiled into it."""
+    solver = _jaxopt().LevenbergMarquardt(residual_fun=lambda y, p: p.residuals(y), maxiter=o.max_iter,
+                                          tol=tol, xtol=o.xtol, gtol=tol, jit=True)
+    return solver.run(u, prob)
 
+
+def _jaxopt_lm(problem, u0, o: SolverOptions):
     g = o.gtol * _grad_scale(problem, u0)
-    solver = jaxopt.LevenbergMarquardt(residual_fun=lambda u, prob: prob.residuals(u), maxiter=o.max_iter,
-                                       tol=g, xtol=o.xtol, gtol=g, jit=True)
-    (u, state), tc, tr = compiled_call(("jaxopt-lm", o), lambda prob, u: solver.run(u, prob), problem,
-                                       np.asarray(u0, float))
+    (u, state), tc, tr = compiled_call(("jaxopt-lm", o), functools.partial(_jaxopt_lm_solve, o), problem,
+                                       np.asarray(u0, float), np.float64(g))
     it = int(state.iter_num)
-    ok = float(state.error) <= solver.tol  # jaxopt's own stopping test (grad-l2-norm)
+    ok = float(state.error) <= g  # jaxopt's own stopping test (grad-l2-norm)
     return SolverOutput(np.asarray(u), it, ok, f"converged (gradient norm {float(state.error):.3g} <= tol)" if ok
                         else f"stopped after {it} iterations: gradient norm {float(state.error):.3g} > tol "
-                             f"{solver.tol:.3g}", tr, tc)
+                             f"{g:.3g}", tr, tc)
+
+
+LBFGSB_EPS = 1e-9  # L-BFGS-B stays this far inside the bounds, where the logit is finite
+
+
+def _lbfgsb_cost(s, prob):
+    return prob.cost(jnp.log(s) - jnp.log1p(-s))  # u = logit s
+
+
+def _jaxopt_lbfgsb_solve(o: SolverOptions, prob, s, tol):
+    """jaxopt's L-BFGS-B, its tolerance ``tol`` an argument of the program as in :func:`_jaxopt_lm_solve`.
+    A failed line search ends the run (at the optimum of exact data the cost cannot drop further
+    in float64, and jaxopt otherwise repeats the failed step until maxiter)."""
+    solver = _jaxopt().LBFGSB(fun=_lbfgsb_cost, maxiter=o.max_iter * 20, tol=tol, history_size=20, jit=True,
+                              stop_if_linesearch_fails=True)
+    return solver.run(s, (LBFGSB_EPS, 1 - LBFGSB_EPS), prob)
 
 
 def _jaxopt_lbfgsb(problem, u0, o: SolverOptions):
     """L-BFGS-B on the physical box with each parameter scaled to [0, 1] (log-scaled ones in log):
     the same bounds, with every coordinate of the same size (s = sigmoid(u), the solver's own
     unbounded coordinate)."""
-    jaxopt = _jaxopt()
-
-    eps = 1e-9  # stay inside the bounds, where the logit is finite
-    cost = lambda s, prob: prob.cost(jnp.log(s) - jnp.log1p(-s))  # noqa: E731  (u = logit s)
-    # a failed line search ends the run (at the optimum of exact data the cost cannot drop further
-    # in float64, and jaxopt otherwise repeats the failed step until maxiter: 4,000 iterations, 12 s)
-    solver = jaxopt.LBFGSB(fun=cost, maxiter=o.max_iter * 20, tol=1e2 * o.gtol * _grad_scale(problem, u0),
-                           history_size=20, jit=True, stop_if_linesearch_fails=True)
-    s0 = np.clip(sigmoid_host(np.asarray(u0, float)), eps, 1 - eps)
-    (p, state), tc, tr = compiled_call(("jaxopt-lbfgsb", o), lambda prob, s: solver.run(s, (eps, 1 - eps), prob),
-                                       problem, s0)
+    tol = 1e2 * o.gtol * _grad_scale(problem, u0)
+    s0 = np.clip(sigmoid_host(np.asarray(u0, float)), LBFGSB_EPS, 1 - LBFGSB_EPS)
+    (p, state), tc, tr = compiled_call(("jaxopt-lbfgsb", o), functools.partial(_jaxopt_lbfgsb_solve, o),
+                                       problem, s0, np.float64(tol))
     it = int(state.iter_num)
-    ok = float(state.error) <= solver.tol  # jaxopt's own test: projected gradient norm
+    ok = float(state.error) <= tol  # jaxopt's own test: projected gradient norm
     sc = np.asarray(p, float)
     u = np.log(sc) - np.log1p(-sc)
     why = "its line search found no lower cost" if bool(state.failed_linesearch) else "the iteration limit"
     return SolverOutput(u, it, ok, f"converged (projected gradient {float(state.error):.3g} <= tol)" if ok else
                         f"stopped after {it} iterations ({why}): projected gradient {float(state.error):.3g} > tol "
-                        f"{solver.tol:.3g}", tr, tc)
+                        f"{tol:.3g}", tr, tc)
 
 
 def _scipy_trf(problem, u0, o: SolverOptions):
