@@ -453,3 +453,19 @@ def test_a_dask_workers_fixed_trim_threshold_is_undone():
     linux = sys.platform.startswith("linux")
     assert _allocator_tuned({**env, "MALLOC_TRIM_THRESHOLD_": "65536"}) == ("True True" if linux else "False False")
     assert _allocator_tuned(env) == "False False"
+
+
+def test_an_interrupt_swallowed_by_a_finaliser_prints_no_traceback(capfd):
+    """Ctrl-C may land in a finaliser or a GC callback (JAX's), where Python prints "Exception
+    ignored ... Traceback" and goes on; the batch's flag has caught it, so nothing is printed."""
+    from fitter.batch import runner
+
+    class Finalised:
+        def __del__(self):
+            raise KeyboardInterrupt
+
+    with runner._interrupt_flag() as flag:
+        flag.set = True
+        x = Finalised()
+        del x
+    assert "Traceback" not in capfd.readouterr().err

@@ -15,6 +15,7 @@ import json
 import math
 import os
 import signal
+import sys
 import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, wait
@@ -381,11 +382,19 @@ def _interrupt_flag():
         flag.set = True
         signal.default_int_handler(signum, frame)
 
+    previous = sys.unraisablehook
+
+    def quiet(unraisable):  # the swallowed interrupt is the flag's: no "Exception ignored" traceback
+        if not (flag.set and issubclass(unraisable.exc_type, KeyboardInterrupt)):
+            previous(unraisable)
+
     signal.signal(signal.SIGINT, handler)
+    sys.unraisablehook = quiet
     try:
         yield flag
     finally:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+        sys.unraisablehook = previous
 
 
 def run_job(job: Job, job_path, *, workers: int | None = None, scheduler: str | None = None,
