@@ -2,9 +2,9 @@
 ``lambert+blinn-phong*fresnel`` (13 parameters), loss ``ngan``, from fitter's default initial
 guess; fitter (warm, compile reported separately) against ``scipy.optimize.least_squares(
 method="trf")`` with a NumPy implementation of the same model and its finite-difference Jacobian,
-started from the same guess, in one process.  Also a 100-material batched fit's throughput.
+started from the same guess, in one process.
 
-Run: ``python benchmarks/bench_fit.py [--skip-scipy] [--batch N]``."""
+Run: ``python benchmarks/bench_fit.py [--skip-scipy]``."""
 from __future__ import annotations
 
 import argparse
@@ -15,14 +15,12 @@ import numpy_reference as ref
 from _common import SPEC, TRUTH, peak_rss_mb, table
 
 import fitter  # noqa: F401
-from fitter.fit import fit, fit_batch
+from fitter.fit import fit
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--skip-scipy", action="store_true")
-    ap.add_argument("--batch", type=int, default=100)
-    ap.add_argument("--batch-fraction", type=int, default=8, help="use every k-th bin for the batch")
     a = ap.parse_args()
 
     m = table(seed=1)
@@ -73,32 +71,6 @@ def main():
               f"objective {cost_scipy:.10g}; |difference| from fitter's --noise none {rel:.2e} relative")
         print(f"speed-up    : same objective {t_scipy / wall0:.1f}x wall, {t_scipy / r0.solver['seconds']:.1f}x "
               f"solver-only; the default fit (noise model estimated, refitted) {t_scipy / wall:.1f}x wall")
-
-    if a.batch:
-        k = a.batch_fraction
-        mats = []
-        rng = np.random.default_rng(0)
-        for i in range(a.batch):
-            truth = {"kd": rng.uniform(0.05, 0.5, 3), "ks": rng.uniform(0.1, 1.0, 3),
-                     "rough": np.array(rng.uniform(0.02, 0.3)), "eta": rng.uniform(1.3, 1.8, 3),
-                     "k": rng.uniform(0.05, 0.5, 3)}
-            from fitter.synthetic import merl_measurement
-
-            full = merl_measurement(SPEC, truth, noise=0.03, seed=i)
-            mats.append(full.subset(np.arange(0, full.n_samples, k)))
-        t = time.perf_counter()
-        res = fit_batch(mats, SPEC, loss="ngan")
-        tb = time.perf_counter() - t
-        conv = sum(x.solver["converged"] for x in res)
-        print(f"batched     : {a.batch} materials x {mats[0].n_samples:,} bins (every {k}th MERL bin) in "
-              f"{tb:.1f} s = {a.batch / tb:.2f} materials/s ({conv}/{a.batch} converged; "
-              f"lock-step solve {res[0].solver['batch_seconds']:.1f} s); peak RSS {peak_rss_mb():,.0f} MB")
-        t = time.perf_counter()
-        seq = [fit(x, SPEC, loss="ngan") for x in mats]
-        ts = time.perf_counter() - t
-        worst = max(abs(b.objective - q.objective) / q.objective for b, q in zip(res, seq, strict=False))
-        print(f"sequential  : the same {a.batch} materials one by one in {ts:.1f} s = {a.batch / ts:.2f} "
-              f"materials/s; largest objective difference to the batch {worst:.1e} relative")
 
 
 if __name__ == "__main__":
