@@ -2,7 +2,8 @@
 layouts, with mixed noise and noise-free, each fitted with its own family by the default fit.
 
 Per truth and layout it prints: the share of replicates whose fit reaches a likelihood no worse
-than the truth's (the noise profiled out for both; noise-free: the fit within 0.1% of the truth
+than the truth's (in parentheses for a family that does not contain the truth, where "graded
+good" should be low unless the misfit is within the noise) (the noise profiled out for both; noise-free: the fit within 0.1% of the truth
 everywhere), the pooled
 coverage of the +-1 and +-2 standard-error intervals over every element with a known true value,
 how many fits were graded good, how many ended with a conductor channel at the mirror corner
@@ -45,16 +46,45 @@ TRUTHS = [
     corpus.conductor("silver-like GGX a=0.2, kd", (0.16, 0.14, 0.13), (4.0, 3.6, 2.6), alpha=0.2,
                      kd=(0.02, 0.02, 0.02)),
 ]
-NOISES = {"mixed 3% + 0.002": (0.03, 0.002), "noise-free": (0.0, 0.0)}
+NOISES = {"mixed 3% + 0.002": (0.03, 0.002), "noise-free": (0.0, 0.0), "mixed 1% + 0.001": (0.01, 0.001),
+          "mixed 5% + 0.005": (0.05, 0.005)}
+GOLD, ALUMINIUM = TRUTHS[1], TRUTHS[2]
+# (truth, layout, noise, lost fraction): a two-lobe blend, lost bins, other noise levels, and
+# families that do not contain the truth (whose fits should be flagged unless within the noise)
+EXTRA = [
+    (corpus.blend("blend: 60% gold-like GGX 0.15 + 40% aluminium-like GGX 0.05", GOLD, ALUMINIUM, 0.4),
+     "merl-like", "mixed 3% + 0.002", 0.0),
+    (TRUTHS[0], "merl-like", "mixed 3% + 0.002", 0.3),
+    (TRUTHS[0], "merl-like", "mixed 1% + 0.001", 0.0),
+    (TRUTHS[0], "merl-like", "mixed 5% + 0.005", 0.0),
+    (corpus.refamily(TRUTHS[3], "ggx*fresnel", "copper-like Beckmann fitted with ggx*fresnel"),
+     "merl-like", "mixed 3% + 0.002", 0.0),
+    (corpus.refamily(TRUTHS[1], "blinn-phong*fresnel", "gold-like GGX fitted with blinn-phong*fresnel"),
+     "merl-like", "mixed 3% + 0.002", 0.0),
+    (corpus.plastic("roughplastic GGX 0.1 fitted with lambert+ggx*dielectric", (0.5, 0.1, 0.1)),
+     "merl-like", "mixed 3% + 0.002", 0.0),
+]
 
 
-def row(truth, layout, noise, reps):
+def _lobes_in_truth_order(r, truth) -> dict:
+    """``{truth's parameter name: the fit's}``: a two-lobe fit may return its lobes in either order;
+    they are matched by alpha (the lobe with the smaller alpha is the truth's with the smaller)."""
+    names = {n: n for n in truth.values}
+    if "spec1.alpha" in truth.values and "spec1.alpha" in r.parameters:
+        fitted = r.parameters["spec1.alpha"].value > r.parameters["spec2.alpha"].value
+        if fitted != (truth.values["spec1.alpha"] > truth.values["spec2.alpha"]):
+            names = {n: n.replace("spec1.", "spec#.").replace("spec2.", "spec1.").replace("spec#.", "spec2.")
+                     for n in truth.values}
+    return names
+
+
+def row(truth, layout, noise, reps, lost=0.0):
     p, a = NOISES[noise]
     reached = good = cornered = 0
     inside1 = inside2 = total = 0
     times = []
     for seed in range(reps):
-        m, rho = corpus.measurement(truth, layout, n=3000, proportional=p, additive=a, seed=seed)
+        m, rho = corpus.measurement(truth, layout, n=3000, proportional=p, additive=a, lost=lost, seed=seed)
         t0 = time.perf_counter()
         r = fit(m, truth.family)
         times.append(time.perf_counter() - t0)
@@ -66,8 +96,9 @@ def row(truth, layout, noise, reps):
             reached += float(np.max(np.abs(rm[lit] - rho[lit]) / rho[lit])) < 1e-3
         good += r.verdict["grade"] == "good"
         cornered += "basins" in r.solver
+        names = _lobes_in_truth_order(r, truth)
         for name, true in truth.values.items():
-            par = r.parameters[name]
+            par = r.parameters[names[name]]
             if par.stderr is None or not par.vary:
                 continue
             z = (np.atleast_1d(par.value) - np.atleast_1d(true)) / np.atleast_1d(par.stderr)
@@ -76,7 +107,9 @@ def row(truth, layout, noise, reps):
             inside2 += int(np.sum(np.abs(z) <= 2))
             total += z.size
     cov = (f"{inside1 / total:.2f} / {inside2 / total:.2f}" if total and (p or a) else "-")
-    return (f"| {truth.name} | {layout} | {noise} | {reached}/{reps} | {cov} | {good}/{reps} | {cornered} | "
+    where = layout + (f", {lost:.0%} of the pairs lost" if lost else "")
+    reached_text = f"{reached}/{reps}" if truth.own else f"({reached}/{reps})"
+    return (f"| {truth.name} | {where} | {noise} | {reached_text} | {cov} | {good}/{reps} | {cornered} | "
             f"{np.median(times):.2f} / {max(times):.2f} |")
 
 
@@ -84,18 +117,21 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--reps", type=int, default=8)
     ap.add_argument("--quick", action="store_true", help="the first truth only")
+    ap.add_argument("--extra", action="store_true", help="only the extra rows (blend, lost bins, noise levels, "
+                                                         "other families)")
     args = ap.parse_args()
     print("| truth (Mitsuba 3) | layout | noise | optimum reached | coverage +-1 / +-2 SE | graded good | "
           "second start | fit s (median / max) |")
     print("| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |")
-    for truth in TRUTHS[:1] if args.quick else TRUTHS:  # compile outside the timings: each family and layout once
-        for layout in ("merl-like", "gonio"):
-            m, _ = corpus.measurement(truth, layout, n=3000, seed=99)
-            fit(m, truth.family)
-    for truth in TRUTHS[:1] if args.quick else TRUTHS:
-        for layout in ("merl-like", "gonio"):
-            for noise in NOISES:
-                print(row(truth, layout, noise, args.reps), flush=True)
+    main_rows = [] if args.extra else [(t, layout, noise, 0.0) for t in (TRUTHS[:1] if args.quick else TRUTHS)
+                                       for layout in ("merl-like", "gonio") for noise in list(NOISES)[:2]]
+    rows = main_rows + ([] if args.quick else EXTRA)
+    warm = {(t.family, layout): (t, layout) for t, layout, _, _ in rows}  # compile outside the timings
+    for truth, layout in warm.values():
+        m, _ = corpus.measurement(truth, layout, n=3000, seed=99)
+        fit(m, truth.family)
+    for truth, layout, noise, lost in rows:
+        print(row(truth, layout, noise, args.reps, lost), flush=True)
 
 
 if __name__ == "__main__":

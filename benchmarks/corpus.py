@@ -34,6 +34,7 @@ class Truth:
     bsdf: dict  # a Mitsuba plugin dictionary
     kd: tuple[float, float, float] | None = None  # a diffuse term added to it (albedo)
     values: dict = field(default_factory=dict)  # the truth in fitter's parameters, for recovery
+    own: bool = True  # whether ``family`` contains the truth (else the fit should be flagged or close)
 
 
 def _rgb(v):
@@ -54,6 +55,31 @@ def conductor(name, material_or_eta, k=None, alpha=0.2, dist="ggx", kd=None) -> 
         family = "lambert+" + family
         values["kd"] = np.asarray(kd, float)
     return Truth(name, family, bsdf, kd, values)
+
+
+def blend(name, first: Truth, second: Truth, weight: float) -> Truth:
+    """Mitsuba's ``blendbsdf`` of two conductor truths (``weight`` of the second): the two-lobe
+    family ``ggx*fresnel+ggx*fresnel``, each lobe's ks its share."""
+    bsdf = {"type": "blendbsdf", "weight": weight, "bsdf_0": first.bsdf, "bsdf_1": second.bsdf}
+    values = {}
+    for pre, t, w in (("spec1.", first, 1.0 - weight), ("spec2.", second, weight)):
+        values.update({pre + k: v for k, v in t.values.items() if k != "ks"})
+        values[pre + "ks"] = np.full(3, w)
+    return Truth(name, "ggx*fresnel+ggx*fresnel", bsdf, None, values)
+
+
+def plastic(name, diffuse, alpha=0.1, ior=1.5) -> Truth:
+    """Mitsuba's ``roughplastic`` (GGX, linear): its diffuse part carries the Fresnel
+    transmission at both ends and internal reflections, so ``lambert+ggx*dielectric`` is close to
+    it but does not contain it."""
+    bsdf = {"type": "roughplastic", "distribution": "ggx", "alpha": alpha, "int_ior": ior,
+            "diffuse_reflectance": _rgb(diffuse)}
+    return Truth(name, "lambert+ggx*dielectric", bsdf, None, {}, own=False)
+
+
+def refamily(truth: Truth, family: str, name: str) -> Truth:
+    """The same data fitted with another family (which does not contain the truth)."""
+    return dataclasses.replace(truth, name=name, family=family, values={}, own=False)
 
 
 _VARIANT = None

@@ -302,15 +302,16 @@ def _rank_models(results, out_dir, stem):
 def _print_verdict(result):
     v = result.verdict or {}
     grade = v.get("grade")
-    if grade in (None, "good"):
-        if grade == "good":
-            err.print("[green]verdict: good[/] (the fit matches the data to within the estimated noise)")
-        return
-    colour = "red" if grade == "inadequate" else "yellow"
-    err.print(f"[{colour}]verdict: {escape(grade.upper())}[/]: {escape('; '.join(v.get('reasons', [])))}",
-              highlight=False, soft_wrap=True)
-    if v.get("suggestions"):
-        err.print(f"  try: {escape('; '.join(v['suggestions']))}", highlight=False, soft_wrap=True)
+    if grade == "good":
+        err.print("[green]verdict: good[/] (the fit matches the data to within the estimated noise)")
+    elif grade is not None:
+        colour = "red" if grade == "inadequate" else "yellow"
+        err.print(f"[{colour}]verdict: {escape(grade.upper())}[/]: {escape('; '.join(v.get('reasons', [])))}",
+                  highlight=False, soft_wrap=True)
+        if v.get("suggestions"):
+            err.print(f"  try: {escape('; '.join(v['suggestions']))}", highlight=False, soft_wrap=True)
+    for note in v.get("notes") or []:
+        err.print(f"  note: {escape(note)}", highlight=False, soft_wrap=True)
 
 
 @app.command()

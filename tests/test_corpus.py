@@ -91,3 +91,46 @@ def test_a_bound_the_cost_falls_away_from_is_a_trap():
     cost = float(cost_jit(prob, u))
     checks = bound_checks(prob, layout, u, cost, prob.n_residuals - u.size)
     assert set(checks) == {lo} and checks[lo]["favoured"] is False and "limit" not in checks[lo]
+
+
+@pytest.mark.slow(seconds=10)
+def test_own_family_fits_of_a_sparse_in_plane_scan_are_graded_good():
+    """A sparse gonioreflectometer scan near the plane of incidence cannot fix a conductor's eta
+    and k per channel: those parameters are printed "not determined" and the verdict says so in a
+    note, but the fit of the truth's own family is graded good, noisy or noise-free (an
+    identifiability limit of the layout is not a misfit of the model, nor a failure of the solve)."""
+    noted = 0
+    for truth in (METAL, GOLD):
+        for p, a in ((0.03, 0.002), (0.0, 0.0)):
+            for seed in range(3):
+                m, _ = corpus.measurement(truth, "gonio", proportional=p, additive=a, seed=seed)
+                r = fit(m, truth.family)
+                assert r.verdict["grade"] == "good", (truth.name, p, seed, r.verdict["summary"])
+                undetermined = [n for n, par in r.parameters.items() if not par.determined]
+                assert bool(undetermined) == bool(r.verdict["notes"]), (undetermined, r.verdict["notes"])
+                noted += bool(undetermined)
+    assert noted  # the layout's limit shows in some of them
+
+
+@pytest.mark.slow(seconds=15)
+def test_a_two_lobe_blend_reaches_its_optimum_in_every_replicate():
+    """Mitsuba's blendbsdf of two conductors, fitted with ggx*fresnel+ggx*fresnel: a lobe's channel
+    left in the mirror corner (eta 0.02, k 20) is scanned out of it lobe by lobe."""
+    blend = corpus.blend("blend", GOLD, corpus.conductor("al", (1.66, 0.88, 0.52), (9.2, 6.27, 4.84), alpha=0.05), 0.4)
+    for seed in range(4):
+        m, rho = corpus.measurement(blend, "merl-like", n=3000, proportional=0.03, additive=0.002, seed=seed)
+        r = fit(m, blend.family)
+        assert profiled_nll(m.values, r.eval(m.wi, m.wo)) <= profiled_nll(m.values, rho), seed
+        assert r.verdict["grade"] == "good", (seed, r.verdict["summary"])
+
+
+@pytest.mark.slow(seconds=5)
+def test_a_family_that_does_not_contain_the_truth_is_flagged():
+    """Mitsuba's gold (GGX) fitted with Blinn-Phong, and its copper (Beckmann) with GGX: neither
+    family holds the truth, and the verdict must not call those fits good."""
+    copper = corpus.conductor("copper-like", (0.27, 0.68, 1.22), (3.61, 2.62, 2.29), alpha=0.3, dist="beckmann")
+    for truth, family in ((GOLD, "blinn-phong*fresnel"), (copper, "ggx*fresnel")):
+        for seed in range(2):
+            m, _ = corpus.measurement(truth, "merl-like", n=3000, proportional=0.03, additive=0.002, seed=seed)
+            r = fit(m, family)
+            assert r.verdict["grade"] != "good", (truth.name, family, seed, r.verdict["summary"])

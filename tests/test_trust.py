@@ -134,6 +134,8 @@ def test_parameters_the_data_cannot_determine_get_no_error_bar(shared):
     assert d["parameters"]["ks"]["stderr"] == [None, None, None] and d["parameters"]["ks"]["determined"] is False
     assert "not determined: trades off with" in r.report()
     assert any("not determined by these data" in w for w in r.warnings)
+    assert any("not determined" in n for n in r.verdict["notes"])  # beside the grade, which it does not set
+    assert "note" in r.report() and "not determined by these data" in r.report()
     again = FitResult.from_json(d)
     assert not again.parameters["eta"].determined and again.parameters["eta"].tradeoff == r.parameters["eta"].tradeoff
 

@@ -353,6 +353,12 @@ def folder_lock(out_dir: Path):
         os.close(fd)
 
 
+def _notes(entry: dict) -> str:
+    """A done task's verdict notes for its index row (a manifest read back may hold anything)."""
+    notes = entry.get("verdict_notes")
+    return "; ".join(n for n in notes if isinstance(n, str)) if isinstance(notes, list) else ""
+
+
 def _groups(todo: list[Task], job: Job) -> list[list[Task]]:
     """One task per worker call: each input is fitted by the one pipeline on its own."""
     return [[t] for t in todo]
@@ -608,7 +614,7 @@ def write_index(summary: Summary) -> Path:
         thumb = inside(summary.out_dir, thumb) if isinstance(thumb, str) and thumb else None
         report = report if isinstance(report, str) and report and inside(summary.out_dir, report) else None
         rows.append({"name": t.name, "model": t.settings["model"], "status": summary.status.get(t.name),
-                     "metrics": e.get("metrics") or {}, "message": e.get("message", ""),
+                     "metrics": e.get("metrics") or {}, "message": e.get("message") or _notes(e),
                      "report": report, "thumbnail": thumb,
                      "rank": e.get("rank"), "best": e.get("best", False), "verdict": e.get("verdict"),
                      "aic": e.get("aic"), "bic": e.get("bic")})

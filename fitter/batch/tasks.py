@@ -142,6 +142,7 @@ def _entry(t: dict, outcome, started: str, t0: float) -> dict:
             "aic": result.aic, "bic": result.bic, "redchi": result.redchi,
             "verdict": (result.verdict or {}).get("grade"),
             "verdict_summary": (result.verdict or {}).get("summary"),
+            "verdict_notes": list((result.verdict or {}).get("notes") or []),
             "report": (t["name"] + ".report.html") if rep is not None else None}
 
 

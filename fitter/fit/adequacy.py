@@ -23,7 +23,10 @@ linearised error along a ridge is small and wrong.
   light), grazing (``theta_d > 70`` or ``theta_i, theta_o > 75``) and the specular peak (the 1% of
   samples with the largest values), each as the median ratio of data to fit.
 
-The verdict is ``good``, ``questionable`` or ``inadequate``, with the reasons and what to try.
+The verdict is ``good``, ``questionable`` or ``inadequate``, with the reasons and what to try:
+a grade of the model (does it match the data within the noise) and of the solve (converged, no
+trapping bound, enough residuals).  Parameters the data do not determine do not lower it: that
+is the layout's doing, said in the verdict's ``notes`` and beside each such parameter.
 """
 from __future__ import annotations
 
@@ -269,8 +272,11 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
         reasons.append(("questionable", "the solver did not converge"))
     if at_bound:
         reasons.append(("questionable", "parameters ended at a bound the cost falls away from (a trap)"))
-    if undetermined:
-        reasons.append(("questionable", "some parameters are not determined by the data"))
+    # which parameters the data fix is a property of the layout, not of the model or the solve:
+    # each such parameter is printed "not determined", with no error bar, and the verdict says so
+    # beside its grade
+    notes = ["some parameters are not determined by these data, only a combination of them is: their "
+             "values are one point on a ridge, with no error bar"] if undetermined else []
     levels = {lvl for lvl, _ in reasons}
     grade = "inadequate" if "inadequate" in levels else "questionable" if levels else "good"
     suggestions = list(dict.fromkeys(extra_advice + (_suggest(model) if misfit else [])))
@@ -282,5 +288,6 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
     else:
         summary = (f"fit is {grade.upper() if grade == 'inadequate' else grade}: " + "; ".join(texts)
                    + (f"; try: {'; '.join(suggestions)}" if suggestions else ""))
+    summary += "".join(f"; {n}" for n in notes)
     return {"grade": grade, "adequate": grade != "inadequate", "reasons": texts, "suggestions": suggestions,
-            "summary": summary, "checks": checks}
+            "summary": summary, "checks": checks, "notes": notes}

@@ -33,49 +33,58 @@ SCAN_SAMPLES = 16384
 SHORTLIST = 4  # grid points (closest by relative least squares) whose likelihood is computed
 
 
-def _conductor_term(model: Model):
-    """The model's one conductor-Fresnel term when it has exactly one specular lobe, else None."""
-    specular = [t for t in model.terms if t.lobe.specular]
-    if len(specular) != 1 or specular[0].fresnel is None or specular[0].fresnel.name != "fresnel":
-        return None
-    return specular[0]
+def _conductor_terms(model: Model) -> dict:
+    """``{prefix: term}`` of the model's specular lobes with a conductor Fresnel term."""
+    return {t.prefix: t for t in model.terms
+            if t.lobe.specular and t.fresnel is not None and t.fresnel.name == "fresnel"}
 
 
-def cornered(model: Model, layout, u) -> list[int]:
-    """The channels whose conductor Fresnel ended with eta or k at a bound (either end)."""
+def cornered(model: Model, layout, u) -> list[tuple[str, int]]:
+    """``(term prefix, channel)`` of each conductor Fresnel channel that ended with eta or k at a
+    bound (either end)."""
     at = transforms.at_bound(np.asarray(u))
-    out: set[int] = set()
-    for t in model.terms:
-        if t.fresnel is None or t.fresnel.name != "fresnel":
-            continue
-        for name in (t.prefix + "eta", t.prefix + "k"):
+    out: set[tuple[str, int]] = set()
+    for pre in _conductor_terms(model):
+        for name in (pre + "eta", pre + "k"):
             if name in layout.slices:
                 a, b = layout.slices[name]
-                out |= {j for j in range(b - a) if at[a + j] != 0}
+                out |= {(pre, j) for j in range(b - a) if at[a + j] != 0}
     return sorted(out)
 
 
-def scan_start(v, model: Model, layout, u, channels: list[int], seed: int = 0):
-    """``u`` with each of ``channels`` given the best (eta, k) of the (reflectivity, edge tint) grid
-    and its kd, ks solved for it (non-negative least squares, relative weights), the closest few by
-    those weights scored by the channel's profiled likelihood on a subsample; None when the model has no single conductor
-    lobe.  The lobe's shape stays the fit's: ``S = rho_spec / F`` is its Fresnel-free part."""
-    term = _conductor_term(model)
-    if term is None or not channels:
+def scan_start(v, model: Model, layout, u, corner: list[tuple[str, int]], seed: int = 0):
+    """``u`` with each cornered (lobe, channel) given the best (eta, k) of the (reflectivity, edge
+    tint) grid and its kd, ks solved for it (non-negative least squares, relative weights), the
+    closest few by those weights scored by the channel's profiled likelihood on a subsample, one
+    lobe after another (each with the others at their current values); None when nothing is
+    cornered.  A lobe's shape stays the fit's: ``S = rho_lobe / F`` is its Fresnel-free part."""
+    terms = _conductor_terms(model)
+    if not corner or not terms:
         return None
     sub = v.subsample(SCAN_SAMPLES, seed)
     values = layout.unpack(np.asarray(u, float))
-    pre = term.prefix
-    diffuse = "kd" in values
-    spec_only = {**values, **({"kd": np.zeros_like(values["kd"])} if diffuse else {}), pre + "ks": np.ones_like(values[pre + "ks"])}
-    others = {**spec_only, pre + "ks": np.zeros_like(values[pre + "ks"])}
-    rest = np.asarray(model(others, sub.wi, sub.wo))  # every other term (a lobe without a Fresnel)
-    spec = np.asarray(model(spec_only, sub.wi, sub.wo)) - rest
+    new = {n: np.array(x, float, copy=True) for n, x in values.items()}
     h = geometry.half_vector(sub.wi, sub.wo)
     cos_d = np.clip(np.sum(sub.wi * h, axis=1), 1e-6, 1.0)
     r, g = (x.ravel() for x in np.meshgrid(GRID_R, GRID_G))
     eta_c, k_c = gulbrandsen_to_nk(r, g)
-    new = {n: np.array(x, float, copy=True) for n, x in values.items()}
+    for pre in dict.fromkeys(p for p, _ in corner):
+        channels = [c for p, c in corner if p == pre]
+        _scan_lobe(sub, model, new, pre, channels, cos_d, eta_c, k_c, seed)
+    for spec_ in model.params:  # kept inside the bounds, off them
+        if spec_.name in layout.slices:
+            new[spec_.name] = np.clip(new[spec_.name], spec_.lower, spec_.upper)
+    return transforms.to_unbounded(np.concatenate([np.ravel(new[n]) for n in layout.slices]),
+                                   layout.lo, layout.hi, layout.log).clip(-6.0, 6.0)
+
+
+def _scan_lobe(sub, model: Model, values: dict, pre: str, channels: list[int], cos_d, eta_c, k_c, seed: int):
+    """:func:`scan_start` for one lobe (``values`` updated in place)."""
+    diffuse = "kd" in values
+    spec_only = {**values, **({"kd": np.zeros_like(values["kd"])} if diffuse else {}), pre + "ks": np.ones_like(values[pre + "ks"])}
+    others = {**spec_only, pre + "ks": np.zeros_like(values[pre + "ks"])}
+    rest = np.asarray(model(others, sub.wi, sub.wo))  # every other term but the diffuse one
+    spec = np.asarray(model(spec_only, sub.wi, sub.wo)) - rest
     for c in channels:
         f_fit = np.asarray(fresnel_complex(cos_d, values[pre + "eta"][c], values[pre + "k"][c]))
         shape = spec[:, c] / np.maximum(f_fit, 1e-12)
@@ -92,16 +101,10 @@ def scan_start(v, model: Model, layout, u, channels: list[int], seed: int = 0):
             if score < best[0]:
                 best = (score, int(m))
         m = best[1]
-        kd, ks = float(kd_m[m]), float(ks_m[m])
-        new[pre + "eta"][c], new[pre + "k"][c] = eta_c[m], k_c[m]
-        new[pre + "ks"][c] = ks
+        values[pre + "eta"][c], values[pre + "k"][c] = eta_c[m], k_c[m]
+        values[pre + "ks"][c] = float(ks_m[m])
         if diffuse:
-            new["kd"][c] = kd
-    for spec_ in model.params:  # kept inside the bounds, off them
-        if spec_.name in layout.slices:
-            new[spec_.name] = np.clip(new[spec_.name], spec_.lower, spec_.upper)
-    return transforms.to_unbounded(np.concatenate([np.ravel(new[n]) for n in layout.slices]),
-                                   layout.lo, layout.hi, layout.log).clip(-6.0, 6.0)
+            values["kd"][c] = float(kd_m[m])
 
 
 def _nonnegative(y, b, w, diffuse: bool) -> tuple[float, float]:

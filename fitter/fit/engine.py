@@ -738,7 +738,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
         with stage("noise model"):
             cap = noise_model.estimate_at(v.values, reference, form, seed)
             data, est = _with_sigma(v, cap.sigma(reference)), cap
-        problem, out = solve(data, out.u)
+        problem, out = solve(data, u_reference)
     iterations = out.iterations
 
     def reweighted(data, est, problem, out, iterations):

@@ -280,6 +280,7 @@ class FitResult:
             lines.append(f"    verdict            = {self.verdict.get('grade', '?').upper()}"
                          + ("" if self.verdict.get("grade") == "good" else
                             f" ({'; '.join(self.verdict.get('reasons', [])[:2])})"))
+            lines.extend(f"    note               = {n}" for n in self.verdict.get("notes") or [])
         lines.append("[[Metrics]] (root mean square, all valid samples and channels)")
         for k, v in self.metrics.items():
             lines.append(f"    {k:<18} = {v:.6g}")

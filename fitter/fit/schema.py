@@ -144,6 +144,7 @@ class Verdict(_Open):
     suggestions: list[Text] = []
     summary: Text = ""
     checks: dict[str, Union[NumOrNull, bool, Text]] = {}
+    notes: list[Text] = []
 
 
 class Plausibility(_Open):

@@ -212,6 +212,7 @@ def _trust_section(result) -> str:
     style = GRADE_STYLE.get(grade, "#f4f4f4")
     reasons = "".join(f"<li>{e(r)}</li>" for r in v.get("reasons", []))
     tries = "".join(f"<li>{e(t)}</li>" for t in v.get("suggestions", []))
+    notes = "".join(f"<p>note: {e(n)}</p>" for n in v.get("notes") or [])
     st = result.statistics or {}
     rows = "".join(f"<tr><td>{e(k)}</td><td class=num>{num(st[k])}</td></tr>"
                    for k in ("ndata", "nvarys", "nfree", "chisqr", "redchi", "aic", "bic") if k in st)
@@ -222,7 +223,7 @@ def _trust_section(result) -> str:
 
     return (f"<h2>Can I trust this fit?</h2><div style=\"background:{style};padding:.5em 1em\"><b>verdict: "
             f"{e(grade)}</b>{'<ul>' + reasons + '</ul>' if reasons else ''}"
-            f"{'<p>try:</p><ul>' + tries + '</ul>' if tries else ''}</div>"
+            f"{'<p>try:</p><ul>' + tries + '</ul>' if tries else ''}{notes}</div>"
             f"<p>noise model: {e(_noise_text(noise, result.channels)) if noise else 'n/a'}</p>"
             f"<table><tbody>{rows}</tbody></table>"
             f"{'<h3>checks</h3><table><tbody>' + checks + '</tbody></table>' if checks else ''}")
