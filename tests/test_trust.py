@@ -242,3 +242,21 @@ def test_the_noise_likelihood_is_minimised_as_scipy_does(form):
         f_ours = f(ours[1:] if form == "proportional" else ours)[0]
         assert f_ours <= ref.fun + 1e-9 * abs(ref.fun)
         np.testing.assert_allclose(ours[1:] if form == "proportional" else ours, ref.x, atol=2e-3)
+
+
+def test_a_basin_the_data_cannot_reject_leaves_the_elements_it_changes_without_an_error_bar():
+    """Two optima whose negative log-likelihoods differ by less than half the chi-square(1) 95%
+    point: the elements that differ between them by more than two standard errors are not
+    determined (an error bar from one mode's curvature describes that mode only); a basin the
+    data reject, or an element that agrees within its error bar, changes nothing."""
+    from fitter.fit.adequacy import AMBIGUOUS_NLL, Identifiability, other_basin
+
+    names = ["ks[R]", "eta[R]", "k[R]"]
+    ident = Identifiability(np.ones(3, bool), [(), (), ()], [])
+    p, err = np.array([1.0, 0.5, 3.0]), np.array([0.01, 0.02, 0.1])
+    p_other = np.array([1.015, 2.5, 3.05])  # ks within 2 SE, eta 100 SE away, k within 1 SE
+    free = np.ones(3, bool)
+    near = other_basin(ident, names, p, p_other, err, free, margin=0.5)
+    assert near.determined.tolist() == [True, False, True]
+    assert "another basin" in near.partners[1] and any("another basin" in m for m in near.messages)
+    assert other_basin(ident, names, p, p_other, err, free, margin=AMBIGUOUS_NLL + 1.0) is ident

@@ -52,6 +52,33 @@ class Identifiability:
     messages: list
 
 
+AMBIGUOUS_NLL = 1.92  # half the chi-square(1) 95% point: a basin within it is not rejected by the data
+
+
+def other_basin(ident: Identifiability, names, p, p_other, err, free, margin: float) -> Identifiability:
+    """``ident`` with the elements that differ between this optimum ``p`` and another basin's
+    ``p_other`` (by more than two standard errors, or with none) marked not determined, when that
+    basin's negative log-likelihood is within :data:`AMBIGUOUS_NLL` of this one's (``margin``): the
+    data do not tell the two apart, and an error bar from one mode's curvature would describe
+    only that mode (the sparse in-plane scan's conductor channels, a high-index dielectric with k
+    at 0 beside the metal, were 30-55 standard errors from the truth)."""
+    if not margin < AMBIGUOUS_NLL:
+        return ident
+    p, p_other, err = (np.asarray(x, float) for x in (p, p_other, err))
+    scale = np.maximum(np.abs(p), 1e-12)
+    differ = (np.abs(p - p_other) > 1e-6 * scale) & (~np.isfinite(err) | (np.abs(p - p_other) > 2 * err))
+    differ &= np.asarray(free, bool) | (np.abs(p - p_other) > 1e-6 * scale)
+    if not differ.any():
+        return ident
+    determined = ident.determined & ~differ
+    partners = [tuple(ident.partners[j]) + (("another basin",) if differ[j] else ()) for j in range(len(names))]
+    labels = [names[j] for j in np.flatnonzero(differ)]
+    message = (f"{', '.join(labels)}: not determined by these data: another basin of the likelihood fits them "
+               f"about as well (negative log-likelihood within {margin:.3g} of this one's), with other values "
+               "for these; they get no error bar (measure more angles, or fix one with --fix)")
+    return Identifiability(determined, partners, [*ident.messages, message])
+
+
 def identifiability(corr, names, ok) -> Identifiability:
     """Which free elements the data determine, from their correlation matrix (``ok``: the
     elements with a finite standard error, not at a bound)."""

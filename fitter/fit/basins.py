@@ -126,13 +126,14 @@ def _nonnegative(y, b, w, diffuse: bool) -> tuple[float, float]:
 
 
 def choose(candidates: list[tuple[str, tuple]], v, rho_of, form: str, seed: int, reference=None):
-    """The candidate (``(name, fit state)``, the state's 4th element the solver output) with the
-    lowest profiled negative log-likelihood, sigma at ``reference`` (the fit's), and the
-    ``solver.basins`` record."""
+    """The state of the candidate (``(name, fit state)``, the state's 4th element the solver output)
+    with the lowest profiled negative log-likelihood, sigma at ``reference`` (the fit's), the
+    ``solver.basins`` record, and the runner-up's unbounded parameters."""
     nll = [noise_model.profiled_nll(v.values, rho_of(state[3].u), form, seed, reference) for _, state in candidates]
     won = int(np.argmin(nll))
     others = [x for i, x in enumerate(nll) if i != won]
     record = {"tried": [n for n, _ in candidates], "negative_log_likelihood": [float(x) for x in nll],
               "chosen": candidates[won][0], "margin": float(min(others) - nll[won]) if others else 0.0,
               "why": "the default start ended with a conductor channel's eta or k at a bound"}
-    return candidates[won][1], record
+    second = min((i for i in range(len(nll)) if i != won), key=lambda i: nll[i], default=won)
+    return candidates[won][1], record, np.asarray(candidates[second][1][3].u, float)

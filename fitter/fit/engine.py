@@ -24,7 +24,7 @@ from ..timing import stage
 from . import basins as basins_mod
 from . import noise as noise_model
 from . import transforms
-from .adequacy import assess, identifiability, measure
+from .adequacy import assess, identifiability, measure, other_basin
 from .init import initial_guess
 from .layout import make_layout
 from .lm import outcome_at
@@ -178,7 +178,7 @@ def bound_checks(problem, layout, u, cost: float, nfree: int) -> dict[int, dict]
 
 def _finish(measurement, model, loss, solver_name, layout, problem, out, init_values, robust,
             command, extra_warnings=(), noise_form="none", noise_est=None, source=None,
-            data_sha256=None) -> FitResult:
+            data_sha256=None, basin=None) -> FitResult:
     u = np.asarray(out.u)
     v = measurement.valid()
     p_flat = layout.physical(u)
@@ -211,6 +211,9 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
         corr = np.where(np.outer(err > 0, err > 0), cov / np.outer(err, err), 0.0)
     corr = np.where(np.isfinite(corr), corr, 0.0)
     ident = identifiability(corr, list(layout.names), free & np.isfinite(err) & (err > 0))
+    if basin is not None:  # (the runner-up's u, its margin): a basin the data cannot reject
+        ident = other_basin(ident, list(layout.names), p_flat, layout.physical(np.asarray(basin[0], float)),
+                            np.where(ident.determined, err, np.nan), free, basin[1])
     for msg in ident.messages:
         warnings.append(msg)
     err = np.where(ident.determined, err, np.nan)
@@ -766,8 +769,8 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
                 d_s, est_s = weight_by_noise(v, model, layout, scanned, form, seed, feats, reference, cap)
                 candidates.append(("start from a per-channel Fresnel scan",
                                    reweighted(d_s, est_s, *solve(d_s, scanned), iterations)))
-                state, basins = basins_mod.choose(candidates, v, lambda u: model_rho(v, model, layout, u, feats),
-                                                  form, seed, reference)
+                state, basins, runner_up = basins_mod.choose(candidates, v, lambda u: model_rho(v, model, layout, u, feats),
+                                                             form, seed, reference)
                 data, est, problem, out, iterations = state
                 st["detail"] = f"{len(candidates)} starts; {basins['chosen']} won"
     if starts > 1:
@@ -783,7 +786,8 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     prewarm.go()  # where the coarse solve was the fit's: beside the errors' pass
     with stage("errors"):
         result = _finish(data, model, loss, solver, layout, problem, out, guess, robust, command,
-                         noise_form=form, noise_est=est, source=source_sha256, data_sha256=digest)
+                         noise_form=form, noise_est=est, source=source_sha256, data_sha256=digest,
+                         basin=None if basins is None else (runner_up, basins["margin"]))
     if starts > 1:
         result = dataclasses.replace(result, solver={**result.solver, "starts": starts})
     if basins is not None:
