@@ -260,3 +260,36 @@ def test_a_basin_the_data_cannot_reject_leaves_the_elements_it_changes_without_a
     assert near.determined.tolist() == [True, False, True]
     assert "another basin" in near.partners[1] and any("another basin" in m for m in near.messages)
     assert other_basin(ident, names, p, p_other, err, free, margin=AMBIGUOUS_NLL + 1.0) is ident
+
+
+def test_a_fresnel_channel_at_a_favoured_bound_leaves_its_other_elements_without_an_error_bar():
+    """k[B] at its lower bound 0 (which the data favour) makes channel B a dielectric-like Fresnel:
+    the error bars of ks[B] and eta[B] hold only with k[B] there, so they are not shown; channel
+    R, whose elements are all inside, keeps its error bars."""
+    from fitter.fit.adequacy import Identifiability, conditional_on_a_bound
+
+    names = ["ks[R]", "ks[B]", "eta[R]", "eta[B]", "k[R]", "k[B]"]
+    ident = Identifiability(np.ones(6, bool), [()] * 6, [])
+    groups = [[0, 2, 4], [1, 3, 5]]  # (ks, eta, k) of R, of B
+    out = conditional_on_a_bound(ident, names, groups, held={5})
+    assert out.determined.tolist() == [True, False, True, False, True, True]
+    assert "k[B]" in out.partners[1] and "k[B]" in out.partners[3]
+    assert any("k[B] sits at its bound" in m for m in out.messages)
+    assert conditional_on_a_bound(ident, names, groups, held=set()).determined.all()
+
+
+def test_every_conductor_lobes_fresnel_channel_is_one_group():
+    from fitter.fit.basins import fresnel_channels
+    from fitter.fit.layout import make_layout
+    from fitter.models.model import parse_model
+
+    model = parse_model("lambert+ggx*fresnel+ggx*fresnel", 3)
+    values = {p.name: (np.full(3, p.default) if p.per_channel else p.default) for p in model.params}
+    layout = make_layout(model, values, set(), ("R", "G", "B"))
+    groups = fresnel_channels(model, layout)
+    assert len(groups) == 6
+    for g in groups:
+        labels = sorted(layout.names[j] for j in g)
+        channel = labels[0][-2]
+        prefix = labels[0].split(".")[0]
+        assert labels == sorted(f"{prefix}.{n}[{channel}]" for n in ("eta", "k", "ks")), labels

@@ -79,6 +79,33 @@ def other_basin(ident: Identifiability, names, p, p_other, err, free, margin: fl
     return Identifiability(determined, partners, [*ident.messages, message])
 
 
+def conditional_on_a_bound(ident: Identifiability, names, groups: list[list[int]], held: set[int]) -> Identifiability:
+    """``ident`` with the other elements of each group (one conductor Fresnel channel: its ks, eta
+    and k) marked not determined where an element of the group sits at a bound the data favour
+    (``held``): their curvature-based error bars hold only with that element at its bound, and
+    the data may favour it only locally (a high-index dielectric, k at 0, beside the metal that
+    fits as well; the sparse in-plane scan's eta and ks were 30-55 of those errors from the
+    truth)."""
+    determined = ident.determined.copy()
+    partners = list(ident.partners)
+    messages = list(ident.messages)
+    for group in groups:
+        at = [j for j in group if j in held]
+        if not at:
+            continue
+        others = [j for j in group if j not in held and determined[j]]
+        if not others:
+            continue
+        for j in others:
+            determined[j] = False
+            partners[j] = tuple(partners[j]) + tuple(names[i] for i in at)
+        messages.append(f"{', '.join(names[j] for j in others)}: not determined by these data: "
+                        f"{', '.join(names[i] for i in at)} sits at its bound, and their error bars would hold "
+                        "only with it there (a conductor's Fresnel channel at a bound often has another basin "
+                        "that fits about as well: a high-index dielectric beside the metal); they get no error bar")
+    return Identifiability(determined, partners, messages)
+
+
 def identifiability(corr, names, ok) -> Identifiability:
     """Which free elements the data determine, from their correlation matrix (``ok``: the
     elements with a finite standard error, not at a bound)."""

@@ -39,6 +39,17 @@ def _conductor_terms(model: Model) -> dict:
             if t.lobe.specular and t.fresnel is not None and t.fresnel.name == "fresnel"}
 
 
+def fresnel_channels(model: Model, layout) -> list[list[int]]:
+    """The flat indices of each conductor lobe's (ks, eta, k) per channel, the free ones."""
+    groups = []
+    for pre in _conductor_terms(model):
+        spans = [layout.slices.get(pre + n) for n in ("ks", "eta", "k")]
+        width = max((b - a for a, b in (sp for sp in spans if sp is not None)), default=0)
+        for c in range(width):
+            groups.append([a + c for a, b in (sp for sp in spans if sp is not None) if b - a == width])
+    return groups
+
+
 def cornered(model: Model, layout, u) -> list[tuple[str, int]]:
     """``(term prefix, channel)`` of each conductor Fresnel channel that ended with eta or k at a
     bound (either end)."""

@@ -24,7 +24,7 @@ from ..timing import stage
 from . import basins as basins_mod
 from . import noise as noise_model
 from . import transforms
-from .adequacy import assess, identifiability, measure, other_basin
+from .adequacy import assess, conditional_on_a_bound, identifiability, measure, other_basin
 from .init import initial_guess
 from .layout import make_layout
 from .lm import outcome_at
@@ -214,6 +214,9 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     if basin is not None:  # (the runner-up's u, its margin): a basin the data cannot reject
         ident = other_basin(ident, list(layout.names), p_flat, layout.physical(np.asarray(basin[0], float)),
                             np.where(ident.determined, err, np.nan), free, basin[1])
+    checked = bound_checks(problem, layout, u, cost, n_resid - int(free.sum()))
+    ident = conditional_on_a_bound(ident, list(layout.names), basins_mod.fresnel_channels(model, layout),
+                                   {j for j, c in checked.items() if c["favoured"]})
     for msg in ident.messages:
         warnings.append(msg)
     err = np.where(ident.determined, err, np.nan)
@@ -229,7 +232,6 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
             warnings.append(f"standard errors: the residuals' variance is not uniform (the homoscedastic estimate "
                             f"differs from the reported robust one by {ratio[0]:.2f}x for {label}); --noise auto "
                             "would weight the samples by their noise")
-    checked = bound_checks(problem, layout, u, cost, n_resid - int(free.sum()))
     constrained: list[dict] = []
     params = {}
     for spec in model.params:
