@@ -20,7 +20,7 @@ ggx, beckmann              ks D(h) G(wi, wo) / (4 cos theta_i cos theta_o)  (Coo
 A specular lobe may be multiplied by a Fresnel term F(wi.H) (``*fresnel``, ``*dielectric``,
 ``*schlick``).  The seed's shaders compute ``Kph Cph g`` with ``g = (V.R)^shine`` already
 including the irradiance cosine, so the seed's own lobes carry ``1 / cos theta_i`` here:
-``pi * rho * cos theta_i`` is exactly what the shader shades (CONVENTIONS.md).
+``pi * rho * cos theta_i`` is exactly what the shader shades (docs/conventions.md).
 """
 from __future__ import annotations
 

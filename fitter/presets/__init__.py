@@ -22,7 +22,7 @@ gltf        NAME.gltf (sphere + metallic-roughness material, KHR ior/specular if
 are uber-shaders: their own parameters are fitted to the fitted model
 (:mod:`.uber`), and the error is stated in each file and on the terminal.
 
-Every file's header states the conventions CONVENTIONS.md lists; where a target cannot express the
+Every file's header states the conventions docs/conventions.md lists; where a target cannot express the
 fitted model, the target's own model is fitted to it over the hemisphere and the error is stated.
 Names from users and files are made into safe identifiers, comments are made inert and XML is
 escaped by the XML writers.

@@ -63,7 +63,7 @@ def _colour_text(c: dict) -> str:
 
 
 def header_lines(f: Fitted, target: str, mapping_note: str = "", error: float | None = None) -> list[str]:
-    """The statements CONVENTIONS.md requires in every preset, one per line (comment-safe)."""
+    """The statements docs/conventions.md requires in every preset, one per line (comment-safe)."""
     r = f.result
     c = r.conventions or {}
     out = [

@@ -1,7 +1,7 @@
 """Parameters for the seed's own shaders (VEX_Diffuse, VEX_Phong, VEX_BlinnPhong and the RSL ones).
 
 The seed's shaders shade ``Cf = K * C * sum Cl * g(L, V)`` with ``g`` including ``N.L`` and light
-units of pi, so a preset must satisfy ``K C g = pi rho cos(theta_i)`` (CONVENTIONS.md):
+units of pi, so a preset must satisfy ``K C g = pi rho cos(theta_i)`` (docs/conventions.md):
 
 * ``*_Diffuse``: ``g = max(N.L, 0)`` -> ``Kd = 1``, ``Cdiff = kd`` (exact for ``lambert``);
 * ``*_Phong``: ``g = max(V.R, 0)^shine`` -> ``Kph Cph = pi ks``, ``shine = exponent`` (exact for the

@@ -489,7 +489,7 @@ _QUADRATURE = functools.lru_cache(maxsize=1)(quadrature)
 
 def fit_target(f: Fitted, name: str) -> UberFit:
     """The target's best parameters for the fit (each variant fitted, the best one kept; glTF's
-    extensions only where they lower the error by 5%).  Computed once per fit and target."""
+    extensions only where they lower the error by 20%: :data:`EXTENSION_GAIN`).  Computed once per fit and target."""
     from .approx import _key
 
     key = _key(f, "uber:" + name, None)
