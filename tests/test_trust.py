@@ -255,11 +255,10 @@ def test_a_basin_the_data_cannot_reject_leaves_the_elements_it_changes_without_a
     ident = Identifiability(np.ones(3, bool), [(), (), ()], [])
     p, err = np.array([1.0, 0.5, 3.0]), np.array([0.01, 0.02, 0.1])
     p_other = np.array([1.015, 2.5, 3.05])  # ks within 2 SE, eta 100 SE away, k within 1 SE
-    free = np.ones(3, bool)
-    near = other_basin(ident, names, p, p_other, err, free, margin=0.5)
+    near = other_basin(ident, names, p, p_other, err, margin=0.5)
     assert near.determined.tolist() == [True, False, True]
     assert "another basin" in near.partners[1] and any("another basin" in m for m in near.messages)
-    assert other_basin(ident, names, p, p_other, err, free, margin=AMBIGUOUS_NLL + 1.0) is ident
+    assert other_basin(ident, names, p, p_other, err, margin=AMBIGUOUS_NLL + 1.0) is ident
 
 
 def test_a_fresnel_channel_at_a_favoured_bound_leaves_its_other_elements_without_an_error_bar():

@@ -55,28 +55,36 @@ class Identifiability:
 AMBIGUOUS_NLL = 1.92  # half the chi-square(1) 95% point: a basin within it is not rejected by the data
 
 
-def other_basin(ident: Identifiability, names, p, p_other, err, free, margin: float) -> Identifiability:
+def _undetermined(ident: Identifiability, names, why: dict[int, tuple], message: str) -> Identifiability:
+    """``ident`` with each element of ``why`` (index -> the labels it trades off with) not
+    determined, and ``message`` among its messages."""
+    determined = ident.determined.copy()
+    partners = list(ident.partners)
+    for j, labels in why.items():
+        determined[j] = False
+        partners[j] = tuple(partners[j]) + labels
+    return Identifiability(determined, partners, [*ident.messages, message])
+
+
+def other_basin(ident: Identifiability, names, p, p_other, err, margin: float) -> Identifiability:
     """``ident`` with the elements that differ between this optimum ``p`` and another basin's
     ``p_other`` (by more than two standard errors, or with none) marked not determined, when that
     basin's negative log-likelihood is within :data:`AMBIGUOUS_NLL` of this one's (``margin``): the
     data do not tell the two apart, and an error bar from one mode's curvature would describe
-    only that mode (the sparse in-plane scan's conductor channels, a high-index dielectric with k
-    at 0 beside the metal, were 30-55 standard errors from the truth)."""
+    only that mode."""
     if not margin < AMBIGUOUS_NLL:
         return ident
     p, p_other, err = (np.asarray(x, float) for x in (p, p_other, err))
-    scale = np.maximum(np.abs(p), 1e-12)
-    differ = (np.abs(p - p_other) > 1e-6 * scale) & (~np.isfinite(err) | (np.abs(p - p_other) > 2 * err))
-    differ &= np.asarray(free, bool) | (np.abs(p - p_other) > 1e-6 * scale)
+    gap = np.abs(p - p_other)
+    differ = (gap > 1e-6 * np.maximum(np.abs(p), 1e-12)) & (~np.isfinite(err) | (gap > 2 * err))
     if not differ.any():
         return ident
-    determined = ident.determined & ~differ
-    partners = [tuple(ident.partners[j]) + (("another basin",) if differ[j] else ()) for j in range(len(names))]
-    labels = [names[j] for j in np.flatnonzero(differ)]
-    message = (f"{', '.join(labels)}: not determined by these data: another basin of the likelihood fits them "
-               f"about as well (negative log-likelihood within {margin:.3g} of this one's), with other values "
-               "for these; they get no error bar (measure more angles, or fix one with --fix)")
-    return Identifiability(determined, partners, [*ident.messages, message])
+    idx = np.flatnonzero(differ)
+    return _undetermined(ident, names, {int(j): ("another basin",) for j in idx},
+                         f"{', '.join(names[j] for j in idx)}: not determined by these data: another basin of the "
+                         f"likelihood fits them about as well (negative log-likelihood within {margin:.3g} of this "
+                         "one's), with other values for these; they get no error bar (measure more angles, or fix "
+                         "one with --fix)")
 
 
 def conditional_on_a_bound(ident: Identifiability, names, groups: list[list[int]], held: set[int]) -> Identifiability:
@@ -86,24 +94,18 @@ def conditional_on_a_bound(ident: Identifiability, names, groups: list[list[int]
     the data may favour it only locally (a high-index dielectric, k at 0, beside the metal that
     fits as well; the sparse in-plane scan's eta and ks were 30-55 of those errors from the
     truth)."""
-    determined = ident.determined.copy()
-    partners = list(ident.partners)
-    messages = list(ident.messages)
     for group in groups:
         at = [j for j in group if j in held]
-        if not at:
-            continue
-        others = [j for j in group if j not in held and determined[j]]
-        if not others:
-            continue
-        for j in others:
-            determined[j] = False
-            partners[j] = tuple(partners[j]) + tuple(names[i] for i in at)
-        messages.append(f"{', '.join(names[j] for j in others)}: not determined by these data: "
-                        f"{', '.join(names[i] for i in at)} sits at its bound, and their error bars would hold "
-                        "only with it there (a conductor's Fresnel channel at a bound often has another basin "
-                        "that fits about as well: a high-index dielectric beside the metal); they get no error bar")
-    return Identifiability(determined, partners, messages)
+        others = [j for j in group if j not in held and ident.determined[j]]
+        if at and others:
+            labels = tuple(names[i] for i in at)
+            ident = _undetermined(ident, names, dict.fromkeys(others, labels),
+                                  f"{', '.join(names[j] for j in others)}: not determined by these data: "
+                                  f"{', '.join(labels)} sits at its bound, and their error bars would hold only "
+                                  "with it there (a conductor's Fresnel channel at a bound often has another "
+                                  "basin that fits about as well: a high-index dielectric beside the metal); they "
+                                  "get no error bar")
+    return ident
 
 
 def identifiability(corr, names, ok) -> Identifiability:

@@ -43,10 +43,9 @@ def fresnel_channels(model: Model, layout) -> list[list[int]]:
     """The flat indices of each conductor lobe's (ks, eta, k) per channel, the free ones."""
     groups = []
     for pre in _conductor_terms(model):
-        spans = [layout.slices.get(pre + n) for n in ("ks", "eta", "k")]
-        width = max((b - a for a, b in (sp for sp in spans if sp is not None)), default=0)
-        for c in range(width):
-            groups.append([a + c for a, b in (sp for sp in spans if sp is not None) if b - a == width])
+        spans = [layout.slices[pre + n] for n in ("ks", "eta", "k") if pre + n in layout.slices]
+        width = max((b - a for a, b in spans), default=0)
+        groups += [[a + c for a, b in spans if b - a == width] for c in range(width)]
     return groups
 
 

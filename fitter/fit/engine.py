@@ -213,7 +213,7 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     ident = identifiability(corr, list(layout.names), free & np.isfinite(err) & (err > 0))
     if basin is not None:  # (the runner-up's u, its margin): a basin the data cannot reject
         ident = other_basin(ident, list(layout.names), p_flat, layout.physical(np.asarray(basin[0], float)),
-                            np.where(ident.determined, err, np.nan), free, basin[1])
+                            np.where(ident.determined, err, np.nan), basin[1])
     checked = bound_checks(problem, layout, u, cost, n_resid - int(free.sum()))
     ident = conditional_on_a_bound(ident, list(layout.names), basins_mod.fresnel_channels(model, layout),
                                    {j for j, c in checked.items() if c["favoured"]})
