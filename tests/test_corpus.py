@@ -107,7 +107,8 @@ def test_own_family_fits_of_a_sparse_in_plane_scan_are_graded_good():
                 r = fit(m, truth.family)
                 assert r.verdict["grade"] == "good", (truth.name, p, seed, r.verdict["summary"])
                 undetermined = [n for n, par in r.parameters.items() if not par.determined]
-                assert bool(undetermined) == bool(r.verdict["notes"]), (undetermined, r.verdict["notes"])
+                said = [n for n in r.verdict["notes"] if "not determined" in n]
+                assert bool(undetermined) == bool(said), (undetermined, r.verdict["notes"])
                 noted += bool(undetermined)
     assert noted  # the layout's limit shows in some of them
 

@@ -229,7 +229,9 @@ def test_small_data_are_solved_once_and_outcomes_are_true():
     # used to climb until rounding let a step through, or to 1e16 and a false "stalled"
     u1, _, _, it, outcome = run_lm(prob.normal_equations, jnp.asarray(u), SolverOptions())
     assert converged(outcome) and int(it) <= 2, (RESULTS[outcome], int(it))
-    np.testing.assert_allclose(np.asarray(u1), u, rtol=1e-9, atol=1e-12)
+    # the fit stopped where the Gauss-Newton decrement fell below ftol of the cost: the restart's
+    # step moves u by what that leaves, a few 1e-9 (the standard errors are near 1e-2)
+    np.testing.assert_allclose(np.asarray(u1), u, rtol=1e-7, atol=1e-12)
 
 
 @pytest.mark.slow
@@ -470,3 +472,80 @@ def test_the_screen_lets_a_restart_through_where_a_bound_was_a_trap():
     worth = engine.release_screen(v, model, loss, layout, 0, None, 1.0, SolverOptions(), engine.COARSE_STARTS)
     assert worth(u, u1)
     assert not worth(u1, u)  # and the other way round: the pinned start is no improvement
+
+
+CONDUCTOR = {"kd": [0.0, 0.0, 0.0], "ks": [1.0, 1.0, 1.0], "alpha": 0.2, "eta": [0.2, 0.4, 1.4], "k": [3.5, 2.6, 1.9]}
+
+
+def test_an_element_reaching_its_bound_is_pinned_there_in_a_few_passes():
+    """Exact data of a pure conductor (kd = 0), LM started at the truth but kd = 0.001: the
+    albedo's step into the logistic map's tail pins it on 0 and the solve ends in a few passes.
+    Unpinned, each step moves u by about -1 (kd shrinks e-fold a pass): the cost falls 1e20-fold
+    only after some 23 passes over the data."""
+    import jax.numpy as jnp
+
+    from fitter.fit import transforms
+    from fitter.fit.engine import prepare
+    from fitter.fit.lm import converged
+    from fitter.fit.problem import build_problem
+    from fitter.fit.solvers import SolverOptions, run_lm
+
+    spec = "lambert+ggx*fresnel"
+    m = scattered_measurement(spec, CONDUCTOR, n=3000, seed=5)
+    v, model, loss, layout, _ = prepare(m, spec, "l2", None, None, (), 0, guess=False)
+    start = {k: np.asarray(x, float) for k, x in CONDUCTOR.items()} | {"kd": np.full(3, 1e-3)}
+    u, _, _, it, outcome = run_lm(build_problem(v, model, loss, layout).normal_equations,
+                                  jnp.asarray(layout.pack(start)), SolverOptions())
+    a, b = layout.slices["kd"]
+    assert converged(outcome) and int(it) <= 10, int(it)
+    assert np.all(np.asarray(u)[a:b] <= -transforms.U_EDGE)
+    got = layout.unpack(np.asarray(u))
+    for name in ("ks", "alpha", "eta", "k"):
+        np.testing.assert_allclose(got[name], CONDUCTOR[name], rtol=1e-8, err_msg=name)
+
+
+def test_the_screen_skips_a_restart_where_the_data_favour_the_bound():
+    """Mixed noise (2% proportional, 1e-3 additive) on a pure conductor: kd = 0 is the data's own
+    answer, so a restart with it released gains no more than chance on the subsample (a
+    likelihood-ratio test at 95%), and the full data are not solved again."""
+    from fitter.fit import engine, transforms
+    from fitter.fit.solvers import SolverOptions
+
+    spec = "lambert+ggx*fresnel"
+    m = scattered_measurement(spec, CONDUCTOR, n=40000, seed=7)
+    rng = np.random.default_rng(8)
+    noisy = dataclasses.replace(m, values=m.values * (1 + 0.02 * rng.standard_normal(m.values.shape))
+                                + 1e-3 * rng.standard_normal(m.values.shape))
+    v, model, loss, layout, _ = engine.prepare(noisy, spec, "l2", None, None, (), 0)
+    u = np.asarray(layout.pack({k: np.asarray(x, float) for k, x in CONDUCTOR.items()}), float)
+    a, b = layout.slices["kd"]
+    u[a:b] = -transforms.U_PIN
+    u1 = engine._release_bounds(u)
+    assert u1 is not None
+    worth = engine.release_screen(v, model, loss, layout, 0, None, 1.0, SolverOptions(), engine.COARSE_STARTS)
+    assert not worth(u, u1)
+
+
+def test_the_one_sided_limit_search_settles_in_a_pass_or_two():
+    """The root of a rise that is quadratic in the parameter (an albedo's) comes from the first
+    guess, checked by one pass; a cubic rise within 1% in a few more."""
+    from fitter.fit.engine import _crossing
+
+    calls: list = []
+
+    def quadratic(t):
+        calls.append(t)
+        return 3.0 * t + 2e6 * t * t
+
+    t = _crossing(quadratic, 1.0, 1e-3, 3e-3 + 2.0, 3.0 + 2e6)
+    root = (-3.0 + np.sqrt(9.0 + 8e6)) / 4e6  # 2e6 t^2 + 3 t - 1 = 0
+    assert abs(t - root) <= 1e-9 * root and len(calls) == 1
+    calls.clear()
+
+    def cubic(t):
+        calls.append(t)
+        return 1e9 * t ** 3 + 1e-2 * t
+
+    t = _crossing(cubic, 1.0, 1e-3, 1e9 * 1e-9 + 1e-5, 1e9 + 1e-2)
+    n = len(calls)
+    assert abs(cubic(t) - 1.0) <= 0.01 and n <= 6, (t, n)

@@ -292,3 +292,41 @@ def test_every_conductor_lobes_fresnel_channel_is_one_group():
         channel = labels[0][-2]
         prefix = labels[0].split(".")[0]
         assert labels == sorted(f"{prefix}.{n}[{channel}]" for n in ("eta", "k", "ks")), labels
+
+
+GOLDISH = {"kd": [0.05, 0.04, 0.02], "ks": [0.9, 0.8, 0.6], "alpha": 0.2, "eta": [0.2, 0.4, 1.4], "k": [3.5, 2.6, 1.9]}
+
+
+def _perturbed(rel_noise=0.0, ripple=0.0, seed=3):
+    """Exact ``lambert+ggx*fresnel`` data times ``(1 + ripple cos(6 theta_h))`` (structure the model
+    cannot follow) plus proportional Gaussian noise, without sigma columns."""
+    import dataclasses
+
+    m = scattered_measurement("lambert+ggx*fresnel", {k: np.asarray(x, float) for k, x in GOLDISH.items()},
+                              n=4000, seed=seed)
+    h = m.wi + m.wo
+    theta_h = np.arccos(np.clip(h[:, 2] / np.linalg.norm(h, axis=1), -1, 1))
+    rng = np.random.default_rng(seed + 1)
+    values = m.values * (1 + ripple * np.cos(6 * theta_h))[:, None]
+    return dataclasses.replace(m, values=values * (1 + rel_noise * rng.standard_normal(values.shape)), sigma=None)
+
+
+def test_data_exact_to_their_stored_precision_are_not_reweighted_and_say_so():
+    """Relative noise of 1e-6 (a renderer's single-precision table) is no noise to estimate: the
+    fit is unweighted, and its noise record says why; 1e-3 (a very good instrument) is estimated."""
+    for rel, form in ((1e-6, "none"), (1e-3, "auto")):
+        r = fit(_perturbed(rel_noise=rel), "lambert+ggx*fresnel")
+        assert r.noise["form"] == form, (rel, r.noise)
+        assert any("rounding level" in n for n in r.noise.get("notes", [])) == (form == "none")
+        assert not any("variance is not uniform" in w for w in r.warnings), r.warnings
+
+
+def test_structure_too_small_to_see_is_a_note_and_structure_that_shows_a_reason():
+    """Every residual of exact data with a ripple in theta_h is structure.  At 0.02% no rendering
+    shows it: the grade is good and a note says how small it is; at 10% it is a reason."""
+    small = fit(_perturbed(ripple=2e-4), "lambert+ggx*fresnel")
+    assert small.verdict["checks"]["structure_fraction"] > 0.10  # statistically, structure
+    assert small.verdict["grade"] == "good", small.verdict["summary"]
+    assert any("below what a rendering shows" in n for n in small.verdict["notes"]), small.verdict["notes"]
+    large = fit(_perturbed(ripple=0.1), "lambert+ggx*fresnel")
+    assert large.verdict["grade"] != "good" and any("systematic residuals" in t for t in large.verdict["reasons"])

@@ -16,7 +16,8 @@ linearised error along a ridge is small and wrong.
 * systematic structure: the standardised residuals averaged over 8 x 8 cells of
   ``(sqrt(theta_h), theta_d)`` (MERL's spacing); the share of the residual variance those cell
   means explain, beyond what noise alone gives, says whether a lobe is missing (noise alone
-  gives about 0);
+  gives about 0); structure whose largest cell mean of ``|log(rho_d / rho_m)|`` is below 1% is
+  a note, not a reason: a rendered table fitted to 1e-7 is structured and exact;
 * the noise it takes to explain the residuals: a proportional noise above 15% of the value, or a
   reduced chi-square far above 1 with the file's own sigma, is a misfit, not a measurement;
 * named regions: retro-reflection (``theta_d < 10``, ``theta_h > 20`` degrees: the view near the
@@ -41,6 +42,7 @@ CORR_LIMIT = 0.999
 VIF_LIMIT = 1e5
 OFF_BY = 2.0
 STRUCTURE_QUESTIONABLE, STRUCTURE_INADEQUATE = 0.10, 0.30
+STRUCTURE_NEGLIGIBLE = 0.01  # a region's mean |log(data / fit)| below 1%: structure too small to matter
 NOISE_B_LIMIT = 0.15
 REGION_RATIO = 1.5
 
@@ -234,6 +236,16 @@ def measure(v, rho_m, feats=None, floor=None) -> dict:
             worst = (float(contrib[k]), k, float(mean[k]), v.channels[c])
     out["structure"] = max(0.0, (num - cells * s2) / max(z.size * s2, 1e-300)) if cells else 0.0
     out["worst"] = worst
+    # the structure's practical size: the largest cell mean of log(data / fit) over the samples
+    # clear of the noise (a share of the variance says nothing of its size where the noise is tiny)
+    size = 0.0
+    for c in range(d.shape[1]):
+        keep = clear[:, c]
+        n = np.bincount(cell[keep], minlength=64)
+        total = np.bincount(cell[keep], weights=np.log(ratio[keep, c]), minlength=64)
+        if (n >= 10).any():
+            size = max(size, float(np.max(np.abs(total[n >= 10] / n[n >= 10]))))
+    out["structure_size"] = size
 
     top = m >= by_column(lambda x: np.quantile(x, 0.99), m)[None, :]
     regions = {"retro-reflection": ((td < np.radians(10)) & (th > np.radians(20)))[:, None] & clear,
@@ -272,7 +284,13 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
 
     structure, worst = mz["structure"], mz["worst"]
     checks["structure_fraction"] = structure
-    if worst is not None and structure > STRUCTURE_QUESTIONABLE:
+    size = mz.get("structure_size", np.inf)
+    checks["structure_size"] = size
+    notes: list[str] = []
+    if worst is not None and structure > STRUCTURE_QUESTIONABLE and size < STRUCTURE_NEGLIGIBLE:
+        notes.append(f"the residuals follow (theta_h, theta_d) ({100 * structure:.0f}% of their variance), but "
+                     f"by at most {100 * size:.2g}% in any region: below what a rendering shows")
+    elif worst is not None and structure > STRUCTURE_QUESTIONABLE:
         _, k, mean_k, ch = worst
         th_c = ((k // 8 + 0.5) / 8) ** 2 * 90
         td_c = (k % 8 + 0.5) / 8 * 90
@@ -331,8 +349,9 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
     # which parameters the data fix is a property of the layout, not of the model or the solve:
     # each such parameter is printed "not determined", with no error bar, and the verdict says so
     # beside its grade
-    notes = ["some parameters are not determined by these data, only a combination of them is: their "
-             "values are one point on a ridge, with no error bar"] if undetermined else []
+    if undetermined:
+        notes.append("some parameters are not determined by these data, only a combination of them is: their "
+                     "values are one point on a ridge, with no error bar")
     levels = {lvl for lvl, _ in reasons}
     grade = "inadequate" if "inadequate" in levels else "questionable" if levels else "good"
     suggestions = list(dict.fromkeys(extra_advice + (_suggest(model) if misfit else [])))

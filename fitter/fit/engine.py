@@ -142,7 +142,8 @@ def bound_checks(problem, layout, u, cost: float, nfree: int) -> dict[int, dict]
     as the element moves inward by 1e-3 of its range: a constrained optimum, an answer) and, if
     so, the one-sided 95% limit inward: where the cost has risen by ``1.645^2 / 2`` times the
     reduced chi-square, with the other parameters held at their values (a conditional limit,
-    narrower than a profile's; 16 bisections of its logarithm).  An element the cost falls away from is a trap."""
+    narrower than a profile's; found to 1% of that rise by :func:`_crossing`).  An element the cost
+    falls away from is a trap."""
     u = np.asarray(u, float)
     out = {}
     scale = 2.0 * cost / max(nfree, 1)  # the reduced chi-square: 1 where the weights are the noise
@@ -156,29 +157,56 @@ def bound_checks(problem, layout, u, cost: float, nfree: int) -> dict[int, dict]
             x = a + t * (b - a)
             return float(np.exp(x)) if log else float(x)
 
-        def rise(t, j=j, lo=lo, hi=hi, log=log):
+        def rise(t, j=j, side=np.sign(u[j])):
             w = u.copy()
-            w[j] = float(transforms.to_unbounded(value(t), lo, hi, log))
+            t = min(t, 1.0 - 1e-12)  # t of the range from the edge, exactly (to_unbounded stops at 1e-9)
+            w[j] = side * (np.log1p(-t) - np.log(t))
             return float(cost_jit(problem, w)) - cost
 
         first = rise(1e-3)
         entry = {"bound": float(edge), "favoured": bool(first >= -1e-12 * max(abs(cost), 1.0))}
         if entry["favoured"]:
-            t_lo, t_hi = 1e-9, 1.0
-            if rise(t_hi) < target:
-                entry["limit"] = float(other)
-            else:
-                for _ in range(16):
-                    mid = np.sqrt(t_lo * t_hi)
-                    t_lo, t_hi = (mid, t_hi) if rise(mid) < target else (t_lo, mid)
-                entry["limit"] = value(t_hi)
+            whole = rise(1.0)
+            entry["limit"] = float(other) if whole < target else value(_crossing(rise, target, 1e-3, first, whole))
+        out[int(j)] = entry
         out[int(j)] = entry
     return out
 
 
+def _crossing(f, target: float, t1: float, f1: float, f_one: float, rel: float = 0.01, tries: int = 10) -> float:
+    """``t`` in (0, 1] where ``f(t) = target`` to ``rel`` of it, for ``f(0) = 0``, ``f(t1) = f1`` and
+    ``f(1) = f_one >= target``.  The first guess is the quadratic through those three points,
+    exact where the residuals are linear in the parameter (an albedo, a lobe's weight); then
+    secants of log f against log t (a rise grows as a power of t near the bound, so they
+    converge in a step or two), kept inside the bracket, with the chord from the origin while
+    the bracket has no lower end.  Where ``tries`` passes do not settle
+    it, the bracket's outer end (a limit at least as wide as the true one)."""
+    lo, f_lo, hi, f_hi = (t1, f1, 1.0, f_one) if f1 < target else (0.0, 0.0, t1, f1)
+    c = (f1 - f_one * t1) / (t1 * t1 - t1)  # f = b t + c t^2 through the three points
+    b = f_one - c
+    roots = np.roots([c, b, -target]) if c != 0 else np.array([target / b]) if b != 0 else np.array([])
+    inside = [float(r.real) for r in np.atleast_1d(roots) if abs(r.imag) < 1e-12 and lo < r.real < hi]
+    t = inside[0] if inside else hi * target / f_hi
+    for _ in range(tries):
+        ft = f(t)
+        if abs(ft - target) <= rel * target:
+            return t
+        if ft < target:
+            lo, f_lo = t, ft
+        else:
+            hi, f_hi = t, ft
+        if lo > 0 and f_lo > 0:  # the power law through the bracket's ends
+            t = float(np.exp(np.log(lo) + np.log(target / f_lo) * np.log(hi / lo) / np.log(f_hi / f_lo)))
+        else:  # the chord from the origin: below the crossing where f is convex, so a lower end
+            t = hi * target / f_hi
+        if not lo < t < hi:
+            t = np.sqrt(lo * hi) if lo > 0 else 0.5 * hi
+    return hi
+
+
 def _finish(measurement, model, loss, solver_name, layout, problem, out, init_values, robust,
             command, extra_warnings=(), noise_form="none", noise_est=None, source=None,
-            data_sha256=None, basin=None) -> FitResult:
+            data_sha256=None, basin=None, exact=False) -> FitResult:
     u = np.asarray(out.u)
     v = measurement.valid()
     p_flat = layout.physical(u)
@@ -221,7 +249,7 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
         warnings.append(msg)
     err = np.where(ident.determined, err, np.nan)
     ratio = _sandwich_ratio(err, err_other, free & ident.determined)
-    if ratio is not None and not 1 / 1.5 <= ratio[0] <= 1.5:
+    if ratio is not None and not 1 / 1.5 <= ratio[0] <= 1.5 and not exact:  # rounding's variance says nothing
         label = layout.names[ratio[1]]
         if weighted:
             warnings.append(f"standard errors: the robust (sandwich) estimate differs from the reported one by "
@@ -281,7 +309,7 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     nvarys = int(free.sum())
     n_noise = noise_est.n_params if noise_est is not None else 0
     stats = statistics(problem, cost, n_resid, nvarys, v.sigma if weighted else None, n_noise)
-    noise_json = _noise_json(noise_form, noise_est, v)
+    noise_json = _noise_json(noise_form, noise_est, v, exact)
     trapped = any(not checked[j]["favoured"] for j in checked)
     verdict = assess(v, rho_m, model, noise_form, noise_est, stats, met, out.converged,
                      trapped, not ident.determined.all(), measured=measured())
@@ -355,13 +383,16 @@ def _sandwich_ratio(err, other, ok):
     return float(r[j]), j
 
 
-def _noise_json(form, est, v) -> dict:
+def _noise_json(form, est, v, exact=False) -> dict:
     if form == "sigma":
         return {"form": "sigma", "formula": "the measurement's own per-sample sigma",
                 "notes": ["standard errors scaled by the reduced chi-square (lmfit's scale_covar)"]}
     if form == "none" or est is None:
         return {"form": "none", "formula": "no weighting: residuals homoscedastic in the loss's space",
-                "notes": ["the reported standard errors are the robust (sandwich) ones"]}
+                "notes": ["the reported standard errors are the robust (sandwich) ones"]
+                + ([f"the residuals are at the data's rounding level (RMS below {noise_model.EXACT_RMS:g} of the "
+                    "median value): no noise to estimate, the data are exact to the precision they were stored "
+                    "with"] if exact else [])}
     d = est.to_json()
     med = noise_model.median_abs(v.values)
     d["a_relative_to_median"] = [float(a / m) if m > 0 else None for a, m in zip(est.a, med, strict=False)]
@@ -616,9 +647,22 @@ def release_screen(d, model, loss, layout, seed, robust, f_scale, options, n_sta
                                                          -U_START, U_START)])
         (_, c, *_), _, _ = compiled_call(*program, made["sub"], us)
         c = np.where(np.isfinite(np.asarray(c)), np.asarray(c), np.inf)
-        return bool(c[1:].min() < c[0] * (1 - 1e-9))
+        # worth it where releasing the pinned elements lowers the chi-square significantly on the
+        # residuals' own scale (s^2 = 2 c / dof): a likelihood-ratio test at 95% with one degree of
+        # freedom per released element.  A trap's release gains orders of magnitude more; a bound
+        # the data favour gains rounding, or a few units where the residuals are a model's misfit
+        s2 = 2.0 * c[0] / max(made["sub"].n_residuals - u.size, 1)
+        return bool(2.0 * (c[0] - c[1:].min()) > _chi2_95(int(np.count_nonzero(u1 != u))) * s2)
 
     return worth
+
+
+def _chi2_95(k: int) -> float:
+    """The chi-square distribution's 95% point for ``k`` degrees of freedom: exact for 1 and 2,
+    Wilson-Hilferty's (within 0.5%) beyond, without importing SciPy into every fit."""
+    if k <= 2:
+        return (3.841458820694124, 5.991464547107979)[max(k, 1) - 1]
+    return k * (1.0 - 2.0 / (9 * k) + 1.6448536269514722 * np.sqrt(2.0 / (9 * k))) ** 3
 
 
 def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, options, sub=None):
@@ -728,7 +772,8 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     # the first solve is unweighted (or weighted by the file's sigma): without a noise model, the
     # fit; with one, its reference (fitter.fit.noise): where sigma is evaluated, the cap on the
     # estimate, and the weighted solve's start
-    if estimated and noise_model.negligible(v.values - model_rho(v, model, layout, u0, feats), v.values):
+    exact = estimated and noise_model.negligible(v.values - model_rho(v, model, layout, u0, feats), v.values)
+    if exact:
         estimated, form = False, "none"  # exact data: no noise to estimate, and no weights to derive from it
     if solved is not None and solver == "lm":  # the coarse solve was the full one
         problem, out = build_problem(data, model, loss, layout, robust, f_scale, feats=feats), solved
@@ -737,7 +782,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     u_reference = out.u
     reference = model_rho(v, model, layout, u_reference, feats) if estimated else None
     if reference is not None and noise_model.negligible(v.values - reference, v.values):
-        estimated, form = False, "none"
+        estimated, form, exact = False, "none", True
     est = cap = None
     if estimated:
         with stage("noise model"):
@@ -789,7 +834,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     with stage("errors"):
         result = _finish(data, model, loss, solver, layout, problem, out, guess, robust, command,
                          noise_form=form, noise_est=est, source=source_sha256, data_sha256=digest,
-                         basin=None if basins is None else (runner_up, basins["margin"]))
+                         basin=None if basins is None else (runner_up, basins["margin"]), exact=exact)
     if starts > 1:
         result = dataclasses.replace(result, solver={**result.solver, "starts": starts})
     if basins is not None:

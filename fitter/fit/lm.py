@@ -5,9 +5,13 @@ Each iteration makes one pass over the data that returns the cost, ``J^T J`` and
 ``(J^T J + lambda D) delta = -J^T r`` with Marquardt's scaling ``D = diag(J^T J)``.  The damping
 follows Nielsen (1999): on an accepted step ``lambda *= max(1/3, 1 - (2 rho - 1)^3)``; on a
 rejected one ``lambda *= nu, nu *= 2``.  Stopping rules, as in MINPACK: relative reduction of the
-cost below ``ftol`` on an accepted step, or actual and predicted reductions both below ``ftol``
-(a step at the cost's rounding floor), step below ``xtol (|u| + xtol)``, scaled gradient below
-``gtol``, or ``max_iter`` passes.  When no step lowers the cost and the damping has grown past
+cost below ``ftol`` on an accepted step, or the Gauss-Newton decrement ``g^T A^-1 g / 2`` at the
+accepted point below ``ftol`` of its cost (the next step could gain no more), or actual and
+predicted reductions both below ``ftol`` (a step at the cost's rounding floor), step below
+``xtol (|u| + xtol)`` (``u`` over the elements inside the bounds), scaled gradient below
+``gtol``, or ``max_iter`` passes.  A step that carries an element into the unbounded map's flat
+tail (:data:`~fitter.fit.transforms.U_SNAP`) pins it on its bound, where it stays unless a
+restart releases it (:func:`fitter.fit.engine.solve_releasing_bounds`).  When no step lowers the cost and the damping has grown past
 1e16 without any of those tests passing, the solve has *stalled*: it says so rather than claiming
 convergence.  The loop is a ``lax.while_loop``: it compiles once and can be ``vmap``-ed over many
 measurements.  Outcomes are :class:`RESULTS` integers, read with ``RESULTS[outcome]`` for the
@@ -20,6 +24,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from .transforms import U_EDGE, U_PIN, U_SNAP
 
 STALL_DAMPING = 1e16
 EXACT_REDUCTION = 1e-20  # a cost reduced 1e20-fold is zero to the precision of float64 residuals
@@ -82,6 +88,7 @@ class LMState(NamedTuple):
     result: jnp.ndarray  # a RESULTS integer
     cost0: jnp.ndarray  # the cost at the start (the exact-data test's reference)
     started: jnp.ndarray  # whether the start's pass is done
+    pin: jnp.ndarray  # whether a step may put elements on their bounds (not after such a step failed)
 
 
 def spd_solve(M, b):
@@ -128,6 +135,15 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
         M = s.A + s.lam * jnp.diag(d)
         delta = jnp.where(s.started, -spd_solve(M, s.g), 0.0)
         u_new = s.u + delta
+        # a step that carries an element into the map's flat tail (|u| > U_SNAP) puts it on the
+        # bound: each further step there moves it less, and on exact data a diffuse albedo
+        # falling to zero otherwise walked to the bound in 10-40 passes over the data, each
+        # lowering the cost at its rounding floor only.  The pass below evaluates the pinned
+        # point, so the step is kept only if it lowers the cost (judged against the unpinned
+        # step's predicted reduction: the quadratic model means nothing out on the tail); after
+        # a pinned step fails, the next is taken as it is, so an optimum in the tail is reached
+        crossing = (jnp.abs(s.u) <= U_SNAP) & (jnp.abs(u_new) > U_SNAP) & s.pin
+        u_new = jnp.where(crossing, jnp.sign(u_new) * U_PIN, u_new)
         cost_new, A_new, g_new = normal_equations(u_new)
         predicted = -(delta @ s.g) - 0.5 * delta @ (s.A @ delta)
         actual = s.cost - cost_new
@@ -140,14 +156,20 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
         A = jnp.where(ok, A_new, s.A)
         g = jnp.where(ok, g_new, s.g)
         it = s.it + 1
-        small_step = jnp.linalg.norm(delta) <= xtol * (jnp.linalg.norm(s.u) + xtol)
+        # the step against the elements inside the bounds: a pinned one's 40 would make any step small
+        small_step = jnp.linalg.norm(delta) <= xtol * (jnp.linalg.norm(jnp.where(jnp.abs(s.u) <= U_EDGE, s.u, 0.0)) + xtol)
         scale = jnp.sqrt(jnp.maximum(jnp.diag(A), 1e-300))
         small_grad = jnp.max(jnp.abs(g) / scale) <= gtol * jnp.sqrt(jnp.maximum(2 * cost, 1e-300))
         # MINPACK's ftol test as well: the actual and the predicted relative reductions both at most
         # ftol (and the step's ratio sane).  At the float64 floor of the cost a step reduces it by
         # exactly 0 and is rejected; without this the damping rose until rounding let a step
         # through, three to eleven wasted passes over the data, or the solve "stalled" at its optimum
-        f_conv = (ok & (actual <= ftol * s.cost)) | (
+        # and the Gauss-Newton decrement at the accepted point, g^T A^-1 g / 2: the reduction the
+        # next step could make at most, to the model's order; below ftol of the cost that step
+        # would only confirm convergence, one more pass over the data for nothing
+        d_new = jnp.maximum(jnp.diag(A), 1e-12 * jnp.maximum(jnp.max(jnp.diag(A)), 1e-300))
+        decrement = 0.5 * g @ spd_solve(A + 1e-9 * jnp.diag(d_new), g)
+        f_conv = (ok & (actual <= ftol * s.cost)) | (ok & (decrement >= 0) & (decrement <= ftol * cost)) | (
             (jnp.abs(actual) <= ftol * s.cost) & (predicted <= ftol * s.cost) & (0.5 * rho <= 1.0))
         result = RESULTS.where((cost <= EXACT_REDUCTION * s.cost0) | (cost <= EXACT_COST), RESULTS.exact,
                  RESULTS.where(f_conv, RESULTS.ftol,
@@ -155,17 +177,17 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
                  RESULTS.where(small_grad, RESULTS.gtol,
                  RESULTS.where(it >= max_iter, RESULTS.max_iter,
                  RESULTS.where(lam > STALL_DAMPING, RESULTS.stalled, RESULTS.running))))))
-        stepped = LMState(u, cost, A, g, lam, nu, it, result, s.cost0, s.started)
+        stepped = LMState(u, cost, A, g, lam, nu, it, result, s.cost0, s.started, ok | ~jnp.any(crossing))
         # the first turn: the start's pass, taken as the state
         start = RESULTS.where(cost_new <= EXACT_COST, RESULTS.exact,
                               RESULTS.where(jnp.isfinite(cost_new), RESULTS.running, RESULTS.nonfinite))
-        first = LMState(s.u, cost_new, A_new, g_new, s.lam, s.nu, s.it, start, cost_new, jnp.asarray(True))
+        first = LMState(s.u, cost_new, A_new, g_new, s.lam, s.nu, s.it, start, cost_new, jnp.asarray(True), s.pin)
         return jax.tree_util.tree_map(lambda a, b: jnp.where(s.started, a, b), stepped, first)
 
     P = u0.shape[0]
     dtype = u0.dtype
     s0 = LMState(u0, jnp.asarray(jnp.inf, dtype), jnp.eye(P, dtype=dtype), jnp.zeros(P, dtype),
                  jnp.asarray(lam0, dtype), jnp.asarray(2.0, dtype), jnp.asarray(0), jnp.asarray(RESULTS.running, jnp.int32),
-                 jnp.asarray(jnp.inf, dtype), jnp.asarray(False))
+                 jnp.asarray(jnp.inf, dtype), jnp.asarray(False), jnp.asarray(True))
     s = jax.lax.while_loop(cond, body, s0)
     return s.u, s.cost, s.A, s.it, s.result

@@ -236,21 +236,16 @@ def median_abs(values) -> np.ndarray:
     return med
 
 
-def negligible(residuals, values, tol: float = 1e-9) -> bool:
-    """Residuals at rounding level (exact synthetic data): there is no noise to estimate, and
-    weights from a zero noise estimate would only amplify round-off."""
+EXACT_RMS = 1e-4  # residual RMS over the median value below which data are exact: a tenth of the best gonioreflectometer's
+
+
+def negligible(residuals, values, tol: float = EXACT_RMS) -> bool:
+    """Residuals at the data's rounding level (exact synthetic data, a renderer's single-precision
+    output with its 7 digits, a model tabulated to the table's precision): there is no noise to
+    estimate, and weights from such an estimate would only amplify round-off and discretisation."""
     e = np.asarray(residuals, float)
     scale = np.maximum(median_abs(values), 1e-300)
     return bool(np.all(np.sqrt(by_column(lambda x: np.einsum("i,i->", x, x), e) / len(e)) <= tol * scale))
-
-
-def provisional(values) -> NoiseEstimate:
-    """Weights for the first (basin-finding) solve, before any residual exists: 5% of the value
-    with a floor at 1% of each channel's median, i.e. close to a relative loss."""
-    med = np.maximum(median_abs(values), 1e-300)
-    shape = np.shape(values)
-    return NoiseEstimate("provisional", 0.05 * 0.01 * med, np.full(shape[1], 0.05), shape[0],
-                         ("provisional weights for the first solve",))
 
 
 def profiled_nll(values, model_values, form: str = "auto", seed: int = 0, reference=None) -> float:

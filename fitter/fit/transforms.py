@@ -12,6 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 
 U_EDGE = 14.0  # |u| beyond this is "at the bound" (sigmoid within 1e-6 of 0 or 1)
+U_SNAP = 10.0  # an LM step into the tail beyond this (within 4.5e-5 of the range from a bound) pins the element
+U_PIN = 40.0  # where a solver pins an element at a bound: within 4e-18 of it, and so is its slope
 
 
 @jax.jit
