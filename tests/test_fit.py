@@ -549,3 +549,39 @@ def test_the_one_sided_limit_search_settles_in_a_pass_or_two():
     t = _crossing(cubic, 1.0, 1e-3, 1e9 * 1e-9 + 1e-5, 1e9 + 1e-2)
     n = len(calls)
     assert abs(cubic(t) - 1.0) <= 0.01 and n <= 6, (t, n)
+
+
+def test_limits_found_for_three_channels_in_shared_passes_are_each_channels_own():
+    """A pure conductor's three kd, pinned at 0 on noisy data: each one-sided limit, found with
+    the three moved together in one pass (each read from its channel's cost), is where the total
+    cost rises by the target when that kd alone moves, found here by plain bisection of the total
+    cost, one element at a time."""
+    from fitter.fit import engine, transforms
+    from fitter.fit.problem import build_problem
+    from fitter.fit.solvers import cost_jit
+
+    spec = "lambert+ggx*fresnel"
+    m = scattered_measurement(spec, CONDUCTOR, n=3000, seed=9)
+    rng = np.random.default_rng(10)
+    noisy = dataclasses.replace(m, values=m.values * (1 + 0.03 * rng.standard_normal(m.values.shape)))
+    v, model, loss, layout, _ = engine.prepare(noisy, spec, "l2", None, None, (), 0)
+    prob = build_problem(v, model, loss, layout)
+    u = np.asarray(layout.pack({k: np.asarray(x, float) for k, x in CONDUCTOR.items()}), float)
+    a, b = layout.slices["kd"]
+    u[a:b] = -transforms.U_PIN
+    cost = float(cost_jit(prob, u))
+    nfree = prob.n_residuals - u.size
+    checks = engine.bound_checks(prob, layout, u, cost, nfree)
+    target = 0.5 * engine.ONE_SIDED_95 * 2.0 * cost / nfree
+    assert sum(checks[j]["favoured"] for j in range(a, b)) >= 2, checks
+    for j in range(a, b):
+        assert checks[j]["favoured"] or "limit" not in checks[j]
+        if not checks[j]["favoured"]:
+            continue
+        lo, hi = 1e-12, 1.0
+        for _ in range(60):
+            mid = np.sqrt(lo * hi)
+            w = u.copy()
+            w[j] = np.log(mid) - np.log1p(-mid)
+            lo, hi = (mid, hi) if float(cost_jit(prob, w)) - cost < target else (lo, mid)
+        np.testing.assert_allclose(checks[j]["limit"], hi, rtol=0.02, err_msg=layout.names[j])

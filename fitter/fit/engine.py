@@ -31,7 +31,7 @@ from .lm import outcome_at
 from .losses import LOSSES, Loss, metrics
 from .problem import build_problem, eval_padded, padded_features
 from .result import FitResult, ParameterResult
-from .solvers import SOLVERS, SolverOptions, compile_ahead, compiled_call, cost_jit, lm_output, run_lm, sandwich_jit
+from .solvers import SOLVERS, SolverOptions, channel_costs_jit, compile_ahead, compiled_call, cost_jit, lm_output, run_lm, sandwich_jit
 
 
 def conventions(model: Model, colour_space) -> dict:
@@ -142,45 +142,93 @@ def bound_checks(problem, layout, u, cost: float, nfree: int) -> dict[int, dict]
     as the element moves inward by 1e-3 of its range: a constrained optimum, an answer) and, if
     so, the one-sided 95% limit inward: where the cost has risen by ``1.645^2 / 2`` times the
     reduced chi-square, with the other parameters held at their values (a conditional limit,
-    narrower than a profile's; found to 1% of that rise by :func:`_crossing`).  An element the cost
-    falls away from is a trap."""
+    narrower than a profile's; found to 1% of that rise by :func:`_crossing_search`).  An element
+    the cost falls away from is a trap.  Elements of different channels (a conductor's three kd)
+    move their own channels' costs only, so one pass over the data evaluates them all together
+    (:func:`_rises`)."""
     u = np.asarray(u, float)
-    out = {}
+    at = [int(j) for j in np.flatnonzero(transforms.at_bound(u))]
+    if not at:
+        return {}
     scale = 2.0 * cost / max(nfree, 1)  # the reduced chi-square: 1 where the weights are the noise
     target = 0.5 * ONE_SIDED_95 * scale
-    for j in np.flatnonzero(transforms.at_bound(u)):
-        lo, hi, log = layout.lo[j], layout.hi[j], bool(layout.log[j])
-        edge, other = (lo, hi) if u[j] < 0 else (hi, lo)
-        a, b = (np.log(edge), np.log(other)) if log else (edge, other)
-
-        def value(t, a=a, b=b, log=log):
-            x = a + t * (b - a)
-            return float(np.exp(x)) if log else float(x)
-
-        def rise(t, j=j, side=np.sign(u[j])):
-            w = u.copy()
-            t = min(t, 1.0 - 1e-12)  # t of the range from the edge, exactly (to_unbounded stops at 1e-9)
-            w[j] = side * (np.log1p(-t) - np.log(t))
-            return float(cost_jit(problem, w)) - cost
-
-        first = rise(1e-3)
-        entry = {"bound": float(edge), "favoured": bool(first >= -1e-12 * max(abs(cost), 1.0))}
-        if entry["favoured"]:
-            whole = rise(1.0)
-            entry["limit"] = float(other) if whole < target else value(_crossing(rise, target, 1e-3, first, whole))
-        out[int(j)] = entry
-        out[int(j)] = entry
+    rises = _rises(problem, layout, u)
+    first = rises({j: 1e-3 for j in at})
+    out: dict[int, dict] = {}
+    for j in at:
+        edge = layout.lo[j] if u[j] < 0 else layout.hi[j]
+        out[j] = {"bound": float(edge), "favoured": bool(first[j] >= -1e-12 * max(abs(cost), 1.0))}
+    favoured = [j for j in at if out[j]["favoured"]]
+    whole = rises({j: 1.0 for j in favoured}) if favoured else {}
+    searches = {}
+    for j in favoured:
+        if whole[j] < target:
+            out[j]["limit"] = _inward(layout, u, j, 1.0)
+        else:
+            searches[j] = _crossing_search(target, 1e-3, first[j], whole[j])
+    asked = {j: next(g) for j, g in searches.items()}
+    while asked:
+        got = rises(asked)
+        for j in list(asked):
+            try:
+                asked[j] = searches[j].send(got[j])
+            except StopIteration as done:
+                out[j]["limit"] = _inward(layout, u, j, done.value)
+                del asked[j]
     return out
 
 
-def _crossing(f, target: float, t1: float, f1: float, f_one: float, rel: float = 0.01, tries: int = 10) -> float:
-    """``t`` in (0, 1] where ``f(t) = target`` to ``rel`` of it, for ``f(0) = 0``, ``f(t1) = f1`` and
-    ``f(1) = f_one >= target``.  The first guess is the quadratic through those three points,
-    exact where the residuals are linear in the parameter (an albedo, a lobe's weight); then
-    secants of log f against log t (a rise grows as a power of t near the bound, so they
-    converge in a step or two), kept inside the bracket, with the chord from the origin while
-    the bracket has no lower end.  Where ``tries`` passes do not settle
-    it, the bracket's outer end (a limit at least as wide as the true one)."""
+def _inward(layout, u, j: int, t: float) -> float:
+    """The physical value ``t`` of the range inward from the bound element ``j`` sits at
+    (of its logarithm on a log scale)."""
+    lo, hi, log = float(layout.lo[j]), float(layout.hi[j]), bool(layout.log[j])
+    edge, other = (lo, hi) if u[j] < 0 else (hi, lo)
+    a, b = (np.log(edge), np.log(other)) if log else (edge, other)
+    x = a + t * (b - a)
+    return float(np.exp(x)) if log else float(x)
+
+
+def _rises(problem, layout, u):
+    """``rises({j: t})``: for each element ``j``, the cost's rise when it alone moves ``t`` of its
+    range inward from its bound, as ``{j: rise}``.  Elements of distinct channels share a pass
+    (each read from its channel's cost); an element every channel reads has a pass of its own."""
+    channel = np.full(u.size, -1)
+    for c, row in enumerate(np.asarray(layout.local_index)):
+        for j in np.unique(row):
+            channel[j] = c if channel[j] == -1 else -2  # -2: read by several channels
+    base = channel_costs_jit(problem, u)
+
+    def rises(asked: dict[int, float]) -> dict[int, float]:
+        batches: list[dict[int, float]] = []
+        for j, t in asked.items():
+            shares = [b for b in batches if channel[j] >= 0 and all(0 <= channel[i] != channel[j] for i in b)]
+            if not shares:
+                batches.append({})
+                shares = batches[-1:]
+            shares[0][j] = t
+        out = {}
+        for b in batches:
+            w = u.copy()
+            for j, t in b.items():
+                t = min(t, 1.0 - 1e-12)  # t of the range from the edge, exactly (to_unbounded stops at 1e-9)
+                w[j] = np.sign(u[j]) * (np.log1p(-t) - np.log(t))
+            costs = channel_costs_jit(problem, w)
+            for j in b:
+                out[j] = float(costs[channel[j]] - base[channel[j]]) if channel[j] >= 0 else float(costs.sum() - base.sum())
+        return out
+
+    return rises
+
+
+def _crossing_search(target: float, t1: float, f1: float, f_one: float, rel: float = 0.01, tries: int = 10):
+    """A generator: it yields each ``t`` to evaluate, is sent ``f(t)``, and returns ``t`` in (0, 1]
+    where ``f(t) = target`` to ``rel`` of it, for ``f(0) = 0``, ``f(t1) = f1`` and ``f(1) = f_one >=
+    target``.  The first guess is the quadratic through those three points, exact where the
+    residuals are linear in the parameter (an albedo, a lobe's weight); then secants of log f
+    against log t (a rise grows as a power of t near the bound, so they converge in a step or
+    two), kept inside the bracket, with the chord from the origin while the bracket has no lower
+    end.  Where ``tries`` evaluations do not settle it, the bracket's outer end (a limit at least
+    as wide as the true one)."""
     lo, f_lo, hi, f_hi = (t1, f1, 1.0, f_one) if f1 < target else (0.0, 0.0, t1, f1)
     c = (f1 - f_one * t1) / (t1 * t1 - t1)  # f = b t + c t^2 through the three points
     b = f_one - c
@@ -188,7 +236,7 @@ def _crossing(f, target: float, t1: float, f1: float, f_one: float, rel: float =
     inside = [float(r.real) for r in np.atleast_1d(roots) if abs(r.imag) < 1e-12 and lo < r.real < hi]
     t = inside[0] if inside else hi * target / f_hi
     for _ in range(tries):
-        ft = f(t)
+        ft = yield t
         if abs(ft - target) <= rel * target:
             return t
         if ft < target:
@@ -204,14 +252,26 @@ def _crossing(f, target: float, t1: float, f1: float, f_one: float, rel: float =
     return hi
 
 
+def _crossing(f, target: float, t1: float, f1: float, f_one: float, rel: float = 0.01, tries: int = 10) -> float:
+    """:func:`_crossing_search` driven by one function ``f``."""
+    search = _crossing_search(target, t1, f1, f_one, rel, tries)
+    t = next(search)
+    while True:
+        try:
+            t = search.send(f(t))
+        except StopIteration as done:
+            return done.value
+
+
 def _finish(measurement, model, loss, solver_name, layout, problem, out, init_values, robust,
             command, extra_warnings=(), noise_form="none", noise_est=None, source=None,
             data_sha256=None, basin=None, exact=False) -> FitResult:
     u = np.asarray(out.u)
     v = measurement.valid()
-    p_flat = layout.physical(u)
     n_resid = problem.n_residuals
     bounds = transforms.at_bound(u)
+    # an element at a bound is reported as the bound itself (a pinned kd's 4e-18 is the map's, not the data's)
+    p_flat = np.where(bounds < 0, layout.lo, np.where(bounds > 0, layout.hi, layout.physical(u)))
     free = bounds == 0
     values = layout.unpack(u)  # every parameter in physical units (NumPy)
     rho_m = eval_padded(model, values, problem.feats, v.n_samples)

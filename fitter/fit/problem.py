@@ -113,6 +113,12 @@ class Problem:
         r = self.residuals(u)
         return 0.5 * jnp.dot(r, r)
 
+    def channel_costs(self, u) -> Float[Array, " C"]:
+        """Each channel's part of :meth:`cost`: a per-channel element moves its channel's only."""
+        r = jax.vmap(self._channel_residual, in_axes=(0, 0, None, 0, 0))(
+            self.local_u(u), self.fixed_pc, self.feats, self.td, self.rw)
+        return 0.5 * jnp.einsum("cn,cn->c", r, r)
+
     # -- normal equations (fast solver, standard errors) -----------------------------------
     def normal_equations(self, u: Float[Array, " P"]) -> tuple[Float[Array, ""], Float[Array, "P P"], Float[Array, " P"]]:
         """``(cost, A = J^T J, g = J^T r)`` in the unbounded coordinates ``u``."""

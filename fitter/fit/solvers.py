@@ -335,6 +335,15 @@ def cost_jit(problem, u):
     return compiled_call(("cost",), _cost, problem, np.asarray(u, float))[0]
 
 
+def _channel_costs(prob, u):
+    return prob.channel_costs(u)
+
+
+def channel_costs_jit(problem, u) -> np.ndarray:
+    """``problem.channel_costs(u)`` compiled (and stored), on the host."""
+    return np.asarray(compiled_call(("channel costs",), _channel_costs, problem, np.asarray(u, float))[0])
+
+
 for _s in (Solver("lm", "fitter Levenberg-Marquardt on fused normal equations (fast)", _lm),
            Solver("optx-lm", "optimistix.LevenbergMarquardt", _optx("lm")),
            Solver("optx-dogleg", "optimistix.Dogleg", _optx("dogleg")),
