@@ -11,6 +11,7 @@ each the median of ``--reps`` runs.
 
     python benchmarks/bench_full_tables.py              # renders into a temporary folder (~40 s)
     python benchmarks/bench_full_tables.py --keep DIR   # keeps (and reuses) the rendered tables
+    PYTHONPATH=/path/to/older/checkout python benchmarks/bench_full_tables.py --reps 1   # older code
 """
 from __future__ import annotations
 
@@ -24,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+import fitter
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import corpus  # noqa: E402
 
@@ -31,7 +34,7 @@ from fitter.fit import fit  # noqa: E402
 from fitter.io import load, save  # noqa: E402
 from fitter.synthetic import merl_layout  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+CLI = Path(fitter.__file__).resolve().parents[1] / "cli.py"  # the checkout being measured (PYTHONPATH)
 TABLES = [("au", corpus.conductor("Au, GGX 0.15", "Au", alpha=0.15)),
           ("cu", corpus.conductor("Cu, Beckmann 0.3", "Cu", alpha=0.3, dist="beckmann")),
           ("al", corpus.conductor("Al, GGX 0.05", "Al", alpha=0.05))]
@@ -57,7 +60,7 @@ def kd_text(r) -> str:
 
 
 def process_seconds(path: Path, spec: str, out: Path) -> float:
-    args = [sys.executable, str(ROOT / "cli.py"), "fit", str(path), "--model", spec, "-o", str(out)]
+    args = [sys.executable, str(CLI), "fit", str(path), "--model", spec, "-o", str(out)]
     t = time.perf_counter()
     subprocess.run(args, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return time.perf_counter() - t
