@@ -278,9 +278,10 @@ def _rank_models(results, out_dir, stem):
     """Write every model's fit, print the ranking by BIC with each verdict; the best is returned."""
     from . import atomic
     from .batch.tasks import model_tag
+    from .fit.result import ranked
     from .naming import confined
 
-    order = sorted(results, key=lambda r: (r.bic if r.bic == r.bic else float("inf")))
+    order = ranked(results, lambda r: r.bic)
     t = Table("rank", title=f"{stem}: models ranked by BIC")
     t.add_column("model", overflow="fold")  # full names: Beckmann and Blinn-Phong must not read the same
     for col in ("BIC", "delta BIC", "redchi", "verdict"):
@@ -536,11 +537,13 @@ def batch_table(summary, job, title: str, width: int) -> Table:
     to go when even that is too wide."""
     from rich import box
 
+    from .batch.runner import score_of
+
     rows = []
     for task in summary.tasks:
         e = summary.entries.get(task.name, {})
         st = summary.status[task.name]
-        val = e.get(job.rank_by) if job.rank_by in ("aic", "bic") else (e.get("metrics") or {}).get(job.rank_by)
+        val = score_of(e, job.rank_by)
         rows.append({"fit": task.name, "model": task.settings["model"], "status": st, "verdict": e.get("verdict") or "",
                      "rank": "" if e.get("rank") is None else f"{e['rank']}{' *best*' if e.get('best') else ''}",
                      job.rank_by: "" if val is None or st in ("would run", "not run") else f"{val:.6g}",

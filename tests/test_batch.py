@@ -469,3 +469,16 @@ def test_an_interrupt_swallowed_by_a_finaliser_prints_no_traceback(capfd):
         x = Finalised()
         del x
     assert "Traceback" not in capfd.readouterr().err
+
+
+def test_a_sweep_ranks_lowest_first_and_a_fit_without_a_score_last():
+    """One ranking for `fit --models` and batch sweeps: lowest score first; a NaN, infinite or
+    missing score (a fit whose criterion could not be computed) last, in the given order."""
+    from fitter.batch.runner import information_criteria, score_of
+    from fitter.fit.result import ranked
+
+    scores = {"a": 3.0, "b": float("nan"), "c": 1.0, "d": None, "e": float("inf"), "f": -2.0}
+    assert ranked(list(scores), scores.get) == ["f", "c", "a", "b", "d", "e"]
+    assert information_criteria({"aic": 1.0, "bic": float("nan")}) == (float("inf"), float("inf"))
+    assert score_of({"bic": 5.0, "metrics": {"ngan": 0.2}}, "ngan") == 0.2
+    assert score_of({"metrics": {}}, "bic") is None

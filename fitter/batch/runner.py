@@ -24,7 +24,7 @@ from pathlib import Path
 
 from ..atomic import file_sha256, write_text
 from ..errors import FitterError
-from ..fit.result import dumps_strict
+from ..fit.result import dumps_strict, ranked
 from ..naming import inside
 from .schema import Job
 from .tasks import Task, plan, run_group
@@ -121,17 +121,17 @@ class Summary:
 
 # -- ranking ------------------------------------------------------------------------------------
 def information_criteria(entry: dict) -> tuple[float, float]:
-    """AIC and BIC: the fit's own (``FitResult.statistics``, from the Gaussian log-likelihood with
-    each model's noise estimate), or for entries written before those existed, from the minimised
-    objective: ``n ln(RSS/n) + 2k`` and ``n ln(RSS/n) + k ln n`` with ``RSS = 2 objective``."""
+    """AIC and BIC: the fit's own (``FitResult.statistics``, the one formula, from the Gaussian
+    log-likelihood with each model's noise estimate); an entry without finite ones ranks last."""
     aic, bic = entry.get("aic"), entry.get("bic")
     if isinstance(aic, (int, float)) and isinstance(bic, (int, float)) and math.isfinite(aic) and math.isfinite(bic):
         return float(aic), float(bic)
-    n, k, rss = entry["n_residuals"], entry["n_params"], 2.0 * entry["objective"]
-    if rss <= 0 or n <= 0:
-        return -math.inf, -math.inf
-    base = n * math.log(rss / n)
-    return base + 2 * k, base + k * math.log(n)
+    return math.inf, math.inf
+
+
+def score_of(entry: dict, rank_by: str):
+    """An entry's ranking score: its AIC or BIC, or its metric ``rank_by``; None where it has none."""
+    return entry.get(rank_by) if rank_by in ("aic", "bic") else (entry.get("metrics") or {}).get(rank_by)
 
 
 def rank(entries: dict, tasks: list[Task], rank_by: str) -> dict:
@@ -148,11 +148,7 @@ def rank(entries: dict, tasks: list[Task], rank_by: str) -> dict:
             aic, bic = information_criteria(entries[n])
             entries[n].update(aic=aic, bic=bic)
 
-        def key(n):
-            e = entries[n]
-            return e[rank_by] if rank_by in ("aic", "bic") else e["metrics"][rank_by]
-
-        order = sorted(done, key=key)
+        order = ranked(done, lambda n: score_of(entries[n], rank_by))
         for i, n in enumerate(order):
             entries[n].update(rank=i + 1, best=i == 0, ranked_by=rank_by)
         out[g] = order
@@ -527,7 +523,7 @@ def sweep_payload(order: list, entries: dict, by_name: dict, rank_by: str, out_d
     fits = []
     for i, n in enumerate(order):
         e = entries[n]
-        score = e[rank_by] if rank_by in ("aic", "bic") else e["metrics"][rank_by]
+        score = score_of(e, rank_by)
         fits.append((f"{i + 1}. {e['model']} ({rank_by} {score:.6g})", str(by_name[n].result_path)))
     first = by_name[order[0]]
     return {"fits": fits, "input": str(first.input), "settings": first.settings, "out_dir": str(out_dir),

@@ -17,8 +17,6 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import numpy as np
-
 from ..errors import FitterError, InputError
 from ..naming import confined, identifier, safe_name, stem_of
 from .schema import Job, expand
@@ -131,13 +129,11 @@ def _settings(t: dict):
 def _entry(t: dict, outcome, started: str, t0: float) -> dict:
     """The manifest record of a finished task."""
     result = outcome.result
-    k = sum(int(np.size(p.value)) for p in result.parameters.values() if p.vary)
     rep = outcome.report
     return {"name": t["name"], "status": "done", "started": started, "finished": _now(),
             "seconds": time.perf_counter() - t0, "outputs": [str(p) for p in outcome.files],
             "metrics": result.metrics, "objective": result.objective,
-            "n_residuals": int(result.data["samples"]) * len(result.channels),
-            "n_params": k, "model": result.model, "warnings": list(result.warnings),
+            "model": result.model, "warnings": list(result.warnings),
             "thumbnail": str(rep.thumbnail) if rep is not None and rep.thumbnail else None,
             "aic": result.aic, "bic": result.bic, "redchi": result.redchi,
             "verdict": (result.verdict or {}).get("grade"),

@@ -179,8 +179,8 @@ def bound_checks(problem, layout, u, cost: float, nfree: int) -> dict[int, dict]
 
 
 def _inward(layout, u, j: int, t: float) -> float:
-    """The physical value ``t`` of the range inward from the bound element ``j`` sits at
-    (of its logarithm on a log scale)."""
+    """The physical value of element ``j`` moved ``t`` of its range (of its logarithm's, on a log
+    scale) inward from the bound it sits at."""
     lo, hi, log = float(layout.lo[j]), float(layout.hi[j]), bool(layout.log[j])
     edge, other = (lo, hi) if u[j] < 0 else (hi, lo)
     a, b = (np.log(edge), np.log(other)) if log else (edge, other)

@@ -11,9 +11,9 @@ predicted reductions both below ``ftol`` (a step at the cost's rounding floor), 
 ``xtol (|u| + xtol)`` (``u`` over the elements inside the bounds), scaled gradient below
 ``gtol``, or ``max_iter`` passes.  A step that carries an element into the unbounded map's flat
 tail (:data:`~fitter.fit.transforms.U_SNAP`) pins it on its bound, where it stays unless a
-restart releases it (:func:`fitter.fit.engine.solve_releasing_bounds`).  When no step lowers the cost and the damping has grown past
-1e16 without any of those tests passing, the solve has *stalled*: it says so rather than claiming
-convergence.  The loop is a ``lax.while_loop``: it compiles once and can be ``vmap``-ed over many
+restart releases it (:func:`fitter.fit.engine.solve_releasing_bounds`).  When no step lowers the
+cost and the damping has grown past 1e16 without any of those tests passing, the solve has
+*stalled*: it says so rather than claiming convergence.  The loop is a ``lax.while_loop``: it compiles once and can be ``vmap``-ed over many
 measurements.  Outcomes are :class:`RESULTS` integers, read with ``RESULTS[outcome]`` for the
 message (optimistix's ``RESULTS`` reads the same way).
 """

@@ -104,10 +104,12 @@ class Problem:
         return u[self.layout.local_index]  # (C, L)
 
     # -- full residual vector (generic solvers) --------------------------------------------
-    def residuals(self, u: Float[Array, " P"]) -> Float[Array, " CNp"]:
-        r = jax.vmap(self._channel_residual, in_axes=(0, 0, None, 0, 0))(
+    def _residuals_by_channel(self, u: Float[Array, " P"]) -> Float[Array, "C Np"]:
+        return jax.vmap(self._channel_residual, in_axes=(0, 0, None, 0, 0))(
             self.local_u(u), self.fixed_pc, self.feats, self.td, self.rw)
-        return r.reshape(-1)
+
+    def residuals(self, u: Float[Array, " P"]) -> Float[Array, " CNp"]:
+        return self._residuals_by_channel(u).reshape(-1)
 
     def cost(self, u):
         r = self.residuals(u)
@@ -115,8 +117,7 @@ class Problem:
 
     def channel_costs(self, u) -> Float[Array, " C"]:
         """Each channel's part of :meth:`cost`: a per-channel element moves its channel's only."""
-        r = jax.vmap(self._channel_residual, in_axes=(0, 0, None, 0, 0))(
-            self.local_u(u), self.fixed_pc, self.feats, self.td, self.rw)
+        r = self._residuals_by_channel(u)
         return 0.5 * jnp.einsum("cn,cn->c", r, r)
 
     # -- normal equations (fast solver, standard errors) -----------------------------------

@@ -48,6 +48,17 @@ def strict_json(obj):
     return obj
 
 
+def ranked(items, score) -> list:
+    """``items`` best first by ``score(item)`` (lower is better: AIC, BIC, a metric), the one
+    ranking of model sweeps (``brdf-fit fit --models``, batch sweeps); an item whose score is
+    missing or not finite comes last, in its given order."""
+    def key(x):
+        s = score(x)
+        return (0, float(s)) if isinstance(s, (int, float)) and np.isfinite(s) else (1, 0.0)
+
+    return sorted(items, key=key)
+
+
 def dumps_strict(obj, indent=2) -> str:
     return json.dumps(strict_json(obj), indent=indent, allow_nan=False)
 
