@@ -529,7 +529,16 @@ def test_the_screen_skips_a_restart_where_the_data_favour_the_bound():
 def test_the_one_sided_limit_search_settles_in_a_pass_or_two():
     """The root of a rise that is quadratic in the parameter (an albedo's) comes from the first
     guess, checked by one pass; a cubic rise within 1% in a few more."""
-    from fitter.fit.engine import _crossing
+    from fitter.fit.engine import _crossing_search
+
+    def _crossing(f, target, t1, f1, f_one):  # the search driven by one function, as bound_checks drives it
+        search = _crossing_search(target, t1, f1, f_one)
+        t = next(search)
+        while True:
+            try:
+                t = search.send(f(t))
+            except StopIteration as done:
+                return done.value
 
     calls: list = []
 

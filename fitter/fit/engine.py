@@ -252,17 +252,6 @@ def _crossing_search(target: float, t1: float, f1: float, f_one: float, rel: flo
     return hi
 
 
-def _crossing(f, target: float, t1: float, f1: float, f_one: float, rel: float = 0.01, tries: int = 10) -> float:
-    """:func:`_crossing_search` driven by one function ``f``."""
-    search = _crossing_search(target, t1, f1, f_one, rel, tries)
-    t = next(search)
-    while True:
-        try:
-            t = search.send(f(t))
-        except StopIteration as done:
-            return done.value
-
-
 def _finish(measurement, model, loss, solver_name, layout, problem, out, init_values, robust,
             command, extra_warnings=(), noise_form="none", noise_est=None, source=None,
             data_sha256=None, basin=None, exact=False) -> FitResult:

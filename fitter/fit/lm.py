@@ -117,6 +117,12 @@ def spd_solve(M, b):
     return jax.lax.fori_loop(0, n, back, jnp.zeros_like(b))
 
 
+def _scale(A):
+    """Marquardt's scaling ``diag(A)``, floored at 1e-12 of its largest entry (a pinned element's
+    column is near zero)."""
+    return jnp.maximum(jnp.diag(A), 1e-12 * jnp.maximum(jnp.max(jnp.diag(A)), 1e-300))
+
+
 def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-10, gtol=1e-10,
                         lam0=1e-1):
     """Minimise 0.5 |r(u)|^2 given ``normal_equations(u) -> (cost, J^T J, J^T r)``.
@@ -131,7 +137,7 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
         return s.result == RESULTS.running
 
     def body(s: LMState):
-        d = jnp.maximum(jnp.diag(s.A), 1e-12 * jnp.maximum(jnp.max(jnp.diag(s.A)), 1e-300))
+        d = _scale(s.A)
         M = s.A + s.lam * jnp.diag(d)
         delta = jnp.where(s.started, -spd_solve(M, s.g), 0.0)
         u_new = s.u + delta
@@ -167,8 +173,7 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
         # and the Gauss-Newton decrement at the accepted point, g^T A^-1 g / 2: the reduction the
         # next step could make at most, to the model's order; below ftol of the cost that step
         # would only confirm convergence, one more pass over the data for nothing
-        d_new = jnp.maximum(jnp.diag(A), 1e-12 * jnp.maximum(jnp.max(jnp.diag(A)), 1e-300))
-        decrement = 0.5 * g @ spd_solve(A + 1e-9 * jnp.diag(d_new), g)
+        decrement = 0.5 * g @ spd_solve(A + 1e-9 * jnp.diag(_scale(A)), g)
         f_conv = (ok & (actual <= ftol * s.cost)) | (ok & (decrement >= 0) & (decrement <= ftol * cost)) | (
             (jnp.abs(actual) <= ftol * s.cost) & (predicted <= ftol * s.cost) & (0.5 * rho <= 1.0))
         result = RESULTS.where((cost <= EXACT_REDUCTION * s.cost0) | (cost <= EXACT_COST), RESULTS.exact,
