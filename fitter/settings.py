@@ -13,12 +13,8 @@ from typing import Annotated, Literal, Optional, Union
 from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
 
 from .errors import FitterError, suggest
+from .fit.defaults import DEFAULT_LOSS, DEFAULT_MODEL, DEFAULT_NOISE, DEFAULT_SOLVER
 
-DEFAULT_MODEL = "lambert+ggx*fresnel"
-DEFAULT_LOSS = "l2"
-DEFAULT_SOLVER = "lm"
-DEFAULT_NOISE = "auto"
-NOISE = ("auto", "proportional", "additive", "sigma", "none")
 UNCERTAINTY = ("none", "laplace", "mcmc")
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Values = dict[str, Union[Finite, list[Finite]]]  # a job's `fix: {kd: .nan}` is refused with its line

@@ -21,7 +21,18 @@ def test_reprs_are_short_and_the_html_view_escapes():
     assert len(repr(m)) < 200 and f"{m.n_samples:,} samples" in repr(m)
     r = fitter.fit(m, SPEC)  # the package is callable as its entry point
     assert len(repr(r)) < 300 and "verdict" in repr(r)
-    page = r._repr_html_()
+    shown = {}
+
+    class Formatter:  # IPython's HTML formatter, as much of it as fitter uses
+        def for_type_by_name(self, module, name, fn):
+            shown[module, name] = fn
+
+    shell = type("Shell", (), {"display_formatter": type("D", (), {"formatters": {"text/html": Formatter()}})()})()
+    assert not fitter.show_results_as_html(type("IPython", (), {"get_ipython": staticmethod(lambda: None)}))
+    assert fitter.show_results_as_html(type("IPython", (), {"get_ipython": staticmethod(lambda: shell)}))
+    view = shown["fitter.fit.result", "FitResult"]  # the name IPython looks the type up by
+    assert type(r).__module__ == "fitter.fit.result" and type(r).__name__ == "FitResult"
+    page = view(r)
     assert "<table>" in page and "<b>bold</b>" not in page and "&lt;b&gt;bold" in page
     rows = sum(int(np.size(p.value)) for p in r.parameters.values())  # a row per value: per channel for kd, ks
     assert page.count("<tr>") == 1 + rows and rows > len(r.parameters)
@@ -104,14 +115,14 @@ def test_the_terminal_says_how_faithful_each_preset_is(tmp_path, capsys):
     """An exact GGX conductor fit: the Mitsuba closure is exact, the classic Phong shader is an
     approximation, and the error printed is the one the preset files carry."""
     from fitter.cli import main
-    from fitter.presets import fidelity, fitted
+    from fitter.presets import fidelity
     from fitter.presets.seed import seed_presets
 
     m = scattered_measurement(SPEC, TRUTH, n=800, seed=3)
     r = fitter.fit(m, SPEC, noise="none")
     lines = dict(line.split(": ", 1) for line in fidelity(r, "mitsuba,vex,merl"))
     assert lines["mitsuba"] == "exact" and lines["merl"].startswith("exact")
-    phong = next(s for s in seed_presets(fitted(r)) if s.shader == "Phong")
+    phong = next(s for s in seed_presets(r.fitted()) if s.shader == "Phong")
     assert not phong.exact and f"Phong approximate, error {phong.error:.3g}" in lines["vex"]
     path = tmp_path / "x.fit.json"
     path.write_text(r.dumps())
@@ -136,14 +147,14 @@ def test_plot_returns_the_report_figures():
 
     m = fitter.load(DATA / "blue-paint-slice.exr")
     r = fit(m, "lambert+blinn-phong-normalized")
-    figs = r.plot(m)
+    figs = fitter.plot(r, m)
     assert set(figs) == {"polar", "halfdiff", "residuals"}
     assert len(figs["residuals"].axes) == 3
     assert type(figs["polar"]).__name__ == "Figure"
     titles = [t.get_text() for ax in figs["polar"].axes for t in ax.texts if t.get_text().startswith("theta_i =")]
     assert len(titles) == 10 and sum("log" in t for t in titles) == 5  # five incidences, linear and log
     assert len(figs["halfdiff"].axes) >= 3  # data, fit, ratio (and colour bars)
-    assert set(r.plot()) == {"polar"}  # without data: the fit only
+    assert set(fitter.plot(r)) == {"polar"}  # without data: the fit only
 
 
 def _run(args, capsys):

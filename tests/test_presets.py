@@ -11,7 +11,6 @@ import fitter
 from fitter.fit import fit
 from fitter.models.albedo import random_directions
 from fitter.presets import PRESETS, export
-from fitter.presets._common import fitted
 from fitter.presets.approx import sample_pairs
 from fitter.presets.seed import seed_presets
 from fitter.presets.shading import python_rho
@@ -82,7 +81,7 @@ def seed_shade(presets, shader, L, V):
 
 @pytest.mark.parametrize("case, shader", [(PHONG, "Phong"), (BLINN, "BlinnPhong")])
 def test_exact_seed_mappings_reproduce_pi_rho_cos(case, shader):
-    f = fitted(fit_of(case))
+    f = fit_of(case).fitted()
     L, V = pairs()
     shaded, preset = seed_shade(seed_presets(f), shader, L, V)
     want = np.pi * np.asarray(f.model(f.values, L, V)) * L[:, 2:3]
@@ -94,7 +93,7 @@ def test_exact_seed_mappings_reproduce_pi_rho_cos(case, shader):
 @pytest.mark.parametrize("case", [GGX, NORMALISED])
 @pytest.mark.parametrize("shader", ["Phong", "BlinnPhong"])
 def test_approximate_seed_mappings_state_their_error(case, shader):
-    f = fitted(fit_of(case))
+    f = fit_of(case).fitted()
     L, V = sample_pairs(6000, seed=2024)  # an independent draw from the stated distribution
     shaded, preset = seed_shade(seed_presets(f), shader, L, V)
     want = np.pi * np.asarray(f.model(f.values, L, V)) * L[:, 2:3]
@@ -125,7 +124,7 @@ def test_generated_shader_math_equals_the_model(case):
         r = FitResult.from_json(d)
     else:
         r = fit_of(case)
-    f = fitted(r)
+    f = r.fitted()
     rho, src = python_rho(f)
     L, V = pairs(7)
     np.testing.assert_allclose(rho(L, V), np.asarray(f.model(f.values, L, V)), rtol=1e-12, atol=1e-14)
@@ -147,7 +146,7 @@ def mitsuba_eval(xml, L, V):
 
 
 def test_mitsuba_xml_matches_a_microfacet_fit(tmp_path):
-    f = fitted(fit_of(GGX))
+    f = fit_of(GGX).fitted()
     (path,) = export(f.result, "mitsuba", tmp_path, "ggx")
     L, V = pairs(5, 1500)
     theirs = mitsuba_eval(path.read_text(), L, V)
@@ -159,7 +158,7 @@ def test_mitsuba_xml_matches_a_microfacet_fit(tmp_path):
 
 
 def test_mitsuba_xml_states_the_error_of_an_approximated_fit(tmp_path):
-    f = fitted(fit_of(NORMALISED))
+    f = fit_of(NORMALISED).fitted()
     (path,) = export(f.result, "mitsuba", tmp_path, "plastic")
     text = path.read_text()
     stated = float(re.search(r"over the hemisphere = ([0-9.e+-]+)", text).group(1))
@@ -172,7 +171,7 @@ def test_mitsuba_xml_states_the_error_of_an_approximated_fit(tmp_path):
 
 # -- MaterialX ------------------------------------------------------------------------------
 def test_materialx_validates_and_reads_back(tmp_path):
-    f = fitted(fit_of(GGX))
+    f = fit_of(GGX).fitted()
     (path,) = export(f.result, "mtlx", tmp_path, "ggx")
     doc = materialx_document(path.read_text())
     nodes = {n.getCategory(): n for n in doc.getNodes()}
@@ -188,7 +187,7 @@ def test_materialx_validates_and_reads_back(tmp_path):
 
 # -- MERL and JSON -------------------------------------------------------------------------------
 def test_merl_export_loads_back_as_the_model(tmp_path):
-    f = fitted(fit_of(GGX))
+    f = fit_of(GGX).fitted()
     (path,) = export(f.result, "merl", tmp_path, "ggx")
     m = fitter.load(path)
     want = np.asarray(f.model(f.values, m.wi, m.wo))
@@ -196,7 +195,7 @@ def test_merl_export_loads_back_as_the_model(tmp_path):
 
 
 def test_json_preset_carries_uncertainties_and_conventions(tmp_path):
-    f = fitted(fit_of(GGX))
+    f = fit_of(GGX).fitted()
     (path,) = export(f.result, "json", tmp_path, "ggx")
     d = json.loads(path.read_text())
     assert d["schema"] == "fitter.preset/1"
@@ -257,7 +256,7 @@ def test_mitsuba_presets_are_artist_editable(tmp_path):
     L, V = pairs(9, 800)
     for case, name in ((dim, "dim"), (metal, "metal"), (GGX, "bright")):
         spec, truth = case  # fitted here: fit_of caches by spec, and dim shares GGX's
-        f = fitted(fit(scattered_measurement(spec, arr(truth), n=1500, seed=3), spec, loss="l2"))
+        f = fit(scattered_measurement(spec, arr(truth), n=1500, seed=3), spec, loss="l2").fitted()
         (path,) = export(f.result, "mitsuba", tmp_path, name)
         text = path.read_text()
         root, refl = _mitsuba_reflectances(text)

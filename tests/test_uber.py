@@ -231,10 +231,9 @@ SAMPLES = ["conductor", "dielectric", "gold-ggx", "red-plastic.csv"]
 @pytest.mark.slow
 @pytest.mark.parametrize("case", SAMPLES)
 def test_stated_errors_match_independent_evaluations(tmp_path, case):
-    from fitter.presets._common import fitted
 
     r = fit_case(case)
-    f = fitted(r, case)
+    f = r.fitted(case)
     paths = {p.name.split(".", 1)[1]: p for p in export(r, UBER, tmp_path, case)}
     checks = []
     for key, category, rho in (("openpbr.mtlx", "open_pbr_surface", openpbr),
@@ -274,13 +273,12 @@ def mitsuba_rho(xml, L, V):
 @pytest.mark.slow
 @pytest.mark.parametrize("case", ["conductor", "dielectric"])
 def test_mitsuba_principled_error_matches_mitsuba_itself(tmp_path, case):
-    from fitter.presets._common import fitted
 
     r = fit_case(case)
     (path,) = export(r, "mitsuba-principled", tmp_path, case)
     text = path.read_text()
     L, V, w = _grid(48)
-    f = fitted(r, case)
+    f = r.fitted(case)
     ours = np.broadcast_to(np.asarray(f.model(f.values, L, V)), (len(L), 3)) * L[:, 2:3]
     theirs = mitsuba_rho(text, L, V) * L[:, 2:3]
     measured = float(np.sqrt((w[:, None] * (theirs - ours) ** 2).sum() / (w[:, None] * ours ** 2).sum()))
@@ -293,10 +291,9 @@ def test_mitsuba_principled_error_matches_mitsuba_itself(tmp_path, case):
 def test_uber_targets_expose_the_physics():
     """A conductor fit comes out metallic with its colour, a dielectric fit non-metallic with its
     albedo and a plausible ior, in every target's own parameters."""
-    from fitter.presets._common import fitted
     from fitter.presets.uber import fit_target
 
-    metal, plastic = fitted(fit_case("conductor")), fitted(fit_case("dielectric"))
+    metal, plastic = fit_case("conductor").fitted(), fit_case("dielectric").fitted()
     metal_key = {"openpbr": "base_metalness", "stdsurface": "metalness", "gltf": "metallic"}
     colour_key = {"openpbr": "base_color", "stdsurface": "base_color", "gltf": "baseColor", "usd": "diffuseColor"}
     for t in ("openpbr", "stdsurface", "gltf"):
@@ -440,14 +437,13 @@ def test_render_pairs_are_kept_and_a_damaged_entry_is_recorded_again(tmp_path, m
     in the table (no pair is evaluated alone), and the image is the same; a damaged cache entry is
     recorded again, not trusted."""
     pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
-    from fitter.presets import fitted
     from fitter.presets.shading import python_rho
     from fitter.report import renders
 
     monkeypatch.setenv("FITTER_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.setattr(renders, "_PAIRS", {})
     mi = renders._mitsuba()
-    rho, _ = python_rho(fitted(fit_case("conductor")))
+    rho, _ = python_rho(fit_case("conductor").fitted())
 
     def reference():
         values = renders._Values(rho)
@@ -495,9 +491,8 @@ def test_a_new_process_loads_the_targets_programs_and_traces_nothing(tmp_path, m
 
     from fitter import traced
     from fitter.presets import uber
-    from fitter.presets._common import fitted
 
-    f = fitted(fit_case("dielectric"), "dielectric")
+    f = fit_case("dielectric").fitted("dielectric")
     monkeypatch.setattr(traced, "folder", lambda: tmp_path / "traced")
     monkeypatch.setattr(uber, "_FITS", {})
     traced.forget()

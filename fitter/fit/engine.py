@@ -19,12 +19,12 @@ from ..errors import FitterError
 from ..measurement import Measurement
 from ..models.albedo import plausibility
 from ..models.model import Model, parse_model
-from ..settings import DEFAULT_LOSS, DEFAULT_MODEL, DEFAULT_NOISE, DEFAULT_SOLVER  # noqa: E402  (one source)
 from ..timing import stage
 from . import basins as basins_mod
 from . import noise as noise_model
 from . import transforms
 from .adequacy import assess, conditional_on_a_bound, identifiability, measure, other_basin
+from .defaults import DEFAULT_LOSS, DEFAULT_MODEL, DEFAULT_NOISE, DEFAULT_SOLVER
 from .init import initial_guess
 from .layout import make_layout
 from .lm import outcome_at

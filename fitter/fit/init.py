@@ -176,8 +176,7 @@ def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max
     else:
         w = 1.0 / (np.abs(d) + 1e-3 * max(np.abs(d).max(), 1e-12)) ** 2
     amp_names = [t.prefix + ("kd" if not t.lobe.specular else "ks") for t in model.terms]
-    width_names = [(t.prefix + key, key) for t in model.terms if t.lobe.specular
-                   for key in ("exponent", "rough", "alpha") if t.prefix + key in p]
+    width_names = [(t.prefix + w, w) for t in model.terms if (w := t.lobe.shape) is not None]
     grids = [WIDTH_GRIDS[key] for _, key in width_names]
     if len(grids) > 1:  # keep the multi-lobe grid small, lobes ordered sharp -> broad
         grids = [g[::2] for g in grids]

@@ -40,9 +40,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._shapes import by_column
-from ..settings import NOISE
+from .defaults import NOISE
 
-NOISE_MODELS = NOISE  # the one list of noise forms (fitter.settings)
+NOISE_MODELS = NOISE  # the one list of noise forms (fitter.fit.defaults)
 
 A_FLOOR = 1e-6  # additive floor, relative to a channel's median |value|, for "proportional"
 B_MIN, B_MAX = 1e-7, 20.0

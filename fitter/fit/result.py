@@ -4,9 +4,12 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from ..models.model import Model
 
 SCHEMA = "fitter.fit/1"
 
@@ -137,6 +140,23 @@ class ParameterResult:
 
 
 @dataclass(frozen=True)
+class Fitted:
+    """A fit result with its model rebuilt and its values as arrays (:meth:`FitResult.fitted`)."""
+
+    result: FitResult
+    model: Model
+    values: dict
+    name: str
+
+    @property
+    def n_channels(self) -> int:
+        return self.model.n_channels
+
+    def __call__(self, wi, wo) -> np.ndarray:
+        return self.model(self.values, wi, wo)
+
+
+@dataclass(frozen=True)
 class FitResult:
     model: str
     formula: str
@@ -190,6 +210,15 @@ class FitResult:
     def stderrs(self) -> dict:
         return {n: (None if p.stderr is None else np.asarray(p.stderr, float))
                 for n, p in self.parameters.items()}
+
+    def fitted(self, name: str | None = None) -> Fitted:
+        """The fitted model itself: the model rebuilt as it was fitted (shape parameters the fit
+        untied stay per channel) with its values, what every later stage (evaluation, presets,
+        posteriors, reports) works from."""
+        from ..models.model import model_of
+
+        model = model_of(self.model, len(self.channels), [n for n, p in self.parameters.items() if p.per_channel])
+        return Fitted(self, model, self.values(), name or self.data.get("path") or "material")
 
     # -- JSON ----------------------------------------------------------------------------------
     def to_json(self) -> dict:
@@ -359,13 +388,8 @@ class FitResult:
         """The fitted BRDF at direction pairs ``wi``, ``wo`` ((N, 3) vectors, z-up; one pair may be
         given as two (3,) vectors; each vector is normalised): (N, C) in 1/sr.  Anything else (other
         shapes, unequal counts, a vector that is not finite or has no length) is a FitterError."""
-        from ..models.model import parse_model
-
         wi, wo = _direction_pairs(wi, wo)
-        untie = tuple(n for n, p in self.parameters.items() if p.per_channel and n.split(".")[-1] in
-                      ("exponent", "rough", "alpha"))
-        model = parse_model(self.model, len(self.channels), untie)
-        return model(self.values(), wi, wo)
+        return self.fitted()(wi, wo)
 
     def correlated_pairs(self, min_correl: float = 0.1, limit: int = 20) -> list[tuple[str, str, float]]:
         """``(a, b, C_ab)`` for the most correlated element pairs, strongest first (lmfit's report)."""
@@ -377,24 +401,6 @@ class FitResult:
         pairs = [(abs(C[i, j]), names[i], names[j], C[i, j])
                  for i in range(len(C)) for j in range(i + 1, len(C)) if abs(C[i, j]) >= min_correl]
         return [(a, b, float(c)) for _, a, b, c in sorted(pairs, reverse=True)[:limit]]
-
-    def plot(self, measurement=None) -> dict:
-        """The report's figures (matplotlib ``Figure`` objects, for a notebook): ``"polar"`` (in-plane
-        plots, data as points when ``measurement`` is given) and, for gridded data, ``"halfdiff"``."""
-        from .._x64 import x64
-        from ..report import figures_of
-
-        return x64(figures_of)(self, measurement, self.model)
-
-    def _repr_html_(self) -> str:
-        """A notebook's view: the report's parameter table, the verdict and the goodness of fit."""
-        from ..report.html import e, num, param_table
-
-        grade = (self.verdict or {}).get("grade", "?")
-        reasons = "; ".join((self.verdict or {}).get("reasons", []))
-        return (f"<p><b>{e(self.model)}</b> on <code>{e(self.data.get('path'))}</code>: verdict <b>{e(grade)}</b>"
-                f"{' (' + e(reasons) + ')' if reasons else ''}; redchi {num(self.redchi, '.4g')}, "
-                f"AIC {num(self.aic, '.6g')}, BIC {num(self.bic, '.6g')}</p>" + param_table(self))
 
     def __repr__(self) -> str:
         grade = (self.verdict or {}).get("grade", "?")

@@ -214,14 +214,12 @@ def validate_fit_json(d, source: str) -> dict:
 
 
 def _check_meaning(d: dict, source: str) -> None:
-    from ..models.model import parse_model
+    from ..models.model import model_of
 
     C = len(d["channels"])
     params = d["parameters"]
-    untie = tuple(n for n, p in params.items() if p["per_channel"] and n.split(".")[-1]
-                  in ("exponent", "rough", "alpha"))
     try:
-        model = parse_model(d["model"], C, untie)
+        model = model_of(d["model"], C, [n for n, p in params.items() if p["per_channel"]])
     except FitterError as e:
         raise FitterError(f"{source}: field model: {e}") from None
     if set(params) != set(model.names):

@@ -102,6 +102,12 @@ class Lobe(abc.ABC):
     reciprocal: bool
     specular: bool = True
 
+    @property
+    def shape(self) -> str | None:
+        """The name of the lobe's shape parameter (its width: exponent, rough, alpha), which is
+        shared across channels unless untied; None for a lobe without one."""
+        return None
+
     @abc.abstractmethod
     def params(self) -> tuple[ParamSpec, ...]:
         """The lobe's own parameters (unprefixed)."""
@@ -135,6 +141,10 @@ class PowerLobe(Lobe):
     norm: Callable  # n -> normalisation
     seed: bool  # divide by cos(theta_i)
     ks_upper: float
+
+    @property
+    def shape(self) -> str:
+        return self.width.name
 
     def params(self):
         return (ks(self.ks_upper), self.width)
@@ -184,6 +194,10 @@ class Microfacet(Lobe):
         self.dist = DISTRIBUTIONS[distribution]
         self.formula = (f"ks D_{distribution}(h; alpha) G(wi, wo) / (4 cos(theta_i) cos(theta_o))"
                         "   [Cook-Torrance, separable Smith G]")
+
+    @property
+    def shape(self) -> str:
+        return "alpha"
 
     def params(self):
         return (ks(100.0).with_default(1.0),

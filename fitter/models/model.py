@@ -48,6 +48,11 @@ class Term:
     def label(self) -> str:
         return self.lobe.name + (f"*{self.fresnel.name}" if self.fresnel else "")
 
+    @property
+    def shape(self) -> str | None:
+        """The term's shape parameter, prefixed as the model names it (None for lambert)."""
+        return None if self.lobe.shape is None else self.prefix + self.lobe.shape
+
     def own_params(self) -> tuple[ParamSpec, ...]:
         ps = self.lobe.params() + (self.fresnel.params() if self.fresnel else ())
         return tuple(p.prefixed(self.prefix) for p in ps)
@@ -86,6 +91,11 @@ class Model:
             if p.name == name:
                 return p
         raise UnknownNameError(f"parameter of model '{self.spec}'", name, self.names)
+
+    @property
+    def untied(self) -> tuple[str, ...]:
+        """The shape parameters this model fits per channel (``parse_model``'s ``untie``)."""
+        return tuple(s for t in self.terms if (s := t.shape) is not None and self.param(s).per_channel)
 
     @property
     def reciprocal(self) -> bool:
@@ -237,3 +247,11 @@ def parse_model(spec: str, n_channels: int = 3, untie: tuple[str, ...] = ()) -> 
                               f" ({', '.join(shared) or 'this model has none'})")
     params = tuple(replace(p, per_channel=True) if p.name in untie else p for p in params)
     return Model(s, tuple(terms), int(n_channels), params)
+
+
+def model_of(spec: str, n_channels: int, per_channel) -> Model:
+    """The model a fit result describes: ``spec`` with each shape parameter named in
+    ``per_channel`` (the parameters the result stores per channel) untied."""
+    per_channel = set(per_channel)
+    base = parse_model(spec, n_channels)
+    return parse_model(spec, n_channels, tuple(s for t in base.terms if (s := t.shape) in per_channel and s))

@@ -42,7 +42,7 @@ from ..errors import FitterError
 from ..fit.result import FitResult
 from ..naming import confined
 from ..registry import Registry
-from ._common import Fitted, fitted, identifier
+from ._common import Fitted, identifier
 from .artist import TARGETS, fidelity_line, gltf_files, openpbr_files, principled_files, stdsurface_files, usd_files
 from .formats import json_files, materialx_files, merl_table, mitsuba_files
 from .shaders import osl_files, rsl_files, vex_files
@@ -113,7 +113,7 @@ def export(result: FitResult, formats, out_dir, name: str | None = None) -> list
     from ..io.merl import write_merl_table
 
     require(formats)
-    f = fitted(result, name)
+    f = result.fitted(name)
     written = []
     for fmt_name in parse_formats(formats):
         for filename, content in PRESETS[fmt_name].files(f).items():
@@ -136,7 +136,7 @@ def fidelity(result: FitResult, formats, name: str | None = None) -> list[str]:
     from .closures import closure_form
     from .seed import seed_presets
 
-    f = fitted(result, name)
+    f = result.fitted(name)
 
     def closure() -> str:
         form = closure_form(f)
@@ -161,4 +161,4 @@ def fidelity(result: FitResult, formats, name: str | None = None) -> list[str]:
     return lines
 
 
-__all__ = ["PRESETS", "Fitted", "export", "fidelity", "fitted", "identifier", "parse_formats", "require"]
+__all__ = ["PRESETS", "Fitted", "export", "fidelity", "identifier", "parse_formats", "require"]

@@ -1,13 +1,10 @@
 """What every preset shares: names made safe, the conventions header, the fitted values."""
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from .._version import __version__
-from ..fit.result import FitResult
-from ..models.model import Model, parse_model
+from ..fit.result import Fitted as Fitted  # re-exported: every preset writer takes one
 from ..naming import identifier as identifier  # re-exported: the presets name files by it
 
 
@@ -27,27 +24,6 @@ def comment_safe(text: str, max_len: int = 300) -> str:
     if s.endswith("-"):
         s = s[:-1] + "_"
     return s
-
-
-@dataclass(frozen=True)
-class Fitted:
-    """A fit result with its model rebuilt and its values as arrays."""
-
-    result: FitResult
-    model: Model
-    values: dict
-    name: str
-
-    @property
-    def n_channels(self):
-        return self.model.n_channels
-
-
-def fitted(result: FitResult, name: str | None = None) -> Fitted:
-    model = parse_model(result.model, len(result.channels),
-                        untie=tuple(n for n, p in result.parameters.items() if p.per_channel
-                                    and n.split(".")[-1] in ("exponent", "rough", "alpha")))
-    return Fitted(result, model, result.values(), name or result.data.get("path", "material"))
 
 
 def fmt(v, digits=9) -> str:

@@ -74,7 +74,6 @@ def _approximate(f: Fitted, target_spec: str, fix: dict | None):
     # and cost 1.5-2.3x as much in lock step (1.2-1.9 s against 0.5-0.8 s for a 13-parameter
     # conductor closure)
     r = fit(m, target_spec, loss=RADIANCE, noise="none", fix=fix or {}, coarse_starts=1, command="preset approximation")
-    from ._common import fitted
 
-    g = fitted(r, f.name)
+    g = r.fitted(f.name)
     return g.model, g.values, relative_error(g.model, g.values, f.model, f.values)

@@ -182,7 +182,8 @@ def rho_function(f: Fitted, d: Dialect) -> str:
         if not t.lobe.specular:
             body.append(("add", "rho", f"{ident('kd')} / PI"))
             continue
-        width = [w for w in ("exponent", "rough", "alpha") if t.prefix + w in kinds][0]
+        width = t.lobe.shape
+        assert width is not None  # every specular lobe has a width
         if kinds[t.prefix + width] == "color":  # untied: the lobe per channel
             lobe = d.make_color(*(_scalar_lobe(t, lambda nm, i=i, ident=ident, width=width:
                                                d.comp(ident(nm), i) if nm == width else ident(nm))

@@ -54,9 +54,8 @@ SPHERE_CAPTION = "lit sphere: data (left) | fit (right), one directional light, 
 
 def model_function(result: FitResult):
     """``fn(wi, wo) -> (N, C)`` evaluating the fitted model."""
-    from ..presets import fitted
 
-    f = fitted(result)
+    f = result.fitted()
     values = {k: np.asarray(v) for k, v in f.values.items()}
 
     def fn(wi, wo):
@@ -120,7 +119,7 @@ def _with_data(result: FitResult, measurement: Measurement | None):
 
 
 def _plots(fn, lookup, measurement, channels, path, title) -> dict:
-    """The plots the report and ``result.plot()`` share, ``{key: path(key) or figure}``: polar,
+    """The plots the report and :func:`plot` share, ``{key: path(key) or figure}``: polar,
     halfdiff (gridded data), residuals (any data)."""
     out = {"polar": figures.polar_plot(fn, lookup, channels, path("polar"), title=title)}
     if measurement is not None and measurement.meta.grid is not None:
@@ -137,6 +136,13 @@ def figures_of(result: FitResult, measurement: Measurement | None = None, title:
     views (against theta_h and theta_d, directional albedo against incidence)."""
     fn, measurement, lookup = _with_data(result, measurement)
     return _plots(fn, lookup, measurement, result.channels, lambda key: None, title)
+
+
+def plot(result: FitResult, measurement: Measurement | None = None) -> dict:
+    """``fitter.plot(result, measurement)``: the report's figures for a notebook (see
+    :func:`figures_of`), titled with the model: ``"polar"``, and with data ``"residuals"`` and, for
+    gridded data, ``"halfdiff"``."""
+    return figures_of(result, measurement, result.model)
 
 
 def build_report(result: FitResult, measurement: Measurement | None, out_dir, name: str,
@@ -192,4 +198,4 @@ def batch_index(rows: list[dict], path, title: str = "fitter batch", sweeps: dic
     return write_text(path, index_page(rows, title, sweeps or {}))
 
 
-__all__ = ["Report", "batch_index", "build_report", "model_function", "sweep_figure"]
+__all__ = ["Report", "batch_index", "build_report", "figures_of", "model_function", "plot", "sweep_figure"]

@@ -229,6 +229,16 @@ def _trust_section(result) -> str:
             f"{'<h3>checks</h3><table><tbody>' + checks + '</tbody></table>' if checks else ''}")
 
 
+def result_view(result) -> str:
+    """A notebook's view of a fit result: the parameter table, the verdict and the goodness of fit
+    (IPython shows a ``FitResult`` with it once ``fitter`` is imported)."""
+    grade = (result.verdict or {}).get("grade", "?")
+    reasons = "; ".join((result.verdict or {}).get("reasons", []))
+    return (f"<p><b>{e(result.model)}</b> on <code>{e(result.data.get('path'))}</code>: verdict <b>{e(grade)}</b>"
+            f"{' (' + e(reasons) + ')' if reasons else ''}; redchi {num(result.redchi, '.4g')}, "
+            f"AIC {num(result.aic, '.6g')}, BIC {num(result.bic, '.6g')}</p>" + param_table(result))
+
+
 def write_fit_page(path, *args, **kwargs) -> Path:
     return write_text(path, fit_page(*args, **kwargs))
 

@@ -220,7 +220,6 @@ def compare(result, preset_paths, out_png) -> tuple[Path | None, list[RenderChec
     mi = _mitsuba() if xmls else None
     if mi is None:
         return None, []
-    from ..presets import fitted
     from ..presets.shading import python_rho
 
     bsdfs = []
@@ -231,7 +230,7 @@ def compare(result, preset_paths, out_png) -> tuple[Path | None, list[RenderChec
             continue
     if not bsdfs:
         return None, []
-    rho, _ = python_rho(fitted(result))
+    rho, _ = python_rho(result.fitted())
     values = _Values(rho)
     _register(mi, values)
     values.evaluate(_pairs(mi, values))

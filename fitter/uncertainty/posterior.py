@@ -177,9 +177,8 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
 
     t0 = time.perf_counter()
     fix = {n: p.value for n, p in result.parameters.items() if not p.vary}
-    untie = tuple(n for n, p in result.parameters.items() if p.per_channel and n.split(".")[-1]
-                  in ("exponent", "rough", "alpha"))
-    v, model, loss, layout, _ = prepare(measurement, result.model, result.loss, fix, None, untie, seed,
+    v, model, loss, layout, _ = prepare(measurement, result.model, result.loss, fix, None,
+                                        result.fitted().model.untied, seed,
                                         guess=False)
     check_samplable(v, result)
     opt = {n: np.asarray(p.value, float) for n, p in result.parameters.items()}
