@@ -68,7 +68,7 @@ from fitter import load
 from fitter.fit import fit
 m = load({str(GOLD)!r})
 v = m.valid()
-a = v.subsample(600_000, 1)  # 37 and 38 chunks: one bucket (fitter._shapes)
+a = v.subsample(600_000, 1)  # 37 and 38 chunks: one bucket (fitter.runtime.shapes)
 b = v.subsample(615_000, 2)
 t = time.perf_counter(); fit(a, "lambert+ggx*fresnel"); t1 = time.perf_counter()
 fit(b, "lambert+ggx*fresnel"); t2 = time.perf_counter()

@@ -4,15 +4,15 @@ The public API is re-exported here; the modules are private implementation.
 
 Importing fitter changes no process-wide setting: the entry points that compute with JAX (fits,
 posteriors, model evaluation, presets, reports) run with 64-bit JAX for the duration of the call
-(:mod:`fitter._x64`), since BRDF tables span six orders of magnitude and the normal equations sum a
+(:mod:`fitter.runtime.x64`), since BRDF tables span six orders of magnitude and the normal equations sum a
 million terms, which float32 cannot do faithfully.
 """
 import sys
 from typing import TYPE_CHECKING
 
-from ._lazy import attributes
 from ._version import __version__
 from .errors import FitterError, InputError
+from .runtime.lazy import attributes
 
 if TYPE_CHECKING:  # what the lazy names are, for type checkers and editors
     from .fit import FitResult, fit

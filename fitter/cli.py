@@ -196,10 +196,10 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
 
     Example: brdf-fit fit data/gold-ggx.binary.gz --model lambert+ggx*fresnel --loss ngan
     """  # noqa: E501  (one line per paragraph: the help wraps them to the terminal)
-    from .atomic import file_sha256
-    from .naming import safe_name, stem_of, writable_folder
+    from .runtime.atomic import file_sha256
+    from .runtime.naming import safe_name, stem_of, writable_folder
+    from .runtime.timing import TerminalProgress, recording
     from .settings import validated
-    from .timing import TerminalProgress, recording
     from .workflow import finish, fit_measurement, load_input
 
     if models and model:
@@ -276,10 +276,10 @@ def _model_list(models: str) -> list[str]:
 
 def _rank_models(results, out_dir, stem):
     """Write every model's fit, print the ranking by BIC with each verdict; the best is returned."""
-    from . import atomic
     from .batch.tasks import model_tag
     from .fit.result import ranked
-    from .naming import confined
+    from .runtime import atomic
+    from .runtime.naming import confined
 
     order = ranked(results, lambda r: r.bic)
     t = Table("rank", title=f"{stem}: models ranked by BIC")
@@ -327,10 +327,10 @@ def posterior(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written
               option: Optional[list[str]] = OptionOpt):
     """Sample the posterior of a saved fit with emcee (resumes a saved chain), add the summaries
     to the fit's JSON and write a corner plot beside it."""
-    from . import atomic
     from .fit import FitResult
     from .io import load
-    from .naming import stem_of
+    from .runtime import atomic
+    from .runtime.naming import stem_of
     from .settings import validated
     from .uncertainty import check_data
     from .workflow import posterior as run_posterior
@@ -372,9 +372,9 @@ def report_cmd(fit_json: Path = typer.Argument(..., help="A NAME.fit.json writte
     posterior's corner plot when there is one. Open NAME.report.html in a browser."""
     from .fit import FitResult
     from .io import load
-    from .naming import stem_of
     from .report import build_report
     from .report.figures import LIGHTS
+    from .runtime.naming import stem_of
     from .uncertainty import check_data
 
     if lights not in LIGHTS:
@@ -417,9 +417,9 @@ def export(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written by
     Every file states its conventions and, where the target cannot express the fit exactly, the
     error of the best approximation."""
     from .fit import FitResult
-    from .naming import stem_of, writable_folder
     from .presets import export as write_presets
     from .presets import parse_formats
+    from .runtime.naming import stem_of, writable_folder
 
     parse_formats(format)
     result = FitResult.load(fit_json)
@@ -607,9 +607,9 @@ def ior(path: Path = typer.Argument(..., help="A refractiveindex.info YAML file 
     """
     from .io import load_optical_constants
     from .ior import reduce_optical_constants
-    from .naming import stem_of
     from .presets import parse_formats
-    from .presets.ior import IOR_PRESETS, export_ior
+    from .presets.smooth import IOR_PRESETS, export_ior
+    from .runtime.naming import stem_of
 
     parse_formats(export_formats, IOR_PRESETS)
     res = reduce_optical_constants(load_optical_constants(path),
@@ -713,7 +713,7 @@ def _options(cache_dir: Optional[Path] = typer.Option(
         help="Folder for compiled solvers, shared by every later run (default: $FITTER_CACHE_DIR, else the "
              "user cache folder; 'off' compiles afresh each time). See `brdf-fit cache info`.")):
     """The options every command shares."""
-    from .cache import ENV
+    from .runtime.cache import ENV
 
     if cache_dir is not None:
         os.environ[ENV] = str(cache_dir)  # this process and the batch workers it starts
@@ -727,7 +727,7 @@ app.add_typer(cache_app, name="cache")
 @cache_app.command("info")
 def cache_info(json_out: bool = typer.Option(False, "--json", help="Print JSON for machines.")):
     """Where the cache is, and how many entries and bytes each release holds."""
-    from .cache import info as cache_summary
+    from .runtime.cache import info as cache_summary
 
     s = cache_summary()
     if json_out:
@@ -749,7 +749,7 @@ def cache_info(json_out: bool = typer.Option(False, "--json", help="Print JSON f
 def cache_clear(old: bool = typer.Option(False, "--old", help="Keep this release's entries; drop older ones.")):
     """Delete the cached executables (the next fit compiles again, then caches): only the release
     folders fitter made, which carry its marker file; nothing else in the folder is touched."""
-    from .cache import clear, root
+    from .runtime.cache import clear, root
 
     removed, failed = clear(old_only=old)
     n = len(removed)
@@ -774,7 +774,7 @@ def _click_kind(e: BaseException) -> str | None:
 
 def main(argv=None):
     """Entry point: one-line errors and exit code 2 for bad input, never a traceback."""
-    from . import cache
+    from .runtime import cache
 
     cache.own_process()  # the command's process is fitter's: JAX's cache may be pointed at fitter's folder
     try:
@@ -813,7 +813,7 @@ def main(argv=None):
 
 def run() -> None:
     """The ``brdf-fit`` command: :func:`main`, then, once the exit handlers have run, a quick exit
-    without the interpreter's teardown (:mod:`fitter._exit`); a process with other threads still
+    without the interpreter's teardown (:mod:`fitter.runtime.teardown`); a process with other threads still
     running (none of fitter's commands leaves one) exits the normal way."""
     try:
         main()
@@ -824,7 +824,7 @@ def run() -> None:
         code = e.code or 0
     import atexit
 
-    from ._exit import leave, others_running
+    from .runtime.teardown import leave, others_running
 
     if others_running():
         sys.exit(code)

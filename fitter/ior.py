@@ -42,11 +42,11 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ._version import __version__
-from ._x64 import x64
 from .colour import ColourSettings, delta_e2000, luminance_weights, reducer, rgb_to_xyz, xyz_to_lab
 from .errors import FitterError, UnknownNameError
 from .io.optical import OpticalConstants
 from .models.fresnel import fresnel_complex, nk_to_gulbrandsen
+from .runtime.x64 import x64
 
 SCHEMA = "fitter.ior/1"
 METHODS = ("reflectance", "spectral-nk", "renderer-table")

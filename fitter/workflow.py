@@ -14,8 +14,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .errors import FitterError
+from .runtime.timing import current, stage
 from .settings import FitSettings
-from .timing import current, stage
 
 if TYPE_CHECKING:
     from .fit.result import FitResult
@@ -62,7 +62,7 @@ PLOTTING = ("matplotlib.figure", "matplotlib.backends.backend_agg", "matplotlib.
 
 
 def later_modules(s: FitSettings) -> list[str]:
-    """The modules the stages after the fit will import, as ``s`` says (:mod:`fitter.prewarm`)."""
+    """The modules the stages after the fit will import, as ``s`` says (:mod:`fitter.runtime.prewarm`)."""
     names = []
     if s.uncertainty == "mcmc":
         names += ["emcee", "fitter.uncertainty", "corner", *PLOTTING]
@@ -81,9 +81,9 @@ def fit_measurement(m, s: FitSettings, command: str | None = None, model: str | 
                     source_sha256: str | None = None):
     """``(result, the data it describes)`` for one model (``s.model`` unless ``model`` is given);
     spectral measurements are fitted as ``s.spectral`` says.  The modules the later stages need
-    are imported on a thread meanwhile (:mod:`fitter.prewarm`)."""
-    from . import prewarm
+    are imported on a thread meanwhile (:mod:`fitter.runtime.prewarm`)."""
     from .fit import fit
+    from .runtime import prewarm
     from .spectral import fit_spectral_with_data, is_spectral
 
     prewarm.start(later_modules(s))
@@ -114,7 +114,7 @@ def check_posterior_data(result, m) -> None:
 
 def posterior(result, m, out_dir, stem: str, s: FitSettings, progress: bool = False):
     """``(result with the posterior attached, corner plot path)``; the chain is saved beside."""
-    from .naming import confined
+    from .runtime.naming import confined
     from .uncertainty import attach, sample_posterior
     from .uncertainty.plots import corner_plot
 
@@ -135,9 +135,9 @@ def finish(result, m, s: FitSettings, out_dir, name: str, progress: bool = False
     """The fit JSON, posterior, presets and report for a fitted ``result``: the fit JSON is written
     first (a posterior that cannot be sampled, or a full disk in the exports, keeps the fit), again
     with the posterior, and last with what the exports and the report add."""
-    from . import prewarm
-    from .atomic import write_text
-    from .naming import confined, safe_name
+    from .runtime import prewarm
+    from .runtime.atomic import write_text
+    from .runtime.naming import confined, safe_name
 
     prewarm.wait()  # the modules the stages below import, when a thread is still importing them
     out_dir = Path(out_dir)
@@ -181,8 +181,8 @@ def finish(result, m, s: FitSettings, out_dir, name: str, progress: bool = False
 def run(path, s: FitSettings, out_dir, name: str | None = None, command: str | None = None,
         progress: bool = False, fit_path=None) -> Outcome:
     """Load ``path``, fit it as ``s`` says and write everything into ``out_dir``."""
-    from .atomic import file_sha256
-    from .naming import stem_of
+    from .runtime.atomic import file_sha256
+    from .runtime.naming import stem_of
 
     m = load_input(path, s)
     result, data = fit_measurement(m, s, command, source_sha256=file_sha256(path))

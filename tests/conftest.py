@@ -17,7 +17,7 @@ if "FITTER_CACHE_DIR" not in os.environ:
     atexit.register(shutil.rmtree, os.environ["FITTER_CACHE_DIR"], True)
 # the test processes are fitter's own, as the command's is: JAX's cache there too (a library
 # user's process, where a fit changes no JAX setting, is tested in a subprocess: test_speed.py)
-from fitter import cache  # noqa: E402
+from fitter.runtime import cache  # noqa: E402
 
 cache.own_process()
 
@@ -67,7 +67,7 @@ def materialx_document(text: str):
 
 class Compiles:
     """Counts XLA compilations and persistent-cache loads while active (both mean a new executable),
-    and, apart, traces to a jaxpr (``traces``: a program fitter.traced stores is loaded without one)."""
+    and, apart, traces to a jaxpr (``traces``: a program fitter.runtime.programs stores is loaded without one)."""
 
     def __init__(self):
         self.on, self.events, self.traces = False, [], []

@@ -38,12 +38,23 @@ def test_reprs_are_short_and_the_html_view_escapes():
     assert page.count("<tr>") == 1 + rows and rows > len(r.parameters)
 
 
-def test_result_eval_is_the_fitted_model():
-    m = scattered_measurement(SPEC, TRUTH, n=400, seed=2)
-    r = fitter.fit(m, SPEC, noise="none")
-    model = fitter.parse_model(SPEC, 3)
-    np.testing.assert_array_equal(r.eval(m.wi, m.wo), model(r.values(), m.wi, m.wo))
+def test_result_eval_is_the_fitted_model_with_its_untied_widths_after_a_reload():
+    """Each channel's data made by a one-channel model of its own width (no untie machinery); the
+    fit unties alpha, and its result, and the result read back from JSON, evaluate as the data."""
+    import dataclasses
+
+    alphas = (0.12, 0.2, 0.35)
+    base = scattered_measurement(SPEC, TRUTH, n=600, seed=2)
+    one = fitter.parse_model(SPEC, 1)
+    columns = [one({k: (np.asarray(v)[c] if np.ndim(v) else v) for k, v in {**TRUTH, "alpha": alphas[c]}.items()},
+                   base.wi, base.wo)[:, 0] for c in range(3)]
+    m = dataclasses.replace(base, values=np.stack(columns, axis=1))
+    r = fitter.fit(m, SPEC, noise="none", untie=("alpha",))
+    np.testing.assert_allclose(r.values()["alpha"], alphas, rtol=1e-5)
     np.testing.assert_allclose(r.eval(m.wi, m.wo), m.values, rtol=1e-6, atol=1e-9)  # exact data: the truth
+    again = fitter.FitResult.from_json(json.loads(r.dumps()))
+    assert again.fitted().model.untied == ("alpha",)
+    np.testing.assert_allclose(again.eval(m.wi, m.wo), m.values, rtol=1e-6, atol=1e-9)
 
 
 def test_model_tags_keep_terms_readable():
@@ -134,7 +145,7 @@ def test_the_terminal_says_how_faithful_each_preset_is(tmp_path, capsys):
 
 
 def test_presets_write_negligible_values_as_zero():
-    from fitter.presets._common import fmt
+    from fitter.presets._text import fmt
 
     assert fmt(2.6e-210) == "0" and fmt(-1e-13) == "0" and fmt(0.5) == "0.5" and fmt(1.5e-9) == "1.5e-09"
 

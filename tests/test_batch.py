@@ -319,7 +319,7 @@ def test_a_second_run_on_a_locked_folder_is_refused_and_touches_nothing(tmp_path
 
 
 def test_cleanup_removes_only_the_temporaries_of_writers_that_are_gone(tmp_path):
-    from fitter.atomic import owner
+    from fitter.runtime.atomic import owner
 
     make_inputs(tmp_path / "in", 1, samples=300)
     job_path = write_job(tmp_path / "job.yaml", _job(tmp_path, workers=1))

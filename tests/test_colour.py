@@ -223,7 +223,7 @@ def test_renderer_table_method_reproduces_mitsubas_own_rgb_tables(metal):
 def test_no_negative_index_reaches_a_preset_and_headers_agree(shared, tmp_path):
     """Copper (McPeak) reduced by spectral-nk has eta[R] = -0.13 before the clamp."""
     from fitter.models.fresnel import nk_to_gulbrandsen
-    from fitter.presets.ior import export_ior
+    from fitter.presets.smooth import export_ior
 
     oc = load_optical_constants(shared / "refractiveindex_info" / "Cu_McPeak.yml")
     res = reduce_optical_constants(oc, ColourSettings(), method="spectral-nk")

@@ -276,8 +276,8 @@ def test_the_host_bound_transform_and_its_derivative_match_jax():
     import jax
     import jax.numpy as jnp
 
-    from fitter._x64 import x64
     from fitter.fit import transforms
+    from fitter.runtime.x64 import x64
 
     u = np.array([-60.0, -14.0, -3.0, -1e-3, 0.0, 0.7, 5.0, 14.0, 60.0])
     for lo, hi, log in [(0.0, 1.0, False), (1e-4, 10.0, True), (0.05, 3e4, True), (-2.0, 5.0, False)]:

@@ -22,12 +22,12 @@ import pytest
 import yaml
 from conftest import DATA
 
-from fitter import cache, traced
 from fitter.batch import load_job, plan
 from fitter.batch.runner import Manifest, Summary, write_index
 from fitter.errors import FitterError, InputError
 from fitter.fit import FitResult, fit
 from fitter.io import save
+from fitter.runtime import cache, programs
 from fitter.synthetic import scattered_measurement
 
 pytestmark = pytest.mark.xdist_group("hostile")
@@ -72,17 +72,17 @@ def test_a_release_folder_open_to_others_or_owned_by_another_is_not_used(tmp_pat
 
 def test_a_process_meeting_an_open_store_compiles_without_it_and_says_so(tmp_path):
     env = {**os.environ, cache.ENV: str(tmp_path / "store")}
-    code = "from fitter import cache; print(cache.location())"
+    code = "from fitter.runtime import cache; print(cache.location())"
     where = Path(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                                 check=True).stdout.strip())
-    (where / traced.FOLDER).mkdir(parents=True)
+    (where / programs.FOLDER).mkdir(parents=True)
     os.chmod(where, 0o777)
     canary = tmp_path / "ran"
-    planted = where / traced.FOLDER / ("0" * 64 + traced.SUFFIX)
+    planted = where / programs.FOLDER / ("0" * 64 + programs.SUFFIX)
     payload = pickle.dumps(Canary(canary))
-    planted.write_bytes(traced.MAGIC + traced.seal("0" * 64, payload) + payload)  # even a valid seal
-    run = subprocess.run([sys.executable, "-c", "from fitter import cache, traced; print(cache.enable()); "
-                          f"print(traced.load(cache.location() / traced.FOLDER, {'0' * 64!r}))"],
+    planted.write_bytes(programs.MAGIC + programs.seal("0" * 64, payload) + payload)  # even a valid seal
+    run = subprocess.run([sys.executable, "-c", "from fitter.runtime import cache, programs; print(cache.enable()); "
+                          f"print(programs.load(cache.location() / programs.FOLDER, {'0' * 64!r}))"],
                          env=env, capture_output=True, text=True, check=True)
     assert run.stdout.split() == ["None", "None"] and not canary.exists()
     lines = [ln for ln in run.stderr.splitlines() if ln.startswith("fitter:")]
@@ -95,10 +95,10 @@ def _stored_pair(where: Path):
     for factor in (2.0, 3.0):
         fn = (lambda x: x * 2.0) if factor == 2.0 else (lambda x: x * 3.0)
         fn.__qualname__ = f"hostile_times_{factor:g}_{os.getpid()}_{time.time_ns()}"
-        call, blob, storable = traced.compile_flat(fn, (jnp.arange(4.0),), traced.STORE_OPTIONS)
+        call, blob, storable = programs.compile_flat(fn, (jnp.arange(4.0),), programs.STORE_OPTIONS)
         assert storable and blob is not None
         name = f"{int(factor)}" * 64
-        traced.store(where, name, blob)
+        programs.store(where, name, blob)
         out.append(name)
     return out
 
@@ -108,32 +108,32 @@ def test_damaged_swapped_and_planted_entries_are_refused_before_unpickling(tmp_p
     where = tmp_path / "traced"
     two, three = _stored_pair(where)
     x = jnp.arange(4.0)
-    assert np.array_equal(traced.load(where, two)(x), 2 * np.arange(4.0))
-    assert (os.stat(where / (two + traced.SUFFIX)).st_mode & 0o777) == 0o600
+    assert np.array_equal(programs.load(where, two)(x), 2 * np.arange(4.0))
+    assert (os.stat(where / (two + programs.SUFFIX)).st_mode & 0o777) == 0o600
     # garbled inside the executable (the SIGILL): the seal fails, the entry goes
-    p = where / (two + traced.SUFFIX)
+    p = where / (two + programs.SUFFIX)
     b = bytearray(p.read_bytes())
     mid = len(b) // 2
     b[mid:mid + 64] = bytes(v ^ 0xFF for v in b[mid:mid + 64])
     p.write_bytes(bytes(b))
-    assert traced.load(where, two) is None and not p.exists()
+    assert programs.load(where, two) is None and not p.exists()
     # swapped between keys: the seal names its key
     two, three = _stored_pair(where)
-    a, c = where / (two + traced.SUFFIX), where / (three + traced.SUFFIX)
+    a, c = where / (two + programs.SUFFIX), where / (three + programs.SUFFIX)
     blob_a, blob_c = a.read_bytes(), c.read_bytes()
     a.write_bytes(blob_c)
     c.write_bytes(blob_a)
-    assert traced.load(where, two) is None and traced.load(where, three) is None
+    assert programs.load(where, two) is None and programs.load(where, three) is None
     # planted by hand without a seal (an entry of an older release, or forged): never unpickled
     canary = tmp_path / "ran"
-    (where / ("4" * 64 + traced.SUFFIX)).write_bytes(pickle.dumps(Canary(canary)))
-    assert traced.load(where, "4" * 64) is None and not canary.exists()
+    (where / ("4" * 64 + programs.SUFFIX)).write_bytes(pickle.dumps(Canary(canary)))
+    assert programs.load(where, "4" * 64) is None and not canary.exists()
     # a sealed entry that others may write: not loaded either
     payload = pickle.dumps(Canary(canary))
-    planted = where / ("5" * 64 + traced.SUFFIX)
-    planted.write_bytes(traced.MAGIC + traced.seal("5" * 64, payload) + payload)
+    planted = where / ("5" * 64 + programs.SUFFIX)
+    planted.write_bytes(programs.MAGIC + programs.seal("5" * 64, payload) + payload)
     os.chmod(planted, 0o666)
-    assert traced.load(where, "5" * 64) is None and not canary.exists()
+    assert programs.load(where, "5" * 64) is None and not canary.exists()
     err = capfd.readouterr().err
     assert err.count("failed its integrity check") == 1  # one line however many entries failed
     assert "may be written by others" in err
@@ -149,7 +149,7 @@ def test_a_read_only_store_is_not_used_and_a_loaded_entry_survives_a_failed_touc
     with monkeypatch.context() as m:
         m.setattr(Path, "touch", read_only)
         assert "cannot be written (Read-only file system)" in cache.prepare(path)
-    where = path / traced.FOLDER
+    where = path / programs.FOLDER
     (name, _) = _stored_pair(where)
 
     def no_utime(*a, **k):
@@ -157,7 +157,7 @@ def test_a_read_only_store_is_not_used_and_a_loaded_entry_survives_a_failed_touc
 
     monkeypatch.setattr(os, "utime", no_utime)
     monkeypatch.setattr(Path, "unlink", read_only)
-    assert traced.load(where, name) is not None  # loading needs no write
+    assert programs.load(where, name) is not None  # loading needs no write
 
 
 def _main(args, capsys) -> tuple[int, str]:
@@ -275,7 +275,7 @@ def test_outputs_that_would_share_a_preset_name_are_refused(tmp_path):
 
 
 def test_a_task_counts_as_done_only_while_its_files_validate(tmp_path):
-    from fitter.atomic import file_sha256
+    from fitter.runtime.atomic import file_sha256
 
     _inputs(tmp_path, ["m.csv"])
     job = _job_file(tmp_path, {"defaults": {"model": "lambert", "exports": ["json"]}, "inputs": [{"path": "in/m.csv"}]})

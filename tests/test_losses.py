@@ -4,8 +4,8 @@ import jax
 import numpy as np
 import pytest
 
-from fitter._x64 import x64
 from fitter.fit.losses import CUBE_EPS, LOSSES, REL_FLOOR, metrics
+from fitter.runtime.x64 import x64
 
 
 def _reference(rho_m, rho_d, cos_i, sa):

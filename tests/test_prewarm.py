@@ -1,9 +1,9 @@
-"""fitter.prewarm: the later stages' modules imported on a thread once the fit lets it, and
+"""fitter.runtime.prewarm: the later stages' modules imported on a thread once the fit lets it, and
 joined before they are used."""
 import sys
 import time
 
-from fitter import prewarm
+from fitter.runtime import prewarm
 from fitter.settings import validated
 from fitter.workflow import later_modules
 

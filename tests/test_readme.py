@@ -56,3 +56,19 @@ def test_every_usage_line_runs_as_written(tmp_path, monkeypatch, capsys):
         assert "Traceback" not in captured.err, line
     assert (tmp_path / "fits" / "gold-ggx.fit.json").exists() and (tmp_path / "presets").is_dir()
     assert list((tmp_path / "fits").glob("red-plastic.corner.png"))
+
+
+def test_the_python_example_runs_as_written(tmp_path, monkeypatch, capsys):
+    """The usage section's Python block, executed as it stands, in a copy of the data."""
+    text = (ROOT / "README.md").read_text()
+    section = text[text.index("## Using it"):]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    shutil.copytree(ROOT / "data", tmp_path / "data")
+    monkeypatch.chdir(tmp_path)
+    scope: dict = {}
+    exec(compile(code, "README.md", "exec"), scope)
+    assert "[[Fit Statistics]]" in capsys.readouterr().out  # the report was printed
+    rho, m = scope["rho"], scope["m"]
+    assert rho.shape == (5, 3) and (rho > 0).all()
+    assert abs(rho / m.values[:5] - 1).max() < 0.2  # gold fitted by its own family: close to its data
+    assert set(scope["figures"]) == {"polar", "halfdiff", "residuals"}

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from fitter.errors import FitterError
 from fitter.fit import FitResult, fit
 from fitter.presets import export
-from fitter.presets._common import comment_safe
+from fitter.presets._text import comment_safe
 from fitter.report.html import fit_page, index_page
 from fitter.synthetic import scattered_measurement
 from fitter.uncertainty import sample_posterior
@@ -260,7 +260,7 @@ def test_comment_safe_leaves_nothing_that_ends_a_comment(text):
 def test_ior_presets_parse_for_hostile_names(tmp_path):
     from fitter.io.optical import OpticalConstants, _Block
     from fitter.ior import reduce_optical_constants
-    from fitter.presets.ior import export_ior
+    from fitter.presets.smooth import export_ior
 
     t = np.array([[0.35, 0.2, 3.0], [0.85, 0.3, 5.0]])
     oc = OpticalConstants("a--b--->.yml", (_Block("nk", ("n", "k"), 0.35, 0.85, table=t),))
@@ -334,7 +334,7 @@ def test_job_files_that_are_not_what_they_claim(tmp_path, yaml_text, needle):
 def test_outputs_respect_the_umask(tmp_path):
     import os
 
-    from fitter.atomic import write_text
+    from fitter.runtime.atomic import write_text
 
     old = os.umask(0o022)
     try:
@@ -469,7 +469,7 @@ def test_filesystem_errors_are_one_line(tmp_path, capsys, monkeypatch):
 
     from conftest import DATA
 
-    from fitter import atomic
+    from fitter.runtime import atomic
 
     real = atomic.atomic_path
 

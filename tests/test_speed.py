@@ -1,5 +1,5 @@
 """Compile once: bucketed shapes (padding that changes no result), no recompilation for a second
-table size, and the persistent compilation cache (fitter.cache, `brdf-fit cache`).  Speed itself is
+table size, and the persistent compilation cache (fitter.runtime.cache, `brdf-fit cache`).  Speed itself is
 measured in benchmarks/, never asserted here."""
 import dataclasses
 import json
@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 from conftest import Compiles
 
-from fitter import _shapes, cache, synthetic, traced
+from fitter import synthetic
 from fitter.fit import fit, problem
 from fitter.models.model import parse_model
+from fitter.runtime import cache, programs, shapes
 
 pytestmark = pytest.mark.xdist_group("speed")  # its module fixture is computed once
 
@@ -24,10 +25,10 @@ SPEC = "lambert+ggx*fresnel"
 
 def test_buckets_cover_and_waste_little():
     sizes = np.unique(np.r_[np.arange(1, 5000, 7), np.geomspace(5000, 3e6, 400).astype(int)])
-    b = np.array([_shapes.bucket(n) for n in sizes])
+    b = np.array([shapes.bucket(n) for n in sizes])
     assert np.all(b >= sizes) and np.all(np.diff(b) >= 0)
-    big = sizes > 16 * _shapes.CHUNK
-    assert np.all(b[big] % _shapes.CHUNK == 0) and np.all(b[big] / sizes[big] <= 1.0625 + 1e-12)
+    big = sizes > 16 * shapes.CHUNK
+    assert np.all(b[big] % shapes.CHUNK == 0) and np.all(b[big] / sizes[big] <= 1.0625 + 1e-12)
     assert np.all(b[~big] / sizes[~big] <= np.maximum(2.0, 256.0 / sizes[~big]))
     # a few executables serve every size: 1,000 sizes from 1 to 3 million fall in about 80 buckets
     assert len(set(b)) < 100
@@ -37,7 +38,7 @@ def test_fine_buckets_cover_waste_at_most_an_eighth_and_give_the_same_cost():
     """The posterior's finer padding: every size covered, at most 12.5% (or 31 rows) of padding,
     and the cost of a problem padded either way is the same number."""
     sizes = np.arange(1, 20000)
-    b = np.array([_shapes.fine_bucket(n) for n in sizes])
+    b = np.array([shapes.fine_bucket(n) for n in sizes])
     assert np.all(b >= sizes) and np.all(np.diff(b) >= 0)
     assert np.all((b - sizes <= 31) | (b / sizes <= 1.125 + 1e-12))
     m = synthetic.scattered_measurement(SPEC, P, n=1200, noise=0.03, seed=5)
@@ -47,7 +48,7 @@ def test_fine_buckets_cover_waste_at_most_an_eighth_and_give_the_same_cost():
     v, model, loss, layout, guess = prepare(m, SPEC, "l2", None, None, (), 0)
     u = start_point(layout, guess)
     coarse, fine = (problem.build_problem(v, model, loss, layout, fine=f) for f in (False, True))
-    assert fine.td.shape[1] == _shapes.fine_bucket(v.n_samples) < coarse.td.shape[1]
+    assert fine.td.shape[1] == shapes.fine_bucket(v.n_samples) < coarse.td.shape[1]
     np.testing.assert_allclose(float(cost_jit(fine, u)), float(cost_jit(coarse, u)), rtol=1e-13)
 
 
@@ -61,7 +62,7 @@ def test_a_second_table_size_compiles_nothing(compiles):
     model, solve, errors, metrics) runs entirely on executables the first one made."""
     a = synthetic.scattered_measurement(SPEC, P, n=2600, noise=0.03, seed=1)
     b = synthetic.scattered_measurement(SPEC, P, n=3700, noise=0.03, seed=2)
-    assert a.n_valid != b.n_valid and _shapes.bucket(a.n_valid) == _shapes.bucket(b.n_valid)
+    assert a.n_valid != b.n_valid and shapes.bucket(a.n_valid) == shapes.bucket(b.n_valid)
     fit(a, SPEC)
     with compiles as c:
         r = fit(b, SPEC)
@@ -75,8 +76,8 @@ def test_padding_changes_no_result(monkeypatch):
     (the sums gain exact zeros, the chunks keep their size)."""
     m = synthetic.scattered_measurement(SPEC, P, n=20000, noise=0.03, seed=3)  # 2 chunks: a real loop
     base = fit(m, SPEC, coarse_starts=0)
-    orig = _shapes.bucket
-    monkeypatch.setattr(problem, "bucket", lambda n: orig(n) + 3 * min(_shapes.CHUNK, orig(n)))
+    orig = shapes.bucket
+    monkeypatch.setattr(problem, "bucket", lambda n: orig(n) + 3 * min(shapes.CHUNK, orig(n)))
     monkeypatch.setattr(problem, "chunk_size", lambda n: min(problem.PASS_CHUNK, orig(n)))  # the base fit's chunks
     padded = fit(m, SPEC, coarse_starts=0)
     assert problem.bucket(m.n_valid) > orig(m.n_valid)
@@ -133,8 +134,8 @@ def _brdf(*args, env):
 
 
 def _entries(folder):
-    """JAX's cache entries and fitter's stored programs (fitter.traced): every executable on disk."""
-    return sorted(p.name for p in [*folder.rglob("*-cache"), *folder.rglob("*" + traced.SUFFIX)])
+    """JAX's cache entries and fitter's stored programs (fitter.runtime.programs): every executable on disk."""
+    return sorted(p.name for p in [*folder.rglob("*-cache"), *folder.rglob("*" + programs.SUFFIX)])
 
 
 @pytest.mark.slow
@@ -197,7 +198,7 @@ def test_cache_off_writes_nothing(tmp_path):
 
 def test_the_callers_own_jax_cache_is_respected(tmp_path):
     code = ("import jax, sys; jax.config.update('jax_compilation_cache_dir', sys.argv[1]); "
-            "from fitter import cache; print(cache.enable()); print(jax.config.jax_compilation_cache_dir)")
+            "from fitter.runtime import cache; print(cache.enable()); print(jax.config.jax_compilation_cache_dir)")
     r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "mine")], capture_output=True, text=True,
                        env={**os.environ, cache.ENV: str(tmp_path / "fitters")}, timeout=120)
     assert r.stdout.split() == ["None", str(tmp_path / "mine")]
@@ -214,7 +215,7 @@ def test_the_full_solves_programs_are_compiled_ahead_and_change_nothing(monkeypa
 
     m = synthetic.scattered_measurement(SPEC, P, n=20000, noise=0.03, seed=11)
     made = []
-    real = traced.load_or_compile
+    real = programs.load_or_compile
 
     def record(site, fn, args):
         import threading
@@ -222,7 +223,7 @@ def test_the_full_solves_programs_are_compiled_ahead_and_change_nothing(monkeypa
         made.append((site[0], threading.current_thread().name))
         return real(site, fn, args)
 
-    monkeypatch.setattr(traced, "load_or_compile", record)
+    monkeypatch.setattr(programs, "load_or_compile", record)
     solvers._COMPILED.clear()
     small = synthetic.scattered_measurement(SPEC, P, n=3000, noise=0.0, seed=12)  # negligible noise: no full solve
     fit(small, SPEC, loss="log")

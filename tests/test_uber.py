@@ -485,33 +485,33 @@ def test_fit_json_and_terminal_state_each_presets_error(tmp_path, capsys):
 
 
 def test_a_new_process_loads_the_targets_programs_and_traces_nothing(tmp_path, monkeypatch):
-    """The variants' solve and evaluation programs are stored (fitter.traced): a process that finds
+    """The variants' solve and evaluation programs are stored (fitter.runtime.programs): a process that finds
     them loads them, traces and compiles nothing, and fits the same values with the same error."""
     from conftest import Compiles
 
-    from fitter import traced
     from fitter.presets import uber
+    from fitter.runtime import programs
 
     f = fit_case("dielectric").fitted("dielectric")
-    monkeypatch.setattr(traced, "folder", lambda: tmp_path / "traced")
+    monkeypatch.setattr(programs, "folder", lambda: tmp_path / "traced")
     monkeypatch.setattr(uber, "_FITS", {})
-    traced.forget()
+    programs.forget()
     first = uber.fit_target(f, "gltf")  # two variants: the core and the extensions
-    stored = {p.name for p in (tmp_path / "traced").glob("*" + traced.SUFFIX)}
+    stored = {p.name for p in (tmp_path / "traced").glob("*" + programs.SUFFIX)}
     assert len(stored) >= 3  # the solve of each variant (their parameters differ) and the BRDF evaluation
 
     def no_tracing(fn, args, options):
         raise AssertionError(f"{fn.__qualname__} was traced although it is stored")
 
     uber._FITS.clear()
-    traced.forget()  # a new process's empty memory
-    monkeypatch.setattr(traced, "compile_flat", no_tracing)
+    programs.forget()  # a new process's empty memory
+    monkeypatch.setattr(programs, "compile_flat", no_tracing)
     try:
         with Compiles() as c:
             second = uber.fit_target(f, "gltf")
         assert (c.events, c.traces) == ([], [])
     finally:
-        traced.forget()  # nothing loaded from this test's store outlives it
+        programs.forget()  # nothing loaded from this test's store outlives it
     assert second.variant is first.variant and second.error == first.error and second.clamped == first.clamped
     assert all(np.array_equal(second.values[k], first.values[k]) for k in first.values)
-    assert {p.name for p in (tmp_path / "traced").glob("*" + traced.SUFFIX)} == stored
+    assert {p.name for p in (tmp_path / "traced").glob("*" + programs.SUFFIX)} == stored

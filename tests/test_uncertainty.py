@@ -200,35 +200,35 @@ def test_an_unreduced_table_reports_no_shift_even_with_a_parameter_at_a_bound():
 
 def test_a_new_process_loads_the_chains_programs_and_traces_nothing(tmp_path, monkeypatch):
     """The reduced problem's re-optimisation and the walkers' log posterior are stored programs
-    (fitter.traced): a process that finds them traces and compiles nothing, and samples the same
+    (fitter.runtime.programs): a process that finds them traces and compiles nothing, and samples the same
     chain."""
     from collections import OrderedDict
 
     import jax
     from conftest import Compiles
 
-    from fitter import traced
     from fitter.fit import solvers
+    from fitter.runtime import programs
 
     m, r = _small_fit()
-    monkeypatch.setattr(traced, "folder", lambda: tmp_path / "traced")
+    monkeypatch.setattr(programs, "folder", lambda: tmp_path / "traced")
     monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())
-    traced.forget()
+    programs.forget()
     first = sample_posterior(m, r, walkers=20, steps=40, seed=1, progress=False)
 
     def no_tracing(fn, args, options):
         raise AssertionError(f"{fn.__qualname__} was traced although it is stored")
 
     monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())  # a new process's empty memory
-    traced.forget()
+    programs.forget()
     jax.clear_caches()  # jax.jit's own in-memory programs too
-    monkeypatch.setattr(traced, "compile_flat", no_tracing)
+    monkeypatch.setattr(programs, "compile_flat", no_tracing)
     try:
         with Compiles() as c:
             second = sample_posterior(m, r, walkers=20, steps=40, seed=1, progress=False)
         assert (c.events, c.traces) == ([], [])
     finally:
-        traced.forget()  # nothing loaded from this test's store outlives it
+        programs.forget()  # nothing loaded from this test's store outlives it
     assert np.array_equal(second.samples, first.samples)
 
 

@@ -2,7 +2,7 @@
 (:mod:`.runner`: manifest and resume, process pool or Dask, sweeps ranked by AIC/BIC)."""
 from typing import TYPE_CHECKING
 
-from .._lazy import attributes
+from ..runtime.lazy import attributes
 
 if TYPE_CHECKING:  # what the lazy names are, for type checkers and editors
     from .runner import Summary, run_job

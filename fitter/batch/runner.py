@@ -22,10 +22,10 @@ from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..atomic import file_sha256, write_text
 from ..errors import FitterError
 from ..fit.result import dumps_strict, ranked
-from ..naming import inside
+from ..runtime.atomic import file_sha256, write_text
+from ..runtime.naming import inside
 from .schema import Job
 from .tasks import Task, plan, run_group
 
@@ -174,7 +174,7 @@ def _init_worker(env: dict) -> None:
     os.environ.update(env)
     import atexit
 
-    from .. import cache
+    from ..runtime import cache
 
     cache.own_process()
     atexit.register(_exit_quickly)  # registered first, so it runs after every other exit handler
@@ -186,7 +186,7 @@ def _end_with(parent: int, every: float = 0.5) -> threading.Thread:
     workers would go on fitting and writing into a folder whose lock is gone (an idle worker
     waits on its queue forever).  A daemon thread notices within ``every`` seconds that the
     process was handed to another parent, and leaves at once: whatever the worker was writing is
-    a temporary file, removed as stale by the next run (:mod:`fitter.atomic`)."""
+    a temporary file, removed as stale by the next run (:mod:`fitter.runtime.atomic`)."""
     def watch():
         while os.getppid() == parent:
             time.sleep(every)
@@ -199,8 +199,8 @@ def _end_with(parent: int, every: float = 0.5) -> threading.Thread:
 
 def _exit_quickly() -> None:
     """A pool worker's last exit handler: once the others have run, leave without the interpreter's
-    teardown (:mod:`fitter._exit`; the driver's pool shutdown waited 1.37 s for it)."""
-    from .._exit import leave, others_running
+    teardown (:mod:`fitter.runtime.teardown`), which the driver's pool shutdown would wait for."""
+    from ..runtime.teardown import leave, others_running
 
     if not others_running():
         leave(0)
@@ -307,7 +307,7 @@ class _Dask:
 
 def _clean_temporaries(out_dir: Path) -> int:
     """Remove the temporary files of writers that are gone (never a live run's: :func:`stale`)."""
-    from ..atomic import stale
+    from ..runtime.atomic import stale
 
     n = 0
     for p in out_dir.glob(".*.tmp"):
@@ -329,7 +329,7 @@ def folder_lock(out_dir: Path):
     the lock when its holder exits, however it exits, so a killed run never leaves it stuck."""
     import fcntl
 
-    from ..atomic import owner
+    from ..runtime.atomic import owner
 
     path = out_dir / LOCK
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -411,7 +411,7 @@ def run_job(job: Job, job_path, *, workers: int | None = None, scheduler: str | 
     out_dir = Path(tasks[0].out_dir)
     if dry_run:
         return _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, True, executor, progress)
-    from ..naming import writable_folder
+    from ..runtime.naming import writable_folder
 
     writable_folder(out_dir, "output.dir")  # a file there, or no right to write: one line, before any work
     with folder_lock(out_dir):
@@ -423,19 +423,7 @@ def _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, 
     workers = workers or job.workers or os.cpu_count() or 1
     scheduler = scheduler or job.scheduler
     manifest = Manifest(out_dir)
-    sha = {}
-    for t in tasks:
-        if t.input not in sha:
-            sha[t.input] = file_sha256(t.input)
-    status = {}
-    todo = []
-    for t in tasks:
-        if not force and manifest.up_to_date(t, sha[t.input]):
-            # an earlier run's fit, still valid: its results stay in the summary and the index
-            status[t.name] = "up to date" if dry_run else "cached"
-        else:
-            status[t.name] = "would run" if dry_run else "not run"
-            todo.append(t)
+    sha, status, todo = _plan(manifest, tasks, force, dry_run)
     summary = Summary(tasks, status, manifest.tasks, out_dir, notes=list(manifest.notes),
                       title=job.description or Path(job_path).name)
     if dry_run:
@@ -445,51 +433,17 @@ def _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, 
     if removed:
         summary.notes.append(f"removed {removed} temporary file(s) left by an interrupted run")
     by_name = {t.name: t for t in tasks}
-    groups = _groups(todo, job)
     if progress is not None:
         progress.start(len(tasks), len(tasks) - len(todo))
-    ex = None
     sweeps = _Sweeps(tasks, status)
+    groups = _groups(todo, job)
+    ex = None
     try:
-        with _interrupt_flag() as stop:
-            if groups:
-                ex = (_InProcess() if executor == "local" and workers == 1 else
-                      _Pool(min(workers, len(groups))) if executor == "local" else _Dask(workers, scheduler))
-            pending: dict = {}  # future -> its tasks, or the name of the sweep group it draws
-            queue = list(groups)
-            window = max(1, workers) * (2 if executor == "dask" else 1)
-            while queue or pending:
-                assert ex is not None  # there are groups
-                while queue and len(pending) < window:
-                    g = queue.pop(0)
-                    for t in g:
-                        if progress is not None:
-                            progress.begin(t.name)
-                    pending[ex.submit(run_group, [t.to_dict() for t in g])] = g
-                done = ex.wait(list(pending))
-                for f in done:
-                    g = pending.pop(f)
-                    if isinstance(g, str):  # a sweep plot drawn on a worker
-                        sweeps.drawn(summary, g, f)
-                        continue
-                    try:
-                        outcomes = f.result()
-                    except Exception as e:  # a worker died (killed, out of memory): those tasks fail alone
-                        outcomes = [{"name": t.name, "status": "failed", "model": t.settings["model"],
-                                     "message": f"worker lost: {type(e).__name__}: {e}"} for t in g]
-                    for o in outcomes:
-                        t = by_name[o["name"]]
-                        manifest.record(t, sha[t.input], o)
-                        status[t.name] = o["status"]
-                        if progress is not None:
-                            progress.end(t.name, o)
-                    _keep_going(summary, "manifest.json", manifest.save, job_path)
-                    # a sweep whose fits are all finished is drawn now, on a worker (which has
-                    # matplotlib and the models loaded), beside the fits still running
-                    for group, payload in sweeps.ready(manifest.tasks, job.rank_by, by_name, summary.out_dir):
-                        pending[ex.submit(draw_sweep, payload)] = group
-                if stop:  # Ctrl-C arrived where Python could not raise it (a finaliser swallows it)
-                    raise KeyboardInterrupt
+        if groups:
+            ex = (_InProcess() if executor == "local" and workers == 1 else
+                  _Pool(min(workers, len(groups))) if executor == "local" else _Dask(workers, scheduler))
+            _execute(ex, groups, max(1, workers) * (2 if executor == "dask" else 1), job, job_path, manifest, sha,
+                     status, summary, sweeps, by_name, progress)
     except (KeyboardInterrupt, WorkersLost) as e:
         summary.interrupted = isinstance(e, KeyboardInterrupt)
         summary.aborted = None if summary.interrupted else str(e)
@@ -501,20 +455,81 @@ def _run_job(job, job_path, tasks, out_dir, t_start, workers, scheduler, force, 
             ex.close()
         if progress is not None:
             progress.stop()
-    rankings = rank(manifest.tasks, tasks, job.rank_by)
     _keep_going(summary, "manifest.json", manifest.save, job_path)
-    if rankings:
-        _keep_going(summary, "sweep.json", write_text, out_dir / "sweep.json", dumps_strict(
-            {"rank_by": job.rank_by, "groups": {g: [{"name": n, "model": manifest.tasks[n]["model"],
-                                                      "aic": manifest.tasks[n]["aic"], "bic": manifest.tasks[n]["bic"],
-                                                      "metrics": manifest.tasks[n]["metrics"]} for n in order]
-                                                 for g, order in rankings.items()}}, indent=1))
-        reported = {g: order for g, order in rankings.items() if order and by_name[order[0]].settings.get("report")
-                    and g not in sweeps.finished}  # not drawn by a worker
-        _keep_going(summary, "sweep plots", draw_sweeps, summary, reported, by_name, job.rank_by)
+    _write_sweeps(summary, manifest, tasks, job.rank_by, by_name, sweeps, out_dir)
     _keep_going(summary, "index.html", write_index, summary)
     summary.seconds = time.perf_counter() - t_start
     return summary
+
+
+def _plan(manifest, tasks, force: bool, dry_run: bool):
+    """``(input hashes, {task: status}, tasks to run)``: a task the manifest holds for the same input
+    and settings is cached (an earlier run's fit, still valid, stays in the summary and index)."""
+    sha = {}
+    for t in tasks:
+        if t.input not in sha:
+            sha[t.input] = file_sha256(t.input)
+    status, todo = {}, []
+    for t in tasks:
+        if not force and manifest.up_to_date(t, sha[t.input]):
+            status[t.name] = "up to date" if dry_run else "cached"
+        else:
+            status[t.name] = "would run" if dry_run else "not run"
+            todo.append(t)
+    return sha, status, todo
+
+
+def _execute(ex, groups, window: int, job, job_path, manifest, sha, status, summary, sweeps, by_name, progress):
+    """Run the groups, ``window`` at a time, recording each outcome in the manifest as it arrives
+    (the driver alone writes it) and drawing each finished sweep on a worker."""
+    with _interrupt_flag() as stop:
+        pending: dict = {}  # future -> its tasks, or the name of the sweep group it draws
+        queue = list(groups)
+        while queue or pending:
+            while queue and len(pending) < window:
+                g = queue.pop(0)
+                for t in g:
+                    if progress is not None:
+                        progress.begin(t.name)
+                pending[ex.submit(run_group, [t.to_dict() for t in g])] = g
+            for f in ex.wait(list(pending)):
+                g = pending.pop(f)
+                if isinstance(g, str):  # a sweep plot drawn on a worker
+                    sweeps.drawn(summary, g, f)
+                    continue
+                try:
+                    outcomes = f.result()
+                except Exception as e:  # a worker died (killed, out of memory): those tasks fail alone
+                    outcomes = [{"name": t.name, "status": "failed", "model": t.settings["model"],
+                                 "message": f"worker lost: {type(e).__name__}: {e}"} for t in g]
+                for o in outcomes:
+                    t = by_name[o["name"]]
+                    manifest.record(t, sha[t.input], o)
+                    status[t.name] = o["status"]
+                    if progress is not None:
+                        progress.end(t.name, o)
+                _keep_going(summary, "manifest.json", manifest.save, job_path)
+                # a sweep whose fits are all finished is drawn now, on a worker (which has
+                # matplotlib and the models loaded), beside the fits still running
+                for group, payload in sweeps.ready(manifest.tasks, job.rank_by, by_name, summary.out_dir):
+                    pending[ex.submit(draw_sweep, payload)] = group
+            if stop:  # Ctrl-C arrived where Python could not raise it (a finaliser swallows it)
+                raise KeyboardInterrupt
+
+
+def _write_sweeps(summary, manifest, tasks, rank_by: str, by_name: dict, sweeps, out_dir: Path) -> None:
+    """``sweep.json`` (each group ranked) and the overlays no worker drew."""
+    rankings = rank(manifest.tasks, tasks, rank_by)
+    if not rankings:
+        return
+    entries = manifest.tasks
+    _keep_going(summary, "sweep.json", write_text, out_dir / "sweep.json", dumps_strict(
+        {"rank_by": rank_by, "groups": {g: [{"name": n, "model": entries[n]["model"], "aic": entries[n]["aic"],
+                                             "bic": entries[n]["bic"], "metrics": entries[n]["metrics"]}
+                                            for n in order] for g, order in rankings.items()}}, indent=1))
+    reported = {g: order for g, order in rankings.items() if order and by_name[order[0]].settings.get("report")
+                and g not in sweeps.finished}  # not drawn by a worker
+    _keep_going(summary, "sweep plots", draw_sweeps, summary, reported, by_name, rank_by)
 
 
 def sweep_payload(order: list, entries: dict, by_name: dict, rank_by: str, out_dir: Path) -> dict:
@@ -534,8 +549,8 @@ def draw_sweep(payload: dict) -> tuple[str, str]:
     """``GROUP.sweep.png`` of one group's models over its data: ``("png", path)``, or ``("note", why
     not)`` when the fits or the data cannot be read.  Runs on a worker or in the driver."""
     from ..fit.result import FitResult
-    from ..naming import confined
     from ..report import sweep_figure
+    from ..runtime.naming import confined
     from ..settings import FitSettings
     from ..workflow import load_input
 

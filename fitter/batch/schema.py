@@ -185,7 +185,7 @@ def load_job(path) -> Job:
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "no such job file")
-    from ..io._common import safe_yaml
+    from ..io._parsing import safe_yaml
 
     data, node = safe_yaml(path)
     if not isinstance(data, dict):

@@ -3,7 +3,7 @@
 The work functions are top-level and take plain dicts, so a process pool or a Dask cluster can
 run them with nothing but the installed package.  Inputs are read and outputs written by path:
 a cluster's workers must see the job's folders (a shared filesystem, as clusters have).  Every
-output is written atomically by :mod:`fitter.atomic`.
+output is written atomically by :mod:`fitter.runtime.atomic`.
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..errors import FitterError, InputError
-from ..naming import confined, identifier, safe_name, stem_of
+from ..runtime.naming import confined, identifier, safe_name, stem_of
 from .schema import Job, expand
 
 TASK_SCHEMA = "fitter.batch.task/1"
@@ -152,7 +152,7 @@ def _failed(t: dict, e: BaseException, started: str, t0: float) -> dict:
 def run_task(t: dict) -> dict:
     """Fit one task end to end (:func:`fitter.workflow.run`); never raises for bad input (the
     outcome says ``failed``)."""
-    from ..timing import recording
+    from ..runtime.timing import recording
     from ..workflow import run
 
     started, t0 = _now(), time.perf_counter()
@@ -170,9 +170,8 @@ def tune_allocator() -> bool:
     """Undo a fixed glibc trim threshold in this worker, once: Dask's nanny starts every worker
     with ``MALLOC_TRIM_THRESHOLD_=65536``, and any fixed trim threshold also fixes glibc's mmap
     threshold at 128 KiB, so every data-sized temporary (26 MB for a MERL table's values) became
-    a fresh mapping, faulted in page by page and unmapped again.  A gold fit took 7.3 s in such a
-    process against 3.0 s, and 20 tables on a 2-worker Dask cluster twice as long as on a local
-    pool.  Arrays up to 64 MiB then come from the heap again, which keeps up to 1 GiB free before
+    a fresh mapping, faulted in page by page and unmapped again, and a fit ran at less than half
+    its speed.  Arrays up to 64 MiB then come from the heap again, which keeps up to 1 GiB free before
     trimming (more resident memory between tasks, for a fit at full speed).  True when it acted."""
     if "MALLOC_TRIM_THRESHOLD_" not in os.environ or not sys.platform.startswith("linux"):
         return False

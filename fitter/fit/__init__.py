@@ -6,7 +6,7 @@ import sys
 import types
 from typing import TYPE_CHECKING
 
-from .._lazy import attributes
+from ..runtime.lazy import attributes
 
 if TYPE_CHECKING:  # what the lazy names are, for type checkers and editors
     from .engine import DEFAULT_LOSS, DEFAULT_MODEL, DEFAULT_SOLVER, fit

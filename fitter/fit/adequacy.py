@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import geometry
-from .._shapes import by_column
+from ..runtime.shapes import by_column
 
 CORR_LIMIT = 0.999
 VIF_LIMIT = 1e5
@@ -267,8 +267,43 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
     :func:`measure` returns for ``v`` and ``rho_m`` (computed here when not given)."""
     mz = measure(v, rho_m) if measured is None else measured
     checks: dict = {}
-    reasons: list[tuple[str, str]] = []  # (level, text)
+    notes: list[str] = []
+    reasons, extra_advice = _misfit(mz, noise_form, noise_est, stats, checks, notes)
+    misfit = bool(reasons)  # the reasons so far are about the model; those below about the solve
+    reasons += _solve_doubts(v, noise_form, stats, converged, at_bound, checks)
+    # which parameters the data fix is a property of the layout, not of the model or the solve:
+    # each such parameter is printed "not determined", with no error bar, and the verdict says so
+    # beside its grade
+    if undetermined:
+        notes.append("some parameters are not determined by these data, only a combination of them is: their "
+                     "values are one point on a ridge, with no error bar")
+    levels = {lvl for lvl, _ in reasons}
+    grade = "inadequate" if "inadequate" in levels else "questionable" if levels else "good"
+    suggestions = list(dict.fromkeys(extra_advice + (_suggest(model) if misfit else [])))
+    texts = [t for _, t in sorted(reasons, key=lambda r: r[0] != "inadequate")]
+    med, p90 = checks["log_error_median"], checks["log_error_p90"]
+    typical = (f" (typical error {100 * np.expm1(med):.1f}%, 90th percentile {100 * np.expm1(p90):.1f}%, where "
+               "the data clear the noise)") if np.isfinite(med) else ""
+    if grade == "good":
+        summary = "the fit matches the data to within the estimated noise" + typical
+    else:
+        summary = (f"fit is {grade.upper() if grade == 'inadequate' else grade}: " + "; ".join(texts)
+                   + (f"; try: {'; '.join(suggestions)}" if suggestions else ""))
+    summary += "".join(f"; {n}" for n in notes)
+    return {"grade": grade, "adequate": grade != "inadequate", "reasons": texts, "suggestions": suggestions,
+            "summary": summary, "checks": checks, "notes": notes}
 
+
+REGION_ADVICE = {"retro-reflection": "no lobe in fitter models retro-reflection (light sent back towards the "
+                                     "source): the fit describes the forward-scattering part only",
+                 "grazing": "try a Fresnel term (*fresnel) or the other microfacet distribution",
+                 "specular peak": "try a sharper or a second lobe (+ggx*fresnel)"}
+
+
+def _misfit(mz: dict, noise_form, noise_est, stats, checks: dict, notes: list) -> tuple[list, list]:
+    """What says the model misses the data: ``([(level, text)], advice)``; fills ``checks`` and
+    adds a note where structure is too small to matter."""
+    reasons: list[tuple[str, str]] = []
     n_clear, frac = mz["n_clear"], mz["off_by"]
     checks["off_by_2x_fraction"] = frac
     checks["samples_compared"] = n_clear
@@ -281,12 +316,10 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
     if np.isfinite(med) and med > np.log(OFF_BY) / 2:
         reasons.append(("inadequate", f"the fit is off by {100 * np.expm1(med):.0f}% for the median sample clear "
                                       f"of the noise ({100 * np.expm1(p90):.0f}% at the 90th percentile)"))
-
     structure, worst = mz["structure"], mz["worst"]
     checks["structure_fraction"] = structure
     size = mz.get("structure_size", np.inf)
     checks["structure_size"] = size
-    notes: list[str] = []
     if worst is not None and structure > STRUCTURE_QUESTIONABLE and size < STRUCTURE_NEGLIGIBLE:
         notes.append(f"the residuals follow (theta_h, theta_d) ({100 * structure:.0f}% of their variance), but "
                      f"by at most {100 * size:.2g}% in any region: below what a rendering shows")
@@ -298,7 +331,6 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
                 f"theta_d), most near theta_h {th_c:.0f}, theta_d {td_c:.0f} deg, where the fit is "
                 f"{'too low' if mean_k > 0 else 'too high'} in {ch} (a lobe the model lacks)")
         reasons.append(("inadequate" if structure > STRUCTURE_INADEQUATE else "questionable", text))
-
     if noise_est is not None:
         b = float(np.max(noise_est.b))
         checks["proportional_noise"] = b
@@ -315,19 +347,20 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
             reasons.append(("inadequate" if redchi > 4 else "questionable",
                             f"the residuals are {np.sqrt(redchi):.2g}x the file's sigma (reduced chi-square "
                             f"{redchi:.3g})"))
-
-    advice = {"retro-reflection": "no lobe in fitter models retro-reflection (light sent back towards the "
-                                  "source): the fit describes the forward-scattering part only",
-              "grazing": "try a Fresnel term (*fresnel) or the other microfacet distribution",
-              "specular peak": "try a sharper or a second lobe (+ggx*fresnel)"}
-    extra_advice = []
+    advice = []
     for name, ratio in mz["regions"].items():
         checks[f"{name.replace(' ', '_').replace('-', '_')}_ratio"] = ratio
         if not 1 / REGION_RATIO <= ratio <= REGION_RATIO:
             level = "inadequate" if not 1 / 3 <= ratio <= 3 else "questionable"
             reasons.append((level, f"{name}: the data are {ratio:.2g}x the fit there"))
-            extra_advice.append(advice[name])
-    misfit = bool(reasons)  # the reasons so far are about the model; those below about the solve
+            advice.append(REGION_ADVICE[name])
+    return reasons, advice
+
+
+def _solve_doubts(v, noise_form, stats, converged, at_bound, checks: dict) -> list[tuple[str, str]]:
+    """What says the solve or the data cannot be judged: too few degrees of freedom, a sigma that
+    swamps the data, no convergence, a trapped bound."""
+    reasons = []
     nfree = stats.get("nfree")
     if nfree is None or not np.isfinite(float(nfree)) or int(nfree) <= 0:
         reasons.append(("questionable", "no degrees of freedom are left: the fit interpolates the data, so "
@@ -346,23 +379,6 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
         reasons.append(("questionable", "the solver did not converge"))
     if at_bound:
         reasons.append(("questionable", "parameters ended at a bound the cost falls away from (a trap)"))
-    # which parameters the data fix is a property of the layout, not of the model or the solve:
-    # each such parameter is printed "not determined", with no error bar, and the verdict says so
-    # beside its grade
-    if undetermined:
-        notes.append("some parameters are not determined by these data, only a combination of them is: their "
-                     "values are one point on a ridge, with no error bar")
-    levels = {lvl for lvl, _ in reasons}
-    grade = "inadequate" if "inadequate" in levels else "questionable" if levels else "good"
-    suggestions = list(dict.fromkeys(extra_advice + (_suggest(model) if misfit else [])))
-    texts = [t for _, t in sorted(reasons, key=lambda r: r[0] != "inadequate")]
-    typical = (f" (typical error {100 * np.expm1(med):.1f}%, 90th percentile {100 * np.expm1(p90):.1f}%, where "
-               "the data clear the noise)") if np.isfinite(med) else ""
-    if grade == "good":
-        summary = "the fit matches the data to within the estimated noise" + typical
-    else:
-        summary = (f"fit is {grade.upper() if grade == 'inadequate' else grade}: " + "; ".join(texts)
-                   + (f"; try: {'; '.join(suggestions)}" if suggestions else ""))
-    summary += "".join(f"; {n}" for n in notes)
-    return {"grade": grade, "adequate": grade != "inadequate", "reasons": texts, "suggestions": suggestions,
-            "summary": summary, "checks": checks, "notes": notes}
+    return reasons
+
+

@@ -12,14 +12,14 @@ from typing import Any
 import jax
 import numpy as np
 
-from .. import prewarm
 from .._version import __version__
-from .._x64 import x64
 from ..errors import FitterError
 from ..measurement import Measurement
 from ..models.albedo import plausibility
 from ..models.model import Model, parse_model
-from ..timing import stage
+from ..runtime import prewarm
+from ..runtime.timing import stage
+from ..runtime.x64 import x64
 from . import basins as basins_mod
 from . import noise as noise_model
 from . import transforms
@@ -255,6 +255,7 @@ def _crossing_search(target: float, t1: float, f1: float, f_one: float, rel: flo
 def _finish(measurement, model, loss, solver_name, layout, problem, out, init_values, robust,
             command, extra_warnings=(), noise_form="none", noise_est=None, source=None,
             data_sha256=None, basin=None, exact=False) -> FitResult:
+    """The result of a solve: standard errors, identifiability, bounds, metrics, the verdict."""
     u = np.asarray(out.u)
     v = measurement.valid()
     n_resid = problem.n_residuals
@@ -265,19 +266,80 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     values = layout.unpack(u)  # every parameter in physical units (NumPy)
     rho_m = eval_padded(model, values, problem.feats, v.n_samples)
     # the verdict's passes over the samples (NumPy, which releases the lock) on a thread, beside the
-    # standard errors' and the metrics' (XLA's threads): 0.2-0.4 s that no longer wait in line
+    # standard errors' and the metrics' (XLA's threads), instead of waiting in line after them;
     # samples are compared where the datum stands clear of the noise floor, an estimate's additive
     # part (with the whole sigma, a large proportional part selected the samples the fit misses)
     floor = noise_est.a if noise_est is not None else None
     measured = _in_background(lambda: measure(v, rho_m, problem.feats, floor))
-    cov_model, cov_sand, cost = covariances(problem, u, n_resid, free)
-    # the reported covariance: model-based where residuals are weighted by a noise model (efficient
-    # when it holds); the sandwich where no noise model is assumed (valid for any variances)
     weighted = noise_form != "none"
+    errors = _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact)
+    warnings = [*extra_warnings, *errors.warnings]
+    params, constrained, bound_warnings = _parameters(model, layout, p_flat, bounds, errors, init_values)
+    warnings += bound_warnings
+    if not out.converged:
+        warnings.append(f"solver did not converge: {out.message}")
+    sa = v.solid_angle if v.solid_angle is not None else np.ones(v.n_samples)
+    met = metrics(rho_m, v.values, v.wi[:, 2], sa, np.ones(v.n_samples, bool))
+    pl = plausibility(model, values)
+    if not pl.plausible:
+        why = [w for w, ok in (("negative values", pl.non_negative), ("not reciprocal", pl.reciprocal),
+                               (f"directional albedo up to {pl.max_albedo:.3f} > 1", pl.energy_conserving))
+               if not ok]
+        warnings.append("fitted model is not physically plausible: " + "; ".join(why))
+    n_noise = noise_est.n_params if noise_est is not None else 0
+    stats = statistics(problem, errors.cost, n_resid, int(free.sum()), v.sigma if weighted else None, n_noise)
+    trapped = any(not c["favoured"] for c in errors.checked.values())
+    verdict = assess(v, rho_m, model, noise_form, noise_est, stats, met, out.converged,
+                     trapped, not errors.ident.determined.all(), measured=measured())
+    if verdict["grade"] != "good":
+        warnings.append(verdict["summary"])
+    data = {"path": v.meta.source, "format": v.meta.format, "samples": v.n_samples,
+            "sha256": data_sha256() if data_sha256 is not None else measurement.sha256()}
+    if source is not None:
+        data["file_sha256"] = source
+    return FitResult(
+        model=model.spec, formula=model.formula(), channels=v.channels, colour_space=v.meta.colour_space,
+        parameters=params, loss=loss.name, loss_definition=loss.definition, robust=robust,
+        objective=errors.cost, metrics=met,
+        solver={"name": solver_name, "converged": bool(out.converged), "iterations": int(out.iterations),
+                "seconds": float(out.seconds), "compile_seconds": float(out.compile_seconds),
+                "message": out.message},
+        data=data,
+        provenance={"fitter_version": __version__, "jax_version": jax.__version__,
+                    "command": command or " ".join(sys.argv),
+                    "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")},
+        correlation={"names": list(layout.names), "matrix": np.round(errors.corr, 6).tolist()},
+        warnings=tuple(warnings), plausibility=pl.to_json(),
+        conventions=conventions(model, v.meta.colour_space), statistics=stats,
+        noise=_noise_json(noise_form, noise_est, v, exact),
+        verdict=verdict, extra={"constrained": constrained} if constrained else {})
+
+
+@dataclasses.dataclass(frozen=True)
+class _Errors:
+    """What the fit can say of each free element: its reported error (NaN where none holds), both
+    estimates, the correlations, which elements are determined, and each bound's check."""
+
+    cost: float
+    err: np.ndarray
+    se_model: np.ndarray
+    se_robust: np.ndarray
+    corr: np.ndarray
+    ident: Any
+    checked: dict
+    warnings: tuple[str, ...]
+
+
+def _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact) -> _Errors:
+    """Standard errors (model-based where a noise model weights the residuals, efficient when it
+    holds; the sandwich where none is assumed, valid for any variances), then what hides them:
+    ridges, another basin the data cannot reject, a Fresnel channel conditional on a bound."""
+    n_resid = problem.n_residuals
+    cov_model, cov_sand, cost = covariances(problem, u, n_resid, free)
     cov = cov_model if weighted else cov_sand
     se_model = np.where(free, np.sqrt(np.clip(np.diag(cov_model), 0, None)), np.nan)  # at a bound: none
     se_robust = np.where(free, np.sqrt(np.clip(np.diag(cov_sand), 0, None)), np.nan)
-    warnings = list(extra_warnings)
+    warnings = []
     if n_resid <= len(u):
         se_model = se_robust = np.full_like(se_model, np.nan)
         warnings.append(f"{n_resid} residuals for {len(u)} parameters: no degrees of freedom are left, so "
@@ -287,15 +349,15 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = np.where(np.outer(err > 0, err > 0), cov / np.outer(err, err), 0.0)
     corr = np.where(np.isfinite(corr), corr, 0.0)
-    ident = identifiability(corr, list(layout.names), free & np.isfinite(err) & (err > 0))
+    names = list(layout.names)
+    ident = identifiability(corr, names, free & np.isfinite(err) & (err > 0))
     if basin is not None:  # (the runner-up's u, its margin): a basin the data cannot reject
-        ident = other_basin(ident, list(layout.names), p_flat, layout.physical(np.asarray(basin[0], float)),
+        ident = other_basin(ident, names, p_flat, layout.physical(np.asarray(basin[0], float)),
                             np.where(ident.determined, err, np.nan), basin[1])
     checked = bound_checks(problem, layout, u, cost, n_resid - int(free.sum()))
-    ident = conditional_on_a_bound(ident, list(layout.names), basins_mod.fresnel_channels(model, layout),
+    ident = conditional_on_a_bound(ident, names, basins_mod.fresnel_channels(model, layout),
                                    {j for j, c in checked.items() if c["favoured"]})
-    for msg in ident.messages:
-        warnings.append(msg)
+    warnings += ident.messages
     err = np.where(ident.determined, err, np.nan)
     ratio = _sandwich_ratio(err, err_other, free & ident.determined)
     if ratio is not None and not 1 / 1.5 <= ratio[0] <= 1.5 and not exact:  # rounding's variance says nothing
@@ -309,94 +371,60 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
             warnings.append(f"standard errors: the residuals' variance is not uniform (the homoscedastic estimate "
                             f"differs from the reported robust one by {ratio[0]:.2f}x for {label}); --noise auto "
                             "would weight the samples by their noise")
+    return _Errors(cost, err, se_model, se_robust, corr, ident, checked, tuple(warnings))
+
+
+def _parameters(model, layout, p_flat, bounds, errors: _Errors, init_values):
+    """``({name: ParameterResult}, constrained optima, warnings)``: an element at a bound the data
+    favour is a constrained optimum with its one-sided limit; one the cost falls away from, a trap."""
     constrained: list[dict] = []
+    warnings: list[str] = []
     params = {}
     for spec in model.params:
-        if spec.name in layout.slices:
-            a, b = layout.slices[spec.name]
-            val = p_flat[a:b] if spec.per_channel else p_flat[a]
-            pick = (lambda x, a=a, b=b: x[a:b]) if spec.per_channel else (lambda x, a=a: x[a])  # noqa: E731
-            se = pick(err)
-            at = bounds[a:b]
-            for j, flag in enumerate(at):
-                if flag:
-                    lab = layout.names[a + j]
-                    edge = spec.lower if flag < 0 else spec.upper
-                    check = checked.get(a + j, {"favoured": False})
-                    if check["favoured"]:
-                        side = "at most" if flag < 0 else "at least"
-                        constrained.append({"name": lab, "bound": float(edge), "one_sided_95": check["limit"],
-                                            "text": f"{lab} is at its {'lower' if flag < 0 else 'upper'} bound "
-                                                    f"{edge:g}, which the data favour; {side} "
-                                                    f"{check['limit']:.4g} at 95% (one-sided, the others held)"})
-                        continue
-                    warnings.append(f"parameter {lab} ended at its {'lower' if flag < 0 else 'upper'} "
-                                    f"bound {edge:g} although the cost falls inside it (a trap, not an "
-                                    "optimum): its value and error bar are not meaningful")
-            det = bool(ident.determined[a:b].all())
-            trade = tuple(dict.fromkeys(t for j in range(a, b) for t in ident.partners[j]))
-            params[spec.name] = ParameterResult(spec.name, np.asarray(val).tolist(), np.asarray(se).tolist(),
-                                                spec.lower, spec.upper, True, spec.per_channel, spec.units,
-                                                np.asarray(init_values[spec.name]).tolist(), at.tolist(),
-                                                determined=det, tradeoff=trade,
-                                                stderr_model=np.asarray(pick(se_model)).tolist(),
-                                                stderr_robust=np.asarray(pick(se_robust)).tolist())
-        else:
+        if spec.name not in layout.slices:
             params[spec.name] = ParameterResult(spec.name, np.asarray(layout.values[spec.name]).tolist(),
                                                 None, spec.lower, spec.upper, False, spec.per_channel,
                                                 spec.units)
-    if not out.converged:
-        warnings.append(f"solver did not converge: {out.message}")
-    sa = v.solid_angle if v.solid_angle is not None else np.ones(v.n_samples)
-    met = metrics(rho_m, v.values, v.wi[:, 2], sa, np.ones(v.n_samples, bool))
-    pl = plausibility(model, values)
-    if not pl.plausible:
-        why = [w for w, ok in (("negative values", pl.non_negative), ("not reciprocal", pl.reciprocal),
-                               (f"directional albedo up to {pl.max_albedo:.3f} > 1", pl.energy_conserving))
-               if not ok]
-        warnings.append("fitted model is not physically plausible: " + "; ".join(why))
-    nvarys = int(free.sum())
-    n_noise = noise_est.n_params if noise_est is not None else 0
-    stats = statistics(problem, cost, n_resid, nvarys, v.sigma if weighted else None, n_noise)
-    noise_json = _noise_json(noise_form, noise_est, v, exact)
-    trapped = any(not checked[j]["favoured"] for j in checked)
-    verdict = assess(v, rho_m, model, noise_form, noise_est, stats, met, out.converged,
-                     trapped, not ident.determined.all(), measured=measured())
-    if verdict["grade"] != "good":
-        warnings.append(verdict["summary"])
-    data = {"path": v.meta.source, "format": v.meta.format, "samples": v.n_samples,
-            "sha256": data_sha256() if data_sha256 is not None else measurement.sha256()}
-    if source is not None:
-        data["file_sha256"] = source
-    return FitResult(
-        model=model.spec, formula=model.formula(), channels=v.channels, colour_space=v.meta.colour_space,
-        parameters=params, loss=loss.name, loss_definition=loss.definition, robust=robust,
-        objective=cost, metrics=met,
-        solver={"name": solver_name, "converged": bool(out.converged), "iterations": int(out.iterations),
-                "seconds": float(out.seconds), "compile_seconds": float(out.compile_seconds),
-                "message": out.message},
-        data=data,
-        provenance={"fitter_version": __version__, "jax_version": jax.__version__,
-                    "command": command or " ".join(sys.argv),
-                    "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")},
-        correlation={"names": list(layout.names), "matrix": np.round(corr, 6).tolist()},
-        warnings=tuple(warnings), plausibility=pl.to_json(),
-        conventions=conventions(model, v.meta.colour_space), statistics=stats, noise=noise_json,
-        verdict=verdict, extra={"constrained": constrained} if constrained else {})
+            continue
+        a, b = layout.slices[spec.name]
+        pick = (lambda x, a=a, b=b: x[a:b]) if spec.per_channel else (lambda x, a=a: x[a])  # noqa: E731
+        at = bounds[a:b]
+        for j in np.flatnonzero(at):
+            lab, low = layout.names[a + j], at[j] < 0
+            edge = spec.lower if low else spec.upper
+            check = errors.checked.get(a + j, {"favoured": False})
+            if check["favoured"]:
+                constrained.append({"name": lab, "bound": float(edge), "one_sided_95": check["limit"],
+                                    "text": f"{lab} is at its {'lower' if low else 'upper'} bound {edge:g}, which "
+                                            f"the data favour; {'at most' if low else 'at least'} "
+                                            f"{check['limit']:.4g} at 95% (one-sided, the others held)"})
+            else:
+                warnings.append(f"parameter {lab} ended at its {'lower' if low else 'upper'} bound {edge:g} "
+                                "although the cost falls inside it (a trap, not an optimum): its value and "
+                                "error bar are not meaningful")
+        trade = tuple(dict.fromkeys(t for j in range(a, b) for t in errors.ident.partners[j]))
+        params[spec.name] = ParameterResult(spec.name, np.asarray(pick(p_flat)).tolist(),
+                                            np.asarray(pick(errors.err)).tolist(),
+                                            spec.lower, spec.upper, True, spec.per_channel, spec.units,
+                                            np.asarray(init_values[spec.name]).tolist(), at.tolist(),
+                                            determined=bool(errors.ident.determined[a:b].all()), tradeoff=trade,
+                                            stderr_model=np.asarray(pick(errors.se_model)).tolist(),
+                                            stderr_robust=np.asarray(pick(errors.se_robust)).tolist())
+    return params, constrained, warnings
 
 
 def _compile_ahead(data, model, loss, layout, robust, f_scale, feats, options, u0, solve: bool) -> None:
     """The full problem's sandwich and, with ``solve``, its LM solve
     (:func:`~fitter.fit.solvers.compile_ahead`), for arguments shaped as the later calls' will be
-    (the noise model changes the weights' values, not their shapes): a cold fit compiled them one
-    after the other after the coarse solve (1.2 s and 0.7 s of XLA on this machine); a warm one
-    loads them."""
+    (the noise model changes the weights' values, not their shapes): XLA compiles without the
+    interpreter lock, so a cold fit compiles them beside the coarse solve instead of after it; a
+    warm one loads them."""
     from .solvers import _sandwich_terms, compile_ahead, lm_program
 
     prob = build_problem(data, model, loss, layout, robust, f_scale, feats=feats, shapes_only=True)
     u = np.asarray(u0, float)
-    programs = [(*lm_program(options), (prob, u))] if solve else []
-    compile_ahead([*programs, (("sandwich",), _sandwich_terms, (prob, u))])
+    solves = [(*lm_program(options), (prob, u))] if solve else []
+    compile_ahead([*solves, (("sandwich",), _sandwich_terms, (prob, u))])
 
 
 def _in_background(fn):
@@ -613,7 +641,7 @@ def start_point(layout, guess) -> np.ndarray:
 
 U_START = 6.0
 COARSE_STARTS = 4
-COARSE_SAMPLES = 16384  # one whole chunk (fitter._shapes): a subsample of 20,000 would pad to 32,768
+COARSE_SAMPLES = 16384  # one whole chunk (fitter.runtime.shapes): a subsample of 20,000 would pad to 32,768
 
 
 def _release_bounds(u):
@@ -684,8 +712,8 @@ def release_screen(d, model, loss, layout, seed, robust, f_scale, options, n_sta
     continuing from ``u`` on the coarse subsample, in one call of the coarse program (starts: ``u``,
     ``u1`` and perturbations of ``u1``).  A full-data restart costs 10-50 times more, and a bound
     that is a real optimum (a second lobe switched off, a Fresnel pinned by a misfit) sent every
-    fit of such a model through one or two restarts that changed nothing: 5 s each on a MERL table
-    with two lobes.  The subsample problem is made at the first screen, not before."""
+    fit of such a model through one or two restarts that changed nothing, each a whole solve of the
+    full data.  The subsample problem is made at the first screen, not before."""
     program = coarse_program(coarse_options(options, d.valid().n_samples))
     made: dict = {}
 
@@ -768,129 +796,186 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     Returns one immutable :class:`FitResult` with values, standard errors (model-based and
     robust), goodness of fit (``statistics``), the noise estimate and a model-adequacy verdict.
     """
-    solver_entry = SOLVERS[solver]
     options = options or SolverOptions()
-    with stage("initial guess"):
-        v, model, loss, fixed = _parsed(measurement, model, loss, fix, untie, init)
-        f_scale = check_f_scale(f_scale)
-        form = _noise_form(noise, v)
-        estimated = form in ("auto", "proportional", "additive")
-        feats = padded_features(v)  # shared by every full-data problem and model evaluation below
-        data = dataclasses.replace(v, sigma=None) if form == "none" else v
-        sub = None
-        if coarse_starts > 0:
-            # the coarse solve's problem and program, made on a thread while the guess is computed;
-            # a layout from the defaults equals the guess's as a program's static data (the guess
-            # sets the free values, and a problem reads only the fixed ones)
-            sub = coarse_problem(data, model, loss, make_layout(model, model.check_values(fixed), set(fixed), v.channels),
-                                 seed, robust, f_scale)
-            compile_ahead([(*coarse_program(coarse_options(options, v.n_samples)),
-                            (sub, np.zeros((coarse_starts, sub.layout.size))))])
-        v, model, loss, layout, guess = prepare(v, model, loss, fix, init, untie, seed)
-    digest = _in_background(v.sha256)  # 0.08 s of hashing for a full table, beside the solves
-    u0 = start_point(layout, guess)
+    run, sub, guess = _Run.prepared(measurement, model, loss, solver, noise, fix, init, untie, robust, f_scale,
+                                    seed, coarse_starts, options)
+    v = run.v
+    digest = _in_background(v.sha256)  # hashlib releases the lock: the hash runs beside the solves
+    u0 = start_point(run.layout, guess)
     # the errors' pass, and the full solve where it will certainly run (more samples than the coarse
     # subsample), compile on another thread meanwhile (after the guess: beside it, with the coarse
-    # solve's compile, three threads shared two cores, and a cold fit took longer); a small fit's
-    # solve may be the coarse one (when the noise proves negligible), and a compile nobody waits
-    # for would only run on
-    _compile_ahead(data, model, loss, layout, robust, f_scale, feats, options, u0,
+    # solve's compile, three threads shared two cores); a small fit's solve may be the coarse one
+    # (when the noise proves negligible), and a compile nobody waits for would only run on
+    _compile_ahead(run.data, run.model, run.loss, run.layout, robust, run.f_scale, run.feats, options, u0,
                    solve=solver == "lm" and (v.n_samples > COARSE_SAMPLES or coarse_starts <= 0))
     solved = None
     if coarse_starts > 0:
         with stage("coarse solve") as st:
-            u0, solved = coarse_start(data, model, loss, layout, u0, coarse_starts, seed, robust, f_scale, options,
-                                      sub)
+            u0, solved = coarse_start(run.data, run.model, run.loss, run.layout, u0, coarse_starts, seed, robust,
+                                      run.f_scale, options, sub)
             st["detail"] = f"{coarse_starts} starts on {min(v.n_samples, COARSE_SAMPLES):,} samples"
-    # a bound-release restart of the full data is screened on the subsample first (where the
-    # coarse solve has one: more samples than it, and room for u, u1 and a perturbation)
-    screened = coarse_starts >= 3 and v.n_samples > COARSE_SAMPLES
+    state, u_reference = run.weighted_solve(u0, solved)
+    basins = runner_up = None
+    if run.estimated:
+        state, basins, runner_up = run.other_basins(state)
+    data, est, problem, out, iterations = state
+    if starts > 1:
+        out = run.restarts(problem, out, u0, starts)
+    out = dataclasses.replace(out, iterations=iterations)
+    prewarm.go()  # where the coarse solve was the fit's: beside the errors' pass
+    with stage("errors"):
+        result = _finish(data, run.model, run.loss, solver, run.layout, problem, out, guess, robust, command,
+                         noise_form=run.form, noise_est=est, source=source_sha256, data_sha256=digest,
+                         basin=None if basins is None else (runner_up, basins["margin"]), exact=run.exact)
+    solver_json = {**result.solver, **({"starts": starts} if starts > 1 else {}),
+                   **({"basins": basins} if basins is not None else {})}
+    noise_json = {**(result.noise or {}), **_reference_json(run.layout, u_reference)} if run.estimated \
+        else result.noise
+    return dataclasses.replace(result, solver=solver_json, noise=noise_json)
 
-    def solve(d, u_start, name="solve"):
-        prewarm.go()  # the later stages' imports, beside the compiled solve (fitter.prewarm)
+
+@dataclasses.dataclass
+class _Run:
+    """One fit's fixed parts, and the solves they share: the measurement, model, loss and layout,
+    the direction features every full-data problem reuses, the noise form and, once solved, the
+    unweighted reference at which sigma is evaluated (fitter.fit.noise)."""
+
+    v: Measurement
+    data: Measurement  # what the first solve fits: the file's sigma, or none
+    model: Model
+    loss: Loss
+    layout: Any
+    feats: Any
+    solver: Any
+    options: SolverOptions
+    robust: str | None
+    f_scale: float
+    seed: int
+    coarse_starts: int
+    form: str
+    estimated: bool
+    screened: bool  # a bound-release restart of the full data is screened on the subsample first
+    exact: bool = False
+    reference: np.ndarray | None = None
+    cap: Any = None
+
+    @classmethod
+    def prepared(cls, measurement, model, loss, solver, noise, fix, init, untie, robust, f_scale, seed,
+                 coarse_starts, options):
+        """The run, the coarse subsample's problem (its program compiling on a thread while the
+        initial guess is computed) and the guess."""
+        solver_entry = SOLVERS[solver]
+        with stage("initial guess"):
+            v, model, loss, fixed = _parsed(measurement, model, loss, fix, untie, init)
+            f_scale = check_f_scale(f_scale)
+            form = _noise_form(noise, v)
+            feats = padded_features(v)  # shared by every full-data problem and model evaluation
+            data = dataclasses.replace(v, sigma=None) if form == "none" else v
+            sub = None
+            if coarse_starts > 0:
+                # a layout from the defaults equals the guess's as a program's static data (the
+                # guess sets the free values, and a problem reads only the fixed ones)
+                sub = coarse_problem(data, model, loss,
+                                     make_layout(model, model.check_values(fixed), set(fixed), v.channels),
+                                     seed, robust, f_scale)
+                compile_ahead([(*coarse_program(coarse_options(options, v.n_samples)),
+                                (sub, np.zeros((coarse_starts, sub.layout.size))))])
+            v, model, loss, layout, guess = prepare(v, model, loss, fix, init, untie, seed)
+        # where the coarse solve has one: more samples than it, and room for u, u1 and a perturbation
+        screened = coarse_starts >= 3 and v.n_samples > COARSE_SAMPLES
+        run = cls(v, data, model, loss, layout, feats, solver_entry, options, robust, f_scale, seed, coarse_starts,
+                  form, form in ("auto", "proportional", "additive"), screened)
+        return run, sub, guess
+
+    def solve(self, d, u_start, name="solve"):
+        """The full-data problem of ``d`` (its weights) and its solve from ``u_start``, with pinned
+        bounds released where that pays."""
+        prewarm.go()  # the later stages' imports, beside the compiled solve (fitter.runtime.prewarm)
         with stage(name) as st:
-            prob = build_problem(d, model, loss, layout, robust, f_scale, feats=feats)
-            worth = release_screen(d, model, loss, layout, seed, robust, f_scale, options, coarse_starts) \
-                if screened else None
-            o = solve_releasing_bounds(lambda x: solver_entry.run(prob, x, options), lambda o: _cost(prob, o),
+            prob = build_problem(d, self.model, self.loss, self.layout, self.robust, self.f_scale, feats=self.feats)
+            worth = release_screen(d, self.model, self.loss, self.layout, self.seed, self.robust, self.f_scale,
+                                   self.options, self.coarse_starts) if self.screened else None
+            o = solve_releasing_bounds(lambda x: self.solver.run(prob, x, self.options), lambda o: _cost(prob, o),
                                        u_start, worth=worth)
             # the cost where the solver has it; another full pass only to print it is not worth it
             st["detail"] = f"{o.iterations} iterations" + (f", cost {o.normal[0]:.4g}" if o.normal else "")
         return prob, o
 
-    # the first solve is unweighted (or weighted by the file's sigma): without a noise model, the
-    # fit; with one, its reference (fitter.fit.noise): where sigma is evaluated, the cap on the
-    # estimate, and the weighted solve's start
-    exact = estimated and noise_model.negligible(v.values - model_rho(v, model, layout, u0, feats), v.values)
-    if exact:
-        estimated, form = False, "none"  # exact data: no noise to estimate, and no weights to derive from it
-    if solved is not None and solver == "lm":  # the coarse solve was the full one
-        problem, out = build_problem(data, model, loss, layout, robust, f_scale, feats=feats), solved
-    else:
-        problem, out = solve(data, u0, "reference solve" if estimated else "solve")
-    u_reference = out.u
-    reference = model_rho(v, model, layout, u_reference, feats) if estimated else None
-    if reference is not None and noise_model.negligible(v.values - reference, v.values):
-        estimated, form, exact = False, "none", True
-    est = cap = None
-    if estimated:
-        with stage("noise model"):
-            cap = noise_model.estimate_at(v.values, reference, form, seed)
-            data, est = _with_sigma(v, cap.sigma(reference)), cap
-        problem, out = solve(data, u_reference)
-    iterations = out.iterations
+    def rho(self, u) -> np.ndarray:
+        return model_rho(self.v, self.model, self.layout, u, self.feats)
 
-    def reweighted(data, est, problem, out, iterations):
+    def weighted_solve(self, u0, solved):
+        """The first solve, unweighted (or weighted by the file's sigma): without a noise model the
+        fit; with one its reference (where sigma is evaluated, the cap on the estimate and the
+        weighted solve's start), then the weighted solves.  ``(state, u_reference)``."""
+        v = self.v
+        if self.estimated and noise_model.negligible(v.values - self.rho(u0), v.values):
+            self.estimated, self.form, self.exact = False, "none", True  # exact data: nothing to estimate
+        if solved is not None and self.solver.name == "lm":  # the coarse solve was the full one
+            problem = build_problem(self.data, self.model, self.loss, self.layout, self.robust, self.f_scale,
+                                    feats=self.feats)
+            out = solved
+        else:
+            problem, out = self.solve(self.data, u0, "reference solve" if self.estimated else "solve")
+        u_reference = out.u
+        if self.estimated:
+            self.reference = self.rho(u_reference)
+            if noise_model.negligible(v.values - self.reference, v.values):
+                self.estimated, self.form, self.exact, self.reference = False, "none", True, None
+        if not self.estimated:
+            return (self.data, None, problem, out, out.iterations), u_reference
+        with stage("noise model"):
+            self.cap = noise_model.estimate_at(v.values, self.reference, self.form, self.seed)
+            data, est = _with_sigma(v, self.cap.sigma(self.reference)), self.cap
+        problem, out = self.solve(data, u_reference)
+        return self.reweighted(data, est, problem, out, out.iterations), u_reference
+
+    def weights(self, u):
+        return weight_by_noise(self.v, self.model, self.layout, u, self.form, self.seed, self.feats,
+                               self.reference, self.cap)
+
+    def reweighted(self, data, est, problem, out, iterations):
         """The likelihood's two blocks in turn: (a, b) at their maximum for the residuals, then
         the parameters for those weights, while the weights move by > 10% (fitter.fit.noise)."""
         for _ in range(2):
             with stage("noise model"):
-                new_data, new_est = weight_by_noise(v, model, layout, out.u, form, seed, feats, reference, cap)
-            if not noise_model.changed(est, new_est, reference):
+                new_data, new_est = self.weights(out.u)
+            if not noise_model.changed(est, new_est, self.reference):
                 return data, new_est, problem, out, iterations
             data, est = new_data, new_est
-            problem, out = solve(data, out.u)
+            problem, out = self.solve(data, out.u)
             iterations += out.iterations
         return data, est, problem, out, iterations
 
-    basins = None
-    if estimated:
-        assert est is not None  # estimated: the first estimate exists
-        data, est, problem, out, iterations = reweighted(data, est, problem, out, iterations)
-        corner = basins_mod.cornered(model, layout, out.u)
-        scanned = basins_mod.scan_start(v, model, layout, out.u, corner, seed) if corner else None
-        if scanned is not None:  # another basin, chosen by the one likelihood (fitter.fit.basins)
-            candidates = [("default start", (data, est, problem, out, iterations))]
-            with stage("other basins") as st:
-                d_s, est_s = weight_by_noise(v, model, layout, scanned, form, seed, feats, reference, cap)
-                candidates.append(("start from a per-channel Fresnel scan",
-                                   reweighted(d_s, est_s, *solve(d_s, scanned), iterations)))
-                state, basins, runner_up = basins_mod.choose(candidates, v, lambda u: model_rho(v, model, layout, u, feats),
-                                                             form, seed, reference)
-                data, est, problem, out, iterations = state
-                st["detail"] = f"{len(candidates)} starts; {basins['chosen']} won"
-    if starts > 1:
-        rng = np.random.default_rng(seed)
+    def other_basins(self, state):
+        """Where a conductor channel ends cornered, a start from a per-channel Fresnel scan, the
+        winner chosen by the one likelihood (fitter.fit.basins): ``(state, basins, runner_up)``."""
+        out, iterations = state[3], state[4]
+        corner = basins_mod.cornered(self.model, self.layout, out.u)
+        scanned = basins_mod.scan_start(self.v, self.model, self.layout, out.u, corner, self.seed) if corner else None
+        if scanned is None:
+            return state, None, None
+        candidates = [("default start", state)]
+        with stage("other basins") as st:
+            d_s, est_s = self.weights(scanned)
+            candidates.append(("start from a per-channel Fresnel scan",
+                               self.reweighted(d_s, est_s, *self.solve(d_s, scanned), iterations)))
+            state, basins, runner_up = basins_mod.choose(candidates, self.v, self.rho, self.form, self.seed,
+                                                         self.reference)
+            st["detail"] = f"{len(candidates)} starts; {basins['chosen']} won"
+        return state, basins, runner_up
+
+    def restarts(self, problem, out, u0, starts: int):
+        """Random restarts around ``u0``; the lowest cost wins."""
+        rng = np.random.default_rng(self.seed)
         best_cost = _cost(problem, out)
         with stage("restarts"):
             for _ in range(starts - 1):
-                trial = solver_entry.run(problem, u0 + rng.normal(0, 1.0, u0.shape), options)
+                trial = self.solver.run(problem, u0 + rng.normal(0, 1.0, u0.shape), self.options)
                 c = _cost(problem, trial)
                 if np.isfinite(c) and c < best_cost * (1 - 1e-9):
                     out, best_cost = trial, c
-    out = dataclasses.replace(out, iterations=iterations)
-    prewarm.go()  # where the coarse solve was the fit's: beside the errors' pass
-    with stage("errors"):
-        result = _finish(data, model, loss, solver, layout, problem, out, guess, robust, command,
-                         noise_form=form, noise_est=est, source=source_sha256, data_sha256=digest,
-                         basin=None if basins is None else (runner_up, basins["margin"]), exact=exact)
-    if starts > 1:
-        result = dataclasses.replace(result, solver={**result.solver, "starts": starts})
-    if basins is not None:
-        result = dataclasses.replace(result, solver={**result.solver, "basins": basins})
-    if estimated:
-        result = dataclasses.replace(result, noise={**(result.noise or {}), **_reference_json(layout, u_reference)})
-    return result
+        return out
 
 
 def _reference_json(layout, u) -> dict:

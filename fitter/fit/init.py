@@ -20,12 +20,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import traced
-from .._shapes import UP, bucket, pad_rows
 from ..measurement import Measurement
 from ..models.fresnel import gulbrandsen_to_nk
 from ..models.lobes import features
 from ..models.model import Model
+from ..runtime import programs
+from ..runtime.shapes import UP, bucket, pad_rows
 from .losses import Loss
 
 WIDTH_GRIDS = {"exponent": np.geomspace(1.0, 3e4, 28), "rough": 2.83 / np.geomspace(1.0, 3e4, 28),
@@ -68,7 +68,7 @@ def _evaluate(model: Model, loss: Loss, qs: list[dict], f, rows: dict):
     return a[:K], np.asarray(score)[:K]
 
 
-@traced.jit(static_argnums=0)
+@programs.jit(static_argnums=0)
 def _bases_gram(model: Model, params: dict, f, w, wd):
     """Each candidate's terms' values with their amplitudes set to 1 (K, T, N, C), and per
     candidate and channel the normal equations of the amplitudes, ``B^T W B`` (K, C, T, T) and
@@ -77,7 +77,7 @@ def _bases_gram(model: Model, params: dict, f, w, wd):
     return B, jnp.einsum("ktnc,kunc,nc->kctu", B, B, w), jnp.einsum("ktnc,nc->kct", B, wd)
 
 
-@traced.jit(static_argnums=0)
+@programs.jit(static_argnums=0)
 def _scores(loss: Loss, B, a, d, cos_i, sw):
     """Each candidate's loss per channel (K, C): ``sum_n sw_n r_n^2`` of the residuals of the
     amplitudes ``a`` (K, T, C); padded rows (``sw = 0``) add exact zeros."""
@@ -118,8 +118,8 @@ def nnls_small(G, h) -> np.ndarray:
     """``argmin_{a >= 0} |A a - b|^2`` from ``G = A^T A`` (..., T, T) and ``h = A^T b`` (..., T),
     exactly, for a few columns and any number of problems at once: the optimum is the
     unconstrained least-squares solution on its own support, so the best non-negative solution
-    over every support is it (SciPy's ``nnls``, whose import costs a fit 0.2 s, gives the same
-    answer).  A problem whose ``G`` or ``h`` is not finite gets ``a = 0``."""
+    over every support is it (SciPy's ``nnls``, whose import a fit would otherwise pay, gives the
+    same answer).  A problem whose ``G`` or ``h`` is not finite gets ``a = 0``."""
     G, h = np.asarray(G, float), np.asarray(h, float)
     T = h.shape[-1]
     finite = np.asarray(np.all(np.isfinite(G), axis=(-2, -1)) & np.all(np.isfinite(h), axis=-1))
@@ -176,7 +176,7 @@ def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max
     else:
         w = 1.0 / (np.abs(d) + 1e-3 * max(np.abs(d).max(), 1e-12)) ** 2
     amp_names = [t.prefix + ("kd" if not t.lobe.specular else "ks") for t in model.terms]
-    width_names = [(t.prefix + w, w) for t in model.terms if (w := t.lobe.shape) is not None]
+    width_names = [(t.prefix + t.lobe.shape, t.lobe.shape) for t in model.terms if t.lobe.shape is not None]
     grids = [WIDTH_GRIDS[key] for _, key in width_names]
     if len(grids) > 1:  # keep the multi-lobe grid small, lobes ordered sharp -> broad
         grids = [g[::2] for g in grids]

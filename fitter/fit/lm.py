@@ -48,7 +48,7 @@ class RESULTS(metaclass=_Outcomes):
     """How a Levenberg-Marquardt solve ended: an integer (a JAX array inside a solve, under
     ``jit`` and ``vmap``), named here and read with ``RESULTS[outcome]`` for the message.  Plain
     integers, not an ``equinox.Enumeration`` (optimistix's form): equinox was fitter's only use of
-    it, and importing it cost every fitting process 0.15-0.2 s."""
+    it, and importing it would slow every fitting process."""
 
     running, ftol, xtol, gtol, exact, max_iter, stalled, nonfinite = range(8)
     messages = (
@@ -94,8 +94,8 @@ class LMState(NamedTuple):
 def spd_solve(M, b):
     """``M^-1 b`` for a symmetric positive definite ``M`` (P x P, P the parameter count) by a
     Cholesky factorisation written in JAX: LAPACK's (``jax.scipy.linalg.solve(assume_a="pos")``)
-    is a custom call whose kernels a process must load first, 0.2 s of importing SciPy that an
-    executable loaded from :mod:`fitter.traced` would pay for a 13 x 13 solve.  Where ``M`` is
+    is a custom call whose kernels a process must load first (by importing SciPy), which an
+    executable loaded from :mod:`fitter.runtime.programs` would pay for a 13 x 13 solve.  Where ``M`` is
     not positive definite the result is NaN, as LAPACK's is."""
     n = M.shape[0]
     idx = jnp.arange(n)

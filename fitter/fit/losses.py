@@ -30,9 +30,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import traced
-from .._shapes import CHUNK, bucket, pad_rows
-from ..registry import Registry
+from ..runtime import programs
+from ..runtime.registry import Registry
+from ..runtime.shapes import CHUNK, bucket, pad_rows
 
 CUBE_EPS = 1e-8
 REL_FLOOR = 1e-4
@@ -48,9 +48,9 @@ class Loss:
     relative: bool = False
 
     def trace_key(self) -> tuple | None:
-        """What traced code depends on (for :mod:`fitter.traced`); None when the transform or
+        """What traced code depends on (for :mod:`fitter.runtime.programs`); None when the transform or
         its derivative is code from outside fitter."""
-        code = (traced.code_id(self.transform), traced.code_id(self.derivative))
+        code = (programs.code_id(self.transform), programs.code_id(self.derivative))
         return None if None in code else (self.name, self.definition, self.solid_angle, self.relative, code)
 
     def residual(self, rho_m, rho_d, cos_i, sqrt_w, sigma=None):
@@ -66,9 +66,8 @@ class Loss:
 
 
 def _cbrt(x):
-    """``x^(1/3)`` for ``x > 0`` as ``exp(log(x) / 3)``: XLA's float64 ``cbrt`` took 4-5x as long
-    on this CPU (0.09 s against 0.02 s for 6.7 M values, most of the metrics' time), for values
-    within 1.1e-15 relative of it."""
+    """``x^(1/3)`` for ``x > 0`` as ``exp(log(x) / 3)``: XLA's float64 ``cbrt`` is several times
+    slower on the CPU, for values within 1.1e-15 relative of it (tested)."""
     return jnp.exp(jnp.log(x) * (1.0 / 3.0))
 
 
@@ -118,11 +117,11 @@ def metrics(rho_m, rho_d, cos_i, solid_angle, mask) -> dict[str, float]:
     return {k: float(v) for k, v in out.items()}
 
 
-@traced.jit
+@programs.jit
 def _metrics(rho_m, rho_d, cos_i, solid_angle, mask):
     # in steps of one chunk (a bucket length is a whole number of them): every metric's sums in
-    # one pass whose arrays stay in the cache, 0.073 s for a full MERL table against 0.141 s as
-    # whole-array operations
+    # one pass whose arrays stay in the CPU's cache, where whole-array operations stream the
+    # table through memory once per metric
     K = min(CHUNK, rho_m.shape[0])
 
     def step(carry, k):

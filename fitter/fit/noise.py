@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._shapes import by_column
+from ..runtime.shapes import by_column
 from .defaults import NOISE
 
 NOISE_MODELS = NOISE  # the one list of noise forms (fitter.fit.defaults)
@@ -109,7 +109,7 @@ def minimise_likelihood(e2, m2, form, start, lo, hi, free, max_iter=200):
     """``(log a, log b)`` minimising :func:`_neg_log_lik` in the box ``[lo, hi]`` over the ``free``
     coordinates (the others stay at ``start``): Newton steps on the free coordinates not held at
     a bound, damped Levenberg-Marquardt fashion until they lower the likelihood, projected into
-    the box.  Two parameters need no general optimiser (SciPy's costs a fit 0.2 s to import)."""
+    the box.  Two parameters need no general optimiser (and SciPy's would cost a fit its import)."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     x = np.clip(np.asarray(start, float), lo, hi)
     free = np.asarray(free, bool)
@@ -223,7 +223,7 @@ _MEDIANS: dict[int, tuple] = {}
 
 def median_abs(values) -> np.ndarray:
     """Each channel's median ``|value|``, remembered for the read-only array it was computed for
-    (a measurement's: a fit asks for it of the same 3.3 M values four times, at 0.04 s each)."""
+    (a measurement's: a fit asks for it of the same values several times)."""
     key = id(values)
     hit = _MEDIANS.get(key)
     if hit is not None and hit[0]() is values:

@@ -24,11 +24,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .. import traced
-from .._shapes import CHUNK, UP, bucket, fine_bucket, pad_rows
 from ..measurement import Measurement
 from ..models.lobes import Features, features
 from ..models.model import Model
+from ..runtime import programs
+from ..runtime.shapes import CHUNK, UP, bucket, fine_bucket, pad_rows
 from .layout import Layout
 from .losses import REL_FLOOR, Loss, robustify
 
@@ -37,9 +37,9 @@ PASS_CHUNK = 4096  # samples per step of the normal-equation pass: one step's Ja
 
 def chunk_size(n: int) -> int:
     """Samples per chunk of the normal-equation pass: :data:`PASS_CHUNK`, or the (power-of-two)
-    bucket of small data; every padded length :func:`fitter._shapes.bucket` is a whole number of
-    them.  A full-table pass of ``lambert+ggx*fresnel`` took 0.145 s in steps of 4,096 samples,
-    0.151 s in 8,192 and 0.170 s in 16,384 (medians of six, one process)."""
+    bucket of small data; every padded length :func:`fitter.runtime.shapes.bucket` is a whole number of
+    them.  Steps of 4,096 samples keep a chunk's tangents in the CPU's cache; longer steps made a
+    full-table pass slower."""
     return min(PASS_CHUNK, bucket(n))
 
 
@@ -49,7 +49,7 @@ class Problem:
     model1: Model  # the same model for one channel
     loss: Loss
     layout: Layout
-    feats: Features  # arrays (Np,), padded to a bucket length (fitter._shapes)
+    feats: Features  # arrays (Np,), padded to a bucket length (fitter.runtime.shapes)
     td: Float[Array, "C Np"]  # transformed data
     rw: Float[Array, "C Np"]  # residual multipliers; 0 for padding and masked samples
     fixed_pc: dict  # name -> (C,) values of fixed per-channel parameters
@@ -61,7 +61,7 @@ class Problem:
 
     def trace_key(self) -> tuple | None:
         """What the traced code depends on besides the arrays, as plain values (their repr is
-        stable across processes), for :mod:`fitter.traced`; None when the model or the loss
+        stable across processes), for :mod:`fitter.runtime.programs`; None when the model or the loss
         holds code from outside fitter, which its source digest does not cover."""
         model, loss = self.model.trace_key(), self.loss.trace_key()
         if model is None or loss is None:
@@ -227,12 +227,12 @@ def eval_padded(model: Model, params: dict, feats: Features, n: int) -> np.ndarr
     return np.asarray(_eval_features(model, {k: np.asarray(v, float) for k, v in params.items()}, feats))[:n]
 
 
-@traced.jit(static_argnums=0)
+@programs.jit(static_argnums=0)
 def _eval_features(model: Model, params, feats):
     return model.eval_features(params, feats)
 
 
-@traced.jit(static_argnums=(5, 6))
+@programs.jit(static_argnums=(5, 6))
 def _data_arrays(cos_i, d, w, w_sum, sigma, loss: Loss, has_sigma: bool):
     """Transformed data and residual multipliers of padded rows (zero weight), in one compiled
     call per bucket length: no eager operation on data-sized arrays.  ``w_sum`` is the weights'
@@ -267,7 +267,7 @@ def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: La
                   shapes_only: bool = False) -> Problem:
     """The problem of ``measurement``'s valid samples, padded to their bucket length (shared
     executables across sizes), or with ``fine`` (at most one chunk of samples) to the finer
-    :func:`fitter._shapes.fine_bucket`: for a posterior, which evaluates the cost thousands of
+    :func:`fitter.runtime.shapes.fine_bucket`: for a posterior, which evaluates the cost thousands of
     times on one size, padding 1,200 samples to 2,048 was 40% of its arithmetic.  ``feats``:
     the same samples' :func:`padded_features`, when the caller has them already.  With
     ``shapes_only`` the data arrays are ``jax.ShapeDtypeStruct`` (nothing computed): a problem to

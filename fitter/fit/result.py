@@ -179,7 +179,7 @@ class FitResult:
     statistics: dict = field(default_factory=dict)  # lmfit's ndata, nvarys, nfree, chisqr, redchi, aic, bic
     noise: dict | None = None  # the noise model and its estimate (see fitter.fit.noise)
     verdict: dict | None = None  # model adequacy (see fitter.fit.adequacy)
-    timings: dict | None = None  # wall-clock stages of the run that wrote it (see fitter.timing)
+    timings: dict | None = None  # wall-clock stages of the run that wrote it (see fitter.runtime.timing)
 
     # -- lmfit's names --------------------------------------------------------------------------
     @property
@@ -241,7 +241,7 @@ class FitResult:
     def from_json(cls, d, source: str = "<json>") -> FitResult:
         """Build a result from its JSON, after checking it against the schema (:mod:`.schema`):
         an edited or hostile file is refused with one line naming the field, never half-read."""
-        from .schema import validate_fit_json
+        from .fitfile import validate_fit_json
 
         d = validate_fit_json(d, source)
         params = {n: ParameterResult(n, _nan_for_none(p["value"]), _nan_for_none(p.get("stderr")), p["min"],
@@ -289,6 +289,8 @@ class FitResult:
 
     # -- text ------------------------------------------------------------------------------------
     def report(self, min_correl: float = 0.1) -> str:
+        """The result as text, in lmfit's sections (statistics, metrics, variables, correlations,
+        posterior, plausibility) and the warnings."""
         s = self.solver
         lines = ["[[Fit Statistics]]",
                  f"    model              = {self.model}",
@@ -324,7 +326,24 @@ class FitResult:
         lines.append("[[Metrics]] (root mean square, all valid samples and channels)")
         for k, v in self.metrics.items():
             lines.append(f"    {k:<18} = {v:.6g}")
-        lines.append("[[Variables]]")
+        lines += self._variable_lines()
+        if self.correlation.get("names"):
+            lines.append(f"[[Correlations]] (unreported correlations are < {min_correl:.3f})")
+            for a, b, c in self.correlated_pairs(min_correl):
+                lines.append(f"    C({a}, {b}) = {c:+.4f}")
+        lines += self._posterior_lines()
+        if self.plausibility:
+            pl = self.plausibility
+            lines.append("[[Plausibility]]")
+            lines.append(f"    non-negative {pl['non_negative']}, reciprocal {pl['reciprocal']}, "
+                         f"energy-conserving {pl['energy_conserving']} (max albedo {pl['max_albedo']:.4f})")
+        for w in self.warnings:
+            lines.append(f"warning: {w}")
+        return "\n".join(lines)
+
+    def _variable_lines(self) -> list[str]:
+        """Each element's value with its error bar, or why it has none."""
+        lines = ["[[Variables]]"]
         held = self.constrained()
         for n, p in self.parameters.items():
             vals = np.atleast_1d(np.asarray(p.value, float))
@@ -350,33 +369,26 @@ class FitResult:
                 if p.init is not None:
                     txt += f" (init = {np.atleast_1d(np.asarray(p.init, float))[min(i, np.size(p.init) - 1)]:.4g})"
                 lines.append(f"    {lab + ':':<16} {txt}")
-        if self.correlation.get("names"):
-            lines.append(f"[[Correlations]] (unreported correlations are < {min_correl:.3f})")
-            for a, b, c in self.correlated_pairs(min_correl):
-                lines.append(f"    C({a}, {b}) = {c:+.4f}")
+        return lines
+
+    def _posterior_lines(self) -> list[str]:
+        """The emcee posterior's diagnostics and each element's median and 68% interval."""
         post = self.extra.get("posterior") if self.extra else None
-        if post:
-            d = post["diagnostics"]
-            lines.append(f"[[Posterior]] (emcee: {d['walkers']} walkers x {d['steps']} steps, burn-in {d['discard']}, "
-                         f"thin {d['thin']}; acceptance {d['acceptance_fraction']:.2f}; {d['effective_samples']:.0f} "
-                         f"effective samples; {d['reduced_to']} of {d['full_samples']} samples)")
-            lines.append(f"    {d['meaning']}")
-            for n, p in self.parameters.items():
-                if not p.posterior:
-                    continue
-                labels = [f"{n}[{c}]" for c in self.channels] if p.per_channel else [n]
-                q = {k: np.atleast_1d(np.asarray(p.posterior[k], float)) for k in ("median", "p16", "p84", "std")}
-                for i, lab in enumerate(labels):
-                    lines.append(f"    {lab + ':':<16} {q['median'][i]:.6g}  68% [{q['p16'][i]:.6g}, {q['p84'][i]:.6g}]"
-                                 f"  sd {q['std'][i]:.3g}")
-        if self.plausibility:
-            pl = self.plausibility
-            lines.append("[[Plausibility]]")
-            lines.append(f"    non-negative {pl['non_negative']}, reciprocal {pl['reciprocal']}, "
-                         f"energy-conserving {pl['energy_conserving']} (max albedo {pl['max_albedo']:.4f})")
-        for w in self.warnings:
-            lines.append(f"warning: {w}")
-        return "\n".join(lines)
+        if not post:
+            return []
+        d = post["diagnostics"]
+        lines = [f"[[Posterior]] (emcee: {d['walkers']} walkers x {d['steps']} steps, burn-in {d['discard']}, "
+                 f"thin {d['thin']}; acceptance {d['acceptance_fraction']:.2f}; {d['effective_samples']:.0f} "
+                 f"effective samples; {d['reduced_to']} of {d['full_samples']} samples)", f"    {d['meaning']}"]
+        for n, p in self.parameters.items():
+            if not p.posterior:
+                continue
+            labels = [f"{n}[{c}]" for c in self.channels] if p.per_channel else [n]
+            q = {k: np.atleast_1d(np.asarray(p.posterior[k], float)) for k in ("median", "p16", "p84", "std")}
+            for i, lab in enumerate(labels):
+                lines.append(f"    {lab + ':':<16} {q['median'][i]:.6g}  68% [{q['p16'][i]:.6g}, {q['p84'][i]:.6g}]"
+                             f"  sd {q['std'][i]:.3g}")
+        return lines
 
     def constrained(self) -> dict[str, dict]:
         """``{element label: {"bound", "one_sided_95", "text"}}`` for each element at a bound the

@@ -31,10 +31,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import traced
-from .._x64 import x64
-from ..registry import Registry
-from ..timing import add_compile
+from ..runtime import programs
+from ..runtime.registry import Registry
+from ..runtime.timing import add_compile
+from ..runtime.x64 import x64
 from .lm import RESULTS, converged, levenberg_marquardt
 from .transforms import sigmoid_host
 
@@ -79,14 +79,14 @@ _LOCK = threading.Lock()  # both dictionaries: fits on several threads (a Dask w
 
 def _signature(key, fn, args):
     """What an executable in memory is found by: the site key, the program's function and static
-    values (:func:`fitter.traced.program`), the arguments' tree structure and their shapes."""
+    values (:func:`fitter.runtime.programs.program`), the arguments' tree structure and their shapes."""
     leaves, tree = jax.tree_util.tree_flatten(args)
-    inner, static = traced.program(fn)
+    inner, static = programs.program(fn)
     return key, inner.__module__, inner.__qualname__, static, tree, tuple((np.shape(x), jnp.result_type(x)) for x in leaves)
 
 
-def compile_ahead(programs) -> None:
-    """Start making the executables of ``programs`` (``[(key, fn, args)]``, ``args`` the arrays or
+def compile_ahead(entries) -> None:
+    """Start making the executables of ``entries`` (``[(key, fn, args)]``, ``args`` the arrays or
     ``jax.ShapeDtypeStruct`` of the later call) one after another on a daemon thread; a later
     :func:`compiled_call` with the same key and shapes waits for its executable instead of
     compiling it.  XLA compiles without the interpreter lock, so a fit's later programs compile
@@ -95,7 +95,7 @@ def compile_ahead(programs) -> None:
 
     todo = []
     with _LOCK:
-        for key, fn, args in programs:
+        for key, fn, args in entries:
             sig = _signature(key, fn, args)
             if sig not in _COMPILED and sig not in _AHEAD:
                 _AHEAD[sig] = Future()
@@ -109,7 +109,7 @@ def compile_ahead(programs) -> None:
     def work():
         for done, key, fn, args in todo:
             try:
-                done.set_result(traced.load_or_compile(key, fn, args))
+                done.set_result(programs.load_or_compile(key, fn, args))
             except BaseException as e:  # noqa: BLE001  (the call compiles it itself)
                 done.set_exception(e)
 
@@ -143,7 +143,7 @@ def compiled_call(key, fn, *args):
     Executables are cached by ``key``, the arguments' tree structure (which holds the model, loss
     and layout as static data) and their shapes, so a second fit of the same kind is warm; the
     cache keeps the ``COMPILED_MAX`` most recently used.  A new process loads them from disk
-    (:mod:`fitter.traced`: no tracing, no lowering) where an earlier one stored them; one being
+    (:mod:`fitter.runtime.programs`: no tracing, no lowering) where an earlier one stored them; one being
     made on a thread (:func:`compile_ahead`) is waited for."""
     sig = _signature(key, fn, args)
     t0 = time.perf_counter()
@@ -159,7 +159,7 @@ def compiled_call(key, fn, *args):
             except Exception:  # noqa: BLE001  (made here instead)
                 compiled = None
         if compiled is None:
-            compiled = traced.load_or_compile(key, fn, args)
+            compiled = programs.load_or_compile(key, fn, args)
         with _LOCK:
             _COMPILED[sig] = compiled
             while len(_COMPILED) > COMPILED_MAX:

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import FitterError, InputError
-from ..registry import Registry
+from ..runtime.registry import Registry
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ import numpy as np
 from .. import geometry
 from ..errors import InputError
 from ..measurement import Measurement, Meta
-from ._common import GRAZING_COS, above_horizon, check_number_text, divide_cosine, is_number, option_float
+from ._parsing import GRAZING_COS, above_horizon, check_number_text, divide_cosine, is_number, option_float
 from ._registry import Format, register
 
 INPUTS = {"ISOTROPIC_TL_TV_PROJ_DPHI": 3, "COS_TH": 1, "RUSIN_TH_TD_PD": 3}
@@ -66,7 +66,7 @@ def read_alta(path: Path, theta_d: float | str = 0.0, param_in: str | None = Non
     header: dict[str, str] = {}
     rows: list[list[float]] = []
     first_data_line = None
-    n_cols = None
+    layout = None  # (n_in, n_out, param, out) once the header is read
     with open(path, encoding="utf-8", errors="replace") as f:
         for lineno, line in enumerate(f, 1):
             s = line.strip()
@@ -78,56 +78,27 @@ def read_alta(path: Path, theta_d: float | str = 0.0, param_in: str | None = Non
                 continue
             if "DIM" not in header:
                 raise InputError(path, "data before the '#DIM n_in n_out' header line", line=lineno)
-            if n_cols is None:
-                try:
-                    n_in, n_out = (int(v) for v in header["DIM"].split())
-                except ValueError:
-                    raise InputError(path, f"bad #DIM line '{header['DIM']}'", field="DIM") from None
-                if not 1 <= n_out <= 4096:
-                    raise InputError(path, f"#DIM says {n_out} outputs: a BRDF file has at least one value "
-                                           "column (and at most 4096)", field="DIM")
-                param = param_in or (header.get("PARAM_IN", "").split() or [""])[0]
-                if param not in INPUTS:
-                    raise InputError(path, f"unknown ALTA input parameterisation '{param or '(none)'}'"
-                                           f" (known: {', '.join(INPUTS)})", field="PARAM_IN")
-                if INPUTS[param] != n_in:
-                    raise InputError(path, f"{param} has {INPUTS[param]} inputs but #DIM says {n_in}",
-                                     field="DIM")
-                out = param_out or (header.get("PARAM_OUT", "").split() or [""])[0]
-                if not out:
-                    raise InputError(path, "no #PARAM_OUT line: the file does not say whether values "
-                                           "are BRDF or BRDF x cos; state it with --option "
-                                           f"param_out=NAME ({', '.join(OUTPUTS)})", field="PARAM_OUT")
-                if out not in OUTPUTS:
-                    raise InputError(path, f"unknown ALTA output parameterisation '{out or '(none)'}'"
-                                           f" (known: {', '.join(OUTPUTS)})", field="PARAM_OUT")
-                n_cols = n_in + n_out
+            if layout is None:
+                layout = _layout(path, header, param_in, param_out)
                 first_data_line = lineno
             parts = s.split()
             check_number_text(path, s, lineno, parts)
-            if len(parts) != n_cols:
-                raise InputError(path, f"expected {n_cols} columns, found {len(parts)}", line=lineno)
+            if len(parts) != layout[0] + layout[1]:
+                raise InputError(path, f"expected {layout[0] + layout[1]} columns, found {len(parts)}", line=lineno)
             try:
                 rows.append([float(p) for p in parts])
             except ValueError:
                 bad = next(p for p in parts if not is_number(p))
                 raise InputError(path, f"non-numeric value '{bad}'", line=lineno) from None
-    if n_cols is None:
+    if layout is None:
         raise InputError(path, "no data rows (is this an ALTA file with a #DIM header?)")
+    n_in, _, param, out = layout
     data = np.asarray(rows, float)
     if not np.isfinite(data).all():
         r = int(np.argwhere(~np.isfinite(data))[0][0])
         raise InputError(path, "NaN or inf value", line=_line_of(path, first_data_line, r))
     x, y = data[:, :n_in], data[:, n_in:]
-    if param == "ISOTROPIC_TL_TV_PROJ_DPHI":
-        _check_range(path, "theta_l", x[:, 0], 0, np.pi / 2, first_data_line)
-        _check_range(path, "theta_v", np.hypot(x[:, 1], x[:, 2]), 0, np.pi / 2, first_data_line)
-    elif param == "COS_TH":
-        _check_range(path, "cos_theta_h", x[:, 0], 0, 1, first_data_line)
-    else:  # Rusinkiewicz angles, radians
-        _check_range(path, "theta_h", x[:, 0], 0, np.pi / 2, first_data_line)
-        _check_range(path, "theta_d", x[:, 1], 0, np.pi / 2, first_data_line)
-        _check_range(path, "phi_d", x[:, 2], -2 * np.pi, 2 * np.pi, first_data_line)
+    _check_inputs(path, param, x, first_data_line)
     wi, wo, _ = _directions(param, x, theta_d)
     notes = []
     mask = np.ones(len(data), bool)
@@ -156,6 +127,46 @@ def read_alta(path: Path, theta_d: float | str = 0.0, param_in: str | None = Non
     return Measurement(wi, wo, y, channels, mask, meta)
 
 
+def _layout(path, header: dict, param_in, param_out) -> tuple[int, int, str, str]:
+    """``(n_in, n_out, input parameterisation, output parameterisation)`` from the header (the
+    reader's options override it), or an InputError naming the header field."""
+    try:
+        n_in, n_out = (int(v) for v in header["DIM"].split())
+    except ValueError:
+        raise InputError(path, f"bad #DIM line '{header['DIM']}'", field="DIM") from None
+    if not 1 <= n_out <= 4096:
+        raise InputError(path, f"#DIM says {n_out} outputs: a BRDF file has at least one value "
+                               "column (and at most 4096)", field="DIM")
+    param = param_in or (header.get("PARAM_IN", "").split() or [""])[0]
+    if param not in INPUTS:
+        raise InputError(path, f"unknown ALTA input parameterisation '{param or '(none)'}'"
+                               f" (known: {', '.join(INPUTS)})", field="PARAM_IN")
+    if INPUTS[param] != n_in:
+        raise InputError(path, f"{param} has {INPUTS[param]} inputs but #DIM says {n_in}", field="DIM")
+    out = param_out or (header.get("PARAM_OUT", "").split() or [""])[0]
+    if not out:
+        raise InputError(path, "no #PARAM_OUT line: the file does not say whether values "
+                               "are BRDF or BRDF x cos; state it with --option "
+                               f"param_out=NAME ({', '.join(OUTPUTS)})", field="PARAM_OUT")
+    if out not in OUTPUTS:
+        raise InputError(path, f"unknown ALTA output parameterisation '{out or '(none)'}'"
+                               f" (known: {', '.join(OUTPUTS)})", field="PARAM_OUT")
+    return n_in, n_out, param, out
+
+
+def _check_inputs(path, param: str, x, first_data_line) -> None:
+    """Each input column within its parameterisation's range (radians, or a cosine)."""
+    if param == "ISOTROPIC_TL_TV_PROJ_DPHI":
+        _check_range(path, "theta_l", x[:, 0], 0, np.pi / 2, first_data_line)
+        _check_range(path, "theta_v", np.hypot(x[:, 1], x[:, 2]), 0, np.pi / 2, first_data_line)
+    elif param == "COS_TH":
+        _check_range(path, "cos_theta_h", x[:, 0], 0, 1, first_data_line)
+    else:  # Rusinkiewicz angles, radians
+        _check_range(path, "theta_h", x[:, 0], 0, np.pi / 2, first_data_line)
+        _check_range(path, "theta_d", x[:, 1], 0, np.pi / 2, first_data_line)
+        _check_range(path, "phi_d", x[:, 2], -2 * np.pi, 2 * np.pi, first_data_line)
+
+
 def _line_of(path, first_data_line, row_index):
     """Line number of the row_index-th data row (counting from first_data_line, skipping #/blank)."""
     with open(path, encoding="utf-8", errors="replace") as f:
@@ -179,7 +190,7 @@ def write_alta(measurement: Measurement, path) -> Path:
     """Write the valid samples as ALTA text (``RUSIN_TH_TD_PD`` in, ``INV_STERADIAN`` out: BRDF
     values in 1/sr, Rusinkiewicz angles in radians; phi_h is not stored, so the data are taken as
     isotropic, as the parameterisation assumes), atomically."""
-    from ..atomic import write_text
+    from ..runtime.atomic import write_text
 
     v = measurement.valid()
     th, _, td, pd = geometry.directions_to_rusinkiewicz(v.wi, v.wo)

@@ -33,10 +33,10 @@ from types import MappingProxyType
 import numpy as np
 
 from .. import geometry
-from ..atomic import atomic_path
 from ..errors import InputError
 from ..measurement import Grid, Measurement, Meta
-from ._common import above_horizon, divide_cosine, option_float
+from ..runtime.atomic import atomic_path
+from ._parsing import above_horizon, divide_cosine, option_float
 from ._registry import Format, register
 
 PARAMS = {"theta_h_theta_d": ("theta_h", "theta_d"), "stark_2d": ("h_p", "b")}

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path
 from ..errors import InputError
 from ..measurement import Grid, Measurement, Meta
+from ..runtime.atomic import atomic_path
 from ._registry import Format, register
 
 N_TH, N_TD, N_PD = 90, 90, 180

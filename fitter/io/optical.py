@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FitterError, InputError
-from ._common import safe_yaml
+from ._parsing import safe_yaml
 from ._registry import Format, register
 
 

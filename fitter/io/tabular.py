@@ -31,7 +31,7 @@ import numpy as np
 from .. import geometry
 from ..errors import InputError
 from ..measurement import Measurement, Meta
-from ._common import above_horizon, check_number_text, divide_cosine, is_number, sniff_separator
+from ._parsing import above_horizon, check_number_text, divide_cosine, is_number, sniff_separator
 from ._registry import Format, register
 
 QUANTITIES = {"brdf": "none", "brdf*cos_o": "cos_o", "brdf*cos_i": "cos_i"}
@@ -283,7 +283,7 @@ def _cosine(path, meta_kv, wi, wo, values, sigma):
 
 def write_table(measurement: Measurement, path) -> Path:
     """Write a measurement as a fitter table (unit vectors, BRDF values), atomically."""
-    from ..atomic import write_text
+    from ..runtime.atomic import write_text
 
     cols = list(VECTOR_COLS) + list(measurement.channels)
     arrays = [measurement.wi, measurement.wo, measurement.values]

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import geometry
-from .._x64 import x64
+from ..runtime.x64 import x64
 
 
 def _half_vector_rule(n_theta: int, n_phi: int, theta_max=None):

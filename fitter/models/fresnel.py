@@ -11,7 +11,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
-from ..registry import Registry
+from ..runtime.registry import Registry
 from .params import ParamSpec
 
 _TINY = 1e-12

@@ -34,7 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
-from .. import geometry, traced
+from .. import geometry
+from ..runtime import programs
 from .microfacet import DISTRIBUTIONS
 from .params import ParamSpec, kd, ks
 
@@ -72,7 +73,7 @@ def features(wi: Float[ArrayLike, "N 3"], wo: Float[ArrayLike, "N 3"]) -> Featur
     return _features(*(x if isinstance(x, np.ndarray | jax.Array) else np.asarray(x, float) for x in (wi, wo)))
 
 
-@traced.jit
+@programs.jit
 def _features(wi, wo) -> Features:
     wo = jnp.asarray(wo)
     h = geometry.half_vector(wi, wo)
@@ -204,12 +205,14 @@ class Microfacet(Lobe):
                 ParamSpec("alpha", False, 0.2, 1e-3, 2.0, "log", "", f"{self.name} alpha (not squared)"))
 
     def __call__(self, p, f):
+        # columns, so that an untied alpha (one per channel) broadcasts to (N, C) as a shared one
+        # does to (N, 1)
         a = p["alpha"]
-        d = self.dist.D(f.cos_h, a)
-        g = self.dist.G(f.cos_i, f.cos_o, f.cos_d, a)
-        denom = 4.0 * jnp.where(f.cos_i > 0, f.cos_i, 1.0) * jnp.where(f.cos_o > 0, f.cos_o, 1.0)
-        on = (f.cos_i > 0) & (f.cos_o > 0)
-        return p["ks"] * _col(jnp.where(on, d * g / denom, 0.0))
+        ci, co, ch, cd = _col(f.cos_i), _col(f.cos_o), _col(f.cos_h), _col(f.cos_d)
+        d = self.dist.D(ch, a)
+        g = self.dist.G(ci, co, cd, a)
+        denom = 4.0 * jnp.where(ci > 0, ci, 1.0) * jnp.where(co > 0, co, 1.0)
+        return p["ks"] * jnp.where((ci > 0) & (co > 0), d * g / denom, 0.0)
 
     def __eq__(self, other):
         return isinstance(other, Microfacet) and other.name == self.name

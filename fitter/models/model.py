@@ -24,11 +24,11 @@ import numpy as np
 from jax.core import Tracer
 from jaxtyping import Array, ArrayLike, Float
 
-from .. import traced
-from .._shapes import CHUNK, UP, pad_rows
-from .._x64 import x64
 from ..errors import FitterError, UnknownNameError
-from ..registry import Registry
+from ..runtime import programs
+from ..runtime.registry import Registry
+from ..runtime.shapes import CHUNK, UP, pad_rows
+from ..runtime.x64 import x64
 from .fresnel import FRESNEL, FresnelTerm
 from .lobes import LOBES, Features, Lobe, features
 from .params import ParamSpec
@@ -75,7 +75,7 @@ class Model:
         return isinstance(other, Model) and hash(self) == hash(other)
 
     def trace_key(self) -> tuple | None:
-        """What traced code depends on, as plain values (for :mod:`fitter.traced`); None when a
+        """What traced code depends on, as plain values (for :mod:`fitter.runtime.programs`); None when a
         term holds code from outside fitter, which the source digest does not cover."""
         parts = [t.lobe for t in self.terms] + [t.fresnel for t in self.terms if t.fresnel]
         if not all(type(x).__module__.startswith("fitter.") for x in parts):
@@ -168,10 +168,10 @@ class Model:
         """rho(wi, wo) in 1/sr, shape (N, C); wi, wo are (N, 3) unit vectors, z-up (jitted, float64).
 
         Parameter values may be anything array-like (numbers, lists, arrays).  Concrete directions
-        are evaluated in blocks of :data:`fitter._shapes.CHUNK` rows (the last one padded) and the
+        are evaluated in blocks of :data:`fitter.runtime.shapes.CHUNK` rows (the last one padded) and the
         result, a NumPy array, cut back, so every size shares one executable: a report's dozen
-        sizes (a polar slice, a map, a sphere) had cost a compiled program each, 50 ms apiece in
-        a new process; traced directions are evaluated as they are."""
+        sizes (a polar slice, a map, a sphere) would cost a compiled program each; traced
+        directions are evaluated as they are."""
         if any(isinstance(x, Tracer) for x in (wi, wo, *p.values())):
             p = {k: jnp.asarray(v, dtype=float) for k, v in p.items()}
             return _jitted(self)(p, jnp.asarray(wi, dtype=float), jnp.asarray(wo, dtype=float))
@@ -189,7 +189,7 @@ def _jitted(model: Model):
     return functools.partial(_eval_directions, model)
 
 
-@traced.jit(static_argnums=0)
+@programs.jit(static_argnums=0)
 def _eval_directions(model: Model, p, wi, wo):
     return model.eval_features(p, features(wi, wo))
 

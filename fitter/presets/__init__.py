@@ -36,13 +36,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .._x64 import x64
-from ..atomic import write_bytes, write_text
 from ..errors import FitterError
 from ..fit.result import FitResult
-from ..naming import confined
-from ..registry import Registry
-from ._common import Fitted, identifier
+from ..runtime.atomic import write_bytes, write_text
+from ..runtime.naming import confined
+from ..runtime.registry import Registry
+from ..runtime.x64 import x64
+from ._text import Fitted, identifier
 from .artist import TARGETS, fidelity_line, gltf_files, openpbr_files, principled_files, stdsurface_files, usd_files
 from .formats import json_files, materialx_files, merl_table, mitsuba_files
 from .shaders import osl_files, rsl_files, vex_files

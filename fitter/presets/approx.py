@@ -13,7 +13,7 @@ from ..fit import fit
 from ..fit.losses import LOSSES, Loss
 from ..measurement import Measurement, Meta
 from ..models.albedo import random_directions
-from ._common import Fitted
+from ._text import Fitted
 
 RADIANCE = Loss("radiance-l2", "rho_m cos_i - rho_d cos_i (uniform over the sampled pairs)",
                 LOSSES["ngan"].transform, LOSSES["ngan"].derivative)
@@ -70,9 +70,7 @@ def _approximate(f: Fitted, target_spec: str, fix: dict | None):
                     Meta(source=f"fitted model of {f.name}", format="synthetic"))
     # a deterministic approximation, not a measurement: uniform weights (the stated error's own
     # weighting), no noise model, and one start (with the bound-release restarts): on these smooth,
-    # noise-free targets four vmapped starts never found a better optimum (13 of 13 cases, one worse)
-    # and cost 1.5-2.3x as much in lock step (1.2-1.9 s against 0.5-0.8 s for a 13-parameter
-    # conductor closure)
+    # noise-free targets four starts did not find a better optimum and cost more than one
     r = fit(m, target_spec, loss=RADIANCE, noise="none", fix=fix or {}, coarse_starts=1, command="preset approximation")
 
     g = r.fitted(f.name)

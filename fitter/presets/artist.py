@@ -24,7 +24,7 @@ import json
 import numpy as np
 
 from .._version import __version__
-from ._common import Fitted, comment_safe, fmt, header_lines, identifier
+from ._text import Fitted, comment_safe, fmt, header_lines, identifier
 from .formats import materialx, validated_mtlx
 from .shading import shader_name
 from .uber import TARGETS, UberFit, fit_target, rgb

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._common import Fitted, fmt
+from ._text import Fitted, fmt
 from .approx import approximate
 
 

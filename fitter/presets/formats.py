@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import FitterError
 from ..fit.result import dumps_strict
-from ._common import Fitted, fmt, header_lines, identifier
+from ._text import Fitted, fmt, header_lines, identifier
 from .closures import closure_form
 from .seed import seed_presets
 from .shading import shader_name

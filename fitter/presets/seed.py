@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..models.fresnel import nk_to_gulbrandsen
-from ._common import Fitted
+from ._text import Fitted
 from .approx import approximate
 
 

@@ -1,7 +1,7 @@
 """VEX, RSL and OSL presets: the seed's shaders' parameters and a self-contained shader each."""
 from __future__ import annotations
 
-from ._common import Fitted, comment_safe, fmt, header_lines
+from ._text import Fitted, comment_safe, fmt, header_lines
 from .seed import seed_presets
 from .shading import OSL, RSL, VEX, defaults_literal, helpers_source, rho_function, shader_name, shader_params
 

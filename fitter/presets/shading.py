@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._common import Fitted, fmt, identifier
+from ._text import Fitted, fmt, identifier
 
 # -- scalar helpers: (name, [(param, type)], body) with body statements:
 #    ("let", var, expr) | ("sel", var, cond, if_true, if_false) | ("ret", expr)

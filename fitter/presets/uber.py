@@ -45,15 +45,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import traced
-from .._shapes import UP, pad_rows
-from .._x64 import x64
 from ..fit.lm import levenberg_marquardt
 from ..fit.transforms import to_physical, to_unbounded
 from ..models.fresnel import fresnel_complex, fresnel_dielectric
 from ..models.lobes import Features, features
 from ..models.microfacet import d_ggx, g1_ggx
-from ._common import Fitted
+from ..runtime import programs
+from ..runtime.shapes import UP, pad_rows
+from ..runtime.x64 import x64
+from ._text import Fitted
 
 _EPS = 1e-6
 
@@ -262,10 +262,10 @@ class Variant:
     starts: tuple[dict, ...]
 
     def trace_key(self) -> tuple | None:
-        """What the solve and evaluation programs depend on (for :mod:`fitter.traced`): the BRDF's
+        """What the solve and evaluation programs depend on (for :mod:`fitter.runtime.programs`): the BRDF's
         code, which must be fitter's own (the source digest covers it), and the parameters and
         their ranges (the starts are arguments); None for a BRDF from outside fitter."""
-        code = traced.code_id(self.rho)
+        code = programs.code_id(self.rho)
         return None if code is None else ("uber-variant", self.label, code, tuple(map(astuple, self.params)))
 
 
@@ -343,7 +343,7 @@ TARGETS = {t.name: t for t in (OPENPBR, STDSURFACE, USD, GLTF, PRINCIPLED)}
 EXTENSION_GAIN = 0.8  # the extensions are written when they cut the error by at least 20%
 
 
-@traced.jit(static_argnums=0)
+@programs.jit(static_argnums=0)
 def _rho(variant: Variant, p, wi, wo):
     """The variant's BRDF at parameters ``p`` (stored: a new process loads it, no trace)."""
     return variant.rho(p, features(wi, wo))
@@ -365,12 +365,12 @@ def _unpack(variant: Variant, sizes, x):
     return out
 
 
-@traced.jit(static_argnums=0)
+@programs.jit(static_argnums=0)
 def _solve(variant: Variant, u0, feats, d, w):
     """Levenberg-Marquardt from ``u0`` (unbounded coordinates) of the weighted residuals
     ``(rho - d) w``, one start per call: a vmapped while-loop took longer to compile than to run.
-    Stored (:mod:`fitter.traced`): a new process loads the program instead of tracing, lowering
-    and compiling it (tracing the seven variants' solves took 5 s of a warm export)."""
+    Stored (:mod:`fitter.runtime.programs`): a new process loads the program instead of tracing, lowering
+    and compiling it (tracing the seven variants' solves was most of a warm export)."""
     sizes, lo, hi, log = _layout(variant, d.shape[1])
 
     def residual(u):

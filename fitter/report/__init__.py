@@ -22,11 +22,11 @@ from typing import Any
 
 import numpy as np
 
-from .._x64 import x64
-from ..atomic import write_text
 from ..fit.result import FitResult
 from ..measurement import Measurement
-from ..naming import confined, safe_name
+from ..runtime.atomic import write_text
+from ..runtime.naming import confined, safe_name
+from ..runtime.x64 import x64
 from . import figures
 from .html import index_page, write_fit_page
 from .lookup import DataLookup

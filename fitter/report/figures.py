@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from ..atomic import atomic_path
+from ..runtime.atomic import atomic_path
 
 INCIDENCES_DEG = (15, 30, 45, 60, 75)
 CHANNEL_COLOURS = {"R": "tab:red", "G": "tab:green", "B": "tab:blue", "Y": "black"}
@@ -79,8 +79,8 @@ class Panels:
 
 def disc_panels(fig, rows: int, cols: int, rect) -> Panels:
     """One plain axes (at ``rect``, figure fractions) holding a ``rows x cols`` grid of
-    :class:`HalfDisc` panels: one axes for all, since building an axes costs 30 ms and polar axes
-    took 0.1-0.15 s a panel to build and draw."""
+    :class:`HalfDisc` panels: one axes for all, since building an axes is costly and matplotlib's
+    polar axes are slower still to build and draw."""
     ax: Any = fig.add_axes(rect)
     ax.set_axis_off()
     ax.set_xlim(0.0, cols * PANEL_W)

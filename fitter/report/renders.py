@@ -51,8 +51,8 @@ def _mitsuba():
 class _Values:
     """The fitted model's values where a render asks for them, evaluated together.
 
-    ``scalar_rgb`` calls a Python BSDF once per shading point, and the fitted model in NumPy costs
-    0.13 ms a call (2.1 s for the reference render).  With delta lights only, a render asks for
+    ``scalar_rgb`` calls a Python BSDF once per shading point, and a NumPy call per point costs
+    more than the render itself.  With delta lights only, a render asks for
     the same ``(wi, wo)`` pairs whatever the BSDF (same scene, same seed), so the pairs are known
     before the reference is rendered (:func:`_pairs`: recorded once by a render whose values are
     zero, then kept for the process and in the cache folder); after one vectorised evaluation of
@@ -92,7 +92,7 @@ def _scene_key(mi) -> str:
     """What the recorded pairs depend on: Mitsuba's version and the scene (its code and constants)."""
     import hashlib
 
-    from ..traced import bytecode
+    from ..runtime.programs import bytecode
 
     code = [bytecode(f.__code__) for f in (_scene, _render)]
     return hashlib.sha256(repr((mi.__version__, SIZE, SPP, LIGHTS, code)).encode()).hexdigest()[:20]
@@ -105,7 +105,7 @@ def _pairs(mi, values: _Values) -> np.ndarray:
     key = _scene_key(mi)
     if key in _PAIRS:
         return _PAIRS[key]
-    from ..cache import location, prepare
+    from ..runtime.cache import location, prepare
 
     folder = location()
     if folder is not None and prepare(folder) is not None:
@@ -126,7 +126,7 @@ def _pairs(mi, values: _Values) -> np.ndarray:
         if path is not None:
             import io
 
-            from ..atomic import write_bytes
+            from ..runtime.atomic import write_bytes
 
             buf = io.BytesIO()
             np.save(buf, pairs, allow_pickle=False)

@@ -25,7 +25,7 @@ def corner_plot(post, path, max_params: int = 14) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from ..atomic import atomic_path
+    from ..runtime.atomic import atomic_path
 
     s = post.samples[:, :max_params]
     names = post.names[:max_params]

@@ -48,9 +48,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import traced
-from .._shapes import CHUNK, fine_bucket
-from .._x64 import x64
 from ..errors import FitterError
 from ..fit import transforms
 from ..fit.engine import prepare
@@ -58,6 +55,9 @@ from ..fit.problem import build_problem
 from ..fit.result import FitResult
 from ..fit.solvers import SolverOptions, compiled_call, cost_jit, lm_program
 from ..measurement import Measurement
+from ..runtime import programs
+from ..runtime.shapes import CHUNK, fine_bucket
+from ..runtime.x64 import x64
 
 LOG_SIGMA_RANGE = (-30.0, 10.0)
 ADAPT, ADAPT_MIN_STEPS = 500, 2000  # covariance-adapted Metropolis steps for chains this long
@@ -127,7 +127,7 @@ class Posterior:
 REOPTIMISE = SolverOptions(max_iter=50, lam0=0.1)  # the reduced problem's solve, from the full optimum
 
 
-@traced.jit
+@programs.jit
 def _log_prob(problem, X, lo, hi, log, scale, M):
     """log posterior of every walker (rows of X: physical parameters, then log_sigma); the prior is
     uniform in the physical parameters inside their bounds."""
@@ -176,72 +176,127 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
     import emcee
 
     t0 = time.perf_counter()
-    fix = {n: p.value for n, p in result.parameters.items() if not p.vary}
-    v, model, loss, layout, _ = prepare(measurement, result.model, result.loss, fix, None,
-                                        result.fitted().model.untied, seed,
-                                        guess=False)
-    check_samplable(v, result)
-    opt = {n: np.asarray(p.value, float) for n, p in result.parameters.items()}
-    v = noise_weighted(v, model, result, opt)
-    layout = type(layout)(**{**layout.__dict__, "values": {**layout.values, **opt}})
-    theta_opt = np.concatenate([np.ravel(opt[n]) for n in layout.slices])
-    if np.any(transforms.at_bound(layout.pack(opt))):
-        warnings_list = ["some parameters sit at a bound: the posterior is cut by the prior there"]
-    else:
-        warnings_list = []
-    sub = stratified_subsample(v, reduce, seed)
-    # finely padded (one chunk at most): the chain evaluates this one size thousands of times
-    problem = build_problem(sub, model, loss, layout, result.robust, fine=fine_bucket(sub.n_samples) <= CHUNK)
-    full_n = v.n_samples
-    scale = full_n / sub.n_samples
-    M = sub.n_samples * sub.n_channels
-    # the reduction must not move the optimum: re-optimise the reduced problem from the optimum
-    u_opt = layout.pack(opt)
-    (u_sub, *_), _, _ = compiled_call(*lm_program(REOPTIMISE), problem, np.asarray(u_opt, float))
-    theta_sub = layout.physical(np.asarray(u_sub))  # NumPy: no jitted transform to trace
-    err = np.concatenate([np.ravel(np.asarray(result.parameters[n].stderr, float)) if
-                          result.parameters[n].stderr is not None else np.full(np.size(opt[n]), np.nan)
-                          for n in layout.slices])
-    known = np.isfinite(err) & (err > 0)  # a parameter at a bound has no standard error
-    err = np.where(known, err, np.abs(theta_opt) * 1e-3 + 1e-9)
-    # a subsample's optimum scatters around the full one by sqrt(N/n) standard errors: expected
-    # O(1) in those units; samples are recentred on the full optimum below.  Unreduced, there is
-    # no shift to speak of (the re-optimisation only polishes the optimum), and a parameter at a
-    # bound has no error to measure it in (it had made the warning below fire for no reduction)
-    shift = 0.0
-    if sub.n_samples < full_n and known.any():
-        shift = float(np.max(np.abs(theta_sub - theta_opt)[known] / (err[known] * math.sqrt(full_n / sub.n_samples))))
-    if shift > 3.0:
-        warnings_list.append(f"the reduced table moves the optimum by {shift:.2f} of its own standard errors: "
-                             "increase the reduction size")
-    cost_opt = float(cost_jit(problem, np.asarray(u_opt, float)))
-    log_sigma_hat = 0.5 * math.log(max(2 * problem.sum_scale * cost_opt / M, 1e-300))
-    x_opt = np.append(theta_opt, log_sigma_hat)
-    ndim = x_opt.size
-    walkers = max(int(walkers), 2 * ndim + 2)
-    # one compiled call per half-ensemble (a stored program: a new process loads it, no trace); the
-    # walkers go in as NumPy (no eager conversion op)
-    fixed = (np.asarray(layout.lo, float), np.asarray(layout.hi, float), np.asarray(layout.log, bool),
-             np.asarray(scale, float), np.asarray(float(M)))
-    log_prob = lambda X: np.asarray(_log_prob(problem, np.asarray(X, float), *fixed))  # noqa: E731
-
-    rng = np.random.default_rng(seed)
-    # the chain samples the reduced posterior, which is centred on the reduced optimum: start there
-    # (starting at the full optimum, O(sqrt(N/n)) widths away, made burn-in dominate the chain)
-    cost_sub = float(cost_jit(problem, u_sub))
-    x_sub = np.append(theta_sub, 0.5 * math.log(max(2 * problem.sum_scale * cost_sub / M, 1e-300)))
-    spread = np.append(0.1 * err, 0.1 / math.sqrt(max(M * scale, 1)))
-    lo, hi = np.append(layout.lo, LOG_SIGMA_RANGE[0]), np.append(layout.hi, LOG_SIGMA_RANGE[1])
-    p0 = np.clip(x_sub + spread * rng.standard_normal((walkers, ndim)), lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
-
-    sampler = emcee.EnsembleSampler(walkers, ndim, log_prob, vectorize=True)  # the stretch move
-    state_rng = np.random.RandomState(seed)
-    sampler.random_state = state_rng.get_state()
+    r = _Reduced.of(measurement, result, seed, reduce)
+    warnings_list = list(r.warnings)
+    x_opt, log_prob, p0 = r.walkers_start(max(int(walkers), 2 * (r.theta_opt.size + 1) + 2), seed)
+    walkers, ndim = p0.shape
     adapt = (ADAPT if steps >= ADAPT_MIN_STEPS else 0) if adapt is None else max(0, min(int(adapt), steps // 2))
-    adapted = False
-    chains, lps, done, start = [], [], 0, p0
     path = Path(chain_path) if chain_path else None
-    fid = fit_identity(result)
+    chain, lp_all, note = _run_chain(emcee, log_prob, p0, steps, adapt, block, seed, path, fit_identity(result),
+                                     progress)
+    warnings_list += note
+    accept = float(np.mean(np.isfinite(lp_all[1:]) &
+                           np.any(np.diff(chain, axis=0) != 0, axis=-1))) if chain.shape[0] > 1 else 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        tau = emcee.autocorr.integrated_time(chain[adapt:], tol=0)
+    tau = np.where(np.isfinite(tau), tau, chain.shape[0] - adapt)
+    discard = adapt + min(int(2 * tau.max()), (chain.shape[0] - adapt) // 2)
+    thin = max(1, int(0.5 * tau.min()))
+    samples = chain[discard::thin].reshape(-1, ndim).copy()
+    if r.sub.n_samples < r.full_n:  # recentre the reduced posterior on the full table's optimum
+        samples[:, :-1] = np.clip(samples[:, :-1] + (r.theta_opt - r.theta_sub), r.layout.lo, r.layout.hi)
+    ess = float(walkers * (chain.shape[0] - discard) / tau.max())
+    if not 0.2 <= accept <= 0.5:
+        warnings_list.append(f"acceptance fraction {accept:.2f} is outside 0.2-0.5")
+    if chain.shape[0] < 50 * tau.max():
+        warnings_list.append(f"chain of {chain.shape[0]} steps is shorter than 50 tau ({50 * tau.max():.0f}): "
+                             "run longer for reliable tails")
+    names = list(r.layout.names) + ["log_sigma"]
+    return Posterior(names, samples, x_opt, accept, tau, ess, chain.shape[0], walkers, discard, thin,
+                     r.sub.n_samples, r.full_n, r.shift, time.perf_counter() - t0, warnings_list,
+                     _rhat(chain[discard:]), str(path) if path else None)
+
+
+@dataclass(frozen=True)
+class _Reduced:
+    """The problem the chain samples: the fit's likelihood on a stratified subsample, re-optimised
+    there (``theta_sub``), beside the full table's optimum (``theta_opt``) and standard errors."""
+
+    layout: Any
+    problem: Any
+    sub: Measurement
+    full_n: int
+    theta_opt: np.ndarray
+    theta_sub: np.ndarray
+    u_opt: np.ndarray
+    u_sub: np.ndarray
+    err: np.ndarray  # the fit's standard errors, a small spread where it has none
+    shift: float  # how far the reduction moves the optimum, in its own standard errors
+    warnings: tuple[str, ...]
+
+    @classmethod
+    def of(cls, measurement, result: FitResult, seed: int, reduce: int) -> _Reduced:
+        fix = {n: p.value for n, p in result.parameters.items() if not p.vary}
+        v, model, loss, layout, _ = prepare(measurement, result.model, result.loss, fix, None,
+                                            result.fitted().model.untied, seed, guess=False)
+        check_samplable(v, result)
+        opt = {n: np.asarray(p.value, float) for n, p in result.parameters.items()}
+        v = noise_weighted(v, model, result, opt)
+        layout = type(layout)(**{**layout.__dict__, "values": {**layout.values, **opt}})
+        theta_opt = np.concatenate([np.ravel(opt[n]) for n in layout.slices])
+        u_opt = np.asarray(layout.pack(opt), float)
+        notes = ["some parameters sit at a bound: the posterior is cut by the prior there"] \
+            if np.any(transforms.at_bound(u_opt)) else []
+        sub = stratified_subsample(v, reduce, seed)
+        # finely padded (one chunk at most): the chain evaluates this one size thousands of times
+        problem = build_problem(sub, model, loss, layout, result.robust, fine=fine_bucket(sub.n_samples) <= CHUNK)
+        # the reduction must not move the optimum: re-optimise the reduced problem from the optimum
+        (u_sub, *_), _, _ = compiled_call(*lm_program(REOPTIMISE), problem, u_opt)
+        u_sub = np.asarray(u_sub)
+        theta_sub = layout.physical(u_sub)  # NumPy: no jitted transform to trace
+        err = np.concatenate([np.ravel(np.asarray(result.parameters[n].stderr, float)) if
+                              result.parameters[n].stderr is not None else np.full(np.size(opt[n]), np.nan)
+                              for n in layout.slices])
+        known = np.isfinite(err) & (err > 0)  # a parameter at a bound has no standard error
+        err = np.where(known, err, np.abs(theta_opt) * 1e-3 + 1e-9)
+        # a subsample's optimum scatters around the full one by sqrt(N/n) standard errors: expected
+        # O(1) in those units; samples are recentred on the full optimum.  Unreduced, there is no
+        # shift to speak of (the re-optimisation only polishes the optimum), and a parameter at a
+        # bound has no error to measure it in
+        shift = 0.0
+        if sub.n_samples < v.n_samples and known.any():
+            shift = float(np.max(np.abs(theta_sub - theta_opt)[known] /
+                                 (err[known] * math.sqrt(v.n_samples / sub.n_samples))))
+        if shift > 3.0:
+            notes.append(f"the reduced table moves the optimum by {shift:.2f} of its own standard errors: "
+                         "increase the reduction size")
+        return cls(layout, problem, sub, v.n_samples, theta_opt, theta_sub, u_opt, u_sub, err, shift, tuple(notes))
+
+    def walkers_start(self, walkers: int, seed: int):
+        """``(x_opt, log_prob, p0)``: the full optimum with its noise scale, the vectorised log
+        posterior (one compiled call per half-ensemble, a stored program; walkers go in as NumPy),
+        and ``walkers`` starting points around the reduced optimum."""
+        M = self.sub.n_samples * self.sub.n_channels
+        scale = self.full_n / self.sub.n_samples
+        lay, problem = self.layout, self.problem
+
+        def log_sigma(u) -> float:
+            cost = float(cost_jit(problem, np.asarray(u, float)))
+            return 0.5 * math.log(max(2 * problem.sum_scale * cost / M, 1e-300))
+
+        x_opt = np.append(self.theta_opt, log_sigma(self.u_opt))
+        fixed = (np.asarray(lay.lo, float), np.asarray(lay.hi, float), np.asarray(lay.log, bool),
+                 np.asarray(scale, float), np.asarray(float(M)))
+        log_prob = lambda X: np.asarray(_log_prob(problem, np.asarray(X, float), *fixed))  # noqa: E731
+        # the chain samples the reduced posterior, which is centred on the reduced optimum: start
+        # there (the full optimum is O(sqrt(N/n)) widths away, and burn-in would dominate the chain)
+        x_sub = np.append(self.theta_sub, log_sigma(self.u_sub))
+        spread = np.append(0.1 * self.err, 0.1 / math.sqrt(max(M * scale, 1)))
+        lo, hi = np.append(lay.lo, LOG_SIGMA_RANGE[0]), np.append(lay.hi, LOG_SIGMA_RANGE[1])
+        rng = np.random.default_rng(seed)
+        p0 = np.clip(x_sub + spread * rng.standard_normal((walkers, x_sub.size)),
+                     lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+        return x_opt, log_prob, p0
+
+
+def _run_chain(emcee, log_prob, p0, steps: int, adapt: int, block: int, seed: int, path, fid, progress: bool):
+    """The chain, in blocks saved to ``path`` (resumed from it when it holds this fit's chain):
+    ``(chain, log_prob, warnings)``."""
+    walkers, ndim = p0.shape
+    sampler = emcee.EnsembleSampler(walkers, ndim, log_prob, vectorize=True)  # the stretch move
+    sampler.random_state = np.random.RandomState(seed).get_state()
+    chains, lps, done, start, notes = [], [], 0, p0, []
     if path is not None and path.exists():
         saved = load_chain(path)
         if saved.chain.shape[1:] == (walkers, ndim) and saved.seed == seed and saved.fit_id == fid:
@@ -250,10 +305,11 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
             start = saved.chain[-1]
             sampler.random_state = saved.random_state
         else:
-            warnings_list.append(f"{path.name} holds a chain for other settings (fit, walkers or seed): "
-                                 "a new chain was started and replaces it")
+            notes.append(f"{path.name} holds a chain for other settings (fit, walkers or seed): "
+                         "a new chain was started and replaces it")
     from rich.progress import Progress
 
+    adapted = False
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task("sampling posterior", total=steps, completed=min(done, steps))
         while done < steps:
@@ -271,30 +327,7 @@ def sample_posterior(measurement: Measurement, result: FitResult, walkers: int =
             bar.update(task, completed=done)
             if path is not None:
                 save_chain(path, np.concatenate(chains), np.concatenate(lps), sampler.random_state, seed, fid)
-    chain = np.concatenate(chains)[:steps]
-    lp_all = np.concatenate(lps)[:steps]
-    accept = float(np.mean(np.isfinite(lp_all[1:]) &
-                           np.any(np.diff(chain, axis=0) != 0, axis=-1))) if chain.shape[0] > 1 else 0.0
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        tau = emcee.autocorr.integrated_time(chain[adapt:], tol=0)
-    tau = np.where(np.isfinite(tau), tau, chain.shape[0] - adapt)
-    discard = adapt + min(int(2 * tau.max()), (chain.shape[0] - adapt) // 2)
-    thin = max(1, int(0.5 * tau.min()))
-    samples = chain[discard::thin].reshape(-1, ndim).copy()
-    if sub.n_samples < full_n:  # recentre the reduced posterior on the full table's optimum
-        samples[:, :-1] = np.clip(samples[:, :-1] + (theta_opt - theta_sub), layout.lo, layout.hi)
-    ess = float(walkers * (chain.shape[0] - discard) / tau.max())
-    if not 0.2 <= accept <= 0.5:
-        warnings_list.append(f"acceptance fraction {accept:.2f} is outside 0.2-0.5")
-    if chain.shape[0] < 50 * tau.max():
-        warnings_list.append(f"chain of {chain.shape[0]} steps is shorter than 50 tau ({50 * tau.max():.0f}): "
-                             "run longer for reliable tails")
-    rhat = _rhat(chain[discard:])
-    names = list(layout.names) + ["log_sigma"]
-    return Posterior(names, samples, x_opt, accept, tau, ess, chain.shape[0], walkers, discard, thin,
-                     sub.n_samples, full_n, shift, time.perf_counter() - t0, warnings_list, rhat,
-                     str(path) if path else None)
+    return np.concatenate(chains)[:steps], np.concatenate(lps)[:steps], notes
 
 
 def noise_weighted(v: Measurement, model, result: FitResult, values: dict) -> Measurement:
@@ -378,7 +411,7 @@ def fit_identity(result: FitResult) -> str:
 
 def save_chain(path: Path, chain, log_prob, random_state, seed: int, fit_id: str) -> None:
     """Write a chain atomically as an ``.npz`` of plain numeric arrays (no pickle)."""
-    from ..atomic import atomic_path
+    from ..runtime.atomic import atomic_path
 
     name, keys, pos, has_gauss, gauss = random_state
     if name != "MT19937":

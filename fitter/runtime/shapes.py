@@ -1,6 +1,6 @@
 """Bucketed array lengths: every data-sized array fitter hands to JAX is padded to one of a small
 set of lengths, so tables of different sizes share compiled executables (in a process, and from
-the persistent cache, :mod:`fitter.cache`) instead of compiling once per sample count.
+the persistent cache, :mod:`fitter.runtime.cache`) instead of compiling once per sample count.
 
 Lengths are powers of two from 256 to :data:`CHUNK` (16384), then multiples of ``CHUNK`` with
 sixteen steps per octave from 16 chunks on (at most 6.25% of padding there: a full MERL table of
@@ -49,7 +49,7 @@ UP = np.array([0.0, 0.0, 1.0])  # a padding direction: the normal, where every m
 
 def by_column(fn, a) -> np.ndarray:
     """``fn`` (an array -> number reduction) of each column of a 2-D array.  NumPy reduces an
-    ``(N, 3)`` array along axis 0 with an inner loop of three: a MERL table's per-channel minimum
-    took 42 ms that way against 4.6 ms column by column."""
+    ``(N, 3)`` array along axis 0 with an inner loop of three, several times slower than three
+    strided columns."""
     a = np.asarray(a)
     return np.array([fn(a[:, c]) for c in range(a.shape[1])])

@@ -5,7 +5,7 @@ import numpy as np
 
 from .._version import __version__
 from ..fit.result import Fitted as Fitted  # re-exported: every preset writer takes one
-from ..naming import identifier as identifier  # re-exported: the presets name files by it
+from ..runtime.naming import identifier as identifier  # re-exported: the presets name files by it
 
 
 def comment_safe(text: str, max_len: int = 300) -> str:

@@ -6,7 +6,7 @@ float32 cannot do faithfully, so every entry point that computes with JAX runs w
 and restores the caller's setting afterwards.  Importing fitter changes nothing in the process
 (equinox's practice: adapt to the mode, never switch it for everyone).  In fitter's own processes
 (the command line, batch workers) the first such call also points JAX's persistent compilation
-cache at fitter's folder (:mod:`fitter.cache`).
+cache at fitter's folder (:mod:`fitter.runtime.cache`).
 """
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ def x64(fn):
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        if cache.owned():  # JAX's process-wide cache, only in fitter's own processes (fitter.cache)
+        if cache.owned():  # JAX's process-wide cache, only in fitter's own processes (fitter.runtime.cache)
             cache.enable()
         if _enabled():
             return fn(*args, **kwargs)

@@ -25,7 +25,7 @@ JAX's cache setting holds for a whole process, so fitter points it at its folder
 processes it owns: the ``brdf-fit`` command and batch workers (:func:`own_process`; the first
 computation there calls :func:`enable`), unless JAX's cache folder was chosen already, which is
 respected.  In a library user's process (a notebook, a Dask worker) a fit changes no JAX
-setting: fitter's programs still load from its own store (:mod:`fitter.traced`, via
+setting: fitter's programs still load from its own store (:mod:`fitter.runtime.programs`, via
 :func:`store_root`), which holds only fitter's programs.
 """
 from __future__ import annotations
@@ -46,7 +46,7 @@ MAX_BYTES = 2 * 1024 ** 3
 MARKER = "fitter-release.txt"  # in each release folder fitter made: what `cache clear` may remove (a
 # name JAX's cache never uses: it treats files ending in "-cache" as its entries)
 MARKER_TEXT = "brdf-fitter compilation cache: `brdf-fit cache clear` removes this folder\n"
-STORE_FOLDER = "traced"  # fitter.traced's stored programs, inside each release folder
+STORE_FOLDER = "traced"  # fitter.runtime.programs's stored programs, inside each release folder
 STORE_SUFFIX = ".xla"  # one stored program (a serialised executable and its output structure)
 _enabled: Path | None | bool = False  # False: not decided yet; None: off; Path: in use
 
@@ -67,7 +67,7 @@ TRACED_LIBRARIES = ("equinox", "optimistix", "lineax", "jaxopt", "jaxtyping")  #
 @functools.lru_cache(maxsize=1)
 def library_versions() -> tuple[tuple[str, str], ...]:
     """The installed versions of the libraries whose code fitter's programs trace besides JAX's
-    (from their metadata: importing jaxopt to read its version would cost a fit 0.2 s)."""
+    (from their metadata: importing jaxopt only to read its version would slow every fit)."""
     from importlib import metadata
 
     out = []
@@ -86,7 +86,7 @@ def version_key() -> str:
     import jax
     import jaxlib
 
-    from ._version import __version__
+    from .._version import __version__
 
     libs = hashlib.sha256(repr(library_versions()).encode()).hexdigest()[:12]
     return f"fitter-{__version__}-jax-{jax.__version__}-jaxlib-{jaxlib.__version__}-libs-{libs}"  # pyright: ignore[reportPrivateImportUsage]
@@ -168,7 +168,7 @@ _owned = False
 def store_root() -> Path | None:
     """This release's folder, made private and checked (:func:`prepare`), or None when the cache
     is off or the folder cannot be trusted or written (said once).  Nothing in JAX changes: this
-    is where fitter keeps its own stored programs (:mod:`fitter.traced`)."""
+    is where fitter keeps its own stored programs (:mod:`fitter.runtime.programs`)."""
     global _prepared
     with _LOCK:
         if _prepared is False:
@@ -228,7 +228,7 @@ def info() -> dict:
     if base.is_dir():
         for d in sorted(p for p in base.iterdir() if ours(p)):
             files = [f for f in d.iterdir() if f.is_file() and f.name.endswith("-cache")]
-            traced = d / STORE_FOLDER  # fitter.traced: compiled programs, so that a process need not trace them
+            traced = d / STORE_FOLDER  # fitter.runtime.programs: compiled programs, so that a process need not trace them
             stored = [f for f in traced.iterdir() if f.name.endswith(STORE_SUFFIX)] if traced.is_dir() else []
             versions[d.name] = {"entries": len(files), "traced": len(stored),
                                 "bytes": sum(f.stat().st_size for f in files + stored)}

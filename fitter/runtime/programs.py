@@ -1,13 +1,13 @@
 """Compiled programs kept on disk, so that a new process neither traces, lowers nor compiles them.
 
-JAX's persistent compilation cache (:mod:`fitter.cache`) saves the XLA compile, but every process
+JAX's persistent compilation cache (:mod:`fitter.runtime.cache`) saves the XLA compile, but every process
 still traces and lowers each function to find the cache key: for the solvers, the standard
 errors' pass and the dozen small programs around them (features, data transforms, model values,
-metrics) that was about 0.8 s of a command-line fit, paid again by every process and every batch
-worker.  This module stores each program's compiled executable
+metrics) that is a large share of a command-line fit, paid again by every process and every
+batch worker.  This module stores each program's compiled executable
 (``jax.experimental.serialize_executable``) under a key built from what the trace depends on; a
-later process deserialises it and runs it at once (loading an executable is the one cost left:
-0.05-0.13 s for a solver, milliseconds for a small program).  The process that stores a program
+later process deserialises it and runs it at once (loading an executable is the one cost left,
+far below a trace and a lowering).  The process that stores a program
 runs the executable it stores, so every process runs the same machine code and gets the same
 numbers, bit for bit (tested).
 
@@ -18,7 +18,7 @@ The key must change whenever the compiled program could: it holds
   the layout's bounds and fixed values, the chunk size), the pytree paths, shapes and dtypes of
   its arrays;
 * a digest of fitter's own source files (a development checkout edited in place never loads a
-  program of the old code), the jax and jaxlib versions (the folder, :func:`fitter.cache.location`),
+  program of the old code), the jax and jaxlib versions (the folder, :func:`fitter.runtime.cache.location`),
   the device, the host CPU's model and instruction-set flags (an executable compiled for one CPU
   may not run on another sharing the folder), the ``XLA_FLAGS``, the compile options
   (:func:`compile_options`) and the 64-bit mode.
@@ -31,8 +31,8 @@ an entry is ignored (the call compiles as before); entries are written atomicall
 keeps the :data:`MAX_ENTRIES` most recently used.
 
 An entry is a pickle, and unpickling runs code, so nothing is unpickled that this process cannot
-vouch for: the folder must be the user's own and private (:func:`fitter.cache.untrusted`, checked
-for the release folder by :func:`fitter.cache.enable` and here for the store's own folder), each
+vouch for: the folder must be the user's own and private (:func:`fitter.runtime.cache.untrusted`, checked
+for the release folder by :func:`fitter.runtime.cache.enable` and here for the store's own folder), each
 entry file must belong to the user and be writable by nobody else, and its first bytes are
 :data:`MAGIC` and the sha256 of the entry's name and payload (:func:`seal`), checked before the
 payload is read.  An entry that fails (garbled on disk: XLA would run the damaged machine code
@@ -64,14 +64,14 @@ from . import cache
 SUFFIX = cache.STORE_SUFFIX  # a serialised executable and its output structure
 REFUSED = ".refused"  # a marker: this program could not be serialised
 MAX_ENTRIES = 256
-FOLDER = cache.STORE_FOLDER  # inside fitter.cache.location()
+FOLDER = cache.STORE_FOLDER  # inside fitter.runtime.cache.location()
 MAGIC = b"fitter-program/2\n"  # then the seal (32 bytes), then the payload
 
 
 @functools.lru_cache(maxsize=1)
 def code_digest() -> str:
     """sha256 of every Python source file of the fitter package (a few ms, once per process)."""
-    return digest(Path(__file__).resolve().parent)
+    return digest(Path(__file__).resolve().parent.parent)  # fitter/, not this runtime/ folder
 
 
 def digest(root: Path) -> str:
@@ -139,7 +139,7 @@ def host_cpu() -> str:
         text = "\n".join(dict.fromkeys(lines))  # the first processor's lines (every core repeats them)
     except OSError:
         pass
-    # not platform.processor(): on Linux it runs `uname -p` in a subprocess (13 ms), and adds nothing
+    # not platform.processor(): on Linux it runs `uname -p` in a subprocess, and adds nothing
     return hashlib.sha256(f"{platform.machine()}\n{text}".encode()).hexdigest()
 
 
@@ -412,7 +412,7 @@ def _discard(path: Path) -> None:
 def _initialise_lapack() -> None:
     """Load the LAPACK kernels XLA's CPU custom calls use (jax does it when it lowers one; an
     executable loaded from the store calls them without any lowering, and crashes without
-    this).  0.2 s, once per process (it imports SciPy's LAPACK)."""
+    this).  Once per process, and only for an entry that needs it, since it imports SciPy's LAPACK."""
     from jax._src.lax import linalg
 
     linalg.initialize_lapack()
@@ -440,8 +440,8 @@ _SCALARS = (bool, int, float, complex)
 def _leaf_signature(x) -> Any:
     """What an executable needs of an argument leaf to accept it, for the in-memory lookup (the
     64-bit mode beside it decides the canonical dtype): its shape, dtype and weak type, or a
-    Python scalar's type.  ``jnp.result_type`` says the same at 20 us a leaf, and a small fit calls
-    these functions 150 times with up to a dozen leaves each (a fifth of a 1,200-sample fit)."""
+    Python scalar's type.  ``jnp.result_type`` says the same far more slowly, and a small fit calls
+    these functions about 150 times with up to a dozen leaves each."""
     dtype = getattr(x, "dtype", None)
     if dtype is not None:
         return x.shape, dtype, bool(getattr(x, "weak_type", False))

@@ -1,4 +1,4 @@
-"""Compiled programs stored on disk (fitter.traced): a later process loads them instead of tracing,
+"""Compiled programs stored on disk (fitter.runtime.programs): a later process loads them instead of tracing,
 lowering and compiling, gets the same numbers bit for bit, and never loads a program compiled for
 something else."""
 import dataclasses
@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 from conftest import Compiles
 
-from fitter import synthetic, traced
+from fitter import synthetic
 from fitter.fit import fit, solvers
 from fitter.fit.engine import prepare, start_point
 from fitter.fit.losses import LOSSES
 from fitter.fit.problem import build_problem
 from fitter.presets.approx import RADIANCE
+from fitter.runtime import programs
 
 pytestmark = pytest.mark.xdist_group("speed")
 
@@ -28,11 +29,11 @@ SPEC = "lambert+ggx*fresnel"
 def store(tmp_path, monkeypatch):
     """An empty store, and empty in-process executable caches: each fit below starts as a new
     process would (with JAX's own compilation cache warm, as on a user's machine)."""
-    monkeypatch.setattr(traced, "folder", lambda: tmp_path / "traced")
+    monkeypatch.setattr(programs, "folder", lambda: tmp_path / "traced")
     monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())
-    traced.forget()
+    programs.forget()
     yield tmp_path / "traced"
-    traced.forget()  # nothing loaded from this test's store outlives it
+    programs.forget()  # nothing loaded from this test's store outlives it
 
 
 def _numbers(r):
@@ -43,37 +44,38 @@ def _numbers(r):
 def test_a_stored_program_is_loaded_not_traced_and_gives_the_same_numbers(store, monkeypatch):
     m = dataclasses.replace(synthetic.scattered_measurement(SPEC, P, n=3000, noise=0.03, seed=11), sigma=None)
     made = []  # what the fit compiles (the synthetic data's model values are stored already)
-    monkeypatch.setattr(traced, "compile_flat", lambda fn, args, options, f=traced.compile_flat: made.append(fn) or f(fn, args, options))
-    before = set(store.glob("*" + traced.SUFFIX))
+    monkeypatch.setattr(programs, "compile_flat",
+                        lambda fn, args, options, f=programs.compile_flat: made.append(fn) or f(fn, args, options))
+    before = set(store.glob("*" + programs.SUFFIX))
     first = fit(m, SPEC)  # no sigma columns: the noise is estimated, and the refit is a full solve
     assert first.noise["form"] == "auto"
-    names = sorted(p.name for p in store.glob("*" + traced.SUFFIX))
+    names = sorted(p.name for p in store.glob("*" + programs.SUFFIX))
     assert len(names) - len(before) == len(made) >= 9  # each compiled program is stored
     # the coarse multi-start solve, the full solve and the standard errors' pass among them
-    assert {"_coarse_solve", "_lm_solve", "_sandwich_terms"} <= {traced.program(f)[0].__qualname__ for f in made}
+    assert {"_coarse_solve", "_lm_solve", "_sandwich_terms"} <= {programs.program(f)[0].__qualname__ for f in made}
 
     def no_tracing(fn, args, options):
-        raise AssertionError(f"{traced.program(fn)[0].__qualname__} was traced although it is stored")
+        raise AssertionError(f"{programs.program(fn)[0].__qualname__} was traced although it is stored")
 
     monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())  # a new process's empty memory
-    traced.forget()
-    monkeypatch.setattr(traced, "compile_flat", no_tracing)
+    programs.forget()
+    monkeypatch.setattr(programs, "compile_flat", no_tracing)
     with Compiles() as c:
         second = fit(m, SPEC)
     assert (c.events, c.traces) == ([], [])  # no compile, no cache load, no trace: executables from the store
     assert _numbers(second) == _numbers(first)
-    assert sorted(p.name for p in store.glob("*" + traced.SUFFIX)) == names  # nothing new stored
+    assert sorted(p.name for p in store.glob("*" + programs.SUFFIX)) == names  # nothing new stored
 
 
 @pytest.mark.slow(seconds=5)
 def test_a_damaged_entry_is_a_miss_and_is_replaced(store):
     m = synthetic.scattered_measurement(SPEC, P, n=1500, noise=0.03, seed=12)
     first = fit(m, SPEC)
-    entries = sorted(store.glob("*" + traced.SUFFIX))
+    entries = sorted(store.glob("*" + programs.SUFFIX))
     for i, p in enumerate(entries):
         p.write_bytes(b"" if i % 2 else b"\x80\x04 not a pickle")
     solvers._COMPILED.clear()
-    traced.forget()
+    programs.forget()
     second = fit(m, SPEC)
     assert _numbers(second) == _numbers(first)
     assert all(p.stat().st_size > 1000 for p in entries)  # each was traced again and rewritten
@@ -89,42 +91,42 @@ def test_the_key_changes_with_everything_the_trace_depends_on():
     prob, u = _problem()
     site = ("lm", solvers.SolverOptions())
     fn = solvers._cost
-    base = traced.key(site, fn, (prob, u))
+    base = programs.key(site, fn, (prob, u))
     assert base is not None
     # other data of the same shape: the same program
     other, u2 = _problem(seed=14)
-    assert traced.key(site, fn, (other, u2)) == base
+    assert programs.key(site, fn, (other, u2)) == base
     # anything that changes the traced program changes the key
     changed = {
-        "solver options": traced.key(("lm", solvers.SolverOptions(max_iter=7)), fn, (prob, u)),
-        "call site": traced.key(("coarse", solvers.SolverOptions()), fn, (prob, u)),
-        "function": traced.key(site, solvers._sandwich_terms, (prob, u)),
-        "model": traced.key(site, fn, _problem("lambert+beckmann*fresnel")),
-        "loss": traced.key(site, fn, _problem(loss="log")),
-        "a loss of fitter's own outside the registry": traced.key(site, fn, _problem(loss=RADIANCE)),
-        "fixed value": traced.key(site, fn, _problem(fix={"alpha": 0.3})),
-        "another fixed value": traced.key(site, fn, _problem(fix={"alpha": 0.31})),
-        "robust loss": traced.key(site, fn, (dataclasses.replace(prob, robust="huber"), u)),
-        "sample bucket": traced.key(site, fn, _problem(n=40000)),
-        "parameter vector": traced.key(site, fn, (prob, jnp.concatenate([u, u]))),
+        "solver options": programs.key(("lm", solvers.SolverOptions(max_iter=7)), fn, (prob, u)),
+        "call site": programs.key(("coarse", solvers.SolverOptions()), fn, (prob, u)),
+        "function": programs.key(site, solvers._sandwich_terms, (prob, u)),
+        "model": programs.key(site, fn, _problem("lambert+beckmann*fresnel")),
+        "loss": programs.key(site, fn, _problem(loss="log")),
+        "a loss of fitter's own outside the registry": programs.key(site, fn, _problem(loss=RADIANCE)),
+        "fixed value": programs.key(site, fn, _problem(fix={"alpha": 0.3})),
+        "another fixed value": programs.key(site, fn, _problem(fix={"alpha": 0.31})),
+        "robust loss": programs.key(site, fn, (dataclasses.replace(prob, robust="huber"), u)),
+        "sample bucket": programs.key(site, fn, _problem(n=40000)),
+        "parameter vector": programs.key(site, fn, (prob, jnp.concatenate([u, u]))),
         "compile options": _with_options({"xla_cpu_use_fusion_emitters": True},
-                                         lambda: traced.key(("coarse", solvers.SolverOptions()), fn, (prob, u))),
+                                         lambda: programs.key(("coarse", solvers.SolverOptions()), fn, (prob, u))),
     }
     assert None not in changed.values()
     assert len(set(changed.values()) | {base}) == len(changed) + 1, changed
 
 
 def _with_options(quick, fn):
-    saved = traced.QUICK_OPTIONS
-    traced.QUICK_OPTIONS = quick
+    saved = programs.QUICK_OPTIONS
+    programs.QUICK_OPTIONS = quick
     try:
         return fn()
     finally:
-        traced.QUICK_OPTIONS = saved
+        programs.QUICK_OPTIONS = saved
 
 
 def test_quick_compile_options_change_no_result():
-    """The fit path's programs compiled with the quick options (:data:`fitter.traced.QUICK_OPTIONS`)
+    """The fit path's programs compiled with the quick options (:data:`fitter.runtime.programs.QUICK_OPTIONS`)
     and with XLA's defaults compute the same thing: the options choose how XLA emits code.  On the
     fit's own problems, for two models: a pass's normal equations and the standard errors' terms
     agree to rounding (a few units in the last place: the emitters may order a sum differently), and
@@ -137,16 +139,16 @@ def test_quick_compile_options_change_no_result():
     for spec, loss in ((SPEC, "ngan"), ("lambert+beckmann*fresnel", "log")):
         prob, u = _problem(spec, loss, n=5000)
         us = jnp.stack([u, u + 0.3, u - 0.2])
-        programs = {"normal equations": (lambda p, x: p.normal_equations(x), (prob, u)),
-                    "sandwich": (solvers._sandwich_terms, (prob, u)),
-                    "coarse": (coarse, (prob, us))}
+        sites = {"normal equations": (lambda p, x: p.normal_equations(x), (prob, u)),
+                 "sandwich": (solvers._sandwich_terms, (prob, u)),
+                 "coarse": (coarse, (prob, us))}
         got = {}
-        for name, (fn, args) in programs.items():
+        for name, (fn, args) in sites.items():
             leaves, tree = jax.tree_util.tree_flatten(args)
             lowered = jax.jit(lambda *xs, fn=fn, tree=tree: jax.tree_util.tree_leaves(
                 fn(*jax.tree_util.tree_unflatten(tree, xs)))).lower(*leaves)
             got[name] = [[np.asarray(x) for x in lowered.compile(opts)(*leaves)]
-                         for opts in (traced.STORE_OPTIONS, traced.compile_options(("coarse",)))]
+                         for opts in (programs.STORE_OPTIONS, programs.compile_options(("coarse",)))]
         for name in ("normal equations", "sandwich"):
             for a, b in zip(*got[name], strict=True):
                 np.testing.assert_allclose(b, a, rtol=0, atol=1e-14 * float(np.max(np.abs(a))), err_msg=f"{spec} {name}")
@@ -155,23 +157,23 @@ def test_quick_compile_options_change_no_result():
         np.testing.assert_allclose(c_q, c_d, rtol=1e-9)
         np.testing.assert_allclose(u_q, u_d, rtol=0, atol=1e-6)
     if jax.default_backend() == "cpu":
-        assert traced.compile_options(("coarse",)) != traced.compile_options(("lm",))  # the test compared something
+        assert programs.compile_options(("coarse",)) != programs.compile_options(("lm",))  # the test compared something
 
 
 def test_an_option_the_jaxlib_does_not_know_falls_back_to_its_defaults(store, monkeypatch):
     """An older jaxlib without the quick option still compiles every program (with its defaults)
     and computes the same values."""
-    monkeypatch.setattr(traced, "QUICK_OPTIONS", {"xla_cpu_no_such_option_in_any_jaxlib": True})
+    monkeypatch.setattr(programs, "QUICK_OPTIONS", {"xla_cpu_no_such_option_in_any_jaxlib": True})
     prob, u = _problem()
     assert np.isfinite(float(solvers.cost_jit(prob, np.asarray(u))))  # a stored program, compiled anyway
-    assert list(store.glob("*" + traced.SUFFIX))
+    assert list(store.glob("*" + programs.SUFFIX))
 
 
 def test_code_from_outside_fitter_is_never_stored():
     prob, u = _problem()
     mine = dataclasses.replace(LOSSES["l2"], transform=lambda rho, c: rho * 2.0)  # same name, other code
-    assert traced.key(("cost",), solvers._cost, (dataclasses.replace(prob, loss=mine), u)) is None
-    assert traced.key(("cost",), solvers._cost, (prob, u, "a string")) is None
+    assert programs.key(("cost",), solvers._cost, (dataclasses.replace(prob, loss=mine), u)) is None
+    assert programs.key(("cost",), solvers._cost, (prob, u, "a string")) is None
 
 
 def test_a_program_that_cannot_be_stored_is_traced_once_per_process(store, monkeypatch):
@@ -182,12 +184,12 @@ def test_a_program_that_cannot_be_stored_is_traced_once_per_process(store, monke
     def with_callback(p, x):
         return jax.pure_callback(lambda a: np.asarray(a) * 2.0, jax.ShapeDtypeStruct(x.shape, x.dtype), x)
 
-    stored = set(store.glob("*" + traced.SUFFIX))  # building the problem stored its small programs
+    stored = set(store.glob("*" + programs.SUFFIX))  # building the problem stored its small programs
     out, _, _ = solvers.compiled_call(("callback",), with_callback, prob, u)
     np.testing.assert_array_equal(np.asarray(out), 2.0 * np.asarray(u))
-    assert list(store.glob("*" + traced.REFUSED)) and set(store.glob("*" + traced.SUFFIX)) == stored
+    assert list(store.glob("*" + programs.REFUSED)) and set(store.glob("*" + programs.SUFFIX)) == stored
     monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())
-    monkeypatch.setattr(traced, "compile_flat", lambda fn, args, options: pytest.fail("store tried again"))
+    monkeypatch.setattr(programs, "compile_flat", lambda fn, args, options: pytest.fail("store tried again"))
     out, _, _ = solvers.compiled_call(("callback",), with_callback, prob, u)
     np.testing.assert_array_equal(np.asarray(out), 2.0 * np.asarray(u))
 
@@ -201,12 +203,12 @@ def test_the_code_digest_changes_with_any_source_file(tmp_path):
     pkg = Path(fitter.__file__).parent
     shutil.copytree(pkg, tmp_path / "fitter", ignore=shutil.ignore_patterns("__pycache__"))
     copy = tmp_path / "fitter"
-    assert traced.digest(copy) == traced.digest(pkg) == traced.code_digest()
+    assert programs.digest(copy) == programs.digest(pkg) == programs.code_digest()
     lobes = copy / "models" / "lobes.py"
     lobes.write_text(lobes.read_text() + "\n# an edit in place\n")
-    edited = traced.digest(copy)
+    edited = programs.digest(copy)
     (copy / "models" / "new_lobe.py").write_text("")
-    assert len({traced.code_digest(), edited, traced.digest(copy)}) == 3
+    assert len({programs.code_digest(), edited, programs.digest(copy)}) == 3
 
 
 def test_the_key_names_the_host_cpu(monkeypatch):
@@ -214,20 +216,20 @@ def test_the_key_names_the_host_cpu(monkeypatch):
     home directory) must never hand it to a CPU with other instruction-set flags."""
     prob, u = _problem()
     site, fn = ("cost",), solvers._cost
-    here = traced.key(site, fn, (prob, u))
-    monkeypatch.setattr(traced, "host_cpu", lambda: "another cpu")
-    assert traced.key(site, fn, (prob, u)) not in (None, here)
+    here = programs.key(site, fn, (prob, u))
+    monkeypatch.setattr(programs, "host_cpu", lambda: "another cpu")
+    assert programs.key(site, fn, (prob, u)) not in (None, here)
 
 
 _LAPACK_CHILD = """
 import sys
 import jax, jax.numpy as jnp, numpy as np
 jax.config.update("jax_enable_x64", True)
-from fitter import traced
+from fitter.runtime import programs
 from pathlib import Path
-traced.folder = lambda: Path(sys.argv[1])
+programs.folder = lambda: Path(sys.argv[1])
 
-@traced.jit
+@programs.jit
 def solve(m, b):  # LAPACK custom calls (potrf, trsm) in the executable
     return jax.scipy.linalg.solve(m, b, assume_a="pos")
 
@@ -246,27 +248,27 @@ def test_an_executable_calling_lapack_runs_in_a_process_that_lowered_nothing(tmp
     runs = [subprocess.run([sys.executable, "-c", _LAPACK_CHILD, str(tmp_path)], capture_output=True, text=True,
                            timeout=300) for _ in range(2)]  # the first stores, the second only loads
     assert [r.returncode for r in runs] == [0, 0], runs[-1].stderr[-2000:]
-    assert len(list(tmp_path.glob("*" + traced.SUFFIX))) == 1
+    assert len(list(tmp_path.glob("*" + programs.SUFFIX))) == 1
     want = np.linalg.solve([[4.0, 1.0], [1.0, 3.0]], [1.0, 2.0])
     for r in runs:
         np.testing.assert_allclose(eval(r.stdout.strip()), want, rtol=1e-14)
 
 
 def test_stored_jit_under_a_trace_and_with_an_undescribed_static_is_plain_jit(store):
-    @traced.jit(static_argnums=0)
+    @programs.jit(static_argnums=0)
     def scaled(k, x):
         return k.factor * x if hasattr(k, "factor") else k * x
 
     x = np.arange(3.0)
     np.testing.assert_array_equal(np.asarray(scaled(2.0, x)), 2.0 * x)
-    assert len(list(store.glob("*" + traced.SUFFIX))) == 1  # a float static: described, stored
+    assert len(list(store.glob("*" + programs.SUFFIX))) == 1  # a float static: described, stored
     np.testing.assert_array_equal(np.asarray(jax.jit(lambda y: scaled(3.0, y))(x)), 3.0 * x)  # under a trace
 
     class Factor:  # no trace_key: kept in memory only
         factor = 4.0
 
     np.testing.assert_array_equal(np.asarray(scaled(Factor(), x)), 4.0 * x)
-    assert len(list(store.glob("*" + traced.SUFFIX))) == 1
+    assert len(list(store.glob("*" + programs.SUFFIX))) == 1
 
 
 _JAX_CACHE_CHILD = """
@@ -274,22 +276,22 @@ import sys
 from pathlib import Path
 import jax, numpy as np
 jax.config.update("jax_enable_x64", True)
-from fitter import cache, traced
+from fitter.runtime import cache, programs
 cache.enable()  # FITTER_CACHE_DIR: JAX's cache, shared by the three processes
-traced.folder = lambda: Path(sys.argv[2])
+programs.folder = lambda: Path(sys.argv[2])
 hits = []
 jax.monitoring.register_event_listener(lambda e, **k: hits.append(e) if e.endswith("cache_hits") else None)
 if sys.argv[1] == "old":  # an older fitter: the ordinary compile, written to JAX's cache too
-    traced._compile_fresh = lambda lowered, options: (lowered.compile(), True)
+    programs._compile_fresh = lambda lowered, options: (lowered.compile(), True)
 
-@traced.jit
+@programs.jit
 def shifted(x):
     return jax.numpy.exp(x) * 3.0 - x / 7.0
 
 x = np.linspace(0.0, 1.0, 37)
 print(repr(np.asarray(shifted(x)).tolist()), len(hits))
 if sys.argv[1] == "old":
-    for p in Path(sys.argv[2]).glob("*" + traced.SUFFIX):
+    for p in Path(sys.argv[2]).glob("*" + programs.SUFFIX):
         p.unlink()  # its store is gone (evicted, cleared), JAX's cache keeps the program
 """
 
@@ -309,9 +311,9 @@ def test_a_program_in_jax_cache_is_compiled_afresh_for_the_store(tmp_path):
                                    capture_output=True, text=True, timeout=300))
         assert runs[-1].returncode == 0, runs[-1].stderr[-2000:]
         if mode == "old":
-            assert list((tmp_path / "xla").rglob("*-cache")) and not list((tmp_path / "store").glob("*" + traced.SUFFIX))
+            assert list((tmp_path / "xla").rglob("*-cache")) and not list((tmp_path / "store").glob("*" + programs.SUFFIX))
     assert runs[1].stdout.split()[-1] == "0"  # the store's compile: no JAX cache hit
-    assert len(list((tmp_path / "store").glob("*" + traced.SUFFIX))) == 1
+    assert len(list((tmp_path / "store").glob("*" + programs.SUFFIX))) == 1
     x = np.linspace(0.0, 1.0, 37)
     for r in runs:
         np.testing.assert_allclose(eval(r.stdout.rsplit(" ", 1)[0]), np.exp(x) * 3.0 - x / 7.0, rtol=1e-15)
@@ -320,30 +322,30 @@ def test_a_program_in_jax_cache_is_compiled_afresh_for_the_store(tmp_path):
 def test_an_executable_from_jax_cache_is_used_but_not_stored(store, monkeypatch):
     """The safety net under that: should JAX's cache answer the store's compile after all, the
     executable is used, not stored, and the program not marked as unstorable."""
-    from fitter import cache
+    from fitter.runtime import cache
 
     assert cache.enable() is not None  # the run's JAX cache (conftest)
 
-    @traced.jit
+    @programs.jit
     def shifted(x):
         return jax.numpy.exp(x) * 3.0 - x / 7.0
 
     x = np.linspace(0.0, 1.0, 37)
     want = np.exp(x) * 3.0 - x / 7.0
-    monkeypatch.setattr(traced, "STORE_OPTIONS", {})  # the store's compile under the ordinary key
-    monkeypatch.setattr(traced, "QUICK_OPTIONS", {})
-    writing = traced._compile_fresh
-    monkeypatch.setattr(traced, "_compile_fresh", lambda lowered, options: (lowered.compile(), True))  # writes JAX's cache
+    monkeypatch.setattr(programs, "STORE_OPTIONS", {})  # the store's compile under the ordinary key
+    monkeypatch.setattr(programs, "QUICK_OPTIONS", {})
+    writing = programs._compile_fresh
+    monkeypatch.setattr(programs, "_compile_fresh", lambda lowered, options: (lowered.compile(), True))  # writes JAX's cache
     np.testing.assert_allclose(np.asarray(shifted(x)), want, rtol=1e-15)
-    for p in store.glob("*" + traced.SUFFIX):
+    for p in store.glob("*" + programs.SUFFIX):
         p.unlink()
-    traced.forget()
-    monkeypatch.setattr(traced, "_compile_fresh", writing)
+    programs.forget()
+    monkeypatch.setattr(programs, "_compile_fresh", writing)
     with Compiles() as c:
         got = np.asarray(shifted(x))
     assert "/jax/compilation_cache/cache_hits" in c.events  # it did come from JAX's cache
     np.testing.assert_allclose(got, want, rtol=1e-15)
-    assert not list(store.glob("*" + traced.SUFFIX)) and not list(store.glob("*" + traced.REFUSED))
+    assert not list(store.glob("*" + programs.SUFFIX)) and not list(store.glob("*" + programs.REFUSED))
 
 
 def test_code_from_outside_fitter_is_keyed_by_its_bytecode():
@@ -358,7 +360,7 @@ def test_code_from_outside_fitter_is_keyed_by_its_bytecode():
         return x * 3.0
 
     b.__qualname__ = a.__qualname__
-    assert traced.key(("x",), a, (prob, u)) != traced.key(("x",), b, (prob, u))
+    assert programs.key(("x",), a, (prob, u)) != programs.key(("x",), b, (prob, u))
 
 
 def test_a_functions_key_is_the_same_for_the_same_code_in_another_process():
@@ -374,9 +376,9 @@ def test_a_functions_key_is_the_same_for_the_same_code_in_another_process():
 
     one, two, other = make(2.0), make(2.0), make(3.0)
     assert one.__code__ is not two.__code__ and repr(one.__code__.co_consts) != repr(two.__code__.co_consts)
-    assert traced.bytecode(one.__code__) == traced.bytecode(two.__code__) != traced.bytecode(other.__code__)
+    assert programs.bytecode(one.__code__) == programs.bytecode(two.__code__) != programs.bytecode(other.__code__)
     prob, u = _problem()
-    assert traced.key(("x",), one, (prob, u)) == traced.key(("x",), two, (prob, u)) != traced.key(("x",), other, (prob, u))
+    assert programs.key(("x",), one, (prob, u)) == programs.key(("x",), two, (prob, u)) != programs.key(("x",), other, (prob, u))
 
 
 def test_a_jaxopt_solve_stops_at_its_own_tolerance_after_another_problem_of_the_same_shapes(store):
@@ -402,27 +404,27 @@ def test_a_program_that_closes_over_values_is_refused_and_static_values_are_keye
     def closure(p, x):
         return p.cost(x) * g
 
-    assert traced.key(("x",), closure, (prob, u)) is None  # never stored
+    assert programs.key(("x",), closure, (prob, u)) is None  # never stored
     with pytest.raises(TypeError, match="closes over values"):
         solvers.compiled_call(("x",), closure, prob, u)
-    one = traced.key(("x",), functools.partial(solvers._lm_solve, solvers.SolverOptions()), (prob, u))
-    two = traced.key(("x",), functools.partial(solvers._lm_solve, solvers.SolverOptions(gtol=1e-6)), (prob, u))
+    one = programs.key(("x",), functools.partial(solvers._lm_solve, solvers.SolverOptions()), (prob, u))
+    two = programs.key(("x",), functools.partial(solvers._lm_solve, solvers.SolverOptions(gtol=1e-6)), (prob, u))
     assert None not in (one, two) and one != two
 
 
 def test_a_traced_librarys_version_change_misses_the_store(monkeypatch):
     """optimistix's code is in the stored programs: another version of it (or of equinox, lineax,
     jaxopt, jaxtyping) means another release folder and other keys, so nothing stored is reused."""
-    from fitter import cache
+    from fitter.runtime import cache
 
     prob, u = _problem()
     site = ("lm", solvers.SolverOptions())
-    before_key, before_folder = traced.key(site, solvers._cost, (prob, u)), cache.version_key()
+    before_key, before_folder = programs.key(site, solvers._cost, (prob, u)), cache.version_key()
     versions = dict(cache.library_versions())
     for name in cache.TRACED_LIBRARIES:
         changed = tuple((n, v + ".post1" if n == name else v) for n, v in versions.items())
         monkeypatch.setattr(cache, "library_versions", lambda changed=changed: changed)
         assert cache.version_key() != before_folder, name
-        assert traced.key(site, solvers._cost, (prob, u)) != before_key, name
+        assert programs.key(site, solvers._cost, (prob, u)) != before_key, name
     monkeypatch.undo()
-    assert traced.key(site, solvers._cost, (prob, u)) == before_key
+    assert programs.key(site, solvers._cost, (prob, u)) == before_key

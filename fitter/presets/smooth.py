@@ -20,11 +20,11 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from .._version import __version__
-from ..atomic import write_text
 from ..fit.result import dumps_strict
-from ..naming import confined
-from ..registry import Registry
-from ._common import comment_safe, fmt, identifier
+from ..runtime.atomic import write_text
+from ..runtime.naming import confined
+from ..runtime.registry import Registry
+from ._text import comment_safe, fmt, identifier
 
 IOR_PRESETS: Registry = Registry("ior preset format")
 

@@ -1,13 +1,13 @@
 """Modules a run will need after its fit, imported on a thread while the fit computes.
 
 A fit spends most of its time in XLA programs, which release the interpreter lock and leave the
-second core mostly idle; the report's plotting stack (matplotlib alone takes 0.5-0.75 s to
-import on the 2-core development machine), the posterior's emcee and the preset writers can be
-imported then instead of after it.
+second core mostly idle; the report's plotting stack (matplotlib's import alone is a sizeable
+part of a report), the posterior's emcee and the preset writers can be imported then instead of
+after it.
 
 :func:`start` makes the thread, which waits for :func:`go`: the fit calls it where its long
-compiled solves begin, since the thread's imports would only slow the NumPy work before them (a
-gold fit's initial guess took 1.5 s instead of 0.4 s with the imports beside it). :func:`wait`,
+compiled solves begin, since the thread's imports would only slow the NumPy work before them,
+which holds the interpreter lock. :func:`wait`,
 called before the first of those modules is used, lets the thread go and joins it, so the main
 thread never imports a module the thread is still importing. An import that fails on the thread
 is ignored: the main thread's own import of the module raises the error where it always did.

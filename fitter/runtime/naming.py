@@ -4,7 +4,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from .errors import FitterError
+from ..errors import FitterError
 
 _BAD = re.compile(r"[^A-Za-z0-9._-]+")
 _IDENT = re.compile(r"[^A-Za-z0-9_]+")

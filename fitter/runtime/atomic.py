@@ -21,7 +21,7 @@ def atomic_path(path, suffix: str = ""):
     """
     path = Path(path)
     if path.is_dir():
-        from .errors import FitterError
+        from ..errors import FitterError
 
         raise FitterError(f"{path} is a folder: give the name of a file to write")
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,7 +1,7 @@
 """Leaving a process without the interpreter's teardown, once its work and exit handlers are done.
 
-The teardown frees every array and XLA's client one by one and writes nothing: 0.27 s of a 5.5 s
-``brdf-fit fit``, 0.9 s of a batch worker that fitted and reported.  ``brdf-fit`` (:func:`fitter.cli.run`)
+The teardown frees every array and XLA's client one by one and writes nothing, which a user
+waits for at the end of every command.  ``brdf-fit`` (:func:`fitter.cli.run`)
 and the batch's pool workers (:func:`fitter.batch.runner._init_worker`) skip it; a process with
 other threads still running exits the normal way, so that they finish.
 """

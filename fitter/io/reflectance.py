@@ -25,7 +25,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..measurement import Measurement, Meta
-from ._common import is_number, sniff_separator
+from ._parsing import is_number, sniff_separator
 from ._registry import Format, register
 
 _RCOL = re.compile(r"^R\s*(\d+(?:\.\d+)?)\s*nm$", re.I)

@@ -4,7 +4,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Generic, TypeVar
 
-from .errors import UnknownNameError
+from ..errors import UnknownNameError
 
 T = TypeVar("T")
 
