@@ -43,28 +43,25 @@ def conventions(model: Model, colour_space) -> dict:
                        "Kd*Cdiff = pi*rho_d = kd, Kph*Cph*g = pi*rho_spec*cos(theta_i)",
         "colour_space": colour_space or "n/a (spectral or single channel)",
         "colour_encoding": "linear (never gamma-encoded)",
-        "roughness": "alpha is the GGX/Beckmann width directly (Mitsuba alpha; MaterialX conductor_bsdf "
-                     "roughness); seed rough: exponent = 2.83/rough",
         "reciprocal": model.reciprocal,
         **_term_conventions(model),
     }
 
 
 def _term_conventions(model: Model) -> dict:
-    """Statements that hold for this model's own terms only (no GGX shadowing in a Phong fit)."""
-    out = {}
-    dists = sorted({t.lobe.name for t in model.terms if t.lobe.name in ("ggx", "beckmann")})
-    if dists:
-        out["shadowing"] = "separable Smith G = G1(wi) G1(wo): " + "; ".join(
-            {"ggx": "GGX exact", "beckmann": "Beckmann by Walter's rational approximation"}[d] for d in dists)
+    """Statements that hold for this model's own terms only (no GGX shadowing in a Phong fit):
+    each lobe's own (:attr:`Lobe.conventions`) and each Fresnel term's."""
+    out: dict[str, str] = {}
+    for t in sorted(model.terms, key=lambda t: t.lobe.name):
+        for key, text in t.lobe.conventions.items():
+            if text not in out.get(key, ""):
+                out[key] = f"{out[key]}; {text}" if key in out else text
     fres = sorted({t.fresnel.name for t in model.terms if t.fresnel is not None})
     text = {"fresnel": "exact unpolarised for eta + i k at wi.H (seed fresnel_kr)",
             "dielectric": "exact unpolarised for a real index eta (k = 0) at wi.H",
             "schlick": "Schlick's approximation R0 + (1 - R0)(1 - wi.H)^5"}
     if fres:
         out["fresnel"] = "; ".join(text[f] for f in fres)
-    if not any(t.lobe.name in ("ggx", "beckmann") for t in model.terms):
-        out.pop("roughness", None)
     return out
 
 

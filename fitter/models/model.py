@@ -2,7 +2,7 @@
 
 Grammar: terms joined by ``+``; a term is a lobe name optionally followed by ``*`` and a Fresnel
 term name.  Lobes: ``lambert``, ``phong``, ``phong-modified``, ``blinn-phong``,
-``blinn-phong-normalized``, ``ggx``, ``beckmann``.  Fresnel terms: ``fresnel`` (complex eta + i k),
+``blinn-phong-normalized``, ``ggx``, ``beckmann``, ``ward``.  Fresnel terms: ``fresnel`` (complex eta + i k),
 ``dielectric`` (eta, k = 0), ``schlick`` (r0).  ``lambert`` appears at most once and takes no
 Fresnel term.
 

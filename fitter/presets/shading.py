@@ -146,26 +146,10 @@ def shader_params(f: Fitted) -> list[ShaderParam]:
 def _helpers_needed(f: Fitted) -> list[str]:
     need = []
     for t in f.model.terms:
-        if t.lobe.name in ("ggx", "beckmann"):
-            need += [f"d_{t.lobe.name}", f"g1_{t.lobe.name}"]
+        need += t.lobe.helpers
         if t.fresnel is not None:
             need.append("schlick" if t.fresnel.name == "schlick" else "fresnel")
     return list(dict.fromkeys(need))
-
-
-def _scalar_lobe(t, P) -> str:
-    """The lobe's value without ks, as a scalar expression; P(name) gives a parameter's expression."""
-    n = t.lobe.name
-    if n == "phong":
-        return f"pow(max(vr, 0.0), {P('exponent')}) / ci"
-    if n == "phong-modified":
-        return f"({P('exponent')} + 2.0) / (2.0 * PI) * pow(max(vr, 0.0), {P('exponent')})"
-    if n == "blinn-phong":
-        return f"pow(max(nh, 0.0), 2.83 / max({P('rough')}, 1e-4)) / ci"
-    if n == "blinn-phong-normalized":
-        return f"({P('exponent')} + 8.0) / (8.0 * PI) * pow(max(nh, 0.0), {P('exponent')})"
-    a = P("alpha")
-    return (f"fitter_d_{n}(nh, {a}) * fitter_g1_{n}(ci, {a}) * fitter_g1_{n}(co, {a}) / (4.0 * ci * co)")
 
 
 def rho_function(f: Fitted, d: Dialect) -> str:
@@ -180,16 +164,16 @@ def rho_function(f: Fitted, d: Dialect) -> str:
     for t in f.model.terms:
         ident = lambda name, t=t: (t.prefix + name).replace(".", "_")  # noqa: E731
         if not t.lobe.specular:
-            body.append(("add", "rho", f"{ident('kd')} / PI"))
+            body.append(("add", "rho", f"{ident('kd')} * {t.lobe.shader(ident)}"))
             continue
         width = t.lobe.shape
         assert width is not None  # every specular lobe has a width
         if kinds[t.prefix + width] == "color":  # untied: the lobe per channel
-            lobe = d.make_color(*(_scalar_lobe(t, lambda nm, i=i, ident=ident, width=width:
-                                               d.comp(ident(nm), i) if nm == width else ident(nm))
+            lobe = d.make_color(*(t.lobe.shader(lambda nm, i=i, ident=ident, width=width:
+                                                d.comp(ident(nm), i) if nm == width else ident(nm))
                                   for i in range(3)))
         else:
-            lobe = f"({_scalar_lobe(t, ident)})"
+            lobe = f"({t.lobe.shader(ident)})"
         term = f"{ident('ks')} * {lobe}"
         if t.fresnel is not None:
             if t.fresnel.name == "schlick":
