@@ -38,6 +38,7 @@ def test_reprs_are_short_and_the_html_view_escapes():
     assert page.count("<tr>") == 1 + rows and rows > len(r.parameters)
 
 
+@pytest.mark.slow(seconds=6)
 def test_result_eval_is_the_fitted_model_with_its_untied_widths_after_a_reload():
     """Each channel's data made by a one-channel model of its own width (no untie machinery); the
     fit unties alpha, and its result, and the result read back from JSON, evaluate as the data."""
@@ -122,6 +123,7 @@ def test_the_fit_records_the_files_own_hash(tmp_path):
     assert d["data"]["file_sha256"] == hashlib.sha256(src.read_bytes()).hexdigest()
 
 
+@pytest.mark.slow(seconds=11)
 def test_the_terminal_says_how_faithful_each_preset_is(tmp_path, capsys):
     """An exact GGX conductor fit: the Mitsuba closure is exact, the classic Phong shader is an
     approximation, and the error printed is the one the preset files carry."""

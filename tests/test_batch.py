@@ -302,6 +302,7 @@ def test_globs_are_bounded_in_files_and_time(tmp_path, monkeypatch):
         schema.expand(tmp_path, "**/*.csv")
 
 
+@pytest.mark.slow(seconds=7)
 def test_a_second_run_on_a_locked_folder_is_refused_and_touches_nothing(tmp_path):
     from fitter.batch.runner import folder_lock
 

@@ -152,6 +152,7 @@ def test_fix_init_untie_and_bound_warnings():
         fit(m, spec, fix={"kd": 3.0})
 
 
+@pytest.mark.slow(seconds=5)
 def test_result_json_round_trip_and_report():
     spec = "lambert+blinn-phong*fresnel"
     m = scattered_measurement(spec, truth_of(spec), n=1500, noise=0.01, seed=1)
@@ -430,6 +431,7 @@ def test_each_coarse_start_is_solved_as_if_alone(monkeypatch):
     assert len(set(np.asarray(it).tolist())) > 1, "the starts took equal passes: nothing was compared"
 
 
+@pytest.mark.slow(seconds=16)
 def test_a_restart_from_a_real_bound_is_screened_out_on_the_subsample(monkeypatch):
     """Where a parameter sits at a bound that is the optimum (no diffuse in the data: kd at 0), the
     full-data restart from released bounds is tried on the coarse subsample first and skipped:

@@ -398,6 +398,7 @@ def _same_fit(a, b, rtol=1e-9):
         np.testing.assert_allclose(a.parameters[n].value, b.parameters[n].value, rtol=rtol, err_msg=n)
 
 
+@pytest.mark.slow(seconds=10)
 def test_weights_are_relative_however_small_or_large(metal):
     import dataclasses
 
@@ -419,6 +420,7 @@ def _angle_table(path: Path, m, shift: float) -> Path:
     return path
 
 
+@pytest.mark.slow(seconds=5)
 def test_azimuths_a_turn_apart_give_the_same_fit(tmp_path, metal):
     from fitter.io import load
 

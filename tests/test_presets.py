@@ -157,6 +157,7 @@ def test_mitsuba_xml_matches_a_microfacet_fit(tmp_path):
     assert "approximation error: relative RMS of pi*rho*cos(theta_i) over the hemisphere = 0" in path.read_text()
 
 
+@pytest.mark.slow(seconds=5)
 def test_mitsuba_xml_states_the_error_of_an_approximated_fit(tmp_path):
     f = fit_of(NORMALISED).fitted()
     (path,) = export(f.result, "mitsuba", tmp_path, "plastic")

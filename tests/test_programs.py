@@ -41,6 +41,7 @@ def _numbers(r):
             r.statistics, r.metrics, r.noise, r.correlation)
 
 
+@pytest.mark.slow(seconds=8)
 def test_a_stored_program_is_loaded_not_traced_and_gives_the_same_numbers(store, monkeypatch):
     m = dataclasses.replace(synthetic.scattered_measurement(SPEC, P, n=3000, noise=0.03, seed=11), sigma=None)
     made = []  # what the fit compiles (the synthetic data's model values are stored already)
@@ -125,6 +126,7 @@ def _with_options(quick, fn):
         programs.QUICK_OPTIONS = saved
 
 
+@pytest.mark.slow(seconds=27)
 def test_quick_compile_options_change_no_result():
     """The fit path's programs compiled with the quick options (:data:`fitter.runtime.programs.QUICK_OPTIONS`)
     and with XLA's defaults compute the same thing: the options choose how XLA emits code.  On the
@@ -381,6 +383,7 @@ def test_a_functions_key_is_the_same_for_the_same_code_in_another_process():
     assert programs.key(("x",), one, (prob, u)) == programs.key(("x",), two, (prob, u)) != programs.key(("x",), other, (prob, u))
 
 
+@pytest.mark.slow(seconds=13)
 def test_a_jaxopt_solve_stops_at_its_own_tolerance_after_another_problem_of_the_same_shapes(store):
     """jaxopt's tolerance is scaled by each problem's cost: a solve of data 1e6 times larger, of the
     same shapes, run first, must not lend the next solve its (1e12 times looser) tolerance."""

@@ -63,6 +63,7 @@ def _planted_chain(path: Path, marker: Path, walkers=16, ndim=14):
     return path
 
 
+@pytest.mark.slow(seconds=5)
 def test_a_planted_chain_file_runs_no_code_and_is_refused(tmp_path, small_fit):
     m, r = small_fit
     marker = tmp_path / "pwned"
@@ -78,6 +79,7 @@ def test_a_planted_chain_file_runs_no_code_and_is_refused(tmp_path, small_fit):
     assert chain.read_bytes()[:2] == b"PK"  # the refused file is left as it was, not overwritten
 
 
+@pytest.mark.slow(seconds=8)
 def test_chain_files_hold_plain_arrays_and_resume_exactly(tmp_path, small_fit):
     m, r = small_fit
     path = tmp_path / "c.chain.npz"
@@ -257,6 +259,7 @@ def test_comment_safe_leaves_nothing_that_ends_a_comment(text):
     assert all(32 <= ord(c) < 127 for c in s)
 
 
+@pytest.mark.slow(seconds=7)
 def test_ior_presets_parse_for_hostile_names(tmp_path):
     from fitter.io.optical import OpticalConstants, _Block
     from fitter.ior import reduce_optical_constants

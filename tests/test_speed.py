@@ -88,6 +88,7 @@ def test_padding_changes_no_result(monkeypatch):
     assert padded.objective == base.objective and padded.correlation == base.correlation
 
 
+@pytest.mark.slow(seconds=15)
 def test_a_cos_d_table_changes_no_result():
     """A MERL table's rows share few values of cos_d, so its features keep a table of them and
     every Fresnel factor is gathered from it; the cost, the normal equations, the sandwich's
@@ -204,6 +205,7 @@ def test_the_callers_own_jax_cache_is_respected(tmp_path):
     assert r.stdout.split() == ["None", str(tmp_path / "mine")]
 
 
+@pytest.mark.slow(seconds=13)
 def test_the_full_solves_programs_are_compiled_ahead_and_change_nothing(monkeypatch):
     """A fit whose full solve will run (more samples than the coarse subsample) makes that solve's
     LM and sandwich programs on a thread while the coarse solve runs, and the coarse solve's on
@@ -247,6 +249,7 @@ def test_the_full_solves_programs_are_compiled_ahead_and_change_nothing(monkeypa
     assert [p.stderr for p in ahead.parameters.values()] == [p.stderr for p in inline.parameters.values()]
 
 
+@pytest.mark.slow(seconds=7)
 def test_a_fit_in_a_library_users_process_changes_no_jax_setting(tmp_path):
     """JAX's cache folder holds for the whole process: a notebook's own programs must not land in
     fitter's cache because it called fit().  fitter's programs still come from its store: the

@@ -62,6 +62,7 @@ def test_the_samples_the_fit_misses_are_counted_over_all_that_stand_clear_of_the
     assert got["off_by"] == pytest.approx(truth, abs=1e-12)
 
 
+@pytest.mark.slow(seconds=5)
 def test_a_large_proportional_noise_reports_the_share_of_samples_missed():
     """End to end: data that scatter by a factor exp(N(0, 1)) about a Lambert + GGX surface, fitted
     with that model, get a proportional noise estimate above 2/3 (and an inadequate verdict: no
@@ -311,6 +312,7 @@ def _perturbed(rel_noise=0.0, ripple=0.0, seed=3):
     return dataclasses.replace(m, values=values * (1 + rel_noise * rng.standard_normal(values.shape)), sigma=None)
 
 
+@pytest.mark.slow(seconds=8)
 def test_data_exact_to_their_stored_precision_are_not_reweighted_and_say_so():
     """Relative noise of 1e-6 (a renderer's single-precision table) is no noise to estimate: the
     fit is unweighted, and its noise record says why; 1e-3 (a very good instrument) is estimated."""

@@ -306,6 +306,7 @@ def test_uber_targets_expose_the_physics():
     assert 1.35 < fit_target(plastic, "openpbr").values["specular_ior"] < 1.75
 
 
+@pytest.mark.slow(seconds=19)
 def test_materialx_uber_documents_generate_glsl_and_osl(tmp_path):
     from MaterialX import PyMaterialXGenGlsl as mx_glsl
     from MaterialX import PyMaterialXGenOsl as mx_osl
@@ -324,6 +325,7 @@ def test_materialx_uber_documents_generate_glsl_and_osl(tmp_path):
             assert len(src) > 1000 and ("open_pbr" in src or "standard_surface" in src), (path.name, gen)
 
 
+@pytest.mark.slow(seconds=11)
 def test_usd_preset_reads_back_and_validates(tmp_path):
     pytest.importorskip("pxr", reason="the test extra installs usd-core")
     from pxr import UsdGeom, UsdShade, UsdValidation
@@ -354,6 +356,7 @@ def gltf_validator():
     return node, module
 
 
+@pytest.mark.slow(seconds=11)
 def test_gltf_preset_passes_the_khronos_validator(tmp_path):
     node, module = gltf_validator()
     paths = export(fit_case("dielectric"), "gltf", tmp_path, "plastic") + \
@@ -379,6 +382,7 @@ def test_sphere_mesh_faces_outwards():
     np.testing.assert_allclose(np.linalg.norm(pos, axis=1), 1, rtol=1e-6)
 
 
+@pytest.mark.slow(seconds=8)
 def test_every_preset_says_how_faithful_it_is():
     lines = fidelity(fit_case("dielectric"), PRESETS.names(), "plastic")
     assert len(lines) == len(PRESETS.names())

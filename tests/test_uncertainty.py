@@ -23,6 +23,7 @@ def lambert_gaussian(n=2000, sigma=0.01, kd=(0.3, 0.5, 0.7), seed=0):
                        sigma=np.full((n, 3), sigma))
 
 
+@pytest.mark.slow(seconds=8)
 def test_linear_gaussian_posterior_matches_the_analytic_one():
     """rho = kd/pi is linear in kd: with Gaussian noise and flat priors the posterior of kd_c is
     Gaussian, mean pi * mean(d_c), sd pi * s / sqrt(n) (s the fitted noise scale, ~sigma)."""
@@ -198,6 +199,7 @@ def test_an_unreduced_table_reports_no_shift_even_with_a_parameter_at_a_bound():
     assert not any("reduced table" in w for w in post.warnings), post.warnings
 
 
+@pytest.mark.slow(seconds=10)
 def test_a_new_process_loads_the_chains_programs_and_traces_nothing(tmp_path, monkeypatch):
     """The reduced problem's re-optimisation and the walkers' log posterior are stored programs
     (fitter.runtime.programs): a process that finds them traces and compiles nothing, and samples the same
