@@ -323,6 +323,26 @@ def test_data_exact_to_their_stored_precision_are_not_reweighted_and_say_so():
         assert not any("variance is not uniform" in w for w in r.warnings), r.warnings
 
 
+@pytest.mark.slow(seconds=6)
+def test_a_single_precision_table_with_a_sharp_peak_is_exact():
+    """A renderer's float32 table of a sharp conductor spans five orders of magnitude: its peak's
+    rounding (1e-7 of thousands per sr) is above 1e-4 of the median value, yet it is no noise, and the fit
+    stays unweighted.  The same table with 0.1% proportional noise is estimated."""
+    import dataclasses
+
+    truth = {"ks": [1.0, 1.0, 1.0], "alpha": 0.01, "eta": [0.2, 0.5, 1.4], "k": [3.5, 2.6, 1.9]}
+    m = scattered_measurement("ggx*fresnel", {k: np.asarray(v, float) for k, v in truth.items()}, n=4000, seed=3)
+    single = dataclasses.replace(m, values=m.values.astype(np.float32).astype(float)).valid()
+    r = fit(single, "ggx*fresnel")
+    assert r.noise["form"] == "none" and any("rounding level" in n for n in r.noise["notes"]), r.noise
+    np.testing.assert_allclose(r.values()["alpha"], 0.01, rtol=1e-5)
+    left = single.values - r.eval(single.wi, single.wo)  # the case: measured by the median, not exact
+    assert (np.sqrt((left ** 2).mean(0)) > 1e-4 * np.median(single.values, 0)).any()
+    rng = np.random.default_rng(4)
+    noisy = dataclasses.replace(m, values=m.values * (1 + 1e-3 * rng.standard_normal(m.values.shape)))
+    assert fit(noisy, "ggx*fresnel").noise["form"] == "auto"
+
+
 def test_structure_too_small_to_see_is_a_note_and_structure_that_shows_a_reason():
     """Every residual of exact data with a ripple in theta_h is structure.  At 0.02% no rendering
     shows it: the grade is good and a note says how small it is; at 10% it is a reason."""

@@ -465,8 +465,8 @@ def _noise_json(form, est, v, exact=False) -> dict:
         return {"form": "none", "formula": "no weighting: residuals homoscedastic in the loss's space",
                 "notes": ["the reported standard errors are the robust (sandwich) ones"]
                 + ([f"the residuals are at the data's rounding level (RMS below {noise_model.EXACT_RMS:g} of the "
-                    "median value): no noise to estimate, the data are exact to the precision they were stored "
-                    "with"] if exact else [])}
+                    "values, or of the median for samples below it): no noise to estimate, the data are exact "
+                    "to the precision they were stored with"] if exact else [])}
     d = est.to_json()
     med = noise_model.median_abs(v.values)
     d["a_relative_to_median"] = [float(a / m) if m > 0 else None for a, m in zip(est.a, med, strict=False)]

@@ -236,16 +236,23 @@ def median_abs(values) -> np.ndarray:
     return med
 
 
-EXACT_RMS = 1e-4  # residual RMS over the median value below which data are exact: a tenth of the best gonioreflectometer's
+EXACT_RMS = 1e-4  # relative residual RMS below which data are exact: a tenth of the best gonioreflectometer's
 
 
 def negligible(residuals, values, tol: float = EXACT_RMS) -> bool:
     """Residuals at the data's rounding level (exact synthetic data, a renderer's single-precision
     output with its 7 digits, a model tabulated to the table's precision): there is no noise to
-    estimate, and weights from such an estimate would only amplify round-off and discretisation."""
+    estimate, and weights from such an estimate would only amplify round-off and discretisation.
+
+    Each residual is taken relative to its sample's value, or to the channel's median value for a
+    sample below it, and the RMS of those must be below ``tol``: a table spans six orders of
+    magnitude, and a float32 rounding of its specular peak (1e-7 of 500 /sr) is far above a tenth
+    of a gonioreflectometer's precision at its median value, though it is no noise.  Proportional
+    noise shows as its own size, additive noise as its size over the median."""
     e = np.asarray(residuals, float)
-    scale = np.maximum(median_abs(values), 1e-300)
-    return bool(np.all(np.sqrt(by_column(lambda x: np.einsum("i,i->", x, x), e) / len(e)) <= tol * scale))
+    floor = np.maximum(median_abs(values), 1e-300)
+    rel = e / np.maximum(np.abs(np.asarray(values, float)), floor)
+    return bool(np.all(np.sqrt(by_column(lambda x: np.einsum("i,i->", x, x), rel) / len(rel)) <= tol))
 
 
 def profiled_nll(values, model_values, form: str = "auto", seed: int = 0, reference=None) -> float:
