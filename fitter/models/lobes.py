@@ -93,6 +93,12 @@ def _col(x):
     return jnp.asarray(x)[..., None]
 
 
+def _columns(f: Features):
+    """N.wi, N.wo, N.H and wi.H as (N, 1) columns: a lobe whose width is untied (one per channel)
+    then broadcasts to (N, C) as a shared width does to (N, 1)."""
+    return _col(f.cos_i), _col(f.cos_o), _col(f.cos_h), _col(f.cos_d)
+
+
 def safe_pow(c, e):
     """``max(c, 0)^e`` with finite derivatives in ``c`` and ``e`` (0 where c <= 0)."""
     pos = c > 0
@@ -249,10 +255,8 @@ class Microfacet(Lobe):
                 ParamSpec("alpha", False, 0.2, 1e-3, 2.0, "log", "", f"{self.name} alpha (not squared)"))
 
     def __call__(self, p, f):
-        # columns, so that an untied alpha (one per channel) broadcasts to (N, C) as a shared one
-        # does to (N, 1)
         a = p["alpha"]
-        ci, co, ch, cd = _col(f.cos_i), _col(f.cos_o), _col(f.cos_h), _col(f.cos_d)
+        ci, co, ch, cd = _columns(f)
         d = self.dist.D(ch, a)
         g = self.dist.G(ci, co, cd, a)
         denom = 4.0 * jnp.where(ci > 0, ci, 1.0) * jnp.where(co > 0, co, 1.0)
@@ -290,7 +294,7 @@ class Ward(Lobe):
 
     def __call__(self, p, f):
         a2 = p["alpha"] * p["alpha"]
-        ci, co, ch, cd = _col(f.cos_i), _col(f.cos_o), _col(f.cos_h), _col(f.cos_d)
+        ci, co, ch, cd = _columns(f)
         c2 = jnp.clip(ch * ch, _TINY, 1.0)
         value = jnp.exp(-(1.0 - c2) / (c2 * a2)) / (4.0 * jnp.pi * a2 * jnp.maximum(cd * cd, _TINY) * c2 * c2)
         return p["ks"] * jnp.where((ci > 0) & (co > 0) & (ch > 0), value, 0.0)
