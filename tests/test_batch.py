@@ -465,10 +465,16 @@ def test_an_interrupt_swallowed_by_a_finaliser_prints_no_traceback(capfd):
         def __del__(self):
             raise KeyboardInterrupt
 
-    with runner._interrupt_flag() as flag:
-        flag.set = True
-        x = Finalised()
-        del x
+    # a process started in the background inherits SIGINT ignored, and the flag then leaves the
+    # signal alone: give this one Python's own handler, as an interactive command has
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with runner._interrupt_flag() as flag:
+            flag.set = True
+            x = Finalised()
+            del x
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert "Traceback" not in capfd.readouterr().err
 
 
