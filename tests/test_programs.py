@@ -273,6 +273,26 @@ def test_stored_jit_under_a_trace_and_with_an_undescribed_static_is_plain_jit(st
     assert len(list(store.glob("*" + programs.SUFFIX))) == 1
 
 
+def test_a_bound_program_computes_what_the_call_does_for_any_shape(store):
+    """``bind`` fixes every argument but one: the bound function equals NumPy's value and the full
+    call for each shape of the free argument (each its own executable), also with a static
+    argument that has no description (the ordinary jitted call)."""
+    @programs.jit(static_argnums=0)
+    def affine(k, a, x, b):
+        return (k.factor if hasattr(k, "factor") else k) * (a @ x) + b
+
+    a, b = np.arange(6.0).reshape(2, 3), np.array([1.5])
+
+    class Factor:
+        factor = 0.5
+
+    for k, factor in ((2.0, 2.0), (Factor(), 0.5)):
+        f = affine.bind(k, a, None, b, vary=2)
+        for x in (np.array([1.0, 2.0, 3.0]), np.arange(12.0).reshape(3, 4) / 7, np.array([-1.0, 0.0, 4.0])):
+            np.testing.assert_allclose(np.asarray(f(x)), factor * (a @ x) + b, rtol=1e-14)
+            np.testing.assert_array_equal(np.asarray(f(x)), np.asarray(affine(k, a, x, b)))
+
+
 _JAX_CACHE_CHILD = """
 import sys
 from pathlib import Path

@@ -3,6 +3,7 @@ import json
 import subprocess
 import sys
 
+import jax
 import numpy as np
 import pytest
 from conftest import ROOT
@@ -119,6 +120,20 @@ def _small_fit():
     truth = {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.5, 0.6, 0.7]), "exponent": np.array(60.0)}
     m = scattered_measurement(spec, truth, n=600, noise=0.03, seed=3)
     return m, fit(m, spec, loss="log")
+
+
+def test_a_chain_is_sampled_in_64_bit_whatever_the_callers_mode():
+    """A library user's process has JAX's default 32-bit mode: the chain's likelihood still runs in
+    float64 there, so the chain is the one sampled with 64-bit on, step for step (in float32 the
+    acceptance decisions differ within a few steps)."""
+    m, r = _small_fit()
+    a = sample_posterior(m, r, steps=40, seed=2, progress=False)
+    jax.config.update("jax_enable_x64", False)
+    try:
+        b = sample_posterior(m, r, steps=40, seed=2, progress=False)
+    finally:
+        jax.config.update("jax_enable_x64", True)
+    np.testing.assert_array_equal(a.samples, b.samples)
 
 
 @pytest.mark.slow(seconds=8)

@@ -468,6 +468,42 @@ class _Stored:
         _STORED.append(self)
 
     def __call__(self, *args):
+        call, dynamic = self._resolve(args)
+        return self.plain(*args) if call is None else call(*dynamic)
+
+    def bind(self, *args, vary: int) -> Callable:
+        """``f(x)``: this function of ``args`` with argument ``vary`` replaced by ``x`` (an array).
+        The other arguments are put on the device once and the executable is found once per
+        shape of ``x``, for a caller that evaluates one function thousands of times on one
+        problem (a posterior's chain): each call then passes one array."""
+        import jax
+
+        def put(a):
+            return jax.tree_util.tree_map(lambda x: jax.device_put(x) if isinstance(x, np.ndarray) else x, a)
+
+        placed = [a if i in self.static or i == vary else put(a) for i, a in enumerate(args)]
+        j = sum(1 for i in range(vary) if i not in self.static)
+        calls: dict = {}
+
+        def bound(x):
+            entry = calls.get((np.shape(x), x.dtype))
+            if entry is None:
+                placed[vary] = x
+                call, dynamic = self._resolve(tuple(placed))
+                entry = calls[(np.shape(x), x.dtype)] = (call, list(dynamic))
+            call, dynamic = entry
+            if call is None:  # an ordinary jitted call (a static argument without a description)
+                placed[vary] = x
+                return self.plain(*placed)
+            dynamic[j] = x
+            return call(*dynamic)
+
+        return bound
+
+    def _resolve(self, args):
+        """``(call, dynamic)``: the executable for ``args`` (from memory, the store, or compiled)
+        and the arguments it takes; ``call`` is None where the call is an ordinary jitted one
+        (under a trace, or a static argument without a description)."""
         import jax
         from jax.core import Tracer
 
@@ -475,7 +511,7 @@ class _Stored:
         dynamic = tuple(a for i, a in enumerate(args) if i not in self.static)
         leaves, tree = jax.tree_util.tree_flatten(dynamic)
         if any(isinstance(x, Tracer) for x in leaves):
-            return self.plain(*args)
+            return None, dynamic
         sig = (statics, tree, tuple(map(_leaf_signature, leaves)), bool(jax.config.read("jax_enable_x64")))
         with self.lock:
             call = self.memory.get(sig)
@@ -484,13 +520,13 @@ class _Stored:
         if call is None:
             static_keys = tuple(static_key(x) for x in statics)
             if None in static_keys:
-                return self.plain(*args)
+                return None, dynamic
             call = load_or_compile(("jit", static_keys), self._bound(statics), dynamic)
             with self.lock:
                 self.memory[sig] = call
                 while len(self.memory) > self.MAX:
                     self.memory.popitem(last=False)
-        return call(*dynamic)
+        return call, dynamic
 
     def _bound(self, statics):
         """``fn`` with the static arguments in place, named as ``fn`` (the store's key names it)."""

@@ -163,6 +163,7 @@ def check_samplable(v: Measurement, result: FitResult) -> None:
                           "posterior has no width to sample; the standard errors say the same")
 
 
+@x64
 def sample_posterior(measurement: Measurement, result: FitResult, walkers: int = 32, steps: int = 2000,
                      seed: int = 0, reduce: int = 16384, chain_path=None, progress: bool = True,
                      block: int = 100, adapt: int | None = None) -> Posterior:
@@ -278,7 +279,10 @@ class _Reduced:
         x_opt = np.append(self.theta_opt, log_sigma(self.u_opt))
         fixed = (np.asarray(lay.lo, float), np.asarray(lay.hi, float), np.asarray(lay.log, bool),
                  np.asarray(scale, float), np.asarray(float(M)))
-        log_prob = lambda X: np.asarray(_log_prob(problem, np.asarray(X, float), *fixed))  # noqa: E731
+        # bound once: each of the chain's thousands of calls then passes the walkers' array only
+        # (looking the program up and moving the problem's arrays took a fifth of the chain's time)
+        call = _log_prob.bind(problem, None, *fixed, vary=1)
+        log_prob = lambda X: np.asarray(call(np.asarray(X, float)))  # noqa: E731
         # the chain samples the reduced posterior, which is centred on the reduced optimum: start
         # there (the full optimum is O(sqrt(N/n)) widths away, and burn-in would dominate the chain)
         x_sub = np.append(self.theta_sub, log_sigma(self.u_sub))
