@@ -3,7 +3,6 @@ lowering and compiling, gets the same numbers bit for bit, and never loads a pro
 something else."""
 import dataclasses
 import os
-from collections import OrderedDict
 
 import jax
 import jax.numpy as jnp
@@ -30,7 +29,6 @@ def store(tmp_path, monkeypatch):
     """An empty store, and empty in-process executable caches: each fit below starts as a new
     process would (with JAX's own compilation cache warm, as on a user's machine)."""
     monkeypatch.setattr(programs, "folder", lambda: tmp_path / "traced")
-    monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())
     programs.forget()
     yield tmp_path / "traced"
     programs.forget()  # nothing loaded from this test's store outlives it
@@ -58,8 +56,7 @@ def test_a_stored_program_is_loaded_not_traced_and_gives_the_same_numbers(store,
     def no_tracing(fn, args, options):
         raise AssertionError(f"{programs.program(fn)[0].__qualname__} was traced although it is stored")
 
-    monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())  # a new process's empty memory
-    programs.forget()
+    programs.forget()  # a new process's empty memory
     monkeypatch.setattr(programs, "compile_flat", no_tracing)
     with Compiles() as c:
         second = fit(m, SPEC)
@@ -75,7 +72,6 @@ def test_a_damaged_entry_is_a_miss_and_is_replaced(store):
     entries = sorted(store.glob("*" + programs.SUFFIX))
     for i, p in enumerate(entries):
         p.write_bytes(b"" if i % 2 else b"\x80\x04 not a pickle")
-    solvers._COMPILED.clear()
     programs.forget()
     second = fit(m, SPEC)
     assert _numbers(second) == _numbers(first)
@@ -190,7 +186,7 @@ def test_a_program_that_cannot_be_stored_is_traced_once_per_process(store, monke
     out, _, _ = solvers.compiled_call(("callback",), with_callback, prob, u)
     np.testing.assert_array_equal(np.asarray(out), 2.0 * np.asarray(u))
     assert list(store.glob("*" + programs.REFUSED)) and set(store.glob("*" + programs.SUFFIX)) == stored
-    monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())
+    programs.forget()
     monkeypatch.setattr(programs, "compile_flat", lambda fn, args, options: pytest.fail("store tried again"))
     out, _, _ = solvers.compiled_call(("callback",), with_callback, prob, u)
     np.testing.assert_array_equal(np.asarray(out), 2.0 * np.asarray(u))
@@ -271,6 +267,39 @@ def test_stored_jit_under_a_trace_and_with_an_undescribed_static_is_plain_jit(st
 
     np.testing.assert_array_equal(np.asarray(scaled(Factor(), x)), 4.0 * x)
     assert len(list(store.glob("*" + programs.SUFFIX))) == 1
+
+
+def test_one_memory_keeps_the_most_recent_and_waits_for_what_is_made_ahead():
+    """The process's one executable cache: it keeps its ``size`` most recently used (an older one is
+    made again), a key made ahead on a thread is waited for and never made twice, a maker that
+    fails on the thread is made by the call, and a maker returning None keeps nothing."""
+    import threading
+
+    memory = programs.Memory(2)
+    made: list = []
+
+    def maker(name, fail=False):
+        def make():
+            made.append((name, threading.current_thread().name))
+            if fail:
+                raise RuntimeError("no")
+            return name.upper()
+        return make
+
+    assert memory.get(("a",), maker("a")) == ("A", True)
+    assert memory.get(("b",), maker("b")) == ("B", True)
+    assert memory.get(("a",), maker("a")) == ("A", False)  # held: a is now the most recent
+    assert memory.get(("c",), maker("c")) == ("C", True)  # drops b, the least recently used
+    assert memory.get(("b",), maker("b"))[1] and memory.get(("a",), maker("a"))[1]  # b made again, then a
+    made.clear()
+    memory.compile_ahead([(("d",), maker("d")), (("e",), maker("e", fail=True))])
+    assert memory.get(("d",), maker("d")) == ("D", True)
+    with pytest.raises(RuntimeError):
+        memory.get(("e",), maker("e", fail=True))
+    memory.join()
+    assert made == [("d", "fitter compile ahead"), ("e", "fitter compile ahead"), ("e", "MainThread")]
+    assert not memory.ahead
+    assert memory.get(("f",), lambda: None) == (None, True) and memory.get(("f",), lambda: None)[1]
 
 
 def test_a_bound_program_computes_what_the_call_does_for_any_shape(store):

@@ -213,7 +213,7 @@ def test_the_full_solves_programs_are_compiled_ahead_and_change_nothing(monkeypa
     for (none is left waiting), and the fit's numbers are those of a fit that makes them in line.
     A small fit whose solve may be the coarse one makes only the sandwich and the coarse solve
     ahead."""
-    from fitter.fit import engine, solvers
+    from fitter.fit import engine
 
     m = synthetic.scattered_measurement(SPEC, P, n=20000, noise=0.03, seed=11)
     made = []
@@ -226,20 +226,20 @@ def test_the_full_solves_programs_are_compiled_ahead_and_change_nothing(monkeypa
         return real(site, fn, args)
 
     monkeypatch.setattr(programs, "load_or_compile", record)
-    solvers._COMPILED.clear()
+    programs.forget()
     small = synthetic.scattered_measurement(SPEC, P, n=3000, noise=0.0, seed=12)  # negligible noise: no full solve
     fit(small, SPEC, loss="log")
     assert {("sandwich", "fitter compile ahead"), ("coarse", "fitter compile ahead")} <= set(made), made
     assert not any(s == "lm" for s, _ in made), made
-    assert not solvers._AHEAD  # nothing made that no call used
+    assert not programs.MEMORY.ahead  # nothing made that no call used
     made.clear()
     ahead = fit(m, SPEC, loss="log")
     assert {("lm", "fitter compile ahead"), ("sandwich", "fitter compile ahead"),
             ("coarse", "fitter compile ahead")} <= set(made), made
-    assert not solvers._AHEAD
+    assert not programs.MEMORY.ahead
     monkeypatch.setattr(engine, "_compile_ahead", lambda *a, **k: None)
     monkeypatch.setattr(engine, "compile_ahead", lambda programs: None)
-    solvers._COMPILED.clear()
+    programs.forget()
     made.clear()
     inline = fit(m, SPEC, loss="log")
     assert all(thread != "fitter compile ahead" for _, thread in made)

@@ -219,25 +219,19 @@ def test_a_new_process_loads_the_chains_programs_and_traces_nothing(tmp_path, mo
     """The reduced problem's re-optimisation and the walkers' log posterior are stored programs
     (fitter.runtime.programs): a process that finds them traces and compiles nothing, and samples the same
     chain."""
-    from collections import OrderedDict
-
-    import jax
     from conftest import Compiles
 
-    from fitter.fit import solvers
     from fitter.runtime import programs
 
     m, r = _small_fit()
     monkeypatch.setattr(programs, "folder", lambda: tmp_path / "traced")
-    monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())
     programs.forget()
     first = sample_posterior(m, r, walkers=20, steps=40, seed=1, progress=False)
 
     def no_tracing(fn, args, options):
         raise AssertionError(f"{fn.__qualname__} was traced although it is stored")
 
-    monkeypatch.setattr(solvers, "_COMPILED", OrderedDict())  # a new process's empty memory
-    programs.forget()
+    programs.forget()  # a new process's empty memory
     jax.clear_caches()  # jax.jit's own in-memory programs too
     monkeypatch.setattr(programs, "compile_flat", no_tracing)
     try:

@@ -21,9 +21,7 @@ number of Jacobian evaluations, one per iteration, not of function evaluations).
 from __future__ import annotations
 
 import functools
-import threading
 import time
-from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -34,7 +32,6 @@ import numpy as np
 from ..runtime import programs
 from ..runtime.registry import Registry
 from ..runtime.timing import add_compile
-from ..runtime.x64 import x64
 from .lm import RESULTS, converged, levenberg_marquardt
 from .transforms import sigmoid_host
 
@@ -69,101 +66,35 @@ class Solver:
 SOLVERS: Registry[Solver] = Registry("solver")
 
 
-_COMPILED: OrderedDict = OrderedDict()
-COMPILED_MAX = 64  # executables kept per process (least recently used dropped)
-
-
-_AHEAD: dict = {}  # signature -> Future of an executable being made on a thread (compile_ahead)
-_LOCK = threading.Lock()  # both dictionaries: fits on several threads (a Dask worker's) share them
-
-
-def _signature(key, fn, args):
-    """What an executable in memory is found by: the site key, the program's function and static
-    values (:func:`fitter.runtime.programs.program`), the arguments' tree structure and their shapes."""
+def _signature(key, fn, args) -> tuple:
+    """What an executable of ``compiled_call`` is found by in memory: the site key, the program's
+    function and static values (:func:`fitter.runtime.programs.program`), the arguments' tree
+    structure and their leaves."""
     leaves, tree = jax.tree_util.tree_flatten(args)
     inner, static = programs.program(fn)
-    return key, inner.__module__, inner.__qualname__, static, tree, tuple((np.shape(x), jnp.result_type(x)) for x in leaves)
+    return ("call", key, inner.__module__, inner.__qualname__, static, tree, *programs.signature(leaves))
 
 
 def compile_ahead(entries) -> None:
     """Start making the executables of ``entries`` (``[(key, fn, args)]``, ``args`` the arrays or
-    ``jax.ShapeDtypeStruct`` of the later call) one after another on a daemon thread; a later
-    :func:`compiled_call` with the same key and shapes waits for its executable instead of
-    compiling it.  XLA compiles without the interpreter lock, so a fit's later programs compile
-    on the second core while its first ones run."""
-    from concurrent.futures import Future
-
-    todo = []
-    with _LOCK:
-        for key, fn, args in entries:
-            sig = _signature(key, fn, args)
-            if sig not in _COMPILED and sig not in _AHEAD:
-                _AHEAD[sig] = Future()
-                todo.append((_AHEAD[sig], key, fn, args))
-        while len(_AHEAD) > COMPILED_MAX:  # one a fit never asked for (its full solve was skipped)
-            _AHEAD.pop(next(iter(_AHEAD)))
-    if not todo:
-        return
-
-    @x64  # fit's own setting: a new thread starts with the process's default
-    def work():
-        for done, key, fn, args in todo:
-            try:
-                done.set_result(programs.load_or_compile(key, fn, args))
-            except BaseException as e:  # noqa: BLE001  (the call compiles it itself)
-                done.set_exception(e)
-
-    t = threading.Thread(target=work, name="fitter compile ahead", daemon=True)
-    with _THREADS_LOCK:
-        if not _THREADS:
-            import atexit
-
-            atexit.register(_join_compiles)
-        _THREADS[:] = [x for x in _THREADS if x.is_alive()] + [t]
-    t.start()
-
-
-_THREADS: list[threading.Thread] = []
-_THREADS_LOCK = threading.Lock()
-
-
-def _join_compiles(timeout: float = 120.0) -> None:
-    """At exit, wait for compiles still running on a thread: a daemon thread inside XLA when the
-    interpreter tears down aborts the process ("FATAL: exception not rethrown", SIGABRT), as
-    happened to a caller whose fit failed with an error while its programs compiled."""
-    with _THREADS_LOCK:
-        threads = list(_THREADS)
-    for t in threads:
-        t.join(timeout)
+    ``jax.ShapeDtypeStruct`` of the later call) on a thread (:meth:`fitter.runtime.programs.Memory.compile_ahead`);
+    a later :func:`compiled_call` with the same key and shapes waits for its executable instead of
+    compiling it."""
+    programs.MEMORY.compile_ahead([(_signature(key, fn, args), functools.partial(programs.load_or_compile, key, fn, args))
+                                   for key, fn, args in entries])
 
 
 def compiled_call(key, fn, *args):
     """Run ``fn(*args)`` compiled ahead of time, reporting compile and run time separately.
 
-    Executables are cached by ``key``, the arguments' tree structure (which holds the model, loss
-    and layout as static data) and their shapes, so a second fit of the same kind is warm; the
-    cache keeps the ``COMPILED_MAX`` most recently used.  A new process loads them from disk
-    (:mod:`fitter.runtime.programs`: no tracing, no lowering) where an earlier one stored them; one being
-    made on a thread (:func:`compile_ahead`) is waited for."""
-    sig = _signature(key, fn, args)
+    Executables are held in memory (:data:`fitter.runtime.programs.MEMORY`) by ``key``, the
+    arguments' tree structure (which holds the model, loss and layout as static data) and their
+    shapes, so a second fit of the same kind is warm.  A new process loads them from disk
+    (:mod:`fitter.runtime.programs`: no tracing, no lowering) where an earlier one stored them; one
+    being made on a thread (:func:`compile_ahead`) is waited for."""
     t0 = time.perf_counter()
-    with _LOCK:
-        compiled = _COMPILED.get(sig)
-        if compiled is not None:
-            _COMPILED.move_to_end(sig)
-        ahead = _AHEAD.pop(sig, None) if compiled is None else None
-    if compiled is None:
-        if ahead is not None:
-            try:
-                compiled = ahead.result()
-            except Exception:  # noqa: BLE001  (made here instead)
-                compiled = None
-        if compiled is None:
-            compiled = programs.load_or_compile(key, fn, args)
-        with _LOCK:
-            _COMPILED[sig] = compiled
-            while len(_COMPILED) > COMPILED_MAX:
-                _COMPILED.popitem(last=False)
+    compiled, made = programs.MEMORY.get(_signature(key, fn, args), lambda: programs.load_or_compile(key, fn, args))
+    if made:
         add_compile(time.perf_counter() - t0)
     t1 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))

@@ -452,10 +452,108 @@ def _leaf_signature(x) -> Any:
     return np.shape(x), str(jax.numpy.result_type(x))
 
 
+def signature(leaves) -> tuple:
+    """What an executable in memory is found by, besides its call site: the arguments' leaves
+    (:func:`_leaf_signature`) and the 64-bit mode, which decides their canonical dtypes."""
+    import jax
+
+    return tuple(map(_leaf_signature, leaves)), bool(jax.config.read("jax_enable_x64"))
+
+
+class Memory:
+    """The executables this process holds: one cache for every program (the solvers' and passes'
+    :func:`fitter.fit.solvers.compiled_call` and the :func:`jit` functions), the
+    :attr:`size` most recently used kept, and those being made ahead on a thread
+    (:meth:`compile_ahead`), which the call that needs one waits for instead of compiling it
+    again.  A lock guards both, since fits on several threads (a Dask worker's) share them.
+
+    A key is a tuple whose first element names the kind of call; a key's maker returns the
+    executable, or None for a call that is not compiled here (then nothing is kept)."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self.done: OrderedDict = OrderedDict()
+        self.ahead: dict = {}  # key -> Future of an executable being made on a thread
+        self.lock = threading.Lock()
+        self.threads: list[threading.Thread] = []
+
+    def get(self, sig, make: Callable) -> tuple[Any, bool]:
+        """``(executable, made)``: the one held under ``sig``, else the one being made ahead
+        (waited for), else ``make()``; ``made`` says it was not held yet."""
+        with self.lock:
+            call = self.done.get(sig)
+            if call is not None:
+                self.done.move_to_end(sig)
+                return call, False
+            ahead = self.ahead.pop(sig, None)
+        if ahead is not None:
+            try:
+                call = ahead.result()
+            except Exception:  # noqa: BLE001  (made here instead)
+                call = None
+        if call is None:
+            call = make()
+        if call is not None:
+            with self.lock:
+                self.done[sig] = call
+                while len(self.done) > self.size:
+                    self.done.popitem(last=False)
+        return call, True
+
+    def compile_ahead(self, entries) -> None:
+        """Start making the executables of ``entries`` (``[(sig, make)]``) one after another on
+        a daemon thread.  XLA compiles without the interpreter lock, so a fit's later programs
+        compile on the second core while its first ones run."""
+        from concurrent.futures import Future
+
+        from .x64 import x64
+
+        todo = []
+        with self.lock:
+            for sig, make in entries:
+                if sig not in self.done and sig not in self.ahead:
+                    self.ahead[sig] = Future()
+                    todo.append((self.ahead[sig], make))
+            while len(self.ahead) > self.size:  # one a fit never asked for (its full solve was skipped)
+                self.ahead.pop(next(iter(self.ahead)))
+        if not todo:
+            return
+
+        @x64  # fit's own setting: a new thread starts with the process's default
+        def work():
+            for done, make in todo:
+                try:
+                    done.set_result(make())
+                except BaseException as e:  # noqa: BLE001  (the call compiles it itself)
+                    done.set_exception(e)
+
+        t = threading.Thread(target=work, name="fitter compile ahead", daemon=True)
+        with self.lock:
+            if not self.threads:
+                import atexit
+
+                atexit.register(self.join)
+            self.threads[:] = [x for x in self.threads if x.is_alive()] + [t]
+        t.start()
+
+    def join(self, timeout: float = 120.0) -> None:
+        """Wait for compiles still running on a thread (at exit: a daemon thread inside XLA when
+        the interpreter tears down aborts the process, "FATAL: exception not rethrown")."""
+        with self.lock:
+            threads = list(self.threads)
+        for t in threads:
+            t.join(timeout)
+
+    def clear(self) -> None:
+        with self.lock:
+            self.done.clear()
+
+
+MEMORY = Memory(256)
+
+
 class _Stored:
     """A jitted function whose executables come from the store (see :func:`jit`)."""
-
-    MAX = 64  # executables kept per function (least recently used dropped)
 
     def __init__(self, fn: Callable, static_argnums: tuple[int, ...]):
         import jax
@@ -463,9 +561,6 @@ class _Stored:
         functools.update_wrapper(self, fn)
         self.fn, self.static = fn, tuple(static_argnums)
         self.plain = jax.jit(fn, static_argnums=self.static)  # under a trace, and for unstorable statics
-        self.memory: OrderedDict = OrderedDict()
-        self.lock = threading.Lock()
-        _STORED.append(self)
 
     def __call__(self, *args):
         call, dynamic = self._resolve(args)
@@ -512,20 +607,15 @@ class _Stored:
         leaves, tree = jax.tree_util.tree_flatten(dynamic)
         if any(isinstance(x, Tracer) for x in leaves):
             return None, dynamic
-        sig = (statics, tree, tuple(map(_leaf_signature, leaves)), bool(jax.config.read("jax_enable_x64")))
-        with self.lock:
-            call = self.memory.get(sig)
-            if call is not None:
-                self.memory.move_to_end(sig)
-        if call is None:
-            static_keys = tuple(static_key(x) for x in statics)
+        static_keys: list = []
+
+        def make():
+            static_keys[:] = [static_key(x) for x in statics]
             if None in static_keys:
-                return None, dynamic
-            call = load_or_compile(("jit", static_keys), self._bound(statics), dynamic)
-            with self.lock:
-                self.memory[sig] = call
-                while len(self.memory) > self.MAX:
-                    self.memory.popitem(last=False)
+                return None
+            return load_or_compile(("jit", tuple(static_keys)), self._bound(statics), dynamic)
+
+        call, _ = MEMORY.get(("jit", self, statics, tree, *signature(leaves)), make)
         return call, dynamic
 
     def _bound(self, statics):
@@ -539,14 +629,9 @@ class _Stored:
         return bound
 
 
-_STORED: list[_Stored] = []
-
-
 def forget() -> None:
-    """Drop every executable :func:`jit` functions hold in memory (a test's "new process")."""
-    for f in _STORED:
-        with f.lock:
-            f.memory.clear()
+    """Drop every executable this process holds in memory (a test's "new process")."""
+    MEMORY.clear()
 
 
 def jit(fn: Callable | None = None, *, static_argnums: int | tuple[int, ...] = ()) -> Any:
