@@ -63,6 +63,10 @@ EXTRA = [
      "merl-like", "mixed 3% + 0.002", 0.0),
     (corpus.plastic("roughplastic GGX 0.1 fitted with lambert+ggx*dielectric", (0.5, 0.1, 0.1)),
      "merl-like", "mixed 3% + 0.002", 0.0),
+    (corpus.principled("principled dielectric (roughness 0.4) fitted with lambert+ggx*dielectric",
+                       (0.6, 0.2, 0.1), 0.4, 0.0, "lambert+ggx*dielectric"), "merl-like", "mixed 3% + 0.002", 0.0),
+    (corpus.principled("principled metal (roughness 0.35) fitted with ggx*fresnel", (0.9, 0.6, 0.3), 0.35, 1.0,
+                       "ggx*fresnel"), "merl-like", "mixed 3% + 0.002", 0.0),
 ]
 
 
@@ -119,13 +123,14 @@ def main():
     ap.add_argument("--quick", action="store_true", help="the first truth only")
     ap.add_argument("--extra", action="store_true", help="only the extra rows (blend, lost bins, noise levels, "
                                                          "other families)")
+    ap.add_argument("--only", default="", help="only the rows whose truth's name contains this text")
     args = ap.parse_args()
     print("| truth (Mitsuba 3) | layout | noise | optimum reached | coverage +-1 / +-2 SE | graded good | "
           "second start | fit s (median / max) |")
     print("| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |")
     main_rows = [] if args.extra else [(t, layout, noise, 0.0) for t in (TRUTHS[:1] if args.quick else TRUTHS)
                                        for layout in ("merl-like", "gonio") for noise in list(NOISES)[:2]]
-    rows = main_rows + ([] if args.quick else EXTRA)
+    rows = [r for r in main_rows + ([] if args.quick else EXTRA) if args.only in r[0].name]
     warm = {(t.family, layout): (t, layout) for t, layout, _, _ in rows}  # compile outside the timings
     for truth, layout in warm.values():
         m, _ = corpus.measurement(truth, layout, n=3000, seed=99)

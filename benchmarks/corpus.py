@@ -77,6 +77,15 @@ def plastic(name, diffuse, alpha=0.1, ior=1.5) -> Truth:
     return Truth(name, "lambert+ggx*dielectric", bsdf, None, {}, own=False)
 
 
+def principled(name, base_color, roughness, metallic, family, specular=0.5) -> Truth:
+    """Mitsuba's ``principled`` BSDF (Disney 2015: a diffuse with retro-reflection, a GGX lobe of
+    alpha = roughness^2 and its own Schlick-style Fresnel blending to the base colour with
+    ``metallic``), fitted with ``family``, which does not contain it."""
+    bsdf = {"type": "principled", "base_color": _rgb(base_color), "roughness": roughness, "metallic": metallic,
+            "specular": specular}
+    return Truth(name, family, bsdf, None, {}, own=False)
+
+
 def refamily(truth: Truth, family: str, name: str) -> Truth:
     """The same data fitted with another family (which does not contain the truth)."""
     return dataclasses.replace(truth, name=name, family=family, values={}, own=False)
