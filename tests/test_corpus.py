@@ -135,3 +135,24 @@ def test_a_family_that_does_not_contain_the_truth_is_flagged():
             m, _ = corpus.measurement(truth, "merl-like", n=3000, proportional=0.03, additive=0.002, seed=seed)
             r = fit(m, family)
             assert r.verdict["grade"] != "good", (truth.name, family, seed, r.verdict["summary"])
+
+
+@pytest.mark.slow(seconds=10)
+def test_principled_is_flagged_where_the_family_departs_and_good_where_it_is_within_the_noise():
+    """Mitsuba's principled BSDF, which no fitter family contains.  Its diffuse part reflects back
+    towards the light, which Lambert cannot: a dielectric one fitted with lambert+ggx*dielectric is
+    flagged.  A metallic one fitted with ggx*fresnel departs from the truth by far less than the
+    noise (its Schlick-style Fresnel is close to a conductor's), so good is the honest grade, and
+    the test checks that premise against the truth itself.  One replicate each here; the
+    benchmark's eight (benchmarks/README.md) grade all alike."""
+    dielectric = corpus.principled("p-dielectric", (0.6, 0.2, 0.1), 0.4, 0.0, "lambert+ggx*dielectric")
+    metal = corpus.principled("p-metal", (0.9, 0.6, 0.3), 0.35, 1.0, "ggx*fresnel")
+    for seed, truth in ((0, dielectric), (1, metal)):
+        m, rho = corpus.measurement(truth, "merl-like", n=3000, proportional=0.03, additive=0.002, seed=seed)
+        r = fit(m, truth.family)
+        sigma = np.sqrt((0.03 * rho) ** 2 + 0.002 ** 2)
+        departure = float(np.mean(((r.eval(m.wi, m.wo) - rho) / sigma) ** 2))
+        if truth is metal:
+            assert departure < 0.3 and r.verdict["grade"] == "good", (seed, departure, r.verdict["summary"])
+        else:
+            assert departure > 0.5 and r.verdict["grade"] != "good", (seed, departure, r.verdict["summary"])
