@@ -249,10 +249,23 @@ def _crossing_search(target: float, t1: float, f1: float, f_one: float, rel: flo
     return hi
 
 
-def _finish(measurement, model, loss, solver_name, layout, problem, out, init_values, robust,
-            command, extra_warnings=(), noise_form="none", noise_est=None, source=None,
-            data_sha256=None, basin=None, exact=False) -> FitResult:
+@dataclasses.dataclass(frozen=True)
+class Solved:
+    """What the solves left for the result: the data as last weighted, their problem, the solver's
+    output and the noise estimate (None unweighted); ``basin``: the runner-up of other starts and
+    the winner's margin, where there were some."""
+
+    data: Measurement
+    problem: Any
+    out: Any
+    noise_est: Any = None
+    basin: tuple | None = None
+
+
+def _finish(run: _Run, solved: Solved, init_values: dict, command, source=None, data_sha256=None) -> FitResult:
     """The result of a solve: standard errors, identifiability, bounds, metrics, the verdict."""
+    measurement, problem, out, noise_est, basin = solved.data, solved.problem, solved.out, solved.noise_est, solved.basin
+    model, loss, layout, robust, noise_form, exact = run.model, run.loss, run.layout, run.robust, run.form, run.exact
     u = np.asarray(out.u)
     v = measurement.valid()
     n_resid = problem.n_residuals
@@ -270,7 +283,7 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
     measured = _in_background(lambda: measure(v, rho_m, problem.feats, floor))
     weighted = noise_form != "none"
     errors = _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact)
-    warnings = [*extra_warnings, *errors.warnings]
+    warnings = list(errors.warnings)
     params, constrained, bound_warnings = _parameters(model, layout, p_flat, bounds, errors, init_values)
     warnings += bound_warnings
     if not out.converged:
@@ -298,7 +311,7 @@ def _finish(measurement, model, loss, solver_name, layout, problem, out, init_va
         model=model.spec, formula=model.formula(), channels=v.channels, colour_space=v.meta.colour_space,
         parameters=params, loss=loss.name, loss_definition=loss.definition, robust=robust,
         objective=errors.cost, metrics=met,
-        solver={"name": solver_name, "converged": bool(out.converged), "iterations": int(out.iterations),
+        solver={"name": run.solver.name, "converged": bool(out.converged), "iterations": int(out.iterations),
                 "seconds": float(out.seconds), "compile_seconds": float(out.compile_seconds),
                 "message": out.message},
         data=data,
@@ -821,9 +834,8 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     out = dataclasses.replace(out, iterations=iterations)
     prewarm.go()  # where the coarse solve was the fit's: beside the errors' pass
     with stage("errors"):
-        result = _finish(data, run.model, run.loss, solver, run.layout, problem, out, guess, robust, command,
-                         noise_form=run.form, noise_est=est, source=source_sha256, data_sha256=digest,
-                         basin=None if basins is None else (runner_up, basins["margin"]), exact=run.exact)
+        result = _finish(run, Solved(data, problem, out, est, None if basins is None else (runner_up, basins["margin"])),
+                         guess, command, source=source_sha256, data_sha256=digest)
     solver_json = {**result.solver, **({"starts": starts} if starts > 1 else {}),
                    **({"basins": basins} if basins is not None else {})}
     noise_json = {**(result.noise or {}), **_reference_json(run.layout, u_reference)} if run.estimated \
