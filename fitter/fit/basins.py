@@ -36,7 +36,7 @@ SHORTLIST = 4  # grid points (closest by relative least squares) whose likelihoo
 def _conductor_terms(model: Model) -> dict:
     """``{prefix: term}`` of the model's specular lobes with a conductor Fresnel term."""
     return {t.prefix: t for t in model.terms
-            if t.lobe.specular and t.fresnel is not None and t.fresnel.name == "fresnel"}
+            if t.lobe.specular and t.fresnel is not None and t.fresnel.extinction}
 
 
 def fresnel_channels(model: Model, layout) -> list[list[int]]:

@@ -166,7 +166,7 @@ def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max
     C = model.n_channels
     p = model.defaults()
     for t in model.terms:
-        if t.fresnel is not None and t.fresnel.name == "fresnel":
+        if t.fresnel is not None and t.fresnel.extinction:
             p[t.prefix + "k"] = np.full(C, 0.05)
     # weights for the linear solves: absolute for losses in rho cos, relative otherwise
     if loss.name in ("ngan", "l2"):

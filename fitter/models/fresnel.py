@@ -104,6 +104,10 @@ def nk_to_gulbrandsen(eta, k):
 class FresnelTerm(abc.ABC):
     name: str
     formula: str
+    # the exact Fresnel of an index (eta, and k where :attr:`extinction`): what renderers'
+    # conductor closures take (Mitsuba's roughconductor, OSL's and MaterialX's conductor_bsdf)
+    index: bool = False
+    extinction: bool = False  # it has a k (a conductor: the eta-k valley, the mirror corner)
 
     @abc.abstractmethod
     def params(self) -> tuple[ParamSpec, ...]:
@@ -115,7 +119,7 @@ class FresnelTerm(abc.ABC):
 
 
 class ComplexFresnel(FresnelTerm):
-    name = "fresnel"
+    name, index, extinction = "fresnel", True, True
     formula = "F(wi.H; eta + i k), exact unpolarised (seed fresnel_kr)"
 
     def params(self):
@@ -127,7 +131,7 @@ class ComplexFresnel(FresnelTerm):
 
 
 class DielectricFresnel(FresnelTerm):
-    name = "dielectric"
+    name, index = "dielectric", True
     formula = "F(wi.H; eta), exact unpolarised, k = 0"
 
     def params(self):

@@ -20,9 +20,9 @@ ward                       ks exp(-tan^2 theta_h / alpha^2) / (4 pi alpha^2 cos^
 =========================  ==========================================================  ==========
 
 Each lobe owns what the rest of fitter asks of it: its parameters and shape parameter, its value
-(``__call__``), its formula and the conventions its parameters follow, and its expression in the
+(``__call__``), its formula and the conventions its parameters follow, its expression in the
 shading language the VEX, RSL, OSL and Python presets share (:meth:`Lobe.shader`, with the
-helper functions it calls).  Adding a lobe is a class here and its entry in :data:`LOBES`.
+helper functions it calls), and the name renderers' closures give it (:attr:`Lobe.closure`).  Adding a lobe is a class here and its entry in :data:`LOBES`.
 
 A specular lobe may be multiplied by a Fresnel term F(wi.H) (``*fresnel``, ``*dielectric``,
 ``*schlick``).  The seed's shaders compute ``Kph Cph g`` with ``g = (V.R)^shine`` already
@@ -117,6 +117,9 @@ class Lobe(abc.ABC):
     specular: bool = True
 
     helpers: tuple[str, ...] = ()  # the shader helper functions its expression calls (presets.shading)
+    # the name renderers' microfacet closures give the lobe (Mitsuba's roughconductor
+    # distribution, OSL's and MaterialX's conductor_bsdf), None where none has it
+    closure: str | None = None
 
     @property
     def shape(self) -> str | None:
@@ -234,6 +237,7 @@ class Microfacet(Lobe):
         self.formula = (f"ks D_{distribution}(h; alpha) G(wi, wo) / (4 cos(theta_i) cos(theta_o))"
                         "   [Cook-Torrance, separable Smith G]")
         self.helpers = (f"d_{distribution}", f"g1_{distribution}")
+        self.closure = distribution
 
     @property
     def conventions(self) -> dict[str, str]:

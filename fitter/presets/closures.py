@@ -32,24 +32,24 @@ class ClosureForm:
 
 def _expressible(f: Fitted) -> bool:
     spec = [t for t in f.model.terms if t.lobe.specular]
-    return (len(spec) == 1 and spec[0].lobe.name in ("ggx", "beckmann") and spec[0].fresnel is not None
-            and spec[0].fresnel.name in ("fresnel", "dielectric")
+    return (len(spec) == 1 and spec[0].lobe.closure is not None and spec[0].fresnel is not None
+            and spec[0].fresnel.index
             and not f.model.param("alpha").per_channel)
 
 
 def closure_form(f: Fitted, distributions=("ggx", "beckmann")) -> ClosureForm:
     C = f.n_channels
     diffuse = any(not t.lobe.specular for t in f.model.terms)
-    if [t.lobe.name for t in f.model.terms] == ["lambert"]:  # diffuse only: the lobe has zero weight
+    if not any(t.lobe.specular for t in f.model.terms):  # diffuse only: the lobe has zero weight
         form = dict(exact=True, error=0.0, note="exact: the fit is Lambert alone (the conductor lobe has weight 0)",
                     distribution=distributions[0], kd=np.asarray(f.values["kd"]), ks=np.zeros(C), alpha=0.5,
                     eta=np.full(C, 1.5), k=np.zeros(C))
-    elif _expressible(f) and [t for t in f.model.terms if t.lobe.specular][0].lobe.name in distributions:
+    elif _expressible(f) and [t for t in f.model.terms if t.lobe.specular][0].lobe.closure in distributions:
         t = [t for t in f.model.terms if t.lobe.specular][0]
         v = f.values
-        k = v["k"] if t.fresnel is not None and t.fresnel.name == "fresnel" else np.zeros(C)
-        form = dict(exact=True, error=0.0, note=f"exact: the fit is a {t.lobe.name} conductor lobe"
-                    + (" plus Lambert" if diffuse else ""), distribution=t.lobe.name,
+        k = v["k"] if t.fresnel is not None and t.fresnel.extinction else np.zeros(C)
+        form = dict(exact=True, error=0.0, note=f"exact: the fit is a {t.lobe.closure} conductor lobe"
+                    + (" plus Lambert" if diffuse else ""), distribution=t.lobe.closure,
                     kd=v.get("kd"), ks=np.asarray(v["ks"]), alpha=float(v["alpha"]), eta=np.asarray(v["eta"]),
                     k=np.asarray(k))
     else:

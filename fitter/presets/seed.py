@@ -77,9 +77,9 @@ def seed_presets(f: Fitted) -> list[SeedPreset]:
         w = float(np.asarray(p[prefix + width]).ravel()[0])
         out.append(SeedPreset(shader, {"Kph": K, "Cph": C, seed_name: w}, exact, err, note))
     for t in spec:
-        if t.fresnel is not None and t.fresnel.name in ("fresnel", "dielectric"):
+        if t.fresnel is not None and t.fresnel.index:
             eta = _rgb(f, f.values[t.prefix + "eta"])
-            k = _rgb(f, f.values[t.prefix + "k"]) if t.fresnel.name == "fresnel" else (0.0,) * f.n_channels
+            k = _rgb(f, f.values[t.prefix + "k"]) if t.fresnel.extinction else (0.0,) * f.n_channels
             r, g = nk_to_gulbrandsen(np.asarray(eta), np.asarray(k))
             out.append(SeedPreset("Fresnel", {"ior_eta": eta, "ior_k": k,
                                               "reflectivity": _rgb(f, r), "edge_tint": _rgb(f, g)}, True, 0.0,

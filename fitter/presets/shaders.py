@@ -140,6 +140,6 @@ def _exact_closure(f: Fitted) -> str:
     if not specular:
         return "kd * diffuse(N)"
     t = specular[0]
-    k = "k" if t.fresnel is not None and t.fresnel.name == "fresnel" else "color(0)"
-    spec = f'ks * conductor_bsdf(N, vector(0), alpha, alpha, eta, {k}, "{t.lobe.name}")'
+    k = "k" if t.fresnel is not None and t.fresnel.extinction else "color(0)"
+    spec = f'ks * conductor_bsdf(N, vector(0), alpha, alpha, eta, {k}, "{t.lobe.closure}")'
     return f"kd * diffuse(N) + {spec}" if any(not x.lobe.specular for x in f.model.terms) else spec
