@@ -22,7 +22,8 @@ ward                       ks exp(-tan^2 theta_h / alpha^2) / (4 pi alpha^2 cos^
 Each lobe owns what the rest of fitter asks of it: its parameters and shape parameter, its value
 (``__call__``), its formula and the conventions its parameters follow, its expression in the
 shading language the VEX, RSL, OSL and Python presets share (:meth:`Lobe.shader`, with the
-helper functions it calls), and the name renderers' closures give it (:attr:`Lobe.closure`).  Adding a lobe is a class here and its entry in :data:`LOBES`.
+helper functions it calls), and the name renderers' closures give it (:attr:`Lobe.closure`).
+Adding a lobe is a class here and its entry in :data:`LOBES`.
 
 A specular lobe may be multiplied by a Fresnel term F(wi.H) (``*fresnel``, ``*dielectric``,
 ``*schlick``).  The seed's shaders compute ``Kph Cph g`` with ``g = (V.R)^shine`` already

@@ -607,13 +607,9 @@ class _Stored:
         leaves, tree = jax.tree_util.tree_flatten(dynamic)
         if any(isinstance(x, Tracer) for x in leaves):
             return None, dynamic
-        static_keys: list = []
-
         def make():
-            static_keys[:] = [static_key(x) for x in statics]
-            if None in static_keys:
-                return None
-            return load_or_compile(("jit", tuple(static_keys)), self._bound(statics), dynamic)
+            keys = tuple(static_key(x) for x in statics)
+            return None if None in keys else load_or_compile(("jit", keys), self._bound(statics), dynamic)
 
         call, _ = MEMORY.get(("jit", self, statics, tree, *signature(leaves)), make)
         return call, dynamic
