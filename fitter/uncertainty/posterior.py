@@ -279,8 +279,8 @@ class _Reduced:
         x_opt = np.append(self.theta_opt, log_sigma(self.u_opt))
         fixed = (np.asarray(lay.lo, float), np.asarray(lay.hi, float), np.asarray(lay.log, bool),
                  np.asarray(scale, float), np.asarray(float(M)))
-        # bound once: each of the chain's thousands of calls then passes the walkers' array only
-        # (looking the program up and moving the problem's arrays took a fifth of the chain's time)
+        # bound once: the chain calls it thousands of times on one problem, so the program is
+        # looked up and the problem's arrays are put on the device once, not at every call
         call = _log_prob.bind(problem, None, *fixed, vary=1)
         log_prob = lambda X: np.asarray(call(np.asarray(X, float)))  # noqa: E731
         # the chain samples the reduced posterior, which is centred on the reduced optimum: start
