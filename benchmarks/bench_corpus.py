@@ -82,10 +82,19 @@ def _lobes_in_truth_order(r, truth) -> dict:
     return names
 
 
+def _interval(par, k: int):
+    """An element's interval at ``k`` standard errors' level: the result's own (profile-likelihood
+    limits where it has them), or ``value +- k stderr`` from a fitter that has no intervals."""
+    if hasattr(par, "interval"):
+        return par.interval(k)
+    v, e = np.atleast_1d(np.asarray(par.value, float)), np.atleast_1d(np.asarray(par.stderr, float))
+    return v - k * e, v + k * e
+
+
 def row(truth, layout, noise, reps, lost=0.0):
     p, a = NOISES[noise]
-    reached = good = cornered = 0
-    inside1 = inside2 = total = 0
+    reached = good = cornered = total = 0
+    inside1, inside2 = [0], [0]
     times = []
     for seed in range(reps):
         m, rho = corpus.measurement(truth, layout, n=3000, proportional=p, additive=a, lost=lost, seed=seed)
@@ -105,12 +114,12 @@ def row(truth, layout, noise, reps, lost=0.0):
             par = r.parameters[names[name]]
             if par.stderr is None or not par.vary:
                 continue
-            z = (np.atleast_1d(par.value) - np.atleast_1d(true)) / np.atleast_1d(par.stderr)
-            z = z[np.isfinite(z)]
-            inside1 += int(np.sum(np.abs(z) <= 1))
-            inside2 += int(np.sum(np.abs(z) <= 2))
-            total += z.size
-    cov = (f"{inside1 / total:.2f} / {inside2 / total:.2f}" if total and (p or a) else "-")
+            for k, counts in ((1, inside1), (2, inside2)):
+                lo, hi = _interval(par, k)
+                known = np.isfinite(lo) & np.isfinite(hi)
+                counts[0] += int(np.sum(known & (lo <= np.atleast_1d(true)) & (np.atleast_1d(true) <= hi)))
+            total += int(np.sum(np.isfinite(np.atleast_1d(np.asarray(par.stderr, float)))))
+    cov = (f"{inside1[0] / total:.2f} / {inside2[0] / total:.2f}" if total and (p or a) else "-")
     where = layout + (f", {lost:.0%} of the pairs lost" if lost else "")
     reached_text = f"{reached}/{reps}" if truth.own else f"({reached}/{reps})"
     return (f"| {truth.name} | {where} | {noise} | {reached_text} | {cov} | {good}/{reps} | {cornered} | "
@@ -124,13 +133,15 @@ def main():
     ap.add_argument("--extra", action="store_true", help="only the extra rows (blend, lost bins, noise levels, "
                                                          "other families)")
     ap.add_argument("--only", default="", help="only the rows whose truth's name contains this text")
+    ap.add_argument("--layout", default="", help="only the rows of this layout (merl-like or gonio)")
     args = ap.parse_args()
     print("| truth (Mitsuba 3) | layout | noise | optimum reached | coverage +-1 / +-2 SE | graded good | "
           "second start | fit s (median / max) |")
     print("| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |")
     main_rows = [] if args.extra else [(t, layout, noise, 0.0) for t in (TRUTHS[:1] if args.quick else TRUTHS)
                                        for layout in ("merl-like", "gonio") for noise in list(NOISES)[:2]]
-    rows = [r for r in main_rows + ([] if args.quick else EXTRA) if args.only in r[0].name]
+    rows = [r for r in main_rows + ([] if args.quick else EXTRA)
+            if args.only in r[0].name and args.layout in ("", r[1])]
     warm = {(t.family, layout): (t, layout) for t, layout, _, _ in rows}  # compile outside the timings
     for truth, layout in warm.values():
         m, _ = corpus.measurement(truth, layout, n=3000, seed=99)

@@ -47,10 +47,11 @@ def test_the_issue_metal_reaches_its_optimum_in_every_replicate():
         assert np.all(np.asarray(r.parameters["k"].value) < 10), (seed, r.parameters["k"].value)  # no mirror corner
         assert r.verdict["grade"] == "good", (seed, r.verdict["summary"])
         for name, true in METAL.values.items():
-            z = (np.atleast_1d(r.parameters[name].value) - np.atleast_1d(true)) / np.atleast_1d(r.parameters[name].stderr)
-            inside1 += int(np.sum(np.abs(z) <= 1))
-            inside2 += int(np.sum(np.abs(z) <= 2))
-            total += z.size
+            (lo1, hi1), (lo2, hi2) = r.parameters[name].interval(1), r.parameters[name].interval(2)
+            t = np.atleast_1d(true)
+            inside1 += int(np.sum((lo1 <= t) & (t <= hi1)))
+            inside2 += int(np.sum((lo2 <= t) & (t <= hi2)))
+            total += t.size
     lo1, hi1 = _coverage_bounds(total, 0.6827)
     lo2, hi2 = _coverage_bounds(total, 0.9545)
     assert lo1 <= inside1 / total <= hi1, (inside1, total)

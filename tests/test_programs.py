@@ -459,8 +459,8 @@ def test_a_program_that_closes_over_values_is_refused_and_static_values_are_keye
     assert programs.key(("x",), closure, (prob, u)) is None  # never stored
     with pytest.raises(TypeError, match="closes over values"):
         solvers.compiled_call(("x",), closure, prob, u)
-    one = programs.key(("x",), functools.partial(solvers._lm_solve, solvers.SolverOptions()), (prob, u))
-    two = programs.key(("x",), functools.partial(solvers._lm_solve, solvers.SolverOptions(gtol=1e-6)), (prob, u))
+    one = programs.key(("x",), functools.partial(solvers._optx_solve, "lm", solvers.SolverOptions()), (prob, u))
+    two = programs.key(("x",), functools.partial(solvers._optx_solve, "lm", solvers.SolverOptions(gtol=1e-6)), (prob, u))
     assert None not in (one, two) and one != two
 
 

@@ -30,8 +30,20 @@ from .layout import make_layout
 from .lm import outcome_at
 from .losses import LOSSES, Loss, metrics
 from .problem import build_problem, eval_padded, padded_features
+from .profile import Limits, needs_profile, profile
 from .result import FitResult, ParameterResult
-from .solvers import SOLVERS, SolverOptions, channel_costs_jit, compile_ahead, compiled_call, cost_jit, lm_output, run_lm, sandwich_jit
+from .solvers import (
+    SOLVERS,
+    SolverOptions,
+    channel_costs_jit,
+    compile_ahead,
+    compiled_call,
+    cost_jit,
+    lm_output,
+    lm_solve,
+    run_lm,
+    sandwich_jit,
+)
 
 
 def conventions(model: Model, colour_space) -> dict:
@@ -88,8 +100,21 @@ def _inverse(A):
         return np.linalg.pinv(A)
 
 
-def covariances(problem, u, n_resid, free=None):
-    """``(model-based cov, sandwich cov, cost)`` of the free elements, in physical units.
+@dataclasses.dataclass(frozen=True)
+class Covariances:
+    """The free elements' covariances: model-based and sandwich in physical units, the
+    model-based one also in the unbounded coordinates the solver works in (``model_u``), the
+    cost and the residuals' scale ``s2 = 2 cost / dof``."""
+
+    model: np.ndarray
+    sandwich: np.ndarray
+    model_u: np.ndarray
+    cost: float
+    s2: float
+
+
+def covariances(problem, u, n_resid, free=None) -> Covariances:
+    """The covariances of the free elements (:class:`Covariances`).
 
     Model-based (Laplace / Gauss-Newton): ``s^2 A^-1``, ``A = J^T J``, ``s^2 = chisqr / nfree``
     (lmfit's scaling).  Sandwich (robust, HC1): ``A^-1 B A^-1 n / (n - p)`` with
@@ -101,15 +126,17 @@ def covariances(problem, u, n_resid, free=None):
     keep = np.ones(P, bool) if free is None else np.asarray(free, bool)
     lay = problem.layout
     dof = max(n_resid - int(keep.sum()), 1)
-    out = []
     A_inv = _inverse(A[np.ix_(keep, keep)])
     s2 = 2.0 * float(cost) / dof
     meat = B[np.ix_(keep, keep)] * (n_resid / dof)
+    out = []
     for cov_k in (A_inv * s2, A_inv @ meat @ A_inv):
         full = np.zeros((P, P))
         full[np.ix_(keep, keep)] = _map_cov(cov_k, u[keep], lay.lo[keep], lay.hi[keep], lay.log[keep])
         out.append(full)
-    return out[0], out[1], float(cost)
+    model_u = np.zeros((P, P))
+    model_u[np.ix_(keep, keep)] = A_inv * s2
+    return Covariances(out[0], out[1], model_u, float(cost), s2)
 
 
 def statistics(problem, cost: float, n_resid: int, nvarys: int, sigma, noise_params: int) -> dict:
@@ -282,7 +309,7 @@ def _finish(run: _Run, solved: Solved, init_values: dict, command, source=None, 
     floor = noise_est.a if noise_est is not None else None
     measured = _in_background(lambda: measure(v, rho_m, problem.feats, floor))
     weighted = noise_form != "none"
-    errors = _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact)
+    errors = _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact, profiles=True)
     warnings = list(errors.warnings)
     params, constrained, bound_warnings = _parameters(model, layout, p_flat, bounds, errors, init_values)
     warnings += bound_warnings
@@ -338,14 +365,29 @@ class _Errors:
     ident: Any
     checked: dict
     warnings: tuple[str, ...]
+    limits: dict[int, Limits] = dataclasses.field(default_factory=dict)
 
 
-def _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact) -> _Errors:
+PROFILE_SAMPLES = 16384  # profile limits where the valid samples are at most this many
+# a profile point's solve: its cost to 1e-8 relative (a limit's z to well within its 2%), at most
+# 50 passes; the fit's own tolerances would spend 40 passes a point creeping along the valley
+PROFILE_OPTIONS = SolverOptions(max_iter=50, ftol=1e-8, xtol=1e-8, gtol=1e-8)
+
+
+def _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact, profiles=False) -> _Errors:
     """Standard errors (model-based where a noise model weights the residuals, efficient when it
     holds; the sandwich where none is assumed, valid for any variances), then what hides them:
-    ridges, another basin the data cannot reject, a Fresnel channel conditional on a bound."""
+    ridges, another basin the data cannot reject, a Fresnel channel conditional on a bound; then,
+    where the curvature's error does not describe the likelihood, profile-likelihood limits
+    (:mod:`.profile`) and the half-width of their 1-SE interval as the error.
+
+    With ``profiles``, limits are profiled under a noise model (the likelihood they profile is its
+    Gaussian; not under a robust loss, which is not one), on at most :data:`PROFILE_SAMPLES` samples: beyond that the
+    curvature's error is the likelihood's to well within the tolerance the check allows on every
+    table of the corpus, while each profile point would be a solve of more than one chunk."""
     n_resid = problem.n_residuals
-    cov_model, cov_sand, cost = covariances(problem, u, n_resid, free)
+    cv = covariances(problem, u, n_resid, free)
+    cov_model, cov_sand, cost = cv.model, cv.sandwich, cv.cost
     cov = cov_model if weighted else cov_sand
     se_model = np.where(free, np.sqrt(np.clip(np.diag(cov_model), 0, None)), np.nan)  # at a bound: none
     se_robust = np.where(free, np.sqrt(np.clip(np.diag(cov_sand), 0, None)), np.nan)
@@ -381,7 +423,40 @@ def _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact) -> 
             warnings.append(f"standard errors: the residuals' variance is not uniform (the homoscedastic estimate "
                             f"differs from the reported robust one by {ratio[0]:.2f}x for {label}); --noise auto "
                             "would weight the samples by their noise")
-    return _Errors(cost, err, se_model, se_robust, corr, ident, checked, tuple(warnings))
+    limits: dict[int, Limits] = {}
+    if profiles and weighted and not exact and problem.robust is None and problem.n <= PROFILE_SAMPLES:
+        limits, note = _profiled(problem, layout, u, cv, np.flatnonzero(np.isfinite(err) & (err > 0)))
+        err = err.copy()
+        for j, lim in limits.items():
+            err[j] = lim.stderr
+        warnings += note
+    return _Errors(cost, err, se_model, se_robust, corr, ident, checked, tuple(warnings), limits)
+
+
+def _profiled(problem, layout, u, cv: Covariances, elements) -> tuple[dict[int, Limits], list[str]]:
+    """The profile-likelihood limits of the elements whose curvature error fails the check
+    (:func:`fitter.fit.profile.needs_profile`), and a warning where a profile point reached a
+    cost below the fit's."""
+    def cost_at(points):
+        return [float(channel_costs_jit(problem, x).sum()) for x in points]
+
+    def solve(start, keep):
+        o = lm_solve(problem, start, PROFILE_OPTIONS, keep)
+        return o.u, (o.normal[0] if o.normal is not None else np.inf)
+
+    need = needs_profile(cost_at, np.asarray(u, float), cv.cost, cv.model_u, cv.s2, elements)
+    if not need:
+        return {}, []
+    with stage("profiles") as st:
+        found = profile(solve, layout, u, cv.cost, cv.model_u, cv.s2, need)
+        st["detail"] = f"{len(need)} elements"
+    note = []
+    if found.lower is not None:
+        gain = 2.0 * (cv.cost - found.lower[0]) / cv.s2
+        note.append(f"profiling the likelihood found a cost below the fit's (by {gain:.3g} in -2 log L): the "
+                    "solve stopped short of the optimum, so the values and their error bars are not the "
+                    "optimum's")
+    return found.limits, note
 
 
 def _parameters(model, layout, p_flat, bounds, errors: _Errors, init_values):
@@ -419,8 +494,23 @@ def _parameters(model, layout, p_flat, bounds, errors: _Errors, init_values):
                                             np.asarray(init_values[spec.name]).tolist(), at.tolist(),
                                             determined=bool(errors.ident.determined[a:b].all()), tradeoff=trade,
                                             stderr_model=np.asarray(pick(errors.se_model)).tolist(),
-                                            stderr_robust=np.asarray(pick(errors.se_robust)).tolist())
+                                            stderr_robust=np.asarray(pick(errors.se_robust)).tolist(),
+                                            profile=_profile_json([errors.limits.get(j) for j in range(a, b)],
+                                                                  spec.per_channel))
     return params, constrained, warnings
+
+
+def _profile_json(limits: list[Limits | None], per_channel: bool) -> dict | None:
+    """A parameter's profile-likelihood limits (:class:`~fitter.fit.result.ParameterResult`'s
+    ``profile``), None where no element of it was profiled."""
+    if not any(limits):
+        return None
+    out = {}
+    for i, level in enumerate(("1se", "2se")):
+        for side in ("lower", "upper"):
+            row = [None if lim is None else getattr(lim, side)[i] for lim in limits]
+            out[f"{side}_{level}"] = row if per_channel else row[0]
+    return out
 
 
 def _compile_ahead(data, model, loss, layout, robust, f_scale, feats, options, u0, solve: bool) -> None:
@@ -429,11 +519,11 @@ def _compile_ahead(data, model, loss, layout, robust, f_scale, feats, options, u
     (the noise model changes the weights' values, not their shapes): XLA compiles without the
     interpreter lock, so a cold fit compiles them beside the coarse solve instead of after it; a
     warm one loads them."""
-    from .solvers import _sandwich_terms, compile_ahead, lm_program
+    from .solvers import _sandwich_terms, compile_ahead, lm_args, lm_program
 
     prob = build_problem(data, model, loss, layout, robust, f_scale, feats=feats, shapes_only=True)
     u = np.asarray(u0, float)
-    solves = [(*lm_program(options), (prob, u))] if solve else []
+    solves = [(*lm_program(), lm_args(prob, u, options))] if solve else []
     compile_ahead([*solves, (("sandwich",), _sandwich_terms, (prob, u))])
 
 

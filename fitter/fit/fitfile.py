@@ -42,6 +42,13 @@ class PosteriorSummary(_Closed):
     p97_5: Values = Field(alias="p97.5")
 
 
+class ProfileLimits(_Closed):
+    lower_1se: ValuesOrNull = None
+    upper_1se: ValuesOrNull = None
+    lower_2se: ValuesOrNull = None
+    upper_2se: ValuesOrNull = None
+
+
 class Parameter(_Closed):
     value: Values
     stderr: ValuesOrNull = None
@@ -57,6 +64,7 @@ class Parameter(_Closed):
     tradeoff: Optional[list[Text]] = None
     stderr_model: ValuesOrNull = None
     stderr_robust: ValuesOrNull = None
+    profile: Optional[ProfileLimits] = None
 
 
 class Solver(_Open):
@@ -234,8 +242,9 @@ def _check_meaning(d: dict, source: str) -> None:
             raise FitterError(f"{source}: field parameters.{spec.name}.per_channel: must be "
                               f"{'true' if spec.per_channel else 'false'} for this model")
         want = C if spec.per_channel else None
-        for key in ("value", "stderr", "init", "stderr_model", "stderr_robust"):
-            v = p.get(key)
+        profile = p.get("profile") or {}
+        for key in ("value", "stderr", "init", "stderr_model", "stderr_robust", *(f"profile.{k}" for k in profile)):
+            v = profile.get(key[8:]) if key.startswith("profile.") else p.get(key)
             if v is None:
                 continue
             n = len(v) if isinstance(v, list) else None

@@ -123,6 +123,19 @@ def _scale(A):
     return jnp.maximum(jnp.diag(A), 1e-12 * jnp.maximum(jnp.max(jnp.diag(A)), 1e-300))
 
 
+def holding(normal_equations, keep):
+    """``normal_equations`` of the elements where ``keep`` is 1, the others held where the solve
+    starts: their rows and columns of ``J^T J`` become the identity's and their gradient zero, so
+    each step leaves them as they are.  A solve with some elements held (a profile likelihood's)
+    runs the same program as a free one (``keep`` all ones), so it needs no compile of its own."""
+
+    def masked(u):
+        cost, A, g = normal_equations(u)
+        return cost, A * jnp.outer(keep, keep) + jnp.diag(1.0 - keep), g * keep
+
+    return masked
+
+
 def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-10, gtol=1e-10,
                         lam0=1e-1):
     """Minimise 0.5 |r(u)|^2 given ``normal_equations(u) -> (cost, J^T J, J^T r)``.

@@ -123,6 +123,25 @@ class ParameterResult:
     tradeoff: tuple = ()  # element labels it trades off against
     stderr_model: Any = None  # model-based (Laplace, s^2 (J^T J)^-1)
     stderr_robust: Any = None  # sandwich (HC1): valid whatever the residuals' variances
+    # profile-likelihood limits where the curvature's error does not hold (fitter.fit.profile):
+    # {"lower_1se", "upper_1se", "lower_2se", "upper_2se"}, each shaped as ``value``, null for an
+    # element whose curvature error holds (its interval is value +- k stderr); None if none
+    profile: dict | None = None
+
+    def interval(self, k: int = 2) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(lower, upper)`` per element at ``k`` (1 or 2) standard errors' level: the profile
+        likelihood's limits where they were computed, ``value +- k stderr`` elsewhere (NaN where
+        the element has no error bar); None without error bars."""
+        if self.stderr is None:
+            return None
+        v = np.atleast_1d(np.asarray(self.value, float))
+        e = np.atleast_1d(np.asarray(self.stderr, float))
+        lo, hi = v - k * e, v + k * e
+        if self.profile:
+            for arr, side in ((lo, "lower"), (hi, "upper")):
+                got = np.atleast_1d(np.asarray(_nan_for_none(self.profile[f"{side}_{k}se"]), float))
+                arr[:] = np.where(np.isfinite(got), got, arr)
+        return lo, hi
 
     def to_json(self) -> dict:
         d = {"value": _json_value(self.value), "stderr": _json_value(self.stderr), "min": self.min,
@@ -136,6 +155,8 @@ class ParameterResult:
             d["tradeoff"] = list(self.tradeoff)
             d["stderr_model"] = _json_value(self.stderr_model)
             d["stderr_robust"] = _json_value(self.stderr_robust)
+            if self.profile:
+                d["profile"] = {k: _json_value(v) for k, v in self.profile.items()}
         return d
 
 
@@ -248,7 +269,8 @@ class FitResult:
                                      p["max"], p["vary"], p["per_channel"], p.get("units", ""),
                                      _nan_for_none(p.get("init")), p.get("at_bound"), p.get("posterior"),
                                      p.get("determined", True) is not False, tuple(p.get("tradeoff") or ()),
-                                     _nan_for_none(p.get("stderr_model")), _nan_for_none(p.get("stderr_robust")))
+                                     _nan_for_none(p.get("stderr_model")), _nan_for_none(p.get("stderr_robust")),
+                                     p.get("profile"))
                   for n, p in d["parameters"].items()}
         objective = d.get("objective")
         return cls(d["model"], d.get("formula", ""), tuple(d["channels"]), d.get("colour_space"),
@@ -358,12 +380,16 @@ class FitResult:
                     c = held[lab]
                     side = "at most" if c["one_sided_95"] >= c["bound"] else "at least"
                     txt = f"{v:.6g} (at its bound, which the data favour: {side} {c['one_sided_95']:.4g} at 95%, one-sided)"
+                elif errs is not None and np.isfinite(errs[i]) and (limits := _profiled(p, i)) is not None:
+                    (lo1, lo2), (hi1, hi2) = limits
+                    txt = (f"{v:.6g} +{hi1 - v:.3g} / -{v - lo1:.3g} (profile likelihood, not symmetric; "
+                           f"{lo2:.4g} to {hi2:.4g} at 2 SE)")
+                elif errs is not None and np.isfinite(errs[i]):  # a channel with a bar beside others without
+                    pct = f" ({abs(errs[i] / v) * 100:.2f}%)" if v != 0 else ""
+                    txt = f"{v:.6g} +/- {errs[i]:.3g}{pct}"
                 elif not p.determined:
                     own = [t for t in p.tradeoff if not p.per_channel or t.endswith(f"[{self.channels[i]}]")]
                     txt = f"{v:.6g} (not determined: trades off with {', '.join(own or p.tradeoff) or 'others'})"
-                elif errs is not None and np.isfinite(errs[i]):
-                    pct = f" ({abs(errs[i] / v) * 100:.2f}%)" if v != 0 else ""
-                    txt = f"{v:.6g} +/- {errs[i]:.3g}{pct}"
                 else:
                     txt = f"{v:.6g} +/- (not determined)"
                 if p.init is not None:
@@ -418,6 +444,16 @@ class FitResult:
         grade = (self.verdict or {}).get("grade", "?")
         return (f"<FitResult {self.model} on {self.data.get('path')}: {self.data.get('samples')} samples x "
                 f"{len(self.channels)}, redchi {self.redchi:.4g}, bic {self.bic:.6g}, verdict {grade}>")
+
+
+def _profiled(p: ParameterResult, i: int):
+    """Element ``i``'s profile limits ``((lower_1se, lower_2se), (upper_1se, upper_2se))``, or None."""
+    if not p.profile:
+        return None
+    got = {k: np.atleast_1d(np.asarray(_nan_for_none(v), float))[i] for k, v in p.profile.items()}
+    if not all(np.isfinite(x) for x in got.values()):
+        return None
+    return (got["lower_1se"], got["lower_2se"]), (got["upper_1se"], got["upper_2se"])
 
 
 def _noise_text(noise: dict, channels) -> str:

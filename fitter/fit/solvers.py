@@ -32,7 +32,7 @@ import numpy as np
 from ..runtime import programs
 from ..runtime.registry import Registry
 from ..runtime.timing import add_compile
-from .lm import RESULTS, converged, levenberg_marquardt
+from .lm import RESULTS, converged, holding, levenberg_marquardt
 from .transforms import sigmoid_host
 
 
@@ -115,17 +115,30 @@ def lm_output(u, cost, A, it, result, seconds, compile_seconds) -> SolverOutput:
                         (float(cost), np.asarray(A)))
 
 
-def _lm_solve(o: SolverOptions, prob, x):
-    return run_lm(prob.normal_equations, x, o)
+def _lm_solve(prob, x, keep, settings):
+    max_iter, ftol, xtol, gtol, lam0 = (settings[i] for i in range(5))
+    return levenberg_marquardt(holding(prob.normal_equations, keep), x, max_iter, ftol, xtol, gtol, lam0)
 
 
-def lm_program(o: SolverOptions):
-    """``(key, fn)`` of fitter's LM solve with the options ``o`` (:func:`compiled_call`'s)."""
-    return ("lm", o), functools.partial(_lm_solve, o)
+def lm_program():
+    """``(key, fn)`` of fitter's LM solve (:func:`compiled_call`'s); its arguments
+    (:func:`lm_args`) are the problem, the start, which elements it solves for and the options,
+    all of them arrays: one executable serves every tolerance, and no solve can run with
+    another's (a tolerance compiled in as a constant would be part of the program's key)."""
+    return ("lm",), _lm_solve
 
 
-def _lm(problem, u0, o: SolverOptions):
-    (u, cost, A, it, result), tc, tr = compiled_call(*lm_program(o), problem, np.asarray(u0, float))
+def lm_args(problem, u0, o: SolverOptions, keep=None) -> tuple:
+    """The LM program's arguments: ``keep`` (1 where an element is solved for, 0 where it is held
+    at ``u0``) defaults to every element."""
+    u = np.asarray(u0, float)
+    return (problem, u, np.ones_like(u) if keep is None else np.asarray(keep, float),
+            np.asarray(lm_options(o), float))
+
+
+def lm_solve(problem, u0, o: SolverOptions, keep=None) -> SolverOutput:
+    """fitter's LM from ``u0``, the elements where ``keep`` is 0 held there (:func:`lm_args`)."""
+    (u, cost, A, it, result), tc, tr = compiled_call(*lm_program(), *lm_args(problem, u0, o, keep))
     return lm_output(u, cost, A, it, result, tr, tc)
 
 
@@ -275,7 +288,7 @@ def channel_costs_jit(problem, u) -> np.ndarray:
     return np.asarray(compiled_call(("channel costs",), _channel_costs, problem, np.asarray(u, float))[0])
 
 
-for _s in (Solver("lm", "fitter Levenberg-Marquardt on fused normal equations (fast)", _lm),
+for _s in (Solver("lm", "fitter Levenberg-Marquardt on fused normal equations (fast)", lm_solve),
            Solver("optx-lm", "optimistix.LevenbergMarquardt", _optx("lm")),
            Solver("optx-dogleg", "optimistix.Dogleg", _optx("dogleg")),
            Solver("optx-bfgs", "optimistix.BFGS on 0.5 |r|^2", _optx("bfgs")),

@@ -1,0 +1,205 @@
+"""Profile-likelihood limits where the curvature's error bar does not describe the likelihood.
+
+A standard error from the curvature at the optimum (``s^2 (J^T J)^-1``) is the width of a
+quadratic approximation of the cost.  Where the cost is not quadratic on the scale of that width
+(a conductor's eta and k along their long curved valley on a sparse scan, where the truth was
+found 7 to 12.5 such errors from the fit with ``-2 delta log L`` under 3.84), the interval it
+implies misses the truth far more often than it says.  The profile likelihood does not assume the
+quadratic: the limit of element ``j`` at level ``z`` is where the cost, minimised over every other
+element with ``j`` held, has risen by ``z^2 s^2 / 2`` (Wilks: the +-1 and +-2 standard-error
+intervals' levels, 68.3% and 95.4%), with the noise weights held as the fit ended.
+
+Each element with an error bar is checked in two steps.  First, at one pass over the data per
+side, along the line the quadratic predicts for the profile (``u + t cov[:, j] / sd_j``): the cost
+at ``t = +-2`` must have risen by ``4 s^2 / 2`` to within :data:`LINE_TOLERANCE`.  Where the
+valley curves the line leaves it, so an element that fails is checked on the profile itself:
+one solve of fitter's LM per side with ``j`` held at +-2 SE (:func:`fitter.fit.lm.holding`: the
+fit's own compiled program), whose ``z`` must be within :data:`QUADRATIC` of 2.  An element that
+passes either check keeps its curvature error; one that fails both is profiled, marched outward
+from the optimum on each side (:func:`_march`).  Its limits are found to :data:`LEVEL_TOLERANCE`
+of their level, and where the profile stays below the level up to the element's bound, the bound
+is the limit.  A profile point whose cost is below the fit's means the solve stopped short of the
+optimum: that is reported, not hidden.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable
+
+import numpy as np
+
+from .transforms import U_EDGE, to_physical_host
+
+LEVELS = (1.0, 2.0)  # in standard errors: -2 delta log L = 1 and 4 (68.3% and 95.4%)
+LINE_TOLERANCE = 0.2  # the line's rise at +-2 SE within 20% of the quadratic's (3.2 to 4.8)
+LEVEL_TOLERANCE = 0.02  # a limit's sqrt(2 delta cost / s^2) within 2% of its level
+LOWER = 0.02  # a profile point this far below the optimum (in -2 delta log L / s^2) is a lower cost
+Z_STEP = 0.4  # the rise of z a march step aims at
+MARCH = 24  # march steps per side at most
+JUMP = 1.2  # a step's rise of z beyond which its solve is doubted (three times Z_STEP)
+HALVINGS = 4  # halvings of a step whose rise is doubted
+QUADRATIC = 0.1  # the profile's z at +-2 SE within 10% of 2: the curvature's error bar holds
+
+
+@dataclasses.dataclass(frozen=True)
+class Limits:
+    """One element's profile-likelihood limits in physical units: ``lower[i]`` and ``upper[i]``
+    at ``LEVELS[i]`` standard errors' level; ``to_bound``: which of them are the element's bound
+    (the profile stays below the level up to it)."""
+
+    lower: tuple[float, float]
+    upper: tuple[float, float]
+    to_bound: tuple[bool, bool, bool, bool]
+
+    @property
+    def stderr(self) -> float:
+        """The half-width of the 1-SE limits: the symmetric error bar closest to what they say."""
+        return 0.5 * (self.upper[0] - self.lower[0])
+
+
+@dataclasses.dataclass(frozen=True)
+class Profiles:
+    """What the check and the profiles found: ``limits`` of the profiled elements; ``lower``: the
+    lowest cost a profile point reached below the fit's, with its point (None if none did)."""
+
+    limits: dict[int, Limits]
+    lower: tuple[float, np.ndarray] | None = None
+
+
+def _physical(layout, j: int, uj: float) -> float:
+    return float(to_physical_host(np.array([uj]), layout.lo[j:j + 1], layout.hi[j:j + 1], layout.log[j:j + 1])[0])
+
+
+def needs_profile(cost_at: Callable, u, cost: float, cov_u, s2: float, elements) -> list[int]:
+    """The elements of ``elements`` whose cost along the quadratic's profile line, at +-2 standard
+    errors, has not risen by ``4 s^2 / 2`` to within :data:`LINE_TOLERANCE`; ``cost_at(points)``
+    gives the cost at each row of ``points``."""
+    elements = [j for j in elements if cov_u[j, j] > 0]
+    if not elements:
+        return []
+    points = []
+    for j in elements:
+        d = cov_u[:, j] / np.sqrt(cov_u[j, j])
+        points += [u + 2.0 * d, u - 2.0 * d]
+    rise = 2.0 * (np.asarray(cost_at(np.array(points)), float) - cost) / s2
+    ok = np.isfinite(rise) & (np.abs(rise / 4.0 - 1.0) <= LINE_TOLERANCE)
+    return [j for i, j in enumerate(elements) if not (ok[2 * i] and ok[2 * i + 1])]
+
+
+def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements) -> Profiles:
+    """The profile-likelihood limits of ``elements`` (indices into the unbounded ``u``, the
+    optimum at ``cost``; ``cov_u``: the curvature's covariance there, in the same coordinates).
+    ``solve(start, keep)`` returns ``(u, cost)`` of the solve from ``start`` with the elements where
+    ``keep`` is 0 held.
+
+    Each side is marched outward from the optimum (:func:`_march`), each solve started from the
+    path so far, so that the profile follows one valley instead of jumping between basins."""
+    u = np.asarray(u, float)
+    limits: dict[int, Limits] = {}
+    lowest: list = [None]
+
+    def solved(start, keep):
+        u_t, c_t = solve(start, keep)
+        rise = 2.0 * (float(c_t) - cost) / s2
+        if rise < -LOWER and (lowest[0] is None or c_t < lowest[0][0]):
+            lowest[0] = (float(c_t), np.asarray(u_t, float))
+        return np.asarray(u_t, float), float(np.sqrt(max(rise, 0.0))) if np.isfinite(rise) else np.inf
+
+    for j in elements:
+        sd = float(np.sqrt(cov_u[j, j]))
+        keep = np.ones_like(u)
+        keep[j] = 0.0
+        # the profile at +-2 SE, each solved from the quadratic's point: where both are within
+        # QUADRATIC of the quadratic's z = 2, its error bar holds and the element is not marched
+        firsts = []
+        for side in (-1.0, 1.0):
+            start = u + 2.0 * side * cov_u[:, j] / sd
+            firsts.append((2.0, *reversed(solved(start, keep))))
+        if all(abs(z / 2.0 - 1.0) <= QUADRATIC for _, z, _ in firsts):
+            continue
+        ends: list[float] = []
+        edges: list[bool] = []
+        for side, first in zip((-1.0, 1.0), firsts, strict=True):
+            edge = max(float((side * U_EDGE - u[j]) * side / sd), 0.0)
+            for tau, at_edge in _march(functools.partial(solved, keep=keep), u, j, side * sd,
+                                       cov_u[:, j] / sd * side, edge, first if first[1] <= 2.0 + JUMP else None):
+                ends.append(float(u[j] + side * tau * sd))
+                edges.append(at_edge)
+        lo1, lo2, hi1, hi2 = (_physical(layout, j, x) for x in ends)
+        e_lo1, e_lo2, e_hi1, e_hi2 = edges
+        bound_lo, bound_hi = float(layout.lo[j]), float(layout.hi[j])
+        limits[j] = Limits((bound_lo if e_lo1 else lo1, bound_lo if e_lo2 else lo2),
+                           (bound_hi if e_hi1 else hi1, bound_hi if e_hi2 else hi2), (e_lo1, e_lo2, e_hi1, e_hi2))
+    return Profiles(limits, lowest[0])
+
+
+def _march(solved: Callable, u, j: int, step_j: float, d, edge: float, first=None) -> list[tuple[float, bool]]:
+    """``[(tau, at_edge)]`` for each of :data:`LEVELS`: where the profile's ``z`` (the square root
+    of ``2 delta cost / s^2``) first reaches the level on one side, ``tau`` in standard errors
+    from the optimum (``u[j] + tau * step_j``); ``at_edge`` where it stays below up to ``edge``.
+
+    ``solved(start)`` solves with element ``j`` held at ``start[j]`` and returns ``(u, z)``.  Steps
+    grow while ``z`` is small (a flat profile runs far) and are aimed at ``z`` rising by
+    :data:`Z_STEP`; each start continues the path of its last two points (the quadratic's
+    direction ``d`` from the optimum).  A step whose ``z`` jumps by more than :data:`JUMP` (a
+    solve that left the valley for a worse basin) is solved again from the last point with only
+    ``j`` moved, and halved while it still jumps.  A level's crossing between two points is found
+    by interpolation and one more solve there.  ``first``: a point ``(tau, z, u)`` solved already,
+    the path's first beyond the optimum."""
+    path = [(0.0, 0.0, u)] + ([first] if first is not None and first[0] <= edge else [])  # (tau, z, u)
+    top = max(LEVELS)
+    while path[-1][1] < top * (1 + LEVEL_TOLERANCE) and path[-1][0] < edge and len(path) <= MARCH:
+        tau, z, u_t = path[-1]
+        slope = (z - path[-2][1]) / (tau - path[-2][0]) if len(path) > 1 else 1.0
+        step = Z_STEP / slope if slope > 0 else 2.0 * max(tau, Z_STEP)
+        step = min(max(step, 0.1), max(tau, 1.0), edge - tau)
+        for _ in range(HALVINGS):
+            u_new, z_new = _best_of(solved, path, d, j, u[j] + (tau + step) * step_j, step, z + JUMP)
+            if z_new <= z + JUMP:
+                break
+            step *= 0.5
+        path.append((tau + step, z_new, u_new))
+    out = []
+    for level in LEVELS:
+        above = [i for i, (_, z, _) in enumerate(path) if z >= level]
+        if not above:
+            out.append((path[-1][0], path[-1][0] >= edge))
+            continue
+        i = above[0]
+        (t0, z0, _), (t1, z1, _) = path[i - 1], path[i]
+        if abs(z1 - level) <= LEVEL_TOLERANCE * level or not np.isfinite(z1):
+            out.append((t1, False))
+            continue
+        t = t0 + (level - z0) * (t1 - t0) / (z1 - z0)
+        _, z_t = _best_of(solved, path[:i], d, j, u[j] + t * step_j, t - t0, z1)
+        # the solve's z at t, where it lies between its neighbours; else the interpolation
+        out.append((t0 + (level - z0) * (t - t0) / (z_t - z0) if z0 < level < z_t <= z1 else
+                    t + (level - z_t) * (t1 - t) / (z1 - z_t) if z0 <= z_t < level < z1 else t, False))
+    # the 1-SE limit lies within the 2-SE one (a profile is nondecreasing away from its optimum)
+    return [(min(out[0][0], out[1][0]), out[0][1] and out[1][1]), out[1]]
+
+
+def _best_of(solved: Callable, path, d, j: int, held: float, step: float, within: float):
+    """``(u, z)`` of the solve from the path's continuation; where its ``z`` exceeds ``within``,
+    also from the path's last point with only element ``j`` moved, the lower of the two."""
+    u_a, z_a = solved(_start(path, path[-1][2], d, j, held, step))
+    if z_a <= within:
+        return u_a, z_a
+    start = path[-1][2].copy()
+    start[j] = held
+    u_b, z_b = solved(start)
+    return (u_b, z_b) if z_b < z_a else (u_a, z_a)
+
+
+def _start(path, u_t, d, j: int, held: float, step: float) -> np.ndarray:
+    """A solve's start ``step`` beyond the path's last point ``u_t``: along the path's own direction
+    (its last two points) where it has two, else along ``d``; element ``j`` at ``held``."""
+    if len(path) >= 2 and path[-1][0] > path[-2][0]:
+        (t_a, _, u_a), (t_b, _, u_b) = path[-2], path[-1]
+        start = u_t + (u_b - u_a) * (step / (t_b - t_a))
+    else:
+        start = u_t + step * d
+    start = start.copy()
+    start[j] = held
+    return start

@@ -1,0 +1,190 @@
+"""Profile-likelihood limits (fitter.fit.profile): where the profile is known in closed form, on a
+solver other than fitter's, and on fits whose truth is rendered by Mitsuba 3 (coverage with
+binomial bounds)."""
+from __future__ import annotations
+
+import dataclasses
+import sys
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from conftest import ROOT
+from scipy.optimize import least_squares, minimize
+from scipy.stats import binom
+
+from fitter.fit import fit
+from fitter.fit.defaults import DEFAULT_LOSS
+from fitter.fit.engine import prepare, start_point
+from fitter.fit.problem import build_problem
+from fitter.fit.profile import LEVEL_TOLERANCE, needs_profile, profile
+from fitter.fit.solvers import SolverOptions, lm_solve
+
+
+def _valley(u):
+    """``0.5 (e^u0 - 1)^2 + 0.5 (u1 - 2 sin u0)^2``: u1 follows a curved valley, so the profile over
+    u1 is exactly ``0.5 (e^u0 - 1)^2``; its z = |e^u0 - 1| reaches 1 and 2 at ln 2 and ln 3 above
+    the optimum and never reaches 1 below it (e^u0 - 1 > -1)."""
+    return 0.5 * (np.expm1(u[0]) ** 2 + (u[1] - 2.0 * np.sin(u[0])) ** 2)
+
+
+def _held_minimum(start, keep):
+    """The valley's minimum over the elements ``keep`` frees, by SciPy (not fitter's solver)."""
+    free = np.flatnonzero(keep > 0)
+
+    def cost(x):
+        v = start.copy()
+        v[free] = x
+        return _valley(v)
+
+    r = minimize(cost, start[free], method="BFGS", options={"gtol": 1e-12})
+    v = start.copy()
+    v[free] = r.x
+    return v, _valley(v)
+
+
+def test_limits_follow_a_curved_valley_to_the_closed_form_profile_and_to_a_bound():
+    u = np.zeros(2)
+    # the curvature's covariance at the optimum: A = J^T J with J = [[1, 0], [-2, 1]]
+    cov = np.linalg.inv(np.array([[5.0, -2.0], [-2.0, 1.0]]))
+    assert needs_profile(lambda pts: [_valley(p) for p in pts], u, 0.0, cov, 1.0, [0]) == [0]  # the line leaves the valley
+    layout = SimpleNamespace(lo=np.array([0.0, 0.0]), hi=np.array([1.0, 1.0]), log=np.array([False, False]))
+    found = profile(_held_minimum, layout, u, 0.0, cov, 1.0, [0])
+    lim = found.limits[0]
+    for level, want_u in ((1.0, np.log(2.0)), (2.0, np.log(3.0))):
+        got_u = np.log(lim.upper[int(level) - 1] / (1.0 - lim.upper[int(level) - 1]))  # the map's inverse
+        # z = e^u - 1 has slope e^u there: z within LEVEL_TOLERANCE of its level puts u within this
+        assert abs(got_u - want_u) <= LEVEL_TOLERANCE * level / np.exp(want_u), (level, got_u, want_u)
+    assert lim.lower == (0.0, 0.0) and lim.to_bound[:2] == (True, True)  # below 1 all the way to the bound
+    assert found.lower is None
+
+
+def test_a_quadratic_likelihood_keeps_its_curvature_error():
+    """Where the cost is quadratic, neither check asks for a profile."""
+    A = np.array([[4.0, 1.0], [1.0, 2.0]])
+    cov = np.linalg.inv(A)
+    quad = lambda p: 0.5 * p @ A @ p  # noqa: E731
+    assert needs_profile(lambda pts: [quad(p) for p in pts], np.zeros(2), 0.0, cov, 1.0, [0, 1]) == []
+    layout = SimpleNamespace(lo=np.zeros(2), hi=np.ones(2), log=np.zeros(2, bool))
+
+    def held(start, keep):
+        free = np.flatnonzero(keep > 0)
+        v = start.copy()
+        fixed = np.flatnonzero(keep == 0)
+        v[free] = -np.linalg.solve(A[np.ix_(free, free)], A[np.ix_(free, fixed)] @ start[fixed])
+        return v, quad(v)
+
+    assert profile(held, layout, np.zeros(2), 0.0, cov, 1.0, [0, 1]).limits == {}
+
+
+def _sparse_problem(seed=4):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import corpus
+
+    truth = corpus.conductor("aluminium-like", (1.66, 0.88, 0.52), (9.2, 6.27, 4.84), alpha=0.05)
+    m, rho = corpus.measurement(truth, "gonio", proportional=0.03, additive=0.002, seed=seed)
+    return truth, m, rho
+
+
+@pytest.mark.slow(seconds=6)
+def test_a_held_solve_reaches_the_constrained_optimum_scipy_finds():
+    """fitter's LM with one element held (the profile's solve) against SciPy's least squares over
+    the other elements, from the same start, on a weighted problem of a Mitsuba-rendered metal."""
+    pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
+    import jax
+
+    truth, m, rho = _sparse_problem()
+    sigma = np.sqrt(0.002 ** 2 + (0.03 * rho) ** 2)
+    v, model, loss, layout, guess = prepare(dataclasses.replace(m, sigma=sigma), truth.family, DEFAULT_LOSS,
+                                            None, None, (), 0)
+    problem = build_problem(v, model, loss, layout)
+    u = start_point(layout, guess)
+    best = lm_solve(problem, u, SolverOptions())
+    residuals = jax.jit(problem.residuals)
+    for name, shift in (("alpha", 0.05), ("k[R]", 0.7)):  # one well determined, one along the eta-k valley
+        j = list(layout.names).index(name)
+        start = np.asarray(best.u, float).copy()
+        start[j] += shift
+        keep = np.ones_like(start)
+        keep[j] = 0.0
+        held = lm_solve(problem, start, SolverOptions(), keep)
+        assert np.asarray(held.u)[j] == start[j]  # held exactly
+        free = np.flatnonzero(keep > 0)
+
+        def r(x, start=start, free=free):
+            w = start.copy()
+            w[free] = x
+            return np.asarray(residuals(w))
+
+        ref = least_squares(r, start[free], xtol=1e-14, ftol=1e-14, gtol=1e-14)  # from the same start
+        assert held.normal[0] <= ref.cost * (1 + 1e-7) + 1e-12, (name, held.normal[0], ref.cost)  # nothing lower
+        if name == "alpha":
+            assert held.normal[0] > best.normal[0] * (1 + 1e-3)  # holding it away from its optimum costs
+
+
+def _coverage_bounds(n: int, p: float, alpha: float = 1e-3) -> tuple[float, float]:
+    return binom.ppf(alpha / 2, n, p) / n, binom.ppf(1 - alpha / 2, n, p) / n
+
+
+@pytest.mark.slow(seconds=25)
+def test_intervals_of_a_sparse_in_plane_scan_cover_the_truth_as_often_as_they_say():
+    """Conductors rendered by Mitsuba 3 on the sparse in-plane layout, noise drawn as proportional
+    plus additive Gaussian (the fit estimates it; no sigma columns): the eta-k valley is long and
+    curved there, and the curvature's +-2 SE intervals covered 0.86-0.90 of the truths (30
+    replicates a truth).  The intervals the result states (profile limits where the curvature's
+    fails the check) must cover as their level says, pooled over every element with a bar."""
+    pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import corpus
+
+    truths = [corpus.conductor("aluminium-like", (1.66, 0.88, 0.52), (9.2, 6.27, 4.84), alpha=0.05),
+              corpus.conductor("copper-like", (0.27, 0.68, 1.22), (3.61, 2.62, 2.29), alpha=0.3, dist="beckmann")]
+    inside = {1: 0, 2: 0}
+    total = profiled = 0
+    for truth in truths:
+        for seed in range(10):
+            m, _ = corpus.measurement(truth, "gonio", proportional=0.03, additive=0.002, seed=seed)
+            r = fit(m, truth.family)
+            for name, true in truth.values.items():
+                par = r.parameters[name]
+                if par.stderr is None:
+                    continue
+                has = np.isfinite(np.atleast_1d(np.asarray(par.stderr, float)))
+                total += int(has.sum())
+                profiled += int(sum(x is not None for x in np.atleast_1d(
+                    np.asarray((par.profile or {}).get("lower_2se", [None] * has.size), object))))
+                for k in (1, 2):
+                    lo, hi = par.interval(k)
+                    t = np.atleast_1d(true)
+                    inside[k] += int(np.sum(has & (lo <= t) & (t <= hi)))
+    assert profiled > 0.2 * total, (profiled, total)  # the premise: the valley is there to profile
+    for k, p in ((1, 0.6827), (2, 0.9545)):
+        lo, hi = _coverage_bounds(total, p)
+        assert lo <= inside[k] / total <= hi, (k, inside[k], total)
+
+
+@pytest.mark.slow(seconds=6)
+def test_profile_limits_are_stated_in_the_json_the_text_and_the_intervals():
+    """A fit whose eta-k valley is profiled says so on every surface a user reads, and its file
+    round-trips; a file whose limits do not match the parameter's shape is refused by field."""
+    pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
+    import json
+
+    from fitter.errors import FitterError
+    from fitter.fit.result import FitResult
+
+    truth, m, _ = _sparse_problem()
+    r = fit(m, truth.family)
+    name = next(n for n, p in r.parameters.items() if p.profile)
+    p = r.parameters[name]
+    i = next(i for i, x in enumerate(np.atleast_1d(np.asarray(p.profile["lower_2se"], object))) if x is not None)
+    lo, hi = p.interval(2)
+    assert (lo[i], hi[i]) == (np.atleast_1d(p.profile["lower_2se"])[i], np.atleast_1d(p.profile["upper_2se"])[i])
+    assert lo[i] <= np.atleast_1d(p.value)[i] <= hi[i]
+    assert "profile likelihood" in r.report()
+    again = FitResult.from_json(json.loads(r.dumps()))
+    assert again.parameters[name].profile == json.loads(r.dumps())["parameters"][name]["profile"]
+    d = json.loads(r.dumps())
+    d["parameters"][name]["profile"]["upper_1se"] = [1.0]
+    with pytest.raises(FitterError, match=rf"parameters\.{name}\.profile\.upper_1se"):
+        FitResult.from_json(d)
