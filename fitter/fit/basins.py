@@ -31,6 +31,7 @@ GRID_R = np.linspace(0.05, 0.97, 12)  # reflectivity (normal-incidence F)
 GRID_G = np.linspace(0.02, 0.98, 9)  # edge tint
 SCAN_SAMPLES = 16384
 SHORTLIST = 4  # grid points (closest by relative least squares) whose likelihood is computed
+KS_METAL = 1.0  # the lobe weight of the metal's basin: its F carries the reflectivity (scan_start)
 
 
 def _conductor_terms(model: Model) -> dict:
@@ -62,12 +63,18 @@ def cornered(model: Model, layout, u) -> list[tuple[str, int]]:
     return sorted(out)
 
 
-def scan_start(v, model: Model, layout, u, corner: list[tuple[str, int]], seed: int = 0):
+def scan_start(v, model: Model, layout, u, corner: list[tuple[str, int]], seed: int = 0, ks_max: float | None = None):
     """``u`` with each cornered (lobe, channel) given the best (eta, k) of the (reflectivity, edge
     tint) grid and its kd, ks solved for it (non-negative least squares, relative weights), the
     closest few by those weights scored by the channel's profiled likelihood on a subsample, one
     lobe after another (each with the others at their current values); None when nothing is
-    cornered.  A lobe's shape stays the fit's: ``S = rho_lobe / F`` is its Fresnel-free part."""
+    cornered.  A lobe's shape stays the fit's: ``S = rho_lobe / F`` is its Fresnel-free part.
+
+    With ``ks_max`` only grid points whose solved ks is at most that are shortlisted (all of them
+    where none is): ``ks F`` trades a metal's F with ks near 1 against a low, dielectric-like F
+    scaled up (ks 2.2-2.4), which a sparse scan near the plane of incidence tells apart by a few
+    units of log-likelihood only.  The relative least squares prefer the scaled one, so a start in
+    the metal's basin must be asked for (:data:`KS_METAL`)."""
     terms = _conductor_terms(model)
     if not corner or not terms:
         return None
@@ -80,7 +87,7 @@ def scan_start(v, model: Model, layout, u, corner: list[tuple[str, int]], seed: 
     eta_c, k_c = gulbrandsen_to_nk(r, g)
     for pre in dict.fromkeys(p for p, _ in corner):
         channels = [c for p, c in corner if p == pre]
-        _scan_lobe(sub, model, new, pre, channels, cos_d, eta_c, k_c, seed)
+        _scan_lobe(sub, model, new, pre, channels, cos_d, eta_c, k_c, seed, ks_max)
     for spec_ in model.params:  # kept inside the bounds, off them
         if spec_.name in layout.slices:
             new[spec_.name] = np.clip(new[spec_.name], spec_.lower, spec_.upper)
@@ -88,7 +95,8 @@ def scan_start(v, model: Model, layout, u, corner: list[tuple[str, int]], seed: 
                                    layout.lo, layout.hi, layout.log).clip(-6.0, 6.0)
 
 
-def _scan_lobe(sub, model: Model, values: dict, pre: str, channels: list[int], cos_d, eta_c, k_c, seed: int):
+def _scan_lobe(sub, model: Model, values: dict, pre: str, channels: list[int], cos_d, eta_c, k_c, seed: int,
+               ks_max: float | None = None):
     """:func:`scan_start` for one lobe (``values`` updated in place)."""
     diffuse = "kd" in values
     spec_only = {**values, **({"kd": np.zeros_like(values["kd"])} if diffuse else {}), pre + "ks": np.ones_like(values[pre + "ks"])}
@@ -105,6 +113,8 @@ def _scan_lobe(sub, model: Model, values: dict, pre: str, channels: list[int], c
         kd_m, ks_m = (np.array(x) for x in zip(*amps, strict=True))
         fitted = kd_m[None, :] / np.pi + ks_m[None, :] * basis
         sse = np.einsum("n,nm->m", w * w, (y[:, None] - fitted) ** 2)  # relative weights: the shortlist
+        if ks_max is not None and np.any(ks_m <= ks_max):
+            sse = np.where(ks_m <= ks_max, sse, np.inf)
         best = (np.inf, 0)
         for m in np.argsort(sse)[:SHORTLIST]:  # the likelihood decides among the closest few
             score = noise_model.profiled_nll(sub.values[:, c:c + 1], (fitted[:, m] + rest[:, c])[:, None], "auto", seed)

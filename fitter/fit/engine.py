@@ -27,7 +27,7 @@ from .adequacy import assess, conditional_on_a_bound, identifiability, measure, 
 from .defaults import DEFAULT_LOSS, DEFAULT_MODEL, DEFAULT_NOISE, DEFAULT_SOLVER
 from .init import initial_guess
 from .layout import make_layout
-from .lm import outcome_at
+from .lm import RESULTS, outcome_at
 from .losses import LOSSES, Loss, metrics
 from .problem import build_problem, eval_padded, padded_features
 from .profile import Limits, needs_profile, profile
@@ -740,6 +740,7 @@ def start_point(layout, guess) -> np.ndarray:
 
 
 U_START = 6.0
+CONTINUATIONS = 2  # further solves of a full solve that stopped at max_iter
 COARSE_STARTS = 4
 COARSE_SAMPLES = 16384  # one whole chunk (fitter.runtime.shapes): a subsample of 20,000 would pad to 32,768
 
@@ -996,6 +997,14 @@ class _Run:
                                    self.options, self.coarse_starts) if self.screened else None
             o = solve_releasing_bounds(lambda x: self.solver.run(prob, x, self.options), lambda o: _cost(prob, o),
                                        u_start, worth=worth)
+            # a solve along a ridge (a conductor channel's ks-eta-k) can use up its passes still
+            # descending: it goes on from where it stopped, as many passes again, at most twice
+            for _ in range(CONTINUATIONS):
+                if o.message != RESULTS[RESULTS.max_iter]:
+                    break
+                more = self.solver.run(prob, o.u, self.options)
+                o = dataclasses.replace(more, iterations=o.iterations + more.iterations,
+                                        seconds=o.seconds + more.seconds)
             # the cost where the solver has it; another full pass only to print it is not worth it
             st["detail"] = f"{o.iterations} iterations" + (f", cost {o.normal[0]:.4g}" if o.normal else "")
         return prob, o
@@ -1047,18 +1056,24 @@ class _Run:
         return data, est, problem, out, iterations
 
     def other_basins(self, state):
-        """Where a conductor channel ends cornered, a start from a per-channel Fresnel scan, the
-        winner chosen by the one likelihood (fitter.fit.basins): ``(state, basins, runner_up)``."""
+        """Where a conductor channel ends cornered, starts from a per-channel Fresnel scan, one
+        anywhere and one in the metal's basin (ks at most 1), the winner chosen by the one
+        likelihood (fitter.fit.basins): ``(state, basins, runner_up)``."""
         out, iterations = state[3], state[4]
         corner = basins_mod.cornered(self.model, self.layout, out.u)
-        scanned = basins_mod.scan_start(self.v, self.model, self.layout, out.u, corner, self.seed) if corner else None
-        if scanned is None:
+        if not corner:  # (only conductor terms are cornered, and every one has a scan)
             return state, None, None
         candidates = [("default start", state)]
         with stage("other basins") as st:
-            d_s, est_s = self.weights(scanned)
-            candidates.append(("start from a per-channel Fresnel scan",
-                               self.reweighted(d_s, est_s, *self.solve(d_s, scanned), iterations)))
+            starts: list[np.ndarray] = []
+            for name, ks_max in (("start from a per-channel Fresnel scan", None),
+                                 ("start from the scan's metal basin (ks at most 1)", basins_mod.KS_METAL)):
+                scanned = basins_mod.scan_start(self.v, self.model, self.layout, out.u, corner, self.seed, ks_max)
+                if scanned is None or any(np.array_equal(scanned, s) for s in starts):
+                    continue  # the scan's best is in the metal's basin already
+                starts.append(scanned)
+                d_s, est_s = self.weights(scanned)
+                candidates.append((name, self.reweighted(d_s, est_s, *self.solve(d_s, scanned), iterations)))
             state, basins, runner_up = basins_mod.choose(candidates, self.v, self.rho, self.form, self.seed,
                                                          self.reference)
             st["detail"] = f"{len(candidates)} starts; {basins['chosen']} won"
