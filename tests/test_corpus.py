@@ -126,6 +126,28 @@ def test_a_two_lobe_blend_reaches_its_optimum_in_every_replicate():
         assert r.verdict["grade"] == "good", (seed, r.verdict["summary"])
 
 
+@pytest.mark.slow(seconds=12)
+def test_a_sparse_scan_of_a_metal_reaches_its_optimum_not_a_scaled_dielectric():
+    """On the sparse in-plane scan a conductor channel can end at k = 0 with ks 2.2-2.4 (a low,
+    dielectric-like F scaled up), a few units of log-likelihood worse than the metal's basin: the
+    replicates below did (aluminium-like noisy, gold-like noise-free), and the issue metal's seed 1
+    reached the metal's basin only by a solve that used up its passes on a ridge.  Each must reach
+    a likelihood no worse than the truth's (noise-free: the truth itself) and be graded good."""
+    aluminium = corpus.conductor("aluminium-like", (1.66, 0.88, 0.52), (9.2, 6.27, 4.84), alpha=0.05)
+    for truth, (p, a), seeds in ((aluminium, (0.03, 0.002), (2, 10, 18)), (GOLD, (0.0, 0.0), (15, 26)),
+                                 (METAL, (0.03, 0.002), (1,))):
+        for seed in seeds:
+            m, rho = corpus.measurement(truth, "gonio", proportional=p, additive=a, seed=seed)
+            r = fit(m, truth.family)
+            rm = r.eval(m.wi, m.wo)
+            if p:
+                assert profiled_nll(m.values, rm) <= profiled_nll(m.values, rho), (truth.name, seed)
+            else:
+                lit = rho > 1e-12
+                assert np.max(np.abs(rm[lit] - rho[lit]) / rho[lit]) < 1e-3, (truth.name, seed)
+            assert r.verdict["grade"] == "good", (truth.name, seed, r.verdict["summary"])
+
+
 @pytest.mark.slow(seconds=5)
 def test_a_family_that_does_not_contain_the_truth_is_flagged():
     """Mitsuba's gold (GGX) fitted with Blinn-Phong, and its copper (Beckmann) with GGX: neither
