@@ -382,8 +382,7 @@ class FitResult:
                     txt = f"{v:.6g} (at its bound, which the data favour: {side} {c['one_sided_95']:.4g} at 95%, one-sided)"
                 elif errs is not None and np.isfinite(errs[i]) and (limits := _profiled(p, i)) is not None:
                     (lo1, lo2), (hi1, hi2) = limits
-                    txt = (f"{v:.6g} +{hi1 - v:.3g} / -{v - lo1:.3g} (profile likelihood, not symmetric; "
-                           f"{lo2:.4g} to {hi2:.4g} at 2 SE)")
+                    txt = f"{v:.6g} +{hi1 - v:.3g}/-{v - lo1:.3g} (profile likelihood; {lo2:.4g} to {hi2:.4g} at 2 SE)"
                 elif errs is not None and np.isfinite(errs[i]):  # a channel with a bar beside others without
                     pct = f" ({abs(errs[i] / v) * 100:.2f}%)" if v != 0 else ""
                     txt = f"{v:.6g} +/- {errs[i]:.3g}{pct}"
