@@ -165,8 +165,9 @@ def test_intervals_of_a_sparse_in_plane_scan_cover_the_truth_as_often_as_they_sa
 
 @pytest.mark.slow(seconds=6)
 def test_profile_limits_are_stated_in_the_json_the_text_and_the_intervals():
-    """A fit whose eta-k valley is profiled says so on every surface a user reads, and its file
-    round-trips; a file whose limits do not match the parameter's shape is refused by field."""
+    """A fit whose eta-k valley is profiled says so where a user reads it (the text, the HTML
+    table, the JSON, the intervals), and its file round-trips; a file whose limits do not match
+    the parameter's shape is refused by field."""
     pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
     import json
 
@@ -182,6 +183,9 @@ def test_profile_limits_are_stated_in_the_json_the_text_and_the_intervals():
     assert (lo[i], hi[i]) == (np.atleast_1d(p.profile["lower_2se"])[i], np.atleast_1d(p.profile["upper_2se"])[i])
     assert lo[i] <= np.atleast_1d(p.value)[i] <= hi[i]
     assert "profile likelihood" in r.report()
+    from fitter.report.html import param_table
+
+    assert "(profile)" in param_table(r)  # the HTML report's table too
     again = FitResult.from_json(json.loads(r.dumps()))
     assert again.parameters[name].profile == json.loads(r.dumps())["parameters"][name]["profile"]
     d = json.loads(r.dumps())

@@ -380,7 +380,7 @@ class FitResult:
                     c = held[lab]
                     side = "at most" if c["one_sided_95"] >= c["bound"] else "at least"
                     txt = f"{v:.6g} (at its bound, which the data favour: {side} {c['one_sided_95']:.4g} at 95%, one-sided)"
-                elif errs is not None and np.isfinite(errs[i]) and (limits := _profiled(p, i)) is not None:
+                elif errs is not None and np.isfinite(errs[i]) and (limits := profiled(p, i)) is not None:
                     (lo1, lo2), (hi1, hi2) = limits
                     txt = f"{v:.6g} +{hi1 - v:.3g}/-{v - lo1:.3g} (profile likelihood; {lo2:.4g} to {hi2:.4g} at 2 SE)"
                 elif errs is not None and np.isfinite(errs[i]):  # a channel with a bar beside others without
@@ -445,11 +445,12 @@ class FitResult:
                 f"{len(self.channels)}, redchi {self.redchi:.4g}, bic {self.bic:.6g}, verdict {grade}>")
 
 
-def _profiled(p: ParameterResult, i: int):
+def profiled(p: ParameterResult, i: int):
     """Element ``i``'s profile limits ``((lower_1se, lower_2se), (upper_1se, upper_2se))``, or None."""
-    if not p.profile:
+    limits = getattr(p, "profile", None)
+    if not limits:
         return None
-    got = {k: np.atleast_1d(np.asarray(_nan_for_none(v), float))[i] for k, v in p.profile.items()}
+    got = {k: np.atleast_1d(np.asarray(_nan_for_none(v), float))[i] for k, v in limits.items()}
     if not all(np.isfinite(x) for x in got.values()):
         return None
     return (got["lower_1se"], got["lower_2se"]), (got["upper_1se"], got["upper_2se"])

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..fit.result import profiled
 from ..runtime.atomic import write_text
 
 CSS = """
@@ -103,10 +104,14 @@ def param_rows(result) -> str:
         for i in range(n):
             if not p.vary:
                 err = "fixed"
+            elif i < len(stderr) and stderr[i] is not None and np.isfinite(stderr[i]):
+                limits = profiled(p, i)
+                err = (_fmt(stderr[i], 3) if limits is None else
+                       f"+{_fmt(limits[1][0] - value[i], 3)}/-{_fmt(value[i] - limits[0][0], 3)} (profile)")
             elif not p.determined:
                 err = "not determined"
             else:
-                err = _fmt(stderr[i] if i < len(stderr) else None, 3)
+                err = _fmt(None)
             post_txt = f"{_fmt(med[i], 5)} [{_fmt(lo[i], 5)}, {_fmt(hi[i], 5)}]" if i < len(med) else "-"
             head = (f"<td rowspan={n}>{e(name)}</td>" if i == 0 else "")
             tail = (f"<td class=num rowspan={n}>[{num(p.min, 'g')}, {num(p.max, 'g')}]{e(bound)}</td>"
@@ -116,7 +121,7 @@ def param_rows(result) -> str:
     return "\n".join(rows)
 
 
-PARAM_HEAD = ("<tr><th>parameter</th><th>channel</th><th>value</th><th>std. error (Laplace)</th>"
+PARAM_HEAD = ("<tr><th>parameter</th><th>channel</th><th>value</th><th>std. error (Laplace; profile limits where it fails)</th>"
               "<th>posterior median [16%, 84%]</th><th>bounds</th><th>units</th></tr>")
 
 
