@@ -1056,9 +1056,9 @@ class _Run:
         return data, est, problem, out, iterations
 
     def other_basins(self, state):
-        """Where a conductor channel ends cornered, starts from a per-channel Fresnel scan, one
-        anywhere and one in the metal's basin (ks at most 1), the winner chosen by the one
-        likelihood (fitter.fit.basins): ``(state, basins, runner_up)``."""
+        """Where a conductor channel ends cornered, a start from a per-channel Fresnel scan and,
+        where its solve ends cornered too, one from the scan's metal basin (ks at most 1), the
+        winner chosen by the one likelihood (fitter.fit.basins): ``(state, basins, runner_up)``."""
         out, iterations = state[3], state[4]
         corner = basins_mod.cornered(self.model, self.layout, out.u)
         if not corner:  # (only conductor terms are cornered, and every one has a scan)
@@ -1071,6 +1071,8 @@ class _Run:
                 scanned = basins_mod.scan_start(self.v, self.model, self.layout, out.u, corner, self.seed, ks_max)
                 if scanned is None or any(np.array_equal(scanned, s) for s in starts):
                     continue  # the scan's best is in the metal's basin already
+                if starts and not basins_mod.cornered(self.model, self.layout, candidates[-1][1][3].u):
+                    break  # the scan's start left the corners: its basin is not the scaled dielectric's
                 starts.append(scanned)
                 d_s, est_s = self.weights(scanned)
                 candidates.append((name, self.reweighted(d_s, est_s, *self.solve(d_s, scanned), iterations)))

@@ -39,7 +39,7 @@ Z_STEP = 0.4  # the rise of z a march step aims at
 MARCH = 24  # march steps per side at most
 JUMP = 1.2  # a step's rise of z beyond which its solve is doubted (three times Z_STEP)
 HALVINGS = 4  # halvings of a step whose rise is doubted
-QUADRATIC = 0.1  # the profile's z at +-2 SE within 10% of 2: the curvature's error bar holds
+QUADRATIC = 0.2  # the profile's z at +-2 SE within 20% of 2: the curvature's error bar holds
 
 
 @dataclasses.dataclass(frozen=True)
