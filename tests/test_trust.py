@@ -352,3 +352,16 @@ def test_structure_too_small_to_see_is_a_note_and_structure_that_shows_a_reason(
     assert any("below what a rendering shows" in n for n in small.verdict["notes"]), small.verdict["notes"]
     large = fit(_perturbed(ripple=0.1), "lambert+ggx*fresnel")
     assert large.verdict["grade"] != "good" and any("systematic residuals" in t for t in large.verdict["reasons"])
+
+
+def test_the_verdict_suggests_the_lobes_own_other_distribution():
+    """A misfit's advice comes from the lobes (``Lobe.siblings``), not from matching their names:
+    a GGX fit is told to try Beckmann and the reverse; a lobe with no sibling is told to try a
+    microfacet lobe."""
+    from fitter.fit.adequacy import _suggest
+    from fitter.models.model import parse_model
+
+    assert "lambert+beckmann*fresnel (the other distribution)" in _suggest(parse_model("lambert+ggx*fresnel", 3))
+    assert "ggx*dielectric (the other distribution)" in _suggest(parse_model("beckmann*dielectric", 3))
+    phong = _suggest(parse_model("lambert+phong", 3))
+    assert "lambert+ggx*fresnel (a microfacet lobe)" in phong and not any("other distribution" in s for s in phong)

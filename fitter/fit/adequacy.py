@@ -166,15 +166,14 @@ def _angles(v, feats=None):
 
 
 def _suggest(model) -> list[str]:
-    lobes = [t.lobe.name for t in model.terms if t.lobe.specular]
+    lobes = [t.lobe for t in model.terms if t.lobe.specular]
     diffuse = any(not t.lobe.specular for t in model.terms)
     out = []
     if len(lobes) <= 1:
         out.append("lambert+ggx*fresnel+ggx*fresnel (a second specular lobe)")
-    if "ggx" in lobes:
-        out.append(model.spec.replace("ggx", "beckmann") + " (the other distribution)")
-    elif "beckmann" in lobes:
-        out.append(model.spec.replace("beckmann", "ggx") + " (the other distribution)")
+    sibling = next(((lb.name, lb.siblings[0]) for lb in lobes if lb.siblings), None)
+    if sibling is not None:
+        out.append(model.spec.replace(*sibling) + " (the other distribution)")
     elif lobes:
         out.append("lambert+ggx*fresnel (a microfacet lobe)")
     if not diffuse:

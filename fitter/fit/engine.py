@@ -68,12 +68,9 @@ def _term_conventions(model: Model) -> dict:
         for key, text in t.lobe.conventions.items():
             if text not in out.get(key, ""):
                 out[key] = f"{out[key]}; {text}" if key in out else text
-    fres = sorted({t.fresnel.name for t in model.terms if t.fresnel is not None})
-    text = {"fresnel": "exact unpolarised for eta + i k at wi.H (seed fresnel_kr)",
-            "dielectric": "exact unpolarised for a real index eta (k = 0) at wi.H",
-            "schlick": "Schlick's approximation R0 + (1 - R0)(1 - wi.H)^5"}
+    fres = {t.fresnel.name: t.fresnel.convention for t in model.terms if t.fresnel is not None}
     if fres:
-        out["fresnel"] = "; ".join(text[f] for f in fres)
+        out["fresnel"] = "; ".join(fres[name] for name in sorted(fres))
     return out
 
 

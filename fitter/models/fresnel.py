@@ -6,6 +6,7 @@ One implementation each, used by every model, preset and test.
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 from typing import Any
 
 import jax.numpy as jnp
@@ -104,6 +105,8 @@ def nk_to_gulbrandsen(eta, k):
 class FresnelTerm(abc.ABC):
     name: str
     formula: str
+    convention: str  # what the term computes, for the result's conventions and every preset's header
+    helper: str  # the shader helper function its expression calls (presets.shading)
     # the exact Fresnel of an index (eta, and k where :attr:`extinction`): what renderers'
     # conductor closures take (Mitsuba's roughconductor, OSL's and MaterialX's conductor_bsdf)
     index: bool = False
@@ -114,6 +117,12 @@ class FresnelTerm(abc.ABC):
         """The term's parameters (unprefixed)."""
 
     @abc.abstractmethod
+    def shader(self, P: Callable[[str], str]) -> str:
+        """The term's value for one channel, one scalar expression in the presets' shading
+        language (``cd`` is wi.H) calling :attr:`helper`; ``P(name)`` is that channel's value of a
+        parameter."""
+
+    @abc.abstractmethod
     def __call__(self, p: dict, cos_d) -> Any:
         """Reflectance at ``cos_d = wi . H``, shape broadcasting with the channels."""
 
@@ -121,6 +130,11 @@ class FresnelTerm(abc.ABC):
 class ComplexFresnel(FresnelTerm):
     name, index, extinction = "fresnel", True, True
     formula = "F(wi.H; eta + i k), exact unpolarised (seed fresnel_kr)"
+    convention = "exact unpolarised for eta + i k at wi.H (seed fresnel_kr)"
+    helper = "fresnel"
+
+    def shader(self, P):
+        return f"fitter_fresnel(cd, {P('eta')}, {P('k')})"
 
     def params(self):
         return (ParamSpec("eta", True, 1.5, 0.02, 20.0, "log", "", "real part of the complex index"),
@@ -133,6 +147,11 @@ class ComplexFresnel(FresnelTerm):
 class DielectricFresnel(FresnelTerm):
     name, index = "dielectric", True
     formula = "F(wi.H; eta), exact unpolarised, k = 0"
+    convention = "exact unpolarised for a real index eta (k = 0) at wi.H"
+    helper = "fresnel"
+
+    def shader(self, P):
+        return f"fitter_fresnel(cd, {P('eta')}, 0.0)"
 
     def params(self):
         return (ParamSpec("eta", True, 1.5, 1.0 + 1e-6, 5.0, "log", "", "refractive index"),)
@@ -144,6 +163,11 @@ class DielectricFresnel(FresnelTerm):
 class SchlickFresnel(FresnelTerm):
     name = "schlick"
     formula = "R0 + (1 - R0)(1 - wi.H)^5 (Schlick 1994)"
+    convention = "Schlick's approximation R0 + (1 - R0)(1 - wi.H)^5"
+    helper = "schlick"
+
+    def shader(self, P):
+        return f"fitter_schlick(cd, {P('r0')})"
 
     def params(self):
         return (ParamSpec("r0", True, 0.04, 0.0, 1.0, "linear", "", "reflectance at normal incidence"),)

@@ -121,6 +121,12 @@ class Lobe(abc.ABC):
     # the name renderers' microfacet closures give the lobe (Mitsuba's roughconductor
     # distribution, OSL's and MaterialX's conductor_bsdf), None where none has it
     closure: str | None = None
+    # lobes of the same family with another shape (a microfacet lobe's other distributions), which
+    # the verdict suggests where this one misfits
+    siblings: tuple[str, ...] = ()
+    # (shader, its width parameter) where the lobe is one of the seed's own shaders exactly
+    # (presets.seed: VEX_Phong's shine, VEX_BlinnPhong's rough); None for the others
+    seed_shader: tuple[str, str] | None = None
 
     @property
     def shape(self) -> str | None:
@@ -178,6 +184,7 @@ class PowerLobe(Lobe):
     seed: bool  # divide by cos(theta_i)
     ks_upper: float
     expression: str  # the shader expression, ``{w}`` standing for the width parameter
+    seed_shader: tuple[str, str] | None = None
 
     def shader(self, P):
         return self.expression.format(w=P(self.width.name))
@@ -204,7 +211,7 @@ _SAME = lambda w: w  # noqa: E731
 def Phong():
     return PowerLobe("phong", "ks max(V.R,0)^exponent / cos(theta_i)   [original Phong; seed VEX_Phong/RSL_Phong]",
                      False, "cos_r", ParamSpec("exponent", False, 20.0, 1e-2, 1e5, "log", "", "Phong shininess"),
-                     _SAME, _ONE, True, 1e4, "pow(max(vr, 0.0), {w}) / ci")
+                     _SAME, _ONE, True, 1e4, "pow(max(vr, 0.0), {w}) / ci", ("Phong", "shine"))
 
 
 def PhongModified():
@@ -219,7 +226,7 @@ def BlinnPhong():
                      False, "cos_h", ParamSpec("rough", False, 0.05, 1e-4, 10.0, "log", "",
                                                "seed roughness; exponent = 2.83 / rough"),
                      lambda r: BLINN_SCALE / jnp.maximum(r, 1e-4), _ONE, True, 1e4,
-                     "pow(max(nh, 0.0), 2.83 / max({w}, 1e-4)) / ci")
+                     "pow(max(nh, 0.0), 2.83 / max({w}, 1e-4)) / ci", ("BlinnPhong", "rough"))
 
 
 def BlinnPhongNormalized():
@@ -239,6 +246,7 @@ class Microfacet(Lobe):
                         "   [Cook-Torrance, separable Smith G]")
         self.helpers = (f"d_{distribution}", f"g1_{distribution}")
         self.closure = distribution
+        self.siblings = tuple(d for d in DISTRIBUTIONS if d != distribution)
 
     @property
     def conventions(self) -> dict[str, str]:

@@ -21,8 +21,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..models.fresnel import nk_to_gulbrandsen
+from ..models.lobes import LOBES
 from ._text import Fitted
 from .approx import approximate
+
+# (shader, lobe, the lobe's width, the shader's parameter for it) of the seed's specular shaders,
+# from the lobes that say they are one (Lobe.seed_shader)
+SEED_SHADERS = tuple((lb.seed_shader[0], lb.name, lb.shape, lb.seed_shader[1])
+                     for lb in (make() for make in LOBES.values()) if lb.seed_shader is not None)
 
 
 @dataclass(frozen=True)
@@ -60,8 +66,7 @@ def seed_presets(f: Fitted) -> list[SeedPreset]:
     if not spec:
         return out
     fix = {"kd": kd} if diffuse else None
-    for shader, lobe, width, seed_name in (("Phong", "phong", "exponent", "shine"),
-                                           ("BlinnPhong", "blinn-phong", "rough", "rough")):
+    for shader, lobe, width, seed_name in SEED_SHADERS:
         exact = len(spec) == 1 and spec[0].lobe.name == lobe and spec[0].fresnel is None
         if exact:
             p = f.values

@@ -148,7 +148,7 @@ def _helpers_needed(f: Fitted) -> list[str]:
     for t in f.model.terms:
         need += t.lobe.helpers
         if t.fresnel is not None:
-            need.append("schlick" if t.fresnel.name == "schlick" else "fresnel")
+            need.append(t.fresnel.helper)
     return list(dict.fromkeys(need))
 
 
@@ -176,13 +176,8 @@ def rho_function(f: Fitted, d: Dialect) -> str:
             lobe = f"({t.lobe.shader(ident)})"
         term = f"{ident('ks')} * {lobe}"
         if t.fresnel is not None:
-            if t.fresnel.name == "schlick":
-                F = d.make_color(*(f"fitter_schlick(cd, {d.comp(ident('r0'), i)})" for i in range(3)))
-            elif t.fresnel.name == "dielectric":
-                F = d.make_color(*(f"fitter_fresnel(cd, {d.comp(ident('eta'), i)}, 0.0)" for i in range(3)))
-            else:
-                F = d.make_color(*(f"fitter_fresnel(cd, {d.comp(ident('eta'), i)}, {d.comp(ident('k'), i)})"
-                                   for i in range(3)))
+            fresnel = t.fresnel
+            F = d.make_color(*(fresnel.shader(lambda nm, i=i, ident=ident: d.comp(ident(nm), i)) for i in range(3)))
             term = f"{term} * {F}"
         body.append(("add", "rho", term))
     body.append(("ret", "rho"))
