@@ -222,27 +222,26 @@ def test_the_full_solves_programs_are_compiled_ahead_and_change_nothing(monkeypa
     def record(site, fn, args):
         import threading
 
-        made.append((site[0], threading.current_thread().name))
+        made.append((site[0], threading.current_thread() is not threading.main_thread()))  # (site, off the caller's thread)
         return real(site, fn, args)
 
     monkeypatch.setattr(programs, "load_or_compile", record)
     programs.forget()
     small = synthetic.scattered_measurement(SPEC, P, n=3000, noise=0.0, seed=12)  # negligible noise: no full solve
     fit(small, SPEC, loss="log")
-    assert {("sandwich", "fitter compile ahead"), ("coarse", "fitter compile ahead")} <= set(made), made
+    assert {("sandwich", True), ("coarse", True)} <= set(made), made
     assert not any(s == "lm" for s, _ in made), made
     assert not programs.MEMORY.ahead  # nothing made that no call used
     made.clear()
     ahead = fit(m, SPEC, loss="log")
-    assert {("lm", "fitter compile ahead"), ("sandwich", "fitter compile ahead"),
-            ("coarse", "fitter compile ahead")} <= set(made), made
+    assert {("lm", True), ("sandwich", True), ("coarse", True)} <= set(made), made
     assert not programs.MEMORY.ahead
     monkeypatch.setattr(engine, "_compile_ahead", lambda *a, **k: None)
     monkeypatch.setattr(engine, "compile_ahead", lambda programs: None)
     programs.forget()
     made.clear()
     inline = fit(m, SPEC, loss="log")
-    assert all(thread != "fitter compile ahead" for _, thread in made)
+    assert made and not any(off for _, off in made)  # every program made by the call that needs it
     assert ahead.objective == inline.objective
     assert {k: np.asarray(v).tolist() for k, v in ahead.values().items()} == \
         {k: np.asarray(v).tolist() for k, v in inline.values().items()}
