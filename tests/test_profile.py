@@ -192,3 +192,21 @@ def test_profile_limits_are_stated_in_the_json_the_text_and_the_intervals():
     d["parameters"][name]["profile"]["upper_1se"] = [1.0]
     with pytest.raises(FitterError, match=rf"parameters\.{name}\.profile\.upper_1se"):
         FitResult.from_json(d)
+
+
+@pytest.mark.slow(seconds=4)
+def test_a_profile_point_below_the_fit_sends_the_solve_on_from_there():
+    """On this replicate a profile point reached a cost 0.17 below the fit's (in -2 log L): the
+    solve had stopped short.  The fit goes on from that point, so the result is the lower one and
+    no warning is left; its limits bracket its values."""
+    pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
+    truth, m, rho = _sparse_problem(seed=1)
+    r = fit(m, truth.family)
+    assert not [w for w in r.warnings if "found a cost below" in w], r.warnings
+    assert r.solver["converged"]
+    for p in r.parameters.values():
+        if p.profile:
+            lo, hi = p.interval(2)
+            v = np.atleast_1d(np.asarray(p.value, float))
+            has = np.isfinite(lo) & np.isfinite(hi)
+            assert np.all(lo[has] <= v[has]) and np.all(v[has] <= hi[has])

@@ -286,8 +286,13 @@ class Solved:
     basin: tuple | None = None
 
 
-def _finish(run: _Run, solved: Solved, init_values: dict, command, source=None, data_sha256=None) -> FitResult:
-    """The result of a solve: standard errors, identifiability, bounds, metrics, the verdict."""
+def _finish(run: _Run, solved: Solved, init_values: dict, command, source=None, data_sha256=None,
+            polished: bool = False) -> FitResult:
+    """The result of a solve: standard errors, identifiability, bounds, metrics, the verdict.
+
+    Where a profile point reaches a lower cost than the solve's (it stopped short of the
+    optimum), the solve goes on from that point once and the result is made from there; a second
+    such point is a warning."""
     measurement, problem, out, noise_est, basin = solved.data, solved.problem, solved.out, solved.noise_est, solved.basin
     model, loss, layout, robust, noise_form, exact = run.model, run.loss, run.layout, run.robust, run.form, run.exact
     u = np.asarray(out.u)
@@ -307,7 +312,15 @@ def _finish(run: _Run, solved: Solved, init_values: dict, command, source=None, 
     measured = _in_background(lambda: measure(v, rho_m, problem.feats, floor))
     weighted = noise_form != "none"
     errors = _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact, profiles=True)
+    if errors.lower is not None and not polished:
+        more = lm_solve(problem, errors.lower[1], run.options)
+        on = dataclasses.replace(more, iterations=out.iterations + more.iterations, seconds=out.seconds + more.seconds)
+        return _finish(run, dataclasses.replace(solved, out=on), init_values, command, source, data_sha256, True)
     warnings = list(errors.warnings)
+    if errors.lower is not None:
+        warnings.append(f"profiling the likelihood found a cost below the fit's (by {errors.lower[0]:.3g} in "
+                        "-2 log L) after the solve had gone on from an earlier such point: the values and their "
+                        "error bars are not the optimum's")
     params, constrained, bound_warnings = _parameters(model, layout, p_flat, bounds, errors, init_values)
     warnings += bound_warnings
     if not out.converged:
@@ -363,6 +376,7 @@ class _Errors:
     checked: dict
     warnings: tuple[str, ...]
     limits: dict[int, Limits] = dataclasses.field(default_factory=dict)
+    lower: tuple | None = None  # (gain in -2 log L, point) where a profile found a lower cost
 
 
 PROFILE_SAMPLES = 16384  # profile limits where the valid samples are at most this many
@@ -421,19 +435,19 @@ def _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact, pro
                             f"differs from the reported robust one by {ratio[0]:.2f}x for {label}); --noise auto "
                             "would weight the samples by their noise")
     limits: dict[int, Limits] = {}
+    lower = None
     if profiles and weighted and not exact and problem.robust is None and problem.n <= PROFILE_SAMPLES:
-        limits, note = _profiled(problem, layout, u, cv, np.flatnonzero(np.isfinite(err) & (err > 0)))
+        limits, lower = _profiled(problem, layout, u, cv, np.flatnonzero(np.isfinite(err) & (err > 0)))
         err = err.copy()
         for j, lim in limits.items():
             err[j] = lim.stderr
-        warnings += note
-    return _Errors(cost, err, se_model, se_robust, corr, ident, checked, tuple(warnings), limits)
+    return _Errors(cost, err, se_model, se_robust, corr, ident, checked, tuple(warnings), limits, lower)
 
 
-def _profiled(problem, layout, u, cv: Covariances, elements) -> tuple[dict[int, Limits], list[str]]:
+def _profiled(problem, layout, u, cv: Covariances, elements) -> tuple[dict[int, Limits], tuple | None]:
     """The profile-likelihood limits of the elements whose curvature error fails the check
-    (:func:`fitter.fit.profile.needs_profile`), and a warning where a profile point reached a
-    cost below the fit's."""
+    (:func:`fitter.fit.profile.needs_profile`), and where a profile point reached a cost below the
+    fit's, ``(its gain in -2 log L, the point)``."""
     def cost_at(points):
         return [float(channel_costs_jit(problem, x).sum()) for x in points]
 
@@ -443,17 +457,12 @@ def _profiled(problem, layout, u, cv: Covariances, elements) -> tuple[dict[int, 
 
     need = needs_profile(cost_at, np.asarray(u, float), cv.cost, cv.model_u, cv.s2, elements)
     if not need:
-        return {}, []
+        return {}, None
     with stage("profiles") as st:
         found = profile(solve, layout, u, cv.cost, cv.model_u, cv.s2, need)
         st["detail"] = f"{len(need)} elements"
-    note = []
-    if found.lower is not None:
-        gain = 2.0 * (cv.cost - found.lower[0]) / cv.s2
-        note.append(f"profiling the likelihood found a cost below the fit's (by {gain:.3g} in -2 log L): the "
-                    "solve stopped short of the optimum, so the values and their error bars are not the "
-                    "optimum's")
-    return found.limits, note
+    lower = None if found.lower is None else (2.0 * (cv.cost - found.lower[0]) / cv.s2, found.lower[1])
+    return found.limits, lower
 
 
 def _parameters(model, layout, p_flat, bounds, errors: _Errors, init_values):
