@@ -333,7 +333,7 @@ class FitResult:
         st = self.statistics or {}
         if st:
             lines += [f"    data points        = {st.get('ndata')}",
-                      f"    variables          = {st.get('nvarys')} (free: {st.get('nfree')})",
+                      f"    off their bounds   = {st.get('nvarys')} variables ({st.get('nfree')} degrees of freedom)",
                       f"    chi-square         = {st.get('chisqr', float('nan')):.6g}",
                       f"    reduced chi-square = {st.get('redchi', float('nan')):.6g}",
                       f"    Akaike info crit   = {st.get('aic', float('nan')):.6g}",
