@@ -625,11 +625,11 @@ def ior(path: Path = typer.Argument(..., help="A refractiveindex.info YAML file 
 @app.command()
 def convert(src: Path = typer.Argument(..., help="A measurement file, or a NAME.fit.json to tabulate."),
             dst: Path = typer.Argument(..., help="The file to write; its format from --to or its suffix."),
-            to: Optional[str] = typer.Option(None, "--to", "-t", help="Output format: merl, table, alta, exr."),
+            to: Optional[str] = typer.Option(None, "--to", "-t", help="Output format: merl, table, alta, exr, utia."),
             format: Optional[str] = FormatOpt, option: Optional[list[str]] = OptionOpt):
     """Convert between the formats fitter reads and writes (ALTA's data2data and brdf2brdf), or tabulate a fitted model.
 
-    A measurement keeps its samples: MERL to the CSV table or ALTA text, a table to ALTA, an EXR slice to a table. A fit (NAME.fit.json) is tabulated at the MERL bin centres (merl, table, alta) or on a 90 x 90 theta_h x theta_d slice at phi_d = 90 deg (exr). The output is written atomically; the same refusals as the loaders apply.
+    A measurement keeps its samples: MERL to the CSV table or ALTA text, a table to ALTA, an EXR slice to a table. A fit (NAME.fit.json) is tabulated at the MERL bin centres (merl, table, alta), on a 90 x 90 theta_h x theta_d slice at phi_d = 90 deg (exr), or at the UTIA database's angles (utia, .bin). The output is written atomically; the same refusals as the loaders apply.
 
     Example: brdf-fit convert data/gold-ggx.binary.gz gold.alta
     """  # noqa: E501
@@ -643,7 +643,7 @@ def convert(src: Path = typer.Argument(..., help="A measurement file, or a NAME.
         from .fit import FitResult
         from .synthetic import tabulate
 
-        m = tabulate(FitResult.load(src), "exr" if out_fmt.name == "exr" else "merl")
+        m = tabulate(FitResult.load(src), out_fmt.name if out_fmt.name in ("exr", "utia") else "merl")
     else:
         m = load(src, format, parse_options(option))
     save(m, dst, out_fmt.name)

@@ -74,14 +74,21 @@ def scattered_measurement(spec: str, params: dict, n: int = 2000, noise: float =
 
 
 def tabulate(result, layout: str = "merl") -> Measurement:
-    """A fitted model as a measurement: at the MERL bin centres above the horizon (``merl``), or on
-    a 90 x 90 theta_h x theta_d slice at phi_d = 90 degrees with MERL's theta_h spacing (``exr``)."""
+    """A fitted model as a measurement: at the MERL bin centres above the horizon (``merl``), on
+    a 90 x 90 theta_h x theta_d slice at phi_d = 90 degrees with MERL's theta_h spacing (``exr``),
+    or at the UTIA database's 6 x 48 x 6 x 48 angles (``utia``, three channels)."""
     from types import MappingProxyType
 
     channels = tuple(result.channels)
     source = f"fitted {result.model} ({result.data.get('path')})"
     if layout == "merl":
         return merl_layout(result.eval, channels, source, colour_space=result.colour_space)
+    if layout == "utia":
+        from .io import utia
+
+        wi, wo = utia.grid_directions()
+        return Measurement(wi, wo, np.maximum(result.eval(wi, wo), 0.0), channels, np.ones(len(wi), bool),
+                           Meta(source=source, format="utia", colour_space=result.colour_space))
     from .io.exr import slice_directions
 
     x_range, y_range, phi_d = (0.0, 1.0), (0.0, np.pi / 2), np.pi / 2

@@ -346,3 +346,84 @@ def test_cli_info_json_and_one_line_errors(tmp_path, merl_file):
     assert r.returncode == 2
     assert "Traceback" not in r.stderr and r.stderr.strip().count("\n") == 0
     assert "t.csv:3: field 'theta_o'" in r.stderr
+
+
+# -- UTIA BRDF database (.bin) -------------------------------------------------------------------
+def _utia_reference_file(path, f):
+    """A .bin written as the database's readers index it (ALTA's data_utia ``get(i)``: phi_v
+    fastest, then theta_v, phi_i, theta_i; planes R, G, B; 15 and 7.5 degree steps), with the value
+    ``f(channel, theta_i, phi_i, theta_v, phi_v)`` (degrees) at each sample: written here, not by
+    fitter."""
+    body = np.empty(3 * 6 * 48 * 6 * 48)
+    n = 6 * 48 * 6 * 48
+    for c in range(3):
+        for i in range(n):
+            j = i
+            pv = 7.5 * (j % 48)
+            j //= 48
+            tv = 15.0 * (j % 6)
+            j //= 6
+            pi_ = 7.5 * (j % 48)
+            ti = 15.0 * (j // 48)
+            body[c * n + i] = f(c, ti, pi_, tv, pv)
+    body.astype("<f8").tofile(path)
+
+
+def _anisotropic(c, ti, pi_, tv, pv):
+    """A value that tells every angle apart (the azimuths only where theta is not 0)."""
+    s_i, s_v = np.sin(np.radians(ti)), np.sin(np.radians(tv))
+    return (0.1 * (c + 1) + 0.01 * ti / 15 + 0.003 * tv / 15 + 0.02 * s_i * np.cos(np.radians(pi_) * 2)
+            + 0.05 * s_v * (1 + np.sin(np.radians(pv))) + 0.01 * s_i * s_v * np.cos(np.radians(pv - pi_)))
+
+
+def test_a_utia_file_is_read_with_the_databases_indexing(tmp_path):
+    path = tmp_path / "m.bin"
+    _utia_reference_file(path, _anisotropic)
+    m = fitter.load(path)
+    assert m.meta.format == "utia" and m.n_samples == 82944 and m.n_valid == 82944 and m.channels == ("R", "G", "B")
+    deg = lambda w: (np.degrees(np.arccos(np.clip(w[:, 2], -1, 1))),  # noqa: E731
+                     np.degrees(np.arctan2(w[:, 1], w[:, 0])) % 360.0)
+    (ti, pi_), (tv, pv) = deg(m.wi), deg(m.wo)
+    for c in range(3):
+        np.testing.assert_allclose(m.values[:, c], _anisotropic(c, ti, pi_, tv, pv), rtol=1e-12, atol=1e-12)
+    again = tmp_path / "again.bin"
+    fitter.io.save(m, again, "utia")
+    assert again.read_bytes() == path.read_bytes()  # read -> write is exact
+
+
+def _cli(args, capsys) -> tuple[int, str]:
+    from fitter.cli import main
+
+    try:
+        main([str(a) for a in args])
+        code = 0
+    except SystemExit as e:
+        code = e.code or 0
+    return int(code), capsys.readouterr().err
+
+
+def test_a_utia_file_fits_converts_and_refuses_what_is_broken(tmp_path, capsys):
+    path = tmp_path / "m.bin"
+    _utia_reference_file(path, lambda c, ti, pi_, tv, pv: -1.0 if (ti, pi_, tv, pv) == (30.0, 7.5, 45.0, 15.0)
+                         else _anisotropic(c, ti, pi_, tv, pv))
+    m = fitter.load(path)
+    assert m.n_valid == 82943 and "1 samples hold a negative value" in m.meta.notes[0]
+    r = fitter.fit(m, "lambert", noise="none")
+    assert r.verdict is not None and np.all(np.asarray(r.parameters["kd"].value) > 0)
+    fit_json = tmp_path / "m.fit.json"
+    fit_json.write_text(r.dumps())
+    assert _cli(["convert", fit_json, tmp_path / "lambert.bin"], capsys)[0] == 0
+    table = fitter.load(tmp_path / "lambert.bin")
+    np.testing.assert_allclose(table.values[table.wi[:, 2] > 0], (np.asarray(r.parameters["kd"].value) / np.pi)[None]
+                               * np.ones((int((table.wi[:, 2] > 0).sum()), 3)), rtol=1e-12)
+    short = tmp_path / "short.bin"
+    short.write_bytes(path.read_bytes()[:-8])
+    bad = tmp_path / "nan.bin"
+    raw = np.fromfile(path, "<f8")
+    raw[5] = np.nan
+    raw.tofile(bad)
+    for f, said in ((short, "truncated UTIA BRDF file: expected 1990656 bytes"),
+                    (bad, "non-finite value nan in channel R at theta_i 0, phi_i 0, theta_v 0, phi_v 37.5 deg")):
+        code, err = _cli(["info", f], capsys)
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and said in lines[0], err
