@@ -380,8 +380,8 @@ class _Errors:
 
 
 PROFILE_SAMPLES = 16384  # profile limits where the valid samples are at most this many
-# a profile point's solve: its cost to 1e-8 relative (a limit's z to well within its 2%), at most
-# 50 passes; the fit's own tolerances would spend 40 passes a point creeping along the valley
+# a profile point's solve: its cost to 1e-8 relative (a limit's z well within its 2%), at most 50
+# passes; the fit's own tolerances only creep further along the valley for no change in a limit
 PROFILE_OPTIONS = SolverOptions(max_iter=50, ftol=1e-8, xtol=1e-8, gtol=1e-8)
 
 
@@ -393,9 +393,9 @@ def _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact, pro
     (:mod:`.profile`) and the half-width of their 1-SE interval as the error.
 
     With ``profiles``, limits are profiled under a noise model (the likelihood they profile is its
-    Gaussian; not under a robust loss, which is not one), on at most :data:`PROFILE_SAMPLES` samples: beyond that the
-    curvature's error is the likelihood's to well within the tolerance the check allows on every
-    table of the corpus, while each profile point would be a solve of more than one chunk."""
+    Gaussian; not under a robust loss, which is not one), on at most :data:`PROFILE_SAMPLES`
+    samples: a profile's solves grow with the data, and a large table's likelihood is the nearer
+    to quadratic on the scale of its (smaller) errors."""
     n_resid = problem.n_residuals
     cv = covariances(problem, u, n_resid, free)
     cov_model, cov_sand, cost = cv.model, cv.sandwich, cv.cost
@@ -1074,11 +1074,11 @@ class _Run:
             starts: list[np.ndarray] = []
             for name, ks_max in (("start from a per-channel Fresnel scan", None),
                                  ("start from the scan's metal basin (ks at most 1)", basins_mod.KS_METAL)):
+                if starts and not basins_mod.cornered(self.model, self.layout, candidates[-1][1][3].u):
+                    break  # the scan's start left the corners: its basin is not the scaled dielectric's
                 scanned = basins_mod.scan_start(self.v, self.model, self.layout, out.u, corner, self.seed, ks_max)
                 if scanned is None or any(np.array_equal(scanned, s) for s in starts):
                     continue  # the scan's best is in the metal's basin already
-                if starts and not basins_mod.cornered(self.model, self.layout, candidates[-1][1][3].u):
-                    break  # the scan's start left the corners: its basin is not the scaled dielectric's
                 starts.append(scanned)
                 d_s, est_s = self.weights(scanned)
                 candidates.append((name, self.reweighted(d_s, est_s, *self.solve(d_s, scanned), iterations)))
