@@ -210,3 +210,17 @@ def test_a_profile_point_below_the_fit_sends_the_solve_on_from_there():
             v = np.atleast_1d(np.asarray(p.value, float))
             has = np.isfinite(lo) & np.isfinite(hi)
             assert np.all(lo[has] <= v[has]) and np.all(v[has] <= hi[has])
+
+
+def test_an_interval_from_the_curvature_stays_within_the_parameters_bounds():
+    """value +- k SE is cut at the bounds (an albedo's interval does not reach below 0); profile
+    limits are used as they are; an element without a bar has none."""
+    from fitter.fit.result import ParameterResult
+
+    p = ParameterResult("kd", [0.01, 0.5, 0.2], [0.02, 0.1, float("nan")], 0.0, 1.0, True, True,
+                        profile={"lower_1se": [None, 0.45, None], "upper_1se": [None, 0.7, None],
+                                 "lower_2se": [None, 0.4, None], "upper_2se": [None, 0.9, None]})
+    lo, hi = p.interval(2)
+    assert (lo[0], hi[0]) == (0.0, 0.01 + 2 * 0.02) and (lo[1], hi[1]) == (0.4, 0.9)
+    assert np.isnan(lo[2]) and np.isnan(hi[2])
+    assert ParameterResult("ks", 1.0, None, 0.0, 2.0, True, False).interval(1) is None

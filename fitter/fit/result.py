@@ -130,13 +130,13 @@ class ParameterResult:
 
     def interval(self, k: int = 2) -> tuple[np.ndarray, np.ndarray] | None:
         """``(lower, upper)`` per element at ``k`` (1 or 2) standard errors' level: the profile
-        likelihood's limits where they were computed, ``value +- k stderr`` elsewhere (NaN where
-        the element has no error bar); None without error bars."""
+        likelihood's limits where they were computed, ``value +- k stderr`` within the bounds
+        elsewhere (NaN where the element has no error bar); None without error bars."""
         if self.stderr is None:
             return None
         v = np.atleast_1d(np.asarray(self.value, float))
         e = np.atleast_1d(np.asarray(self.stderr, float))
-        lo, hi = v - k * e, v + k * e
+        lo, hi = np.maximum(v - k * e, self.min), np.minimum(v + k * e, self.max)
         if self.profile:
             for arr, side in ((lo, "lower"), (hi, "upper")):
                 got = np.atleast_1d(np.asarray(_nan_for_none(self.profile[f"{side}_{k}se"]), float))
