@@ -242,9 +242,9 @@ def _check_meaning(d: dict, source: str) -> None:
             raise FitterError(f"{source}: field parameters.{spec.name}.per_channel: must be "
                               f"{'true' if spec.per_channel else 'false'} for this model")
         want = C if spec.per_channel else None
-        profile = p.get("profile") or {}
-        for key in ("value", "stderr", "init", "stderr_model", "stderr_robust", *(f"profile.{k}" for k in profile)):
-            v = profile.get(key[8:]) if key.startswith("profile.") else p.get(key)
+        fields = [(key, p.get(key)) for key in ("value", "stderr", "init", "stderr_model", "stderr_robust")]
+        fields += [(f"profile.{key}", v) for key, v in (p.get("profile") or {}).items()]
+        for key, v in fields:
             if v is None:
                 continue
             n = len(v) if isinstance(v, list) else None

@@ -126,11 +126,9 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements)
                                        cov_u[:, j] / sd * side, edge, first if first[1] <= 2.0 + JUMP else None):
                 ends.append(float(u[j] + side * tau * sd))
                 edges.append(at_edge)
-        lo1, lo2, hi1, hi2 = (_physical(layout, j, x) for x in ends)
-        e_lo1, e_lo2, e_hi1, e_hi2 = edges
-        bound_lo, bound_hi = float(layout.lo[j]), float(layout.hi[j])
-        limits[j] = Limits((bound_lo if e_lo1 else lo1, bound_lo if e_lo2 else lo2),
-                           (bound_hi if e_hi1 else hi1, bound_hi if e_hi2 else hi2), (e_lo1, e_lo2, e_hi1, e_hi2))
+        bounds = (float(layout.lo[j]),) * 2 + (float(layout.hi[j]),) * 2  # (lower 1, 2 SE, upper 1, 2 SE)
+        lo1, lo2, hi1, hi2 = (b if e else _physical(layout, j, x) for x, e, b in zip(ends, edges, bounds, strict=True))
+        limits[j] = Limits((lo1, lo2), (hi1, hi2), (edges[0], edges[1], edges[2], edges[3]))
     return Profiles(limits, lowest[0])
 
 

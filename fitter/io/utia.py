@@ -65,7 +65,8 @@ def read_utia(path: Path) -> Measurement:
     notes = (f"{n_masked} samples hold a negative value in some channel (no measurement) and are masked",) \
         if n_masked else ()
     meta = Meta(source=str(path), format="utia", colour_space="linear-srgb", notes=notes)
-    return Measurement(*grid_directions(), np.where(keep, body, 0.0).T, ("R", "G", "B"), keep, meta)
+    return Measurement(_direction(ti, pi_), _direction(tv, pv), np.where(keep, body, 0.0).T, ("R", "G", "B"),
+                       keep, meta)
 
 
 def write_utia(measurement: Measurement, path) -> Path:
