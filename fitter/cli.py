@@ -107,8 +107,12 @@ def info(path: Path = typer.Argument(..., help="A measurement or optical-constan
         if vr[c] is not None:
             t.add_row(c, f"{vr[c][0]:.4g}", f"{vr[c][1]:.4g}")
     out.print(t)
+    from rich.markup import escape
+
+    for w in summary["notes"]:
+        out.print(f"note: {escape(w)}")
     for w in summary["warnings"]:
-        out.print(f"[yellow]warning:[/] {w}")
+        out.print(f"[yellow]warning:[/] {escape(w)}")
 
 
 def parse_values(pairs: list[str] | None, what: str) -> dict:
@@ -625,15 +629,16 @@ def ior(path: Path = typer.Argument(..., help="A refractiveindex.info YAML file 
 @app.command()
 def convert(src: Path = typer.Argument(..., help="A measurement file, or a NAME.fit.json to tabulate."),
             dst: Path = typer.Argument(..., help="The file to write; its format from --to or its suffix."),
-            to: Optional[str] = typer.Option(None, "--to", "-t", help="Output format: merl, table, alta, exr, utia."),
+            to: Optional[str] = typer.Option(None, "--to", "-t",
+                                             help="Output format: merl, table, alta, exr, utia, rgl."),
             format: Optional[str] = FormatOpt, option: Optional[list[str]] = OptionOpt):
     """Convert between the formats fitter reads and writes (ALTA's data2data and brdf2brdf), or tabulate a fitted model.
 
-    A measurement keeps its samples: MERL to the CSV table or ALTA text, a table to ALTA, an EXR slice to a table. A fit (NAME.fit.json) is tabulated at the MERL bin centres (merl, table, alta), on a 90 x 90 theta_h x theta_d slice at phi_d = 90 deg (exr), or at the UTIA database's angles (utia, .bin). The output is written atomically; the same refusals as the loaders apply.
+    A measurement keeps its samples: MERL to the CSV table or ALTA text, a table to ALTA, an EXR slice to a table. An RGL .bsdf keeps its stored samples, and is evaluated at the MERL bins or the UTIA angles where the target is one of those grids. A fit (NAME.fit.json) is tabulated at the MERL bin centres (merl, table, alta), on a 90 x 90 theta_h x theta_d slice at phi_d = 90 deg (exr), at the UTIA database's angles (utia, .bin), or into an RGL .bsdf that Mitsuba 3's measured plugin renders (rgl; a MERL table can be tabulated so too). The output is written atomically; the same refusals as the loaders apply.
 
     Example: brdf-fit convert data/gold-ggx.binary.gz gold.alta
     """  # noqa: E501
-    from .io import FORMATS, load, save
+    from .io import FORMATS, detect, load, save
 
     out_fmt = FORMATS[to] if to else detect_output(dst)
     if out_fmt.write is None:
@@ -641,11 +646,23 @@ def convert(src: Path = typer.Argument(..., help="A measurement file, or a NAME.
         raise FitterError(f"format '{out_fmt.name}' cannot be written (writable: {writable})")
     if str(src).endswith(".fit.json"):
         from .fit import FitResult
+
+        result = FitResult.load(src)
+        if out_fmt.name == "rgl":
+            from .io.rgl import write_function
+
+            write_function(dst, result.eval, description=f"{result.model} fitted by fitter to {src}")
+            err.print(f"wrote {dst} (rgl, {result.model} tabulated)")
+            return
         from .synthetic import tabulate
 
-        m = tabulate(FitResult.load(src), out_fmt.name if out_fmt.name in ("exr", "utia") else "merl")
+        m = tabulate(result, out_fmt.name if out_fmt.name in ("exr", "utia") else "merl")
     else:
-        m = load(src, format, parse_options(option))
+        options = parse_options(option)
+        src_fmt = FORMATS[format] if format else detect(src)
+        if "layout" in src_fmt.options and out_fmt.name in ("merl", "utia"):
+            options.setdefault("layout", out_fmt.name)  # a gridded target: resample onto its grid
+        m = load(src, src_fmt.name, options)
     save(m, dst, out_fmt.name)
     err.print(f"wrote {dst} ({out_fmt.name}, {m.n_valid:,} samples)")
 

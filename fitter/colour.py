@@ -186,3 +186,14 @@ def dominant_wavelengths(settings: ColourSettings) -> np.ndarray:
         wl, _, _ = colour.dominant_wavelength(xy, cs.whitepoint, cmfs)
         out.append(float(np.abs(wl)))
     return np.asarray(out)
+
+
+def upsampling_basis(wavelengths_nm) -> np.ndarray:
+    """``(L, 3)``: linear sRGB -> a spectrum at ``wavelengths_nm``, by Mallett and Yuksel's 2019 basis
+    ("Spectral Primary Decomposition for Rendering with sRGB Reflectance"): three non-negative
+    spectra whose sum is flat, so the map is linear (a BRDF value scales with its RGB), keeps
+    non-negative colours non-negative, and reduces back to the same RGB under D65 (tested)."""
+    basis = _colour().recovery.MSDS_BASIS_FUNCTIONS_sRGB_MALLETT2019
+    wl = np.asarray(wavelengths_nm, float)
+    table = np.asarray(basis.values, float)
+    return np.stack([np.interp(wl, np.asarray(basis.wavelengths, float), table[:, j]) for j in range(3)], axis=1)

@@ -190,7 +190,7 @@ class Measurement:
         vals = self.values[m]
         value_range = {c: [float(vals[:, j].min()), float(vals[:, j].max())] if len(vals) else None
                        for j, c in enumerate(self.channels)}
-        warnings = list(self.meta.notes)
+        warnings = []
         if len(vals) and (vals < 0).any():
             warnings.append(f"{int((vals < 0).sum())} negative values among valid samples")
         return {
@@ -203,5 +203,5 @@ class Measurement:
             "grid": self.meta.grid.to_json() if self.meta.grid else None,
             "coverage_deg": coverage, "value_range": value_range,
             "has_sigma": self.sigma is not None, "has_weight": self.weight is not None,
-            "warnings": warnings,
+            "notes": list(self.meta.notes), "warnings": warnings,
         }

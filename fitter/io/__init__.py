@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from ..errors import FitterError
 from ..measurement import Measurement
-from . import alta, exr, merl, optical, reflectance, tabular, utia  # noqa: F401  (registers the formats)
+from . import alta, exr, merl, optical, reflectance, rgl, tabular, utia  # noqa: F401  (registers the formats)
 from ._registry import FORMATS, Format, detect
 from ._registry import read as _read
 from .optical import OpticalConstants

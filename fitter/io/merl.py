@@ -226,6 +226,29 @@ def write_merl(measurement: Measurement, path) -> Path:
     return write_merl_table(path, table.reshape(3, *SHAPE))
 
 
+def dense_table(measurement: Measurement) -> np.ndarray:
+    """``(N_BINS, C)``: a MERL-gridded measurement's values at their flat bins, NaN where no data."""
+    grid = measurement.meta.grid
+    assert grid is not None and grid.parameterisation == "merl_th_td_pd"
+    table = np.full((N_BINS, measurement.n_channels), np.nan)
+    table[grid.index[measurement.mask]] = measurement.values[measurement.mask]
+    return table
+
+
+def lookup(table: np.ndarray, wi, wo) -> np.ndarray:
+    """``(N, C)`` values of a :func:`dense_table` at arbitrary pairs: each pair's bin, as MERL's own
+    lookup finds it; NaN where the bin holds no data or a direction is below the horizon."""
+    from ..geometry import directions_to_rusinkiewicz
+
+    wi = np.asarray(wi, float).reshape(-1, 3)
+    wo = np.asarray(wo, float).reshape(-1, 3)
+    out = np.full((len(wi), table.shape[1]), np.nan)
+    up = (wi[:, 2] > 0) & (wo[:, 2] > 0)
+    th, _, td, pd = directions_to_rusinkiewicz(wi[up], wo[up])
+    out[up] = table[flat_index(theta_h_index(th), theta_d_index(td), phi_d_index(pd))]
+    return out
+
+
 def table_directions():
     """``(wi, wo)`` at every bin centre, in flat order; useful to tabulate a model."""
     return grid_directions(np.arange(N_BINS))

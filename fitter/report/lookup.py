@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import geometry
 from ..measurement import Measurement
 
 
@@ -34,8 +33,7 @@ class DataLookup:
         if self._merl and grid is not None:
             from ..io import merl
 
-            self._table = np.full((merl.N_BINS, self.m.n_channels), np.nan)
-            self._table[grid.index] = self.m.values
+            self._table = merl.dense_table(self.m)
         else:
             from scipy.spatial import KDTree  # the compiled tree (scipy >= 1.6)
 
@@ -45,16 +43,13 @@ class DataLookup:
         """``(N, C)`` measured rho at the pairs (NaN where there is no data)."""
         wi = np.asarray(wi, float).reshape(-1, 3)
         wo = np.asarray(wo, float).reshape(-1, 3)
-        out = np.full((len(wi), self.m.n_channels), np.nan)
-        up = (wi[:, 2] > 0) & (wo[:, 2] > 0)
-        if not up.any():
-            return out
         if self._merl:
             from ..io import merl
 
-            th, _, td, pd = geometry.directions_to_rusinkiewicz(wi[up], wo[up])
-            flat = merl.flat_index(merl.theta_h_index(th), merl.theta_d_index(td), merl.phi_d_index(pd))
-            out[up] = self._table[flat]
+            return merl.lookup(self._table, wi, wo)
+        out = np.full((len(wi), self.m.n_channels), np.nan)
+        up = (wi[:, 2] > 0) & (wo[:, 2] > 0)
+        if not up.any():
             return out
         # the bound prunes the search: a query with no sample near (most of the hemisphere for a
         # slice) no longer walks the whole tree; it comes back as distance inf and index n
