@@ -21,8 +21,10 @@ from fitter.models.microfacet import d_beckmann, d_ggx
 
 ALL_SPECS = ["lambert", "lambert+phong", "phong-modified", "lambert+blinn-phong*fresnel",
              "blinn-phong-normalized*schlick", "lambert+ggx*fresnel", "beckmann*dielectric",
-             "lambert+ggx*fresnel+ggx*fresnel", "lambert+phong-modified*schlick", "lambert+ward*fresnel"]
-RECIPROCAL = ["lambert", "phong-modified", "blinn-phong-normalized*schlick", "lambert+ggx*fresnel",
+             "lambert+ggx*fresnel+ggx*fresnel", "lambert+phong-modified*schlick", "lambert+ward*fresnel",
+             "lambert+ggx-aniso*fresnel", "beckmann-aniso*dielectric", "ward-aniso"]
+RECIPROCAL = ["lambert+ggx-aniso*fresnel", "beckmann-aniso", "ward-aniso*fresnel",
+              "lambert", "phong-modified", "blinn-phong-normalized*schlick", "lambert+ggx*fresnel",
               "beckmann*dielectric", "lambert+ggx*fresnel+ggx*fresnel", "ggx", "beckmann*fresnel", "ward",
               "lambert+ward*fresnel"]
 NOT_RECIPROCAL = ["phong", "blinn-phong", "lambert+blinn-phong*fresnel"]  # the seed's 1/cos(theta_i)
@@ -32,7 +34,7 @@ def some_params(model, rng):
     p = {}
     for s in model.params:
         lo, hi = s.lower, min(s.upper, 3.0 if s.name.endswith(("eta", "k")) else s.upper)
-        if s.name.endswith(("alpha", "rough")):
+        if s.name.endswith(("alpha", "rough", "alpha_u", "alpha_v")):
             lo, hi = 0.05, 0.5
         if s.name.endswith("exponent"):
             lo, hi = 2.0, 60.0
@@ -262,6 +264,75 @@ def test_microfacet_conductor_agrees_with_mitsuba(dist, alpha, eta, k):
     rel = np.abs(ours[big] - theirs[big]) / theirs[big]
     assert big.sum() >= 1000 and rel.max() < 1e-4, (big.sum(), rel.max())
     assert np.abs(ours[~big] - theirs[~big]).max() < 1e-6 * theirs.max()
+
+
+def _turned(v, angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1], v[:, 2]], -1)
+
+
+@pytest.mark.parametrize("dist", ["ggx", "beckmann"])
+@pytest.mark.parametrize("au, av, rotation", [(0.08, 0.3, 0.7), (0.4, 0.12, -2.0)])
+def test_anisotropic_conductor_agrees_with_mitsuba(dist, au, av, rotation):
+    """Mitsuba 3's roughconductor with alpha_u, alpha_v, evaluated in a frame whose tangent is
+    turned by ``rotation``: the directions turned by -rotation into its local frame."""
+    mi = pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
+    mi.set_variant("scalar_rgb")
+    eta, k = [0.2, 0.5, 1.4], [3.9, 2.4, 1.6]
+    bsdf = mi.load_dict({"type": "roughconductor", "distribution": dist, "alpha_u": au, "alpha_v": av,
+                         "eta": {"type": "rgb", "value": eta}, "k": {"type": "rgb", "value": k}})
+    rng = np.random.default_rng(11)
+    wi, wo = random_directions(rng, 3000), random_directions(rng, 3000)
+    th = np.arctan(3 * max(au, av) * np.sqrt(rng.uniform(size=1500)))
+    wo[:1500] = geometry.reflect(wi[:1500], geometry.spherical_to_vector(th, rng.uniform(0, 2 * np.pi, 1500)))
+    keep = wo[:, 2] > 1e-3
+    wi, wo = wi[keep], wo[keep]
+    m = parse_model(f"{dist}-aniso*fresnel")
+    p = {"ks": np.ones(3), "alpha_u": np.array(au), "alpha_v": np.array(av), "rotation": np.array(rotation),
+         "eta": np.array(eta), "k": np.array(k)}
+    ours = np.asarray(m(p, wi, wo)) * wo[:, 2:3]
+    li, lo = _turned(wi, rotation), _turned(wo, rotation)
+    ctx, theirs = mi.BSDFContext(), np.empty_like(ours)
+    for j in range(len(wi)):
+        si = mi.SurfaceInteraction3f()
+        si.wi = mi.Vector3f(*li[j])
+        theirs[j] = np.asarray(bsdf.eval(ctx, si, mi.Vector3f(*lo[j])))
+    big = (theirs > 1e-4 * theirs.max()).all(-1)
+    rel = np.abs(ours[big] - theirs[big]) / theirs[big]
+    assert big.sum() >= 600 and rel.max() < 1e-4, (big.sum(), rel.max())
+    assert np.abs(ours[~big] - theirs[~big]).max() < 1e-6 * theirs.max()
+
+
+@pytest.mark.parametrize("iso, aniso", [("ggx", "ggx-aniso"), ("beckmann", "beckmann-aniso"), ("ward", "ward-aniso")])
+def test_equal_widths_give_the_isotropic_lobe_at_any_rotation(iso, aniso, rng):
+    wi, wo = pairs(rng, 2000)
+    want = np.asarray(parse_model(iso)({"ks": np.ones(3), "alpha": 0.23}, wi, wo))
+    for rotation in (0.0, 1.1, -2.9):
+        got = np.asarray(parse_model(aniso)({"ks": np.ones(3), "alpha_u": 0.23, "alpha_v": 0.23,
+                                             "rotation": rotation}, wi, wo))
+        np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12 * want.max())
+
+
+@pytest.mark.parametrize("dist", ["ggx", "beckmann"])
+def test_anisotropic_distributions_are_normalised(dist):
+    from fitter.models.microfacet import ANISOTROPIC
+
+    h, w = _half_vector_rule(512, 128)
+    for au, av in ((0.05, 0.3), (0.5, 0.1)):
+        d = np.asarray(ANISOTROPIC[dist].D(*(jnp.asarray(h[:, j]) for j in range(3)), au, av))
+        assert abs(float((d * h[:, 2] * w).sum()) - 1) < 1e-5
+
+
+def test_anisotropic_lobes_conserve_energy_and_refuse_the_isotropic_shading_languages():
+    from fitter.errors import FitterError
+
+    m = parse_model("ggx-aniso*fresnel")
+    p = {**m.defaults(), "ks": np.ones(3), "alpha_u": np.array(0.05), "alpha_v": np.array(0.6),
+         "rotation": np.array(0.4), "eta": np.full(3, 0.2), "k": np.full(3, 4.0)}
+    a = directional_albedo(m, p, np.radians([0, 30, 60, 80]))
+    assert a.max() <= 1.0 + 1e-6 and a.min() > 0.3
+    with pytest.raises(FitterError, match="surface tangent"):
+        m.terms[0].lobe.shader(lambda name: name)
 
 
 # -- JAX transformations ---------------------------------------------------------------------

@@ -252,7 +252,30 @@ def measure(v, rho_m, feats=None, floor=None) -> dict:
                "specular peak": top & clear}
     out["regions"] = {name: float(np.exp(np.median(np.log(ratio[sel])))) for name, sel in regions.items()
                       if sel.sum() >= 5}
+    out["azimuth"] = _azimuth_harmonic(v, ratio, clear)
     return out
+
+
+def _azimuth_harmonic(v, ratio, clear) -> tuple[float, float, float] | None:
+    """How much of log(data / fit) follows the half vector's azimuth as an anisotropic lobe does
+    (``a cos 2 phi_h + b sin 2 phi_h`` beside a constant, least squares over the samples clear of
+    the noise): ``(amplitude, share of the variance, axis in degrees)``; None where the layout has
+    no spread of phi_h to tell (a MERL table's bins all sit at phi_h = 0; an in-plane scan at 0 or
+    180 deg)."""
+    h = v.wi + v.wo
+    phi = np.arctan2(h[:, 1], h[:, 0])
+    sel = clear.all(axis=1) & (np.hypot(h[:, 0], h[:, 1]) > 1e-6 * np.linalg.norm(h, axis=1))
+    if sel.sum() < 50:
+        return None
+    y = np.log(ratio[sel]).mean(axis=1)
+    x = np.column_stack([np.ones(int(sel.sum())), np.cos(2 * phi[sel]), np.sin(2 * phi[sel])])
+    xtx = x.T @ x / len(y)
+    if np.linalg.eigvalsh(xtx)[0] < 0.05:  # the azimuths do not spread: cos 2 phi is nearly constant
+        return None
+    coef = np.linalg.solve(xtx, x.T @ y / len(y))
+    var = float(np.var(y))
+    share = float(np.var(x[:, 1:] @ coef[1:]) / var) if var > 0 else 0.0
+    return float(np.hypot(coef[1], coef[2])), share, float(np.degrees(0.5 * np.arctan2(coef[2], coef[1])))
 
 
 LOG_SAMPLES = 200_000  # samples the typical error is computed from
@@ -278,6 +301,11 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
                      "values are one point on a ridge, with no error bar")
     levels = {lvl for lvl, _ in reasons}
     grade = "inadequate" if "inadequate" in levels else "questionable" if levels else "good"
+    aniso = _anisotropy(mz, model, checks)
+    if aniso is not None:
+        reasons.append(aniso[0])
+        extra_advice = aniso[1] + extra_advice
+        misfit = True
     suggestions = list(dict.fromkeys(extra_advice + (_suggest(model) if misfit else [])))
     texts = [t for _, t in sorted(reasons, key=lambda r: r[0] != "inadequate")]
     med, p90 = checks["log_error_median"], checks["log_error_p90"]
@@ -291,6 +319,31 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
     summary += "".join(f"; {n}" for n in notes)
     return {"grade": grade, "adequate": grade != "inadequate", "reasons": texts, "suggestions": suggestions,
             "summary": summary, "checks": checks, "notes": notes}
+
+
+AZIMUTH_AMPLITUDE = 0.08  # log(data / fit) swinging by +-8% with 2 phi_h, and ...
+AZIMUTH_SHARE = 0.2  # ... a fifth of its variance: the fit is isotropic, the material is not
+
+
+def _anisotropy(mz: dict, model, checks: dict):
+    """A reason and advice where an isotropic model's residuals follow the half vector's azimuth."""
+    harmonic = mz.get("azimuth")
+    if harmonic is None or model.anisotropic:
+        return None
+    amplitude, share, axis = harmonic
+    checks["azimuth_amplitude"], checks["azimuth_share"] = amplitude, share
+    if amplitude < AZIMUTH_AMPLITUDE or share < AZIMUTH_SHARE:
+        return None
+    text = (f"the residuals follow the half vector's azimuth: log(data / fit) swings by +-{100 * amplitude:.0f}% "
+            f"with 2 phi_h ({100 * share:.0f}% of its variance; the data are highest along {axis:.0f} deg): "
+            "the material is anisotropic")
+    spec = model.spec
+    for t in model.terms:
+        if t.lobe.anisotropic_sibling:
+            spec = spec.replace(t.lobe.name, t.lobe.anisotropic_sibling, 1)
+    advice = [f"{spec} (an anisotropic lobe)"] if spec != model.spec else \
+        ["lambert+ggx-aniso*fresnel (an anisotropic lobe)"]
+    return ("inadequate" if amplitude > 2 * AZIMUTH_AMPLITUDE else "questionable", text), advice
 
 
 REGION_ADVICE = {"retro-reflection": "no lobe in fitter models retro-reflection (light sent back towards the "

@@ -725,7 +725,7 @@ def prepare(measurement, model, loss, fix, init, untie, seed, guess=True) -> tup
 def model_rho(v: Measurement, model, layout, u, feats=None) -> np.ndarray:
     """``(N, C)`` model values at every valid sample for unbounded parameters ``u``, from the
     samples' :func:`padded_features` (computed here when not given)."""
-    feats = padded_features(v) if feats is None else feats
+    feats = padded_features(v, tangent=model.anisotropic) if feats is None else feats
     return eval_padded(model, layout.unpack(np.asarray(u, float)), feats, v.valid().n_samples)
 
 
@@ -975,7 +975,7 @@ class _Run:
             v, model, loss, fixed = _parsed(measurement, model, loss, fix, untie, init)
             f_scale = check_f_scale(f_scale)
             form = _noise_form(noise, v)
-            feats = padded_features(v)  # shared by every full-data problem and model evaluation
+            feats = padded_features(v, tangent=model.anisotropic)  # shared by every full-data problem and evaluation
             data = dataclasses.replace(v, sigma=None) if form == "none" else v
             sub = None
             if coarse_starts > 0:

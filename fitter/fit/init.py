@@ -30,6 +30,7 @@ from .losses import Loss
 
 WIDTH_GRIDS = {"exponent": np.geomspace(1.0, 3e4, 28), "rough": 2.83 / np.geomspace(1.0, 3e4, 28),
                "alpha": np.geomspace(0.004, 1.0, 28)}
+WIDTH_GRIDS["alpha_u"] = WIDTH_GRIDS["alpha"]  # an anisotropic lobe's first width
 
 
 def _subsample(m: Measurement, n_max: int, seed: int = 0):
@@ -161,7 +162,7 @@ def fresnel_candidates(kind: str):
 def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max: int = 16384) -> dict:
     wi, wo, d, sa = _subsample(m, n_max, seed)
     n = len(wi)
-    f = features(pad_rows(wi, bucket(n), UP), pad_rows(wo, bucket(n), UP))
+    f = features(pad_rows(wi, bucket(n), UP), pad_rows(wo, bucket(n), UP), model.anisotropic)
     cos_i = wi[:, 2]
     C = model.n_channels
     p = model.defaults()
@@ -199,6 +200,16 @@ def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max
         return qs[best], a[best], sc[best]
 
     q, a, score = width_search(p)
+    shaped = [t for t in model.terms if t.lobe.start_grid(1.0)]
+    for t in shaped:  # a lobe's other shape parameters (an anisotropic lobe's alpha_v and rotation)
+        assert t.shape is not None
+        trials = [dict(q, **{t.prefix + k: np.asarray(v) for k, v in cand.items()})
+                  for cand in t.lobe.start_grid(float(np.mean(q[t.shape])))]
+        _, scores = evaluate(trials)
+        total = scores.sum(1)
+        q = trials[int(np.argmin(np.where(np.isnan(total), np.inf, total)))]
+    if shaped:
+        q, a, score = width_search(q)
     # Fresnel per channel: the candidate with the lowest loss in that channel (channels are
     # independent once the shared width is fixed), then the width once more
     fres_terms = [t for t in model.terms if t.fresnel is not None]
@@ -231,4 +242,4 @@ def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max
 
 
 def _sharpness(key, v):
-    return {"exponent": v, "rough": 2.83 / v, "alpha": 2.0 / v ** 2}[key]
+    return {"exponent": v, "rough": 2.83 / v, "alpha": 2.0 / v ** 2, "alpha_u": 2.0 / v ** 2}[key]

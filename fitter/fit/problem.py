@@ -191,15 +191,15 @@ jax.tree_util.register_dataclass(
     meta_fields=["model", "model1", "loss", "layout", "robust", "f_scale", "chunk"])
 
 
-def padded_features(m: Measurement, total: int | None = None) -> Features:
+def padded_features(m: Measurement, total: int | None = None, tangent: bool = False) -> Features:
     """The direction features of ``m``'s valid samples padded to their bucket length (or
     ``total`` rows), on the device, with the table of distinct cos_d values where it pays
     (:func:`cos_d_table`): what every problem and model evaluation of one fit shares
     (:func:`build_problem`'s ``feats``, :func:`eval_padded`), computed once per fit instead of
-    once per use."""
+    once per use.  ``tangent``: with the tangent-frame components an anisotropic model reads."""
     m = m.valid()
     total = bucket(m.n_samples) if total is None else total
-    return cos_d_table(features(pad_rows(m.wi, total, UP), pad_rows(m.wo, total, UP)))
+    return cos_d_table(features(pad_rows(m.wi, total, UP), pad_rows(m.wo, total, UP), tangent))
 
 
 TABLE_FRACTION = 4  # a cos_d table is kept when its padded length is at most a quarter of the rows'
@@ -278,7 +278,7 @@ def build_problem(measurement: Measurement, model: Model, loss: Loss, layout: La
     if fine and total > CHUNK:
         raise ValueError(f"a finely padded problem holds at most {CHUNK} samples, not {n}")
     if feats is None:
-        feats = padded_features(m, total)
+        feats = padded_features(m, total, model.anisotropic)
     elif feats.cos_i.shape[0] != total:
         raise ValueError(f"features of {feats.cos_i.shape[0]} rows for a problem of {total}")
     if shapes_only:

@@ -101,6 +101,11 @@ class Model:
     def reciprocal(self) -> bool:
         return all(t.lobe.reciprocal for t in self.terms)
 
+    @property
+    def anisotropic(self) -> bool:
+        """Whether a lobe reads the tangent-frame components of the features (``features(..., tangent=True)``)."""
+        return any(t.lobe.anisotropic for t in self.terms)
+
     def formula(self) -> str:
         parts = []
         for t in self.terms:
@@ -191,7 +196,7 @@ def _jitted(model: Model):
 
 @programs.jit(static_argnums=0)
 def _eval_directions(model: Model, p, wi, wo):
-    return model.eval_features(p, features(wi, wo))
+    return model.eval_features(p, features(wi, wo, model.anisotropic))
 
 
 def _normalise(spec: str) -> str:
