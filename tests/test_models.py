@@ -323,16 +323,12 @@ def test_anisotropic_distributions_are_normalised(dist):
         assert abs(float((d * h[:, 2] * w).sum()) - 1) < 1e-5
 
 
-def test_anisotropic_lobes_conserve_energy_and_refuse_the_isotropic_shading_languages():
-    from fitter.errors import FitterError
-
+def test_anisotropic_lobes_conserve_energy():
     m = parse_model("ggx-aniso*fresnel")
     p = {**m.defaults(), "ks": np.ones(3), "alpha_u": np.array(0.05), "alpha_v": np.array(0.6),
          "rotation": np.array(0.4), "eta": np.full(3, 0.2), "k": np.full(3, 4.0)}
     a = directional_albedo(m, p, np.radians([0, 30, 60, 80]))
     assert a.max() <= 1.0 + 1e-6 and a.min() > 0.3
-    with pytest.raises(FitterError, match="surface tangent"):
-        m.terms[0].lobe.shader(lambda name: name)
 
 
 # -- JAX transformations ---------------------------------------------------------------------

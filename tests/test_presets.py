@@ -130,6 +130,28 @@ def test_generated_shader_math_equals_the_model(case):
     np.testing.assert_allclose(rho(L, V), np.asarray(f.model(f.values, L, V)), rtol=1e-12, atol=1e-14)
 
 
+ANISO = ("lambert+ggx-aniso*fresnel", {"kd": [0.1, 0.2, 0.3], "ks": [1.0, 0.9, 0.8], "alpha_u": 0.08, "alpha_v": 0.3,
+                                     "rotation": 0.6, "eta": [1.5, 1.3, 0.9], "k": [0.3, 1.5, 2.5]})
+
+
+@pytest.mark.parametrize("case", [ANISO, ("beckmann-aniso*dielectric", {"ks": [0.9, 1.0, 1.1], "alpha_u": 0.3,
+                                                                     "alpha_v": 0.1, "rotation": -1.0,
+                                                                     "eta": [1.4, 1.6, 1.9]}),
+                                  ("ward-aniso", {"ks": [0.5, 0.4, 0.3], "alpha_u": 0.12, "alpha_v": 0.25,
+                                                  "rotation": 2.0})])
+def test_generated_anisotropic_shader_math_equals_the_model_in_any_tangent_frame(case):
+    """The shaders' anisotropic lobes read the surface tangent and turn it by the fit's rotation:
+    given a tangent 0.4 rad from the x axis, the generated code is the model with its rotation
+    0.4 rad more."""
+    f = fit_of(case).fitted()
+    rho, src = python_rho(f)
+    L, V = pairs(7)
+    np.testing.assert_allclose(rho(L, V), np.asarray(f.model(f.values, L, V)), rtol=1e-12, atol=1e-14)
+    turned = {**f.values, "rotation": np.asarray(f.values["rotation"]) + 0.4}
+    np.testing.assert_allclose(rho(L, V, tangent=(np.cos(0.4), np.sin(0.4), 0.0)),
+                               np.asarray(f.model(turned, L, V)), rtol=1e-12, atol=1e-14)
+
+
 # -- Mitsuba 3 -------------------------------------------------------------------------------
 def mitsuba_eval(xml, L, V):
     mi = pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
@@ -155,6 +177,25 @@ def test_mitsuba_xml_matches_a_microfacet_fit(tmp_path):
     assert big.sum() > 1000
     np.testing.assert_allclose(ours[big], theirs[big], rtol=1e-4)
     assert "approximation error: relative RMS of pi*rho*cos(theta_i) over the hemisphere = 0" in path.read_text()
+
+
+def test_mitsuba_xml_of_an_anisotropic_fit_with_its_uv_axis_turned_as_the_header_says(tmp_path):
+    f = fit_of(ANISO).fitted()
+    (path,) = export(f.result, "mitsuba", tmp_path, "brushed")
+    text = path.read_text()
+    turn = float(re.search(r"u axis is turned by ([0-9.+-]+) deg", text).group(1))
+    assert '<float name="alpha_u"' in text and '<float name="alpha_v"' in text
+    L, V = pairs(5, 1500)
+    c, s = np.cos(np.radians(turn)), np.sin(np.radians(turn))
+
+    def local(v):  # the measurement's directions in a frame whose x axis (Mitsuba's dp/du) is turned
+        return np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1], v[:, 2]], -1)
+
+    theirs = mitsuba_eval(text, local(L), local(V))
+    ours = np.asarray(f.model(f.values, L, V)) * L[:, 2:3]
+    big = (theirs > 1e-4 * theirs.max()).all(-1)
+    assert big.sum() > 1000
+    np.testing.assert_allclose(ours[big], theirs[big], rtol=2e-4)
 
 
 @pytest.mark.slow(seconds=5)
@@ -184,6 +225,29 @@ def test_materialx_validates_and_reads_back(tmp_path):
     np.testing.assert_allclose(list(nodes["oren_nayar_diffuse_bsdf"].getInputValue("color")), v["kd"], rtol=1e-6)
     np.testing.assert_allclose(list(nodes["multiply"].getInputValue("in2")), v["ks"], rtol=1e-6)
     assert doc.getMaterialNodes()
+
+
+def test_anisotropic_presets_carry_both_widths_and_the_turned_tangent(tmp_path):
+    """MaterialX: roughness (alpha_u, alpha_v) and the conductor's tangent the surface tangent turned
+    about the normal by the rotation (it validates); JSON: the widths and rotation; VEX, RSL: the
+    surface tangent passed to fitter_rho; OSL: a turned dPdu in the closure."""
+    f = fit_of(ANISO).fitted()
+    v = f.values
+    rotation = (float(v["rotation"]) + np.pi / 2) % np.pi - np.pi / 2
+    paths = {p.suffix: p for p in export(f.result, "mtlx,json,vex,rsl,osl", tmp_path, "brushed")}
+    doc = materialx_document(paths[".mtlx"].read_text())
+    nodes = {n.getCategory(): n for n in doc.getNodes()}
+    rough = nodes["conductor_bsdf"].getInputValue("roughness")
+    np.testing.assert_allclose([rough[0], rough[1]], [v["alpha_u"], v["alpha_v"]], rtol=1e-6)
+    assert nodes["conductor_bsdf"].getInput("tangent").getNodeName() == nodes["rotate3d"].getName()
+    np.testing.assert_allclose(nodes["rotate3d"].getInputValue("amount"), np.degrees(rotation), rtol=1e-6)
+    assert nodes["rotate3d"].getInput("axis").getNodeName() == nodes["normal"].getName()
+    form = json.loads(paths[".json"].read_text())["microfacet_form"]
+    np.testing.assert_allclose([form["alpha_u"], form["alpha_v"], form["rotation_rad"]],
+                               [v["alpha_u"], v["alpha_v"], rotation], rtol=1e-9)
+    assert "fitter_rho(Ln, Nn, V, normalize(dPds), " in paths[".vfl"].read_text()
+    assert "fitter_rho(Ln, Nn, V, normalize(dPdu), " in paths[".sl"].read_text()
+    assert "cross(N, normalize(dPdu - dot(dPdu, N) * N))" in paths[".osl"].read_text()
 
 
 # -- MERL and JSON -------------------------------------------------------------------------------

@@ -45,7 +45,11 @@ def mitsuba_bsdf_element(f: Fitted):
     def conductor(ks):
         c = ET.Element("bsdf", type="roughconductor")
         ET.SubElement(c, "string", name="distribution", value=form.distribution)
-        ET.SubElement(c, "float", name="alpha", value=fmt(form.alpha))
+        if form.anisotropic:  # along the shape's dp/du: the header says how far the fit's tangent is turned
+            ET.SubElement(c, "float", name="alpha_u", value=fmt(form.alpha))
+            ET.SubElement(c, "float", name="alpha_v", value=fmt(form.alpha_v))
+        else:
+            ET.SubElement(c, "float", name="alpha", value=fmt(form.alpha))
         rgb(c, "eta", form.eta)
         rgb(c, "k", form.k)
         reflectance(c, "specular_reflectance", ks)
@@ -75,7 +79,12 @@ def mitsuba_bsdf_element(f: Fitted):
 def mitsuba_files(f: Fitted) -> dict[str, str]:
     root, form = mitsuba_bsdf_element(f)
     root.set("version", "3.0.0")
-    head = header_lines(f, "Mitsuba 3 (BSDF.eval returns rho * cos(theta_o))", form.note, form.error)
+    note = form.note
+    if form.anisotropic:
+        note += ("; roughconductor takes alpha_u along the shape's dp/du: give the shape texture coordinates whose u "
+                 f"axis is turned by {np.degrees(form.rotation):.4f} deg about the normal from the measurement's "
+                 "phi = 0 axis")
+    head = header_lines(f, "Mitsuba 3 (BSDF.eval returns rho * cos(theta_o))", note, form.error)
     for line in reversed(head):
         root.insert(0, ET.Comment(" " + line + " "))
     ET.indent(root)
@@ -102,10 +111,11 @@ def materialx_document(f: Fitted):
     form = closure_form(f, distributions=("ggx",))
     doc = mx.createDocument()
     note = form.note
-    alpha = form.alpha
-    if alpha > 1.0:  # MaterialX's closures clamp roughness to [eps, 1]: say so rather than let them
-        note += f"; GGX alpha {fmt(alpha, 4)} is beyond MaterialX's limit and is written clamped to 1"
-        alpha = 1.0
+    alpha, alpha_v = form.alpha, form.alpha if form.alpha_v is None else form.alpha_v
+    if max(alpha, alpha_v) > 1.0:  # MaterialX's closures clamp roughness to [eps, 1]: say so rather than let them
+        note += (f"; GGX alpha {fmt(max(alpha, alpha_v), 4)} is beyond MaterialX's limit and is written clamped "
+                 "to 1")
+        alpha, alpha_v = min(alpha, 1.0), min(alpha_v, 1.0)
     head = header_lines(f, "MaterialX 1.39 (conductor_bsdf roughness is the GGX alpha)", note, form.error)
     doc.addChildOfCategory("comment").setDocString(" | ".join(head))
     base = mx.createValidName(identifier(f.name, prefix="fitter_"))
@@ -113,8 +123,18 @@ def materialx_document(f: Fitted):
     cond = doc.addNode("conductor_bsdf", base + "_conductor", "BSDF")
     cond.setInputValue("ior", c3(form.eta))
     cond.setInputValue("extinction", c3(form.k))
-    cond.setInputValue("roughness", mx.Vector2(alpha, alpha))
+    cond.setInputValue("roughness", mx.Vector2(alpha, alpha_v))
     cond.setInputValue("distribution", "ggx")
+    if form.anisotropic:  # the surface tangent turned about the normal by the fit's rotation
+        tangent = doc.addNode("tangent", base + "_tangent", "vector3")
+        tangent.setInputValue("space", "world")
+        normal = doc.addNode("normal", base + "_normal", "vector3")
+        normal.setInputValue("space", "world")
+        turned = doc.addNode("rotate3d", base + "_tangent_turned", "vector3")
+        turned.setConnectedNode("in", tangent)
+        turned.setInputValue("amount", float(np.degrees(form.rotation)))
+        turned.setConnectedNode("axis", normal)
+        cond.setConnectedNode("tangent", turned)
     spec = doc.addNode("multiply", base + "_specular", "BSDF")
     spec.setConnectedNode("in1", cond)
     spec.setInputValue("in2", c3(form.ks))
@@ -161,6 +181,8 @@ def json_files(f: Fitted) -> dict[str, str]:
                            "note": s.note} for s in seed_presets(f)],
          "microfacet_form": {"exact": form.exact, "error": form.error, "note": form.note,
                              "distribution": form.distribution, "alpha": form.alpha,
+                             **({"alpha_u": form.alpha, "alpha_v": form.alpha_v, "rotation_rad": form.rotation}
+                                if form.anisotropic else {}),
                              "kd": None if form.kd is None else _rgb3(form.kd).tolist(),
                              "ks": _rgb3(form.ks).tolist(), "eta": _rgb3(form.eta).tolist(),
                              "k": _rgb3(form.k).tolist()}}

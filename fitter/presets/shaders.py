@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from ._text import Fitted, comment_safe, fmt, header_lines
 from .seed import seed_presets
-from .shading import OSL, RSL, VEX, defaults_literal, helpers_source, rho_function, shader_name, shader_params
+from .shading import OSL, RSL, VEX, defaults_literal, helpers_source, rho_function, shader_name, shader_params, tangent_argument
 
 
 def _comment_block(lines, open_="//", ) -> str:
@@ -65,7 +65,7 @@ def vex_files(f: Fitted) -> dict[str, str]:
         "        vector Ln = normalize(L);",
         "        float ci = dot(Nn, Ln);",
         "        if (ci > 0 && dot(Nn, V) > 0)",
-        f"            C += Cl * M_PI * fitter_rho(Ln, Nn, V, {args}) * ci;",
+        f"            C += Cl * M_PI * fitter_rho(Ln, Nn, V, {tangent_argument(f, VEX)}{args}) * ci;",
         "    }",
         "    Cf = C;",
         "}", ""])
@@ -93,7 +93,7 @@ def rsl_files(f: Fitted) -> dict[str, str]:
         "        vector Ln = normalize(L);",
         "        float ci = Ln.Nn;",
         "        if (ci > 0 && V.Nn > 0)",
-        f"            C += Cl * PI * fitter_rho(Ln, Nn, V, {args}) * ci;",
+        f"            C += Cl * PI * fitter_rho(Ln, Nn, V, {tangent_argument(f, RSL)}{args}) * ci;",
         "    }",
         "    Oi = Os;",
         "    Ci = Oi * C;",
@@ -136,10 +136,13 @@ def osl_files(f: Fitted) -> dict[str, str]:
 
 def _exact_closure(f: Fitted) -> str:
     """The closure in terms of the shader's own parameters (when it is exact)."""
+    from .closures import osl_tangent
+
     specular = [t for t in f.model.terms if t.lobe.specular]
     if not specular:
         return "kd * diffuse(N)"
     t = specular[0]
     k = "k" if t.fresnel is not None and t.fresnel.extinction else "color(0)"
-    spec = f'ks * conductor_bsdf(N, vector(0), alpha, alpha, eta, {k}, "{t.lobe.closure}")'
+    frame = f"{osl_tangent('rotation')}, alpha_u, alpha_v" if t.lobe.anisotropic else "vector(0), alpha, alpha"
+    spec = f'ks * conductor_bsdf(N, {frame}, eta, {k}, "{t.lobe.closure}")'
     return f"kd * diffuse(N) + {spec}" if any(not x.lobe.specular for x in f.model.terms) else spec

@@ -19,6 +19,15 @@ from ._text import Fitted, fmt, identifier
 
 # -- scalar helpers: (name, [(param, type)], body) with body statements:
 #    ("let", var, expr) | ("sel", var, cond, if_true, if_false) | ("ret", expr)
+_ANISO_ARGS = [("vx", "float"), ("vy", "float"), ("z", "float"), ("au", "float"), ("av", "float"), ("r", "float")]
+
+
+def _ANISO_TURN(scale_u: str, scale_v: str) -> list[tuple]:
+    """(x, y): (vx, vy) turned by -r, times ``scale_u`` and ``scale_v``."""
+    return [("let", "x", f"(cos(r) * vx + sin(r) * vy) * {scale_u}"),
+            ("let", "y", f"(cos(r) * vy - sin(r) * vx) * {scale_v}")]
+
+
 HELPERS = {
     "fresnel": ("fitter_fresnel", [("c0", "float"), ("eta", "float"), ("k", "float")], [
         ("let", "c", "max(c0, 1e-12)"),
@@ -51,6 +60,31 @@ HELPERS = {
         ("let", "r", "(3.535 * b + 2.181 * b * b) / (1.0 + 2.276 * b + 2.577 * b * b)"),
         ("sel", "g", "b >= 1.6", "1.0", "r"),
         ("ret", "g")]),
+    # anisotropic: (x, y) are a vector's components along the shader's tangent and bitangent, z
+    # along N; r turns the tangent to alpha_u's axis (the lobes' ``rotation``)
+    "d_ggx_aniso": ("fitter_d_ggx_aniso", _ANISO_ARGS, [
+        *_ANISO_TURN("1.0 / au", "1.0 / av"),
+        ("let", "t", "x * x + y * y + z * z"),
+        ("ret", "1.0 / (PI * au * av * t * t)")]),
+    "d_beckmann_aniso": ("fitter_d_beckmann_aniso", _ANISO_ARGS, [
+        *_ANISO_TURN("1.0 / au", "1.0 / av"),
+        ("let", "z2", "max(z * z, 1e-12)"),
+        ("ret", "exp(-(x * x + y * y) / z2) / (PI * au * av * z2 * z2)")]),
+    "g1_ggx_aniso": ("fitter_g1_ggx_aniso", _ANISO_ARGS, [
+        *_ANISO_TURN("au", "av"),
+        ("let", "z2", "max(z * z, 1e-12)"),
+        ("ret", "2.0 / (1.0 + sqrt(1.0 + (x * x + y * y) / z2))")]),
+    "g1_beckmann_aniso": ("fitter_g1_beckmann_aniso", _ANISO_ARGS, [
+        *_ANISO_TURN("au", "av"),
+        ("let", "z2", "max(z * z, 1e-12)"),
+        ("let", "b", "1.0 / max(sqrt((x * x + y * y) / z2), 1e-12)"),
+        ("let", "q", "(3.535 * b + 2.181 * b * b) / (1.0 + 2.276 * b + 2.577 * b * b)"),
+        ("sel", "g", "b >= 1.6", "1.0", "q"),
+        ("ret", "g")]),
+    "ward_aniso": ("fitter_ward_aniso", [*_ANISO_ARGS, ("cd", "float")], [
+        *_ANISO_TURN("1.0 / au", "1.0 / av"),
+        ("let", "c2", "max(z * z, 1e-12)"),
+        ("ret", "exp(-(x * x + y * y) / c2) / (4.0 * PI * au * av * max(cd * cd, 1e-12) * c2 * c2)")]),
 }
 
 
@@ -69,6 +103,8 @@ class Dialect:
     ret: Callable[[str], str]
     close: str
     add: Callable[[str, str], str]
+    cross: Callable[[str, str], str]
+    tangent: str  # the surface tangent in the language's surface shaders (an anisotropic lobe's frame)
 
     def expr(self, e: str) -> str:
         return e.replace("PI", self.pi)
@@ -99,20 +135,24 @@ def _c_func(sep):
 VEX = Dialect("vex", "vector", "vector", "M_PI", lambda a, b: f"dot({a}, {b})",
               lambda r, g, b: f"set({r}, {g}, {b})", lambda v, i: f"getcomp({v}, {i})", _c_func("; "),
               lambda t, n, e: f"{t} {n} = {e};", lambda n, c, a, b: f"float {n} = ({c}) ? ({a}) : ({b});",
-              lambda e: f"return {e};", "}", lambda n, e: f"{n} += {e};")
+              lambda e: f"return {e};", "}", lambda n, e: f"{n} += {e};", lambda a, b: f"cross({a}, {b})",
+              "normalize(dPds)")
 RSL = Dialect("rsl", "vector", "color", "PI", lambda a, b: f"(({a}).({b}))",
               lambda r, g, b: f"color({r}, {g}, {b})", lambda v, i: f"comp({v}, {i})", _c_func("; "),
               lambda t, n, e: f"{t} {n} = {e};", lambda n, c, a, b: f"float {n} = ({c}) ? ({a}) : ({b});",
-              lambda e: f"return {e};", "}", lambda n, e: f"{n} += {e};")
+              lambda e: f"return {e};", "}", lambda n, e: f"{n} += {e};", lambda a, b: f"(({a}) ^ ({b}))",
+              "normalize(dPdu)")
 OSL = Dialect("osl", "vector", "color", "M_PI", lambda a, b: f"dot({a}, {b})",
               lambda r, g, b: f"color({r}, {g}, {b})", lambda v, i: f"{v}[{i}]", _c_func(", "),
               lambda t, n, e: f"{t} {n} = {e};", lambda n, c, a, b: f"float {n} = ({c}) ? ({a}) : ({b});",
-              lambda e: f"return {e};", "}", lambda n, e: f"{n} += {e};")
+              lambda e: f"return {e};", "}", lambda n, e: f"{n} += {e};", lambda a, b: f"cross({a}, {b})",
+              "normalize(dPdu)")
 PYTHON = Dialect("python", "vector", "color", "np.pi", lambda a, b: f"np.sum(({a}) * ({b}), axis=-1, keepdims=True)",
                  lambda r, g, b: f"np.concatenate([{r}, {g}, {b}], axis=-1)", lambda v, i: f"{v}[..., {i}:{i + 1}]",
                  lambda rtype, name, params: f"def {name}({', '.join(p for p, _ in params)}):",
                  lambda t, n, e: f"{n} = {e}", lambda n, c, a, b: f"{n} = np.where({c}, {a}, {b})",
-                 lambda e: f"return {e}", "", lambda n, e: f"{n} = {n} + ({e})")
+                 lambda e: f"return {e}", "", lambda n, e: f"{n} = {n} + ({e})", lambda a, b: f"np.cross({a}, {b})",
+                 "tangent")
 DIALECTS = {d.name: d for d in (VEX, RSL, OSL, PYTHON)}
 
 
@@ -161,6 +201,11 @@ def rho_function(f: Fitted, d: Dialect) -> str:
             ("let", "R", "2.0 * ci * n - wi", "vector"), ("let", "vr", d.dot("wo", "R")),
             ("let", "rho", d.make_color("0.0 * ci", "0.0 * ci", "0.0 * ci") if d.name == "python" else
              f"{d.color}(0)" if d.name != "vex" else "set(0.0, 0.0, 0.0)", "color")]
+    if f.model.anisotropic:  # the tangent frame: tu made orthogonal to n, and n x tu
+        norm = "normalize" if d.name != "python" else "_normalize"
+        body += [("let", "tt", f"{norm}(tu - {d.dot('n', 'tu')} * n)", "vector"), ("let", "bt", d.cross("n", "tt"), "vector")]
+        body += [("let", f"{v}{a}", d.dot(w, axis)) for v, w in (("i", "wi"), ("o", "wo"), ("h", "H"))
+                 for a, axis in (("x", "tt"), ("y", "bt"))]
     for t in f.model.terms:
         ident = lambda name, t=t: (t.prefix + name).replace(".", "_")  # noqa: E731
         if not t.lobe.specular:
@@ -182,8 +227,15 @@ def rho_function(f: Fitted, d: Dialect) -> str:
         body.append(("add", "rho", term))
     body.append(("ret", "rho"))
     fparams = [("wi", d.vector), ("n", d.vector), ("wo", d.vector)] + \
+        ([("tu", d.vector)] if f.model.anisotropic else []) + \
         [(p.ident, d.color if p.kind == "color" else "float") for p in params]
     return d.function("fitter_rho", d.color, fparams, body)
+
+
+def tangent_argument(f: Fitted, d: Dialect) -> str:
+    """What a surface shader passes to ``fitter_rho`` before the parameters: the surface tangent
+    where the model is anisotropic, nothing otherwise."""
+    return f"{d.tangent}, " if f.model.anisotropic else ""
 
 
 def helpers_source(f: Fitted, d: Dialect) -> str:
@@ -196,17 +248,19 @@ def python_rho(f: Fitted):
     src = "\n\n".join(s for s in (helpers_source(f, PYTHON), rho_function(f, PYTHON)) if s)
     src = src.replace("pow(", "np.power(").replace("sqrt(", "np.sqrt(").replace("exp(", "np.exp(")
     src = src.replace("max(", "np.maximum(").replace("min(", "np.minimum(")
+    src = src.replace("cos(", "np.cos(").replace("sin(", "np.sin(")
     src = src.replace("np.np.", "np.")
     ns = {"np": np, "_normalize": lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)}
     exec(compile(src, "<fitter generated>", "exec"), ns)  # noqa: S102 - our own generated source
     params = shader_params(f)
 
-    def rho(wi, wo):
+    def rho(wi, wo, tangent=(1.0, 0.0, 0.0)):
         wi = np.asarray(wi, float)
         wo = np.asarray(wo, float)
         n = np.broadcast_to(np.array([0.0, 0.0, 1.0]), wi.shape)
         args = [np.asarray(p.value) if p.kind == "color" else p.value[0] for p in params]
-        return ns["fitter_rho"](wi, n, wo, *args)
+        frame = [np.broadcast_to(np.asarray(tangent, float), wi.shape)] if f.model.anisotropic else []
+        return ns["fitter_rho"](wi, n, wo, *frame, *args)
 
     return rho, src
 
