@@ -85,7 +85,7 @@ def _rotate_y(v, angle) -> Any:
     return xp.stack([c * x + s * z, y, -s * x + c * z], axis=-1)
 
 
-def rusinkiewicz_to_directions(theta_h, theta_d, phi_d, phi_h=0.0) -> Any:
+def rusinkiewicz_to_directions(theta_h, theta_d, phi_d, phi_h: Any = 0.0) -> Any:
     """Directions ``(wi, wo)`` from half/difference angles (radians).
 
     ``h = (sin theta_h cos phi_h, sin theta_h sin phi_h, cos theta_h)``; the difference vector

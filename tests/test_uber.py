@@ -32,6 +32,8 @@ CASES = {
     "conductor": ("ggx*fresnel", {"ks": [1.0, 1.0, 1.0], "alpha": 0.25, "eta": [0.2, 0.4, 1.4], "k": [3.5, 2.6, 1.9]}),
     "dielectric": ("lambert+ggx*dielectric", {"kd": [0.5, 0.1, 0.1], "ks": [1.0, 1.0, 1.0], "alpha": 0.15,
                                              "eta": [1.5, 1.5, 1.5]}),
+    "brushed": ("ggx-aniso*fresnel", {"ks": [1.0, 1.0, 1.0], "alpha_u": 0.1, "alpha_v": 0.3, "rotation": 0.5,
+                                      "eta": [0.2, 0.5, 1.4], "k": [3.9, 2.4, 1.6]}),
 }
 _FITS: dict = {}
 
@@ -165,6 +167,45 @@ def gltf(material, L, V):
     return (1 - m) * ((1 - fd) * c / np.pi + fd * s) + m * fm * s
 
 
+def gltf_anisotropic(material, L, V):
+    """KHR_materials_anisotropy over the core metal (metallic 1): alpha_t = mix(alpha, 1, strength^2)
+    along the mesh tangent (the measurement's x axis) turned by anisotropyRotation, alpha_b =
+    alpha, Smith G through the anisotropic Lambda, separable as the preset states."""
+    pbr, ext = material["pbrMetallicRoughness"], material["extensions"]["KHR_materials_anisotropy"]
+    c, a = np.array(pbr["baseColorFactor"][:3]), pbr["roughnessFactor"] ** 2
+    s, rot = ext["anisotropyStrength"], ext["anisotropyRotation"]
+    at, ab = a + (1 - a) * s * s, a
+    t, b = np.array([np.cos(rot), np.sin(rot), 0.0]), np.array([-np.sin(rot), np.cos(rot), 0.0])
+    H = L + V
+    H /= np.linalg.norm(H, axis=1, keepdims=True)
+    d = 1 / (np.pi * at * ab * ((H @ t / at) ** 2 + (H @ b / ab) ** 2 + H[:, 2] ** 2) ** 2)
+
+    def lam_aniso(w):
+        return (np.sqrt(1 + ((w @ t * at) ** 2 + (w @ b * ab) ** 2) / w[:, 2] ** 2) - 1) / 2
+
+    spec = (d / (1 + lam_aniso(L)) / (1 + lam_aniso(V)) / (4 * L[:, 2] * V[:, 2]))[:, None]
+    vh = np.sum(V * H, axis=1, keepdims=True)
+    assert pbr["metallicFactor"] == 1.0  # a metal: the dielectric half is not written here
+    return (c + (1 - c) * (1 - np.abs(vh)) ** 5) * spec
+
+
+def _anisotropic_grid(n=64, n_phi_h=16):
+    """All pairs on a midpoint grid with the half vector's azimuth too (an anisotropic material)."""
+    t = (np.arange(n) + 0.5) / n
+    th, td, pd, ph = np.meshgrid(0.5 * np.pi * t ** 2, (np.arange(n // 2) + 0.5) / (n // 2) * np.pi / 2,
+                                 t * 2 * np.pi, (np.arange(n_phi_h) + 0.5) / n_phi_h * 2 * np.pi, indexing="ij")
+    w = 4 * np.cos(td) * np.sin(th) * np.sin(td) * (np.pi * t / n)[:, None, None, None]
+    h = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], -1).reshape(-1, 3)
+    d = np.stack([np.sin(td) * np.cos(pd), np.sin(td) * np.sin(pd), np.cos(td)], -1).reshape(-1, 3)
+    # d in the frame whose z is h (x in the plane of h and the normal): wi, and wo its mirror about h
+    x = np.stack([np.cos(th) * np.cos(ph), np.cos(th) * np.sin(ph), -np.sin(th)], -1).reshape(-1, 3)
+    y = np.cross(h, x)
+    L = d[:, :1] * x + d[:, 1:2] * y + d[:, 2:3] * h
+    V = 2 * np.sum(L * h, axis=1, keepdims=True) * h - L
+    keep = (L[:, 2] > 0) & (V[:, 2] > 0)
+    return L[keep], V[keep], w.ravel()[keep]
+
+
 # -- reading the files back ----------------------------------------------------------------------
 def mtlx_doc(path):
     return materialx_document(path.read_text())
@@ -174,6 +215,8 @@ def mtlx_params(doc, category):
     (node,) = [n for n in doc.getNodes() if n.getCategory() == category]
     out = {}
     for i in node.getInputs():
+        if i.getNodeName():  # connected (a turned tangent): no value of its own
+            continue
         v = i.getValue()
         out[i.getName()] = np.array([v[0], v[1], v[2]]) if i.getType() == "color3" else float(v)
     return out
@@ -372,6 +415,51 @@ def test_gltf_preset_passes_the_khronos_validator(tmp_path):
         doc = json.loads(path.read_text())
         material = doc["materials"][0]
         assert ("extensions" in material) == ("extensionsUsed" in doc)
+
+
+@pytest.mark.slow(seconds=40)
+def test_anisotropic_presets_carry_the_anisotropy_and_state_their_error(tmp_path):
+    """A brushed metal (GGX alpha_u 0.1, alpha_v 0.3, tangent at 0.5 rad): glTF writes
+    KHR_materials_anisotropy with mesh tangents (the validator passes it) and states the error an
+    independent evaluation over every azimuth of the half vector finds; the MaterialX targets write
+    their anisotropy inputs and their turned tangents, and each stated error is below the isotropic
+    form's."""
+    r = fit_case("brushed")
+    f = r.fitted("brushed")
+    paths = {p.name.split(".", 1)[1]: p for p in export(r, "gltf,openpbr,stdsurface,usd", tmp_path, "brushed")}
+    doc = json.loads(paths["gltf"].read_text())
+    material = doc["materials"][0]
+    ext = material["extensions"]["KHR_materials_anisotropy"]
+    assert "KHR_materials_anisotropy" in doc["extensionsUsed"] and "TANGENT" in doc["meshes"][0]["primitives"][0][
+        "attributes"]
+    assert abs(ext["anisotropyRotation"] - (0.5 + np.pi / 2)) < 1e-3  # along the wider width, alpha_v's
+    L, V, w = _anisotropic_grid()
+    ours = np.asarray(f.model(f.values, L, V)) * L[:, 2:3]
+    theirs = gltf_anisotropic(material, L, V) * L[:, 2:3]
+    measured = float(np.sqrt((w[:, None] * (theirs - ours) ** 2).sum() / (w[:, None] * ours ** 2).sum()))
+    said = material["extras"]["approximation_error"]
+    assert said < 0.03 and abs(measured - said) <= 0.1 * said + 1e-3, (said, measured)
+    node, module = gltf_validator()
+    script = ("const v = require(process.argv[1]); const fs = require('fs');"
+              "v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2])), {format: 'gltf'})"
+              ".then(r => console.log(JSON.stringify(r.issues)))")
+    out = subprocess.run([node, "-e", script, str(module), str(paths["gltf"])], capture_output=True, text=True,
+                         timeout=120, check=True)
+    issues = json.loads(out.stdout)
+    assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
+    from fitter.presets import uber
+
+    for key, category, aniso, iso_variant in (("openpbr.mtlx", "open_pbr_surface", "specular_roughness_anisotropy",
+                                              uber.OPENPBR.variants[0]),
+                                             ("stdsurface.mtlx", "standard_surface", "specular_anisotropy",
+                                              uber.STDSURFACE.variants[0])):
+        p = mtlx_params(mtlx_doc(paths[key]), category)
+        assert 0.3 < p[aniso] < 0.9, (key, p)
+        iso_error = uber.fit_variant(f, iso_variant)[1]
+        assert stated(paths[key].read_text()) < 0.5 * iso_error, key
+    assert abs(mtlx_params(mtlx_doc(paths["stdsurface.mtlx"]), "standard_surface")["specular_rotation"]
+               - (0.5 + np.pi / 2) / (2 * np.pi)) < 0.005  # within 2 deg: its lobe differs from the fit's
+    assert "turn the surface tangent by" in paths["usda"].read_text()
 
 
 def test_sphere_mesh_faces_outwards():

@@ -55,6 +55,25 @@ _MTLX_FIXED = {"openpbr": ("open_pbr_surface", {"base_weight": 1.0, "specular_we
                "stdsurface": ("standard_surface", {"base": 1.0, "specular": 1.0, "diffuse_roughness": 0.0})}
 
 
+_ANISOTROPY_INPUT = {"openpbr": "specular_roughness_anisotropy", "stdsurface": "specular_anisotropy"}
+
+
+def target_inputs(u: UberFit) -> tuple[dict, float | None]:
+    """The target's own input values, and the angle (degrees) its tangent must be turned about the
+    normal where the target has no input for it (OpenPBR: its ``geometry_tangent``); an
+    anisotropic variant's ``anisotropy`` and ``tangent_rotation`` become the target's inputs."""
+    values = dict(u.values)
+    turn = None
+    if "tangent_rotation" in values:
+        rotation = float(values.pop("tangent_rotation")) % np.pi  # a lobe repeats every pi
+        values[_ANISOTROPY_INPUT[u.target.name]] = values.pop("anisotropy")
+        if u.target.name == "stdsurface":
+            values["specular_rotation"] = rotation / (2 * np.pi)  # its tangent turns by 360 deg x this
+        else:
+            turn = float(np.degrees(rotation))
+    return values, turn
+
+
 def _mtlx_document(f: Fitted, u: UberFit):
     mx = materialx()
     category, fixed = _MTLX_FIXED[u.target.name]
@@ -62,12 +81,23 @@ def _mtlx_document(f: Fitted, u: UberFit):
     doc.addChildOfCategory("comment").setDocString(" | ".join(_header(f, u)))
     base = mx.createValidName(identifier(f.name, prefix="fitter_"))
     shader = doc.addNode(category, base + "_shader", "surfaceshader")
-    for name, v in {**fixed, **u.values}.items():
+    values, turn = target_inputs(u)
+    for name, v in {**fixed, **values}.items():
         q = next((q for q in u.variant.params if q.name == name), None)
         if q is not None and q.colour:
             shader.setInputValue(name, mx.Color3(*(_number(x) for x in rgb(v))))
         else:
             shader.setInputValue(name, _number(v))
+    if turn is not None:  # OpenPBR stretches along geometry_tangent: the surface tangent turned about N
+        tangent = doc.addNode("tangent", base + "_tangent", "vector3")
+        tangent.setInputValue("space", "world")
+        normal = doc.addNode("normal", base + "_normal", "vector3")
+        normal.setInputValue("space", "world")
+        turned = doc.addNode("rotate3d", base + "_tangent_turned", "vector3")
+        turned.setConnectedNode("in", tangent)
+        turned.setInputValue("amount", _number(turn))
+        turned.setConnectedNode("axis", normal)
+        shader.setConnectedNode("geometry_tangent", turned)
     doc.addMaterialNode(base, shader)
     return doc
 
@@ -104,14 +134,18 @@ def usd_files(f: Fitted) -> dict[str, str]:
     for q in u.variant.params:
         preview.append(("color3f" if q.colour else "float", q.name, _usd_value(u.values[q.name], q.colour)))
     mtlx = [("float", k, fmt(v)) for k, v in _MTLX_FIXED["openpbr"][1].items()]
-    for q in pbr.variant.params:
-        mtlx.append(("color3f" if q.colour else "float", q.name, _usd_value(pbr.values[q.name], q.colour)))
+    pbr_values, turn = target_inputs(pbr)
+    colours = {q.name for q in pbr.variant.params if q.colour}
+    for k, v in pbr_values.items():
+        mtlx.append(("color3f" if k in colours else "float", k, _usd_value(v, k in colours)))
     looks = f"/{name}/Looks/{name}"
 
     def inputs(rows):
         return "\n".join(f"                {t} inputs:{n} = {v}" for t, n, v in rows)
 
-    doc = " | ".join(_header(f, u) + [f"the mtlx render context: {summary(pbr)}"])
+    doc = " | ".join(_header(f, u) + [f"the mtlx render context: {summary(pbr)}"]
+                     + ([f"OpenPBR stretches its highlight along geometry_tangent: turn the surface tangent by "
+                         f"{turn:.4f} deg about the normal"] if turn is not None else []))
     text = f"""#usda 1.0
 (
     defaultPrim = "{name}"
@@ -182,9 +216,12 @@ def uv_sphere(segments: int = 32, rings: int = 16):
 
 def gltf_document(f: Fitted, u: UberFit) -> dict:
     pos, idx = uv_sphere()
-    blob = pos.tobytes() + pos.tobytes() + idx.tobytes()
-    n = len(pos)
     v = u.values
+    n = len(pos)
+    # an anisotropic material reads the mesh's tangents: the sphere's, along its longitude
+    tangents = sphere_tangents(pos) if "tangent_rotation" in v else None
+    pad = b"\0" * (-idx.nbytes % 4)  # a float accessor starts on a multiple of 4
+    blob = pos.tobytes() + pos.tobytes() + idx.tobytes() + (b"" if tangents is None else pad + tangents.tobytes())
     material: dict = {
         "name": comment_safe(f.name, 200),
         "pbrMetallicRoughness": {"baseColorFactor": [_number(x) for x in rgb(v["baseColor"])] + [1.0],
@@ -193,13 +230,17 @@ def gltf_document(f: Fitted, u: UberFit) -> dict:
         "extras": {"fitter": _header(f, u), "approximation_error": u.error,
                    "clamped": list(u.clamped)},
     }
-    used = []
+    extensions: dict = {}
     if "ior" in v:
-        material["extensions"] = {
-            "KHR_materials_ior": {"ior": _number(v["ior"])},
-            "KHR_materials_specular": {"specularFactor": _number(v["specular"]),
-                                       "specularColorFactor": [_number(x) for x in rgb(v["specularColor"])]}}
-        used = ["KHR_materials_ior", "KHR_materials_specular"]
+        extensions["KHR_materials_ior"] = {"ior": _number(v["ior"])}
+        extensions["KHR_materials_specular"] = {"specularFactor": _number(v["specular"]),
+                                                "specularColorFactor": [_number(x) for x in rgb(v["specularColor"])]}
+    if "tangent_rotation" in v:  # counter-clockwise from the mesh's tangent, which is the measurement's phi = 0 axis
+        extensions["KHR_materials_anisotropy"] = {"anisotropyStrength": _number(v["anisotropy"]),
+                                                  "anisotropyRotation": _number(float(v["tangent_rotation"]) % np.pi)}
+    if extensions:
+        material["extensions"] = extensions
+    used = list(extensions)
     doc = {
         "asset": {"version": "2.0", "generator": f"fitter {__version__}",
                   "extras": {"conventions": "linear colour factors; roughness = sqrt(GGX alpha); "
@@ -221,7 +262,18 @@ def gltf_document(f: Fitted, u: UberFit) -> dict:
     }
     if used:
         doc["extensionsUsed"] = used
+    if tangents is not None:
+        doc["bufferViews"].append({"buffer": 0, "byteOffset": n * 24 + idx.nbytes + len(pad), "byteLength": tangents.nbytes,
+                                   "target": 34962})
+        doc["accessors"].append({"bufferView": 3, "componentType": 5126, "count": n, "type": "VEC4"})
+        doc["meshes"][0]["primitives"][0]["attributes"]["TANGENT"] = 3
     return doc
+
+
+def sphere_tangents(pos) -> np.ndarray:
+    """The uv sphere's tangents (V, 4) float32: the unit direction of growing longitude (its phi), w = 1."""
+    p = np.arctan2(-pos[:, 2], pos[:, 0])
+    return np.column_stack([-np.sin(p), np.zeros(len(p)), -np.cos(p), np.ones(len(p))]).astype(np.float32)
 
 
 def gltf_files(f: Fitted) -> dict[str, str]:

@@ -29,7 +29,16 @@ Mitsuba 3 principled      Mitsuba's principled.cpp: Burley diffuse + retro-refle
                           separable Smith G, (1 - metallic) dielectric + metallic Schlick Fresnel
 ========================  ===================================================================
 
-Every microfacet lobe is GGX with alpha = roughness^2.  The MaterialX closures are as
+Every microfacet lobe is GGX with alpha = roughness^2.  An anisotropic fit is matched by each
+target's anisotropic form, with the tangent turned by a fitted ``tangent_rotation`` (the angle
+from the measurement's phi = 0 axis, which the files write as OpenPBR's ``geometry_tangent``
+turned about the normal, Standard Surface's ``specular_rotation`` and glTF's
+``anisotropyRotation``): OpenPBR's ``specular_roughness_anisotropy`` (alpha_t = r^2 sqrt(2 / (1 +
+(1 - a)^2)), alpha_b = (1 - a) alpha_t, its ``open_pbr_anisotropy`` node), Standard Surface's
+``specular_anisotropy`` (MaterialX's ``mx_roughness_anisotropy``: aspect sqrt(1 - a), alpha_t =
+r^2 / aspect, alpha_b = r^2 aspect) and ``KHR_materials_anisotropy`` (alpha_t = mix(r^2, 1,
+strength^2), alpha_b = r^2); the MaterialX closures take D with both widths and G, the energy
+compensation and the albedo at sqrt(alpha_t alpha_b), as their GLSL does.  The MaterialX closures are as
 ``pbrlib/genglsl`` evaluates them: height-correlated Smith G, the energy compensation
 ``1 + F (1 - E(mu_o)) / E(mu_o)`` and, for a layer, the base scaled by ``1 - E_top(mu_o)``
 (directional albedo by MaterialX's analytic fit ``mx_ggx_dir_albedo_analytic``).  Diffuse
@@ -49,7 +58,7 @@ from ..fit.lm import levenberg_marquardt
 from ..fit.transforms import to_physical, to_unbounded
 from ..models.fresnel import fresnel_complex, fresnel_dielectric
 from ..models.lobes import Features, features
-from ..models.microfacet import d_ggx, g1_ggx
+from ..models.microfacet import d_ggx, d_ggx_aniso, g1_ggx, g1_ggx_aniso
 from ..runtime import programs
 from ..runtime.shapes import UP, pad_rows
 from ..runtime.x64 import x64
@@ -114,25 +123,45 @@ def artistic_ior(reflectivity, edge):
 
 @dataclass(frozen=True)
 class _Geo:
-    """Per-pair cosines as columns (N, 1), clamped the way the closures clamp them."""
+    """Per-pair cosines as columns (N, 1), clamped the way the closures clamp them; with a tangent,
+    H's components along it and the bitangent, and the closure's two widths (alpha_t, alpha_b)."""
 
     ci: jnp.ndarray
     co: jnp.ndarray
     ch: jnp.ndarray
     cd: jnp.ndarray
     on: jnp.ndarray
+    h_tb: tuple | None = None
+    widths: tuple | None = None
 
 
-def _geo(f: Features) -> _Geo:
+def _geo(f: Features, rotation=None, widths=None) -> _Geo:
     col = lambda x: jnp.clip(x, _EPS, 1.0)[:, None]  # noqa: E731
+    h_tb = None if rotation is None else _turned(f, rotation)[2]
     return _Geo(col(f.cos_i), col(f.cos_o), f.cos_h[:, None], col(f.cos_d),
-                ((f.cos_i > 0) & (f.cos_o > 0))[:, None])
+                ((f.cos_i > 0) & (f.cos_o > 0))[:, None], h_tb, widths)
+
+
+def _turned(f: Features, rotation):
+    """wi's, wo's and H's (tangent, bitangent) components, the tangent turned by ``rotation``."""
+    assert f.tangent is not None  # an anisotropic variant evaluates with tangent features
+    c, s = jnp.cos(rotation), jnp.sin(rotation)
+    t = f.tangent
+    return tuple((c * t[:, j:j + 1] + s * t[:, j + 1:j + 2], c * t[:, j + 1:j + 2] - s * t[:, j:j + 1])
+                 for j in (0, 2, 4))
+
+
+def _ndf(g: _Geo, alpha):
+    if g.widths is None or g.h_tb is None:
+        return d_ggx(g.ch, alpha)
+    (hx, hy), (wt, wb) = g.h_tb, g.widths
+    return d_ggx_aniso(hx, hy, g.ch, wt, wb)
 
 
 def _micro(g: _Geo, alpha, F, G):
-    """F D G comp / (4 cos_i cos_o) and comp."""
+    """F D G comp / (4 cos_i cos_o) and comp (D anisotropic where ``g`` has widths; alpha their mean)."""
     comp = energy_compensation(g.co, alpha, F)
-    return F * d_ggx(g.ch, alpha) * G / (4.0 * g.ci * g.co) * comp, comp
+    return F * _ndf(g, alpha) * G / (4.0 * g.ci * g.co) * comp, comp
 
 
 def mx_dielectric(g: _Geo, alpha, ior, tint):
@@ -157,6 +186,33 @@ def mx_conductor(g: _Geo, alpha, n, k):
     return _micro(g, alpha, F, smith_g2_correlated(g.ci, g.co, alpha))[0]
 
 
+def _specular_geo(f: Features, r, p: dict, widths: Callable):
+    """The geometry and the mean width of a target's specular lobe: isotropic alpha = r^2, or the
+    target's two widths from ``widths(r^2, anisotropy)`` along its turned tangent."""
+    if "tangent_rotation" not in p:
+        return _geo(f), r * r
+    wt, wb = widths(r * r, p["anisotropy"])
+    return _geo(f, p["tangent_rotation"], (wt, wb)), jnp.sqrt(wt * wb)
+
+
+def openpbr_widths(a2, aniso):
+    """OpenPBR's ``open_pbr_anisotropy``: (alpha_t, alpha_b)."""
+    wt = a2 * jnp.sqrt(2.0 / (1.0 + (1.0 - aniso) ** 2))
+    return wt, (1.0 - aniso) * wt
+
+
+def stdsurface_widths(a2, aniso):
+    """MaterialX's ``mx_roughness_anisotropy`` (Standard Surface): (alpha_t, alpha_b)."""
+    a2 = jnp.clip(a2, 1e-7, 1.0)
+    aspect = jnp.sqrt(1.0 - jnp.clip(aniso, 0.0, 0.98))
+    return jnp.minimum(a2 / aspect, 1.0), a2 * aspect
+
+
+def gltf_widths(a2, strength):
+    """``KHR_materials_anisotropy``: alpha_t = mix(alpha, 1, strength^2), alpha_b = alpha."""
+    return a2 + (1.0 - a2) * strength * strength, a2
+
+
 # -- the targets' BRDFs: p (parameter name -> array) and features -> rho (N, C) -----------------
 def _over_lambert(spec, through, colour):
     """A specular layer over a Lambert base, as MaterialX's ``layer`` combines them."""
@@ -169,16 +225,14 @@ def _metal_or_layered(g: _Geo, m, metal, spec, through, colour):
 
 
 def openpbr_rho(p: dict, f: Features):
-    g = _geo(f)
-    a = p["specular_roughness"] ** 2
+    g, a = _specular_geo(f, p["specular_roughness"], p, openpbr_widths)
     metal, _ = mx_schlick(g, a, p["base_color"], 1.0, p["specular_color"])
     spec, through = mx_dielectric(g, a, p["specular_ior"], p["specular_color"])
     return _metal_or_layered(g, p["base_metalness"], metal, spec, through, p["base_color"])
 
 
 def stdsurface_rho(p: dict, f: Features):
-    g = _geo(f)
-    a = p["specular_roughness"] ** 2
+    g, a = _specular_geo(f, p["specular_roughness"], p, stdsurface_widths)
     metal = mx_conductor(g, a, *artistic_ior(p["base_color"], p["specular_color"]))
     spec, through = mx_dielectric(g, a, p["specular_IOR"], p["specular_color"])
     return _metal_or_layered(g, p["metalness"], metal, spec, through, p["base_color"])
@@ -209,7 +263,13 @@ def gltf_rho(p: dict, f: Features):
     ci, co = jnp.clip(ci, _EPS, 1.0), jnp.clip(co, _EPS, 1.0)
     a = p["roughness"] ** 2
     cd = f.cos_d[:, None]
-    s = d_ggx(f.cos_h[:, None], a) * g1_ggx(ci, cd, a) * g1_ggx(co, cd, a) / (4.0 * ci * co)
+    if "tangent_rotation" in p:  # KHR_materials_anisotropy, with fitter's separable Smith G
+        wt, wb = gltf_widths(a, p["anisotropy"])
+        (ix, iy), (ox, oy), (hx, hy) = _turned(f, p["tangent_rotation"])
+        s = (d_ggx_aniso(hx, hy, f.cos_h[:, None], wt, wb) * g1_ggx_aniso(ix, iy, ci, cd, wt, wb)
+             * g1_ggx_aniso(ox, oy, co, cd, wt, wb) / (4.0 * ci * co))
+    else:
+        s = d_ggx(f.cos_h[:, None], a) * g1_ggx(ci, cd, a) * g1_ggx(co, cd, a) / (4.0 * ci * co)
     c, m = p["baseColor"], p["metallic"]
     vh = jnp.abs(f.cos_d)[:, None]
     ior = p.get("ior", 1.5)
@@ -260,13 +320,23 @@ class Variant:
     rho: Callable
     params: tuple[Param, ...]
     starts: tuple[dict, ...]
+    # an anisotropic variant (fitted to anisotropic fits only): its widths' map (alpha, anisotropy)
+    # -> (alpha_t, alpha_b), from which its start comes (the fit's own widths and tangent)
+    widths: Callable | None = None
+
+    @property
+    def anisotropic(self) -> bool:
+        return self.widths is not None
 
     def trace_key(self) -> tuple | None:
         """What the solve and evaluation programs depend on (for :mod:`fitter.runtime.programs`): the BRDF's
         code, which must be fitter's own (the source digest covers it), and the parameters and
         their ranges (the starts are arguments); None for a BRDF from outside fitter."""
         code = programs.code_id(self.rho)
-        return None if code is None else ("uber-variant", self.label, code, tuple(map(astuple, self.params)))
+        if code is None or (self.widths is not None and programs.code_id(self.widths) is None):
+            return None
+        widths = None if self.widths is None else programs.code_id(self.widths)
+        return ("uber-variant", self.label, code, widths, tuple(map(astuple, self.params)))
 
 
 @dataclass(frozen=True)
@@ -297,18 +367,23 @@ def _starts(name: str, low: float = 0.02, high: float = 0.98, rough: str = "roug
 
 
 _ROUGH = Param("specular_roughness", False, 0.02, 1.0, 0.5)
-OPENPBR = Target("openpbr", "MaterialX OpenPBR Surface (open_pbr_surface)", (Variant(
-    "", openpbr_rho,
-    (Param("base_color", True, 0.0, 1.0, 0.5), Param("base_metalness", False, 0.0, 1.0, 0.5),
-     Param("specular_color", True, 0.0, 1.0, 0.9), _ROUGH, Param("specular_ior", False, 1.0001, 5.0, 1.5)),
-    _starts("base_metalness", rough="specular_roughness")),),
+_ANISO = (Param("anisotropy", False, 0.0, 1.0, 0.5), Param("tangent_rotation", False, -np.pi, np.pi, 0.0))
+_OPENPBR = (Param("base_color", True, 0.0, 1.0, 0.5), Param("base_metalness", False, 0.0, 1.0, 0.5),
+            Param("specular_color", True, 0.0, 1.0, 0.9), _ROUGH, Param("specular_ior", False, 1.0001, 5.0, 1.5))
+OPENPBR = Target("openpbr", "MaterialX OpenPBR Surface (open_pbr_surface)", (
+    Variant("", openpbr_rho, _OPENPBR, _starts("base_metalness", rough="specular_roughness")),
+    Variant("specular_roughness_anisotropy, geometry_tangent turned", openpbr_rho, _OPENPBR + _ANISO,
+            _starts("base_metalness", rough="specular_roughness"), openpbr_widths)),
     "its own BRDF only (F82-tint metal; GGX dielectric layered over Lambert, as MaterialX layers it)",
     "specular_roughness = sqrt(GGX alpha); base_weight = specular_weight = 1, base_diffuse_roughness = 0")
-STDSURFACE = Target("stdsurface", "Autodesk Standard Surface (standard_surface)", (Variant(
-    "", stdsurface_rho,
-    (Param("base_color", True, 0.0, 1.0, 0.5), Param("metalness", False, 0.0, 1.0, 0.5),
-     Param("specular_color", True, 0.0, 1.0, 0.9), _ROUGH, Param("specular_IOR", False, 1.0001, 5.0, 1.5)),
-    _starts("metalness", rough="specular_roughness")),),
+_STDSURFACE = (Param("base_color", True, 0.0, 1.0, 0.5), Param("metalness", False, 0.0, 1.0, 0.5),
+               Param("specular_color", True, 0.0, 1.0, 0.9), _ROUGH, Param("specular_IOR", False, 1.0001, 5.0, 1.5))
+STDSURFACE = Target("stdsurface", "Autodesk Standard Surface (standard_surface)", (
+    Variant("", stdsurface_rho, _STDSURFACE, _starts("metalness", rough="specular_roughness")),
+    Variant("specular_anisotropy, specular_rotation", stdsurface_rho,
+            _STDSURFACE[:3] + (_ROUGH, Param("specular_IOR", False, 1.0001, 5.0, 1.5),
+                               Param("anisotropy", False, 0.0, 0.98, 0.5), _ANISO[1]),
+            _starts("metalness", rough="specular_roughness"), stdsurface_widths)),
     "its own BRDF only (conductor with n, k from two colours, Gulbrandsen; GGX dielectric over Lambert)",
     "specular_roughness = sqrt(GGX alpha); base = specular = 1, diffuse_roughness = 0")
 _USD_ROUGH = Param("roughness", False, 0.02, 1.0, 0.5)
@@ -325,11 +400,14 @@ USD = Target("usd", "USD UsdPreviewSurface", (
 _GLTF_CORE = (Param("baseColor", True, 0.0, 1.0, 0.5), Param("metallic", False, 0.0, 1.0, 0.5),
               Param("roughness", False, 0.02, 1.0, 0.5))
 _GLTF_STARTS = _starts("metallic")
+_GLTF_EXT = (Param("ior", False, 1.0001, 5.0, 1.5), Param("specular", False, 0.0, 1.0, 0.9),
+             Param("specularColor", True, 0.0, 5.0, 1.0))
 GLTF = Target("gltf", "glTF 2.0 metallic-roughness", (
     Variant("core", gltf_rho, _GLTF_CORE, _GLTF_STARTS),
-    Variant("KHR_materials_ior + KHR_materials_specular", gltf_rho,
-            (*_GLTF_CORE, Param("ior", False, 1.0001, 5.0, 1.5), Param("specular", False, 0.0, 1.0, 0.9),
-             Param("specularColor", True, 0.0, 5.0, 1.0)), _GLTF_STARTS)),
+    Variant("KHR_materials_ior + KHR_materials_specular", gltf_rho, (*_GLTF_CORE, *_GLTF_EXT), _GLTF_STARTS),
+    Variant("KHR_materials_anisotropy", gltf_rho, (*_GLTF_CORE, *_ANISO), _GLTF_STARTS, gltf_widths),
+    Variant("KHR_materials_ior + KHR_materials_specular + KHR_materials_anisotropy", gltf_rho,
+            (*_GLTF_CORE, *_GLTF_EXT, *_ANISO), _GLTF_STARTS, gltf_widths)),
     "its own BRDF only (Lambert x (1 - F) + Schlick GGX with fitter's separable Smith G)",
     "roughness = sqrt(GGX alpha); separable Smith G; the extensions only where they lower the error")
 
@@ -346,7 +424,7 @@ EXTENSION_GAIN = 0.8  # the extensions are written when they cut the error by at
 @programs.jit(static_argnums=0)
 def _rho(variant: Variant, p, wi, wo):
     """The variant's BRDF at parameters ``p`` (stored: a new process loads it, no trace)."""
-    return variant.rho(p, features(wi, wo))
+    return variant.rho(p, features(wi, wo, variant.anisotropic))
 
 
 def _layout(variant: Variant, C: int):
@@ -415,8 +493,9 @@ def fit_variant(f: Fitted, variant: Variant) -> tuple[dict, float, tuple[str, ..
     d = np.asarray(f.model(f.values, wi, wo))
     w = wi[:, 2:3] / max(float(np.sqrt(np.mean((d * wi[:, 2:3]) ** 2))), 1e-300)
     sizes, lo, hi, log = _layout(variant, C)
-    u0 = np.stack([_start(variant, sizes, lo, hi, log, s) for s in variant.starts])
-    feats = features(wi, wo)
+    starts = [dict(s, **_anisotropic_start(f, variant)) for s in variant.starts]
+    u0 = np.stack([_start(variant, sizes, lo, hi, log, s) for s in starts])
+    feats = features(wi, wo, variant.anisotropic)
     runs = [_solve(variant, s, feats, d, w) for s in u0]
     u, _, _, _, _ = min(runs, key=lambda r: float(r[1]) if np.isfinite(float(r[1])) else np.inf)
     x = np.asarray(to_physical(u, lo, hi, log))
@@ -440,28 +519,51 @@ def fit_variant(f: Fitted, variant: Variant) -> tuple[dict, float, tuple[str, ..
     return values, hemisphere_error(functools.partial(evaluate, variant, values), f), clamped
 
 
-def quadrature(n_h: int = 96, n_d: int = 48, n_phi: int = 96):
+def _anisotropic_start(f: Fitted, variant: Variant) -> dict:
+    """An anisotropic variant's start from the fit's own anisotropic lobe: the tangent along its
+    wider width (every target stretches along its tangent), the anisotropy that gives the fit's
+    ratio of widths at the roughness that gives their mean (the targets map them so)."""
+    lobes = [t for t in f.model.terms if t.lobe.anisotropic]
+    if variant.widths is None or not lobes:
+        return {}
+    t, v = lobes[0], f.values
+    au, av, rot = (float(np.mean(v[t.prefix + k])) for k in ("alpha_u", "alpha_v", "rotation"))
+    wide, narrow = max(au, av), min(au, av)
+    axis = rot if au >= av else rot + np.pi / 2
+    r, a = np.meshgrid(np.linspace(0.03, 0.99, 97), np.linspace(0.0, 0.97, 98), indexing="ij")
+    wt, wb = (np.asarray(x, float) for x in variant.widths(r * r, a))
+    miss = np.log(np.maximum(wt, 1e-12) / wide) ** 2 + np.log(np.maximum(wb, 1e-12) / narrow) ** 2
+    i, j = np.unravel_index(int(np.argmin(miss)), miss.shape)
+    rough_name = next(q.name for q in variant.params if q.name.endswith("roughness"))
+    return {"anisotropy": float(a[i, j]), "tangent_rotation": float((axis + np.pi / 2) % np.pi - np.pi / 2),
+            rough_name: float(r[i, j])}
+
+
+def quadrature(n_h: int = 96, n_d: int = 48, n_phi: int = 96, n_phi_h: int = 1):
     """Pairs of directions above the horizon and their weights, a midpoint rule on the
     Rusinkiewicz angles: theta_h = (pi/2) t^2 (dense at the specular peak), theta_d and phi_d
-    uniform, with ``d wi d wo = 4 cos(theta_d) d omega_h d omega_d`` (isotropy: phi_h integrated
-    out).  The weights of 1 over all pairs sum to (2 pi)^2 to 1e-3 at these sizes."""
+    uniform, with ``d wi d wo = 4 cos(theta_d) d omega_h d omega_d``; phi_h integrated out where
+    ``n_phi_h`` is 1 (isotropy), else ``n_phi_h`` azimuths of the half vector (an anisotropic fit).
+    The weights of 1 over all pairs sum to (2 pi)^2 to 1e-3 at these sizes."""
     from .. import geometry
 
     t = (np.arange(n_h) + 0.5) / n_h
     th, dth = 0.5 * np.pi * t * t, np.pi * t / n_h
     td = (np.arange(n_d) + 0.5) / n_d * (np.pi / 2)
     pd = (np.arange(n_phi) + 0.5) / n_phi * (2 * np.pi)
-    TH, TD, PD = np.meshgrid(th, td, pd, indexing="ij")
-    w = 4 * np.cos(TD) * np.sin(TH) * np.sin(TD) * dth[:, None, None] * (np.pi / 2 / n_d) * (2 * np.pi / n_phi)
-    wi, wo = (np.asarray(x) for x in geometry.rusinkiewicz_to_directions(TH.ravel(), TD.ravel(), PD.ravel()))
+    ph = (np.arange(n_phi_h) + 0.5) / n_phi_h * (2 * np.pi) if n_phi_h > 1 else np.zeros(1)
+    TH, TD, PD, PH = np.meshgrid(th, td, pd, ph, indexing="ij")
+    w = 4 * np.cos(TD) * np.sin(TH) * np.sin(TD) * dth[:, None, None, None] * (np.pi / 2 / n_d) * (2 * np.pi / n_phi)
+    wi, wo = (np.asarray(x) for x in geometry.rusinkiewicz_to_directions(TH.ravel(), TD.ravel(), PD.ravel(),
+                                                                          PH.ravel()))
     keep = (wi[:, 2] > 0) & (wo[:, 2] > 0)
-    return wi[keep], wo[keep], 2 * np.pi * w.ravel()[keep]
+    return wi[keep], wo[keep], (2 * np.pi / len(ph)) * w.ravel()[keep]
 
 
 def hemisphere_error(rho: Callable, f: Fitted) -> float:
     """Relative RMS difference of ``rho cos(theta_i)`` from the fitted model's, integrated over all
     pairs of directions above the horizon (d wi d wo) by :func:`quadrature`."""
-    wi, wo, w = _QUADRATURE()
+    wi, wo, w = _quadrature(f)
     a = np.asarray(rho(wi, wo)) * wi[:, 2:3]
     b = _fitted_on_quadrature(f)
     return float(np.sqrt((w[:, None] * (a - b) ** 2).sum() / max((w[:, None] * b * b).sum(), 1e-300)))
@@ -479,12 +581,17 @@ def _fitted_on_quadrature(f: Fitted) -> np.ndarray:
     if key not in _ON_QUADRATURE:
         if len(_ON_QUADRATURE) >= 4:
             _ON_QUADRATURE.pop(next(iter(_ON_QUADRATURE)))
-        wi, wo, _ = _QUADRATURE()
+        wi, wo, _ = _quadrature(f)
         _ON_QUADRATURE[key] = np.asarray(f.model(f.values, wi, wo)) * wi[:, 2:3]
     return _ON_QUADRATURE[key]
 
 
-_QUADRATURE = functools.lru_cache(maxsize=1)(quadrature)
+_QUADRATURES = functools.lru_cache(maxsize=2)(quadrature)
+ANISOTROPIC_QUADRATURE = (64, 32, 64, 12)  # the half vector's azimuth too: 1.2 M pairs
+
+
+def _quadrature(f: Fitted):
+    return _QUADRATURES(*ANISOTROPIC_QUADRATURE) if f.model.anisotropic else _QUADRATURES()
 
 
 def fit_target(f: Fitted, name: str) -> UberFit:
@@ -495,7 +602,8 @@ def fit_target(f: Fitted, name: str) -> UberFit:
     key = _key(f, "uber:" + name, None)
     if key not in _FITS:
         target = TARGETS[name]
-        fits = [(v, *fit_variant(f, v)) for v in target.variants]
+        variants = [v for v in target.variants if v.anisotropic == f.model.anisotropic] or target.variants[:2]
+        fits = [(v, *fit_variant(f, v)) for v in variants]
         if name == "gltf":
             core, ext = fits
             chosen = ext if ext[2] < EXTENSION_GAIN * core[2] else core
