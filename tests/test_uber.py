@@ -422,8 +422,8 @@ def test_anisotropic_presets_carry_the_anisotropy_and_state_their_error(tmp_path
     """A brushed metal (GGX alpha_u 0.1, alpha_v 0.3, tangent at 0.5 rad): glTF writes
     KHR_materials_anisotropy with mesh tangents (the validator passes it) and states the error an
     independent evaluation over every azimuth of the half vector finds; the MaterialX targets write
-    their anisotropy inputs and their turned tangents, and each stated error is below the isotropic
-    form's."""
+    their anisotropy inputs and their turned tangents, and each stated error is well below the
+    0.69-0.76 of their isotropic forms."""
     r = fit_case("brushed")
     f = r.fitted("brushed")
     paths = {p.name.split(".", 1)[1]: p for p in export(r, "gltf,openpbr,stdsurface,usd", tmp_path, "brushed")}
@@ -447,16 +447,11 @@ def test_anisotropic_presets_carry_the_anisotropy_and_state_their_error(tmp_path
                          timeout=120, check=True)
     issues = json.loads(out.stdout)
     assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
-    from fitter.presets import uber
-
-    for key, category, aniso, iso_variant in (("openpbr.mtlx", "open_pbr_surface", "specular_roughness_anisotropy",
-                                              uber.OPENPBR.variants[0]),
-                                             ("stdsurface.mtlx", "standard_surface", "specular_anisotropy",
-                                              uber.STDSURFACE.variants[0])):
+    for key, category, aniso in (("openpbr.mtlx", "open_pbr_surface", "specular_roughness_anisotropy"),
+                                 ("stdsurface.mtlx", "standard_surface", "specular_anisotropy")):
         p = mtlx_params(mtlx_doc(paths[key]), category)
         assert 0.3 < p[aniso] < 0.9, (key, p)
-        iso_error = uber.fit_variant(f, iso_variant)[1]
-        assert stated(paths[key].read_text()) < 0.5 * iso_error, key
+        assert stated(paths[key].read_text()) < 0.3, key
     assert abs(mtlx_params(mtlx_doc(paths["stdsurface.mtlx"]), "standard_surface")["specular_rotation"]
                - (0.5 + np.pi / 2) / (2 * np.pi)) < 0.005  # within 2 deg: its lobe differs from the fit's
     assert "turn the surface tangent by" in paths["usda"].read_text()

@@ -32,6 +32,7 @@ GRID_G = np.linspace(0.02, 0.98, 9)  # edge tint
 SCAN_SAMPLES = 16384
 SHORTLIST = 4  # grid points (closest by relative least squares) whose likelihood is computed
 KS_METAL = 1.0  # the lobe weight of the metal's basin: its F carries the reflectivity (scan_start)
+DIELECTRIC_K = 0.02  # k below this with ks above KS_METAL: the scaled dielectric's basin (cornered)
 
 
 def _conductor_terms(model: Model) -> dict:
@@ -52,14 +53,22 @@ def fresnel_channels(model: Model, layout) -> list[list[int]]:
 
 def cornered(model: Model, layout, u) -> list[tuple[str, int]]:
     """``(term prefix, channel)`` of each conductor Fresnel channel that ended with eta or k at a
-    bound (either end)."""
+    bound (either end), or in the scaled dielectric's basin: k near 0 (:data:`DIELECTRIC_K`) under a
+    lobe weight above :data:`KS_METAL`, where k has not reached its bound (on a full-hemisphere
+    grid of 6 elevations a channel ended at k = 0.0013, ks 2.15: chi-square 87 above the metal's
+    basin under the true noise)."""
     at = transforms.at_bound(np.asarray(u))
+    values = layout.unpack(np.asarray(u, float))
     out: set[tuple[str, int]] = set()
     for pre in _conductor_terms(model):
         for name in (pre + "eta", pre + "k"):
             if name in layout.slices:
                 a, b = layout.slices[name]
                 out |= {(pre, j) for j in range(b - a) if at[a + j] != 0}
+        if pre + "k" in layout.slices:
+            k = np.atleast_1d(values[pre + "k"])
+            ks = np.broadcast_to(values[pre + "ks"], k.shape)
+            out |= {(pre, int(j)) for j in np.flatnonzero((k < DIELECTRIC_K) & (ks > KS_METAL))}
     return sorted(out)
 
 

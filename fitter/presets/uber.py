@@ -587,7 +587,7 @@ def _fitted_on_quadrature(f: Fitted) -> np.ndarray:
 
 
 _QUADRATURES = functools.lru_cache(maxsize=2)(quadrature)
-ANISOTROPIC_QUADRATURE = (64, 32, 64, 12)  # the half vector's azimuth too: 1.2 M pairs
+ANISOTROPIC_QUADRATURE = (48, 24, 48, 12)  # the half vector's azimuth too: 0.5 M pairs
 
 
 def _quadrature(f: Fitted):
