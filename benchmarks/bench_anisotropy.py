@@ -5,10 +5,11 @@ full hemisphere of the UTIA grid (6 x 48 x 6 x 48 directions), noise-free and wi
 proportional + 0.002 /sr Gaussian noise.
 
 Per table it prints the fit of ``ggx-aniso*fresnel`` (the first fit in the process, then a
-second on another noise draw, warm), the largest relative error of alpha_u, alpha_v, eta, k
-and the error of the rotation, and the baseline: ``scipy.optimize.least_squares(method="trf")``
-on a NumPy implementation of the same model with its finite-difference Jacobian, started from
-fitter's own initial guess, on the same data (unweighted, as fitter's ``noise="none"`` fit).
+second on another noise draw, warm), the largest relative error of alpha_u, alpha_v, eta, k, the
+largest error of eta and k in their standard errors, the error of the rotation, and the
+baseline: ``scipy.optimize.least_squares(method="trf")`` on a NumPy implementation of the same
+model with its finite-difference Jacobian, started from fitter's own initial guess, on the same
+data (unweighted, as fitter's ``noise="none"`` fit).
 
     python benchmarks/bench_anisotropy.py
 """
@@ -84,7 +85,7 @@ def _measurement(wi, wo, values, name):
 
 def main():
     print(f"{'layout':<30} {'noise':<14} {'fit s (1st)':>11} {'fit s (2nd)':>11} {'max rel err':>12} "
-          f"{'rot err':>9} {'scipy s':>8} {'scipy err':>10} {'ratio':>6}")
+          f"{'max err/SE':>10} {'rot err':>9} {'scipy s':>8} {'scipy err':>10} {'ratio':>6}")
     model = parse_model(SPEC)
     for name, wi, wo in _layouts():
         keep = (wi[:, 2] > 0.05) & (wo[:, 2] > 0.05)
@@ -103,6 +104,8 @@ def main():
                 r = fit(m, SPEC, noise="none" if noise == "none" else "auto")
                 times.append(time.perf_counter() - t)
             rel, rot = _errors(r.values())
+            z = max(float(np.max(np.abs(np.asarray(r.parameters[k].value) - TRUTH[k]) / r.parameters[k].stderr))
+                    for k in ("eta", "k")) if r.parameters["eta"].stderr is not None else float("nan")
             m = draws[1]
             g = initial_guess(model, m, LOSSES["l2"])
             x0 = np.concatenate([np.ravel(g[k]) for k in ("ks", "alpha_u", "alpha_v", "rotation", "eta", "k")])
@@ -114,7 +117,7 @@ def main():
             t_scipy = time.perf_counter() - t
             sv = {"alpha_u": sol.x[3], "alpha_v": sol.x[4], "rotation": sol.x[5], "eta": sol.x[6:9], "k": sol.x[9:12]}
             s_rel, _ = _errors(sv)
-            print(f"{name:<30} {noise:<14} {times[0]:>11.2f} {times[1]:>11.2f} {rel:>12.2e} {rot:>9.2e} "
+            print(f"{name:<30} {noise:<14} {times[0]:>11.2f} {times[1]:>11.2f} {rel:>12.2e} {z:>10.2f} {rot:>9.2e} "
                   f"{t_scipy:>8.2f} {s_rel:>10.2e} {t_scipy / times[1]:>6.1f}")
 
 

@@ -179,3 +179,18 @@ def test_principled_is_flagged_where_the_family_departs_and_good_where_it_is_wit
             assert departure < 0.3 and r.verdict["grade"] == "good", (seed, departure, r.verdict["summary"])
         else:
             assert departure > 0.5 and r.verdict["grade"] != "good", (seed, departure, r.verdict["summary"])
+
+
+def test_a_channel_in_the_scaled_dielectrics_basin_is_tried_from_the_metals():
+    """k near 0 under a lobe weight above 1 is the third basin of ks F(eta, k): flagged as a corner
+    is, so the fit starts that channel again from the metal's basin; a metal channel and a plain
+    dielectric (ks at most 1) are not."""
+    from fitter.fit import basins
+    from fitter.fit.layout import make_layout
+    from fitter.models.model import parse_model
+
+    model = parse_model("ggx*fresnel")
+    values = {"ks": np.array([1.0, 2.15, 0.9]), "alpha": np.array(0.2), "eta": np.array([0.19, 3.89, 1.5]),
+              "k": np.array([3.9, 0.0013, 0.001])}
+    layout = make_layout(model, values, set(), ("R", "G", "B"))
+    assert basins.cornered(model, layout, layout.pack(values)) == [("", 1)]
