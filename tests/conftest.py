@@ -90,3 +90,16 @@ class Compiles:
 
     def __exit__(self, *exc):
         self.on = False
+
+
+def run_main(args, capsys) -> tuple[int, str, str]:
+    """fitter's CLI in this process: its exit code, stdout and stderr."""
+    from fitter.cli import main
+
+    try:
+        main([str(a) for a in args])
+        code = 0
+    except SystemExit as e:
+        code = e.code or 0
+    out = capsys.readouterr()
+    return int(code), out.out, out.err

@@ -5,7 +5,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, run_main
 
 import fitter
 from fitter import geometry
@@ -392,14 +392,8 @@ def test_a_utia_file_is_read_with_the_databases_indexing(tmp_path):
 
 
 def _cli(args, capsys) -> tuple[int, str]:
-    from fitter.cli import main
-
-    try:
-        main([str(a) for a in args])
-        code = 0
-    except SystemExit as e:
-        code = e.code or 0
-    return int(code), capsys.readouterr().err
+    code, _, err = run_main(args, capsys)
+    return code, err
 
 
 def test_a_utia_file_fits_converts_and_refuses_what_is_broken(tmp_path, capsys):

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_main
 
 from fitter.io import rgl, tensorfile
 from fitter.io.warp import Warp2D
@@ -235,15 +236,8 @@ def test_the_cli_fits_converts_and_exports_a_bsdf(tmp_path, files, capsys):
 
 def _cli(args, capsys) -> tuple[int, str]:
     """The CLI in this process: its exit code and everything it printed."""
-    from fitter.cli import main
-
-    try:
-        main([str(a) for a in args])
-        code = 0
-    except SystemExit as e:
-        code = e.code or 0
-    out = capsys.readouterr()
-    return int(code), out.out + out.err
+    code, out, err = run_main(args, capsys)
+    return code, out + err
 
 
 def _corrupt(path: Path, out: Path, edit) -> Path:

@@ -25,7 +25,7 @@ import numpy as np
 
 from .._version import __version__
 from ._text import Fitted, comment_safe, fmt, header_lines, identifier
-from .formats import materialx, validated_mtlx
+from .formats import materialx, turned_tangent, validated_mtlx
 from .shading import shader_name
 from .uber import TARGETS, UberFit, fit_target, rgb
 
@@ -89,15 +89,7 @@ def _mtlx_document(f: Fitted, u: UberFit):
         else:
             shader.setInputValue(name, _number(v))
     if turn is not None:  # OpenPBR stretches along geometry_tangent: the surface tangent turned about N
-        tangent = doc.addNode("tangent", base + "_tangent", "vector3")
-        tangent.setInputValue("space", "world")
-        normal = doc.addNode("normal", base + "_normal", "vector3")
-        normal.setInputValue("space", "world")
-        turned = doc.addNode("rotate3d", base + "_tangent_turned", "vector3")
-        turned.setConnectedNode("in", tangent)
-        turned.setInputValue("amount", _number(turn))
-        turned.setConnectedNode("axis", normal)
-        shader.setConnectedNode("geometry_tangent", turned)
+        shader.setConnectedNode("geometry_tangent", turned_tangent(doc, base, turn))
     doc.addMaterialNode(base, shader)
     return doc
 

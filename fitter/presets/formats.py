@@ -125,16 +125,8 @@ def materialx_document(f: Fitted):
     cond.setInputValue("extinction", c3(form.k))
     cond.setInputValue("roughness", mx.Vector2(alpha, alpha_v))
     cond.setInputValue("distribution", "ggx")
-    if form.anisotropic:  # the surface tangent turned about the normal by the fit's rotation
-        tangent = doc.addNode("tangent", base + "_tangent", "vector3")
-        tangent.setInputValue("space", "world")
-        normal = doc.addNode("normal", base + "_normal", "vector3")
-        normal.setInputValue("space", "world")
-        turned = doc.addNode("rotate3d", base + "_tangent_turned", "vector3")
-        turned.setConnectedNode("in", tangent)
-        turned.setInputValue("amount", float(np.degrees(form.rotation)))
-        turned.setConnectedNode("axis", normal)
-        cond.setConnectedNode("tangent", turned)
+    if form.anisotropic:
+        cond.setConnectedNode("tangent", turned_tangent(doc, base, float(np.degrees(form.rotation))))
     spec = doc.addNode("multiply", base + "_specular", "BSDF")
     spec.setConnectedNode("in1", cond)
     spec.setInputValue("in2", c3(form.ks))
@@ -150,6 +142,20 @@ def materialx_document(f: Fitted):
     surf.setConnectedNode("bsdf", bsdf)
     doc.addMaterialNode(base, surf)
     return doc, form
+
+
+def turned_tangent(doc, base: str, degrees: float):
+    """A MaterialX node: the world-space surface tangent turned about the normal by ``degrees``
+    (``rotate3d``, counter-clockwise seen from outside), the frame an anisotropic fit's lobe is in."""
+    tangent = doc.addNode("tangent", base + "_tangent", "vector3")
+    tangent.setInputValue("space", "world")
+    normal = doc.addNode("normal", base + "_normal", "vector3")
+    normal.setInputValue("space", "world")
+    turned = doc.addNode("rotate3d", base + "_tangent_turned", "vector3")
+    turned.setConnectedNode("in", tangent)
+    turned.setInputValue("amount", float(fmt(degrees)))
+    turned.setConnectedNode("axis", normal)
+    return turned
 
 
 def validated_mtlx(doc) -> str:
