@@ -348,7 +348,7 @@ class Ward(Lobe):
         return hash("ward")
 
 
-def _turned(f: Features, rotation):
+def turned(f: Features, rotation):
     """wi, wo and H's tangent-frame components in the frame turned by ``rotation`` about the normal
     (alpha_u's axis along its x), as (N, 1) or (N, C) columns."""
     t = f.tangent
@@ -431,7 +431,7 @@ class AnisotropicMicrofacet(_AnisotropicLobe):
     def __call__(self, p, f):
         au, av = p["alpha_u"], p["alpha_v"]
         ci, co, ch, cd = _columns(f)
-        ix, iy, ox, oy, hx, hy = _turned(f, p["rotation"])
+        ix, iy, ox, oy, hx, hy = turned(f, p["rotation"])
         d = self.dist.D(hx, hy, ch, au, av)
         g = self.dist.G1(ix, iy, ci, cd, au, av) * self.dist.G1(ox, oy, co, cd, au, av)
         denom = 4.0 * jnp.where(ci > 0, ci, 1.0) * jnp.where(co > 0, co, 1.0)
@@ -463,7 +463,7 @@ class AnisotropicWard(_AnisotropicLobe):
     def __call__(self, p, f):
         au, av = p["alpha_u"], p["alpha_v"]
         ci, co, ch, cd = _columns(f)
-        _, _, _, _, hx, hy = _turned(f, p["rotation"])
+        _, _, _, _, hx, hy = turned(f, p["rotation"])
         c2 = jnp.clip(ch * ch, _TINY, 1.0)
         e = ((hx / au) ** 2 + (hy / av) ** 2) / c2
         value = jnp.exp(-e) / (4.0 * jnp.pi * au * av * jnp.maximum(cd * cd, _TINY) * c2 * c2)

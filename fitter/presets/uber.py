@@ -57,7 +57,7 @@ import numpy as np
 from ..fit.lm import levenberg_marquardt
 from ..fit.transforms import to_physical, to_unbounded
 from ..models.fresnel import fresnel_complex, fresnel_dielectric
-from ..models.lobes import Features, features
+from ..models.lobes import Features, features, turned
 from ..models.microfacet import d_ggx, d_ggx_aniso, g1_ggx, g1_ggx_aniso
 from ..runtime import programs
 from ..runtime.shapes import UP, pad_rows
@@ -137,18 +137,9 @@ class _Geo:
 
 def _geo(f: Features, rotation=None, widths=None) -> _Geo:
     col = lambda x: jnp.clip(x, _EPS, 1.0)[:, None]  # noqa: E731
-    h_tb = None if rotation is None else _turned(f, rotation)[2]
+    h_tb = None if rotation is None else tuple(turned(f, rotation)[4:])
     return _Geo(col(f.cos_i), col(f.cos_o), f.cos_h[:, None], col(f.cos_d),
                 ((f.cos_i > 0) & (f.cos_o > 0))[:, None], h_tb, widths)
-
-
-def _turned(f: Features, rotation):
-    """wi's, wo's and H's (tangent, bitangent) components, the tangent turned by ``rotation``."""
-    assert f.tangent is not None  # an anisotropic variant evaluates with tangent features
-    c, s = jnp.cos(rotation), jnp.sin(rotation)
-    t = f.tangent
-    return tuple((c * t[:, j:j + 1] + s * t[:, j + 1:j + 2], c * t[:, j + 1:j + 2] - s * t[:, j:j + 1])
-                 for j in (0, 2, 4))
 
 
 def _ndf(g: _Geo, alpha):
@@ -265,7 +256,7 @@ def gltf_rho(p: dict, f: Features):
     cd = f.cos_d[:, None]
     if "tangent_rotation" in p:  # KHR_materials_anisotropy, with fitter's separable Smith G
         wt, wb = gltf_widths(a, p["anisotropy"])
-        (ix, iy), (ox, oy), (hx, hy) = _turned(f, p["tangent_rotation"])
+        ix, iy, ox, oy, hx, hy = turned(f, p["tangent_rotation"])
         s = (d_ggx_aniso(hx, hy, f.cos_h[:, None], wt, wb) * g1_ggx_aniso(ix, iy, ci, cd, wt, wb)
              * g1_ggx_aniso(ox, oy, co, cd, wt, wb) / (4.0 * ci * co))
     else:
