@@ -1,10 +1,15 @@
 """The ``brdf-fit`` command line.  Each command is a thin layer over one library entry point."""
 from __future__ import annotations
 
+import functools
+import inspect
 import json
 import math
 import os
 import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from pathlib import Path
 from typing import Any, Optional
 
@@ -43,24 +48,126 @@ def parse_options(pairs: list[str] | None) -> dict:
     return result
 
 
-SpaceOpt = typer.Option("sRGB", "--space", help="Working space for spectra: sRGB (linear Rec.709, default), "
-                        "ACEScg, display-p3. Values are linear, never gamma-encoded.")
-IlluminantOpt = typer.Option("D65", "--illuminant", help="CIE illuminant the spectra are seen under (D65, D50, A, E ...).")
-ObserverOpt = typer.Option("2", "--observer", help="CIE standard observer: 2 (1931) or 10 (1964) degrees.")
-AdaptOpt = typer.Option("Bradford", "--adaptation", help="Chromatic adaptation to the space's white: Bradford, "
-                        "CAT02, CAT16, Von Kries, XYZ Scaling, none.")
-
-
 def colour_settings(space, illuminant, observer, adaptation):
     from .colour import ColourSettings
 
     return ColourSettings(space, illuminant, observer, adaptation)
 
 
-FormatOpt = typer.Option(None, "--format", "-f", help="Force the input format (see `brdf-fit formats`).")
-OptionOpt = typer.Option(None, "--option", "-O", metavar="KEY=VALUE",
-                         help="A reader option, e.g. -O parameterisation=stark_2d for an EXR without "
-                              "fitter's header attributes; repeat for several.")
+def _field(path: str):
+    """The ``FitSettings`` field a dotted path names (``loss``, ``mcmc.walkers``)."""
+    from .settings import FitSettings
+
+    model: Any = FitSettings
+    *heads, last = path.split(".")
+    for head in heads:
+        model = model.model_fields[head].annotation  # a nested settings model (Mcmc, Spectral)
+    return model.model_fields[last]
+
+
+def _split_formats(text: str) -> list[str]:
+    formats = [x.strip() for x in text.split(",") if x.strip()]
+    if not formats:
+        raise FitterError("--export takes a comma-separated list of preset formats (see `brdf-fit formats`)")
+    return formats
+
+
+@dataclass(frozen=True)
+class Flag:
+    """A command-line option that sets one ``FitSettings`` field.  Its help text and default are the
+    field's own, so an option and its batch YAML key cannot drift apart."""
+
+    path: str                                   # the field: "loss", "mcmc.walkers", "spectral.space"
+    decls: tuple[str, ...]                      # the option's names
+    kind: Any = str                             # what typer parses the option's text as
+    parse: Optional[Callable[[Any], Any]] = None  # the parsed option -> the field's value
+    unset: bool = False                         # default None: the help names the field's default
+    more: str = ""                              # help after the field's description
+    keywords: dict = dataclass_field(default_factory=dict)  # more typer.Option keywords (min, metavar)
+
+    @property
+    def param(self) -> str:
+        return self.path.replace(".", "_")
+
+    def default(self):
+        if self.unset or self.parse is not None:
+            return None
+        return _field(self.path).get_default(call_default_factory=True)
+
+    def annotation(self):
+        return self.kind if self.default() is not None else Optional[self.kind]
+
+    def option(self):
+        text = _field(self.path).description or ""
+        text = (text + "." if text else "") + self.more  # as written: a value such as l2 or lm keeps its case
+        if self.unset:
+            text += f" Default: {_field(self.path).get_default(call_default_factory=True)}."
+        return typer.Option(self.default(), *self.decls, help=text, **self.keywords)
+
+
+MCMC_FLAGS = (Flag("mcmc.walkers", ("--walkers",), int, keywords={"min": 4}),
+              Flag("mcmc.steps", ("--steps",), int, keywords={"min": 10}),
+              Flag("mcmc.seed", ("--seed",), int))
+SPACE, ILLUMINANT, OBSERVER, ADAPTATION = (Flag(f"spectral.{name}", (f"--{name}",))
+                                           for name in ("space", "illuminant", "observer", "adaptation"))
+FORMAT = Flag("format", ("--format", "-f"))
+OPTION = Flag("options", ("--option", "-O"), list[str], parse_options,
+              more=" For example parameterisation=stark_2d, for an EXR without fitter's header "
+                   "attributes; repeat for several.", keywords={"metavar": "KEY=VALUE"})
+FIT_FLAGS = (
+    Flag("model", ("--model", "-m"), unset=True, more=" See `brdf-fit models`."),
+    Flag("loss", ("--loss", "-l")),
+    Flag("noise", ("--noise",)),
+    Flag("solver", ("--solver", "-s")),
+    Flag("fix", ("--fix",), list[str], lambda v: parse_values(v, "--fix"), keywords={"metavar": "NAME=VALUE"}),
+    Flag("init", ("--init",), list[str], lambda v: parse_values(v, "--init"), keywords={"metavar": "NAME=VALUE"}),
+    Flag("untie", ("--untie",), list[str], list, keywords={"metavar": "NAME"}),
+    Flag("robust", ("--robust",)),
+    Flag("f_scale", ("--f-scale",), float),
+    Flag("starts", ("--starts",), int, keywords={"min": 1}),
+    Flag("uncertainty", ("--uncertainty", "-u")),
+    *MCMC_FLAGS,
+    Flag("exports", ("--export", "-e"), str, _split_formats, more=" Comma-separated.",
+         keywords={"metavar": "FORMATS"}),
+    Flag("spectral.method", ("--spectral",)),
+    SPACE, ILLUMINANT, OBSERVER, ADAPTATION,
+    Flag("report", ("--report", "-r"), bool),
+    FORMAT, OPTION,
+)
+SpaceOpt, IlluminantOpt, ObserverOpt, AdaptOpt = (f.option() for f in (SPACE, ILLUMINANT, OBSERVER, ADAPTATION))
+FormatOpt, OptionOpt = FORMAT.option(), OPTION.option()
+
+
+def takes_settings(*flags: Flag):
+    """Give a command one option per flag in place of its ``settings`` parameter, which then
+    receives the ``FitSettings`` those options make (a bad value: one line naming its option)."""
+    from .settings import validated
+
+    def wrap(command):
+        signature = inspect.signature(command)
+        own = list(signature.parameters.values())
+        at = [p.name for p in own].index("settings")
+        options = [inspect.Parameter(f.param, inspect.Parameter.KEYWORD_ONLY, default=f.option(),
+                                     annotation=f.annotation()) for f in flags]
+        kinds = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in own[at + 1:]]
+
+        @functools.wraps(command)
+        def run(**given):
+            values: dict = {}
+            for f in flags:
+                value = given.pop(f.param)
+                if value is None:
+                    continue
+                head, _, tail = f.path.rpartition(".")
+                (values.setdefault(head, {}) if head else values)[tail] = f.parse(value) if f.parse else value
+            names = {f.path: f.decls[0] for f in flags}
+            return command(settings=validated(values, names=names), **given)
+
+        run.__signature__ = signature.replace(parameters=[*own[:at], *options, *kinds])  # pyright: ignore
+        run.__annotations__ = {**command.__annotations__, **{f.param: f.annotation() for f in flags}}
+        run.__annotations__.pop("settings", None)
+        return run
+    return wrap
 
 
 @app.command()
@@ -136,63 +243,18 @@ def parse_values(pairs: list[str] | None, what: str) -> dict:
     return out
 
 
-def _help(field: str, sub: str | None = None) -> str:
-    """An option's help text: the settings model's own description (one source for CLI and YAML)."""
-    from .settings import FitSettings
-
-    f = FitSettings.model_fields[field]
-    if sub is not None:
-        f = _sub_model(f).model_fields[sub]  # the sub-model's own field (building it would validate it)
-    text = f.description or ""
-    return text + "." if text else ""  # as written: a value such as l2 or lm keeps its case
-
-
-def _default(field: str, sub: str | None = None):
-    from .settings import FitSettings
-
-    f = FitSettings.model_fields[field]
-    if sub is not None:
-        f = _sub_model(f).model_fields[sub]
-    return f.get_default(call_default_factory=True)
-
-
-def _sub_model(f) -> Any:
-    """The pydantic model class a nested settings field holds (Mcmc, Spectral)."""
-    return f.annotation
-
-
 @app.command()
+@takes_settings(*FIT_FLAGS)
 def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, ALTA .dat, CSV table, EXR slice, ...)."),
-        model: Optional[str] = typer.Option(None, "--model", "-m", help=_help("model") + " Default: "
-                                            + _default("model") + " (see `brdf-fit models`)."),
         models: Optional[str] = typer.Option(None, "--models", metavar="A,B,...|auto",
                                              help="Fit several models and rank them by BIC, each with its "
                                                   "verdict ('auto': lambert, lambert+ggx*fresnel, "
                                                   "lambert+beckmann*fresnel, lambert+blinn-phong-normalized*schlick, "
                                                   "lambert+ggx*fresnel+ggx*fresnel). Presets and the report "
                                                   "are written for the best."),
-        loss: str = typer.Option(_default("loss"), "--loss", "-l", help=_help("loss")),
-        noise: str = typer.Option(_default("noise"), "--noise", help=_help("noise")),
-        solver: str = typer.Option(_default("solver"), "--solver", "-s", help=_help("solver")),
+        settings: Any = None,
         out_dir: Path = typer.Option(Path("fits"), "--out", "-o", help="Folder for NAME.fit.json."),
         name: Optional[str] = typer.Option(None, "--name", "-n", help="Output name (default: the input's name)."),
-        fix: Optional[list[str]] = typer.Option(None, "--fix", metavar="NAME=VALUE", help=_help("fix")),
-        init: Optional[list[str]] = typer.Option(None, "--init", metavar="NAME=VALUE", help=_help("init")),
-        untie: Optional[list[str]] = typer.Option(None, "--untie", metavar="NAME", help=_help("untie")),
-        robust: Optional[str] = typer.Option(None, "--robust", help=_help("robust")),
-        f_scale: float = typer.Option(_default("f_scale"), "--f-scale", help=_help("f_scale")),
-        starts: int = typer.Option(_default("starts"), "--starts", min=1, help=_help("starts")),
-        uncertainty: str = typer.Option(_default("uncertainty"), "--uncertainty", "-u", help=_help("uncertainty")),
-        walkers: int = typer.Option(_default("mcmc", "walkers"), "--walkers", min=4, help=_help("mcmc", "walkers")),
-        steps: int = typer.Option(_default("mcmc", "steps"), "--steps", min=10, help=_help("mcmc", "steps")),
-        seed: int = typer.Option(_default("mcmc", "seed"), "--seed", help=_help("mcmc", "seed")),
-        export_formats: Optional[str] = typer.Option(None, "--export", "-e", metavar="FORMATS",
-                                                     help=_help("exports") + " Comma-separated."),
-        spectral: str = typer.Option(_default("spectral", "method"), "--spectral", help=_help("spectral", "method")),
-        space: str = SpaceOpt, illuminant: str = IlluminantOpt, observer: str = ObserverOpt,
-        adaptation: str = AdaptOpt,
-        report: bool = typer.Option(False, "--report", "-r", help=_help("report")),
-        format: Optional[str] = FormatOpt, option: Optional[list[str]] = OptionOpt,
         json_out: bool = typer.Option(False, "--json", help="Print the result JSON instead of the report.")):
     """Fit a model to a measurement: prints an lmfit-style report (values, standard errors, correlations, goodness of fit, the noise model and a verdict on the fit) and writes OUT/NAME.fit.json atomically.
 
@@ -203,20 +265,10 @@ def fit(path: Path = typer.Argument(..., help="Measurement file (MERL .binary, A
     from .runtime.atomic import file_sha256
     from .runtime.naming import safe_name, stem_of, writable_folder
     from .runtime.timing import TerminalProgress, recording
-    from .settings import validated
     from .workflow import finish, fit_measurement, load_input
 
-    if models and model:
+    if models and "model" in settings.model_fields_set:
         raise FitterError("give --model or --models, not both")
-    exports = [x.strip() for x in (export_formats or "").split(",") if x.strip()]
-    if export_formats is not None and not exports:
-        raise FitterError("--export takes a comma-separated list of preset formats (see `brdf-fit formats`)")
-    settings = validated(model=model, loss=loss, noise=noise, solver=solver, robust=robust, f_scale=f_scale,
-                         fix=parse_values(fix, "--fix"), init=parse_values(init, "--init"), untie=list(untie or ()),
-                         starts=starts, uncertainty=uncertainty, mcmc={"walkers": walkers, "steps": steps, "seed": seed},
-                         exports=exports, report=report, format=format, options=parse_options(option),
-                         spectral={"method": spectral, "space": space, "illuminant": illuminant,
-                                   "observer": observer, "adaptation": adaptation})
     specs = _model_list(models) if models else [settings.model]
     writable_folder(out_dir)
     command = "brdf-fit " + " ".join(sys.argv[1:])
@@ -320,13 +372,11 @@ def _print_verdict(result):
 
 
 @app.command()
+@takes_settings(*MCMC_FLAGS)
 def posterior(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written by `brdf-fit fit`."),
               data: Optional[Path] = typer.Option(None, "--data", "-d", help="The measurement the fit was made on "
                                                   "(default: the path recorded in the fit)."),
-              walkers: int = typer.Option(_default("mcmc", "walkers"), "--walkers", min=4,
-                                          help=_help("mcmc", "walkers")),
-              steps: int = typer.Option(_default("mcmc", "steps"), "--steps", min=10, help=_help("mcmc", "steps")),
-              seed: int = typer.Option(_default("mcmc", "seed"), "--seed", help=_help("mcmc", "seed")),
+              settings: Any = None,
               format: Optional[str] = FormatOpt,
               option: Optional[list[str]] = OptionOpt):
     """Sample the posterior of a saved fit with emcee (resumes a saved chain), add the summaries
@@ -335,7 +385,6 @@ def posterior(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written
     from .io import load
     from .runtime import atomic
     from .runtime.naming import stem_of
-    from .settings import validated
     from .uncertainty import check_data
     from .workflow import posterior as run_posterior
 
@@ -343,8 +392,8 @@ def posterior(fit_json: Path = typer.Argument(..., help="A NAME.fit.json written
     src = data or Path(result.data.get("path", ""))
     measurement = load(src, format, parse_options(option))
     check_data(result, measurement)
-    s = validated(mcmc={"walkers": walkers, "steps": steps, "seed": seed})
-    result, png = run_posterior(result, measurement, fit_json.parent, stem_of(fit_json), s, progress=err.is_terminal)
+    result, png = run_posterior(result, measurement, fit_json.parent, stem_of(fit_json), settings,
+                                progress=err.is_terminal)
     err.print(f"wrote {png}")
     atomic.write_text(fit_json, result.dumps())
     out.print(result.report(), highlight=False, markup=False, soft_wrap=True)

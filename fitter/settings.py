@@ -209,16 +209,19 @@ def merged(*layers: dict) -> FitSettings:
     return FitSettings.model_validate(out)
 
 
-def validated(**values) -> FitSettings:
-    """``FitSettings`` from keyword values (the CLI's), every problem one line naming the option."""
+def validated(values: Optional[dict] = None, /, *, names: Optional[dict[str, str]] = None, **more) -> FitSettings:
+    """``FitSettings`` from the CLI's values (None: not given), every problem one line naming the
+    option: ``names`` maps a field's dotted path to its option (``mcmc.steps`` -> ``--steps``)."""
     from pydantic import ValidationError
 
+    given = {**(values or {}), **more}
     try:
-        return FitSettings.model_validate({k: v for k, v in values.items() if v is not None})
+        return FitSettings.model_validate({k: v for k, v in given.items() if v is not None})
     except ValidationError as e:
         err = e.errors()[0]
-        loc = ".".join(str(x) for x in err["loc"]).removeprefix("mcmc.")  # the CLI's --steps, --walkers
+        loc = ".".join(str(x) for x in err["loc"])
+        option = (names or {}).get(loc) or "--" + loc.rpartition(".")[2].replace("_", "-")
         msg = err["msg"].removeprefix("Value error, ")
         got = err.get("input")
         shown = f" (got {got!r})" if isinstance(got, (str, int, float)) and err["type"] != "value_error" else ""
-        raise FitterError(f"--{loc.replace('_', '-')}: {msg}{shown}") from None
+        raise FitterError(f"{option}: {msg}{shown}") from None

@@ -76,6 +76,56 @@ def test_help_has_no_stray_type_tags_and_fits_80_columns(capsys):
         assert "<bool>" not in out and max(len(line) for line in out.splitlines()) <= 80, args
 
 
+def test_every_fit_setting_has_an_option_that_reaches_it():
+    """A value given on the command line arrives in the settings the command runs with, for every
+    field of FitSettings (one flag each), and nothing else changes."""
+    import typer
+    from typer.testing import CliRunner
+
+    from fitter.cli import FIT_FLAGS, takes_settings
+    from fitter.settings import FitSettings
+
+    seen = {}
+    app = typer.Typer()
+
+    @app.command()
+    @takes_settings(*FIT_FLAGS)
+    def probe(path: str, settings=None, tail: int = typer.Option(0, "--tail")):
+        seen.update(settings=settings, path=path, tail=tail)
+
+    args = ["x.csv", "-m", "lambert+beckmann*fresnel", "-l", "ngan", "--noise", "proportional", "-s", "optx-lm",
+            "--fix", "k=0", "--init", "eta=0.2,0.4,1.4", "--untie", "alpha", "--robust", "huber",
+            "--f-scale", "0.5", "--starts", "3", "-u", "mcmc", "--walkers", "8", "--steps", "50", "--seed", "7",
+            "-e", "json,osl", "--spectral", "per-band", "--space", "ACEScg", "--illuminant", "D50",
+            "--observer", "10", "--adaptation", "CAT16", "-r", "-f", "table", "-O", "a=b", "--tail", "4"]
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 0, r.output
+    expected = FitSettings.model_validate({
+        "model": "lambert+beckmann*fresnel", "loss": "ngan", "noise": "proportional", "solver": "optx-lm",
+        "fix": {"k": 0.0}, "init": {"eta": [0.2, 0.4, 1.4]}, "untie": ["alpha"], "robust": "huber",
+        "f_scale": 0.5, "starts": 3, "uncertainty": "mcmc", "mcmc": {"walkers": 8, "steps": 50, "seed": 7},
+        "exports": ["json", "osl"], "report": True, "format": "table", "options": {"a": "b"},
+        "spectral": {"method": "per-band", "space": "ACEScg", "illuminant": "D50", "observer": "10",
+                     "adaptation": "CAT16"}})
+    assert seen == {"settings": expected, "path": "x.csv", "tail": 4}
+    defaults = FitSettings()
+    assert all(getattr(seen["settings"], f) != getattr(defaults, f) for f in FitSettings.model_fields)
+    r = CliRunner().invoke(app, ["x.csv"])
+    assert r.exit_code == 0 and seen["settings"] == defaults
+    assert "model" not in seen["settings"].model_fields_set  # what `--models` checks: no --model given
+
+
+@pytest.mark.parametrize("args,option", [(["--spectral", "bogus"], "--spectral:"), (["--observer", "5"], "--observer:"),
+                                         (["--noise", "loud"], "--noise:"), (["-u", "maybe"], "--uncertainty:")])
+def test_a_bad_setting_names_the_option_that_was_typed(args, option, capsys):
+    from fitter.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["fit", "data/grey-felt.alta", *args])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and option in err and len(err.strip().splitlines()) == 1, err
+
+
 @pytest.mark.parametrize("width", [80, 120, 200])
 def test_the_batch_summary_fits_the_terminal_and_never_cuts_a_name(width):
     """80, 120 and 200 columns: no line is wider than the terminal, every part of a model name
