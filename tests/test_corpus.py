@@ -148,6 +148,20 @@ def test_a_sparse_scan_of_a_metal_reaches_its_optimum_not_a_scaled_dielectric():
             assert r.verdict["grade"] == "good", (truth.name, seed, r.verdict["summary"])
 
 
+@pytest.mark.slow(seconds=15)
+def test_a_large_table_screens_its_starts_on_a_subsample_and_still_reaches_the_optimum():
+    """A table of 40,000 pairs whose fit starts in the scaled mirror's corner (blue at eta 0.02,
+    k 20): the other starts are solved on a subsample first, only the one that comes close there
+    is solved on the whole table, and the fit reaches a likelihood no worse than the truth's."""
+    m, rho = corpus.measurement(GOLD, "merl-like", n=40000, seed=3)
+    r = fit(m, GOLD.family, init={"eta": [0.18, 0.42, 0.02], "k": [3.42, 2.35, 20.0], "ks": [1.0, 1.0, 0.5]})
+    b = r.solver["basins"]
+    assert b["screened"]["samples"] < m.n_samples and len(b["screened"]["negative_log_likelihood"]) == len(b["tried"])
+    assert b["chosen"] != "default start" and len(b["negative_log_likelihood"]) == 2  # one full solve more
+    assert profiled_nll(m.values, r.eval(m.wi, m.wo)) <= profiled_nll(m.values, rho)
+    assert np.all(np.asarray(r.parameters["k"].value) < 10) and r.verdict["grade"] == "good", r.verdict["summary"]
+
+
 @pytest.mark.slow(seconds=5)
 def test_a_family_that_does_not_contain_the_truth_is_flagged():
     """Mitsuba's gold (GGX) fitted with Blinn-Phong, and its copper (Beckmann) with GGX: neither

@@ -32,6 +32,9 @@ GRID_G = np.linspace(0.02, 0.98, 9)  # edge tint
 SCAN_SAMPLES = 16384
 SHORTLIST = 4  # grid points (closest by relative least squares) whose likelihood is computed
 KS_METAL = 1.0  # the lobe weight of the metal's basin: its F carries the reflectivity (scan_start)
+WHY = "the default start ended with a conductor channel's eta or k at a bound"
+SCREEN_SAMPLES = 16384  # a table over twice this screens its starts on a subsample of it (engine)
+SCREEN_NLL = 10.0  # a start within this of the best on that subsample is solved on the full table
 DIELECTRIC_K = 0.02  # k below this with ks above KS_METAL: the scaled dielectric's basin (cornered)
 
 
@@ -163,6 +166,6 @@ def choose(candidates: list[tuple[str, tuple]], v, rho_of, form: str, seed: int,
     others = [x for i, x in enumerate(nll) if i != won]
     record = {"tried": [n for n, _ in candidates], "negative_log_likelihood": [float(x) for x in nll],
               "chosen": candidates[won][0], "margin": float(min(others) - nll[won]) if others else 0.0,
-              "why": "the default start ended with a conductor channel's eta or k at a bound"}
+              "why": WHY}
     second = min((i for i in range(len(nll)) if i != won), key=lambda i: nll[i], default=won)
     return candidates[won][1], record, np.asarray(candidates[second][1][3].u, float)

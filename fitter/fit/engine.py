@@ -930,9 +930,9 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
         out = run.restarts(problem, out, u0, starts)
     out = dataclasses.replace(out, iterations=iterations)
     prewarm.go()  # where the coarse solve was the fit's: beside the errors' pass
+    rival = None if runner_up is None or basins is None else (runner_up, basins["margin"])
     with stage("errors"):
-        result = _finish(run, Solved(data, problem, out, est, None if basins is None else (runner_up, basins["margin"])),
-                         guess, command, source=source_sha256, data_sha256=digest)
+        result = _finish(run, Solved(data, problem, out, est, rival), guess, command, source=source_sha256, data_sha256=digest)
     solver_json = {**result.solver, **({"starts": starts} if starts > 1 else {}),
                    **({"basins": basins} if basins is not None else {})}
     noise_json = {**(result.noise or {}), **_reference_json(run.layout, u_reference)} if run.estimated \
@@ -1064,27 +1064,95 @@ class _Run:
     def other_basins(self, state):
         """Where a conductor channel ends cornered, a start from a per-channel Fresnel scan and,
         where its solve ends cornered too, one from the scan's metal basin (ks at most 1), the
-        winner chosen by the one likelihood (fitter.fit.basins): ``(state, basins, runner_up)``."""
-        out, iterations = state[3], state[4]
+        winner chosen by the one likelihood (fitter.fit.basins): ``(state, basins, runner_up)``.
+        On a large table the starts are first solved on a subsample (:meth:`screened_basins`)."""
+        out = state[3]
         corner = basins_mod.cornered(self.model, self.layout, out.u)
         if not corner:  # (only conductor terms are cornered, and every one has a scan)
             return state, None, None
-        candidates = [("default start", state)]
         with stage("other basins") as st:
-            starts: list[np.ndarray] = []
-            for name, ks_max in (("start from a per-channel Fresnel scan", None),
-                                 ("start from the scan's metal basin (ks at most 1)", basins_mod.KS_METAL)):
-                if starts and not basins_mod.cornered(self.model, self.layout, candidates[-1][1][3].u):
-                    break  # the scan's start left the corners: its basin is not the scaled dielectric's
-                scanned = basins_mod.scan_start(self.v, self.model, self.layout, out.u, corner, self.seed, ks_max)
-                if scanned is None or any(np.array_equal(scanned, s) for s in starts):
-                    continue  # the scan's best is in the metal's basin already
-                starts.append(scanned)
-                d_s, est_s = self.weights(scanned)
-                candidates.append((name, self.reweighted(d_s, est_s, *self.solve(d_s, scanned), iterations)))
-            state, basins, runner_up = basins_mod.choose(candidates, self.v, self.rho, self.form, self.seed,
+            if self.v.n_samples > 2 * basins_mod.SCREEN_SAMPLES:
+                state, basins, runner_up = self.screened_basins(state, corner)
+            else:
+                candidates = [("default start", state)]
+                for name, u in self.basin_starts(out.u, corner, lambda: candidates[-1][1][3].u):
+                    candidates.append((name, self.full_solve(u, state[4])))
+                state, basins, runner_up = basins_mod.choose(candidates, self.v, self.rho, self.form, self.seed,
+                                                             self.reference)
+            st["detail"] = f"{len(basins['tried'])} starts; {basins['chosen']} won"
+        return state, basins, runner_up
+
+    def basin_starts(self, u, corner, last):
+        """``(name, u)`` of the other starts: the scan's, then, where ``last()`` (the unbounded
+        parameters the previous start's solve ended at) is still cornered, the metal basin's."""
+        starts: list[np.ndarray] = []
+        for name, ks_max in (("start from a per-channel Fresnel scan", None),
+                             ("start from the scan's metal basin (ks at most 1)", basins_mod.KS_METAL)):
+            if starts and not basins_mod.cornered(self.model, self.layout, last()):
+                break  # the scan's start left the corners: its basin is not the scaled dielectric's
+            scanned = basins_mod.scan_start(self.v, self.model, self.layout, u, corner, self.seed, ks_max)
+            if scanned is None or any(np.array_equal(scanned, x) for x in starts):
+                continue  # the scan's best is in the metal's basin already
+            starts.append(scanned)
+            yield name, scanned
+
+    def full_solve(self, u, iterations):
+        """A start's fit state under the same likelihood as the default start's."""
+        d, est = self.weights(u)
+        return self.reweighted(d, est, *self.solve(d, u), iterations)
+
+    def screened_basins(self, state, corner):
+        """The starts of :meth:`basin_starts` and the default start's optimum, each solved on one
+        subsample of the table (weights at its start) and scored there by the one likelihood; a
+        full solve is spent only on the starts within :data:`~fitter.fit.basins.SCREEN_NLL` of
+        the best there that end in another basin than the default's, and the full table's
+        likelihood chooses among those and the default.  Where no other start comes close, the
+        margin is the subsample's scaled to the table (said in the record)."""
+        n = basins_mod.SCREEN_SAMPLES
+        idx = np.sort(np.random.default_rng(self.seed).choice(self.v.n_samples, n, replace=False))
+        ref = None if self.reference is None else self.reference[idx]
+
+        def screen(u):
+            d, _ = self.weights(u)
+            o = self.solver.run(build_problem(d.subset(idx), self.model, self.loss, self.layout, self.robust,
+                                              self.f_scale), u, self.options)
+            score = noise_model.profiled_nll(self.v.values[idx], self.rho(o.u)[idx], self.form, self.seed, ref)
+            return np.asarray(o.u, float), score
+
+        screened = [("default start", *screen(state[3].u))]
+        for name, u in self.basin_starts(state[3].u, corner, lambda: screened[-1][1]):
+            screened.append((name, *screen(u)))
+        best = min(x[2] for x in screened)
+        same = lambda a, b: np.allclose(self.layout.physical(a), self.layout.physical(b), rtol=1e-3, atol=1e-6)  # noqa: E731
+        finalists = [("default start", state)]
+        elsewhere = []  # in another basin than the default's, but too far behind for a full solve
+        twins = []  # ended in the default's basin
+        for name, u, score in screened[1:]:
+            if same(u, screened[0][1]):
+                twins.append((u, score))
+            elif score <= best + basins_mod.SCREEN_NLL:
+                finalists.append((name, self.full_solve(u, state[4])))
+            else:
+                elsewhere.append((u, score))
+        if len(finalists) > 1:
+            state, basins, runner_up = basins_mod.choose(finalists, self.v, self.rho, self.form, self.seed,
                                                          self.reference)
-            st["detail"] = f"{len(candidates)} starts; {basins['chosen']} won"
+        else:
+            basins, runner_up = {"chosen": "default start", "margin": math.inf, "why": basins_mod.WHY}, None
+        won = next(x[2] for x in screened if x[0] == basins["chosen"])
+        scale = self.v.n_samples / n
+        for u, score in elsewhere:  # the subsample's margin, scaled to the table
+            if (score - won) * scale < basins["margin"]:
+                basins["margin"], runner_up = float((score - won) * scale), u
+        if not math.isfinite(basins["margin"]):  # every other start ended in the default's basin: its
+            # subsample optimum is no rival to compare the parameters with (it scatters by the subsample)
+            basins["margin"] = float(min((x[1] - won) * scale for x in twins)) if twins else 0.0
+        nll_sub = [float(x[2]) for x in screened]
+        basins.update(tried=[x[0] for x in screened], screened={
+            "samples": n, "negative_log_likelihood": nll_sub,
+            "note": "every start solved on this subsample first; only those within "
+                    f"{basins_mod.SCREEN_NLL:g} of the best there and in another basin were solved on the full table"
+                    + ("" if len(finalists) > 1 else "; the margin is the subsample's, scaled to the table")})
         return state, basins, runner_up
 
     def restarts(self, problem, out, u0, starts: int):
