@@ -233,13 +233,14 @@ class _Reduced:
                                             result.fitted().model.untied, seed, guess=False)
         check_samplable(v, result)
         opt = {n: np.asarray(p.value, float) for n, p in result.parameters.items()}
-        v = noise_weighted(v, model, result, opt)
         layout = type(layout)(**{**layout.__dict__, "values": {**layout.values, **opt}})
         theta_opt = np.concatenate([np.ravel(opt[n]) for n in layout.slices])
         u_opt = np.asarray(layout.pack(opt), float)
         notes = ["some parameters sit at a bound: the posterior is cut by the prior there"] \
             if np.any(transforms.at_bound(u_opt)) else []
-        sub = stratified_subsample(v, reduce, seed)
+        # sigma is a function of each sample alone: weighting the subsample gives the weighted
+        # table's subsample, without evaluating the model on every sample of a full table
+        sub = noise_weighted(stratified_subsample(v, reduce, seed), model, result, opt)
         # finely padded (one chunk at most): the chain evaluates this one size thousands of times
         problem = build_problem(sub, model, loss, layout, result.robust, fine=fine_bucket(sub.n_samples) <= CHUNK)
         # the reduction must not move the optimum: re-optimise the reduced problem from the optimum
