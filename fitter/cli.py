@@ -150,6 +150,7 @@ def takes_settings(*flags: Flag):
         options = [inspect.Parameter(f.param, inspect.Parameter.KEYWORD_ONLY, default=f.option(),
                                      annotation=f.annotation()) for f in flags]
         kinds = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in own[at + 1:]]
+        names = {f.path: f.decls[0] for f in flags}
 
         @functools.wraps(command)
         def run(**given):
@@ -160,7 +161,6 @@ def takes_settings(*flags: Flag):
                     continue
                 head, _, tail = f.path.rpartition(".")
                 (values.setdefault(head, {}) if head else values)[tail] = f.parse(value) if f.parse else value
-            names = {f.path: f.decls[0] for f in flags}
             return command(settings=validated(values, names=names), **given)
 
         run.__signature__ = signature.replace(parameters=[*own[:at], *options, *kinds])  # pyright: ignore

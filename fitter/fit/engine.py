@@ -1111,13 +1111,15 @@ class _Run:
         n = basins_mod.SCREEN_SAMPLES
         idx = np.sort(np.random.default_rng(self.seed).choice(self.v.n_samples, n, replace=False))
         ref = None if self.reference is None else self.reference[idx]
+        part = self.v.subset(idx)
+        feats = padded_features(part, tangent=self.model.anisotropic)  # once, for every start's problem
 
         def screen(u):
             d, _ = self.weights(u)
             o = self.solver.run(build_problem(d.subset(idx), self.model, self.loss, self.layout, self.robust,
-                                              self.f_scale), u, self.options)
-            score = noise_model.profiled_nll(self.v.values[idx], self.rho(o.u)[idx], self.form, self.seed, ref)
-            return np.asarray(o.u, float), score
+                                              self.f_scale, feats=feats), u, self.options)
+            rho = model_rho(part, self.model, self.layout, o.u, feats)
+            return np.asarray(o.u, float), noise_model.profiled_nll(part.values, rho, self.form, self.seed, ref)
 
         screened = [("default start", *screen(state[3].u))]
         for name, u in self.basin_starts(state[3].u, corner, lambda: screened[-1][1]):
