@@ -1001,19 +1001,24 @@ class _Run:
             prob = build_problem(d, self.model, self.loss, self.layout, self.robust, self.f_scale, feats=self.feats)
             worth = release_screen(d, self.model, self.loss, self.layout, self.seed, self.robust, self.f_scale,
                                    self.options, self.coarse_starts) if self.screened else None
-            o = solve_releasing_bounds(lambda x: self.solver.run(prob, x, self.options), lambda o: _cost(prob, o),
-                                       u_start, worth=worth)
-            # a solve along a ridge (a conductor channel's ks-eta-k) can use up its passes still
-            # descending: it goes on from where it stopped, as many passes again, at most twice
-            for _ in range(CONTINUATIONS):
-                if o.message != RESULTS[RESULTS.max_iter]:
-                    break
-                more = self.solver.run(prob, o.u, self.options)
-                o = dataclasses.replace(more, iterations=o.iterations + more.iterations,
-                                        seconds=o.seconds + more.seconds)
+            o = self.solved(prob, u_start, worth)
             # the cost where the solver has it; another full pass only to print it is not worth it
             st["detail"] = f"{o.iterations} iterations" + (f", cost {o.normal[0]:.4g}" if o.normal else "")
         return prob, o
+
+    def solved(self, prob, u_start, worth=None):
+        """The solve of ``prob`` from ``u_start`` with pinned bounds released where that pays (all
+        of them where ``worth`` is None)."""
+        o = solve_releasing_bounds(lambda x: self.solver.run(prob, x, self.options), lambda o: _cost(prob, o),
+                                   u_start, worth=worth)
+        # a solve along a ridge (a conductor channel's ks-eta-k) can use up its passes still
+        # descending: it goes on from where it stopped, as many passes again, at most twice
+        for _ in range(CONTINUATIONS):
+            if o.message != RESULTS[RESULTS.max_iter]:
+                break
+            more = self.solver.run(prob, o.u, self.options)
+            o = dataclasses.replace(more, iterations=o.iterations + more.iterations, seconds=o.seconds + more.seconds)
+        return o
 
     def rho(self, u) -> np.ndarray:
         return model_rho(self.v, self.model, self.layout, u, self.feats)
@@ -1103,7 +1108,7 @@ class _Run:
 
     def screened_basins(self, state, corner):
         """The starts of :meth:`basin_starts` and the default start's optimum, each solved on one
-        subsample of the table (weights at its start) and scored there by the one likelihood; a
+        subsample of the table (under the default start's final weights) and scored there by the one likelihood; a
         full solve is spent only on the starts within :data:`~fitter.fit.basins.SCREEN_NLL` of
         the best there that end in another basin than the default's, and the full table's
         likelihood chooses among those and the default.  Where no other start comes close, the
@@ -1114,10 +1119,13 @@ class _Run:
         part = self.v.subset(idx)
         feats = padded_features(part, tangent=self.model.anisotropic)  # once, for every start's problem
 
+        # every start under the default's final weights: a scanned start's own weights, from
+        # residuals far from any optimum, let its one solve stop short of the basin it is in
+        problem = build_problem(state[0].subset(idx), self.model, self.loss, self.layout, self.robust, self.f_scale,
+                                feats=feats)
+
         def screen(u):
-            d, _ = self.weights(u)
-            o = self.solver.run(build_problem(d.subset(idx), self.model, self.loss, self.layout, self.robust,
-                                              self.f_scale, feats=feats), u, self.options)
+            o = self.solved(problem, u)  # as a full solve is, bounds released and ridges followed
             rho = model_rho(part, self.model, self.layout, o.u, feats)
             return np.asarray(o.u, float), noise_model.profiled_nll(part.values, rho, self.form, self.seed, ref)
 
