@@ -179,6 +179,43 @@ def test_same_seed_same_chain_and_resume(tmp_path):
     assert not np.array_equal(c.samples, a.samples)
 
 
+def test_the_chain_is_emcees_sampler_chain_step_for_step(tmp_path):
+    """The chain drives emcee's moves itself (no per-step copy of the random state, no per-walker
+    loop over log-probabilities): for one seed it must be the chain emcee's own
+    ``EnsembleSampler`` samples, through the stretch steps, the switch to the adapted moves after
+    them, and a resume from a saved block.  A correlated Gaussian stands in for a posterior."""
+    import emcee
+
+    from fitter.uncertainty.posterior import _adapted, _run_chain
+
+    A = np.array([[2.0, 0.9, 0.0], [0.9, 1.0, 0.3], [0.0, 0.3, 0.5]])
+
+    def log_prob(X):
+        return -0.5 * np.einsum("wi,ij,wj->w", X, np.linalg.inv(A), X)
+
+    p0 = np.random.default_rng(3).standard_normal((10, 3))
+    steps, adapt, seed = 260, 100, 11
+    chain, lp, _ = _run_chain(emcee, log_prob, p0, steps, adapt, 40, seed, None, "x", False)
+
+    s = emcee.EnsembleSampler(10, 3, log_prob, vectorize=True)
+    s.random_state = np.random.RandomState(seed).get_state()
+    s.run_mcmc(p0, adapt, progress=False)
+    first = s.get_chain()
+    moves, weights = _adapted(emcee, first[adapt // 2:], 3)
+    t = emcee.EnsembleSampler(10, 3, log_prob, vectorize=True, moves=list(zip(moves, weights, strict=True)))
+    t.random_state = s.random_state
+    t.run_mcmc(first[-1], steps - adapt, progress=False)
+    np.testing.assert_array_equal(chain, np.concatenate([first, t.get_chain()]))
+    np.testing.assert_array_equal(lp, np.concatenate([s.get_log_prob(), t.get_log_prob()]))
+    assert np.any(chain[adapt + 1:] != chain[adapt:-1])  # the adapted steps moved the walkers
+
+    path = tmp_path / "chain.npz"
+    _run_chain(emcee, log_prob, p0, 140, adapt, 40, seed, path, "x", False)
+    resumed, _, notes = _run_chain(emcee, log_prob, p0, steps, adapt, 40, seed, path, "x", False)
+    assert not notes
+    np.testing.assert_array_equal(resumed, chain)
+
+
 @pytest.mark.slow
 def test_reduction_keeps_the_optimum_and_the_width():
     from fitter.synthetic import merl_measurement

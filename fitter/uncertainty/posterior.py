@@ -297,10 +297,16 @@ class _Reduced:
 
 def _run_chain(emcee, log_prob, p0, steps: int, adapt: int, block: int, seed: int, path, fid, progress: bool):
     """The chain, in blocks saved to ``path`` (resumed from it when it holds this fit's chain):
-    ``(chain, log_prob, warnings)``."""
+    ``(chain, log_prob, warnings)``.
+
+    emcee's moves, driven as ``EnsembleSampler.sample`` drives them (one random choice of move per
+    step from one ``RandomState``, then the move's proposal): the same chain, step for step, as the
+    sampler gives for the same seed.  The sampler itself also copies the random state into every
+    step's record and converts each walker's log-probability through a Python loop, which costs
+    more than the log-probability of a small fit; here the random state is read at the end of a
+    block, where it is saved, and the vectorised log-probability is taken as one array."""
     walkers, ndim = p0.shape
-    sampler = emcee.EnsembleSampler(walkers, ndim, log_prob, vectorize=True)  # the stretch move
-    sampler.random_state = np.random.RandomState(seed).get_state()
+    rng = np.random.RandomState(seed)
     chains, lps, done, start, notes = [], [], 0, p0, []
     if path is not None and path.exists():
         saved = load_chain(path)
@@ -308,31 +314,64 @@ def _run_chain(emcee, log_prob, p0, steps: int, adapt: int, block: int, seed: in
             chains, lps = [saved.chain], [saved.log_prob]
             done = saved.chain.shape[0]
             start = saved.chain[-1]
-            sampler.random_state = saved.random_state
+            rng.set_state(saved.random_state)
         else:
             notes.append(f"{path.name} holds a chain for other settings (fit, walkers or seed): "
                          "a new chain was started and replaces it")
     from rich.progress import Progress
 
-    adapted = False
+    model = _Ensemble(log_prob, rng)
+    state = model.start(start)
+    moves, adapted = ([emcee.moves.StretchMove()], [1.0]), False
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task("sampling posterior", total=steps, completed=min(done, steps))
         while done < steps:
             if adapt and done >= adapt and not adapted:
-                adapted = True
-                sampler = _adapted(emcee, np.concatenate(chains)[adapt // 2:adapt], walkers, ndim, log_prob,
-                                   sampler.random_state)
+                moves, adapted = _adapted(emcee, np.concatenate(chains)[adapt // 2:adapt], ndim), True
             n = min(block, steps - done, (adapt - done) if done < adapt else steps)
-            sampler.reset()
-            state: Any = sampler.run_mcmc(start, n, progress=False)
-            chains.append(np.asarray(sampler.get_chain()))
-            lps.append(np.asarray(sampler.get_log_prob()))
-            start = state.coords
+            chain, lp, state = model.steps(*moves, state, n)
+            chains.append(chain)
+            lps.append(lp)
             done += n
             bar.update(task, completed=done)
             if path is not None:
-                save_chain(path, np.concatenate(chains), np.concatenate(lps), sampler.random_state, seed, fid)
+                save_chain(path, np.concatenate(chains), np.concatenate(lps), rng.get_state(), seed, fid)
     return np.concatenate(chains)[:steps], np.concatenate(lps)[:steps], notes
+
+
+class _Ensemble:
+    """What emcee's moves call: the vectorised log-probability and the random state (emcee's
+    ``Model`` fields), and the loop of :meth:`steps`."""
+
+    def __init__(self, log_prob, rng: np.random.RandomState):
+        self.log_prob_fn, self.random, self.map_fn = log_prob, rng, map
+
+    def compute_log_prob_fn(self, coords):
+        if not np.isfinite(coords).all():
+            raise FitterError("uncertainty mcmc: a walker left the finite parameter space")
+        lp = np.array(self.log_prob_fn(coords), float)  # a copy: the moves write into it
+        if np.isnan(lp).any():
+            raise FitterError("uncertainty mcmc: the log-probability is NaN at a walker")
+        return lp, None
+
+    def start(self, coords):
+        from emcee.ensemble import walkers_independent
+        from emcee.state import State
+
+        coords = np.array(coords, float)
+        if not walkers_independent(coords):
+            raise FitterError("uncertainty mcmc: the walkers' start is degenerate (not linearly independent)")
+        return State(coords, log_prob=self.compute_log_prob_fn(coords)[0])
+
+    def steps(self, moves, weights, state, n: int):
+        """``n`` steps from ``state``: ``(chain (n, walkers, ndim), log_prob (n, walkers), state)``."""
+        chain = np.empty((n, *state.coords.shape))
+        lp = np.empty((n, state.coords.shape[0]))
+        for i in range(n):
+            move = self.random.choice(moves, p=weights)
+            state, _ = move.propose(self, state)
+            chain[i], lp[i] = state.coords, state.log_prob
+        return chain, lp, state
 
 
 def noise_weighted(v: Measurement, model, result: FitResult, values: dict) -> Measurement:
@@ -371,11 +410,12 @@ def noise_weighted(v: Measurement, model, result: FitResult, values: dict) -> Me
     return dataclasses.replace(v, sigma=NoiseEstimate(form, a, b).sigma(rho))
 
 
-def _adapted(emcee, burn, walkers, ndim, log_prob, random_state):
-    """A sampler whose Metropolis proposal has the covariance of the burn-in samples, drawn for
-    each walker on its own.  (emcee's ``GaussianMove`` with a full covariance draws one step and
-    moves every walker by it: the walkers then moved together, the 32 of them worth about 3, and
-    the effective sample size computed as if they were independent was 10x too large.)"""
+def _adapted(emcee, burn, ndim):
+    """``(moves, weights)``: a Metropolis proposal with the covariance of the burn-in samples, drawn
+    for each walker on its own, 4 steps in 5, and the stretch move.  (emcee's ``GaussianMove`` with
+    a full covariance draws one step and moves every walker by it: the walkers then moved together,
+    the 32 of them worth about 3, and the effective sample size computed as if they were
+    independent was 10x too large.)"""
     cov = np.cov(burn.reshape(-1, ndim).T) * 2.38 ** 2 / ndim
     cov += np.eye(ndim) * 1e-12 * np.maximum(np.diag(cov).max(), 1e-300)
     chol = np.linalg.cholesky(cov)
@@ -383,10 +423,7 @@ def _adapted(emcee, burn, walkers, ndim, log_prob, random_state):
     def propose(x0, rng):  # symmetric: no proposal ratio
         return x0 + rng.standard_normal(x0.shape) @ chol.T, np.zeros(len(x0))
 
-    moves = [(emcee.moves.MHMove(propose), 0.8), (emcee.moves.StretchMove(), 0.2)]
-    s = emcee.EnsembleSampler(walkers, ndim, log_prob, vectorize=True, moves=moves)
-    s.random_state = random_state
-    return s
+    return [emcee.moves.MHMove(propose), emcee.moves.StretchMove()], [0.8, 0.2]
 
 
 CHAIN_SCHEMA = "fitter.chain/1"
