@@ -65,7 +65,7 @@ def later_modules(s: FitSettings) -> list[str]:
     """The modules the stages after the fit will import, as ``s`` says (:mod:`fitter.runtime.prewarm`)."""
     names = []
     if s.uncertainty == "mcmc":
-        names += ["emcee", "fitter.uncertainty", "corner", *PLOTTING]
+        names += ["emcee", "fitter.uncertainty", *PLOTTING]
     if s.exports:
         names += ["fitter.presets"]
         if "mtlx" in s.exports:

@@ -113,14 +113,13 @@ def test_lit_sphere_exr_is_the_models_radiance(gold, tmp_path):
 
 
 @pytest.mark.slow(seconds=5)
-def test_report_with_posterior_and_without_corner(tmp_path, monkeypatch):
+def test_report_with_posterior(tmp_path):
     m = scattered_measurement("lambert+blinn-phong", {"kd": np.array([0.2, 0.3, 0.4]), "ks": np.array([0.1] * 3),
                                                       "rough": 0.2}, n=1500, noise=0.02, seed=4)
     r = fit(m, "lambert+blinn-phong", loss="l2")
     post = sample_posterior(m, r, walkers=16, steps=120, seed=0, progress=False,
                             chain_path=tmp_path / "p.chain.npz")
     r = attach(r, post)
-    monkeypatch.setitem(sys.modules, "corner", None)  # import corner -> ImportError: the fallback
     rep = build_report(r, m, tmp_path, "p", size=64)
     corner = tmp_path / "p.corner.png"
     assert rep.images["posterior corner plot (red: optimum)"] == corner

@@ -292,38 +292,26 @@ def test_a_second_posterior_replaces_the_first_ones_warnings():
     assert [w for w in again.warnings if not w.startswith("posterior: ")] == list(r.warnings)
 
 
-def test_the_corner_plot_keeps_corners_log_lines_off_the_terminal(tmp_path, capfd):
-    """A pair too narrow for contours makes corner log a line per panel through the root logger;
-    the plot is written, nothing reaches stderr, and logging works again afterwards."""
-    import logging
-
+def test_a_corner_plot_of_samples_piled_at_a_bound_is_drawn_quietly(tmp_path, capfd):
+    """Parameters held at a bound (nearly every sample one value, four outliers; one constant
+    column) are drawn without a warning (the suite makes warnings errors) or a line on stderr."""
     from fitter.uncertainty.plots import corner_plot
 
-    pytest.importorskip("corner", reason="the plots extra installs corner")
     rng = np.random.default_rng(0)
 
-    def piled(c):  # nearly every sample in one bin (a parameter held at a bound), four outliers
+    def piled(c):
         x = np.full(400, c)
         x[:4] += rng.uniform(0.0, 1.0, 4)
         return x
 
-    samples = np.column_stack([piled(1.0), piled(2.0), rng.normal(size=400)])
-
     class Post:
-        names = ["a", "b", "log_sigma"]
-        optimum = np.zeros(3)
+        names = ["a", "b", "c", "log_sigma"]
+        optimum = np.array([1.0, 2.0, 0.0, 0.0])
+        samples = np.column_stack([piled(1.0), piled(2.0), np.zeros(400), rng.normal(size=400)])
 
-    Post.samples = samples
-    handler = logging.StreamHandler()
-    logging.root.addHandler(handler)
-    try:
-        out = corner_plot(Post, tmp_path / "c.png")
-        assert out.exists() and out.stat().st_size > 1000
-        assert "Too few points" not in capfd.readouterr().err
-        logging.warning("still logged")
-        assert "still logged" in capfd.readouterr().err
-    finally:
-        logging.root.removeHandler(handler)
+    out = corner_plot(Post, tmp_path / "c.png")
+    assert out.exists() and out.stat().st_size > 1000
+    assert capfd.readouterr().err == ""
 
 
 def test_wrong_data_is_refused():
@@ -351,3 +339,34 @@ def test_cli_fit_mcmc_and_posterior_command(tmp_path):
     assert d["extra"]["posterior"]["diagnostics"]["steps"] == 400
     page = (tmp_path / "grey-felt.report.html").read_text()  # the report beside it is regenerated
     assert "16 walkers x 400 steps" in page and "x 300 steps" not in page
+
+
+def test_the_corner_plot_draws_each_pair_the_right_way_round():
+    """A curved pair (b = a^2, a uniform on [-1, 1]) drawn in the panel of b (up) against a
+    (across): ink on the curve (a = -0.9, 0, 0.9), none beside it (b = 0 at a = +-0.9; b = 0.81
+    at a = 0).  A panel drawn upside down, or with its axes swapped, fails; the optimum's marks
+    are red."""
+    from types import SimpleNamespace
+
+    from fitter.uncertainty.plots import GAP, corner_figure, panel_ranges
+
+    rng = np.random.default_rng(0)
+    a = rng.uniform(-1, 1, 20000)
+    samples = np.column_stack([a, a ** 2 + 0.03 * rng.standard_normal(a.size)])
+    post = SimpleNamespace(samples=samples, names=["a", "b"], optimum=np.array([0.0, 0.0]))
+    fig, ax = corner_figure(post)
+    fig.canvas.draw()
+    image = np.asarray(fig.canvas.buffer_rgba())[..., :3].astype(float)
+    lo, hi = panel_ranges(samples, post.optimum)
+
+    def ink(va, vb):  # darkness (0 white, 1 black) at (a, b) in the panel of row 1, column 0 (k = 2)
+        x = GAP / 2 + (1 - GAP) * (va - lo[0]) / (hi[0] - lo[0])
+        y = GAP / 2 + (1 - GAP) * (vb - lo[1]) / (hi[1] - lo[1])
+        px, py = ax.transData.transform((x, y))
+        r, c = int(round(image.shape[0] - py)), int(round(px))
+        return 1 - image[r - 1:r + 2, c - 1:c + 2].mean() / 255
+
+    on = [ink(-0.9, 0.81), ink(0.9, 0.81), ink(0.0, 0.02)]
+    off = [ink(-0.9, 0.0), ink(0.9, 0.0), ink(0.0, 0.81)]
+    assert min(on) > 0.1 and max(off) < 0.02, (on, off)
+    assert ((image[..., 0] - image[..., 2]) > 100).any()  # the optimum's red marks
