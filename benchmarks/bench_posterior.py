@@ -1,6 +1,11 @@
 """Posterior speed: the 13-parameter ``lambert+blinn-phong*fresnel`` posterior (plus the noise
 scale) of a full MERL-layout table with emcee; effective samples (walkers x steps / tau) per second.
 
+Baselines, in the same process: emcee's own ``EnsembleSampler`` driving the same moves over the
+same log-probability (fitter drives emcee's moves itself: the chains are equal, step for step),
+and the ``corner`` package's corner plot of the same samples where it is installed (fitter draws
+its own on one canvas).  Each prints the ratio baseline / fitter.
+
 Run: ``python benchmarks/bench_posterior.py [--steps N] [--walkers N] [--reduce N]``."""
 from __future__ import annotations
 
@@ -34,6 +39,61 @@ def main():
           f"optimum shift {d['optimum_shift_in_stderr']:.2f} (reduced-sample standard errors)")
     for w in d["warnings"]:
         print("warning:", w)
+    baselines(m, r, a, post)
+
+
+def baselines(m, r, a, post):
+    import tempfile
+    from pathlib import Path
+
+    import emcee
+    import numpy as np
+
+    from fitter.runtime.x64 import x64
+    from fitter.uncertainty.plots import corner_plot
+    from fitter.uncertainty.posterior import _Reduced, _run_chain
+
+    steps = min(a.steps, 1000)
+
+    @x64
+    def chains():
+        red = _Reduced.of(m, r, 0, a.reduce)
+        _, log_prob, p0 = red.walkers_start(a.walkers, 0)
+        t = time.perf_counter()
+        mine, _, _ = _run_chain(emcee, log_prob, p0, steps, 0, steps, 0, None, "", False)
+        t_mine = time.perf_counter() - t
+        s = emcee.EnsembleSampler(*p0.shape, log_prob, vectorize=True)
+        s.random_state = np.random.RandomState(0).get_state()
+        t = time.perf_counter()
+        s.run_mcmc(p0, steps, progress=False)
+        t_emcee = time.perf_counter() - t
+        same = np.array_equal(mine, s.get_chain())
+        print(f"{steps} stretch steps: fitter's driver {t_mine:.2f} s, emcee's EnsembleSampler {t_emcee:.2f} s "
+              f"(ratio {t_emcee / t_mine:.2f}); the same chain: {same}")
+
+    chains()
+    with tempfile.TemporaryDirectory() as d:
+        t = time.perf_counter()
+        corner_plot(post, Path(d) / "c.png")
+        t_mine = time.perf_counter() - t
+        try:
+            import corner
+        except ImportError:
+            print(f"corner plot {t_mine:.2f} s (the corner package is not installed: no baseline)")
+            return
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        k = min(post.samples.shape[1], 14)
+        fig = Figure(figsize=(2.0 * k, 2.0 * k))
+        FigureCanvasAgg(fig)
+        t = time.perf_counter()
+        corner.corner(post.samples[:, :k], labels=post.names[:k], truths=post.optimum[:k],
+                      quantiles=[0.16, 0.5, 0.84], show_titles=True, fig=fig)
+        fig.savefig(Path(d) / "corner.png", dpi=80)
+        t_corner = time.perf_counter() - t
+        print(f"corner plot of {k} parameters: fitter {t_mine:.2f} s, corner.corner {t_corner:.2f} s "
+              f"(ratio {t_corner / t_mine:.2f})")
 
 
 if __name__ == "__main__":
