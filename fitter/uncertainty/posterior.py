@@ -321,7 +321,7 @@ def _run_chain(emcee, log_prob, p0, steps: int, adapt: int, block: int, seed: in
     from rich.progress import Progress
 
     model = _Ensemble(log_prob, rng)
-    state = model.start(start)
+    state = model.start(start) if done < steps else None
     moves, adapted = ([emcee.moves.StretchMove()], [1.0]), False
     with Progress(disable=not progress, transient=True) as bar:
         task = bar.add_task("sampling posterior", total=steps, completed=min(done, steps))
@@ -340,16 +340,16 @@ def _run_chain(emcee, log_prob, p0, steps: int, adapt: int, block: int, seed: in
 
 
 class _Ensemble:
-    """What emcee's moves call: the vectorised log-probability and the random state (emcee's
-    ``Model`` fields), and the loop of :meth:`steps`."""
+    """The two fields of emcee's ``Model`` that its stretch and Metropolis moves read
+    (``compute_log_prob_fn`` and ``random``), and the loop of :meth:`steps`."""
 
     def __init__(self, log_prob, rng: np.random.RandomState):
-        self.log_prob_fn, self.random, self.map_fn = log_prob, rng, map
+        self.log_prob, self.random = log_prob, rng
 
     def compute_log_prob_fn(self, coords):
         if not np.isfinite(coords).all():
             raise FitterError("uncertainty mcmc: a walker left the finite parameter space")
-        lp = np.array(self.log_prob_fn(coords), float)  # a copy: the moves write into it
+        lp = np.array(self.log_prob(coords), float)  # a copy: the moves write into it
         if np.isnan(lp).any():
             raise FitterError("uncertainty mcmc: the log-probability is NaN at a walker")
         return lp, None
