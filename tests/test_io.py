@@ -312,6 +312,21 @@ def test_not_an_exr(tmp_path):
         fitter.load(p)
 
 
+def test_a_truncated_exr_is_one_line_and_the_library_prints_nothing(tmp_path, capfd):
+    """A real EXR cut short: OpenEXR's C library writes its own lines to file descriptor 2 before
+    the binding raises (17 for this file); the CLI's stderr holds the one error line only, and
+    stderr works again afterwards."""
+    import os
+
+    src = ROOT / "data" / "blue-paint-slice.exr"
+    p = tmp_path / "cut.exr"
+    p.write_bytes(src.read_bytes()[:3000])
+    code, _, err = run_main(["info", p], capfd)
+    assert code == 2 and err.count("\n") == 1 and "not a readable OpenEXR file" in err, err
+    os.write(2, b"still written\n")
+    assert capfd.readouterr().err == "still written\n"
+
+
 # -- dispatch and CLI ------------------------------------------------------------------------
 def test_unknown_suffix_lists_formats(tmp_path):
     p = write(tmp_path, "hello", "x.qqq")

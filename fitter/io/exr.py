@@ -27,6 +27,7 @@ read as BRDF values in 1/sr; A is ignored; negative pixels are masked.
 """
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from types import MappingProxyType
 
@@ -80,14 +81,40 @@ def slice_directions(param, shape, x_range, y_range, phi_d=np.pi / 2, theta_h_ma
     return wi.reshape(-1, 3), wo.reshape(-1, 3), valid.reshape(-1), (x, y)
 
 
+@contextlib.contextmanager
+def _library_stderr_dropped():
+    """The process's stderr (file descriptor 2) sent to a scratch file while inside.  OpenEXR's C
+    library prints its own lines there before the binding raises (17 for one truncated file);
+    the one line the user reads is the error raised after them.  A process without a usable
+    descriptor 2 is left as it is."""
+    import os
+    import sys
+    import tempfile
+
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):
+        yield
+        return
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+
+
 def read_exr(path: Path, parameterisation=None, x_range=None, y_range=None, phi_d=None,
              theta_h_mapping=None, quantity=None) -> Measurement:
     import OpenEXR
 
     try:
-        f = OpenEXR.File(str(path), separate_channels=True)
-        header = f.header()
-        channels = {k: np.asarray(v.pixels, np.float64) for k, v in f.channels().items()}
+        with _library_stderr_dropped():
+            f = OpenEXR.File(str(path), separate_channels=True)
+            header = f.header()
+            channels = {k: np.asarray(v.pixels, np.float64) for k, v in f.channels().items()}
     except Exception as e:  # the binding raises bare RuntimeError/OSError on corrupt files
         raise InputError(path, f"not a readable OpenEXR file ({e})") from None
 
