@@ -124,11 +124,13 @@ def _with_options(quick, fn):
 
 @pytest.mark.slow(seconds=27)
 def test_quick_compile_options_change_no_result():
-    """The fit path's programs compiled with the quick options (:data:`fitter.runtime.programs.QUICK_OPTIONS`)
-    and with XLA's defaults compute the same thing: the options choose how XLA emits code.  On the
+    """The fit path's programs compiled with the CPU's and the quick options
+    (:data:`fitter.runtime.programs.CPU_OPTIONS`, :data:`~fitter.runtime.programs.QUICK_OPTIONS`) and
+    with XLA's defaults compute the same thing: the options choose how XLA emits code.  On the
     fit's own problems, for two models: a pass's normal equations and the standard errors' terms
     agree to rounding (a few units in the last place: the emitters may order a sum differently), and
-    the coarse multi-start solve ends at the same optimum within its tolerance."""
+    the coarse multi-start solve ends at the same optimum within its tolerance (relative, for an
+    unbounded coordinate thousands of units out: a parameter pressed against its bound)."""
     o = solvers.SolverOptions(max_iter=60, ftol=1e-10, xtol=1e-10, gtol=1e-10)
 
     def coarse(p, xs):
@@ -153,7 +155,7 @@ def test_quick_compile_options_change_no_result():
         (u_d, c_d, *_, res_d), (u_q, c_q, *_, res_q) = got["coarse"]
         assert all(solvers.converged(r) for r in (*res_d, *res_q))
         np.testing.assert_allclose(c_q, c_d, rtol=1e-9)
-        np.testing.assert_allclose(u_q, u_d, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(u_q, u_d, rtol=1e-9, atol=1e-6)
     if jax.default_backend() == "cpu":
         assert programs.compile_options(("coarse",)) != programs.compile_options(("lm",))  # the test compared something
 
@@ -385,6 +387,7 @@ def test_an_executable_from_jax_cache_is_used_but_not_stored(store, monkeypatch)
     want = np.exp(x) * 3.0 - x / 7.0
     monkeypatch.setattr(programs, "STORE_OPTIONS", {})  # the store's compile under the ordinary key
     monkeypatch.setattr(programs, "QUICK_OPTIONS", {})
+    monkeypatch.setattr(programs, "CPU_OPTIONS", {})
     writing = programs._compile_fresh
     monkeypatch.setattr(programs, "_compile_fresh", lambda lowered, options: (lowered.compile(), True))  # writes JAX's cache
     np.testing.assert_allclose(np.asarray(shifted(x)), want, rtol=1e-15)

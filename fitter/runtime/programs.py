@@ -293,16 +293,22 @@ STORE_OPTIONS = {"xla_cpu_enable_fast_math": False}  # XLA's default, set explic
 # setting (it is in the key), so every process still runs the same machine code for it.
 QUICK_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 HOT_SITES = frozenset({"lm", "jaxopt-lm", "jaxopt-lbfgsb"})
+# XLA:CPU's YNNPACK fusions (on by default in jaxlib 0.10) take a reduction over a vmapped axis, and
+# the elementwise model code fused into it, out of XLA's vectorised loops: the posterior's
+# log-probability of 12 walkers on 1,200 samples ran 2.4x slower with them, a vmapped cost 26x.
+# The unbatched fit passes run the same either way.  Off for every fitter program on the CPU.
+CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 
 def compile_options(site: Any) -> dict:
     """The XLA options a program of ``site`` (its key's first element names the solver or pass)
-    compiles with: :data:`QUICK_OPTIONS` on the CPU except at :data:`HOT_SITES`."""
+    compiles with: on the CPU :data:`CPU_OPTIONS`, and :data:`QUICK_OPTIONS` except at :data:`HOT_SITES`."""
     import jax
 
     name = site[0] if isinstance(site, tuple) and site else site
-    quick = jax.default_backend() == "cpu" and name not in HOT_SITES
-    return {**STORE_OPTIONS, **(QUICK_OPTIONS if quick else {})}
+    cpu = jax.default_backend() == "cpu"
+    quick = cpu and name not in HOT_SITES
+    return {**STORE_OPTIONS, **(CPU_OPTIONS if cpu else {}), **(QUICK_OPTIONS if quick else {})}
 
 
 def _compile_fresh(lowered, options: dict):
