@@ -422,7 +422,11 @@ def test_each_coarse_start_is_solved_as_if_alone(monkeypatch):
     coarse = [c for c in calls if c[0][0] == "coarse"]
     assert coarse, "the fit ran no coarse solve"
     (_, o), (prob, us), (u, cost, _, it, res) = coarse[0]
-    alone = jax.jit(lambda p, x: run_lm(p.normal_equations, x, o))
+    from fitter.runtime import programs
+
+    # compiled as the coarse program is (its XLA options), so that rounding cannot differ
+    alone = jax.jit(lambda p, x: run_lm(p.normal_equations, x, o)).lower(prob, jnp.asarray(us[0])).compile(
+        programs.compile_options(("coarse",)))
     for i in range(us.shape[0]):
         u_i, c_i, _, it_i, res_i = alone(prob, jnp.asarray(us[i]))
         assert int(it_i) == int(np.asarray(it)[i]) and int(res_i) == int(np.asarray(res)[i]), i
