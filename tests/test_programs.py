@@ -483,3 +483,29 @@ def test_a_traced_librarys_version_change_misses_the_store(monkeypatch):
         assert programs.key(site, solvers._cost, (prob, u)) != before_key, name
     monkeypatch.undo()
     assert programs.key(site, solvers._cost, (prob, u)) == before_key
+
+
+def test_the_store_keeps_the_most_recently_used_entries_within_its_limits(tmp_path, monkeypatch):
+    """Past either limit (entries, bytes) the least recently used entries go, whatever order they
+    were written in: a loaded entry counts as used (its time is touched), and one written last
+    stays.  Under the limits nothing goes (a suite's several hundred programs all stay)."""
+    import time
+
+    where = tmp_path / "traced"
+    blob = b"x" * 1000
+    names = [f"{i:064x}" for i in range(6)]
+    for i, name in enumerate(names):
+        assert programs.store(where, name, blob) is not None
+        os.utime(where / (name + programs.SUFFIX), (time.time() - 100 + i, time.time() - 100 + i))
+    assert len(list(where.glob("*" + programs.SUFFIX))) == 6  # within the limits: all kept
+    assert programs.load(where, names[0]) is None  # not an executable: a miss, and removed
+    monkeypatch.setattr(programs, "MAX_ENTRIES", 3)
+    os.utime(where / (names[1] + programs.SUFFIX))  # used just now
+    programs.store(where, "f" * 64, blob)
+    kept = sorted(p.stem for p in where.glob("*" + programs.SUFFIX))
+    assert kept == sorted([names[1], names[5], "f" * 64]), kept
+    monkeypatch.setattr(programs, "MAX_ENTRIES", 100)
+    monkeypatch.setattr(programs, "MAX_BYTES", 2 * (len(programs.MAGIC) + 32 + len(blob)))
+    programs.store(where, "e" * 64, blob)
+    kept = sorted(p.stem for p in where.glob("*" + programs.SUFFIX))
+    assert kept == sorted(["e" * 64, "f" * 64]), kept

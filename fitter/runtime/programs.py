@@ -28,7 +28,7 @@ outside fitter, whose code the digest does not cover) keeps the call in memory o
 that cannot be serialised (a host callback in it: optimistix's solvers hold some) is marked so that
 later processes compile it the ordinary way at once.  Anything that goes wrong reading or writing
 an entry is ignored (the call compiles as before); entries are written atomically and the folder
-keeps the :data:`MAX_ENTRIES` most recently used.
+keeps the most recently used within :data:`MAX_ENTRIES` and :data:`MAX_BYTES`.
 
 An entry is a pickle, and unpickling runs code, so nothing is unpickled that this process cannot
 vouch for: the folder must be the user's own and private (:func:`fitter.runtime.cache.untrusted`, checked
@@ -63,7 +63,11 @@ from . import cache
 
 SUFFIX = cache.STORE_SUFFIX  # a serialised executable and its output structure
 REFUSED = ".refused"  # a marker: this program could not be serialised
-MAX_ENTRIES = 256
+# the store keeps its most recently used entries within both limits: a test suite or a batch sweep
+# over many models and sizes needs several hundred programs (about 140 KB each), and one evicted
+# while still in use is compiled again by the next process that needs it
+MAX_ENTRIES = 4096
+MAX_BYTES = 1024 ** 3
 FOLDER = cache.STORE_FOLDER  # inside fitter.runtime.cache.location()
 MAGIC = b"fitter-program/2\n"  # then the seal (32 bytes), then the payload
 
@@ -648,12 +652,22 @@ def jit(fn: Callable | None = None, *, static_argnums: int | tuple[int, ...] = (
 
 
 def _evict(where: Path) -> None:
-    """Keep the MAX_ENTRIES most recently used entries; drop temporary files a killed writer left."""
+    """Keep the most recently used entries within :data:`MAX_ENTRIES` and :data:`MAX_BYTES`; drop
+    temporary files a killed writer left."""
     import time
 
-    entries = sorted([*where.glob("*" + SUFFIX), *where.glob("*" + REFUSED)], key=lambda p: p.stat().st_mtime)
+    entries = []
+    for p in [*where.glob("*" + SUFFIX), *where.glob("*" + REFUSED)]:
+        with contextlib.suppress(OSError):  # removed meanwhile by another process's eviction
+            st = p.stat()
+            entries.append((st.st_mtime, st.st_size, p))
+    entries.sort(key=lambda e: e[0], reverse=True)  # newest first
+    total, drop = 0, []
+    for i, (_, size, p) in enumerate(entries):
+        total += size
+        if i >= MAX_ENTRIES or total > MAX_BYTES:
+            drop.append(p)
     stale = [p for p in where.glob(".*.tmp") if time.time() - p.stat().st_mtime > 3600]
     stale += list(where.glob("*.stablehlo"))  # the StableHLO entries of releases before executables were stored
-    for p in entries[:max(0, len(entries) - MAX_ENTRIES)] + stale:
+    for p in drop + stale:
         p.unlink(missing_ok=True)
-
