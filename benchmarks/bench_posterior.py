@@ -3,8 +3,9 @@ scale) of a full MERL-layout table with emcee; effective samples (walkers x step
 
 Baselines, in the same process: emcee's own ``EnsembleSampler`` driving the same moves over the
 same log-probability (fitter drives emcee's moves itself: the chains are equal, step for step),
-and the ``corner`` package's corner plot of the same samples where it is installed (fitter draws
-its own on one canvas).  Each prints the ratio baseline / fitter.
+the same log-probability compiled with XLA's default options (fitter's programs on the CPU turn
+its YNNPACK fusions off), and the ``corner`` package's corner plot of the same samples where it is
+installed (fitter draws its own on one canvas).  Each prints the ratio baseline / fitter.
 
 Run: ``python benchmarks/bench_posterior.py [--steps N] [--walkers N] [--reduce N]``."""
 from __future__ import annotations
@@ -70,6 +71,7 @@ def baselines(m, r, a, post):
         same = np.array_equal(mine, s.get_chain())
         print(f"{steps} stretch steps: fitter's driver {t_mine:.2f} s, emcee's EnsembleSampler {t_emcee:.2f} s "
               f"(ratio {t_emcee / t_mine:.2f}); the same chain: {same}")
+        log_prob_options(red, p0)
 
     chains()
     with tempfile.TemporaryDirectory() as d:
@@ -95,6 +97,31 @@ def baselines(m, r, a, post):
         print(f"corner plot of {k} parameters: fitter {t_mine:.2f} s, corner.corner {t_corner:.2f} s "
               f"(ratio {t_corner / t_mine:.2f})")
 
+
+def log_prob_options(red, p0):
+    """The chain's log-probability (one half-ensemble, as the stretch move calls it) compiled with
+    fitter's options for the CPU and with XLA's defaults, which add YNNPACK fusions."""
+    import numpy as np
+
+    from fitter.runtime import programs
+    from fitter.uncertainty.posterior import _log_prob
+
+    lay = red.layout
+    X = np.asarray(p0[: len(p0) // 2], float)
+    args = (red.problem, X, np.asarray(lay.lo, float), np.asarray(lay.hi, float), np.asarray(lay.log, bool),
+            np.asarray(red.full_n / red.sub.n_samples, float), np.asarray(float(red.sub.n_samples * red.sub.n_channels)))
+    times = []
+    for options in (programs.compile_options(("jit",)), {**programs.STORE_OPTIONS, **programs.QUICK_OPTIONS}):
+        call, _, _ = programs.compile_flat(_log_prob.fn, args, options)
+        np.asarray(call(*args))
+        n, t = 0, time.perf_counter()
+        while n < 20 or time.perf_counter() - t < 2.0:
+            np.asarray(call(*args))
+            n += 1
+        times.append((time.perf_counter() - t) / n)
+    mine, default = times
+    print(f"log-probability of {len(X)} walkers on {red.sub.n_samples:,} samples: fitter's compile options "
+          f"{1e3 * mine:.2f} ms, XLA's default (YNNPACK fusions) {1e3 * default:.2f} ms (ratio {default / mine:.2f})")
 
 if __name__ == "__main__":
     main()

@@ -298,9 +298,12 @@ STORE_OPTIONS = {"xla_cpu_enable_fast_math": False}  # XLA's default, set explic
 QUICK_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 HOT_SITES = frozenset({"lm", "jaxopt-lm", "jaxopt-lbfgsb"})
 # XLA:CPU's YNNPACK fusions (on by default in jaxlib 0.10) take a reduction over a vmapped axis, and
-# the elementwise model code fused into it, out of XLA's vectorised loops: the posterior's
-# log-probability of 12 walkers on 1,200 samples ran 2.4x slower with them, a vmapped cost 26x.
-# The unbatched fit passes run the same either way.  Off for every fitter program on the CPU.
+# the elementwise model code fused into it, out of XLA's vectorised loops: a posterior's
+# log-probability on a few hundred to a few thousand samples (a goniophotometer file) runs about
+# 2x slower with them, a vmapped cost up to 26x.  On a reduced full table (4,000-16,384 samples,
+# three channels) they are 10-25% faster, which the chain's Python steps mostly hide; the fit
+# passes run the same either way.  Off for every fitter program on the CPU: the large loss is
+# avoided, the small one accepted (benchmarks/README.md has the figures).
 CPU_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 
