@@ -404,7 +404,7 @@ def test_each_coarse_start_is_solved_as_if_alone(monkeypatch):
     import jax.numpy as jnp
 
     from fitter.fit import engine
-    from fitter.fit.solvers import run_lm
+    from fitter.fit.solvers import _lm_solve
 
     calls = []
     orig = engine.compiled_call
@@ -419,16 +419,18 @@ def test_each_coarse_start_is_solved_as_if_alone(monkeypatch):
     m = scattered_measurement(spec, {"kd": [0.3, 0.2, 0.1], "ks": [0.8, 0.7, 0.5], "alpha": 0.2,
                                      "eta": [0.2, 0.4, 1.4], "k": [3.5, 2.6, 1.9]}, n=3000, noise=0.03, seed=11)
     fit(m, spec, noise="none")
-    coarse = [c for c in calls if c[0][0] == "coarse"]
+    coarse = [c for c in calls if c[0] == ("starts",)]
     assert coarse, "the fit ran no coarse solve"
-    (_, o), (prob, us), (u, cost, _, it, res) = coarse[0]
+    (prob, us, active, keep, settings), (u, cost, _, it, res) = coarse[0][1:]
+    assert np.all(active) and np.all(keep == 1)
     from fitter.runtime import programs
 
-    # compiled as the coarse program is (its XLA options), so that rounding cannot differ
-    alone = jax.jit(lambda p, x: run_lm(p.normal_equations, x, o)).lower(prob, jnp.asarray(us[0])).compile(
-        programs.compile_options(("coarse",)))
+    # the single-start LM program, compiled as the multi-start one is (its XLA options), so that
+    # rounding cannot differ
+    alone = jax.jit(_lm_solve).lower(prob, jnp.asarray(us[0]), keep, settings).compile(
+        programs.compile_options(("starts",)))
     for i in range(us.shape[0]):
-        u_i, c_i, _, it_i, res_i = alone(prob, jnp.asarray(us[i]))
+        u_i, c_i, _, it_i, res_i = alone(prob, jnp.asarray(us[i]), keep, settings)
         assert int(it_i) == int(np.asarray(it)[i]) and int(res_i) == int(np.asarray(res)[i]), i
         np.testing.assert_allclose(np.asarray(u)[i], np.asarray(u_i), rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(np.asarray(cost)[i], float(c_i), rtol=1e-12)

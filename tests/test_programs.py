@@ -50,8 +50,10 @@ def test_a_stored_program_is_loaded_not_traced_and_gives_the_same_numbers(store,
     assert first.noise["form"] == "auto"
     names = sorted(p.name for p in store.glob("*" + programs.SUFFIX))
     assert len(names) - len(before) == len(made) >= 9  # each compiled program is stored
-    # the coarse multi-start solve, the full solve and the standard errors' pass among them
-    assert {"_coarse_solve", "_lm_solve", "_sandwich_terms"} <= {programs.program(f)[0].__qualname__ for f in made}
+    # the multi-start solve (the coarse starts and, on one chunk of data, every later solve: no
+    # second LM program) and the standard errors' pass among them
+    made_names = {programs.program(f)[0].__qualname__ for f in made}
+    assert {"_lm_starts", "_sandwich_terms"} <= made_names and "_lm_solve" not in made_names
 
     def no_tracing(fn, args, options):
         raise AssertionError(f"{programs.program(fn)[0].__qualname__} was traced although it is stored")
@@ -96,7 +98,7 @@ def test_the_key_changes_with_everything_the_trace_depends_on():
     # anything that changes the traced program changes the key
     changed = {
         "solver options": programs.key(("lm", solvers.SolverOptions(max_iter=7)), fn, (prob, u)),
-        "call site": programs.key(("coarse", solvers.SolverOptions()), fn, (prob, u)),
+        "call site": programs.key(("starts",), fn, (prob, u)),
         "function": programs.key(site, solvers._sandwich_terms, (prob, u)),
         "model": programs.key(site, fn, _problem("lambert+beckmann*fresnel")),
         "loss": programs.key(site, fn, _problem(loss="log")),
@@ -107,7 +109,7 @@ def test_the_key_changes_with_everything_the_trace_depends_on():
         "sample bucket": programs.key(site, fn, _problem(n=40000)),
         "parameter vector": programs.key(site, fn, (prob, jnp.concatenate([u, u]))),
         "compile options": _with_options({"xla_cpu_use_fusion_emitters": True},
-                                         lambda: programs.key(("coarse", solvers.SolverOptions()), fn, (prob, u))),
+                                         lambda: programs.key(("starts",), fn, (prob, u))),
     }
     assert None not in changed.values()
     assert len(set(changed.values()) | {base}) == len(changed) + 1, changed
@@ -148,7 +150,7 @@ def test_quick_compile_options_change_no_result():
             lowered = jax.jit(lambda *xs, fn=fn, tree=tree: jax.tree_util.tree_leaves(
                 fn(*jax.tree_util.tree_unflatten(tree, xs)))).lower(*leaves)
             got[name] = [[np.asarray(x) for x in lowered.compile(opts)(*leaves)]
-                         for opts in (programs.STORE_OPTIONS, programs.compile_options(("coarse",)))]
+                         for opts in (programs.STORE_OPTIONS, programs.compile_options(("starts",)))]
         for name in ("normal equations", "sandwich"):
             for a, b in zip(*got[name], strict=True):
                 np.testing.assert_allclose(b, a, rtol=0, atol=1e-14 * float(np.max(np.abs(a))), err_msg=f"{spec} {name}")
@@ -157,7 +159,7 @@ def test_quick_compile_options_change_no_result():
         np.testing.assert_allclose(c_q, c_d, rtol=1e-9)
         np.testing.assert_allclose(u_q, u_d, rtol=1e-9, atol=1e-6)
     if jax.default_backend() == "cpu":
-        assert programs.compile_options(("coarse",)) != programs.compile_options(("lm",))  # the test compared something
+        assert programs.compile_options(("starts",)) != programs.compile_options(("lm",))  # the test compared something
 
 
 def test_an_option_the_jaxlib_does_not_know_falls_back_to_its_defaults(store, monkeypatch):

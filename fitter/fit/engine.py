@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
-import functools
 import math
 import sys
 import threading
@@ -34,6 +33,7 @@ from .profile import Limits, needs_profile, profile
 from .result import FitResult, ParameterResult
 from .solvers import (
     SOLVERS,
+    STARTS,
     SolverOptions,
     channel_costs_jit,
     compile_ahead,
@@ -41,8 +41,9 @@ from .solvers import (
     cost_jit,
     lm_output,
     lm_solve,
-    run_lm,
     sandwich_jit,
+    starts_args,
+    starts_program,
 )
 
 
@@ -525,11 +526,14 @@ def _compile_ahead(data, model, loss, layout, robust, f_scale, feats, options, u
     (the noise model changes the weights' values, not their shapes): XLA compiles without the
     interpreter lock, so a cold fit compiles them beside the coarse solve instead of after it; a
     warm one loads them."""
-    from .solvers import _sandwich_terms, compile_ahead, lm_args, lm_program
+    from .solvers import STARTS, _sandwich_terms, compile_ahead, lm_args, lm_program, one_chunk
 
     prob = build_problem(data, model, loss, layout, robust, f_scale, feats=feats, shapes_only=True)
     u = np.asarray(u0, float)
-    solves = [(*lm_program(), lm_args(prob, u, options))] if solve else []
+    solves = []
+    if solve:  # the program lm_solve will run
+        solves = [(*starts_program(), starts_args(prob, np.zeros((STARTS, u.size)), options)) if one_chunk(prob)
+                  else (*lm_program(), lm_args(prob, u, options))]
     compile_ahead([*solves, (("sandwich",), _sandwich_terms, (prob, u))])
 
 
@@ -747,7 +751,7 @@ def start_point(layout, guess) -> np.ndarray:
 
 U_START = 6.0
 CONTINUATIONS = 2  # further solves of a full solve that stopped at max_iter
-COARSE_STARTS = 4
+COARSE_STARTS = STARTS  # one multi-start program serves the coarse solve and the single solves
 COARSE_SAMPLES = 16384  # one whole chunk (fitter.runtime.shapes): a subsample of 20,000 would pad to 32,768
 
 
@@ -797,17 +801,6 @@ def coarse_options(options: SolverOptions, n_samples: int) -> SolverOptions:
                                                gtol=1e-8, lam0=0.1)
 
 
-def _coarse_solve(o: SolverOptions, prob, us):
-    # the starts one after another: each stops when it converges, where vmapped starts would all
-    # run as many passes as the slowest
-    return jax.lax.map(lambda u: run_lm(prob.normal_equations, u, o), us)
-
-
-def coarse_program(o: SolverOptions):
-    """``(key, fn)`` of the coarse multi-start solve with the options ``o``."""
-    return ("coarse", o), functools.partial(_coarse_solve, o)
-
-
 def _perturbations(seed: int, n: int, size: int) -> np.ndarray:
     """The coarse solve's ``n`` seeded perturbations (standard deviation 0.5 in unbounded coordinates)."""
     return np.random.default_rng(seed + 1).normal(0.0, 0.5, (n, size))
@@ -816,12 +809,12 @@ def _perturbations(seed: int, n: int, size: int) -> np.ndarray:
 def release_screen(d, model, loss, layout, seed, robust, f_scale, options, n_starts):
     """``worth(u, u1)`` for :func:`solve_releasing_bounds` on the full data ``d`` (weighted as the
     solve is): whether a restart from ``u1`` (pinned parameters released) reaches a lower cost than
-    continuing from ``u`` on the coarse subsample, in one call of the coarse program (starts: ``u``,
+    continuing from ``u`` on the coarse subsample, in one call of the multi-start program (starts: ``u``,
     ``u1`` and perturbations of ``u1``).  A full-data restart costs 10-50 times more, and a bound
     that is a real optimum (a second lobe switched off, a Fresnel pinned by a misfit) sent every
     fit of such a model through one or two restarts that changed nothing, each a whole solve of the
     full data.  The subsample problem is made at the first screen, not before."""
-    program = coarse_program(coarse_options(options, d.valid().n_samples))
+    o = coarse_options(options, d.valid().n_samples)
     made: dict = {}
 
     def worth(u, u1) -> bool:
@@ -829,7 +822,7 @@ def release_screen(d, model, loss, layout, seed, robust, f_scale, options, n_sta
             made["sub"] = coarse_problem(d, model, loss, layout, seed, robust, f_scale)
         us = np.concatenate([u[None], u1[None], np.clip(u1[None] + _perturbations(seed, n_starts - 2, u.size),
                                                          -U_START, U_START)])
-        (_, c, *_), _, _ = compiled_call(*program, made["sub"], us)
+        (_, c, *_), _, _ = compiled_call(*starts_program(), *starts_args(made["sub"], us, o))
         c = np.where(np.isfinite(np.asarray(c)), np.asarray(c), np.inf)
         # worth it where releasing the pinned elements lowers the chi-square significantly on the
         # residuals' own scale (s^2 = 2 c / dof): a likelihood-ratio test at 95% with one degree of
@@ -866,10 +859,10 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
     def around(u):  # u and small perturbations of it (a restart from released bounds is one too)
         return np.concatenate([u[None], np.clip(u[None] + perturb, -U_START, U_START)])
 
-    program = coarse_program(coarse_options(options, v.valid().n_samples))
+    o = coarse_options(options, v.valid().n_samples)
 
     def run(us):
-        (u, c, A, it, res), tc, tr = compiled_call(*program, sub, np.asarray(us, float))
+        (u, c, A, it, res), tc, tr = compiled_call(*starts_program(), *starts_args(sub, us, o))
         c = np.where(np.isfinite(np.asarray(c)), np.asarray(c), np.inf)
         i = int(np.argmin(c))
         out = lm_output(np.asarray(u)[i], c[i], np.asarray(A)[i], np.asarray(it)[i], outcome_at(res, i), tr, tc)
@@ -984,8 +977,8 @@ class _Run:
                 sub = coarse_problem(data, model, loss,
                                      make_layout(model, model.check_values(fixed), set(fixed), v.channels),
                                      seed, robust, f_scale)
-                compile_ahead([(*coarse_program(coarse_options(options, v.n_samples)),
-                                (sub, np.zeros((coarse_starts, sub.layout.size))))])
+                compile_ahead([(*starts_program(), starts_args(sub, np.zeros((coarse_starts, sub.layout.size)),
+                                                               coarse_options(options, v.n_samples)))])
             v, model, loss, layout, guess = prepare(v, model, loss, fix, init, untie, seed)
         # where the coarse solve has one: more samples than it, and room for u, u1 and a perturbation
         screened = coarse_starts >= 3 and v.n_samples > COARSE_SAMPLES

@@ -205,7 +205,7 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
     P = u0.shape[0]
     dtype = u0.dtype
     s0 = LMState(u0, jnp.asarray(jnp.inf, dtype), jnp.eye(P, dtype=dtype), jnp.zeros(P, dtype),
-                 jnp.asarray(lam0, dtype), jnp.asarray(2.0, dtype), jnp.asarray(0), jnp.asarray(RESULTS.running, jnp.int32),
+                 jnp.asarray(lam0, dtype), jnp.asarray(2.0, dtype), jnp.asarray(0, jnp.int32), jnp.asarray(RESULTS.running, jnp.int32),
                  jnp.asarray(jnp.inf, dtype), jnp.asarray(False), jnp.asarray(True))
     s = jax.lax.while_loop(cond, body, s0)
     return s.u, s.cost, s.A, s.it, s.result

@@ -31,6 +31,7 @@ import numpy as np
 
 from ..runtime import programs
 from ..runtime.registry import Registry
+from ..runtime.shapes import CHUNK
 from ..runtime.timing import add_compile
 from .lm import RESULTS, converged, holding, levenberg_marquardt
 from .transforms import sigmoid_host
@@ -136,9 +137,57 @@ def lm_args(problem, u0, o: SolverOptions, keep=None) -> tuple:
             np.asarray(lm_options(o), float))
 
 
+STARTS = 4  # rows of the multi-start program: the coarse solve's starts (``fit(coarse_starts=...)``)
+
+
+def _lm_starts(prob, us, active, keep, settings):
+    # the starts one after another (lax.map): each stops when it converges, where vmapped starts
+    # would all run as many passes as the slowest; an inactive row makes no pass at all
+    normal_equations = holding(prob.normal_equations, keep)
+    max_iter, ftol, xtol, gtol, lam0 = (settings[i] for i in range(5))
+
+    def solve(u):
+        return levenberg_marquardt(normal_equations, u, max_iter, ftol, xtol, gtol, lam0)
+
+    def skip(u):
+        return (u, jnp.asarray(jnp.inf, u.dtype), jnp.zeros((u.size, u.size), u.dtype), jnp.zeros((), jnp.int32),
+                jnp.asarray(RESULTS.nonfinite, jnp.int32))
+
+    return jax.lax.map(lambda x: jax.lax.cond(x[1], solve, skip, x[0]), (us, active))
+
+
+def starts_program():
+    """``(key, fn)`` of fitter's LM from several starts in one call (:func:`starts_args`): the
+    coarse solve's, and every single solve of a problem of at most one chunk
+    (:func:`lm_solve`), so that a fit of a goniophotometer file or a coarse subsample compiles
+    one LM program, not two.  Its options are arrays, as :func:`lm_program`'s are."""
+    return ("starts",), _lm_starts
+
+
+def starts_args(problem, us, o: SolverOptions, keep=None, active=None) -> tuple:
+    """The multi-start program's arguments: every row of ``us`` solved unless ``active`` says
+    otherwise, the elements where ``keep`` is 0 held (as :func:`lm_args`)."""
+    us = np.asarray(us, float)
+    return (problem, us, np.ones(us.shape[0], bool) if active is None else np.asarray(active, bool),
+            np.ones(us.shape[1]) if keep is None else np.asarray(keep, float), np.asarray(lm_options(o), float))
+
+
+def one_chunk(problem) -> bool:
+    """Whether ``problem`` is padded to at most one chunk (:data:`fitter.runtime.shapes.CHUNK`):
+    its single solves then run in :func:`starts_program`."""
+    return problem.td.shape[1] <= CHUNK
+
+
 def lm_solve(problem, u0, o: SolverOptions, keep=None) -> SolverOutput:
-    """fitter's LM from ``u0``, the elements where ``keep`` is 0 held there (:func:`lm_args`)."""
-    (u, cost, A, it, result), tc, tr = compiled_call(*lm_program(), *lm_args(problem, u0, o, keep))
+    """fitter's LM from ``u0``, the elements where ``keep`` is 0 held there (:func:`lm_args`); on
+    a problem of one chunk in the multi-start program, as its first row with the others skipped."""
+    if one_chunk(problem):
+        us = np.zeros((STARTS, np.size(u0)))
+        us[0] = u0
+        out, tc, tr = compiled_call(*starts_program(), *starts_args(problem, us, o, keep, np.arange(STARTS) == 0))
+        u, cost, A, it, result = (np.asarray(x)[0] for x in out)
+    else:
+        (u, cost, A, it, result), tc, tr = compiled_call(*lm_program(), *lm_args(problem, u0, o, keep))
     return lm_output(u, cost, A, it, result, tr, tc)
 
 

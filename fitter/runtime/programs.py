@@ -13,7 +13,7 @@ numbers, bit for bit (tested).
 
 The key must change whenever the compiled program could: it holds
 
-* the call site's own key (e.g. ``("coarse", SolverOptions(...))``) and the function's qualified name;
+* the call site's own key (e.g. ``("starts",)`` or ``("optx", "lm", SolverOptions(...))``) and the function's qualified name;
 * each argument's static description (``trace_key()``: the model's spec and parameters, the loss,
   the layout's bounds and fixed values, the chunk size), the pytree paths, shapes and dtypes of
   its arrays;
