@@ -437,6 +437,36 @@ def test_each_coarse_start_is_solved_as_if_alone(monkeypatch):
     assert len(set(np.asarray(it).tolist())) > 1, "the starts took equal passes: nothing was compared"
 
 
+def test_bounds_that_a_restart_sends_back_are_not_released_again():
+    """A restart from released bounds whose solve ends with the same elements at the same bounds
+    (a rounding-level gain in the cost) ends the tries: the bounds are the optimum's.  A restart
+    that ends elsewhere, or with fewer elements pinned, goes on to the next try."""
+    from types import SimpleNamespace
+
+    from fitter.fit.engine import solve_releasing_bounds
+    from fitter.fit.transforms import U_EDGE
+
+    pinned = np.array([0.5, -2 * U_EDGE, 2 * U_EDGE])
+
+    def solves(ends):
+        starts = []
+
+        def run(u):
+            starts.append(np.array(u))
+            return SimpleNamespace(u=ends[len(starts) - 1], c=10.0 - 1e-6 * len(starts))
+        return run, starts
+
+    run, starts = solves([pinned, pinned + [0.1, 0, 0], pinned])
+    out = solve_releasing_bounds(run, lambda o: o.c, np.zeros(3))
+    assert len(starts) == 2 and out.c == 10.0 - 2e-6  # the first solve and one restart, the cheaper kept
+    assert np.all(np.abs(starts[1][1:]) < U_EDGE)  # the restart began with both released
+    # one of the two bounds let go on the restart: the other is released in a second try
+    freed = np.array([0.5, 1.0, 2 * U_EDGE])
+    run, starts = solves([pinned, freed, freed + [0, 0.2, 0]])
+    solve_releasing_bounds(run, lambda o: o.c, np.zeros(3))
+    assert len(starts) == 3
+
+
 @pytest.mark.slow(seconds=16)
 def test_a_restart_from_a_real_bound_is_screened_out_on_the_subsample(monkeypatch):
     """Where a parameter sits at a bound that is the optimum (no diffuse in the data: kd at 0), the

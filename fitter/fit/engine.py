@@ -773,11 +773,18 @@ def solve_releasing_bounds(run, cost, u0, tries=2, first=None, worth=None):
     logistic map is flat at its ends, so a solver that has pushed a parameter onto a bound cannot
     pull it back by itself: this tests whether the bound is a real optimum or a trap on the way
     (a diffuse albedo sent to 0 while eta, k and ks compensate is the usual one).  ``worth(u,
-    u1)``, when given, screens each restart first (:func:`release_screen`): False skips it."""
+    u1)``, when given, screens each restart first (:func:`release_screen`): False skips it.
+    A restart that ends with the same elements at the same bounds ends the tries (kept if it is
+    cheaper): released, they went back, so those bounds are the optimum's, and releasing them again
+    would only repeat the solve (a two-lobe blend's metal lobes ran a third coarse solve for a
+    gain of 1e-9 of the cost)."""
+    def u_of(o):
+        return np.asarray(o.u if hasattr(o, "u") else o[0].u, float)
+
     out = run(u0) if first is None else first
     best = cost(out)
     for _ in range(tries):
-        u = np.asarray(out.u if hasattr(out, "u") else out[0].u, float)
+        u = u_of(out)
         u1 = _release_bounds(u)
         if u1 is None or (worth is not None and not worth(u, u1)):
             break
@@ -786,6 +793,8 @@ def solve_releasing_bounds(run, cost, u0, tries=2, first=None, worth=None):
         if not (np.isfinite(c) and c < best * (1 - 1e-9)):
             break
         out, best = trial, c
+        if np.array_equal(transforms.at_bound(u_of(trial)), transforms.at_bound(u)):
+            break
     return out
 
 
