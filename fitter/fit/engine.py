@@ -526,14 +526,11 @@ def _compile_ahead(data, model, loss, layout, robust, f_scale, feats, options, u
     (the noise model changes the weights' values, not their shapes): XLA compiles without the
     interpreter lock, so a cold fit compiles them beside the coarse solve instead of after it; a
     warm one loads them."""
-    from .solvers import STARTS, _sandwich_terms, compile_ahead, lm_args, lm_program, one_chunk
+    from .solvers import _sandwich_terms, single_solve
 
     prob = build_problem(data, model, loss, layout, robust, f_scale, feats=feats, shapes_only=True)
     u = np.asarray(u0, float)
-    solves = []
-    if solve:  # the program lm_solve will run
-        solves = [(*starts_program(), starts_args(prob, np.zeros((STARTS, u.size)), options)) if one_chunk(prob)
-                  else (*lm_program(), lm_args(prob, u, options))]
+    solves = [single_solve(prob, u, options)] if solve else []  # the program lm_solve will run
     compile_ahead([*solves, (("sandwich",), _sandwich_terms, (prob, u))])
 
 

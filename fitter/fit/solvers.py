@@ -116,9 +116,15 @@ def lm_output(u, cost, A, it, result, seconds, compile_seconds) -> SolverOutput:
                         (float(cost), np.asarray(A)))
 
 
-def _lm_solve(prob, x, keep, settings):
+def _solver(prob, keep, settings):
+    """The LM from one start on ``prob`` with ``keep`` and ``settings`` as :func:`lm_args` gives them."""
+    normal_equations = holding(prob.normal_equations, keep)
     max_iter, ftol, xtol, gtol, lam0 = (settings[i] for i in range(5))
-    return levenberg_marquardt(holding(prob.normal_equations, keep), x, max_iter, ftol, xtol, gtol, lam0)
+    return lambda u: levenberg_marquardt(normal_equations, u, max_iter, ftol, xtol, gtol, lam0)
+
+
+def _lm_solve(prob, x, keep, settings):
+    return _solver(prob, keep, settings)(x)
 
 
 def lm_program():
@@ -143,11 +149,7 @@ STARTS = 4  # rows of the multi-start program: the coarse solve's starts (``fit(
 def _lm_starts(prob, us, active, keep, settings):
     # the starts one after another (lax.map): each stops when it converges, where vmapped starts
     # would all run as many passes as the slowest; an inactive row makes no pass at all
-    normal_equations = holding(prob.normal_equations, keep)
-    max_iter, ftol, xtol, gtol, lam0 = (settings[i] for i in range(5))
-
-    def solve(u):
-        return levenberg_marquardt(normal_equations, u, max_iter, ftol, xtol, gtol, lam0)
+    solve = _solver(prob, keep, settings)
 
     def skip(u):
         return (u, jnp.asarray(jnp.inf, u.dtype), jnp.zeros((u.size, u.size), u.dtype), jnp.zeros((), jnp.int32),
@@ -178,16 +180,24 @@ def one_chunk(problem) -> bool:
     return problem.td.shape[1] <= CHUNK
 
 
-def lm_solve(problem, u0, o: SolverOptions, keep=None) -> SolverOutput:
-    """fitter's LM from ``u0``, the elements where ``keep`` is 0 held there (:func:`lm_args`); on
-    a problem of one chunk in the multi-start program, as its first row with the others skipped."""
+def single_solve(problem, u0, o: SolverOptions, keep=None) -> tuple:
+    """``(key, fn, args)`` of one LM solve of ``problem`` from ``u0`` (the elements where ``keep``
+    is 0 held there): on a problem of one chunk the multi-start program, ``u0`` its first row and
+    the others skipped; on a larger one :func:`lm_program`."""
     if one_chunk(problem):
         us = np.zeros((STARTS, np.size(u0)))
         us[0] = u0
-        out, tc, tr = compiled_call(*starts_program(), *starts_args(problem, us, o, keep, np.arange(STARTS) == 0))
-        u, cost, A, it, result = (np.asarray(x)[0] for x in out)
-    else:
-        (u, cost, A, it, result), tc, tr = compiled_call(*lm_program(), *lm_args(problem, u0, o, keep))
+        return (*starts_program(), starts_args(problem, us, o, keep, np.arange(STARTS) == 0))
+    return (*lm_program(), lm_args(problem, u0, o, keep))
+
+
+def lm_solve(problem, u0, o: SolverOptions, keep=None) -> SolverOutput:
+    """fitter's LM from ``u0``, the elements where ``keep`` is 0 held there (:func:`single_solve`)."""
+    key, fn, args = single_solve(problem, u0, o, keep)
+    out, tc, tr = compiled_call(key, fn, *args)
+    if key == starts_program()[0]:
+        out = tuple(np.asarray(x)[0] for x in out)
+    u, cost, A, it, result = out
     return lm_output(u, cost, A, it, result, tr, tc)
 
 

@@ -53,7 +53,7 @@ from ..fit import transforms
 from ..fit.engine import prepare
 from ..fit.problem import build_problem
 from ..fit.result import FitResult
-from ..fit.solvers import SolverOptions, compiled_call, cost_jit, lm_args, lm_program
+from ..fit.solvers import SolverOptions, cost_jit, lm_solve
 from ..measurement import Measurement
 from ..runtime import programs
 from ..runtime.shapes import CHUNK, fine_bucket
@@ -244,8 +244,7 @@ class _Reduced:
         # finely padded (one chunk at most): the chain evaluates this one size thousands of times
         problem = build_problem(sub, model, loss, layout, result.robust, fine=fine_bucket(sub.n_samples) <= CHUNK)
         # the reduction must not move the optimum: re-optimise the reduced problem from the optimum
-        (u_sub, *_), _, _ = compiled_call(*lm_program(), *lm_args(problem, u_opt, REOPTIMISE))
-        u_sub = np.asarray(u_sub)
+        u_sub = np.asarray(lm_solve(problem, u_opt, REOPTIMISE).u)
         theta_sub = layout.physical(u_sub)  # NumPy: no jitted transform to trace
         err = np.concatenate([np.ravel(np.asarray(result.parameters[n].stderr, float)) if
                               result.parameters[n].stderr is not None else np.full(np.size(opt[n]), np.nan)
