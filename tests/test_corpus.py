@@ -208,3 +208,27 @@ def test_a_channel_in_the_scaled_dielectrics_basin_is_tried_from_the_metals():
               "k": np.array([3.9, 0.0013, 0.001])}
     layout = make_layout(model, values, set(), ("R", "G", "B"))
     assert basins.cornered(model, layout, layout.pack(values)) == [("", 1)]
+
+
+@pytest.mark.slow(seconds=10)
+def test_a_large_tables_fit_is_its_own_weighted_optimum_under_the_noise_it_reports():
+    """40,000 pairs, more than the coarse subsample: the likelihood's rounds run on the subsample
+    and the table is solved under the weights they end at.  The result must be the table's own:
+    its noise estimate near the noise drawn, and its values the table's weighted optimum under the
+    sigma it reports (sigma at the reported reference), which a fit of the table with those sigma
+    as its columns, started at the truth, reaches too (within a tenth of an error bar: the rounds
+    stop where the weights move by less than 10%)."""
+    import dataclasses
+
+    from fitter.models.model import parse_model
+
+    m, _ = corpus.measurement(METAL, "merl-like", n=40000, seed=5)
+    r = fit(m, METAL.family)
+    a, b = np.asarray(r.noise["a"]), np.asarray(r.noise["b"])
+    assert np.all(np.abs(b / 0.03 - 1) < 0.1) and np.all(np.abs(a / 0.002 - 1) < 0.2), (a, b)
+    reference = parse_model(METAL.family)({k: np.asarray(x) for k, x in r.noise["reference"].items()}, m.wi, m.wo)
+    columns = dataclasses.replace(m, sigma=np.sqrt(a ** 2 + (b * reference) ** 2))
+    again = fit(columns, METAL.family, noise="sigma", init=METAL.values)
+    for name, p in r.parameters.items():
+        z = (np.asarray(again.parameters[name].value) - np.asarray(p.value)) / np.asarray(p.stderr)
+        assert np.all(np.abs(z) < 0.1), (name, z)

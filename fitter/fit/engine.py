@@ -1044,9 +1044,38 @@ class _Run:
             return (self.data, None, problem, out, out.iterations), u_reference
         with stage("noise model"):
             self.cap = noise_model.estimate_at(v.values, self.reference, self.form, self.seed)
-            data, est = _with_sigma(v, self.cap.sigma(self.reference)), self.cap
+        if v.n_samples > COARSE_SAMPLES:
+            return self.staged(self.cap, u_reference), u_reference
+        data = _with_sigma(v, self.cap.sigma(self.reference))
         problem, out = self.solve(data, u_reference)
-        return self.reweighted(data, est, problem, out, out.iterations), u_reference
+        return self.reweighted(data, self.cap, problem, out, out.iterations), u_reference
+
+    def on_subsample(self) -> _Run:
+        """This run on the coarse solve's subsample (the same seeded samples) with its reference
+        and cap, its bound releases solved rather than screened."""
+        v = self.v.valid()
+        idx = np.sort(np.random.default_rng(self.seed).choice(v.n_samples, COARSE_SAMPLES, replace=False))
+        part = v.subset(idx)  # as Measurement.subsample draws them
+        return dataclasses.replace(self, v=part, data=self.data.valid().subset(idx),
+                                   feats=padded_features(part, tangent=self.model.anisotropic), screened=False,
+                                   reference=None if self.reference is None else self.reference[idx])
+
+    def staged(self, est, u):
+        """A large table's likelihood rounds on the coarse subsample, then the table's solve.
+
+        From the table's reference and cap, the rounds (``(a, b)`` at their maximum, the
+        parameters for those weights) run on the subsample: the noise estimate reads 50,000
+        residuals at most (fitter.fit.noise), so 16,384 give ``(a, b)`` per channel nearly as well,
+        and each round on the table was a whole solve of it.  The table is then solved once under
+        the subsample's final weights, from its optimum (a step or two away), and the rounds go
+        on there while the table's own residuals move the estimate by more than 10%: the fixed
+        point is the table's, as before."""
+        part = self.on_subsample()
+        sub = _with_sigma(part.v, est.sigma(part.reference))
+        _, est, _, out, _ = part.reweighted(sub, est, *part.solve(sub, u), 0)
+        data = _with_sigma(self.v, est.sigma(self.reference))
+        problem, out = self.solve(data, out.u)
+        return self.reweighted(data, est, problem, out, out.iterations)
 
     def weights(self, u):
         return weight_by_noise(self.v, self.model, self.layout, u, self.form, self.seed, self.feats,
