@@ -365,3 +365,28 @@ def test_the_verdict_suggests_the_lobes_own_other_distribution():
     assert "ggx*dielectric (the other distribution)" in _suggest(parse_model("beckmann*dielectric", 3))
     phong = _suggest(parse_model("lambert+phong", 3))
     assert "lambert+ggx*fresnel (a microfacet lobe)" in phong and not any("other distribution" in s for s in phong)
+
+
+def test_grazing_advice_fits_the_model_it_is_given_to():
+    """Data 2.5x a fit at grazing angles only: the verdict names the region, and its advice is one
+    the model can take.  A model whose specular lobe has a Fresnel term is not told to add one
+    (it is told the other distribution), one without is; no advice repeats the "try:" before it."""
+    import dataclasses
+
+    from fitter.fit.adequacy import assess, measure
+    from fitter.models.model import parse_model
+
+    v = scattered_measurement("lambert", {"kd": [0.3]}, n=4000, channels=("Y",)).valid()
+    ti, to = np.arccos(v.wi[:, 2]), np.arccos(v.wo[:, 2])
+    grazing = np.maximum(ti, to) > np.radians(80)
+    assert 0.05 < grazing.mean() < 0.5
+    d = dataclasses.replace(v, values=np.where(grazing[:, None], 2.5, 1.0) * v.values)
+    advice = {}
+    for spec in ("lambert+ggx*fresnel", "lambert+phong"):
+        verdict = assess(d, v.values, parse_model(spec, 1), "none", None, {"nfree": 3990}, {}, True, False, False,
+                         measured=measure(d, v.values))
+        assert any(r.startswith("grazing:") for r in verdict["reasons"]), verdict["summary"]
+        assert "try: try" not in verdict["summary"] and verdict["suggestions"], verdict["summary"]
+        advice[spec] = " ".join(verdict["suggestions"])
+    assert "Fresnel" not in advice["lambert+ggx*fresnel"] and "lambert+beckmann*fresnel" in advice["lambert+ggx*fresnel"]
+    assert "a Fresnel term" in advice["lambert+phong"]

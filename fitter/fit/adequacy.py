@@ -290,7 +290,7 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
     mz = measure(v, rho_m) if measured is None else measured
     checks: dict = {}
     notes: list[str] = []
-    reasons, extra_advice = _misfit(mz, noise_form, noise_est, stats, checks, notes)
+    reasons, extra_advice = _misfit(mz, model, noise_form, noise_est, stats, checks, notes)
     misfit = bool(reasons)  # the reasons so far are about the model; those below about the solve
     reasons += _solve_doubts(v, noise_form, stats, converged, at_bound, checks)
     # which parameters the data fix is a property of the layout, not of the model or the solve:
@@ -348,11 +348,26 @@ def _anisotropy(mz: dict, model, checks: dict):
 
 REGION_ADVICE = {"retro-reflection": "no lobe in fitter models retro-reflection (light sent back towards the "
                                      "source): the fit describes the forward-scattering part only",
-                 "grazing": "try a Fresnel term (*fresnel) or the other microfacet distribution",
-                 "specular peak": "try a sharper or a second lobe (+ggx*fresnel)"}
+                 "specular peak": "a sharper lobe, or a second one (+ggx*fresnel)"}
 
 
-def _misfit(mz: dict, noise_form, noise_est, stats, checks: dict, notes: list) -> tuple[list, list]:
+def _region_advice(name: str, model) -> str:
+    """What to change where a region's data depart from the fit, for this model: at grazing
+    angles a Fresnel term where a specular lobe has none, else the other distribution (its
+    shadowing differs most there) or a microfacet lobe.  Each is a noun phrase: the verdict
+    lists them after "try:"."""
+    if name != "grazing":
+        return REGION_ADVICE[name]
+    specular = [t for t in model.terms if t.lobe.specular]
+    if any(t.fresnel is None for t in specular):
+        return "a Fresnel term on the specular lobe (*fresnel)"
+    sibling = next(((t.lobe.name, t.lobe.siblings[0]) for t in specular if t.lobe.siblings), None)
+    if sibling is not None:
+        return model.spec.replace(*sibling) + " (the other distribution: its shadowing differs at grazing angles)"
+    return "lambert+ggx*fresnel (a microfacet lobe, with its shadowing at grazing angles)"
+
+
+def _misfit(mz: dict, model, noise_form, noise_est, stats, checks: dict, notes: list) -> tuple[list, list]:
     """What says the model misses the data: ``([(level, text)], advice)``; fills ``checks`` and
     adds a note where structure is too small to matter."""
     reasons: list[tuple[str, str]] = []
@@ -405,7 +420,7 @@ def _misfit(mz: dict, noise_form, noise_est, stats, checks: dict, notes: list) -
         if not 1 / REGION_RATIO <= ratio <= REGION_RATIO:
             level = "inadequate" if not 1 / 3 <= ratio <= 3 else "questionable"
             reasons.append((level, f"{name}: the data are {ratio:.2g}x the fit there"))
-            advice.append(REGION_ADVICE[name])
+            advice.append(_region_advice(name, model))
     return reasons, advice
 
 
