@@ -222,13 +222,13 @@ def test_a_large_tables_fit_is_its_own_weighted_optimum_under_the_noise_it_repor
 
     from fitter.models.model import parse_model
 
-    m, _ = corpus.measurement(METAL, "merl-like", n=40000, seed=5)
-    r = fit(m, METAL.family)
+    m, _ = corpus.measurement(GOLD, "merl-like", n=40000, seed=5)
+    r = fit(m, GOLD.family)
     a, b = np.asarray(r.noise["a"]), np.asarray(r.noise["b"])
     assert np.all(np.abs(b / 0.03 - 1) < 0.1) and np.all(np.abs(a / 0.002 - 1) < 0.2), (a, b)
-    reference = parse_model(METAL.family)({k: np.asarray(x) for k, x in r.noise["reference"].items()}, m.wi, m.wo)
+    reference = parse_model(GOLD.family)({k: np.asarray(x) for k, x in r.noise["reference"].items()}, m.wi, m.wo)
     columns = dataclasses.replace(m, sigma=np.sqrt(a ** 2 + (b * reference) ** 2))
-    again = fit(columns, METAL.family, noise="sigma", init=METAL.values)
+    again = fit(columns, GOLD.family, noise="sigma", init=GOLD.values)
     for name, p in r.parameters.items():
         z = (np.asarray(again.parameters[name].value) - np.asarray(p.value)) / np.asarray(p.stderr)
         assert np.all(np.abs(z) < 0.1), (name, z)
