@@ -136,9 +136,15 @@ class Measurement:
     def subsample(self, n: int, seed: int = 0) -> Measurement:
         """At most ``n`` valid samples drawn uniformly at random (seeded), in their original order."""
         v = self.valid()
-        if v.n_samples <= n:
-            return v
-        return v.subset(np.sort(np.random.default_rng(seed).choice(v.n_samples, n, replace=False)))
+        return v if v.n_samples <= n else v.subset(self.subsample_index(n, seed))
+
+    def subsample_index(self, n: int, seed: int = 0) -> np.ndarray:
+        """Which of the valid samples :meth:`subsample` keeps (sorted indices), for arrays
+        aligned with them (a fit's model values)."""
+        total = self.valid().n_samples
+        if total <= n:
+            return np.arange(total)
+        return np.sort(np.random.default_rng(seed).choice(total, n, replace=False))
 
     def angles(self) -> dict[str, np.ndarray]:
         """theta_i, theta_o and the Rusinkiewicz angles of every sample (radians)."""

@@ -1058,10 +1058,9 @@ class _Run:
     def on_subsample(self) -> _Run:
         """This run on the coarse solve's subsample (the same seeded samples) with its reference
         and cap, its bound releases solved rather than screened."""
-        v = self.v.valid()
-        idx = np.sort(np.random.default_rng(self.seed).choice(v.n_samples, COARSE_SAMPLES, replace=False))
-        part = v.subset(idx)  # as Measurement.subsample draws them
-        return dataclasses.replace(self, v=part, data=self.data.valid().subset(idx),
+        idx = self.v.subsample_index(COARSE_SAMPLES, self.seed)  # (the run's measurements are valid ones)
+        part = self.v.subset(idx)
+        return dataclasses.replace(self, v=part, data=self.data.subset(idx),
                                    feats=padded_features(part, tangent=self.model.anisotropic), screened=False,
                                    reference=None if self.reference is None else self.reference[idx])
 
@@ -1147,7 +1146,7 @@ class _Run:
         likelihood chooses among those and the default.  Where no other start comes close, the
         margin is the subsample's scaled to the table (said in the record)."""
         n = basins_mod.SCREEN_SAMPLES
-        idx = np.sort(np.random.default_rng(self.seed).choice(self.v.n_samples, n, replace=False))
+        idx = self.v.subsample_index(n, self.seed)
         ref = None if self.reference is None else self.reference[idx]
         part = self.v.subset(idx)
         feats = padded_features(part, tangent=self.model.anisotropic)  # once, for every start's problem
