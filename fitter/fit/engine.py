@@ -867,20 +867,17 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
 
     o = coarse_options(options, v.valid().n_samples)
 
-    def run(us, active=None):
-        (u, c, A, it, res), tc, tr = compiled_call(*starts_program(), *starts_args(sub, us, o, active=active))
+    def run(us):
+        (u, c, A, it, res), tc, tr = compiled_call(*starts_program(), *starts_args(sub, us, o))
         c = np.where(np.isfinite(np.asarray(c)), np.asarray(c), np.inf)
         i = int(np.argmin(c))
         out = lm_output(np.asarray(u)[i], c[i], np.asarray(A)[i], np.asarray(it)[i], outcome_at(res, i), tr, tc)
         return out, float(c[i])
 
     first = run(around(u0))  # the best start's solve is final unless a parameter sits at a bound
-    # where the subsample is not all the data the coarse solve finds a basin, and its first
-    # starts have searched around the guess: a release goes on from the best of them alone (the
-    # other rows skipped), where perturbations of it ran to the iteration limit in the corners
-    # (eta or k at a bound), two thirds of the coarse solve's passes on a full table
-    active = None if whole else np.arange(n_starts) == 0
-    best, _ = solve_releasing_bounds(lambda x: run(around(x), active), lambda r: r[1], u0, first=first)
+    # a release is solved from perturbations of the released point too: on an anisotropic table
+    # one of them, not the point itself, left the scaled dielectric's basin (ks 2.4, k 0)
+    best, _ = solve_releasing_bounds(lambda x: run(around(x)), lambda r: r[1], u0, first=first)
     return best.u, (best if whole else None)
 
 
