@@ -210,7 +210,7 @@ def test_a_channel_in_the_scaled_dielectrics_basin_is_tried_from_the_metals():
     assert basins.cornered(model, layout, layout.pack(values)) == [("", 1)]
 
 
-@pytest.mark.slow(seconds=10)
+@pytest.mark.slow(seconds=5)
 def test_a_large_tables_fit_is_its_own_weighted_optimum_under_the_noise_it_reports():
     """40,000 pairs, more than the coarse subsample: the likelihood's rounds run on the subsample
     and the table is solved under the weights they end at.  The result must be the table's own:

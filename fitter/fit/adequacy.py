@@ -165,15 +165,22 @@ def _angles(v, feats=None):
     return th, td, ti, to
 
 
+def _other_distribution(model) -> str | None:
+    """The model with its first specular lobe that has a sibling (``Lobe.siblings``) swapped for it."""
+    sibling = next(((t.lobe.name, t.lobe.siblings[0]) for t in model.terms if t.lobe.specular and t.lobe.siblings),
+                   None)
+    return None if sibling is None else model.spec.replace(*sibling)
+
+
 def _suggest(model) -> list[str]:
     lobes = [t.lobe for t in model.terms if t.lobe.specular]
     diffuse = any(not t.lobe.specular for t in model.terms)
     out = []
     if len(lobes) <= 1:
         out.append("lambert+ggx*fresnel+ggx*fresnel (a second specular lobe)")
-    sibling = next(((lb.name, lb.siblings[0]) for lb in lobes if lb.siblings), None)
-    if sibling is not None:
-        out.append(model.spec.replace(*sibling) + " (the other distribution)")
+    other = _other_distribution(model)
+    if other is not None:
+        out.append(other + " (the other distribution)")
     elif lobes:
         out.append("lambert+ggx*fresnel (a microfacet lobe)")
     if not diffuse:
@@ -358,12 +365,11 @@ def _region_advice(name: str, model) -> str:
     lists them after "try:"."""
     if name != "grazing":
         return REGION_ADVICE[name]
-    specular = [t for t in model.terms if t.lobe.specular]
-    if any(t.fresnel is None for t in specular):
+    if any(t.lobe.specular and t.fresnel is None for t in model.terms):
         return "a Fresnel term on the specular lobe (*fresnel)"
-    sibling = next(((t.lobe.name, t.lobe.siblings[0]) for t in specular if t.lobe.siblings), None)
-    if sibling is not None:
-        return model.spec.replace(*sibling) + " (the other distribution: its shadowing differs at grazing angles)"
+    other = _other_distribution(model)
+    if other is not None:
+        return other + " (the other distribution: its shadowing differs at grazing angles)"
     return "lambert+ggx*fresnel (a microfacet lobe, with its shadowing at grazing angles)"
 
 
