@@ -387,6 +387,8 @@ def test_grazing_advice_fits_the_model_it_is_given_to():
                          measured=measure(d, v.values))
         assert any(r.startswith("grazing:") for r in verdict["reasons"]), verdict["summary"]
         assert "try: try" not in verdict["summary"] and verdict["suggestions"], verdict["summary"]
+        named = [s.split(" (")[0] for s in verdict["suggestions"]]
+        assert len(named) == len(set(named)), verdict["suggestions"]  # no model suggested twice
         advice[spec] = " ".join(verdict["suggestions"])
     assert "Fresnel" not in advice["lambert+ggx*fresnel"] and "lambert+beckmann*fresnel" in advice["lambert+ggx*fresnel"]
     assert "a Fresnel term" in advice["lambert+phong"]

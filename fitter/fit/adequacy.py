@@ -172,6 +172,15 @@ def _other_distribution(model) -> str | None:
     return None if sibling is None else model.spec.replace(*sibling)
 
 
+def _one_per_model(suggestions: list[str]) -> list[str]:
+    """The first suggestion of each model (the text before its note in brackets): a region's advice
+    and the general list can name the same model with different reasons."""
+    first: dict[str, str] = {}
+    for s in suggestions:
+        first.setdefault(s.split(" (")[0], s)
+    return list(first.values())
+
+
 def _suggest(model) -> list[str]:
     lobes = [t.lobe for t in model.terms if t.lobe.specular]
     diffuse = any(not t.lobe.specular for t in model.terms)
@@ -313,7 +322,7 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
         reasons.append(aniso[0])
         extra_advice = aniso[1] + extra_advice
         misfit = True
-    suggestions = list(dict.fromkeys(extra_advice + (_suggest(model) if misfit else [])))
+    suggestions = _one_per_model(extra_advice + (_suggest(model) if misfit else []))
     texts = [t for _, t in sorted(reasons, key=lambda r: r[0] != "inadequate")]
     med, p90 = checks["log_error_median"], checks["log_error_p90"]
     typical = (f" (typical error {100 * np.expm1(med):.1f}%, 90th percentile {100 * np.expm1(p90):.1f}%, where "
