@@ -427,10 +427,10 @@ def test_each_coarse_start_is_solved_as_if_alone(monkeypatch):
 
     # the single-start LM program, compiled as the multi-start one is (its XLA options), so that
     # rounding cannot differ
-    alone = jax.jit(_lm_solve).lower(prob, jnp.asarray(us[0]), keep, settings).compile(
+    alone = jax.jit(_lm_solve).lower(prob, jnp.asarray(us[0]), keep[0], settings).compile(
         programs.compile_options(("starts",)))
     for i in range(us.shape[0]):
-        u_i, c_i, _, it_i, res_i = alone(prob, jnp.asarray(us[i]), keep, settings)
+        u_i, c_i, _, it_i, res_i = alone(prob, jnp.asarray(us[i]), keep[i], settings)
         assert int(it_i) == int(np.asarray(it)[i]) and int(res_i) == int(np.asarray(res)[i]), i
         np.testing.assert_allclose(np.asarray(u)[i], np.asarray(u_i), rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(np.asarray(cost)[i], float(c_i), rtol=1e-12)

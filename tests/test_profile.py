@@ -18,7 +18,7 @@ from fitter.fit.defaults import DEFAULT_LOSS
 from fitter.fit.engine import prepare, start_point
 from fitter.fit.problem import build_problem
 from fitter.fit.profile import LEVEL_TOLERANCE, needs_profile, profile
-from fitter.fit.solvers import SolverOptions, lm_solve
+from fitter.fit.solvers import SolverOptions, lm_solve, lm_solves
 
 
 def _valley(u):
@@ -26,6 +26,11 @@ def _valley(u):
     u1 is exactly ``0.5 (e^u0 - 1)^2``; its z = |e^u0 - 1| reaches 1 and 2 at ln 2 and ln 3 above
     the optimum and never reaches 1 below it (e^u0 - 1 > -1)."""
     return 0.5 * (np.expm1(u[0]) ** 2 + (u[1] - 2.0 * np.sin(u[0])) ** 2)
+
+
+def _each(solve):
+    """A profile's ``solve(requests)`` from a function of one ``(start, keep)``."""
+    return lambda requests: [solve(start, keep) for start, keep in requests]
 
 
 def _held_minimum(start, keep):
@@ -49,7 +54,7 @@ def test_limits_follow_a_curved_valley_to_the_closed_form_profile_and_to_a_bound
     cov = np.linalg.inv(np.array([[5.0, -2.0], [-2.0, 1.0]]))
     assert needs_profile(lambda pts: [_valley(p) for p in pts], u, 0.0, cov, 1.0, [0]) == [0]  # the line leaves the valley
     layout = SimpleNamespace(lo=np.array([0.0, 0.0]), hi=np.array([1.0, 1.0]), log=np.array([False, False]))
-    found = profile(_held_minimum, layout, u, 0.0, cov, 1.0, [0])
+    found = profile(_each(_held_minimum), layout, u, 0.0, cov, 1.0, [0])
     lim = found.limits[0]
     for level, want_u in ((1.0, np.log(2.0)), (2.0, np.log(3.0))):
         got_u = np.log(lim.upper[int(level) - 1] / (1.0 - lim.upper[int(level) - 1]))  # the map's inverse
@@ -74,7 +79,7 @@ def test_a_quadratic_likelihood_keeps_its_curvature_error():
         v[free] = -np.linalg.solve(A[np.ix_(free, free)], A[np.ix_(free, fixed)] @ start[fixed])
         return v, quad(v)
 
-    assert profile(held, layout, np.zeros(2), 0.0, cov, 1.0, [0, 1]).limits == {}
+    assert profile(_each(held), layout, np.zeros(2), 0.0, cov, 1.0, [0, 1]).limits == {}
 
 
 def _sparse_problem(seed=4):
@@ -89,7 +94,9 @@ def _sparse_problem(seed=4):
 @pytest.mark.slow(seconds=6)
 def test_a_held_solve_reaches_the_constrained_optimum_scipy_finds():
     """fitter's LM with one element held (the profile's solve) against SciPy's least squares over
-    the other elements, from the same start, on a weighted problem of a Mitsuba-rendered metal."""
+    the other elements, from the same start, on a weighted problem of a Mitsuba-rendered metal;
+    the solves holding different elements in one call of the multi-start program (a profile's
+    round) end where each one alone does, to the bit."""
     pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
     import jax
 
@@ -101,6 +108,7 @@ def test_a_held_solve_reaches_the_constrained_optimum_scipy_finds():
     u = start_point(layout, guess)
     best = lm_solve(problem, u, SolverOptions())
     residuals = jax.jit(problem.residuals)
+    alone = []
     for name, shift in (("alpha", 0.05), ("k[R]", 0.7)):  # one well determined, one along the eta-k valley
         j = list(layout.names).index(name)
         start = np.asarray(best.u, float).copy()
@@ -108,6 +116,7 @@ def test_a_held_solve_reaches_the_constrained_optimum_scipy_finds():
         keep = np.ones_like(start)
         keep[j] = 0.0
         held = lm_solve(problem, start, SolverOptions(), keep)
+        alone.append(((start, keep), (np.asarray(held.u), held.normal[0])))
         assert np.asarray(held.u)[j] == start[j]  # held exactly
         free = np.flatnonzero(keep > 0)
 
@@ -120,6 +129,10 @@ def test_a_held_solve_reaches_the_constrained_optimum_scipy_finds():
         assert held.normal[0] <= ref.cost * (1 + 1e-7) + 1e-12, (name, held.normal[0], ref.cost)  # nothing lower
         if name == "alpha":
             assert held.normal[0] > best.normal[0] * (1 + 1e-3)  # holding it away from its optimum costs
+    together = lm_solves(problem, [request for request, _ in alone] * 3, SolverOptions())  # two calls of 4 and 2 rows
+    for (u_t, c_t), (_, (u_a, c_a)) in zip(together, alone * 3, strict=True):
+        np.testing.assert_array_equal(u_t, u_a)
+        assert c_t == c_a
 
 
 def _coverage_bounds(n: int, p: float, alpha: float = 1e-3) -> tuple[float, float]:

@@ -41,6 +41,7 @@ from .solvers import (
     cost_jit,
     lm_output,
     lm_solve,
+    lm_solves,
     sandwich_jit,
     starts_args,
     starts_program,
@@ -452,9 +453,8 @@ def _profiled(problem, layout, u, cv: Covariances, elements) -> tuple[dict[int, 
     def cost_at(points):
         return [float(channel_costs_jit(problem, x).sum()) for x in points]
 
-    def solve(start, keep):
-        o = lm_solve(problem, start, PROFILE_OPTIONS, keep)
-        return o.u, (o.normal[0] if o.normal is not None else np.inf)
+    def solve(requests):
+        return lm_solves(problem, requests, PROFILE_OPTIONS)
 
     need = needs_profile(cost_at, np.asarray(u, float), cv.cost, cv.model_u, cv.s2, elements)
     if not need:

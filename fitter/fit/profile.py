@@ -24,7 +24,6 @@ optimum: that is reported, not hidden.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -90,55 +89,82 @@ def needs_profile(cost_at: Callable, u, cost: float, cov_u, s2: float, elements)
 def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements) -> Profiles:
     """The profile-likelihood limits of ``elements`` (indices into the unbounded ``u``, the
     optimum at ``cost``; ``cov_u``: the curvature's covariance there, in the same coordinates).
-    ``solve(start, keep)`` returns ``(u, cost)`` of the solve from ``start`` with the elements where
-    ``keep`` is 0 held.
+    ``solve(requests)`` returns ``(u, cost)`` for each ``(start, keep)`` of ``requests``: the solve
+    from ``start`` with the elements where ``keep`` is 0 held.
 
     Each side is marched outward from the optimum (:func:`_march`), each solve started from the
-    path so far, so that the profile follows one valley instead of jumping between basins."""
+    path so far, so that the profile follows one valley instead of jumping between basins.  The
+    elements' checks, and then every side's march, advance together, one step each per round, so
+    that one ``solve`` takes every request of a round (a few compiled calls, not one per solve)."""
     u = np.asarray(u, float)
     limits: dict[int, Limits] = {}
     lowest: list = [None]
-
-    def solved(start, keep):
-        u_t, c_t = solve(start, keep)
-        rise = 2.0 * (float(c_t) - cost) / s2
-        if rise < -LOWER and (lowest[0] is None or c_t < lowest[0][0]):
-            lowest[0] = (float(c_t), np.asarray(u_t, float))
-        return np.asarray(u_t, float), float(np.sqrt(max(rise, 0.0))) if np.isfinite(rise) else np.inf
-
+    keeps, sds = {}, {}
     for j in elements:
-        sd = float(np.sqrt(cov_u[j, j]))
-        keep = np.ones_like(u)
-        keep[j] = 0.0
-        # the profile at +-2 SE, each solved from the quadratic's point: where both are within
-        # QUADRATIC of the quadratic's z = 2, its error bar holds and the element is not marched
-        firsts = []
-        for side in (-1.0, 1.0):
-            start = u + 2.0 * side * cov_u[:, j] / sd
-            firsts.append((2.0, *reversed(solved(start, keep))))
+        keeps[j] = np.ones_like(u)
+        keeps[j][j] = 0.0
+        sds[j] = float(np.sqrt(cov_u[j, j]))
+
+    def solved(requests):  # [(start, j)] -> [(u, z)]
+        out = []
+        for u_t, c_t in solve([(start, keeps[j]) for start, j in requests]):
+            rise = 2.0 * (float(c_t) - cost) / s2
+            if rise < -LOWER and (lowest[0] is None or c_t < lowest[0][0]):
+                lowest[0] = (float(c_t), np.asarray(u_t, float))
+            out.append((np.asarray(u_t, float), float(np.sqrt(max(rise, 0.0))) if np.isfinite(rise) else np.inf))
+        return out
+
+    # the profile at +-2 SE, each solved from the quadratic's point: where both are within
+    # QUADRATIC of the quadratic's z = 2, its error bar holds and the element is not marched
+    got = solved([(u + 2.0 * side * cov_u[:, j] / sds[j], j) for j in elements for side in (-1.0, 1.0)])
+    marches = {}
+    for i, j in enumerate(elements):
+        firsts = [(2.0, z, u_t) for u_t, z in got[2 * i:2 * i + 2]]
         if all(abs(z / 2.0 - 1.0) <= QUADRATIC for _, z, _ in firsts):
             continue
-        ends: list[float] = []
-        edges: list[bool] = []
         for side, first in zip((-1.0, 1.0), firsts, strict=True):
-            edge = max(float((side * U_EDGE - u[j]) * side / sd), 0.0)
-            for tau, at_edge in _march(functools.partial(solved, keep=keep), u, j, side * sd,
-                                       cov_u[:, j] / sd * side, edge, first if first[1] <= 2.0 + JUMP else None):
-                ends.append(float(u[j] + side * tau * sd))
-                edges.append(at_edge)
+            edge = max(float((side * U_EDGE - u[j]) * side / sds[j]), 0.0)
+            marches[j, side] = _march(u, j, side * sds[j], cov_u[:, j] / sds[j] * side, edge,
+                                      first if first[1] <= 2.0 + JUMP else None)
+    ends = _lockstep(marches, solved)
+    for j in dict.fromkeys(j for j, _ in marches):
+        taus = [(float(u[j] + side * tau * sds[j]), at_edge) for side in (-1.0, 1.0) for tau, at_edge in ends[j, side]]
         bounds = (float(layout.lo[j]),) * 2 + (float(layout.hi[j]),) * 2  # (lower 1, 2 SE, upper 1, 2 SE)
-        lo1, lo2, hi1, hi2 = (b if e else _physical(layout, j, x) for x, e, b in zip(ends, edges, bounds, strict=True))
-        limits[j] = Limits((lo1, lo2), (hi1, hi2), (edges[0], edges[1], edges[2], edges[3]))
+        lo1, lo2, hi1, hi2 = (b if e else _physical(layout, j, x) for (x, e), b in zip(taus, bounds, strict=True))
+        limits[j] = Limits((lo1, lo2), (hi1, hi2), (taus[0][1], taus[1][1], taus[2][1], taus[3][1]))
     return Profiles(limits, lowest[0])
 
 
-def _march(solved: Callable, u, j: int, step_j: float, d, edge: float, first=None) -> list[tuple[float, bool]]:
-    """``[(tau, at_edge)]`` for each of :data:`LEVELS`: where the profile's ``z`` (the square root
-    of ``2 delta cost / s^2``) first reaches the level on one side, ``tau`` in standard errors
-    from the optimum (``u[j] + tau * step_j``); ``at_edge`` where it stays below up to ``edge``.
+def _lockstep(marches: dict, solved: Callable) -> dict:
+    """Each generator of ``marches`` run to its end (its return value, by key): every round,
+    the start each one asks for is solved with the others' in one ``solved([(start, j)])``
+    (``j`` the held element, the key's first part) and sent back as its ``(u, z)``."""
+    ends, asked = {}, {}
+    for key, g in marches.items():
+        try:
+            asked[key] = next(g)
+        except StopIteration as done:
+            ends[key] = done.value
+    while asked:
+        keys = list(asked)
+        answers = solved([(asked[k], k[0]) for k in keys])
+        asked = {}
+        for key, answer in zip(keys, answers, strict=True):
+            try:
+                asked[key] = marches[key].send(answer)
+            except StopIteration as done:
+                ends[key] = done.value
+    return ends
 
-    ``solved(start)`` solves with element ``j`` held at ``start[j]`` and returns ``(u, z)``.  Steps
-    grow while ``z`` is small (a flat profile runs far) and are aimed at ``z`` rising by
+
+def _march(u, j: int, step_j: float, d, edge: float, first=None):
+    """A generator of the solves one side's march asks for (each start it yields is answered by
+    the ``(u, z)`` of its solve with element ``j`` held there, ``z`` the square root of
+    ``2 delta cost / s^2``); it returns ``[(tau, at_edge)]`` for each of :data:`LEVELS`: where the
+    profile's ``z`` first reaches the level on this side, ``tau`` in standard errors from the
+    optimum (``u[j] + tau * step_j``); ``at_edge`` where it stays below up to ``edge``.
+
+    Steps grow while ``z`` is small (a flat profile runs far) and are aimed at ``z`` rising by
     :data:`Z_STEP`; each start continues the path of its last two points (the quadratic's
     direction ``d`` from the optimum).  A step whose ``z`` jumps by more than :data:`JUMP` (a
     solve that left the valley for a worse basin) is solved again from the last point with only
@@ -153,7 +179,7 @@ def _march(solved: Callable, u, j: int, step_j: float, d, edge: float, first=Non
         step = Z_STEP / slope if slope > 0 else 2.0 * max(tau, Z_STEP)
         step = min(max(step, 0.1), max(tau, 1.0), edge - tau)
         for _ in range(HALVINGS):
-            u_new, z_new = _best_of(solved, path, d, j, u[j] + (tau + step) * step_j, step, z + JUMP)
+            u_new, z_new = yield from _best_of(path, d, j, u[j] + (tau + step) * step_j, step, z + JUMP)
             if z_new <= z + JUMP:
                 break
             step *= 0.5
@@ -170,7 +196,7 @@ def _march(solved: Callable, u, j: int, step_j: float, d, edge: float, first=Non
             out.append((t1, False))
             continue
         t = t0 + (level - z0) * (t1 - t0) / (z1 - z0)
-        _, z_t = _best_of(solved, path[:i], d, j, u[j] + t * step_j, t - t0, z1)
+        _, z_t = yield from _best_of(path[:i], d, j, u[j] + t * step_j, t - t0, z1)
         # the solve's z at t, where it lies between its neighbours; else the interpolation
         out.append((t0 + (level - z0) * (t - t0) / (z_t - z0) if z0 < level < z_t <= z1 else
                     t + (level - z_t) * (t1 - t) / (z1 - z_t) if z0 <= z_t < level < z1 else t, False))
@@ -178,15 +204,16 @@ def _march(solved: Callable, u, j: int, step_j: float, d, edge: float, first=Non
     return [(min(out[0][0], out[1][0]), out[0][1] and out[1][1]), out[1]]
 
 
-def _best_of(solved: Callable, path, d, j: int, held: float, step: float, within: float):
-    """``(u, z)`` of the solve from the path's continuation; where its ``z`` exceeds ``within``,
-    also from the path's last point with only element ``j`` moved, the lower of the two."""
-    u_a, z_a = solved(_start(path, path[-1][2], d, j, held, step))
+def _best_of(path, d, j: int, held: float, step: float, within: float):
+    """The solve from the path's continuation (a generator of the starts, as :func:`_march`,
+    returning ``(u, z)``); where its ``z`` exceeds ``within``, also from the path's last point with
+    only element ``j`` moved, the lower of the two."""
+    u_a, z_a = yield _start(path, path[-1][2], d, j, held, step)
     if z_a <= within:
         return u_a, z_a
     start = path[-1][2].copy()
     start[j] = held
-    u_b, z_b = solved(start)
+    u_b, z_b = yield start
     return (u_b, z_b) if z_b < z_a else (u_a, z_a)
 
 

@@ -148,14 +148,18 @@ STARTS = 4  # rows of the multi-start program: the coarse solve's starts (``fit(
 
 def _lm_starts(prob, us, active, keep, settings):
     # the starts one after another (lax.map): each stops when it converges, where vmapped starts
-    # would all run as many passes as the slowest; an inactive row makes no pass at all
-    solve = _solver(prob, keep, settings)
-
-    def skip(u):
+    # would all run as many passes as the slowest; an inactive row makes no pass at all.  Each
+    # row holds its own elements (``keep`` is one row per start): a profile's solves for
+    # different held elements share one call
+    def skip(u, _):
         return (u, jnp.asarray(jnp.inf, u.dtype), jnp.zeros((u.size, u.size), u.dtype), jnp.zeros((), jnp.int32),
                 jnp.asarray(RESULTS.nonfinite, jnp.int32))
 
-    return jax.lax.map(lambda x: jax.lax.cond(x[1], solve, skip, x[0]), (us, active))
+    def row(x):
+        u, on, k = x
+        return jax.lax.cond(on, lambda u, k: _solver(prob, k, settings)(u), skip, u, k)
+
+    return jax.lax.map(row, (us, active, keep))
 
 
 def starts_program():
@@ -168,10 +172,12 @@ def starts_program():
 
 def starts_args(problem, us, o: SolverOptions, keep=None, active=None) -> tuple:
     """The multi-start program's arguments: every row of ``us`` solved unless ``active`` says
-    otherwise, the elements where ``keep`` is 0 held (as :func:`lm_args`)."""
+    otherwise, the elements where ``keep`` is 0 held (as :func:`lm_args`; one row for every
+    start, or one row per start)."""
     us = np.asarray(us, float)
+    keep = np.ones(us.shape) if keep is None else np.broadcast_to(np.asarray(keep, float), us.shape).copy()
     return (problem, us, np.ones(us.shape[0], bool) if active is None else np.asarray(active, bool),
-            np.ones(us.shape[1]) if keep is None else np.asarray(keep, float), np.asarray(lm_options(o), float))
+            keep, np.asarray(lm_options(o), float))
 
 
 def one_chunk(problem) -> bool:
@@ -189,6 +195,25 @@ def single_solve(problem, u0, o: SolverOptions, keep=None) -> tuple:
         us[0] = u0
         return (*starts_program(), starts_args(problem, us, o, keep, np.arange(STARTS) == 0))
     return (*lm_program(), lm_args(problem, u0, o, keep))
+
+
+def lm_solves(problem, requests, o: SolverOptions) -> list[tuple[np.ndarray, float]]:
+    """``(u, cost)`` of fitter's LM from each ``(start, keep)`` of ``requests`` (the elements where
+    ``keep`` is 0 held at the start): on a problem of one chunk :data:`STARTS` of them to a call
+    of the multi-start program, each row with its own held elements; else one solve at a time."""
+    if not one_chunk(problem):
+        outs = [lm_solve(problem, start, o, keep) for start, keep in requests]
+        return [(np.asarray(x.u), x.normal[0] if x.normal is not None else np.inf) for x in outs]
+    got = []
+    for i in range(0, len(requests), STARTS):
+        part = requests[i:i + STARTS]
+        us, keeps = np.zeros((STARTS, np.size(part[0][0]))), np.ones((STARTS, np.size(part[0][0])))
+        for r, (start, keep) in enumerate(part):
+            us[r], keeps[r] = start, keep
+        (u, cost, *_), _, _ = compiled_call(*starts_program(), *starts_args(problem, us, o, keeps,
+                                                                             np.arange(STARTS) < len(part)))
+        got += [(np.asarray(u)[r], float(np.asarray(cost)[r])) for r in range(len(part))]
+    return got
 
 
 def lm_solve(problem, u0, o: SolverOptions, keep=None) -> SolverOutput:
