@@ -128,10 +128,10 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements)
                                       first if first[1] <= 2.0 + JUMP else None)
     ends = _lockstep(marches, solved)
     for j in dict.fromkeys(j for j, _ in marches):
-        taus = [(float(u[j] + side * tau * sds[j]), at_edge) for side in (-1.0, 1.0) for tau, at_edge in ends[j, side]]
+        at = [(float(u[j] + side * tau * sds[j]), at_edge) for side in (-1.0, 1.0) for tau, at_edge in ends[j, side]]
         bounds = (float(layout.lo[j]),) * 2 + (float(layout.hi[j]),) * 2  # (lower 1, 2 SE, upper 1, 2 SE)
-        lo1, lo2, hi1, hi2 = (b if e else _physical(layout, j, x) for (x, e), b in zip(taus, bounds, strict=True))
-        limits[j] = Limits((lo1, lo2), (hi1, hi2), (taus[0][1], taus[1][1], taus[2][1], taus[3][1]))
+        lo1, lo2, hi1, hi2 = (b if e else _physical(layout, j, x) for (x, e), b in zip(at, bounds, strict=True))
+        limits[j] = Limits((lo1, lo2), (hi1, hi2), (at[0][1], at[1][1], at[2][1], at[3][1]))
     return Profiles(limits, lowest[0])
 
 

@@ -191,10 +191,18 @@ def single_solve(problem, u0, o: SolverOptions, keep=None) -> tuple:
     is 0 held there): on a problem of one chunk the multi-start program, ``u0`` its first row and
     the others skipped; on a larger one :func:`lm_program`."""
     if one_chunk(problem):
-        us = np.zeros((STARTS, np.size(u0)))
-        us[0] = u0
-        return (*starts_program(), starts_args(problem, us, o, keep, np.arange(STARTS) == 0))
+        return (*starts_program(), _rows(problem, [(u0, np.ones(np.size(u0)) if keep is None else keep)], o))
     return (*lm_program(), lm_args(problem, u0, o, keep))
+
+
+def _rows(problem, requests, o: SolverOptions) -> tuple:
+    """The multi-start program's arguments for at most :data:`STARTS` ``(start, keep)`` requests,
+    one to a row, the rows beyond them skipped."""
+    size = np.size(requests[0][0])
+    us, keeps = np.zeros((STARTS, size)), np.ones((STARTS, size))
+    for r, (start, keep) in enumerate(requests):
+        us[r], keeps[r] = start, keep
+    return starts_args(problem, us, o, keeps, np.arange(STARTS) < len(requests))
 
 
 def lm_solves(problem, requests, o: SolverOptions) -> list[tuple[np.ndarray, float]]:
@@ -207,12 +215,9 @@ def lm_solves(problem, requests, o: SolverOptions) -> list[tuple[np.ndarray, flo
     got = []
     for i in range(0, len(requests), STARTS):
         part = requests[i:i + STARTS]
-        us, keeps = np.zeros((STARTS, np.size(part[0][0]))), np.ones((STARTS, np.size(part[0][0])))
-        for r, (start, keep) in enumerate(part):
-            us[r], keeps[r] = start, keep
-        (u, cost, *_), _, _ = compiled_call(*starts_program(), *starts_args(problem, us, o, keeps,
-                                                                             np.arange(STARTS) < len(part)))
-        got += [(np.asarray(u)[r], float(np.asarray(cost)[r])) for r in range(len(part))]
+        (u, cost, *_), _, _ = compiled_call(*starts_program(), *_rows(problem, part, o))
+        u, cost = np.asarray(u), np.asarray(cost, float)
+        got += [(u[r], float(cost[r])) for r in range(len(part))]
     return got
 
 
