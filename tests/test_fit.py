@@ -421,7 +421,7 @@ def test_each_coarse_start_is_solved_as_if_alone(monkeypatch):
     fit(m, spec, noise="none")
     coarse = [c for c in calls if c[0] == ("starts",)]
     assert coarse, "the fit ran no coarse solve"
-    (prob, us, active, keep, settings), (u, cost, _, it, res) = coarse[0][1:]
+    (prob, us, active, keep, settings), (u, cost, _, it, res, _) = coarse[0][1:]
     assert np.all(active) and np.all(keep == 1)
     from fitter.runtime import programs
 

@@ -50,10 +50,10 @@ def test_a_stored_program_is_loaded_not_traced_and_gives_the_same_numbers(store,
     assert first.noise["form"] == "auto"
     names = sorted(p.name for p in store.glob("*" + programs.SUFFIX))
     assert len(names) - len(before) == len(made) >= 9  # each compiled program is stored
-    # the multi-start solve (the coarse starts and, on one chunk of data, every later solve: no
-    # second LM program) and the standard errors' pass among them
+    # the multi-start solve among them: on one chunk of data it is the coarse starts, every later
+    # solve and the standard errors' pass (no second LM program, no sandwich program)
     made_names = {programs.program(f)[0].__qualname__ for f in made}
-    assert {"_lm_starts", "_sandwich_terms"} <= made_names and "_lm_solve" not in made_names
+    assert "_lm_starts" in made_names and not {"_lm_solve", "_sandwich_terms"} & made_names
 
     def no_tracing(fn, args, options):
         raise AssertionError(f"{programs.program(fn)[0].__qualname__} was traced although it is stored")
@@ -113,6 +113,28 @@ def test_the_key_changes_with_everything_the_trace_depends_on():
     }
     assert None not in changed.values()
     assert len(set(changed.values()) | {base}) == len(changed) + 1, changed
+
+
+def test_a_small_problems_standard_errors_pass_is_the_multi_start_programs_own():
+    """On a problem of one chunk the standard errors' terms (cost, J^T J and the sandwich's meat)
+    come from the multi-start program's pass at its start: no step taken, the meat summed.  They
+    equal the separate pass's to rounding; a solve's rows carry no meat (the branch is off), and
+    a problem of several chunks keeps a program of its own."""
+    prob, u = _problem(n=3000)
+    u = np.asarray(u)
+    key, fn, args = solvers.sandwich_call(prob, u)
+    assert key == solvers.starts_program()[0]
+    (us, cost, A, it, _, B), _, _ = solvers.compiled_call(key, fn, *args)
+    assert int(it[0]) == 0 and np.array_equal(np.asarray(us[0]), u)  # the start's pass, no step
+    want = [np.asarray(x) for x in jax.jit(solvers._sandwich_terms)(prob, u)]
+    for got, ref in zip((cost[0], A[0], B[0]), want, strict=True):
+        np.testing.assert_allclose(np.asarray(got), ref, rtol=1e-12, atol=1e-14 * float(np.max(np.abs(ref))))
+    assert np.max(np.abs(want[2])) > 0  # the meat was there to compare
+    solve = solvers.starts_args(prob, np.stack([u] * solvers.STARTS), solvers.SolverOptions(max_iter=3))
+    *_, it, _, B_solve = solvers.compiled_call(key, fn, *solve)[0]
+    assert np.all(np.asarray(it) > 0) and not np.any(np.asarray(B_solve))
+    big, u_big = _problem(n=40000)
+    assert solvers.sandwich_call(big, np.asarray(u_big))[0] == ("sandwich",)
 
 
 def _with_options(quick, fn):

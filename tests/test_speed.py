@@ -211,8 +211,8 @@ def test_the_full_solves_programs_are_compiled_ahead_and_change_nothing(monkeypa
     LM and sandwich programs on a thread while the coarse solve runs, and the coarse solve's on
     another while the guess is computed: all are made there, each is used by the call it was made
     for (none is left waiting), and the fit's numbers are those of a fit that makes them in line.
-    A small fit whose solve may be the coarse one makes only the sandwich and the multi-start
-    program ahead (its later solves run in that program: no LM program of their own)."""
+    A small fit whose solve may be the coarse one makes only the multi-start program ahead (its
+    later solves and its standard errors' pass run in that program: no program of their own)."""
     from fitter.fit import engine
 
     m = synthetic.scattered_measurement(SPEC, P, n=20000, noise=0.03, seed=11)
@@ -229,8 +229,8 @@ def test_the_full_solves_programs_are_compiled_ahead_and_change_nothing(monkeypa
     programs.forget()
     small = synthetic.scattered_measurement(SPEC, P, n=3000, noise=0.0, seed=12)  # negligible noise: no full solve
     fit(small, SPEC, loss="log")
-    assert {("sandwich", True), ("starts", True)} <= set(made), made
-    assert not any(s == "lm" for s, _ in made), made
+    assert ("starts", True) in made, made
+    assert not any(s in ("lm", "sandwich") for s, _ in made), made
     assert not programs.MEMORY.ahead  # nothing made that no call used
     made.clear()
     ahead = fit(m, SPEC, loss="log")

@@ -526,12 +526,12 @@ def _compile_ahead(data, model, loss, layout, robust, f_scale, feats, options, u
     (the noise model changes the weights' values, not their shapes): XLA compiles without the
     interpreter lock, so a cold fit compiles them beside the coarse solve instead of after it; a
     warm one loads them."""
-    from .solvers import _sandwich_terms, single_solve
+    from .solvers import sandwich_call, single_solve
 
     prob = build_problem(data, model, loss, layout, robust, f_scale, feats=feats, shapes_only=True)
     u = np.asarray(u0, float)
     solves = [single_solve(prob, u, options)] if solve else []  # the program lm_solve will run
-    compile_ahead([*solves, (("sandwich",), _sandwich_terms, (prob, u))])
+    compile_ahead([*solves, sandwich_call(prob, u)])
 
 
 def _in_background(fn):
@@ -868,7 +868,7 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
     o = coarse_options(options, v.valid().n_samples)
 
     def run(us):
-        (u, c, A, it, res), tc, tr = compiled_call(*starts_program(), *starts_args(sub, us, o))
+        (u, c, A, it, res, _), tc, tr = compiled_call(*starts_program(), *starts_args(sub, us, o))
         c = np.where(np.isfinite(np.asarray(c)), np.asarray(c), np.inf)
         i = int(np.argmin(c))
         out = lm_output(np.asarray(u)[i], c[i], np.asarray(A)[i], np.asarray(it)[i], outcome_at(res, i), tr, tc)

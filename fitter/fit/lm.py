@@ -89,6 +89,7 @@ class LMState(NamedTuple):
     cost0: jnp.ndarray  # the cost at the start (the exact-data test's reference)
     started: jnp.ndarray  # whether the start's pass is done
     pin: jnp.ndarray  # whether a step may put elements on their bounds (not after such a step failed)
+    extra: object = ()  # what the pass returns beside (cost, A, g), at the accepted point (see ``extra0``)
 
 
 def spd_solve(M, b):
@@ -130,17 +131,20 @@ def holding(normal_equations, keep):
     runs the same program as a free one (``keep`` all ones), so it needs no compile of its own."""
 
     def masked(u):
-        cost, A, g = normal_equations(u)
-        return cost, A * jnp.outer(keep, keep) + jnp.diag(1.0 - keep), g * keep
+        cost, A, g, *more = normal_equations(u)  # anything beyond (cost, A, g) passes through
+        return cost, A * jnp.outer(keep, keep) + jnp.diag(1.0 - keep), g * keep, *more
 
     return masked
 
 
 def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-10, gtol=1e-10,
-                        lam0=1e-1):
+                        lam0=1e-1, extra0=None):
     """Minimise 0.5 |r(u)|^2 given ``normal_equations(u) -> (cost, J^T J, J^T r)``.
 
     Returns ``(u, cost, J^T J, iterations, outcome)`` at the solution (outcome: :class:`RESULTS`).
+    With ``extra0`` (an array shaped as the pass's fourth output: ``normal_equations`` then returns
+    ``(cost, J^T J, J^T r, extra)``) the value of ``extra`` at the solution follows as a sixth.
+    ``max_iter`` 0 makes the start's pass only: the outputs at ``u0``, the same program's pass.
 
     The loop's first turn makes the pass at ``u0`` itself, so the compiled program holds one copy
     of the pass, not two (one before the loop, one inside it): the pass is nearly all of its code,
@@ -163,7 +167,8 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
         # a pinned step fails, the next is taken as it is, so an optimum in the tail is reached
         crossing = (jnp.abs(s.u) <= U_SNAP) & (jnp.abs(u_new) > U_SNAP) & s.pin
         u_new = jnp.where(crossing, jnp.sign(u_new) * U_PIN, u_new)
-        cost_new, A_new, g_new = normal_equations(u_new)
+        cost_new, A_new, g_new, *more = normal_equations(u_new)
+        extra_new = more[0] if extra0 is not None else ()
         predicted = -(delta @ s.g) - 0.5 * delta @ (s.A @ delta)
         actual = s.cost - cost_new
         rho = actual / jnp.where(predicted > 0, predicted, 1e-300)
@@ -174,6 +179,7 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
         cost = jnp.where(ok, cost_new, s.cost)
         A = jnp.where(ok, A_new, s.A)
         g = jnp.where(ok, g_new, s.g)
+        extra = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), extra_new, s.extra)
         it = s.it + 1
         # the step against the elements inside the bounds: a pinned one's 40 would make any step small
         small_step = jnp.linalg.norm(delta) <= xtol * (jnp.linalg.norm(jnp.where(jnp.abs(s.u) <= U_EDGE, s.u, 0.0)) + xtol)
@@ -195,17 +201,19 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
                  RESULTS.where(small_grad, RESULTS.gtol,
                  RESULTS.where(it >= max_iter, RESULTS.max_iter,
                  RESULTS.where(lam > STALL_DAMPING, RESULTS.stalled, RESULTS.running))))))
-        stepped = LMState(u, cost, A, g, lam, nu, it, result, s.cost0, s.started, ok | ~jnp.any(crossing))
+        stepped = LMState(u, cost, A, g, lam, nu, it, result, s.cost0, s.started, ok | ~jnp.any(crossing), extra)
         # the first turn: the start's pass, taken as the state
         start = RESULTS.where(cost_new <= EXACT_COST, RESULTS.exact,
-                              RESULTS.where(jnp.isfinite(cost_new), RESULTS.running, RESULTS.nonfinite))
-        first = LMState(s.u, cost_new, A_new, g_new, s.lam, s.nu, s.it, start, cost_new, jnp.asarray(True), s.pin)
+                              RESULTS.where(~jnp.isfinite(cost_new), RESULTS.nonfinite,
+                                            RESULTS.where(max_iter <= 0, RESULTS.max_iter, RESULTS.running)))
+        first = LMState(s.u, cost_new, A_new, g_new, s.lam, s.nu, s.it, start, cost_new, jnp.asarray(True), s.pin,
+                        extra_new)
         return jax.tree_util.tree_map(lambda a, b: jnp.where(s.started, a, b), stepped, first)
 
     P = u0.shape[0]
     dtype = u0.dtype
     s0 = LMState(u0, jnp.asarray(jnp.inf, dtype), jnp.eye(P, dtype=dtype), jnp.zeros(P, dtype),
                  jnp.asarray(lam0, dtype), jnp.asarray(2.0, dtype), jnp.asarray(0, jnp.int32), jnp.asarray(RESULTS.running, jnp.int32),
-                 jnp.asarray(jnp.inf, dtype), jnp.asarray(False), jnp.asarray(True))
+                 jnp.asarray(jnp.inf, dtype), jnp.asarray(False), jnp.asarray(True), () if extra0 is None else extra0)
     s = jax.lax.while_loop(cond, body, s0)
-    return s.u, s.cost, s.A, s.it, s.result
+    return (s.u, s.cost, s.A, s.it, s.result) + (() if extra0 is None else (s.extra,))

@@ -131,7 +131,16 @@ class Problem:
         cost, A, _, B = self._passes(u, True)
         return cost, A, B
 
-    def _passes(self, u, with_meat: bool):
+    def normal_equations_and_meat(self, u, meat):
+        """``(cost, A, g, B)``, ``B`` (the sandwich's meat) summed only where the traced flag
+        ``meat`` is true (a ``lax.cond`` in each chunk, zeros otherwise): a solver's pass that can
+        also be the standard errors' pass, so that a one-chunk problem compiles no program of its
+        own for them (:func:`fitter.fit.solvers.sandwich_call`), and a solve pays nothing for it."""
+        return self._passes(u, meat)
+
+    def _passes(self, u, with_meat):
+        """The pass over the data: ``with_meat`` False (no ``B``), True (``B`` summed), or a traced
+        boolean (``B`` summed where it is true, else zeros)."""
         L = self.layout.local_index.shape[1]
         eye = jnp.eye(L)
         C_ = self.chunk
@@ -161,14 +170,18 @@ class Problem:
                     return self._channel_residual(ul, fixed_c, f, sl(td), sl(rw), fres)
 
                 r, J = jax.vmap(lambda t, tt: jax.jvp(fn, (u_l, tabs), (t, tt)), out_axes=(None, 0))(eye, tabs_t)
-                if with_meat:
+                if with_meat is False:
+                    return (A + J @ J.T, g + J @ r, ss + r @ r), None
+
+                def meat_term():
                     Jr = J * r[None, :]
-                    B = carry[3] + Jr @ Jr.T
-                    return (A + J @ J.T, g + J @ r, ss + r @ r, B), None
-                return (A + J @ J.T, g + J @ r, ss + r @ r), None
+                    return Jr @ Jr.T
+
+                term = meat_term() if with_meat is True else jax.lax.cond(with_meat, meat_term, lambda: jnp.zeros((L, L)))
+                return (A + J @ J.T, g + J @ r, ss + r @ r, carry[3] + term), None
 
             init = (jnp.zeros((L, L)), jnp.zeros(L), jnp.zeros(()))
-            if with_meat:
+            if with_meat is not False:
                 init = init + (jnp.zeros((L, L)),)
             out, _ = jax.lax.scan(chunk, init, jnp.arange(nchunk))
             return out
@@ -182,7 +195,7 @@ class Problem:
 
         A = gather(parts[0])
         g = jnp.zeros(P).at[idx].add(parts[1])
-        B = gather(parts[3]) if with_meat else None  # pyright: ignore[reportGeneralTypeIssues]  (4 parts with meat)
+        B = None if with_meat is False else gather(parts[3])  # pyright: ignore[reportGeneralTypeIssues]  (4 parts with meat)
         return 0.5 * parts[2].sum(), A, g, B
 
 

@@ -116,11 +116,16 @@ def lm_output(u, cost, A, it, result, seconds, compile_seconds) -> SolverOutput:
                         (float(cost), np.asarray(A)))
 
 
-def _solver(prob, keep, settings):
-    """The LM from one start on ``prob`` with ``keep`` and ``settings`` as :func:`lm_args` gives them."""
-    normal_equations = holding(prob.normal_equations, keep)
+def _solver(prob, keep, settings, meat=None):
+    """The LM from one start on ``prob`` with ``keep`` and ``settings`` as :func:`lm_args` gives
+    them; with ``meat`` (a traced flag) each pass also sums the sandwich's meat where it is true,
+    and the solve returns it sixth."""
     max_iter, ftol, xtol, gtol, lam0 = (settings[i] for i in range(5))
-    return lambda u: levenberg_marquardt(normal_equations, u, max_iter, ftol, xtol, gtol, lam0)
+    if meat is None:
+        normal_equations = holding(prob.normal_equations, keep)
+        return lambda u: levenberg_marquardt(normal_equations, u, max_iter, ftol, xtol, gtol, lam0)
+    with_meat = holding(lambda x: prob.normal_equations_and_meat(x, meat), keep)
+    return lambda u: levenberg_marquardt(with_meat, u, max_iter, ftol, xtol, gtol, lam0, extra0=jnp.zeros((u.size, u.size)))
 
 
 def _lm_solve(prob, x, keep, settings):
@@ -150,14 +155,17 @@ def _lm_starts(prob, us, active, keep, settings):
     # the starts one after another (lax.map): each stops when it converges, where vmapped starts
     # would all run as many passes as the slowest; an inactive row makes no pass at all.  Each
     # row holds its own elements (``keep`` is one row per start): a profile's solves for
-    # different held elements share one call
+    # different held elements share one call.  Its pass sums the sandwich's meat where
+    # ``settings[5]`` says so (the standard errors' pass: :func:`sandwich_call`), and each row
+    # returns it sixth
     def skip(u, _):
-        return (u, jnp.asarray(jnp.inf, u.dtype), jnp.zeros((u.size, u.size), u.dtype), jnp.zeros((), jnp.int32),
-                jnp.asarray(RESULTS.nonfinite, jnp.int32))
+        P = u.size
+        return (u, jnp.asarray(jnp.inf, u.dtype), jnp.zeros((P, P), u.dtype), jnp.zeros((), jnp.int32),
+                jnp.asarray(RESULTS.nonfinite, jnp.int32), jnp.zeros((P, P), u.dtype))
 
     def row(x):
         u, on, k = x
-        return jax.lax.cond(on, lambda u, k: _solver(prob, k, settings)(u), skip, u, k)
+        return jax.lax.cond(on, lambda u, k: _solver(prob, k, settings, settings[5] > 0)(u), skip, u, k)
 
     return jax.lax.map(row, (us, active, keep))
 
@@ -170,14 +178,20 @@ def starts_program():
     return ("starts",), _lm_starts
 
 
-def starts_args(problem, us, o: SolverOptions, keep=None, active=None) -> tuple:
+def starts_args(problem, us, o: SolverOptions, keep=None, active=None, meat=False) -> tuple:
     """The multi-start program's arguments: every row of ``us`` solved unless ``active`` says
     otherwise, the elements where ``keep`` is 0 held (as :func:`lm_args`; one row for every
-    start, or one row per start)."""
+    start, or one row per start), and the sandwich's meat summed in each pass with ``meat``.
+    Fewer than :data:`STARTS` rows are padded with skipped ones (they make no pass, and their
+    cost is infinite), so that every call of a problem runs one program."""
     us = np.asarray(us, float)
     keep = np.ones(us.shape) if keep is None else np.broadcast_to(np.asarray(keep, float), us.shape).copy()
-    return (problem, us, np.ones(us.shape[0], bool) if active is None else np.asarray(active, bool),
-            keep, np.asarray(lm_options(o), float))
+    active = np.ones(us.shape[0], bool) if active is None else np.asarray(active, bool)
+    extra = STARTS - us.shape[0]
+    if extra > 0:
+        us, keep = np.concatenate([us, np.zeros((extra, us.shape[1]))]), np.concatenate([keep, np.ones((extra, us.shape[1]))])
+        active = np.concatenate([active, np.zeros(extra, bool)])
+    return (problem, us, active, keep, np.asarray((*lm_options(o), float(meat)), float))
 
 
 def one_chunk(problem) -> bool:
@@ -195,14 +209,11 @@ def single_solve(problem, u0, o: SolverOptions, keep=None) -> tuple:
     return (*lm_program(), lm_args(problem, u0, o, keep))
 
 
-def _rows(problem, requests, o: SolverOptions) -> tuple:
+def _rows(problem, requests, o: SolverOptions, meat=False) -> tuple:
     """The multi-start program's arguments for at most :data:`STARTS` ``(start, keep)`` requests,
     one to a row, the rows beyond them skipped."""
-    size = np.size(requests[0][0])
-    us, keeps = np.zeros((STARTS, size)), np.ones((STARTS, size))
-    for r, (start, keep) in enumerate(requests):
-        us[r], keeps[r] = start, keep
-    return starts_args(problem, us, o, keeps, np.arange(STARTS) < len(requests))
+    us, keeps = (np.stack(x) for x in zip(*requests, strict=True))
+    return starts_args(problem, us, o, keeps, meat=meat)
 
 
 def lm_solves(problem, requests, o: SolverOptions) -> list[tuple[np.ndarray, float]]:
@@ -227,7 +238,7 @@ def lm_solve(problem, u0, o: SolverOptions, keep=None) -> SolverOutput:
     out, tc, tr = compiled_call(key, fn, *args)
     if key == starts_program()[0]:
         out = tuple(np.asarray(x)[0] for x in out)
-    u, cost, A, it, result = out
+    u, cost, A, it, result, *_ = out
     return lm_output(u, cost, A, it, result, tr, tc)
 
 
@@ -358,9 +369,28 @@ def _cost(prob, u):
     return prob.cost(u)
 
 
+THE_START = SolverOptions(max_iter=0)  # the LM's pass at its start, and no step
+
+
+def sandwich_call(problem, u) -> tuple:
+    """``(key, fn, args)`` of the standard errors' pass, ``(cost, A, B)`` at ``u``: on a problem
+    of one chunk the multi-start program's own pass (:data:`THE_START`, the meat summed), so that
+    a small fit compiles no program for it; on a larger one a program of its own (the full
+    table's LM pass stays free of the meat's branch)."""
+    u = np.asarray(u, float)
+    if one_chunk(problem):
+        return (*starts_program(), _rows(problem, [(u, np.ones(u.size))], THE_START, meat=True))
+    return ("sandwich",), _sandwich_terms, (problem, u)
+
+
 def sandwich_jit(problem, u):
     """``problem.sandwich_terms(u)`` compiled (and stored: :func:`compiled_call`)."""
-    return compiled_call(("sandwich",), _sandwich_terms, problem, np.asarray(u, float))[0]
+    key, fn, args = sandwich_call(problem, u)
+    out = compiled_call(key, fn, *args)[0]
+    if key == starts_program()[0]:
+        _, cost, A, _, _, B = (np.asarray(x)[0] for x in out)
+        return cost, A, B
+    return out
 
 
 def cost_jit(problem, u):
