@@ -121,11 +121,10 @@ def _solver(prob, keep, settings, meat=None):
     them; with ``meat`` (a traced flag) each pass also sums the sandwich's meat where it is true,
     and the solve returns it sixth."""
     max_iter, ftol, xtol, gtol, lam0 = (settings[i] for i in range(5))
-    if meat is None:
-        normal_equations = holding(prob.normal_equations, keep)
-        return lambda u: levenberg_marquardt(normal_equations, u, max_iter, ftol, xtol, gtol, lam0)
-    with_meat = holding(lambda x: prob.normal_equations_and_meat(x, meat), keep)
-    return lambda u: levenberg_marquardt(with_meat, u, max_iter, ftol, xtol, gtol, lam0, extra0=jnp.zeros((u.size, u.size)))
+    passes = prob.normal_equations if meat is None else (lambda x: prob.normal_equations_and_meat(x, meat))
+    normal_equations = holding(passes, keep)
+    return lambda u: levenberg_marquardt(normal_equations, u, max_iter, ftol, xtol, gtol, lam0,
+                                         extra0=None if meat is None else jnp.zeros((u.size, u.size)))
 
 
 def _lm_solve(prob, x, keep, settings):
@@ -236,10 +235,14 @@ def lm_solve(problem, u0, o: SolverOptions, keep=None) -> SolverOutput:
     """fitter's LM from ``u0``, the elements where ``keep`` is 0 held there (:func:`single_solve`)."""
     key, fn, args = single_solve(problem, u0, o, keep)
     out, tc, tr = compiled_call(key, fn, *args)
-    if key == starts_program()[0]:
-        out = tuple(np.asarray(x)[0] for x in out)
-    u, cost, A, it, result, *_ = out
+    u, cost, A, it, result, *_ = _first_row(key, out)
     return lm_output(u, cost, A, it, result, tr, tc)
+
+
+def _first_row(key, out) -> tuple:
+    """A call's outputs for its one request: the first row where ``key`` is the multi-start
+    program's (:func:`_rows` put the request there), else the outputs as they are."""
+    return tuple(np.asarray(x)[0] for x in out) if key == starts_program()[0] else tuple(out)
 
 
 def _optx_solve(kind: str, o: SolverOptions, prob, u):
@@ -386,11 +389,8 @@ def sandwich_call(problem, u) -> tuple:
 def sandwich_jit(problem, u):
     """``problem.sandwich_terms(u)`` compiled (and stored: :func:`compiled_call`)."""
     key, fn, args = sandwich_call(problem, u)
-    out = compiled_call(key, fn, *args)[0]
-    if key == starts_program()[0]:
-        _, cost, A, _, _, B = (np.asarray(x)[0] for x in out)
-        return cost, A, B
-    return out
+    out = _first_row(key, compiled_call(key, fn, *args)[0])
+    return (out[1], out[2], out[5]) if key == starts_program()[0] else out  # (cost, A, B) of the LM's outputs
 
 
 def cost_jit(problem, u):
