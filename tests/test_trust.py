@@ -392,3 +392,38 @@ def test_grazing_advice_fits_the_model_it_is_given_to():
         advice[spec] = " ".join(verdict["suggestions"])
     assert "Fresnel" not in advice["lambert+ggx*fresnel"] and "lambert+beckmann*fresnel" in advice["lambert+ggx*fresnel"]
     assert "a Fresnel term" in advice["lambert+phong"]
+
+
+def test_the_typical_error_is_the_noises_own_size_and_every_view_shows_it(tmp_path):
+    """On the true model, the typical error a user reads is the size of the noise the data carry:
+    log-normal scatter of 3% (not the Gaussian the likelihood assumes) has a median |log| of
+    0.6745 x 3%, counted here from the data and the noise-free values directly.  The terminal, the
+    JSON, the HTML report, the batch index and the presets' header all show it, and the terminal
+    says that the relative RMS is ruled by the darkest samples."""
+    import dataclasses
+
+    from fitter.report.html import fit_page, index_page
+
+    spec = "lambert+ggx*dielectric"
+    clean = scattered_measurement(spec, {"kd": [0.3, 0.2, 0.1], "ks": [0.8, 0.8, 0.8], "alpha": 0.2, "eta": [1.5] * 3},
+                                  n=1500, seed=7)
+    noisy = clean.values * np.exp(0.03 * np.random.default_rng(8).standard_normal(clean.values.shape))
+    r = fit(dataclasses.replace(clean, values=noisy), spec)
+    direct = float(np.expm1(np.median(np.abs(np.log(noisy / clean.values)))))
+    assert abs(direct - np.expm1(0.6745 * 0.03)) < 0.002  # the noise drawn is the noise meant
+    median, p90 = r.typical_error
+    assert median == pytest.approx(direct, rel=0.08) and median < p90 < 4 * median
+    assert r.verdict["typical_error"]["median"] == median
+    assert json.loads(r.dumps())["verdict"]["typical_error"]["p90"] == pytest.approx(p90)
+    text = r.report()
+    assert f"typical error      = {100 * median:.3g}%" in text
+    assert "relative" in text and "the darkest samples rule it" in text
+    assert f"{100 * median:.3g}%" in fit_page(r, {}, [], tmp_path, "plastic")
+    row = {"name": "plastic", "model": r.model, "status": "done", "metrics": r.metrics, "verdict": "good",
+           "typical_error": [median, p90], "aic": r.aic, "bic": r.bic}
+    assert f">{100 * median:.3g}%<" in index_page([row])
+    assert FitResult.from_json(json.loads(r.dumps())).typical_error == pytest.approx((median, p90))
+    from fitter.presets import export
+
+    (osl,) = export(r, "osl", tmp_path, "plastic")
+    assert f"typical error of the fit: {100 * median:.3g}%" in osl.read_text()

@@ -628,6 +628,7 @@ def write_index(summary: Summary) -> Path:
                      "metrics": e.get("metrics") or {}, "message": e.get("message") or _notes(e),
                      "report": report, "thumbnail": thumb,
                      "rank": e.get("rank"), "best": e.get("best", False), "verdict": e.get("verdict"),
+                     "typical_error": e.get("typical_error"),
                      "aic": e.get("aic"), "bic": e.get("bic")})
     return batch_index(rows, summary.out_dir / "index.html",
                        title=f"fitter batch: {summary.title or summary.out_dir.name}", sweeps=summary.sweeps)

@@ -136,6 +136,7 @@ def _entry(t: dict, outcome, started: str, t0: float) -> dict:
             "model": result.model, "warnings": list(result.warnings),
             "thumbnail": str(rep.thumbnail) if rep is not None and rep.thumbnail else None,
             "aic": result.aic, "bic": result.bic, "redchi": result.redchi,
+            "typical_error": result.typical_error,
             "verdict": (result.verdict or {}).get("grade"),
             "verdict_summary": (result.verdict or {}).get("summary"),
             "verdict_notes": list((result.verdict or {}).get("notes") or []),

@@ -333,8 +333,12 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
         summary = (f"fit is {grade.upper() if grade == 'inadequate' else grade}: " + "; ".join(texts)
                    + (f"; try: {'; '.join(suggestions)}" if suggestions else ""))
     summary += "".join(f"; {n}" for n in notes)
+    readable = None if not np.isfinite(med) else {
+        "median": float(np.expm1(med)), "p90": float(np.expm1(p90)),
+        "of": "|data/fit - 1| over the samples whose datum clears 3x the noise floor; the metrics' relative "
+              "RMS weighs every sample, so the darkest, which are noise, rule it"}
     return {"grade": grade, "adequate": grade != "inadequate", "reasons": texts, "suggestions": suggestions,
-            "summary": summary, "checks": checks, "notes": notes}
+            "summary": summary, "checks": checks, "notes": notes, "typical_error": readable}
 
 
 AZIMUTH_AMPLITUDE = 0.08  # log(data / fit) swinging by +-8% with 2 phi_h, and ...

@@ -220,6 +220,18 @@ class FitResult:
         return float(self.statistics.get("bic", float("nan")))
 
     @property
+    def typical_error(self) -> tuple[float, float] | None:
+        """The error a user can read: ``(median, 90th percentile)`` of ``|data / fit - 1|`` over
+        the samples whose datum clears the noise floor (the verdict's ``|log(data / fit)|``), as
+        fractions; None where no sample clears it.  The metrics' RMS values weigh every sample,
+        and a relative one is ruled by the darkest bins, which are noise."""
+        checks = (self.verdict or {}).get("checks") or {}
+        med, p90 = checks.get("log_error_median"), checks.get("log_error_p90")
+        if med is None or p90 is None or not (np.isfinite(med) and np.isfinite(p90)):
+            return None
+        return float(np.expm1(med)), float(np.expm1(p90))
+
+    @property
     def adequate(self) -> bool:
         return bool((self.verdict or {}).get("grade", "good") != "inadequate")
 
@@ -345,9 +357,7 @@ class FitResult:
                          + ("" if self.verdict.get("grade") == "good" else
                             f" ({'; '.join(self.verdict.get('reasons', [])[:2])})"))
             lines.extend(f"    note               = {n}" for n in self.verdict.get("notes") or [])
-        lines.append("[[Metrics]] (root mean square, all valid samples and channels)")
-        for k, v in self.metrics.items():
-            lines.append(f"    {k:<18} = {v:.6g}")
+        lines += self._metric_lines()
         lines += self._variable_lines()
         if self.correlation.get("names"):
             lines.append(f"[[Correlations]] (unreported correlations are < {min_correl:.3f})")
@@ -362,6 +372,19 @@ class FitResult:
         for w in self.warnings:
             lines.append(f"warning: {w}")
         return "\n".join(lines)
+
+    def _metric_lines(self) -> list[str]:
+        """The typical error first, then each loss's RMS residual, the relative one said to be
+        ruled by the darkest samples (1.9 on a goniophotometer's metal fitted within 3%)."""
+        lines = ["[[Metrics]] (typical error; each loss's RMS residual, all valid samples and channels)"]
+        typical = self.typical_error
+        if typical is not None:
+            lines.append(f"    typical error      = {100 * typical[0]:.3g}% (median |data/fit - 1| where the data "
+                         f"clear the noise; 90th percentile {100 * typical[1]:.3g}%)")
+        for k, v in self.metrics.items():
+            lines.append(f"    {k:<18} = {v:.6g}" + (" (each residual over its datum: the darkest samples rule it)"
+                                                      if k == "relative" else ""))
+        return lines
 
     def _variable_lines(self) -> list[str]:
         """Each element's value with its error bar, or why it has none."""

@@ -134,7 +134,14 @@ def fit_page(result, images: dict, presets: list, out_dir: Path, name: str, note
     """The HTML text of one fit's report.  ``images``: {caption: png path}; ``presets``: paths."""
     warnings = list(result.warnings) + list(notes)
     pl = result.plausibility or {}
-    metric_rows = "".join(f"<tr><td>{e(k)}</td><td class=num>{num(v)}</td></tr>" for k, v in result.metrics.items())
+    typical = result.typical_error
+    metric_rows = ("" if typical is None else
+                   f"<tr><td>typical error</td><td class=num>{num(100 * typical[0], '.3g')}%</td><td>median "
+                   f"|data/fit - 1| where the data clear the noise; 90th percentile {num(100 * typical[1], '.3g')}%"
+                   "</td></tr>") + "".join(
+        f"<tr><td>{e(k)}</td><td class=num>{num(v)}</td><td>root mean square residual of the {e(k)} loss"
+        f"{': each residual over its datum, so the darkest samples rule it' if k == 'relative' else ''}</td></tr>"
+        for k, v in result.metrics.items())
     conv = "".join(f"<tr><td>{e(k)}</td><td>{e(str(v))}</td></tr>" for k, v in (result.conventions or {}).items())
     solver = result.solver
     figs = "".join(f'<figure><img src="{data_uri(p)}" alt="{e(cap)}"><figcaption>{e(cap)}</figcaption></figure>'
@@ -280,11 +287,16 @@ def index_page(rows: list[dict], title: str = "fitter batch", sweeps: dict | Non
                         f'{_shown(metrics.get(m), ".4g")}</td>' for m in metric_names)
         rank = r.get("rank")
         grade = r.get("verdict")
+        typical = r.get("typical_error")
+        te = typical[0] if isinstance(typical, (list, tuple)) and typical and isinstance(typical[0], (int, float)) \
+            and not isinstance(typical[0], bool) else None
+        te_cell = (f'<td class=num data-v="{num(float("nan") if te is None else te, ".17g")}">'
+                   f'{"" if te is None else num(100 * te, ".3g") + "%"}</td>')
         ic = "".join(f'<td class=num data-v="{num(r.get(k, float("nan")), ".17g")}">{_shown(r.get(k), ".6g")}</td>'
                      for k in ("aic", "bic"))
         body.append(f"<tr><td>{thumb}</td><td>{link}</td><td>{e(r.get('model', ''))}</td>"
                     f"<td style=\"background:{GRADE_STYLE.get(str(grade), '#fff').split(';')[0]}\">"
-                    f"{e(grade if grade is not None else '')}</td>{ic}"
+                    f"{e(grade if grade is not None else '')}</td>{te_cell}{ic}"
                     f"<td data-v=\"{'nan' if rank is None else num(rank, 'g')}\">{'' if rank is None else num(rank, 'd')}"
                     f"{' (best)' if r.get('best') is True else ''}</td>"
                     f"<td>{e(r.get('status', ''))}</td>{cells}<td>{e(r.get('message', ''))}</td></tr>")
@@ -293,7 +305,8 @@ def index_page(rows: list[dict], title: str = "fitter batch", sweeps: dict | Non
 <title>{e(title)}</title><style>{CSS}</style></head><body>
 <h1>{e(title)}</h1><p>{len(rows)} fits. Click a metric's header to sort.</p>
 <div class=scroll><table><thead><tr><th>sphere</th><th class="sortable">fit</th><th class="sortable">model</th>
-<th class="sortable">verdict</th><th class="sortable">AIC</th><th class="sortable">BIC</th>
+<th class="sortable">verdict</th><th class="sortable" title="median |data/fit - 1| where the data clear the noise
+(the metrics' relative RMS is ruled by the darkest samples)">typical error</th><th class="sortable">AIC</th><th class="sortable">BIC</th>
 <th class="sortable">rank</th><th class="sortable">status</th>{head}<th>message</th></tr></thead>
 <tbody>{''.join(body)}</tbody></table></div>
 {_sweeps_section(sweeps or {})}
