@@ -231,6 +231,12 @@ class FitResult:
             return None
         return float(np.expm1(med)), float(np.expm1(p90))
 
+    def typical_error_text(self) -> str | None:
+        """:attr:`typical_error` as a user reads it (terminal, presets' headers)."""
+        t = self.typical_error
+        return None if t is None else (f"{100 * t[0]:.3g}% (median |data/fit - 1| where the data clear the noise; "
+                                       f"90th percentile {100 * t[1]:.3g}%)")
+
     @property
     def adequate(self) -> bool:
         return bool((self.verdict or {}).get("grade", "good") != "inadequate")
@@ -375,12 +381,11 @@ class FitResult:
 
     def _metric_lines(self) -> list[str]:
         """The typical error first, then each loss's RMS residual, the relative one said to be
-        ruled by the darkest samples (1.9 on a goniophotometer's metal fitted within 3%)."""
+        ruled by the darkest samples (each residual is divided by its datum, and those are noise)."""
         lines = ["[[Metrics]] (typical error; each loss's RMS residual, all valid samples and channels)"]
-        typical = self.typical_error
+        typical = self.typical_error_text()
         if typical is not None:
-            lines.append(f"    typical error      = {100 * typical[0]:.3g}% (median |data/fit - 1| where the data "
-                         f"clear the noise; 90th percentile {100 * typical[1]:.3g}%)")
+            lines.append(f"    typical error      = {typical}")
         for k, v in self.metrics.items():
             lines.append(f"    {k:<18} = {v:.6g}" + (" (each residual over its datum: the darkest samples rule it)"
                                                       if k == "relative" else ""))

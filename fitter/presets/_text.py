@@ -59,9 +59,9 @@ def header_lines(f: Fitted, target: str, mapping_note: str = "", error: float | 
         f"loss: {r.loss} ({r.loss_definition}); metrics (RMS residuals; relative is ruled by the darkest "
         "samples) " + ", ".join(f"{k} {v:.4g}" for k, v in r.metrics.items()),
     ]
-    if r.typical_error is not None:
-        out.append(f"typical error of the fit: {100 * r.typical_error[0]:.3g}% (median |data/fit - 1| where the "
-                   f"data clear the noise; 90th percentile {100 * r.typical_error[1]:.3g}%)")
+    typical = r.typical_error_text()
+    if typical is not None:
+        out.append(f"typical error of the fit: {typical}")
     for name, p in r.parameters.items():
         val = np.atleast_1d(np.asarray(p.value, float))
         err = None if p.stderr is None else np.atleast_1d(np.asarray(p.stderr, float))
