@@ -330,6 +330,18 @@ def _model_list(models: str) -> list[str]:
     return list(dict.fromkeys(specs))
 
 
+TYPICAL = "typ. error"  # the fit's typical error: median |data/fit - 1| where the data clear the noise
+
+
+def _percent(typical) -> str:
+    """A typical error (:attr:`~fitter.fit.result.FitResult.typical_error`, or a manifest's copy)
+    as a table cell: its median in percent, or nothing."""
+    from .fit.result import typical_median
+
+    median = typical_median(typical)
+    return "" if median is None else f"{100 * median:.3g}%"
+
+
 def _rank_models(results, out_dir, stem):
     """Write every model's fit, print the ranking by BIC with each verdict; the best is returned."""
     from .batch.tasks import model_tag
@@ -340,14 +352,16 @@ def _rank_models(results, out_dir, stem):
     order = ranked(results, lambda r: r.bic)
     t = Table("rank", title=f"{stem}: models ranked by BIC")
     t.add_column("model", overflow="fold")  # full names: Beckmann and Blinn-Phong must not read the same
-    for col in ("BIC", "delta BIC", "redchi", "verdict"):
+    for col in ("BIC", "delta BIC", "redchi"):
         t.add_column(col)
+    for col in ("verdict", TYPICAL):  # whole words: the model's name folds instead
+        t.add_column(col, no_wrap=True, min_width=len("questionable") if col == "verdict" else None)
     best = order[0].bic
     for i, r in enumerate(order, 1):
         grade = (r.verdict or {}).get("grade", "?")
         colour = {"good": "green", "questionable": "yellow", "inadequate": "red"}.get(grade, "white")
         t.add_row(str(i), escape(r.model), f"{r.bic:.6g}", f"{r.bic - best:.4g}", f"{r.redchi:.4g}",
-                  f"[{colour}]{grade}[/]")
+                  f"[{colour}]{grade}[/]", _percent(r.typical_error))
         target = confined(out_dir, f"{stem}-{model_tag(r.model)}.fit.json")
         atomic.write_text(target, r.dumps())
         err.print(f"wrote {target}")
@@ -598,11 +612,12 @@ def batch_table(summary, job, title: str, width: int) -> Table:
         st = summary.status[task.name]
         val = score_of(e, job.rank_by)
         rows.append({"fit": task.name, "model": task.settings["model"], "status": st, "verdict": e.get("verdict") or "",
+                     TYPICAL: _percent(e.get("typical_error")),
                      "rank": "" if e.get("rank") is None else f"{e['rank']}{' *best*' if e.get('best') else ''}",
                      job.rank_by: "" if val is None or st in ("would run", "not run") else f"{val:.6g}",
                      "seconds": f"{e.get('seconds', 0):.1f}" if st in ("done", "failed") else "",
                      "message": e.get("message", "") if st == "failed" else ""})
-    short = ["status", "verdict", "rank", job.rank_by, "seconds"]
+    short = ["status", "verdict", TYPICAL, "rank", job.rank_by, "seconds"]
 
     def span(cols):  # a SIMPLE_HEAD table's width: each cell padded by one space a side, plus the rules
         return sum(max([len(c)] + [len(r[c]) for r in rows]) for c in cols) + 3 * len(cols) + 1
@@ -615,7 +630,7 @@ def batch_table(summary, job, title: str, width: int) -> Table:
         room = width - span(short) - 3
     room = max(room, 16)
     cols = ["fit / model" if stacked else "fit", *([] if stacked else ["model"]), *short,
-            *([] if stacked else wide[7:])]
+            *([] if stacked else wide[len(short) + 2:])]
     t = Table(title=title, box=box.SIMPLE_HEAD)  # no vertical rules: the columns need the room
     for c in cols:
         t.add_column(c, overflow="fold", no_wrap=c in short, max_width=room if stacked and c == "fit / model" else None)

@@ -129,8 +129,8 @@ def test_a_bad_setting_names_the_option_that_was_typed(args, option, capsys):
 @pytest.mark.parametrize("width", [80, 120, 200])
 def test_the_batch_summary_fits_the_terminal_and_never_cuts_a_name(width):
     """80, 120 and 200 columns: no line is wider than the terminal, every part of a model name
-    (``lambert+``, ``beckmann*``, ``dielectric``) is on one line, and a failed fit's message is
-    there in full."""
+    (``lambert+``, ``beckmann*``, ``dielectric``) is on one line, a failed fit's message is there
+    in full, and each fit's typical error is shown."""
     import io
     from types import SimpleNamespace
 
@@ -142,8 +142,10 @@ def test_the_batch_summary_fits_the_terminal_and_never_cuts_a_name(width):
     names = [f"red-plastic-{model_tag(x)}" for x in models]
     msg = "data.csv:12: field 'theta_i': expected a number, found 'abc'"
     tasks = [SimpleNamespace(name=n, settings={"model": x}) for n, x in zip(names, models, strict=True)]
-    entries = {names[0]: {"aic": -29308.0, "rank": 1, "best": True, "verdict": "questionable", "seconds": 8.8},
-               names[1]: {"aic": -20843.5, "rank": 2, "verdict": "inadequate", "seconds": 9.1},
+    entries = {names[0]: {"aic": -29308.0, "rank": 1, "best": True, "verdict": "questionable", "seconds": 8.8,
+                          "typical_error": [0.0337, 0.091]},
+               names[1]: {"aic": -20843.5, "rank": 2, "verdict": "inadequate", "seconds": 9.1,
+                          "typical_error": "an edited manifest's text"},
                names[2]: {"message": msg, "seconds": 0.1}}
     summary = SimpleNamespace(tasks=tasks, entries=entries,
                               status={names[0]: "done", names[1]: "cached", names[2]: "failed"})
@@ -157,6 +159,7 @@ def test_the_batch_summary_fits_the_terminal_and_never_cuts_a_name(width):
             assert any(part in line for line in lines), (part, text)
     assert msg in " ".join(" ".join(line.split()) for line in lines) or msg in " ".join(text.split())
     assert "1 *best*" in text and "questionable" in text and "-29308" in text
+    assert "3.37%" in text and "edited" not in text  # the typical error, and nothing for what is not one
 
 
 def test_the_fit_records_the_files_own_hash(tmp_path):

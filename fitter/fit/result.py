@@ -106,6 +106,14 @@ def _refuse_constant(name):
     raise ValueError(f"{name} is not valid JSON (fitter writes null for a value that is not a number)")
 
 
+def typical_median(typical) -> float | None:
+    """The median of a typical error as a result or a batch manifest holds it (``(median, p90)``),
+    or None for anything else (none, or an edited manifest's text)."""
+    ok = isinstance(typical, (list, tuple)) and len(typical) == 2 and isinstance(typical[0], (int, float)) \
+        and not isinstance(typical[0], bool)
+    return float(typical[0]) if ok else None
+
+
 @dataclass(frozen=True)
 class ParameterResult:
     name: str

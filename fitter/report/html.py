@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fit.result import profiled
+from ..fit.result import profiled, typical_median
 from ..runtime.atomic import write_text
 
 CSS = """
@@ -287,9 +287,7 @@ def index_page(rows: list[dict], title: str = "fitter batch", sweeps: dict | Non
                         f'{_shown(metrics.get(m), ".4g")}</td>' for m in metric_names)
         rank = r.get("rank")
         grade = r.get("verdict")
-        typical = r.get("typical_error")
-        te = typical[0] if isinstance(typical, (list, tuple)) and typical and isinstance(typical[0], (int, float)) \
-            and not isinstance(typical[0], bool) else None
+        te = typical_median(r.get("typical_error"))
         te_cell = (f'<td class=num data-v="{num(float("nan") if te is None else te, ".17g")}">'
                    f'{"" if te is None else num(100 * te, ".3g") + "%"}</td>')
         ic = "".join(f'<td class=num data-v="{num(r.get(k, float("nan")), ".17g")}">{_shown(r.get(k), ".6g")}</td>'
