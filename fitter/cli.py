@@ -330,7 +330,7 @@ def _model_list(models: str) -> list[str]:
     return list(dict.fromkeys(specs))
 
 
-TYPICAL = "typ. error"  # the fit's typical error: median |data/fit - 1| where the data clear the noise
+TYPICAL = "typ. error"  # the column of the fit's typical error (fitter.fit.adequacy.TYPICAL_MEANING)
 
 
 def _percent(typical) -> str:

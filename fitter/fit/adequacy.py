@@ -299,6 +299,18 @@ MIN_DOF = 10  # residuals beyond the parameters below which no check here means 
 NO_INFORMATION = 10.0  # median sigma over the channel's peak: the data say nothing
 
 
+TYPICAL_MEANING = "median |data/fit - 1| where the data clear the noise"
+
+
+def typical_error(checks: dict) -> tuple[float, float] | None:
+    """``(median, 90th percentile)`` of ``|data/fit - 1|`` as fractions, from a verdict's checks
+    (its ``|log(data / fit)|`` where the data clear the noise floor); None without them."""
+    med, p90 = checks.get("log_error_median"), checks.get("log_error_p90")
+    if med is None or p90 is None or not (np.isfinite(med) and np.isfinite(p90)):
+        return None
+    return float(np.expm1(med)), float(np.expm1(p90))
+
+
 def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at_bound, undetermined,
            measured: dict | None = None) -> dict:
     """The verdict on one fit (see the module docstring); JSON-ready.  ``measured``: what
@@ -324,21 +336,21 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
         misfit = True
     suggestions = _one_per_model(extra_advice + (_suggest(model) if misfit else []))
     texts = [t for _, t in sorted(reasons, key=lambda r: r[0] != "inadequate")]
-    med, p90 = checks["log_error_median"], checks["log_error_p90"]
-    typical = (f" (typical error {100 * np.expm1(med):.1f}%, 90th percentile {100 * np.expm1(p90):.1f}%, where "
-               "the data clear the noise)") if np.isfinite(med) else ""
+    readable = typical_error(checks)
+    typical = (f" (typical error {100 * readable[0]:.1f}%, 90th percentile {100 * readable[1]:.1f}%, where "
+               "the data clear the noise)") if readable is not None else ""
     if grade == "good":
         summary = "the fit matches the data to within the estimated noise" + typical
     else:
         summary = (f"fit is {grade.upper() if grade == 'inadequate' else grade}: " + "; ".join(texts)
                    + (f"; try: {'; '.join(suggestions)}" if suggestions else ""))
     summary += "".join(f"; {n}" for n in notes)
-    readable = None if not np.isfinite(med) else {
-        "median": float(np.expm1(med)), "p90": float(np.expm1(p90)),
-        "of": "|data/fit - 1| over the samples whose datum clears 3x the noise floor; the metrics' relative "
-              "RMS weighs every sample, so the darkest, which are noise, rule it"}
     return {"grade": grade, "adequate": grade != "inadequate", "reasons": texts, "suggestions": suggestions,
-            "summary": summary, "checks": checks, "notes": notes, "typical_error": readable}
+            "summary": summary, "checks": checks, "notes": notes,
+            "typical_error": None if readable is None else {
+                "median": readable[0], "p90": readable[1],
+                "of": "|data/fit - 1| over the samples whose datum clears 3x the noise floor; the metrics' "
+                      "relative RMS weighs every sample, so the darkest, which are noise, rule it"}}
 
 
 AZIMUTH_AMPLITUDE = 0.08  # log(data / fit) swinging by +-8% with 2 phi_h, and ...

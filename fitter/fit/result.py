@@ -8,6 +8,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from . import adequacy
+
 if TYPE_CHECKING:
     from ..models.model import Model
 
@@ -233,17 +235,12 @@ class FitResult:
         the samples whose datum clears the noise floor (the verdict's ``|log(data / fit)|``), as
         fractions; None where no sample clears it.  The metrics' RMS values weigh every sample,
         and a relative one is ruled by the darkest bins, which are noise."""
-        checks = (self.verdict or {}).get("checks") or {}
-        med, p90 = checks.get("log_error_median"), checks.get("log_error_p90")
-        if med is None or p90 is None or not (np.isfinite(med) and np.isfinite(p90)):
-            return None
-        return float(np.expm1(med)), float(np.expm1(p90))
+        return adequacy.typical_error((self.verdict or {}).get("checks") or {})
 
     def typical_error_text(self) -> str | None:
         """:attr:`typical_error` as a user reads it (terminal, presets' headers)."""
         t = self.typical_error
-        return None if t is None else (f"{100 * t[0]:.3g}% (median |data/fit - 1| where the data clear the noise; "
-                                       f"90th percentile {100 * t[1]:.3g}%)")
+        return None if t is None else f"{100 * t[0]:.3g}% ({adequacy.TYPICAL_MEANING}; 90th percentile {100 * t[1]:.3g}%)"
 
     @property
     def adequate(self) -> bool:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..fit.adequacy import TYPICAL_MEANING
 from ..fit.result import profiled, typical_median
 from ..runtime.atomic import write_text
 
@@ -136,9 +137,8 @@ def fit_page(result, images: dict, presets: list, out_dir: Path, name: str, note
     pl = result.plausibility or {}
     typical = result.typical_error
     metric_rows = ("" if typical is None else
-                   f"<tr><td>typical error</td><td class=num>{num(100 * typical[0], '.3g')}%</td><td>median "
-                   f"|data/fit - 1| where the data clear the noise; 90th percentile {num(100 * typical[1], '.3g')}%"
-                   "</td></tr>") + "".join(
+                   f"<tr><td>typical error</td><td class=num>{num(100 * typical[0], '.3g')}%</td><td>"
+                   f"{e(TYPICAL_MEANING)}; 90th percentile {num(100 * typical[1], '.3g')}%</td></tr>") + "".join(
         f"<tr><td>{e(k)}</td><td class=num>{num(v)}</td><td>root mean square residual of the {e(k)} loss"
         f"{': each residual over its datum, so the darkest samples rule it' if k == 'relative' else ''}</td></tr>"
         for k, v in result.metrics.items())
@@ -303,7 +303,7 @@ def index_page(rows: list[dict], title: str = "fitter batch", sweeps: dict | Non
 <title>{e(title)}</title><style>{CSS}</style></head><body>
 <h1>{e(title)}</h1><p>{len(rows)} fits. Click a metric's header to sort.</p>
 <div class=scroll><table><thead><tr><th>sphere</th><th class="sortable">fit</th><th class="sortable">model</th>
-<th class="sortable">verdict</th><th class="sortable" title="median |data/fit - 1| where the data clear the noise
+<th class="sortable">verdict</th><th class="sortable" title="{e(TYPICAL_MEANING)}
 (the metrics' relative RMS is ruled by the darkest samples)">typical error</th><th class="sortable">AIC</th><th class="sortable">BIC</th>
 <th class="sortable">rank</th><th class="sortable">status</th>{head}<th>message</th></tr></thead>
 <tbody>{''.join(body)}</tbody></table></div>
