@@ -600,8 +600,8 @@ def break_at(text: str, width: int, after: str = "+*-_") -> str:
 def batch_table(summary, job, title: str, width: int) -> Table:
     """The batch summary in ``width`` columns.  When every column fits at its natural width, one
     column each; otherwise the fit, its model (and a failed fit's message) share one column, one
-    line each, broken between their parts (:func:`break_at`), and ``seconds`` is the first column
-    to go when even that is too wide."""
+    line each, broken between their parts (:func:`break_at`), a fit's typical error goes under its
+    verdict, and ``seconds`` is the first column to go when even that is too wide."""
     from rich import box
 
     from .batch.runner import score_of
@@ -620,17 +620,22 @@ def batch_table(summary, job, title: str, width: int) -> Table:
     short = ["status", "verdict", TYPICAL, "rank", job.rank_by, "seconds"]
 
     def span(cols):  # a SIMPLE_HEAD table's width: each cell padded by one space a side, plus the rules
-        return sum(max([len(c)] + [len(r[c]) for r in rows]) for c in cols) + 3 * len(cols) + 1
+        def lines(r, c):  # a stacked verdict cell holds the typical error as its second line
+            return [r[c], f"err {r[TYPICAL]}"] if c == "verdict" and TYPICAL not in cols else [r[c]]
+
+        return sum(max([len(c)] + [len(x) for r in rows for x in lines(r, c)]) for c in cols) + 3 * len(cols) + 1
 
     wide = ["fit", "model", *short] + (["message"] if any(r["message"] for r in rows) else [])
     stacked = span(wide) > width
+    if stacked:
+        short.remove(TYPICAL)
     room = width - span(short) - 3  # what the stacked column gets
     if stacked and room < 24:
         short.remove("seconds")  # the footer has the total
         room = width - span(short) - 3
     room = max(room, 16)
     cols = ["fit / model" if stacked else "fit", *([] if stacked else ["model"]), *short,
-            *([] if stacked else wide[len(short) + 2:])]
+            *([] if stacked else wide[len(short) + 2:])]  # the message, where a fit failed
     t = Table(title=title, box=box.SIMPLE_HEAD)  # no vertical rules: the columns need the room
     for c in cols:
         t.add_column(c, overflow="fold", no_wrap=c in short, max_width=room if stacked and c == "fit / model" else None)
@@ -639,6 +644,8 @@ def batch_table(summary, job, title: str, width: int) -> Table:
         gcol = {"good": "green", "questionable": "yellow", "inadequate": "red"}.get(r["verdict"], "white")
         cells = {"status": f"[{colour}]{r['status']}[/]", "verdict": f"[{gcol}]{escape(r['verdict'])}[/]"}
         if stacked:
+            if r[TYPICAL]:
+                cells["verdict"] += f"\n[dim]err {escape(r[TYPICAL])}[/]"
             name = escape(break_at(r["fit"], room)) + "\n[dim]" + escape(break_at(r["model"], room)) + "[/]"
             if r["message"]:
                 name += f"\n[red]{escape(r['message'])}[/]"
