@@ -82,6 +82,69 @@ def test_a_quadratic_likelihood_keeps_its_curvature_error():
     assert profile(_each(held), layout, np.zeros(2), 0.0, cov, 1.0, [0, 1]).limits == {}
 
 
+def _beside_a_bound(u):
+    """``0.5 (u0 - r)^2 + 0.5 u0^2 + 0.1 r`` with ``r = 3 sigmoid(-u1)``: the optimum holds u1 at its
+    bound (r = 0, as the logistic map's end), but held at ``u0 = t > 0.1`` the profile takes
+    ``r = t - 0.1`` off it, so that ``z^2 = t^2 + 0.2 t - 0.01`` there; left at the bound,
+    ``z^2 = 2 t^2``.  Below the optimum r = 0 is the profile's either way."""
+    r = 3.0 / (1.0 + np.exp(u[1]))
+    return 0.5 * (u[0] - r) ** 2 + 0.5 * u[0] ** 2 + 0.1 * r
+
+
+def test_a_profile_beside_a_bound_releases_its_partner_from_the_bound():
+    """A conductor channel whose k ends at its bound: the profile of its eta must let k leave the
+    bound (the logistic map is flat at its end, so no solve from there moves it).  Solved by SciPy
+    from the starts the march asks for; the closed-form limits with the partner released, and the
+    conditional ones without it as a partner."""
+    def held(start, keep):
+        free = np.flatnonzero(keep > 0)
+
+        def cost(x):
+            v = start.copy()
+            v[free] = x
+            return _beside_a_bound(v)
+
+        r = minimize(cost, start[free], method="BFGS", options={"gtol": 1e-12})
+        v = start.copy()
+        v[free] = r.x
+        return v, _beside_a_bound(v)
+
+    u = np.array([0.0, 30.0])  # the partner at its bound (|u| beyond U_EDGE)
+    cost0 = _beside_a_bound(u)
+    cov = np.array([[0.5, 0.0], [0.0, 0.0]])  # the curvature's, the pinned element held
+    layout = SimpleNamespace(lo=np.array([0.0, 0.0]), hi=np.array([1.0, 1.0]), log=np.array([False, False]))
+
+    def upper_u(found, level):
+        x = found.limits[0].upper[level - 1]
+        return np.log(x / (1.0 - x))
+
+    released = profile(_each(held), layout, u, cost0, cov, 1.0, [0], partners={0: (0, 1)})
+    for level in (1, 2):
+        want = (-0.2 + np.sqrt(0.04 + 4 * (level ** 2 + 0.01))) / 2  # t^2 + 0.2 t - 0.01 = level^2
+        # z = sqrt(t^2 + 0.2 t - 0.01) has slope (t + 0.1) / z: z within LEVEL_TOLERANCE puts t within this
+        assert abs(upper_u(released, level) - want) <= LEVEL_TOLERANCE * level ** 2 / (want + 0.1), (level, want)
+        lower = released.limits[0].lower[level - 1]
+        assert abs(np.log(lower / (1.0 - lower)) + level / np.sqrt(2)) <= LEVEL_TOLERANCE * level  # r = 0 below
+    # the same curvature without the partner: a quadratic profile (z^2 = 2 t^2), which the check confirms
+    assert profile(_each(held), layout, u, cost0, cov, 1.0, [0]).limits == {}
+
+
+def test_another_basin_within_a_level_widens_that_level_to_its_value():
+    """The likelihood-ratio set of an element whose other basin fits about as well is two
+    intervals; the stated one is their hull, at each level that basin's rise is within."""
+    from fitter.fit.profile import Limits, reaching
+
+    lim = {0: Limits((0.8, 0.6), (1.2, 1.4), (False, False, False, False))}
+    x, other, se = np.array([1.0, 5.0]), np.array([3.0, 5.5]), np.array([0.2, 0.1])
+    lo, hi = np.array([0.0, 0.0]), np.array([10.0, 10.0])
+    assert reaching(lim, [0, 1], x, other, 4.5, se, lo, hi) == lim  # beyond 2 SE: no change
+    two = reaching(lim, [0, 1], x, other, 2.0, se, lo, hi)  # within 2 SE only
+    assert two[0] == Limits((0.8, 0.6), (1.2, 3.0), (False, False, False, False))
+    assert two[1].lower == (4.9, 4.8) and two[1].upper == (5.1, 5.5)  # from the curvature's bar
+    one = reaching(lim, [0], x, np.array([0.1, 0.0]), 0.5, se, lo, hi)
+    assert one[0].lower == (0.1, 0.1) and one[0].upper == (1.2, 1.4)
+
+
 def _sparse_problem(seed=4):
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import corpus
@@ -145,7 +208,9 @@ def test_intervals_of_a_sparse_in_plane_scan_cover_the_truth_as_often_as_they_sa
     plus additive Gaussian (the fit estimates it; no sigma columns): the eta-k valley is long and
     curved there, and the curvature's +-2 SE intervals covered 0.86-0.90 of the truths (30
     replicates a truth).  The intervals the result states (profile limits where the curvature's
-    fails the check) must cover as their level says, pooled over every element with a bar."""
+    fails the check) must cover as their level says, pooled over every element with a bar, the
+    ones the data do not determine alone included: a bar withheld from those, which are the fits
+    that end far along the valley, left the others covering 0.77-0.81 at +-1 SE."""
     pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import corpus
@@ -153,7 +218,7 @@ def test_intervals_of_a_sparse_in_plane_scan_cover_the_truth_as_often_as_they_sa
     truths = [corpus.conductor("aluminium-like", (1.66, 0.88, 0.52), (9.2, 6.27, 4.84), alpha=0.05),
               corpus.conductor("copper-like", (0.27, 0.68, 1.22), (3.61, 2.62, 2.29), alpha=0.3, dist="beckmann")]
     inside = {1: 0, 2: 0}
-    total = profiled = 0
+    total = profiled = undetermined = 0
     for truth in truths:
         for seed in range(10):
             m, _ = corpus.measurement(truth, "gonio", proportional=0.03, additive=0.002, seed=seed)
@@ -164,6 +229,7 @@ def test_intervals_of_a_sparse_in_plane_scan_cover_the_truth_as_often_as_they_sa
                     continue
                 has = np.isfinite(np.atleast_1d(np.asarray(par.stderr, float)))
                 total += int(has.sum())
+                undetermined += int(has.sum()) if not par.determined else 0
                 profiled += int(sum(x is not None for x in np.atleast_1d(
                     np.asarray((par.profile or {}).get("lower_2se", [None] * has.size), object))))
                 for k in (1, 2):
@@ -171,6 +237,7 @@ def test_intervals_of_a_sparse_in_plane_scan_cover_the_truth_as_often_as_they_sa
                     t = np.atleast_1d(true)
                     inside[k] += int(np.sum(has & (lo <= t) & (t <= hi)))
     assert profiled > 0.2 * total, (profiled, total)  # the premise: the valley is there to profile
+    assert undetermined > 0.1 * total, (undetermined, total)  # and ridges whose elements get its interval
     for k, p in ((1, 0.6827), (2, 0.9545)):
         lo, hi = _coverage_bounds(total, p)
         assert lo <= inside[k] / total <= hi, (k, inside[k], total)

@@ -124,21 +124,40 @@ def test_retro_reflection_is_named(shared):
 
 
 @pytest.mark.slow(seconds=5)
-def test_parameters_the_data_cannot_determine_get_no_error_bar(shared):
-    """pink felt is one theta_h slice: ks and eta (one Fresnel value per angle) trade off exactly."""
-    r = fit(fitter.load(shared / "alta_measured" / "pink-felt-1d.alta"), "lambert+ggx*dielectric")
+def test_parameters_the_data_cannot_determine_get_the_profile_likelihoods_interval(shared):
+    """pink felt is one theta_h slice: ks and eta (one Fresnel value per angle) trade off exactly.
+    The curvature's error bar along that ridge is small and wrong; on a file this small the profile
+    likelihood gives the interval instead: one-sided for ks, which F <= 1 bounds below only (ks F
+    is the datum), up to the bound above.  Unweighted (no likelihood to profile) they get none."""
+    m = fitter.load(shared / "alta_measured" / "pink-felt-1d.alta")
+    r = fit(m, "lambert+ggx*dielectric")
+    ks = r.parameters["ks"]
     for name in ("ks", "eta"):
         p = r.parameters[name]
         assert not p.determined and p.tradeoff
-        assert np.all(np.isnan(np.asarray(p.stderr, float)))
+        assert np.all(np.isfinite(np.asarray(p.stderr, float))) and p.profile is not None
+    lo1, hi1 = ks.interval(1)
+    lo2, _ = ks.interval(2)
+    value = np.asarray(ks.value, float)
+    assert np.all((lo2 < lo1) & (lo1 < value) & (0 < lo2)), (lo1, lo2, value)  # bounded below by the data
+    assert np.all(hi1 == ks.max)  # and not above: the ridge runs to the bound
     d = json.loads(r.dumps())
-    assert d["parameters"]["ks"]["stderr"] == [None, None, None] and d["parameters"]["ks"]["determined"] is False
-    assert "not determined: trades off with" in r.report()
-    assert any("not determined by these data" in w for w in r.warnings)
-    assert any("not determined" in n for n in r.verdict["notes"])  # beside the grade, which it does not set
-    assert "note" in r.report() and "not determined by these data" in r.report()
+    assert d["parameters"]["ks"]["determined"] is False and d["parameters"]["ks"]["profile"]["upper_1se"] == [ks.max] * 3
+    report = r.report()
+    assert "profile likelihood;" in report and "not determined alone: trades off with eta[R]" in report
+    assert any("not determined by these data" in w and "profile likelihood" in w for w in r.warnings)
+    assert any("not determined" in n and "profile likelihood" in n for n in r.verdict["notes"])
     again = FitResult.from_json(d)
     assert not again.parameters["eta"].determined and again.parameters["eta"].tradeoff == r.parameters["eta"].tradeoff
+    assert again.parameters["ks"].interval(1)[0].tolist() == lo1.tolist()
+
+    flat = fit(m, "lambert+ggx*dielectric", noise="none")
+    for name in ("ks", "eta"):
+        p = flat.parameters[name]
+        assert not p.determined and np.all(np.isnan(np.asarray(p.stderr, float)))
+    assert "not determined: trades off with" in flat.report()
+    assert any("get no error bar" in w for w in flat.warnings)
+    assert any("with no error bar" in n for n in flat.verdict["notes"])
 
 
 def test_exact_data_are_not_reweighted():

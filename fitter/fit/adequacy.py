@@ -4,8 +4,10 @@
 correlation above 0.999, or a variance inflation factor ``(R^-1)_jj`` above 100,000, i.e. more
 than 99.999% of its variation predicted by the others together: a near-singular direction of
 ``J^T J``) is
-reported as *not determined*, with the parameters it trades off against, and no error bar: a
-linearised error along a ridge is small and wrong.
+reported as *not determined*, with the parameters it trades off against, and no error bar from
+the curvature: a linearised error along a ridge is small and wrong.  Where the file is small
+enough to profile (:mod:`.engine`), its error bar is the profile likelihood's, which follows the
+ridge.
 
 **Adequacy.**  The residuals are compared with the estimated noise:
 
@@ -68,12 +70,14 @@ def _undetermined(ident: Identifiability, names, why: dict[int, tuple], message:
     return Identifiability(determined, partners, [*ident.messages, message])
 
 
-def other_basin(ident: Identifiability, names, p, p_other, err, margin: float) -> Identifiability:
+def other_basin(ident: Identifiability, names, p, p_other, err, margin: float, profiled: bool = False) -> Identifiability:
     """``ident`` with the elements that differ between this optimum ``p`` and another basin's
     ``p_other`` (by more than two standard errors, or with none) marked not determined, when that
     basin's negative log-likelihood is within :data:`AMBIGUOUS_NLL` of this one's (``margin``): the
     data do not tell the two apart, and an error bar from one mode's curvature would describe
-    only that mode."""
+    only that mode.  ``profiled``: their intervals are the profile likelihood's (a file small
+    enough to profile, :mod:`.engine`), reaching that basin where its likelihood is within their
+    level; else they get none."""
     if not margin < AMBIGUOUS_NLL:
         return ident
     p, p_other, err = (np.asarray(x, float) for x in (p, p_other, err))
@@ -85,17 +89,20 @@ def other_basin(ident: Identifiability, names, p, p_other, err, margin: float) -
     return _undetermined(ident, names, {int(j): ("another basin",) for j in idx},
                          f"{', '.join(names[j] for j in idx)}: not determined by these data: another basin of the "
                          f"likelihood fits them about as well (negative log-likelihood within {margin:.3g} of this "
-                         "one's), with other values for these; they get no error bar (measure more angles, or fix "
-                         "one with --fix)")
+                         "one's), with other values for these; "
+                         + ("their intervals reach that basin's values where its likelihood is within their level"
+                            if profiled else "they get no error bar") + " (measure more angles, or fix one with --fix)")
 
 
-def conditional_on_a_bound(ident: Identifiability, names, groups: list[list[int]], held: set[int]) -> Identifiability:
+def conditional_on_a_bound(ident: Identifiability, names, groups: list[list[int]], held: set[int],
+                           profiled: bool = False) -> Identifiability:
     """``ident`` with the other elements of each group (one conductor Fresnel channel: its ks, eta
     and k) marked not determined where an element of the group sits at a bound the data favour
     (``held``): their curvature-based error bars hold only with that element at its bound, and
     the data may favour it only locally (a high-index dielectric, k at 0, beside the metal that
     fits as well; the sparse in-plane scan's eta and ks were 30-55 of those errors from the
-    truth)."""
+    truth).  ``profiled``: their error bars are the profile likelihood's, with the bound's
+    element free to leave it; else they get none."""
     for group in groups:
         at = [j for j in group if j in held]
         others = [j for j in group if j not in held and ident.determined[j]]
@@ -103,16 +110,18 @@ def conditional_on_a_bound(ident: Identifiability, names, groups: list[list[int]
             labels = tuple(names[i] for i in at)
             ident = _undetermined(ident, names, dict.fromkeys(others, labels),
                                   f"{', '.join(names[j] for j in others)}: not determined by these data: "
-                                  f"{', '.join(labels)} sits at its bound, and their error bars would hold only "
-                                  "with it there (a conductor's Fresnel channel at a bound often has another "
-                                  "basin that fits about as well: a high-index dielectric beside the metal); they "
-                                  "get no error bar")
+                                  f"{', '.join(labels)} sits at its bound, and their curvature's error bars "
+                                  "would hold only with it there (a conductor's Fresnel channel at a bound often "
+                                  "has another basin that fits about as well: a high-index dielectric beside the "
+                                  "metal); " + ("their error bars are the profile likelihood's, with it free to "
+                                               "leave the bound" if profiled else "they get no error bar"))
     return ident
 
 
-def identifiability(corr, names, ok) -> Identifiability:
+def identifiability(corr, names, ok, profiled: bool = False) -> Identifiability:
     """Which free elements the data determine, from their correlation matrix (``ok``: the
-    elements with a finite standard error, not at a bound)."""
+    elements with a finite standard error, not at a bound); ``profiled``: the undetermined ones'
+    error bars are the profile likelihood's, which follows the ridge, else they get none."""
     P = len(names)
     corr = np.asarray(corr, float)
     determined = np.ones(P, bool)
@@ -146,8 +155,9 @@ def identifiability(corr, names, ok) -> Identifiability:
             rho = f" (corr {C[a, b]:+.4f} with {names[idx[b]]})" if off[a, b] > 0.9 else ""
             messages.append(f"{', '.join(group)}: not determined by these data{rho}"
                             + (f", trading off against {', '.join(others)}" if others else "")
-                            + "; only a combination is, so the values are one point on a ridge and get no "
-                            "error bar (fix one with --fix, or measure more angles)")
+                            + "; only a combination is, so the values are one point on a ridge"
+                            + (", and their error bars are the profile likelihood's, which follows it" if profiled
+                               else " and get no error bar") + " (fix one with --fix, or measure more angles)")
     return Identifiability(determined, partners, messages)
 
 
@@ -312,9 +322,10 @@ def typical_error(checks: dict) -> tuple[float, float] | None:
 
 
 def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at_bound, undetermined,
-           measured: dict | None = None) -> dict:
+           measured: dict | None = None, profiled: bool = False) -> dict:
     """The verdict on one fit (see the module docstring); JSON-ready.  ``measured``: what
-    :func:`measure` returns for ``v`` and ``rho_m`` (computed here when not given)."""
+    :func:`measure` returns for ``v`` and ``rho_m`` (computed here when not given); ``profiled``:
+    the undetermined parameters' error bars are the profile likelihood's."""
     mz = measure(v, rho_m) if measured is None else measured
     checks: dict = {}
     notes: list[str] = []
@@ -326,7 +337,8 @@ def assess(v, rho_m, model, noise_form, noise_est, stats, metrics, converged, at
     # beside its grade
     if undetermined:
         notes.append("some parameters are not determined by these data, only a combination of them is: their "
-                     "values are one point on a ridge, with no error bar")
+                     "values are one point on a ridge, " + ("and their error bars are the profile likelihood's, "
+                                                            "which follows it" if profiled else "with no error bar"))
     levels = {lvl for lvl, _ in reasons}
     grade = "inadequate" if "inadequate" in levels else "questionable" if levels else "good"
     aniso = _anisotropy(mz, model, checks)

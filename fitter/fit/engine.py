@@ -29,7 +29,7 @@ from .layout import make_layout
 from .lm import RESULTS, outcome_at
 from .losses import LOSSES, Loss, metrics
 from .problem import build_problem, eval_padded, padded_features
-from .profile import Limits, needs_profile, profile
+from .profile import Limits, needs_profile, profile, reaching
 from .result import FitResult, ParameterResult
 from .solvers import (
     SOLVERS,
@@ -339,7 +339,8 @@ def _finish(run: _Run, solved: Solved, init_values: dict, command, source=None, 
     stats = statistics(problem, errors.cost, n_resid, int(free.sum()), v.sigma if weighted else None, n_noise)
     trapped = any(not c["favoured"] for c in errors.checked.values())
     verdict = assess(v, rho_m, model, noise_form, noise_est, stats, met, out.converged,
-                     trapped, not errors.ident.determined.all(), measured=measured())
+                     trapped, not errors.ident.determined.all(), measured=measured(),
+                     profiled=bool(np.isfinite(errors.err[~errors.ident.determined]).any()))
     if verdict["grade"] != "good":
         warnings.append(verdict["summary"])
     data = {"path": v.meta.source, "format": v.meta.format, "samples": v.n_samples,
@@ -415,14 +416,16 @@ def _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact, pro
         corr = np.where(np.outer(err > 0, err > 0), cov / np.outer(err, err), 0.0)
     corr = np.where(np.isfinite(corr), corr, 0.0)
     names = list(layout.names)
-    ident = identifiability(corr, names, free & np.isfinite(err) & (err > 0))
+    profiled = profiles and weighted and not exact and problem.robust is None and problem.n <= PROFILE_SAMPLES
+    ident = identifiability(corr, names, free & np.isfinite(err) & (err > 0), profiled)
     if basin is not None:  # (the runner-up's u, its margin): a basin the data cannot reject
         ident = other_basin(ident, names, p_flat, layout.physical(np.asarray(basin[0], float)),
-                            np.where(ident.determined, err, np.nan), basin[1])
+                            np.where(ident.determined, err, np.nan), basin[1], profiled)
     checked = bound_checks(problem, layout, u, cost, n_resid - int(free.sum()))
     ident = conditional_on_a_bound(ident, names, basins_mod.fresnel_channels(model, layout),
-                                   {j for j, c in checked.items() if c["favoured"]})
+                                   {j for j, c in checked.items() if c["favoured"]}, profiled)
     warnings += ident.messages
+    curvature = err
     err = np.where(ident.determined, err, np.nan)
     ratio = _sandwich_ratio(err, err_other, free & ident.determined)
     if ratio is not None and not 1 / 1.5 <= ratio[0] <= 1.5 and not exact:  # rounding's variance says nothing
@@ -438,15 +441,44 @@ def _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact, pro
                             "would weight the samples by their noise")
     limits: dict[int, Limits] = {}
     lower = None
-    if profiles and weighted and not exact and problem.robust is None and problem.n <= PROFILE_SAMPLES:
-        limits, lower = _profiled(problem, layout, u, cv, np.flatnonzero(np.isfinite(err) & (err > 0)))
-        err = err.copy()
-        for j, lim in limits.items():
-            err[j] = lim.stderr
+    if profiled:
+        err, limits, lower = _profile_limits(problem, layout, model, u, cv, err, curvature, ident, basin)
     return _Errors(cost, err, se_model, se_robust, corr, ident, checked, tuple(warnings), limits, lower)
 
 
-def _profiled(problem, layout, u, cv: Covariances, elements) -> tuple[dict[int, Limits], tuple | None]:
+def _profile_limits(problem, layout, model, u, cv: Covariances, err, curvature, ident, basin):
+    """``(errors, limits, lower)``: the elements the data determine are profiled where their
+    curvature error fails the check; those they do not (a ridge, a channel beside a bound, another
+    basin) always are, each with its conductor channel free to leave a bound, so that they get the
+    profile likelihood's interval instead of none.  Withholding it had biased the error bars that
+    were given: on a sparse in-plane scan the fits that end far along the valley are the ones
+    called undetermined, so the bars left covered the truth 77-81% of the time at +-1 SE (all of
+    them profiled, 67-71%: benchmarks/README.md).  An undetermined element whose profile stays
+    below the 1-SE level up to both bounds gets no bar: nothing is excluded.  Where another basin
+    fits about as well, its value is within each level its likelihood reaches
+    (:func:`fitter.fit.profile.reaching`)."""
+    with_bar = np.isfinite(curvature) & (curvature > 0)
+    undetermined = np.flatnonzero(with_bar & ~ident.determined)
+    limits, lower = _profiled(problem, layout, u, cv, np.flatnonzero(with_bar & ident.determined), undetermined,
+                              basins_mod.fresnel_channels(model, layout))
+    other = [int(j) for j in undetermined if "another basin" in ident.partners[j]]
+    if other and basin is not None:
+        u_other = np.asarray(basin[0], float)
+        rise = 2.0 * (float(channel_costs_jit(problem, u_other).sum()) - cv.cost) / cv.s2
+        limits = reaching(limits, other, layout.physical(np.asarray(u, float)), layout.physical(u_other), rise,
+                          curvature, layout.lo, layout.hi)
+    err = err.copy()
+    err[undetermined] = curvature[undetermined]  # where the profile confirms the quadratic at +-2 SE
+    for j, lim in list(limits.items()):
+        if j in undetermined and lim.to_bound[0] and lim.to_bound[2]:
+            err[j] = np.nan
+            del limits[j]
+        else:
+            err[j] = lim.stderr
+    return err, limits, lower
+
+
+def _profiled(problem, layout, u, cv: Covariances, elements, always=(), groups=()) -> tuple[dict[int, Limits], tuple | None]:
     """The profile-likelihood limits of the elements whose curvature error fails the check
     (:func:`fitter.fit.profile.needs_profile`), and where a profile point reached a cost below the
     fit's, ``(its gain in -2 log L, the point)``."""
@@ -456,11 +488,16 @@ def _profiled(problem, layout, u, cv: Covariances, elements) -> tuple[dict[int, 
     def solve(requests):
         return lm_solves(problem, requests, PROFILE_OPTIONS)
 
-    need = needs_profile(cost_at, np.asarray(u, float), cv.cost, cv.model_u, cv.s2, elements)
+    u = np.asarray(u, float)
+    partners = {j: tuple(g) for g in groups for j in g}
+    held = {j for j, g in partners.items() if any(abs(u[i]) > transforms.U_EDGE for i in g)}
+    need = needs_profile(cost_at, u, cv.cost, cv.model_u, cv.s2, elements)
+    need += [int(j) for j in (*always, *elements) if (j in always or j in held) and j not in need
+             and cv.model_u[j, j] > 0]
     if not need:
         return {}, None
     with stage("profiles") as st:
-        found = profile(solve, layout, u, cv.cost, cv.model_u, cv.s2, need)
+        found = profile(solve, layout, u, cv.cost, cv.model_u, cv.s2, need, partners)
         st["detail"] = f"{len(need)} elements"
     lower = None if found.lower is None else (2.0 * (cv.cost - found.lower[0]) / cv.s2, found.lower[1])
     return found.limits, lower

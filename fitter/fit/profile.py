@@ -20,6 +20,12 @@ from the optimum on each side (:func:`_march`).  Its limits are found to :data:`
 of their level, and where the profile stays below the level up to the element's bound, the bound
 is the limit.  A profile point whose cost is below the fit's means the solve stopped short of the
 optimum: that is reported, not hidden.
+
+An element whose conductor channel has a partner at a bound (k at 20 beside the eta profiled) is
+always marched, and each of its solves starts with that partner released (:func:`_released`): the
+curvature holds the partner there, and a solve from the bound cannot leave it, so both would state
+the profile conditional on the bound.  Where another basin fits about as well, :func:`reaching`
+widens a level to that basin's value.
 """
 from __future__ import annotations
 
@@ -39,6 +45,7 @@ MARCH = 24  # march steps per side at most
 JUMP = 1.2  # a step's rise of z beyond which its solve is doubted (three times Z_STEP)
 HALVINGS = 4  # halvings of a step whose rise is doubted
 QUADRATIC = 0.2  # the profile's z at +-2 SE within 20% of 2: the curvature's error bar holds
+RELEASED = 3.0  # where a solve's start puts an element released from its bound (engine._release_bounds)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,7 +93,7 @@ def needs_profile(cost_at: Callable, u, cost: float, cov_u, s2: float, elements)
     return [j for i, j in enumerate(elements) if not (ok[2 * i] and ok[2 * i + 1])]
 
 
-def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements) -> Profiles:
+def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements, partners=None) -> Profiles:
     """The profile-likelihood limits of ``elements`` (indices into the unbounded ``u``, the
     optimum at ``cost``; ``cov_u``: the curvature's covariance there, in the same coordinates).
     ``solve(requests)`` returns ``(u, cost)`` for each ``(start, keep)`` of ``requests``: the solve
@@ -95,8 +102,19 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements)
     Each side is marched outward from the optimum (:func:`_march`), each solve started from the
     path so far, so that the profile follows one valley instead of jumping between basins.  The
     elements' checks, and then every side's march, advance together, one step each per round, so
-    that one ``solve`` takes every request of a round (a few compiled calls, not one per solve)."""
+    that one ``solve`` takes every request of a round (a few compiled calls, not one per solve).
+
+    ``partners[j]``: the elements that share a valley with ``j`` (its conductor Fresnel channel's
+    ks, eta and k).  Where one of them sits at a bound, the curvature, which holds it there, cannot
+    confirm ``j``'s error bar, so ``j`` is marched, and every solve of its march starts with that
+    partner released (:func:`_released`): the logistic map is flat at its ends, so a solve cannot
+    pull it back by itself, and the profile would stay conditional on the bound (on a sparse
+    in-plane scan, eta[G] held at the truth's 0.88 with k[G] left at its bound 20 rose by 22 in
+    -2 log L; released, by 2.6).  Where the profile keeps the partner at its bound, the solve
+    takes it back there."""
     u = np.asarray(u, float)
+    partners = partners or {}
+    pinned = {j: [i for i in partners.get(j, ()) if i != j and abs(u[i]) > U_EDGE] for j in elements}
     limits: dict[int, Limits] = {}
     lowest: list = [None]
     keeps, sds = {}, {}
@@ -120,12 +138,13 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements)
     marches = {}
     for i, j in enumerate(elements):
         firsts = [(2.0, z, u_t) for u_t, z in got[2 * i:2 * i + 2]]
-        if all(abs(z / 2.0 - 1.0) <= QUADRATIC for _, z, _ in firsts):
+        if not pinned[j] and all(abs(z / 2.0 - 1.0) <= QUADRATIC for _, z, _ in firsts):
             continue
         for side, first in zip((-1.0, 1.0), firsts, strict=True):
             edge = max(float((side * U_EDGE - u[j]) * side / sds[j]), 0.0)
             marches[j, side] = _march(u, j, side * sds[j], cov_u[:, j] / sds[j] * side, edge,
-                                      first if first[1] <= 2.0 + JUMP else None)
+                                      first if first[1] <= 2.0 + JUMP and not pinned[j] else None,
+                                      partners.get(j, ()))
     ends = _lockstep(marches, solved)
     for j in dict.fromkeys(j for j, _ in marches):
         at = [(float(u[j] + side * tau * sds[j]), at_edge) for side in (-1.0, 1.0) for tau, at_edge in ends[j, side]]
@@ -133,6 +152,27 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements)
         lo1, lo2, hi1, hi2 = (b if e else _physical(layout, j, x) for (x, e), b in zip(at, bounds, strict=True))
         limits[j] = Limits((lo1, lo2), (hi1, hi2), (at[0][1], at[1][1], at[2][1], at[3][1]))
     return Profiles(limits, lowest[0])
+
+
+def reaching(limits: dict, elements, x, x_other, rise: float, stderr, lo, hi) -> dict:
+    """``limits`` with each of ``elements`` (indices into the physical values ``x``) reaching
+    another basin's value ``x_other`` at each level that basin's ``-2 delta log L`` (``rise``,
+    in units of ``s^2``) is within: the profile at that value is lower still, so the
+    likelihood-ratio set is two intervals, and their hull states it.  An element without limits
+    (its curvature's error ``stderr`` confirmed) starts from ``x +- k stderr`` within ``lo``,
+    ``hi``."""
+    one, two = (rise <= level ** 2 for level in LEVELS)
+    if not two:
+        return limits
+    out = dict(limits)
+    for j in elements:
+        a, b, e, bottom, top = (float(y[j]) for y in (x, x_other, stderr, lo, hi))
+        lim = out.get(j) or Limits((max(a - e, bottom), max(a - 2 * e, bottom)), (min(a + e, top), min(a + 2 * e, top)),
+                                   (False, False, False, False))
+        (lo1, lo2), (hi1, hi2) = lim.lower, lim.upper
+        out[j] = Limits((min(lo1, b) if one else lo1, min(lo2, b)), (max(hi1, b) if one else hi1, max(hi2, b)),
+                        lim.to_bound)
+    return out
 
 
 def _lockstep(marches: dict, solved: Callable) -> dict:
@@ -157,7 +197,7 @@ def _lockstep(marches: dict, solved: Callable) -> dict:
     return ends
 
 
-def _march(u, j: int, step_j: float, d, edge: float, first=None):
+def _march(u, j: int, step_j: float, d, edge: float, first=None, partners=()):
     """A generator of the solves one side's march asks for (each start it yields is answered by
     the ``(u, z)`` of its solve with element ``j`` held there, ``z`` the square root of
     ``2 delta cost / s^2``); it returns ``[(tau, at_edge)]`` for each of :data:`LEVELS`: where the
@@ -170,7 +210,8 @@ def _march(u, j: int, step_j: float, d, edge: float, first=None):
     solve that left the valley for a worse basin) is solved again from the last point with only
     ``j`` moved, and halved while it still jumps.  A level's crossing between two points is found
     by interpolation and one more solve there.  ``first``: a point ``(tau, z, u)`` solved already,
-    the path's first beyond the optimum."""
+    the path's first beyond the optimum; ``partners``: the elements released where a solve
+    leaves them at a bound (:func:`_best_of`)."""
     path = [(0.0, 0.0, u)] + ([first] if first is not None and first[0] <= edge else [])  # (tau, z, u)
     top = max(LEVELS)
     while path[-1][1] < top * (1 + LEVEL_TOLERANCE) and path[-1][0] < edge and len(path) <= MARCH:
@@ -179,7 +220,7 @@ def _march(u, j: int, step_j: float, d, edge: float, first=None):
         step = Z_STEP / slope if slope > 0 else 2.0 * max(tau, Z_STEP)
         step = min(max(step, 0.1), max(tau, 1.0), edge - tau)
         for _ in range(HALVINGS):
-            u_new, z_new = yield from _best_of(path, d, j, u[j] + (tau + step) * step_j, step, z + JUMP)
+            u_new, z_new = yield from _best_of(path, d, j, u[j] + (tau + step) * step_j, step, z + JUMP, partners)
             if z_new <= z + JUMP:
                 break
             step *= 0.5
@@ -196,7 +237,7 @@ def _march(u, j: int, step_j: float, d, edge: float, first=None):
             out.append((t1, False))
             continue
         t = t0 + (level - z0) * (t1 - t0) / (z1 - z0)
-        _, z_t = yield from _best_of(path[:i], d, j, u[j] + t * step_j, t - t0, z1)
+        _, z_t = yield from _best_of(path[:i], d, j, u[j] + t * step_j, t - t0, z1, partners)
         # the solve's z at t, where it lies between its neighbours; else the interpolation
         out.append((t0 + (level - z0) * (t - t0) / (z_t - z0) if z0 < level < z_t <= z1 else
                     t + (level - z_t) * (t1 - t) / (z1 - z_t) if z0 <= z_t < level < z1 else t, False))
@@ -204,17 +245,28 @@ def _march(u, j: int, step_j: float, d, edge: float, first=None):
     return [(min(out[0][0], out[1][0]), out[0][1] and out[1][1]), out[1]]
 
 
-def _best_of(path, d, j: int, held: float, step: float, within: float):
+def _best_of(path, d, j: int, held: float, step: float, within: float, partners=()):
     """The solve from the path's continuation (a generator of the starts, as :func:`_march`,
     returning ``(u, z)``); where its ``z`` exceeds ``within``, also from the path's last point with
-    only element ``j`` moved, the lower of the two."""
-    u_a, z_a = yield _start(path, path[-1][2], d, j, held, step)
+    only element ``j`` moved, the lower of the two.  In both starts the ``partners`` at a bound are
+    released (``|u| = 3``, as the fit's own release): a solve whose profile keeps one there takes
+    it back in a few passes, while one left there cannot leave."""
+    u_a, z_a = yield _released(_start(path, path[-1][2], d, j, held, step), j, partners)
     if z_a <= within:
         return u_a, z_a
     start = path[-1][2].copy()
     start[j] = held
-    u_b, z_b = yield start
+    u_b, z_b = yield _released(start, j, partners)
     return (u_b, z_b) if z_b < z_a else (u_a, z_a)
+
+
+def _released(start, j: int, partners) -> np.ndarray:
+    """``start`` with each of ``partners`` but ``j`` that sits at a bound moved inside to ``|u| =``
+    :data:`RELEASED`."""
+    for i in partners:
+        if i != j and abs(start[i]) > U_EDGE:
+            start[i] = np.sign(start[i]) * RELEASED
+    return start
 
 
 def _start(path, u_t, d, j: int, held: float, step: float) -> np.ndarray:

@@ -409,18 +409,22 @@ class FitResult:
                 if not p.vary:
                     lines.append(f"    {lab + ':':<16} {v:.6g} (fixed)")
                     continue
+                own = [t for t in p.tradeoff if not p.per_channel or t.endswith(f"[{self.channels[i]}]")
+                       or t == "another basin"]
+                # an undetermined element's bar (the profile likelihood's, on a small file) says so
+                ridge = f"; not determined alone: trades off with {', '.join(own)}" if own else ""
                 if lab in held:
                     c = held[lab]
                     side = "at most" if c["one_sided_95"] >= c["bound"] else "at least"
                     txt = f"{v:.6g} (at its bound, which the data favour: {side} {c['one_sided_95']:.4g} at 95%, one-sided)"
                 elif errs is not None and np.isfinite(errs[i]) and (limits := profiled(p, i)) is not None:
                     (lo1, lo2), (hi1, hi2) = limits
-                    txt = f"{v:.6g} +{hi1 - v:.3g}/-{v - lo1:.3g} (profile likelihood; {lo2:.4g} to {hi2:.4g} at 2 SE)"
+                    txt = (f"{v:.6g} +{hi1 - v:.3g}/-{v - lo1:.3g} (profile likelihood; {lo2:.4g} to {hi2:.4g} at 2 SE"
+                           f"{ridge})")
                 elif errs is not None and np.isfinite(errs[i]):  # a channel with a bar beside others without
                     pct = f" ({abs(errs[i] / v) * 100:.2f}%)" if v != 0 else ""
-                    txt = f"{v:.6g} +/- {errs[i]:.3g}{pct}"
+                    txt = f"{v:.6g} +/- {errs[i]:.3g}{pct}" + (f" ({ridge[2:]})" if ridge else "")
                 elif not p.determined:
-                    own = [t for t in p.tradeoff if not p.per_channel or t.endswith(f"[{self.channels[i]}]")]
                     txt = f"{v:.6g} (not determined: trades off with {', '.join(own or p.tradeoff) or 'others'})"
                 else:
                     txt = f"{v:.6g} +/- (not determined)"
