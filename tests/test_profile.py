@@ -129,6 +129,34 @@ def test_a_profile_beside_a_bound_releases_its_partner_from_the_bound():
     assert profile(_each(held), layout, u, cost0, cov, 1.0, [0]).limits == {}
 
 
+def test_a_bounds_one_sided_limit_is_the_profiles_with_the_others_free():
+    """The toy above seen from its bound: r (element 1, at its bound 0) held at rho costs
+    ``0.25 rho^2 + 0.1 rho`` with u0 free (u0 = rho / 2), against ``0.5 rho^2 + 0.1 rho`` with u0
+    held, so the one-sided 95% limit (z = 1.645) is rho = 2.135 (the held one: 1.461).  ``t`` is
+    the fraction of the range inward from the bound, here rho / 3."""
+    from fitter.fit.profile import inward
+
+    def held(start, keep):
+        free = np.flatnonzero(keep > 0)
+
+        def cost(x):
+            v = start.copy()
+            v[free] = x
+            return _beside_a_bound(v)
+
+        r = minimize(cost, start[free], method="BFGS", options={"gtol": 1e-12})
+        v = start.copy()
+        v[free] = r.x
+        return v, _beside_a_bound(v)
+
+    u = np.array([0.0, 30.0])
+    z = 1.6448536269514722
+    want = (-0.4 + np.sqrt(0.16 + 8 * z * z)) / 2  # 0.5 rho^2 + 0.2 rho = z^2
+    got = inward(_each(held), u, _beside_a_bound(u), 1.0, [1], z)
+    assert abs(3.0 * got[1] - want) < 0.01 * want, (3.0 * got[1], want)
+    assert abs(want - 2.135) < 1e-3 and 3.0 * got[1] > 1.47  # wider than the conditional limit
+
+
 def test_another_basin_within_a_level_widens_that_level_to_its_value():
     """The likelihood-ratio set of an element whose other basin fits about as well is two
     intervals; the stated one is their hull, at each level that basin's rise is within."""

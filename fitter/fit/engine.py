@@ -29,7 +29,7 @@ from .layout import make_layout
 from .lm import RESULTS, outcome_at
 from .losses import LOSSES, Loss, metrics
 from .problem import build_problem, eval_padded, padded_features
-from .profile import Limits, needs_profile, profile, reaching
+from .profile import Limits, inward, needs_profile, profile, reaching
 from .result import FitResult, ParameterResult
 from .solvers import (
     SOLVERS,
@@ -165,7 +165,8 @@ def bound_checks(problem, layout, u, cost: float, nfree: int) -> dict[int, dict]
     as the element moves inward by 1e-3 of its range: a constrained optimum, an answer) and, if
     so, the one-sided 95% limit inward: where the cost has risen by ``1.645^2 / 2`` times the
     reduced chi-square, with the other parameters held at their values (a conditional limit,
-    narrower than a profile's; found to 1% of that rise by :func:`_crossing_search`).  An element
+    narrower than a profile's, which :func:`_profile_bound_limits` puts in its place on a file
+    small enough to profile; found to 1% of that rise by :func:`_crossing_search`).  An element
     the cost falls away from is a trap.  Elements of different channels (a conductor's three kd)
     move their own channels' costs only, so one pass over the data evaluates them all together
     (:func:`_rises`)."""
@@ -199,6 +200,19 @@ def bound_checks(problem, layout, u, cost: float, nfree: int) -> dict[int, dict]
                 out[j]["limit"] = _inward(layout, u, j, done.value)
                 del asked[j]
     return out
+
+
+def _profile_bound_limits(problem, layout, u, cv: Covariances, checked: dict, partners: dict) -> dict:
+    """``checked`` with each favoured bound's one-sided 95% limit the profile likelihood's: the
+    others free (:func:`fitter.fit.profile.inward`) instead of held.  Held, a channel's k at its
+    bound 20 beside an eta on a ridge had "at least 19.5" where the profile's limit is near 5.5
+    and the truth 6.3."""
+    favoured = [j for j, c in checked.items() if c["favoured"]]
+    if not favoured:
+        return checked
+    ts = inward(lambda requests: lm_solves(problem, requests, PROFILE_OPTIONS), np.asarray(u, float), cv.cost,
+                cv.s2, favoured, math.sqrt(ONE_SIDED_95), partners)
+    return {**checked, **{j: {**checked[j], "limit": _inward(layout, u, j, t), "profile": True} for j, t in ts.items()}}
 
 
 def _inward(layout, u, j: int, t: float) -> float:
@@ -442,12 +456,13 @@ def _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact, pro
     limits: dict[int, Limits] = {}
     lower = None
     if profiled:
-        err, limits, lower = _profile_limits(problem, layout, model, u, cv, err, curvature, ident, basin)
+        err, limits, lower, checked = _profile_limits(problem, layout, model, u, cv, err, curvature, ident, basin,
+                                                      checked)
     return _Errors(cost, err, se_model, se_robust, corr, ident, checked, tuple(warnings), limits, lower)
 
 
-def _profile_limits(problem, layout, model, u, cv: Covariances, err, curvature, ident, basin):
-    """``(errors, limits, lower)``: the elements the data determine are profiled where their
+def _profile_limits(problem, layout, model, u, cv: Covariances, err, curvature, ident, basin, checked):
+    """``(errors, limits, lower, checked)``: the elements the data determine are profiled where their
     curvature error fails the check; those they do not (a ridge, a channel beside a bound, another
     basin) always are, each with its conductor channel free to leave a bound, so that they get the
     profile likelihood's interval instead of none.  Withholding it had biased the error bars that
@@ -456,11 +471,14 @@ def _profile_limits(problem, layout, model, u, cv: Covariances, err, curvature, 
     them profiled, 67-71%: benchmarks/README.md).  An undetermined element whose profile stays
     below the 1-SE level up to both bounds gets no bar: nothing is excluded.  Where another basin
     fits about as well, its value is within each level its likelihood reaches
-    (:func:`fitter.fit.profile.reaching`)."""
+    (:func:`fitter.fit.profile.reaching`).  A bound the data favour gets the profile's one-sided
+    limit (:func:`_profile_bound_limits`)."""
     with_bar = np.isfinite(curvature) & (curvature > 0)
     undetermined = np.flatnonzero(with_bar & ~ident.determined)
+    groups = basins_mod.fresnel_channels(model, layout)
     limits, lower = _profiled(problem, layout, u, cv, np.flatnonzero(with_bar & ident.determined), undetermined,
-                              basins_mod.fresnel_channels(model, layout))
+                              groups)
+    checked = _profile_bound_limits(problem, layout, u, cv, checked, {j: tuple(g) for g in groups for j in g})
     other = [int(j) for j in undetermined if "another basin" in ident.partners[j]]
     if other and basin is not None:
         u_other = np.asarray(basin[0], float)
@@ -475,7 +493,7 @@ def _profile_limits(problem, layout, model, u, cv: Covariances, err, curvature, 
             del limits[j]
         else:
             err[j] = lim.stderr
-    return err, limits, lower
+    return err, limits, lower, checked
 
 
 def _profiled(problem, layout, u, cv: Covariances, elements, always=(), groups=()) -> tuple[dict[int, Limits], tuple | None]:
@@ -526,7 +544,9 @@ def _parameters(model, layout, p_flat, bounds, errors: _Errors, init_values):
                 constrained.append({"name": lab, "bound": float(edge), "one_sided_95": check["limit"],
                                     "text": f"{lab} is at its {'lower' if low else 'upper'} bound {edge:g}, which "
                                             f"the data favour; {'at most' if low else 'at least'} "
-                                            f"{check['limit']:.4g} at 95% (one-sided, the others held)"})
+                                            f"{check['limit']:.4g} at 95% (one-sided, "
+                                            + ("profile likelihood)" if check.get("profile") else "the others held)"),
+                                    **({"profile": True} if check.get("profile") else {})})
             else:
                 warnings.append(f"parameter {lab} ended at its {'lower' if low else 'upper'} bound {edge:g} "
                                 "although the cost falls inside it (a trap, not an optimum): its value and "

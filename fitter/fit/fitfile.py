@@ -127,6 +127,7 @@ class Constrained(_Closed):
     bound: Num
     one_sided_95: Num
     text: Text
+    profile: Optional[bool] = None  # the limit is the profile likelihood's (else the others held)
 
 
 class Extra(_Open):

@@ -22,7 +22,7 @@ is the limit.  A profile point whose cost is below the fit's means the solve sto
 optimum: that is reported, not hidden.
 
 An element whose conductor channel has a partner at a bound (k at 20 beside the eta profiled) is
-always marched, and each of its solves starts with that partner released (:func:`_released`): the
+always marched, and each of its solves starts with that partner released (:func:`released`): the
 curvature holds the partner there, and a solve from the bound cannot leave it, so both would state
 the profile conditional on the bound.  Where another basin fits about as well, :func:`reaching`
 widens a level to that basin's value.
@@ -107,7 +107,7 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements,
     ``partners[j]``: the elements that share a valley with ``j`` (its conductor Fresnel channel's
     ks, eta and k).  Where one of them sits at a bound, the curvature, which holds it there, cannot
     confirm ``j``'s error bar, so ``j`` is marched, and every solve of its march starts with that
-    partner released (:func:`_released`): the logistic map is flat at its ends, so a solve cannot
+    partner released (:func:`released`): the logistic map is flat at its ends, so a solve cannot
     pull it back by itself, and the profile would stay conditional on the bound (on a sparse
     in-plane scan, eta[G] held at the truth's 0.88 with k[G] left at its bound 20 rose by 22 in
     -2 log L; released, by 2.6).  Where the profile keeps the partner at its bound, the solve
@@ -152,6 +152,65 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements,
         lo1, lo2, hi1, hi2 = (b if e else _physical(layout, j, x) for (x, e), b in zip(at, bounds, strict=True))
         limits[j] = Limits((lo1, lo2), (hi1, hi2), (at[0][1], at[1][1], at[2][1], at[3][1]))
     return Profiles(limits, lowest[0])
+
+
+def inward(solve: Callable, u, cost: float, s2: float, elements, level: float, partners=None) -> dict[int, float]:
+    """``{j: t}``: for each of ``elements`` (at a bound in ``u``, the optimum at ``cost``), how far
+    inward from its bound (``t`` of its range, as :func:`fitter.fit.engine.bound_checks` measures
+    it) the profile likelihood, the other elements free, first reaches ``z = level``; 1 where it
+    stays below up to the other end.  Each element's path doubles ``t`` from 1e-3, every solve
+    started from the path's last point with element ``j`` moved there and its ``partners`` at a
+    bound released (a profile that follows one valley, as :func:`_march`'s), then halves the
+    bracket of the crossing :data:`HALVINGS` times (in ``log t``) and interpolates.  ``solve`` as
+    for :func:`profile`; the elements' paths advance together (:func:`_lockstep`)."""
+    u = np.asarray(u, float)
+    partners = partners or {}
+    keeps = {}
+    for j in elements:
+        keeps[j] = np.ones_like(u)
+        keeps[j][j] = 0.0
+
+    def solved(requests):  # [(start, j)] -> [(u, z)]
+        out = []
+        for u_t, c_t in solve([(start, keeps[j]) for start, j in requests]):
+            rise = 2.0 * (float(c_t) - cost) / s2
+            out.append((np.asarray(u_t, float), float(np.sqrt(max(rise, 0.0))) if np.isfinite(rise) else np.inf))
+        return out
+
+    ends = _lockstep({(j, 0): _inward_path(u, j, level, partners.get(j, ())) for j in elements}, solved)
+    return {j: t for (j, _), t in ends.items()}
+
+
+def _at_fraction(u, j: int, t: float) -> float:
+    """Element ``j``'s unbounded coordinate ``t`` of its range inward from the bound it sits at."""
+    t = min(t, 1.0 - 1e-12)  # to_unbounded stops 1e-9 short of an end
+    return float(np.sign(u[j]) * (np.log1p(-t) - np.log(t)))
+
+
+def _inward_path(u, j: int, level: float, partners):
+    """The generator of :func:`inward`'s solves for element ``j`` (answered by ``(u, z)``); it
+    returns ``t``."""
+    def start_at(u_from, t):
+        start = released(u_from.copy(), j, partners)
+        start[j] = _at_fraction(u, j, t)
+        return start
+
+    (t0, z0, u0), t = (0.0, 0.0, u), 1e-3
+    while True:
+        u_t, z = yield start_at(u0, t)
+        if z >= level:
+            break
+        if t >= 1.0:
+            return 1.0
+        (t0, z0, u0), t = (t, z, u_t), min(2.0 * t, 1.0)
+    for _ in range(HALVINGS):
+        mid = float(np.sqrt(t0 * t)) if t0 > 0 else 0.5 * t
+        u_m, z_m = yield start_at(u0, mid)
+        if z_m >= level:
+            t, z = mid, z_m
+        else:
+            (t0, z0, u0) = (mid, z_m, u_m)
+    return t0 + (level - z0) * (t - t0) / (z - z0) if np.isfinite(z) and z > z0 else t
 
 
 def reaching(limits: dict, elements, x, x_other, rise: float, stderr, lo, hi) -> dict:
@@ -251,16 +310,16 @@ def _best_of(path, d, j: int, held: float, step: float, within: float, partners=
     only element ``j`` moved, the lower of the two.  In both starts the ``partners`` at a bound are
     released (``|u| = 3``, as the fit's own release): a solve whose profile keeps one there takes
     it back in a few passes, while one left there cannot leave."""
-    u_a, z_a = yield _released(_start(path, path[-1][2], d, j, held, step), j, partners)
+    u_a, z_a = yield released(_start(path, path[-1][2], d, j, held, step), j, partners)
     if z_a <= within:
         return u_a, z_a
     start = path[-1][2].copy()
     start[j] = held
-    u_b, z_b = yield _released(start, j, partners)
+    u_b, z_b = yield released(start, j, partners)
     return (u_b, z_b) if z_b < z_a else (u_a, z_a)
 
 
-def _released(start, j: int, partners) -> np.ndarray:
+def released(start, j: int, partners) -> np.ndarray:
     """``start`` with each of ``partners`` but ``j`` that sits at a bound moved inside to ``|u| =``
     :data:`RELEASED`."""
     for i in partners:

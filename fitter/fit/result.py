@@ -416,7 +416,8 @@ class FitResult:
                 if lab in held:
                     c = held[lab]
                     side = "at most" if c["one_sided_95"] >= c["bound"] else "at least"
-                    txt = f"{v:.6g} (at its bound, which the data favour: {side} {c['one_sided_95']:.4g} at 95%, one-sided)"
+                    how = "one-sided, profile likelihood" if c.get("profile") else "one-sided"
+                    txt = f"{v:.6g} (at its bound, which the data favour: {side} {c['one_sided_95']:.4g} at 95%, {how})"
                 elif errs is not None and np.isfinite(errs[i]) and (limits := profiled(p, i)) is not None:
                     (lo1, lo2), (hi1, hi2) = limits
                     txt = (f"{v:.6g} +{hi1 - v:.3g}/-{v - lo1:.3g} (profile likelihood; {lo2:.4g} to {hi2:.4g} at 2 SE"
