@@ -4,6 +4,7 @@ binomial bounds)."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sys
 from types import SimpleNamespace
 
@@ -33,19 +34,20 @@ def _each(solve):
     return lambda requests: [solve(start, keep) for start, keep in requests]
 
 
-def _held_minimum(start, keep):
-    """The valley's minimum over the elements ``keep`` frees, by SciPy (not fitter's solver)."""
+def _held_minimum(start, keep, f=_valley):
+    """``f``'s minimum (the valley's by default) over the elements ``keep`` frees, by SciPy (not
+    fitter's solver)."""
     free = np.flatnonzero(keep > 0)
 
     def cost(x):
         v = start.copy()
         v[free] = x
-        return _valley(v)
+        return f(v)
 
     r = minimize(cost, start[free], method="BFGS", options={"gtol": 1e-12})
     v = start.copy()
     v[free] = r.x
-    return v, _valley(v)
+    return v, f(v)
 
 
 def test_limits_follow_a_curved_valley_to_the_closed_form_profile_and_to_a_bound():
@@ -96,19 +98,7 @@ def test_a_profile_beside_a_bound_releases_its_partner_from_the_bound():
     bound (the logistic map is flat at its end, so no solve from there moves it).  Solved by SciPy
     from the starts the march asks for; the closed-form limits with the partner released, and the
     conditional ones without it as a partner."""
-    def held(start, keep):
-        free = np.flatnonzero(keep > 0)
-
-        def cost(x):
-            v = start.copy()
-            v[free] = x
-            return _beside_a_bound(v)
-
-        r = minimize(cost, start[free], method="BFGS", options={"gtol": 1e-12})
-        v = start.copy()
-        v[free] = r.x
-        return v, _beside_a_bound(v)
-
+    held = functools.partial(_held_minimum, f=_beside_a_bound)
     u = np.array([0.0, 30.0])  # the partner at its bound (|u| beyond U_EDGE)
     cost0 = _beside_a_bound(u)
     cov = np.array([[0.5, 0.0], [0.0, 0.0]])  # the curvature's, the pinned element held
@@ -136,19 +126,7 @@ def test_a_bounds_one_sided_limit_is_the_profiles_with_the_others_free():
     the fraction of the range inward from the bound, here rho / 3."""
     from fitter.fit.profile import inward
 
-    def held(start, keep):
-        free = np.flatnonzero(keep > 0)
-
-        def cost(x):
-            v = start.copy()
-            v[free] = x
-            return _beside_a_bound(v)
-
-        r = minimize(cost, start[free], method="BFGS", options={"gtol": 1e-12})
-        v = start.copy()
-        v[free] = r.x
-        return v, _beside_a_bound(v)
-
+    held = functools.partial(_held_minimum, f=_beside_a_bound)
     u = np.array([0.0, 30.0])
     z = 1.6448536269514722
     want = (-0.4 + np.sqrt(0.16 + 8 * z * z)) / 2  # 0.5 rho^2 + 0.2 rho = z^2

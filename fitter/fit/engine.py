@@ -29,7 +29,7 @@ from .layout import make_layout
 from .lm import RESULTS, outcome_at
 from .losses import LOSSES, Loss, metrics
 from .problem import build_problem, eval_padded, padded_features
-from .profile import Limits, inward, needs_profile, profile, reaching
+from .profile import Limits, at_fraction, inward, needs_profile, profile, reaching
 from .result import FitResult, ParameterResult
 from .solvers import (
     SOLVERS,
@@ -205,8 +205,8 @@ def bound_checks(problem, layout, u, cost: float, nfree: int) -> dict[int, dict]
 def _profile_bound_limits(problem, layout, u, cv: Covariances, checked: dict, partners: dict) -> dict:
     """``checked`` with each favoured bound's one-sided 95% limit the profile likelihood's: the
     others free (:func:`fitter.fit.profile.inward`) instead of held.  Held, a channel's k at its
-    bound 20 beside an eta on a ridge had "at least 19.5" where the profile's limit is near 5.5
-    and the truth 6.3."""
+    bound 20 beside an eta on a ridge had "at least 19.5" where the profile's limit is 5.6 and the
+    truth 6.3."""
     favoured = [j for j, c in checked.items() if c["favoured"]]
     if not favoured:
         return checked
@@ -247,8 +247,7 @@ def _rises(problem, layout, u):
         for b in batches:
             w = u.copy()
             for j, t in b.items():
-                t = min(t, 1.0 - 1e-12)  # t of the range from the edge, exactly (to_unbounded stops at 1e-9)
-                w[j] = np.sign(u[j]) * (np.log1p(-t) - np.log(t))
+                w[j] = at_fraction(u, j, t)
             costs = channel_costs_jit(problem, w)
             for j in b:
                 out[j] = float(costs[channel[j]] - base[channel[j]]) if channel[j] >= 0 else float(costs.sum() - base.sum())
@@ -467,18 +466,18 @@ def _profile_limits(problem, layout, model, u, cv: Covariances, err, curvature, 
     basin) always are, each with its conductor channel free to leave a bound, so that they get the
     profile likelihood's interval instead of none.  Withholding it had biased the error bars that
     were given: on a sparse in-plane scan the fits that end far along the valley are the ones
-    called undetermined, so the bars left covered the truth 77-81% of the time at +-1 SE (all of
-    them profiled, 67-71%: benchmarks/README.md).  An undetermined element whose profile stays
+    called undetermined, so the bars left covered the truth 77-81% of the time at +-1 SE (with
+    those profiled too, 69-77%: benchmarks/README.md).  An undetermined element whose profile stays
     below the 1-SE level up to both bounds gets no bar: nothing is excluded.  Where another basin
     fits about as well, its value is within each level its likelihood reaches
     (:func:`fitter.fit.profile.reaching`).  A bound the data favour gets the profile's one-sided
     limit (:func:`_profile_bound_limits`)."""
     with_bar = np.isfinite(curvature) & (curvature > 0)
     undetermined = np.flatnonzero(with_bar & ~ident.determined)
-    groups = basins_mod.fresnel_channels(model, layout)
+    partners = {j: tuple(g) for g in basins_mod.fresnel_channels(model, layout) for j in g}
     limits, lower = _profiled(problem, layout, u, cv, np.flatnonzero(with_bar & ident.determined), undetermined,
-                              groups)
-    checked = _profile_bound_limits(problem, layout, u, cv, checked, {j: tuple(g) for g in groups for j in g})
+                              partners)
+    checked = _profile_bound_limits(problem, layout, u, cv, checked, partners)
     other = [int(j) for j in undetermined if "another basin" in ident.partners[j]]
     if other and basin is not None:
         u_other = np.asarray(basin[0], float)
@@ -496,10 +495,12 @@ def _profile_limits(problem, layout, model, u, cv: Covariances, err, curvature, 
     return err, limits, lower, checked
 
 
-def _profiled(problem, layout, u, cv: Covariances, elements, always=(), groups=()) -> tuple[dict[int, Limits], tuple | None]:
-    """The profile-likelihood limits of the elements whose curvature error fails the check
-    (:func:`fitter.fit.profile.needs_profile`), and where a profile point reached a cost below the
-    fit's, ``(its gain in -2 log L, the point)``."""
+def _profiled(problem, layout, u, cv: Covariances, elements, always=(), partners=None,
+              ) -> tuple[dict[int, Limits], tuple | None]:
+    """The profile-likelihood limits of the elements of ``elements`` whose curvature error fails
+    the check (:func:`fitter.fit.profile.needs_profile`) or whose ``partners`` (their conductor
+    channel's elements) include one at a bound, and of every element of ``always``; where a
+    profile point reached a cost below the fit's, ``(its gain in -2 log L, the point)``."""
     def cost_at(points):
         return [float(channel_costs_jit(problem, x).sum()) for x in points]
 
@@ -507,11 +508,10 @@ def _profiled(problem, layout, u, cv: Covariances, elements, always=(), groups=(
         return lm_solves(problem, requests, PROFILE_OPTIONS)
 
     u = np.asarray(u, float)
-    partners = {j: tuple(g) for g in groups for j in g}
-    held = {j for j, g in partners.items() if any(abs(u[i]) > transforms.U_EDGE for i in g)}
+    partners = partners or {}
+    beside = [j for j in elements if any(abs(u[i]) > transforms.U_EDGE for i in partners.get(j, ()))]
     need = needs_profile(cost_at, u, cv.cost, cv.model_u, cv.s2, elements)
-    need += [int(j) for j in (*always, *elements) if (j in always or j in held) and j not in need
-             and cv.model_u[j, j] > 0]
+    need += [int(j) for j in (*always, *beside) if j not in need and cv.model_u[j, j] > 0]
     if not need:
         return {}, None
     with stage("profiles") as st:

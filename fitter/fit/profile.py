@@ -181,7 +181,7 @@ def inward(solve: Callable, u, cost: float, s2: float, elements, level: float, p
     return {j: t for (j, _), t in ends.items()}
 
 
-def _at_fraction(u, j: int, t: float) -> float:
+def at_fraction(u, j: int, t: float) -> float:
     """Element ``j``'s unbounded coordinate ``t`` of its range inward from the bound it sits at."""
     t = min(t, 1.0 - 1e-12)  # to_unbounded stops 1e-9 short of an end
     return float(np.sign(u[j]) * (np.log1p(-t) - np.log(t)))
@@ -192,7 +192,7 @@ def _inward_path(u, j: int, level: float, partners):
     returns ``t``."""
     def start_at(u_from, t):
         start = released(u_from.copy(), j, partners)
-        start[j] = _at_fraction(u, j, t)
+        start[j] = at_fraction(u, j, t)
         return start
 
     (t0, z0, u0), t = (0.0, 0.0, u), 1e-3
