@@ -409,8 +409,8 @@ class FitResult:
                 if not p.vary:
                     lines.append(f"    {lab + ':':<16} {v:.6g} (fixed)")
                     continue
-                own = [t for t in p.tradeoff if not p.per_channel or t.endswith(f"[{self.channels[i]}]")
-                       or t == "another basin"]
+                # the parameter's partners in this element's channel (its tradeoff lists every channel's)
+                own = [t for t in p.tradeoff if not p.per_channel or t.endswith(f"[{self.channels[i]}]")]
                 # an undetermined element's bar (the profile likelihood's, on a small file) says so
                 ridge = f"; not determined alone: trades off with {', '.join(own)}" if own else ""
                 if lab in held:
