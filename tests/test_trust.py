@@ -151,6 +151,12 @@ def test_parameters_the_data_cannot_determine_get_the_profile_likelihoods_interv
     assert not again.parameters["eta"].determined and again.parameters["eta"].tradeoff == r.parameters["eta"].tradeoff
     assert again.parameters["ks"].interval(1)[0].tolist() == lo1.tolist()
 
+    assert "ks[R]:" in report and "+(to its bound)/-" in report  # no distance to a bound passed as an error
+    # a conductor's ks on the same slice: k falls to its bound as ks rises, and a march that
+    # released k there restarted far from its path and met a false cliff (limits 73, 14 and 4.6)
+    metal = fit(m, "lambert+ggx*fresnel").parameters["ks"]
+    assert np.all(metal.interval(1)[1] == metal.max) and np.all(metal.interval(2)[1] == metal.max)
+
     flat = fit(m, "lambert+ggx*dielectric", noise="none")
     for name in ("ks", "eta"):
         p = flat.parameters[name]

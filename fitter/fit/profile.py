@@ -305,17 +305,18 @@ def _march(u, j: int, step_j: float, d, edge: float, first=None, partners=()):
 
 
 def _best_of(path, d, j: int, held: float, step: float, within: float, partners=()):
-    """The solve from the path's continuation (a generator of the starts, as :func:`_march`,
-    returning ``(u, z)``); where its ``z`` exceeds ``within``, also from the path's last point with
-    only element ``j`` moved, the lower of the two.  In both starts the ``partners`` at a bound are
-    released (``|u| = 3``, as the fit's own release): a solve whose profile keeps one there takes
-    it back in a few passes, while one left there cannot leave."""
+    """The solve from the path's continuation, with the ``partners`` at a bound released (``|u| =
+    3``, as the fit's own release: a solve whose profile keeps one there takes it back, while one
+    left there cannot leave); a generator of the starts, as :func:`_march`, returning ``(u, z)``.
+    Where its ``z`` exceeds ``within``, also from the path's last point with only element ``j``
+    moved, the lower of the two: where the path has pushed a partner onto its bound (pink felt's
+    ks rising while k falls to 0), its release is a start far from the path."""
     u_a, z_a = yield released(_start(path, path[-1][2], d, j, held, step), j, partners)
     if z_a <= within:
         return u_a, z_a
     start = path[-1][2].copy()
     start[j] = held
-    u_b, z_b = yield released(start, j, partners)
+    u_b, z_b = yield start
     return (u_b, z_b) if z_b < z_a else (u_a, z_a)
 
 

@@ -419,9 +419,8 @@ class FitResult:
                     how = "one-sided, profile likelihood" if c.get("profile") else "one-sided"
                     txt = f"{v:.6g} (at its bound, which the data favour: {side} {c['one_sided_95']:.4g} at 95%, {how})"
                 elif errs is not None and np.isfinite(errs[i]) and (limits := profiled(p, i)) is not None:
-                    (lo1, lo2), (hi1, hi2) = limits
-                    txt = (f"{v:.6g} +{hi1 - v:.3g}/-{v - lo1:.3g} (profile likelihood; {lo2:.4g} to {hi2:.4g} at 2 SE"
-                           f"{ridge})")
+                    (_, lo2), (_, hi2) = limits
+                    txt = f"{v:.6g} {profile_bar(p, v, limits)} (profile likelihood; {lo2:.4g} to {hi2:.4g} at 2 SE{ridge})"
                 elif errs is not None and np.isfinite(errs[i]):  # a channel with a bar beside others without
                     pct = f" ({abs(errs[i] / v) * 100:.2f}%)" if v != 0 else ""
                     txt = f"{v:.6g} +/- {errs[i]:.3g}{pct}" + (f" ({ridge[2:]})" if ridge else "")
@@ -481,6 +480,16 @@ class FitResult:
         grade = (self.verdict or {}).get("grade", "?")
         return (f"<FitResult {self.model} on {self.data.get('path')}: {self.data.get('samples')} samples x "
                 f"{len(self.channels)}, redchi {self.redchi:.4g}, bic {self.bic:.6g}, verdict {grade}>")
+
+
+def profile_bar(p: ParameterResult, value: float, limits) -> str:
+    """``+a/-b`` of element's 1-SE profile limits (``profiled``'s), a side that reaches the
+    parameter's bound as ``to its bound``: the profile stays below the level up to it, so the
+    distance to the bound is no error size."""
+    (lo1, _), (hi1, _) = limits
+    up = "+(to its bound)" if hi1 >= p.max else f"+{hi1 - value:.3g}"
+    down = "-(to its bound)" if lo1 <= p.min else f"-{value - lo1:.3g}"
+    return f"{up}/{down}"
 
 
 def profiled(p: ParameterResult, i: int):

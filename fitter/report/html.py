@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..fit.adequacy import TYPICAL_MEANING
-from ..fit.result import profiled, typical_median
+from ..fit.result import profile_bar, profiled, typical_median
 from ..runtime.atomic import write_text
 
 CSS = """
@@ -107,8 +107,7 @@ def param_rows(result) -> str:
                 err = "fixed"
             elif i < len(stderr) and stderr[i] is not None and np.isfinite(stderr[i]):
                 limits = profiled(p, i)
-                err = (_fmt(stderr[i], 3) if limits is None else
-                       f"+{_fmt(limits[1][0] - value[i], 3)}/-{_fmt(value[i] - limits[0][0], 3)} (profile)")
+                err = _fmt(stderr[i], 3) if limits is None else f"{profile_bar(p, value[i], limits)} (profile)"
             elif not p.determined:
                 err = "not determined"
             else:
