@@ -29,7 +29,7 @@ from .layout import make_layout
 from .lm import RESULTS, outcome_at
 from .losses import LOSSES, Loss, metrics
 from .problem import build_problem, eval_padded, padded_features
-from .profile import Limits, at_fraction, inward, needs_profile, profile, reaching
+from .profile import Limits, at_fraction, beside_a_bound, inward, needs_profile, profile, reaching
 from .result import FitResult, ParameterResult
 from .solvers import (
     SOLVERS,
@@ -202,6 +202,12 @@ def bound_checks(problem, layout, u, cost: float, nfree: int) -> dict[int, dict]
     return out
 
 
+def _held_solves(problem):
+    """A profile's ``solve(requests)``: fitter's LM at :data:`PROFILE_OPTIONS` from each
+    ``(start, keep)``, four to a compiled call on a small problem."""
+    return lambda requests: lm_solves(problem, requests, PROFILE_OPTIONS)
+
+
 def _profile_bound_limits(problem, layout, u, cv: Covariances, checked: dict, partners: dict) -> dict:
     """``checked`` with each favoured bound's one-sided 95% limit the profile likelihood's: the
     others free (:func:`fitter.fit.profile.inward`) instead of held.  Held, a channel's k at its
@@ -210,8 +216,8 @@ def _profile_bound_limits(problem, layout, u, cv: Covariances, checked: dict, pa
     favoured = [j for j, c in checked.items() if c["favoured"]]
     if not favoured:
         return checked
-    ts = inward(lambda requests: lm_solves(problem, requests, PROFILE_OPTIONS), np.asarray(u, float), cv.cost,
-                cv.s2, favoured, math.sqrt(ONE_SIDED_95), partners)
+    ts = inward(_held_solves(problem), np.asarray(u, float), cv.cost, cv.s2, favoured, math.sqrt(ONE_SIDED_95),
+                partners)
     return {**checked, **{j: {**checked[j], "limit": _inward(layout, u, j, t), "profile": True} for j, t in ts.items()}}
 
 
@@ -504,18 +510,15 @@ def _profiled(problem, layout, u, cv: Covariances, elements, always=(), partners
     def cost_at(points):
         return [float(channel_costs_jit(problem, x).sum()) for x in points]
 
-    def solve(requests):
-        return lm_solves(problem, requests, PROFILE_OPTIONS)
-
     u = np.asarray(u, float)
     partners = partners or {}
-    beside = [j for j in elements if any(abs(u[i]) > transforms.U_EDGE for i in partners.get(j, ()))]
+    beside = [j for j in elements if beside_a_bound(u, j, partners)]
     need = needs_profile(cost_at, u, cv.cost, cv.model_u, cv.s2, elements)
     need += [int(j) for j in (*always, *beside) if j not in need and cv.model_u[j, j] > 0]
     if not need:
         return {}, None
     with stage("profiles") as st:
-        found = profile(solve, layout, u, cv.cost, cv.model_u, cv.s2, need, partners)
+        found = profile(_held_solves(problem), layout, u, cv.cost, cv.model_u, cv.s2, need, partners)
         st["detail"] = f"{len(need)} elements"
     lower = None if found.lower is None else (2.0 * (cv.cost - found.lower[0]) / cv.s2, found.lower[1])
     return found.limits, lower

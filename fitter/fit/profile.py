@@ -22,7 +22,7 @@ is the limit.  A profile point whose cost is below the fit's means the solve sto
 optimum: that is reported, not hidden.
 
 An element whose conductor channel has a partner at a bound (k at 20 beside the eta profiled) is
-always marched, and each of its solves starts with that partner released (:func:`released`): the
+always marched, and each step's solve starts with that partner released (:func:`released`): the
 curvature holds the partner there, and a solve from the bound cannot leave it, so both would state
 the profile conditional on the bound.  Where another basin fits about as well, :func:`reaching`
 widens a level to that basin's value.
@@ -106,7 +106,7 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements,
 
     ``partners[j]``: the elements that share a valley with ``j`` (its conductor Fresnel channel's
     ks, eta and k).  Where one of them sits at a bound, the curvature, which holds it there, cannot
-    confirm ``j``'s error bar, so ``j`` is marched, and every solve of its march starts with that
+    confirm ``j``'s error bar, so ``j`` is marched, and each step's solve starts with that
     partner released (:func:`released`): the logistic map is flat at its ends, so a solve cannot
     pull it back by itself, and the profile would stay conditional on the bound (on a sparse
     in-plane scan, eta[G] held at the truth's 0.88 with k[G] left at its bound 20 rose by 22 in
@@ -114,23 +114,11 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements,
     takes it back there."""
     u = np.asarray(u, float)
     partners = partners or {}
-    pinned = {j: [i for i in partners.get(j, ()) if i != j and abs(u[i]) > U_EDGE] for j in elements}
+    pinned = {j: beside_a_bound(u, j, partners) for j in elements}
     limits: dict[int, Limits] = {}
     lowest: list = [None]
-    keeps, sds = {}, {}
-    for j in elements:
-        keeps[j] = np.ones_like(u)
-        keeps[j][j] = 0.0
-        sds[j] = float(np.sqrt(cov_u[j, j]))
-
-    def solved(requests):  # [(start, j)] -> [(u, z)]
-        out = []
-        for u_t, c_t in solve([(start, keeps[j]) for start, j in requests]):
-            rise = 2.0 * (float(c_t) - cost) / s2
-            if rise < -LOWER and (lowest[0] is None or c_t < lowest[0][0]):
-                lowest[0] = (float(c_t), np.asarray(u_t, float))
-            out.append((np.asarray(u_t, float), float(np.sqrt(max(rise, 0.0))) if np.isfinite(rise) else np.inf))
-        return out
+    sds = {j: float(np.sqrt(cov_u[j, j])) for j in elements}
+    solved = _held(solve, u, cost, s2, elements, lowest)
 
     # the profile at +-2 SE, each solved from the quadratic's point: where both are within
     # QUADRATIC of the quadratic's z = 2, its error bar holds and the element is not marched
@@ -165,20 +153,31 @@ def inward(solve: Callable, u, cost: float, s2: float, elements, level: float, p
     for :func:`profile`; the elements' paths advance together (:func:`_lockstep`)."""
     u = np.asarray(u, float)
     partners = partners or {}
+    ends = _lockstep({(j, 0): _inward_path(u, j, level, partners.get(j, ())) for j in elements},
+                     _held(solve, u, cost, s2, elements))
+    return {j: t for (j, _), t in ends.items()}
+
+
+def _held(solve: Callable, u, cost: float, s2: float, elements, lowest=None) -> Callable:
+    """``solved([(start, j)]) -> [(u, z)]``: ``solve``'s held solves of each element ``j`` of
+    ``elements``, ``z`` the square root of ``2 delta cost / s^2`` above the optimum's ``cost``
+    (0 below it); ``lowest[0]``, where given, keeps the lowest cost more than :data:`LOWER` below
+    the optimum, with its point."""
     keeps = {}
     for j in elements:
         keeps[j] = np.ones_like(u)
         keeps[j][j] = 0.0
 
-    def solved(requests):  # [(start, j)] -> [(u, z)]
+    def solved(requests):
         out = []
         for u_t, c_t in solve([(start, keeps[j]) for start, j in requests]):
             rise = 2.0 * (float(c_t) - cost) / s2
+            if lowest is not None and rise < -LOWER and (lowest[0] is None or c_t < lowest[0][0]):
+                lowest[0] = (float(c_t), np.asarray(u_t, float))
             out.append((np.asarray(u_t, float), float(np.sqrt(max(rise, 0.0))) if np.isfinite(rise) else np.inf))
         return out
 
-    ends = _lockstep({(j, 0): _inward_path(u, j, level, partners.get(j, ())) for j in elements}, solved)
-    return {j: t for (j, _), t in ends.items()}
+    return solved
 
 
 def at_fraction(u, j: int, t: float) -> float:
@@ -269,8 +268,8 @@ def _march(u, j: int, step_j: float, d, edge: float, first=None, partners=()):
     solve that left the valley for a worse basin) is solved again from the last point with only
     ``j`` moved, and halved while it still jumps.  A level's crossing between two points is found
     by interpolation and one more solve there.  ``first``: a point ``(tau, z, u)`` solved already,
-    the path's first beyond the optimum; ``partners``: the elements released where a solve
-    leaves them at a bound (:func:`_best_of`)."""
+    the path's first beyond the optimum; ``partners``: the elements a step's start releases
+    from a bound (:func:`_best_of`)."""
     path = [(0.0, 0.0, u)] + ([first] if first is not None and first[0] <= edge else [])  # (tau, z, u)
     top = max(LEVELS)
     while path[-1][1] < top * (1 + LEVEL_TOLERANCE) and path[-1][0] < edge and len(path) <= MARCH:
@@ -318,6 +317,11 @@ def _best_of(path, d, j: int, held: float, step: float, within: float, partners=
     start[j] = held
     u_b, z_b = yield start
     return (u_b, z_b) if z_b < z_a else (u_a, z_a)
+
+
+def beside_a_bound(u, j: int, partners: dict) -> bool:
+    """Whether one of ``partners[j]`` but ``j`` itself sits at a bound in ``u``."""
+    return any(i != j and abs(u[i]) > U_EDGE for i in partners.get(j, ()))
 
 
 def released(start, j: int, partners) -> np.ndarray:
