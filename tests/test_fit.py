@@ -174,9 +174,15 @@ def test_result_json_round_trip_and_report():
 
 
 def test_too_few_samples():
+    """Too few values for the model is refused with the count and a model they can determine: a
+    spectrophotometer file holds one reading (one direction pair), which fixes an albedo only."""
     m = scattered_measurement("lambert", {"kd": np.array([0.5, 0.5, 0.5])}, n=4, seed=1)
-    with pytest.raises(FitterError, match="cannot determine 13 parameters"):
+    with pytest.raises(FitterError, match=r"4 valid samples \(12 values\) cannot determine 13 parameters.*'lambert'"):
         fit(m, "lambert+blinn-phong*fresnel")
+    one = m.subset(np.arange(1))
+    with pytest.raises(FitterError, match=r"1 valid sample \(3 values\) cannot determine 7 parameters.*--model lambert"):
+        fit(one, "lambert+ggx")
+    assert np.allclose(fit(one, "lambert", noise="none").values()["kd"], 0.5)
 
 
 @pytest.mark.slow(seconds=5)

@@ -761,8 +761,12 @@ def _parsed(measurement, model, loss, fix, untie, init=None) -> tuple[Measuremen
         raise FitterError(f"'{model.spec}' has {n_free} free parameters for {v.n_channels} channels; fitter fits at "
                           f"most {MAX_FREE} (the solve's memory and time grow with their square)")
     if v.n_samples * v.n_channels < n_free:
-        raise FitterError(f"{v.meta.source}: {v.n_samples} valid samples cannot determine {n_free} "
-                          f"parameters of '{model.spec}'")
+        n, values = v.n_samples, v.n_samples * v.n_channels
+        # a spectrophotometer's one reading per file is the common case: it fixes an albedo only
+        hint = (f"; 'lambert' (one diffuse albedo per channel, --model lambert) has {v.n_channels}"
+                if values >= v.n_channels and model.spec != "lambert" else "")
+        raise FitterError(f"{v.meta.source}: {n} valid sample{'' if n == 1 else 's'} ({values} values) cannot "
+                          f"determine {n_free} parameters of '{model.spec}'{hint}")
     return v, model, loss, fixed
 
 
