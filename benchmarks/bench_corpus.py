@@ -5,12 +5,15 @@ Per truth and layout it prints: the share of replicates whose fit reaches a like
 than the truth's (in parentheses for a family that does not contain the truth, where "graded
 good" should be low unless the misfit is within the noise) (the noise profiled out for both; noise-free: the fit within 0.1% of the truth
 everywhere), the pooled
-coverage of the +-1 and +-2 standard-error intervals over every element with a known true value,
+coverage of the +-1 and +-2 standard-error intervals over every element with a known true value
+(with its 95% range from a bootstrap over whole replicates, since the elements of one fit share
+its data and cover or miss together: 30 replicates pin a row's coverage to about +-0.06),
 how many fits were graded good, how many ended with a conductor channel at the mirror corner
 before the second start (`solver.basins`), and the fit time (median, max) in one warm process.
 
     python benchmarks/bench_corpus.py            # 8 replicates per row
     python benchmarks/bench_corpus.py --reps 30
+    python benchmarks/bench_corpus.py --reps 100 --first-seed 30 --layout gonio   # fresh replicates
     PYTHONPATH=/path/to/older/checkout python benchmarks/bench_corpus.py   # the same corpus, older code
 """
 from __future__ import annotations
@@ -91,12 +94,22 @@ def _interval(par, k: int):
     return v - k * e, v + k * e
 
 
-def row(truth, layout, noise, reps, lost=0.0):
+def coverage_range(per_fit, level: float = 0.95, draws: int = 4000) -> tuple[np.ndarray, np.ndarray]:
+    """``(lower, upper)`` of the pooled +-1 and +-2 SE coverages at ``level``: a bootstrap that
+    resamples whole replicates (rows of ``per_fit``: hits at 1 SE, hits at 2 SE, elements), since
+    the elements of one fit share its data and cover or miss together."""
+    a = np.asarray(per_fit, float)
+    pooled = a[np.random.default_rng(0).integers(0, len(a), (draws, len(a)))].sum(axis=1)
+    share = pooled[:, :2] / np.maximum(pooled[:, 2:], 1.0)
+    return np.percentile(share, 50 * (1 - level), axis=0), np.percentile(share, 50 * (1 + level), axis=0)
+
+
+def row(truth, layout, noise, reps, lost=0.0, first_seed=0):
     p, a = NOISES[noise]
-    reached = good = cornered = total = 0
-    inside1, inside2 = [0], [0]
+    reached = good = cornered = 0
+    per_fit = []  # (hits at 1 SE, hits at 2 SE, elements) of each replicate
     times = []
-    for seed in range(reps):
+    for seed in range(first_seed, first_seed + reps):
         m, rho = corpus.measurement(truth, layout, n=3000, proportional=p, additive=a, lost=lost, seed=seed)
         t0 = time.perf_counter()
         r = fit(m, truth.family)
@@ -110,34 +123,43 @@ def row(truth, layout, noise, reps, lost=0.0):
         good += r.verdict["grade"] == "good"
         cornered += "basins" in r.solver
         names = _lobes_in_truth_order(r, truth)
+        counts = [0, 0, 0]
         for name, true in truth.values.items():
             par = r.parameters[names[name]]
             if par.stderr is None or not par.vary:
                 continue
-            for k, counts in ((1, inside1), (2, inside2)):
+            for k in (1, 2):
                 lo, hi = _interval(par, k)
                 known = np.isfinite(lo) & np.isfinite(hi)
-                counts[0] += int(np.sum(known & (lo <= np.atleast_1d(true)) & (np.atleast_1d(true) <= hi)))
-            total += int(np.sum(np.isfinite(np.atleast_1d(np.asarray(par.stderr, float)))))
-    cov = (f"{inside1[0] / total:.2f} / {inside2[0] / total:.2f}" if total and (p or a) else "-")
+                counts[k - 1] += int(np.sum(known & (lo <= np.atleast_1d(true)) & (np.atleast_1d(true) <= hi)))
+            counts[2] += int(np.sum(np.isfinite(np.atleast_1d(np.asarray(par.stderr, float)))))
+        per_fit.append(counts)
+    hits1, hits2, total = np.sum(per_fit, axis=0)
+    if total and (p or a):
+        lo, hi = coverage_range(per_fit)
+        cov = f"{hits1 / total:.2f} / {hits2 / total:.2f}"
+        spread = f"{lo[0]:.2f}-{hi[0]:.2f} / {lo[1]:.2f}-{hi[1]:.2f}"
+    else:
+        cov = spread = "-"
     where = layout + (f", {lost:.0%} of the pairs lost" if lost else "")
     reached_text = f"{reached}/{reps}" if truth.own else f"({reached}/{reps})"
-    return (f"| {truth.name} | {where} | {noise} | {reached_text} | {cov} | {good}/{reps} | {cornered} | "
+    return (f"| {truth.name} | {where} | {noise} | {reached_text} | {cov} | {spread} | {good}/{reps} | {cornered} | "
             f"{np.median(times):.2f} / {max(times):.2f} |")
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--reps", type=int, default=8)
+    ap.add_argument("--first-seed", type=int, default=0, help="the first replicate's seed (a later one: fresh data)")
     ap.add_argument("--quick", action="store_true", help="the first truth only")
     ap.add_argument("--extra", action="store_true", help="only the extra rows (blend, lost bins, noise levels, "
                                                          "other families)")
     ap.add_argument("--only", default="", help="only the rows whose truth's name contains this text")
     ap.add_argument("--layout", default="", help="only the rows of this layout (merl-like or gonio)")
     args = ap.parse_args()
-    print("| truth (Mitsuba 3) | layout | noise | optimum reached | coverage +-1 / +-2 SE | graded good | "
-          "second start | fit s (median / max) |")
-    print("| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |")
+    print("| truth (Mitsuba 3) | layout | noise | optimum reached | coverage +-1 / +-2 SE | its 95% range | "
+          "graded good | second start | fit s (median / max) |")
+    print("| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     main_rows = [] if args.extra else [(t, layout, noise, 0.0) for t in (TRUTHS[:1] if args.quick else TRUTHS)
                                        for layout in ("merl-like", "gonio") for noise in list(NOISES)[:2]]
     rows = [r for r in main_rows + ([] if args.quick else EXTRA)
@@ -147,7 +169,7 @@ def main():
         m, _ = corpus.measurement(truth, layout, n=3000, seed=99)
         fit(m, truth.family)
     for truth, layout, noise, lost in rows:
-        print(row(truth, layout, noise, args.reps, lost), flush=True)
+        print(row(truth, layout, noise, args.reps, lost, args.first_seed), flush=True)
 
 
 if __name__ == "__main__":
