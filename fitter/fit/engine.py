@@ -470,11 +470,11 @@ def _profile_limits(problem, layout, model, u, cv: Covariances, err, curvature, 
     """``(errors, limits, lower, checked)``: the elements the data determine are profiled where their
     curvature error fails the check; those they do not (a ridge, a channel beside a bound, another
     basin) always are, each with its conductor channel free to leave a bound, so that they get the
-    profile likelihood's interval instead of none.  Withholding it had biased the error bars that
-    were given: on a sparse in-plane scan the fits that end far along the valley are the ones
-    called undetermined, so the bars left covered the truth 77-81% of the time at +-1 SE (with
-    those profiled too, 69-77%: benchmarks/README.md).  An undetermined element whose profile stays
-    below the 1-SE level up to both bounds gets no bar: nothing is excluded.  Where another basin
+    profile likelihood's interval instead of none.  Withholding it biases the error bars that are
+    given: on a sparse in-plane scan the fits that end far along the valley are the ones called
+    undetermined, so the bars left cover the truth more often than they say (benchmarks/README.md
+    has the coverage either way).  An undetermined element whose profile stays below the 1-SE
+    level up to both bounds gets no bar: nothing is excluded.  Where another basin
     fits about as well, its value is within each level its likelihood reaches
     (:func:`fitter.fit.profile.reaching`).  A bound the data favour gets the profile's one-sided
     limit (:func:`_profile_bound_limits`)."""
