@@ -66,6 +66,32 @@ def test_limits_follow_a_curved_valley_to_the_closed_form_profile_and_to_a_bound
     assert found.lower is None
 
 
+def test_a_profile_that_finds_a_lower_cost_can_stop_there():
+    """A fit that stopped short of the optimum (the valley's, moved to u0 = 0.3, "fitted" at 0):
+    the march up u0 passes costs below the fit's.  With ``stop_lower`` the profile ends at the
+    first round that finds one, with that point and no limits, in fewer solves than the whole
+    profile, which its caller would throw away: it solves on from the point and profiles again."""
+    def shifted(u):
+        return _valley(u - np.array([0.3, 0.0]))
+
+    u, cost = np.zeros(2), shifted(np.zeros(2))
+    cov = np.linalg.inv(np.array([[5.0, -2.0], [-2.0, 1.0]]))
+    layout = SimpleNamespace(lo=np.array([0.0, 0.0]), hi=np.array([1.0, 1.0]), log=np.array([False, False]))
+    counted = []
+
+    def solve(requests):
+        counted.append(len(requests))
+        return [_held_minimum(start, keep, shifted) for start, keep in requests]
+
+    whole = profile(solve, layout, u, cost, cov, 1.0, [0])
+    n_whole, counted[:] = sum(counted), []
+    stopped = profile(solve, layout, u, cost, cov, 1.0, [0], stop_lower=True)
+    assert whole.lower is not None and whole.limits  # the whole profile finds it too, and goes on
+    assert stopped.limits == {} and stopped.lower is not None
+    assert stopped.lower[0] < cost - 0.01 and abs(stopped.lower[0] - shifted(stopped.lower[1])) < 1e-12
+    assert 0 < sum(counted) < n_whole, (sum(counted), n_whole)
+
+
 def test_a_quadratic_likelihood_keeps_its_curvature_error():
     """Where the cost is quadratic, neither check asks for a profile."""
     A = np.array([[4.0, 1.0], [1.0, 2.0]])
@@ -296,6 +322,23 @@ def test_a_profile_point_below_the_fit_sends_the_solve_on_from_there():
             v = np.atleast_1d(np.asarray(p.value, float))
             has = np.isfinite(lo) & np.isfinite(hi)
             assert np.all(lo[has] <= v[has]) and np.all(v[has] <= hi[has])
+
+
+@pytest.mark.slow(seconds=4)
+def test_the_solve_from_a_profiles_lower_point_goes_on_along_its_ridge():
+    """A gold-like in-plane replicate whose first profile finds a cost below the fit's: the solve
+    on from that point runs along a ks-eta-k ridge and used up its passes there ("did not
+    converge", graded questionable) until it went on from where it stopped, as the fit's own
+    solves do (``engine.gone_on``)."""
+    pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import corpus
+
+    truth = corpus.conductor("gold-like", (0.18, 0.42, 1.37), (3.42, 2.35, 1.77), alpha=0.15)
+    m, _ = corpus.measurement(truth, "gonio", proportional=0.03, additive=0.002, seed=32)
+    r = fit(m, truth.family)
+    assert r.solver["converged"], r.warnings
+    assert r.verdict["grade"] == "good", r.verdict
 
 
 def test_an_interval_from_the_curvature_stays_within_the_parameters_bounds():

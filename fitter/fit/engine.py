@@ -312,8 +312,10 @@ def _finish(run: _Run, solved: Solved, init_values: dict, command, source=None, 
     """The result of a solve: standard errors, identifiability, bounds, metrics, the verdict.
 
     Where a profile point reaches a lower cost than the solve's (it stopped short of the
-    optimum), the solve goes on from that point once and the result is made from there; a second
-    such point is a warning."""
+    optimum), the solve goes on from that point once (past its iteration limit as the fit's own
+    solves do: :func:`gone_on`) and the result is made from there; that first profile stops at
+    the point, since the rest of its limits would be the wrong point's.  A second such point is a
+    warning."""
     measurement, problem, out, noise_est, basin = solved.data, solved.problem, solved.out, solved.noise_est, solved.basin
     model, loss, layout, robust, noise_form, exact = run.model, run.loss, run.layout, run.robust, run.form, run.exact
     u = np.asarray(out.u)
@@ -332,9 +334,10 @@ def _finish(run: _Run, solved: Solved, init_values: dict, command, source=None, 
     floor = noise_est.a if noise_est is not None else None
     measured = _in_background(lambda: measure(v, rho_m, problem.feats, floor))
     weighted = noise_form != "none"
-    errors = _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact, profiles=True)
+    errors = _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact, profiles=True,
+                     stop_lower=not polished)
     if errors.lower is not None and not polished:
-        more = lm_solve(problem, errors.lower[1], run.options)
+        more = gone_on(lambda x: lm_solve(problem, x, run.options), lm_solve(problem, errors.lower[1], run.options))
         on = dataclasses.replace(more, iterations=out.iterations + more.iterations, seconds=out.seconds + more.seconds)
         return _finish(run, dataclasses.replace(solved, out=on), init_values, command, source, data_sha256, True)
     warnings = list(errors.warnings)
@@ -407,7 +410,8 @@ PROFILE_SAMPLES = 16384  # profile limits where the valid samples are at most th
 PROFILE_OPTIONS = SolverOptions(max_iter=50, ftol=1e-8, xtol=1e-8, gtol=1e-8)
 
 
-def _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact, profiles=False) -> _Errors:
+def _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact, profiles=False,
+            stop_lower=False) -> _Errors:
     """Standard errors (model-based where a noise model weights the residuals, efficient when it
     holds; the sandwich where none is assumed, valid for any variances), then what hides them:
     ridges, another basin the data cannot reject, a Fresnel channel conditional on a bound; then,
@@ -417,7 +421,9 @@ def _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact, pro
     With ``profiles``, limits are profiled under a noise model (the likelihood they profile is its
     Gaussian; not under a robust loss, which is not one), on at most :data:`PROFILE_SAMPLES`
     samples: a profile's solves grow with the data, and a large table's likelihood is the nearer
-    to quadratic on the scale of its (smaller) errors."""
+    to quadratic on the scale of its (smaller) errors.  With ``stop_lower`` the profiles end at
+    the first point below the fit's cost (``lower``: the caller solves on from it and starts
+    again), and no limits are computed."""
     n_resid = problem.n_residuals
     cv = covariances(problem, u, n_resid, free)
     cov_model, cov_sand, cost = cv.model, cv.sandwich, cv.cost
@@ -462,11 +468,12 @@ def _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact, pro
     lower = None
     if profiled:
         err, limits, lower, checked = _profile_limits(problem, layout, model, u, cv, err, curvature, ident, basin,
-                                                      checked)
+                                                      checked, stop_lower)
     return _Errors(cost, err, se_model, se_robust, corr, ident, checked, tuple(warnings), limits, lower)
 
 
-def _profile_limits(problem, layout, model, u, cv: Covariances, err, curvature, ident, basin, checked):
+def _profile_limits(problem, layout, model, u, cv: Covariances, err, curvature, ident, basin, checked,
+                    stop_lower=False):
     """``(errors, limits, lower, checked)``: the elements the data determine are profiled where their
     curvature error fails the check; those they do not (a ridge, a channel beside a bound, another
     basin) always are, each with its conductor channel free to leave a bound, so that they get the
@@ -482,7 +489,9 @@ def _profile_limits(problem, layout, model, u, cv: Covariances, err, curvature, 
     undetermined = np.flatnonzero(with_bar & ~ident.determined)
     partners = {j: tuple(g) for g in basins_mod.fresnel_channels(model, layout) for j in g}
     limits, lower = _profiled(problem, layout, u, cv, np.flatnonzero(with_bar & ident.determined), undetermined,
-                              partners)
+                              partners, stop_lower)
+    if stop_lower and lower is not None:
+        return err, {}, lower, checked
     checked = _profile_bound_limits(problem, layout, u, cv, checked, partners)
     other = [int(j) for j in undetermined if "another basin" in ident.partners[j]]
     if other and basin is not None:
@@ -501,7 +510,7 @@ def _profile_limits(problem, layout, model, u, cv: Covariances, err, curvature, 
     return err, limits, lower, checked
 
 
-def _profiled(problem, layout, u, cv: Covariances, elements, always=(), partners=None,
+def _profiled(problem, layout, u, cv: Covariances, elements, always=(), partners=None, stop_lower=False,
               ) -> tuple[dict[int, Limits], tuple | None]:
     """The profile-likelihood limits of the elements of ``elements`` whose curvature error fails
     the check (:func:`fitter.fit.profile.needs_profile`) or whose ``partners`` (their conductor
@@ -518,7 +527,7 @@ def _profiled(problem, layout, u, cv: Covariances, elements, always=(), partners
     if not need:
         return {}, None
     with stage("profiles") as st:
-        found = profile(_held_solves(problem), layout, u, cv.cost, cv.model_u, cv.s2, need, partners)
+        found = profile(_held_solves(problem), layout, u, cv.cost, cv.model_u, cv.s2, need, partners, stop_lower)
         st["detail"] = f"{len(need)} elements"
     lower = None if found.lower is None else (2.0 * (cv.cost - found.lower[0]) / cv.s2, found.lower[1])
     return found.limits, lower
@@ -816,6 +825,18 @@ COARSE_STARTS = STARTS  # one multi-start program serves the coarse solve and th
 COARSE_SAMPLES = 16384  # one whole chunk (fitter.runtime.shapes): a subsample of 20,000 would pad to 32,768
 
 
+def gone_on(solve, o):
+    """``o``, the outcome of a solve, continued by ``solve(u)`` from where it stopped while it
+    stopped at its iteration limit, at most :data:`CONTINUATIONS` times: a solve along a ridge
+    (a conductor channel's ks-eta-k) can use up its passes still descending."""
+    for _ in range(CONTINUATIONS):
+        if o.message != RESULTS[RESULTS.max_iter]:
+            break
+        more = solve(o.u)
+        o = dataclasses.replace(more, iterations=o.iterations + more.iterations, seconds=o.seconds + more.seconds)
+    return o
+
+
 def _release_bounds(u):
     """Parameters pinned at a bound (|u| > U_EDGE) moved back inside (|u| = 3), or None."""
     u = np.asarray(u)
@@ -1076,14 +1097,7 @@ class _Run:
         of them where ``worth`` is None)."""
         o = solve_releasing_bounds(lambda x: self.solver.run(prob, x, self.options), lambda o: _cost(prob, o),
                                    u_start, worth=worth)
-        # a solve along a ridge (a conductor channel's ks-eta-k) can use up its passes still
-        # descending: it goes on from where it stopped, as many passes again, at most twice
-        for _ in range(CONTINUATIONS):
-            if o.message != RESULTS[RESULTS.max_iter]:
-                break
-            more = self.solver.run(prob, o.u, self.options)
-            o = dataclasses.replace(more, iterations=o.iterations + more.iterations, seconds=o.seconds + more.seconds)
-        return o
+        return gone_on(lambda x: self.solver.run(prob, x, self.options), o)
 
     def rho(self, u) -> np.ndarray:
         return model_rho(self.v, self.model, self.layout, u, self.feats)

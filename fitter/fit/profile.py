@@ -93,7 +93,8 @@ def needs_profile(cost_at: Callable, u, cost: float, cov_u, s2: float, elements)
     return [j for i, j in enumerate(elements) if not (ok[2 * i] and ok[2 * i + 1])]
 
 
-def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements, partners=None) -> Profiles:
+def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements, partners=None,
+            stop_lower: bool = False) -> Profiles:
     """The profile-likelihood limits of ``elements`` (indices into the unbounded ``u``, the
     optimum at ``cost``; ``cov_u``: the curvature's covariance there, in the same coordinates).
     ``solve(requests)`` returns ``(u, cost)`` for each ``(start, keep)`` of ``requests``: the solve
@@ -111,7 +112,11 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements,
     pull it back by itself, and the profile would stay conditional on the bound (on a sparse
     in-plane scan, eta[G] held at the truth's 0.88 with k[G] left at its bound 20 rose by 22 in
     -2 log L; released, by 2.6).  Where the profile keeps the partner at its bound, the solve
-    takes it back there."""
+    takes it back there.
+
+    With ``stop_lower`` the profile ends at the first round that reaches a cost below the fit's,
+    with no limits: its caller goes on solving from that point and profiles again there, so the
+    rest of these marches would be thrown away."""
     u = np.asarray(u, float)
     partners = partners or {}
     pinned = {j: beside_a_bound(u, j, partners) for j in elements}
@@ -123,6 +128,8 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements,
     # the profile at +-2 SE, each solved from the quadratic's point: where both are within
     # QUADRATIC of the quadratic's z = 2, its error bar holds and the element is not marched
     got = solved([(u + 2.0 * side * cov_u[:, j] / sds[j], j) for j in elements for side in (-1.0, 1.0)])
+    if stop_lower and lowest[0] is not None:
+        return Profiles({}, lowest[0])
     marches = {}
     for i, j in enumerate(elements):
         firsts = [(2.0, z, u_t) for u_t, z in got[2 * i:2 * i + 2]]
@@ -133,7 +140,9 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements,
             marches[j, side] = _march(u, j, side * sds[j], cov_u[:, j] / sds[j] * side, edge,
                                       first if first[1] <= 2.0 + JUMP and not pinned[j] else None,
                                       partners.get(j, ()))
-    ends = _lockstep(marches, solved)
+    ends = _lockstep(marches, solved, (lambda: lowest[0] is not None) if stop_lower else None)
+    if stop_lower and lowest[0] is not None:
+        return Profiles({}, lowest[0])
     for j in dict.fromkeys(j for j, _ in marches):
         at = [(float(u[j] + side * tau * sds[j]), at_edge) for side in (-1.0, 1.0) for tau, at_edge in ends[j, side]]
         bounds = (float(layout.lo[j]),) * 2 + (float(layout.hi[j]),) * 2  # (lower 1, 2 SE, upper 1, 2 SE)
@@ -233,10 +242,11 @@ def reaching(limits: dict, elements, x, x_other, rise: float, stderr, lo, hi) ->
     return out
 
 
-def _lockstep(marches: dict, solved: Callable) -> dict:
+def _lockstep(marches: dict, solved: Callable, stop: Callable | None = None) -> dict:
     """Each generator of ``marches`` run to its end (its return value, by key): every round,
     the start each one asks for is solved with the others' in one ``solved([(start, j)])``
-    (``j`` the held element, the key's first part) and sent back as its ``(u, z)``."""
+    (``j`` the held element, the key's first part) and sent back as its ``(u, z)``.  Where
+    ``stop()`` turns true after a round, the ends so far (the others unfinished)."""
     ends, asked = {}, {}
     for key, g in marches.items():
         try:
@@ -246,6 +256,8 @@ def _lockstep(marches: dict, solved: Callable) -> dict:
     while asked:
         keys = list(asked)
         answers = solved([(asked[k], k[0]) for k in keys])
+        if stop is not None and stop():
+            return ends
         asked = {}
         for key, answer in zip(keys, answers, strict=True):
             try:
