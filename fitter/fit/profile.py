@@ -128,8 +128,6 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements,
     # the profile at +-2 SE, each solved from the quadratic's point: where both are within
     # QUADRATIC of the quadratic's z = 2, its error bar holds and the element is not marched
     got = solved([(u + 2.0 * side * cov_u[:, j] / sds[j], j) for j in elements for side in (-1.0, 1.0)])
-    if stop_lower and lowest[0] is not None:
-        return Profiles({}, lowest[0])
     marches = {}
     for i, j in enumerate(elements):
         firsts = [(2.0, z, u_t) for u_t, z in got[2 * i:2 * i + 2]]
@@ -246,7 +244,7 @@ def _lockstep(marches: dict, solved: Callable, stop: Callable | None = None) -> 
     """Each generator of ``marches`` run to its end (its return value, by key): every round,
     the start each one asks for is solved with the others' in one ``solved([(start, j)])``
     (``j`` the held element, the key's first part) and sent back as its ``(u, z)``.  Where
-    ``stop()`` turns true after a round, the ends so far (the others unfinished)."""
+    ``stop()`` is true before a round, the ends so far (the others unfinished)."""
     ends, asked = {}, {}
     for key, g in marches.items():
         try:
@@ -254,10 +252,10 @@ def _lockstep(marches: dict, solved: Callable, stop: Callable | None = None) -> 
         except StopIteration as done:
             ends[key] = done.value
     while asked:
-        keys = list(asked)
-        answers = solved([(asked[k], k[0]) for k in keys])
         if stop is not None and stop():
             return ends
+        keys = list(asked)
+        answers = solved([(asked[k], k[0]) for k in keys])
         asked = {}
         for key, answer in zip(keys, answers, strict=True):
             try:
