@@ -337,7 +337,10 @@ def _finish(run: _Run, solved: Solved, init_values: dict, command, source=None, 
     errors = _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact, profiles=True,
                      stop_lower=not polished)
     if errors.lower is not None and not polished:
-        more = gone_on(lambda x: lm_solve(problem, x, run.options), lm_solve(problem, errors.lower[1], run.options))
+        def go(x):
+            return lm_solve(problem, x, run.options)
+
+        more = gone_on(go, go(errors.lower[1]))
         on = dataclasses.replace(more, iterations=out.iterations + more.iterations, seconds=out.seconds + more.seconds)
         return _finish(run, dataclasses.replace(solved, out=on), init_values, command, source, data_sha256, True)
     warnings = list(errors.warnings)
