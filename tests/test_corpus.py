@@ -195,6 +195,26 @@ def test_principled_is_flagged_where_the_family_departs_and_good_where_it_is_wit
             assert departure > 0.5 and r.verdict["grade"] != "good", (seed, departure, r.verdict["summary"])
 
 
+@pytest.mark.slow(seconds=3)
+def test_exact_data_leave_the_scaled_dielectrics_basin_in_the_coarse_solve(monkeypatch):
+    """Exact gold-like in-plane replicates whose coarse solve from the guess ends with two
+    channels in the scaled dielectric's basin (ks 2.5, k 0): the scanned basins are solved there
+    too, so the unweighted optimum is the truth, the data are found exact, and no basin search
+    under an estimated noise follows.  Without those starts the same fits take that search
+    (three whole solves, each with its own noise estimate) to reach the truth."""
+    from fitter.fit import engine
+
+    for seed in (48, 85):
+        m, rho = corpus.measurement(GOLD, "gonio", proportional=0.0, additive=0.0, seed=seed)
+        r = fit(m, GOLD.family)
+        assert "basins" not in r.solver and r.noise["form"] == "none", seed
+        lit = rho > 1e-12
+        assert np.max(np.abs(r.eval(m.wi, m.wo)[lit] - rho[lit]) / rho[lit]) < 1e-3, seed
+        assert r.verdict["grade"] == "good", (seed, r.verdict["summary"])
+    monkeypatch.setattr(engine, "_scanned_starts", lambda *args: None)
+    assert "basins" in fit(m, GOLD.family).solver
+
+
 def test_a_channel_in_the_scaled_dielectrics_basin_is_tried_from_the_metals():
     """k near 0 under a lobe weight above 1 is the third basin of ks F(eta, k): flagged as a corner
     is, so the fit starts that channel again from the metal's basin; a metal channel and a plain

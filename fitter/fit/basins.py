@@ -75,7 +75,8 @@ def cornered(model: Model, layout, u) -> list[tuple[str, int]]:
     return sorted(out)
 
 
-def scan_start(v, model: Model, layout, u, corner: list[tuple[str, int]], seed: int = 0, ks_max: float | None = None):
+def scan_start(v, model: Model, layout, u, corner: list[tuple[str, int]], seed: int = 0, ks_max: float | None = None,
+               shortlist: int = SHORTLIST):
     """``u`` with each cornered (lobe, channel) given the best (eta, k) of the (reflectivity, edge
     tint) grid and its kd, ks solved for it (non-negative least squares, relative weights), the
     closest few by those weights scored by the channel's profiled likelihood on a subsample, one
@@ -86,7 +87,10 @@ def scan_start(v, model: Model, layout, u, corner: list[tuple[str, int]], seed: 
     where none is): ``ks F`` trades a metal's F with ks near 1 against a low, dielectric-like F
     scaled up (ks 2.2-2.4), which a sparse scan near the plane of incidence tells apart by a few
     units of log-likelihood only.  The relative least squares prefer the scaled one, so a start in
-    the metal's basin must be asked for (:data:`KS_METAL`)."""
+    the metal's basin must be asked for (:data:`KS_METAL`).
+
+    ``shortlist`` is how many of the closest the likelihood scores; with 1 the closest is the
+    start, for a caller that compares its starts by its own cost (the coarse solve)."""
     terms = _conductor_terms(model)
     if not corner or not terms:
         return None
@@ -99,7 +103,7 @@ def scan_start(v, model: Model, layout, u, corner: list[tuple[str, int]], seed: 
     eta_c, k_c = gulbrandsen_to_nk(r, g)
     for pre in dict.fromkeys(p for p, _ in corner):
         channels = [c for p, c in corner if p == pre]
-        _scan_lobe(sub, model, new, pre, channels, cos_d, eta_c, k_c, seed, ks_max)
+        _scan_lobe(sub, model, new, pre, channels, cos_d, eta_c, k_c, seed, ks_max, shortlist)
     for spec_ in model.params:  # kept inside the bounds, off them
         if spec_.name in layout.slices:
             new[spec_.name] = np.clip(new[spec_.name], spec_.lower, spec_.upper)
@@ -108,7 +112,7 @@ def scan_start(v, model: Model, layout, u, corner: list[tuple[str, int]], seed: 
 
 
 def _scan_lobe(sub, model: Model, values: dict, pre: str, channels: list[int], cos_d, eta_c, k_c, seed: int,
-               ks_max: float | None = None):
+               ks_max: float | None = None, shortlist: int = SHORTLIST):
     """:func:`scan_start` for one lobe (``values`` updated in place)."""
     diffuse = "kd" in values
     spec_only = {**values, **({"kd": np.zeros_like(values["kd"])} if diffuse else {}), pre + "ks": np.ones_like(values[pre + "ks"])}
@@ -127,8 +131,8 @@ def _scan_lobe(sub, model: Model, values: dict, pre: str, channels: list[int], c
         sse = np.einsum("n,nm->m", w * w, (y[:, None] - fitted) ** 2)  # relative weights: the shortlist
         if ks_max is not None and np.any(ks_m <= ks_max):
             sse = np.where(ks_m <= ks_max, sse, np.inf)
-        best = (np.inf, 0)
-        for m in np.argsort(sse)[:SHORTLIST]:  # the likelihood decides among the closest few
+        best = (np.inf, int(np.argmin(sse)))
+        for m in np.argsort(sse)[:shortlist] if shortlist > 1 else ():  # the likelihood decides among the closest few
             score = noise_model.profiled_nll(sub.values[:, c:c + 1], (fitted[:, m] + rest[:, c])[:, None], "auto", seed)
             if score < best[0]:
                 best = (score, int(m))

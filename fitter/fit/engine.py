@@ -938,7 +938,8 @@ def _chi2_95(k: int) -> float:
 
 def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, options, sub=None):
     """Best of ``n_starts`` LM solves on a subsample (the guess and small perturbations of it, in
-    one compiled call), with pinned parameters released; ``sub``: that subsample's problem
+    one compiled call), with pinned parameters released and, where a conductor channel ends
+    cornered, its scanned basins tried (:func:`_scanned_starts`); ``sub``: that subsample's problem
     (:func:`coarse_problem`), when the caller has made it already.
 
     Returns ``(u, output)``: unbounded coordinates, and when the data fit in the subsample (at most
@@ -962,11 +963,37 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
         out = lm_output(np.asarray(u)[i], c[i], np.asarray(A)[i], np.asarray(it)[i], outcome_at(res, i), tr, tc)
         return out, float(c[i])
 
-    first = run(around(u0))  # the best start's solve is final unless a parameter sits at a bound
-    # a release is solved from perturbations of the released point too: on an anisotropic table
-    # one of them, not the point itself, left the scaled dielectric's basin (ks 2.4, k 0)
-    best, _ = solve_releasing_bounds(lambda x: run(around(x)), lambda r: r[1], u0, first=first)
-    return best.u, (best if whole else None)
+    def released(first):  # the best start's solve, final unless a parameter sits at a bound
+        # a release is solved from perturbations of the released point too: on an anisotropic table
+        # one of them, not the point itself, left the scaled dielectric's basin (ks 2.4, k 0)
+        return solve_releasing_bounds(lambda x: run(around(x)), lambda r: r[1], None, first=first)
+
+    best = released(run(around(u0)))
+    scans = _scanned_starts(v, model, layout, np.asarray(best[0].u, float), seed)
+    if scans is not None:
+        second = run(np.concatenate([scans, around(np.asarray(best[0].u, float))])[:n_starts])
+        if second[1] < best[1] * (1 - 1e-9):
+            best = released(second)
+    return best[0].u, (best[0] if whole else None)
+
+
+def _scanned_starts(v, model, layout, u, seed: int):
+    """Where the coarse solve ended with a conductor channel cornered: starts from the per-channel
+    Fresnel scan and its metal basin (fitter.fit.basins), at the coarse optimum's lobe shape
+    (the guess's width is a grid point, and a scan at a width 15% off chose the scaled
+    dielectric), as ``(k, n)`` unbounded starts; else None.  They are solved beside the coarse
+    optimum in one more call of the multi-start program and compared by its own cost, so the
+    unweighted reference is the best of those basins: on exact data that is the truth, which
+    the fit's later basin search (whole solves under the likelihood, each with its own noise
+    estimate) would otherwise reach only after the reference had been taken in the corner.  The
+    scan's choice is its relative least squares' best (no likelihood shortlist): the multi-start
+    program's cost, not a noise estimate per grid point, decides here."""
+    corner = basins_mod.cornered(model, layout, u)
+    if not corner:
+        return None
+    scans = [x for x in (basins_mod.scan_start(v.valid(), model, layout, u, corner, seed, ks_max, shortlist=1)
+                         for ks_max in (None, basins_mod.KS_METAL)) if x is not None]
+    return np.asarray(scans) if scans else None
 
 
 @x64
