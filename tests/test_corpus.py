@@ -201,8 +201,11 @@ def test_exact_data_leave_the_scaled_dielectrics_basin_in_the_coarse_solve(monke
     channels in the scaled dielectric's basin (ks 2.5, k 0): the scanned basins are solved there
     too, so the unweighted optimum is the truth, the data are found exact, and no basin search
     under an estimated noise follows.  Without those starts the same fits take that search
-    (three whole solves, each with its own noise estimate) to reach the truth."""
-    from fitter.fit import engine
+    (three whole solves, each with its own noise estimate) to reach the truth.  The guess's
+    alternative in the metal's basin (the next test) is left out: it mends these two as well."""
+    from fitter.fit import engine, init
+
+    monkeypatch.setattr(init, "KS_METAL", np.inf)
 
     for seed in (48, 85):
         m, rho = corpus.measurement(GOLD, "gonio", proportional=0.0, additive=0.0, seed=seed)
@@ -213,6 +216,37 @@ def test_exact_data_leave_the_scaled_dielectrics_basin_in_the_coarse_solve(monke
         assert r.verdict["grade"] == "good", (seed, r.verdict["summary"])
     monkeypatch.setattr(engine, "_scanned_starts", lambda *args: None)
     assert "basins" in fit(m, GOLD.family).solver
+
+
+@pytest.mark.slow(seconds=3)
+def test_a_guess_in_the_scaled_dielectrics_basin_has_an_alternative_in_the_metals(monkeypatch):
+    """A silver-like in-plane replicate whose guess is a low F scaled up (ks 2.7, eta 2.5, k 0.05
+    in every channel): an absolute least-squares score tells it from a metal's by the few grazing
+    samples only.  The guess's alternative has every conductor channel in the metal's basin (ks at
+    most 1.5: a metal's within the width grid's step), and with it among the coarse solve's starts
+    that solve reaches the truth; without it every channel ends cornered (the scanned starts, which
+    would mend that, are left out here)."""
+    from fitter.fit import basins, engine
+
+    silver = corpus.conductor("silver-like", (0.16, 0.14, 0.13), (4.0, 3.6, 2.6), alpha=0.2, kd=(0.02, 0.02, 0.02))
+    m, _ = corpus.measurement(silver, "gonio", proportional=0.0, additive=0.0, seed=45)
+    others: list = []
+    v, model, loss, layout, guess = prepare(m, silver.family, "l2", None, None, (), 0, alternatives=others)
+    assert np.all(guess["ks"] > 2.0) and len(others) == 1 and np.all(others[0]["ks"] <= 1.5)
+    sub = engine.coarse_problem(v, model, loss, layout, 0, None, 1.0)
+    monkeypatch.setattr(engine, "_scanned_starts", lambda *args: None)
+
+    def coarse(alternatives):
+        u, _ = engine.coarse_start(v, model, loss, layout, start_point(layout, guess), 4, 0, None, 1.0,
+                                   engine.SolverOptions(), sub, others=[start_point(layout, g) for g in alternatives])
+        return u, layout.unpack(u)
+
+    u, values = coarse(others)
+    assert not basins.cornered(model, layout, u)
+    for name, true in silver.values.items():
+        assert np.allclose(values[name], true, rtol=1e-3, atol=1e-5), name
+    u, _ = coarse([])
+    assert len(basins.cornered(model, layout, u)) == 3
 
 
 def test_a_channel_in_the_scaled_dielectrics_basin_is_tried_from_the_metals():

@@ -359,6 +359,26 @@ def test_the_non_negative_least_squares_of_many_problems_at_once_are_each_ones_o
                     np.testing.assert_allclose(together[k, c], alone, rtol=1e-12, atol=1e-15)
 
 
+def test_the_guess_alternative_takes_each_channels_best_candidate_in_the_metals_basin():
+    """Per channel whose guess has a conductor weight above 1.5, the lowest score among the
+    candidates whose weight is at most that (-1: the channel keeps the guess's values); no
+    alternative where no channel needs one."""
+    from fitter.fit.init import _metal_basin
+    from fitter.models.model import parse_model
+
+    model = parse_model("ggx*fresnel")
+    amps = np.array([[[3.0, 0.9]], [[0.8, 0.7]], [[0.5, 2.0]]])  # (candidates, terms, channels)
+    scores = np.array([[1.0, 2.0], [1.5, 1.0], [5.0, 0.5]])
+    guess = np.array([[3.0, 2.0]])  # the best candidates' weights (terms, channels)
+    assert _metal_basin(model, amps, scores, guess).tolist() == [1, 1]
+    assert _metal_basin(model, amps, scores, np.array([[3.0, 1.2]])).tolist() == [1, -1]
+    scores[1, 0] = np.nan  # an unscored candidate is never picked
+    assert _metal_basin(model, amps, scores, guess).tolist() == [2, 1]
+    assert _metal_basin(model, amps, scores, np.minimum(guess, 1.0)) is None
+    assert _metal_basin(model, np.full_like(amps, 2.0), scores, guess) is None
+    assert _metal_basin(parse_model("lambert+ggx*dielectric"), amps, scores, guess) is None
+
+
 def test_the_guess_evaluates_its_candidates_in_batches_as_if_alone(monkeypatch):
     """The initial guess evaluates its grid of candidate widths (and then its Fresnel candidates)
     in calls of ``SCORED`` candidates padded with the last one, on rows padded with zero weight:

@@ -782,19 +782,30 @@ def _parsed(measurement, model, loss, fix, untie, init=None) -> tuple[Measuremen
     return v, model, loss, fixed
 
 
-def prepare(measurement, model, loss, fix, init, untie, seed, guess=True) -> tuple[Measurement, Model, Loss, Any, dict]:
-    """``(valid measurement, Model, Loss, Layout, guess)``: everything a fit needs before solving."""
+def prepare(measurement, model, loss, fix, init, untie, seed, guess=True,
+            alternatives: list | None = None) -> tuple[Measurement, Model, Loss, Any, dict]:
+    """``(valid measurement, Model, Loss, Layout, guess)``: everything a fit needs before solving;
+    with ``alternatives`` (a list) the data-driven guess's alternative is appended to it
+    (:func:`fitter.fit.init.initial_guess`), with the same values set and held."""
     v, model, loss, fixed = _parsed(measurement, model, loss, fix, untie, init)
     # shapes follow untie; without a data-driven guess (the caller sets the values) the defaults
-    guess = model.check_values(initial_guess(model, v, loss, seed=seed) if guess else {})
+    others: list = []
+    guess = model.check_values(initial_guess(model, v, loss, seed=seed, alternatives=others) if guess else {})
     user = model.check_values(init or {})
-    for name in (init or {}):
-        guess[name] = user[name]
     fixed_values = model.check_values(fixed)
-    for name in fixed:
-        guess[name] = fixed_values[name]
-    for spec in model.params:  # a guess at a bound starts just inside it
-        guess[spec.name] = np.clip(guess[spec.name], spec.lower, spec.upper)
+
+    def settled(g: dict) -> dict:
+        for name in (init or {}):
+            g[name] = user[name]
+        for name in fixed:
+            g[name] = fixed_values[name]
+        for spec in model.params:  # a guess at a bound starts just inside it
+            g[spec.name] = np.clip(g[spec.name], spec.lower, spec.upper)
+        return g
+
+    guess = settled(guess)
+    if alternatives is not None:
+        alternatives += [settled(model.check_values(g)) for g in others]
     layout = make_layout(model, guess, set(fixed), v.channels)
     return v, model, loss, layout, guess
 
@@ -936,10 +947,11 @@ def _chi2_95(k: int) -> float:
     return k * (1.0 - 2.0 / (9 * k) + 1.6448536269514722 * np.sqrt(2.0 / (9 * k))) ** 3
 
 
-def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, options, sub=None):
-    """Best of ``n_starts`` LM solves on a subsample (the guess and small perturbations of it, in
-    one compiled call), with pinned parameters released and, where a conductor channel ends
-    cornered, its scanned basins tried (:func:`_scanned_starts`); ``sub``: that subsample's problem
+def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, options, sub=None, others=()):
+    """Best of ``n_starts`` LM solves on a subsample (the guess, the ``others`` (the guess's
+    alternatives, in unbounded coordinates) and small perturbations of the guess, in one compiled
+    call), with pinned parameters released and, where a conductor channel ends cornered, its
+    scanned basins tried (:func:`_scanned_starts`); ``sub``: that subsample's problem
     (:func:`coarse_problem`), when the caller has made it already.
 
     Returns ``(u, output)``: unbounded coordinates, and when the data fit in the subsample (at most
@@ -968,7 +980,7 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
         # one of them, not the point itself, left the scaled dielectric's basin (ks 2.4, k 0)
         return solve_releasing_bounds(lambda x: run(around(x)), lambda r: r[1], None, first=first)
 
-    best = released(run(around(u0)))
+    best = released(run(np.concatenate([u0[None], *(np.asarray(x)[None] for x in others), around(u0)[1:]])[:n_starts]))
     scans = _scanned_starts(v, model, layout, np.asarray(best[0].u, float), seed)
     if scans is not None:
         second = run(np.concatenate([scans, around(np.asarray(best[0].u, float))])[:n_starts])
@@ -1035,7 +1047,7 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     if coarse_starts > 0:
         with stage("coarse solve") as st:
             u0, solved = coarse_start(run.data, run.model, run.loss, run.layout, u0, coarse_starts, seed, robust,
-                                      run.f_scale, options, sub)
+                                      run.f_scale, options, sub, others=run.others)
             st["detail"] = f"{coarse_starts} starts on {min(v.n_samples, COARSE_SAMPLES):,} samples"
     state, u_reference = run.weighted_solve(u0, solved)
     basins = runner_up = None
@@ -1077,6 +1089,7 @@ class _Run:
     form: str
     estimated: bool
     screened: bool  # a bound-release restart of the full data is screened on the subsample first
+    others: tuple = ()  # the coarse solve's other starts: the guess's alternative (fitter.fit.init)
     exact: bool = False
     reference: np.ndarray | None = None
     cap: Any = None
@@ -1102,11 +1115,13 @@ class _Run:
                                      seed, robust, f_scale)
                 compile_ahead([(*starts_program(), starts_args(sub, np.zeros((coarse_starts, sub.layout.size)),
                                                                coarse_options(options, v.n_samples)))])
-            v, model, loss, layout, guess = prepare(v, model, loss, fix, init, untie, seed)
+            others: list = []
+            v, model, loss, layout, guess = prepare(v, model, loss, fix, init, untie, seed, alternatives=others)
         # where the coarse solve has one: more samples than it, and room for u, u1 and a perturbation
         screened = coarse_starts >= 3 and v.n_samples > COARSE_SAMPLES
         run = cls(v, data, model, loss, layout, feats, solver_entry, options, robust, f_scale, seed, coarse_starts,
-                  form, form in ("auto", "proportional", "additive"), screened)
+                  form, form in ("auto", "proportional", "additive"), screened,
+                  others=tuple(start_point(layout, g) for g in others))
         return run, sub, guess
 
     def solve(self, d, u_start, name="solve"):

@@ -159,7 +159,18 @@ def fresnel_candidates(kind: str):
     return out
 
 
-def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max: int = 16384) -> dict:
+KS_METAL = 1.5  # a conductor lobe's weight at most this: a metal's (1) within the width grid's step; the
+# scaled dielectric's is 2-4
+
+
+def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max: int = 16384,
+                  alternatives: list | None = None) -> dict:
+    """The guess (module docstring).  With ``alternatives`` (a list), a second guess is appended
+    to it where the guess has a conductor lobe weight above :data:`KS_METAL` in some channel:
+    each such channel takes its best Fresnel candidate (at the guess's width) with the weight at
+    most that, the metal's basin, where the guess's is a low F scaled up (an absolute
+    least-squares score tells them apart by the few grazing samples only), and the width is
+    searched again; the coarse solve starts from it too."""
     wi, wo, d, sa = _subsample(m, n_max, seed)
     n = len(wi)
     f = features(pad_rows(wi, bucket(n), UP), pad_rows(wo, bucket(n), UP), model.anisotropic)
@@ -216,29 +227,67 @@ def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max
     if fres_terms:
         kinds = {t.fresnel.name for t in fres_terms if t.fresnel is not None}
         cands = fresnel_candidates(sorted(kinds)[0]) if len(kinds) == 1 else [{}]
-        trials = []
-        for cand in cands:
-            trial = dict(q)
-            for t in fres_terms:
-                for k, v in cand.items():
-                    if t.prefix + k in trial:
-                        trial[t.prefix + k] = np.full(C, v)
-            trials.append(trial)
+
+        def fresnel_trials(base):
+            trials = []
+            for cand in cands:
+                trial = dict(base)
+                for t in fres_terms:
+                    for k, v in cand.items():
+                        if t.prefix + k in trial:
+                            trial[t.prefix + k] = np.full(C, v)
+                trials.append(trial)
+            return trials
+
+        trials = fresnel_trials(q)
         _, scores = evaluate(trials)
-        best_c = np.full(C, np.inf)
-        chosen = {}
-        for trial, cand, sc in zip(trials, cands, scores, strict=True):
-            for c in np.flatnonzero(sc < best_c):
-                best_c[c] = sc[c]
-                for name in trial:
-                    if any(name == t.prefix + k for t in fres_terms for k in cand):
-                        chosen.setdefault(name, np.array(trial[name], float))[c] = trial[name][c]
-        q.update(chosen)
+        finite = np.where(np.isnan(scores), np.inf, scores)
+        best = np.where(np.isfinite(finite).any(axis=0), np.argmin(finite, axis=0), -1)  # the first of equal scores
+        q.update(_per_channel(trials, best, fres_terms, cands))
         q, a, score = width_search(q)
+        if alternatives is not None:  # at the guess's own width: a width off by a grid step moves ks
+            trials = fresnel_trials(q)
+            amps, scores = evaluate(trials)
+            metal = _metal_basin(model, amps, scores, a)
+            if metal is not None:
+                alt, alt_a, _ = width_search(dict(q, **_per_channel(trials, metal, fres_terms, cands)))
+                _set_amplitudes(model, alt, amp_names, alt_a)
+                alternatives.append({k: np.asarray(v, float) for k, v in alt.items()})
+    _set_amplitudes(model, q, amp_names, a)
+    return {k: np.asarray(v, float) for k, v in q.items()}
+
+
+def _set_amplitudes(model: Model, q: dict, amp_names: list[str], a) -> None:
+    """``q``'s amplitudes from the solved ``a`` (T, C), kept inside their bounds."""
     for j, name in enumerate(amp_names):
         spec = model.param(name)
         q[name] = np.clip(a[j], max(spec.lower, 1e-6), spec.upper * 0.999)
-    return {k: np.asarray(v, float) for k, v in q.items()}
+
+
+def _per_channel(trials: list[dict], pick, fres_terms, cands) -> dict:
+    """The Fresnel parameters of candidate ``pick[c]`` in each channel ``c``."""
+    out: dict = {}
+    for c, k in enumerate(pick):
+        for name in trials[k] if k >= 0 else ():  # (no candidate scored in that channel)
+            if any(name == t.prefix + key for t in fres_terms for key in cands[k]):
+                out.setdefault(name, np.array(trials[k][name], float))[c] = trials[k][name][c]
+    return out
+
+
+def _metal_basin(model: Model, amps, scores, a):
+    """Per channel whose conductor lobe weight in the guess's amplitudes ``a`` (T, C) is above
+    :data:`KS_METAL`, the best candidate (``amps`` (K, T, C), ``scores`` (K, C)) whose weights
+    are all at most that; -1 for the other channels (they keep the guess's values).  None where no
+    channel needs one or none has one."""
+    conductor = [j for j, t in enumerate(model.terms)
+                 if t.lobe.specular and t.fresnel is not None and t.fresnel.extinction]
+    if not conductor:
+        return None
+    metal = np.all(amps[:, conductor, :] <= KS_METAL, axis=1)  # (K, C)
+    masked = np.where(metal & ~np.isnan(scores), scores, np.inf)
+    pick = np.argmin(masked, axis=0)
+    need = np.any(np.asarray(a)[conductor, :] > KS_METAL, axis=0) & np.isfinite(masked.min(axis=0))
+    return np.where(need, pick, -1) if need.any() else None
 
 
 def _sharpness(key, v):
