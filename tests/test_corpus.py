@@ -205,7 +205,7 @@ def test_exact_data_leave_the_scaled_dielectrics_basin_in_the_coarse_solve(monke
     alternative in the metal's basin (the next test) is left out: it mends these two as well."""
     from fitter.fit import engine, init
 
-    monkeypatch.setattr(init, "KS_METAL", np.inf)
+    monkeypatch.setattr(init, "METAL_KS_MAX", np.inf)
 
     for seed in (48, 85):
         m, rho = corpus.measurement(GOLD, "gonio", proportional=0.0, additive=0.0, seed=seed)

@@ -363,7 +363,7 @@ def test_the_guess_alternative_takes_each_channels_best_candidate_in_the_metals_
     """Per channel whose guess has a conductor weight above 1.5, the lowest score among the
     candidates whose weight is at most that (-1: the channel keeps the guess's values); no
     alternative where no channel needs one."""
-    from fitter.fit.init import _metal_basin
+    from fitter.fit.init import _metal_basin, _per_channel
     from fitter.models.model import parse_model
 
     model = parse_model("ggx*fresnel")
@@ -377,6 +377,12 @@ def test_the_guess_alternative_takes_each_channels_best_candidate_in_the_metals_
     assert _metal_basin(model, amps, scores, np.minimum(guess, 1.0)) is None
     assert _metal_basin(model, np.full_like(amps, 2.0), scores, guess) is None
     assert _metal_basin(parse_model("lambert+ggx*dielectric"), amps, scores, guess) is None
+    base = {"ks": np.array([3.0, 2.0]), "eta": np.array([9.0, 9.0]), "k": np.array([9.0, 9.0])}
+    cands = [{"eta": 1.0, "k": 2.0}, {"eta": 3.0, "k": 4.0}]
+    trials = [dict(base, eta=np.full(2, c["eta"]), k=np.full(2, c["k"])) for c in cands]
+    fres = [t for t in model.terms if t.fresnel is not None]
+    picked = _per_channel(base, trials, np.array([1, -1]), fres, cands)  # -1: the base's values kept
+    assert picked["eta"].tolist() == [3.0, 9.0] and picked["k"].tolist() == [4.0, 9.0] and "ks" not in picked
 
 
 def test_the_guess_evaluates_its_candidates_in_batches_as_if_alone(monkeypatch):

@@ -159,14 +159,14 @@ def fresnel_candidates(kind: str):
     return out
 
 
-KS_METAL = 1.5  # a conductor lobe's weight at most this: a metal's (1) within the width grid's step; the
+METAL_KS_MAX = 1.5  # a conductor lobe's weight at most this: a metal's (1) within the width grid's step; the
 # scaled dielectric's is 2-4
 
 
 def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max: int = 16384,
                   alternatives: list | None = None) -> dict:
     """The guess (module docstring).  With ``alternatives`` (a list), a second guess is appended
-    to it where the guess has a conductor lobe weight above :data:`KS_METAL` in some channel:
+    to it where the guess has a conductor lobe weight above :data:`METAL_KS_MAX` in some channel:
     each such channel takes its best Fresnel candidate (at the guess's width) with the weight at
     most that, the metal's basin, where the guess's is a low F scaled up (an absolute
     least-squares score tells them apart by the few grazing samples only), and the width is
@@ -242,15 +242,16 @@ def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max
         trials = fresnel_trials(q)
         _, scores = evaluate(trials)
         finite = np.where(np.isnan(scores), np.inf, scores)
-        best = np.where(np.isfinite(finite).any(axis=0), np.argmin(finite, axis=0), -1)  # the first of equal scores
-        q.update(_per_channel(trials, best, fres_terms, cands))
+        # the first of equal scores; -1 (the neutral value kept) where no candidate scored
+        best = np.where(np.isfinite(finite).any(axis=0), np.argmin(finite, axis=0), -1)
+        q.update(_per_channel(q, trials, best, fres_terms, cands))
         q, a, score = width_search(q)
         if alternatives is not None:  # at the guess's own width: a width off by a grid step moves ks
             trials = fresnel_trials(q)
             amps, scores = evaluate(trials)
             metal = _metal_basin(model, amps, scores, a)
             if metal is not None:
-                alt, alt_a, _ = width_search(dict(q, **_per_channel(trials, metal, fres_terms, cands)))
+                alt, alt_a, _ = width_search(dict(q, **_per_channel(q, trials, metal, fres_terms, cands)))
                 _set_amplitudes(model, alt, amp_names, alt_a)
                 alternatives.append({k: np.asarray(v, float) for k, v in alt.items()})
     _set_amplitudes(model, q, amp_names, a)
@@ -264,29 +265,30 @@ def _set_amplitudes(model: Model, q: dict, amp_names: list[str], a) -> None:
         q[name] = np.clip(a[j], max(spec.lower, 1e-6), spec.upper * 0.999)
 
 
-def _per_channel(trials: list[dict], pick, fres_terms, cands) -> dict:
-    """The Fresnel parameters of candidate ``pick[c]`` in each channel ``c``."""
+def _per_channel(base: dict, trials: list[dict], pick, fres_terms, cands) -> dict:
+    """The Fresnel parameters of candidate ``pick[c]`` in each channel ``c``, ``base``'s where
+    ``pick[c]`` is -1."""
     out: dict = {}
     for c, k in enumerate(pick):
-        for name in trials[k] if k >= 0 else ():  # (no candidate scored in that channel)
+        for name in trials[k] if k >= 0 else ():
             if any(name == t.prefix + key for t in fres_terms for key in cands[k]):
-                out.setdefault(name, np.array(trials[k][name], float))[c] = trials[k][name][c]
+                out.setdefault(name, np.array(base[name], float))[c] = trials[k][name][c]
     return out
 
 
 def _metal_basin(model: Model, amps, scores, a):
     """Per channel whose conductor lobe weight in the guess's amplitudes ``a`` (T, C) is above
-    :data:`KS_METAL`, the best candidate (``amps`` (K, T, C), ``scores`` (K, C)) whose weights
+    :data:`METAL_KS_MAX`, the best candidate (``amps`` (K, T, C), ``scores`` (K, C)) whose weights
     are all at most that; -1 for the other channels (they keep the guess's values).  None where no
     channel needs one or none has one."""
     conductor = [j for j, t in enumerate(model.terms)
                  if t.lobe.specular and t.fresnel is not None and t.fresnel.extinction]
     if not conductor:
         return None
-    metal = np.all(amps[:, conductor, :] <= KS_METAL, axis=1)  # (K, C)
+    metal = np.all(amps[:, conductor, :] <= METAL_KS_MAX, axis=1)  # (K, C)
     masked = np.where(metal & ~np.isnan(scores), scores, np.inf)
     pick = np.argmin(masked, axis=0)
-    need = np.any(np.asarray(a)[conductor, :] > KS_METAL, axis=0) & np.isfinite(masked.min(axis=0))
+    need = np.any(np.asarray(a)[conductor, :] > METAL_KS_MAX, axis=0) & np.isfinite(masked.min(axis=0))
     return np.where(need, pick, -1) if need.any() else None
 
 
