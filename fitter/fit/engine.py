@@ -980,10 +980,14 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
         # one of them, not the point itself, left the scaled dielectric's basin (ks 2.4, k 0)
         return solve_releasing_bounds(lambda x: run(around(x)), lambda r: r[1], None, first=first)
 
-    best = released(run(np.concatenate([u0[None], *(np.asarray(x)[None] for x in others), around(u0)[1:]])[:n_starts]))
-    scans = _scanned_starts(v, model, layout, np.asarray(best[0].u, float), seed)
+    def led(u, extra):  # u, the extra starts, then u's perturbations: n_starts in all
+        return np.concatenate([u[None], np.reshape(extra, (-1, u.size)), around(u)[1:]])[:n_starts]
+
+    best = released(run(led(u0, others)))
+    u = np.asarray(best[0].u, float)
+    scans = _scanned_starts(v, model, layout, u, seed)
     if scans is not None:
-        second = run(np.concatenate([scans, around(np.asarray(best[0].u, float))])[:n_starts])
+        second = run(led(u, scans))
         if second[1] < best[1] * (1 - 1e-9):
             best = released(second)
     return best[0].u, (best[0] if whole else None)

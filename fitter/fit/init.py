@@ -246,7 +246,8 @@ def initial_guess(model: Model, m: Measurement, loss: Loss, seed: int = 0, n_max
         best = np.where(np.isfinite(finite).any(axis=0), np.argmin(finite, axis=0), -1)
         q.update(_per_channel(q, trials, best, fres_terms, cands))
         q, a, score = width_search(q)
-        if alternatives is not None:  # at the guess's own width: a width off by a grid step moves ks
+        if alternatives is not None and _scaled_up(model, a).any():  # at the guess's own width: a
+            # width off by a grid step moves ks
             trials = fresnel_trials(q)
             amps, scores = evaluate(trials)
             metal = _metal_basin(model, amps, scores, a)
@@ -276,19 +277,30 @@ def _per_channel(base: dict, trials: list[dict], pick, fres_terms, cands) -> dic
     return out
 
 
+def _scaled_up(model: Model, a) -> np.ndarray:
+    """``(C,)``: the channels whose conductor lobe weight in the amplitudes ``a`` (T, C) is above
+    :data:`METAL_KS_MAX` (none for a model without a conductor lobe)."""
+    conductor = _conductor_rows(model)
+    a = np.asarray(a)
+    return np.any(a[conductor, :] > METAL_KS_MAX, axis=0) if conductor else np.zeros(a.shape[-1], bool)
+
+
+def _conductor_rows(model: Model) -> list[int]:
+    return [j for j, t in enumerate(model.terms) if t.lobe.specular and t.fresnel is not None and t.fresnel.extinction]
+
+
 def _metal_basin(model: Model, amps, scores, a):
     """Per channel whose conductor lobe weight in the guess's amplitudes ``a`` (T, C) is above
     :data:`METAL_KS_MAX`, the best candidate (``amps`` (K, T, C), ``scores`` (K, C)) whose weights
     are all at most that; -1 for the other channels (they keep the guess's values).  None where no
     channel needs one or none has one."""
-    conductor = [j for j, t in enumerate(model.terms)
-                 if t.lobe.specular and t.fresnel is not None and t.fresnel.extinction]
+    conductor = _conductor_rows(model)
     if not conductor:
         return None
     metal = np.all(amps[:, conductor, :] <= METAL_KS_MAX, axis=1)  # (K, C)
     masked = np.where(metal & ~np.isnan(scores), scores, np.inf)
     pick = np.argmin(masked, axis=0)
-    need = np.any(np.asarray(a)[conductor, :] > METAL_KS_MAX, axis=0) & np.isfinite(masked.min(axis=0))
+    need = _scaled_up(model, a) & np.isfinite(masked.min(axis=0))
     return np.where(need, pick, -1) if need.any() else None
 
 
