@@ -286,3 +286,40 @@ def test_a_large_tables_fit_is_its_own_weighted_optimum_under_the_noise_it_repor
     for name, p in r.parameters.items():
         z = (np.asarray(again.parameters[name].value) - np.asarray(p.value)) / np.asarray(p.stderr)
         assert np.all(np.abs(z) < 0.1), (name, z)
+
+
+@pytest.mark.slow(seconds=3)
+def test_the_coarse_solves_starts_race_and_the_winner_is_unchanged(monkeypatch):
+    """An aluminium-like MERL-like replicate, noise-free, whose coarse solve converges from the
+    guess in a few iterations while a perturbation start crawls to the iteration limit in a worse
+    basin.  Racing (``starts_args(race=True)``), that start gives up at its allowance (RACE_FACTOR
+    times the cheapest earlier start's iterations, at least RACE_MIN) with its cost still above
+    that start's; every start that finishes within its allowance is solved exactly as without the
+    race, and so is the winner."""
+    from fitter.fit import engine, solvers
+
+    aluminium = corpus.conductor("aluminium-like", (1.66, 0.88, 0.52), (9.2, 6.27, 4.84), alpha=0.05)
+    m, _ = corpus.measurement(aluminium, "merl-like", n=3000, proportional=0.0, additive=0.0, seed=36)
+    calls: list = []
+    real = engine.compiled_call
+    monkeypatch.setattr(engine, "compiled_call", lambda *a: calls.append(a) or real(*a))
+    fit(m, aluminium.family)
+    key, fn, problem, us, active, keep, settings = calls[0]  # the coarse solve's first call
+    assert settings[6] == solvers.RACE_FACTOR
+
+    def solve(race: float):
+        (u, c, _, it, res, _), _, _ = real(key, fn, problem, us, active, keep, np.r_[settings[:6], race])
+        return np.asarray(u), np.asarray(c), np.asarray(it), np.asarray(res)
+
+    raced, full = solve(solvers.RACE_FACTOR), solve(0.0)
+    gave_up = raced[2] < full[2]
+    assert gave_up.any() and raced[2].sum() < full[2].sum() / 2, (raced[2], full[2])
+    for i in range(us.shape[0]):
+        cheapest = min(range(i), key=lambda j: raced[1][j], default=None)
+        if gave_up[i]:
+            assert cheapest is not None and raced[3][i] == solvers.RESULTS.max_iter
+            assert raced[2][i] == max(solvers.RACE_MIN, solvers.RACE_FACTOR * raced[2][cheapest])
+            assert raced[1][i] > raced[1][cheapest] and full[1][i] > full[1].min()
+        else:
+            assert np.array_equal(raced[0][i], full[0][i]) and raced[1][i] == full[1][i], i
+    assert np.argmin(raced[1]) == np.argmin(full[1])

@@ -894,6 +894,9 @@ def solve_releasing_bounds(run, cost, u0, tries=2, first=None, worth=None):
     return out
 
 
+RELEASES = 3  # the coarse solve's calls after its first: released bounds and scanned basins
+
+
 def coarse_problem(v, model, loss, layout, seed, robust, f_scale):
     """The coarse solve's problem: a seeded subsample of at most ``COARSE_SAMPLES`` samples."""
     return build_problem(v.subsample(COARSE_SAMPLES, seed), model, loss, layout, robust, f_scale)
@@ -969,27 +972,33 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
     o = coarse_options(options, v.valid().n_samples)
 
     def run(us):
-        (u, c, A, it, res, _), tc, tr = compiled_call(*starts_program(), *starts_args(sub, us, o))
+        (u, c, A, it, res, _), tc, tr = compiled_call(*starts_program(), *starts_args(sub, us, o, race=True))
         c = np.where(np.isfinite(np.asarray(c)), np.asarray(c), np.inf)
         i = int(np.argmin(c))
         out = lm_output(np.asarray(u)[i], c[i], np.asarray(A)[i], np.asarray(it)[i], outcome_at(res, i), tr, tc)
         return out, float(c[i])
 
-    def released(first):  # the best start's solve, final unless a parameter sits at a bound
-        # a release is solved from perturbations of the released point too: on an anisotropic table
-        # one of them, not the point itself, left the scaled dielectric's basin (ks 2.4, k 0)
-        return solve_releasing_bounds(lambda x: run(around(x)), lambda r: r[1], None, first=first)
-
-    def led(u, extra):  # u, the extra starts, then u's perturbations: n_starts in all
-        return np.concatenate([u[None], np.reshape(extra, (-1, u.size)), around(u)[1:]])[:n_starts]
-
-    best = released(run(led(u0, others)))
-    u = np.asarray(best[0].u, float)
-    scans = _scanned_starts(v, model, layout, u, seed)
-    if scans is not None:
-        second = run(led(u, scans))
-        if second[1] < best[1] * (1 - 1e-9):
-            best = released(second)
+    best = run(np.concatenate([u0[None], np.reshape(others, (-1, u0.size)), around(u0)[1:]])[:n_starts])
+    scanned = False
+    for _ in range(RELEASES):
+        # the best start's solve is final unless it ended at a bound or with a conductor channel
+        # cornered: then one call solves that channel's scanned basins (first: they lead the
+        # race) and the released point, with perturbations of it (on an anisotropic table one of
+        # them, not the point itself, left the scaled dielectric's basin: ks 2.4, k 0), kept if
+        # cheaper
+        u = np.asarray(best[0].u, float)
+        u1 = _release_bounds(u)
+        scans = None if scanned else _scanned_starts(v, model, layout, u, seed)
+        if u1 is None and scans is None:
+            break
+        scanned = scanned or scans is not None
+        near = around(u)[1:] if u1 is None else around(u1)
+        trial = run(near if scans is None else np.concatenate([scans, near])[:n_starts])
+        if not (np.isfinite(trial[1]) and trial[1] < best[1] * (1 - 1e-9)):
+            break
+        best = trial
+        if scans is None and np.array_equal(transforms.at_bound(np.asarray(trial[0].u)), transforms.at_bound(u)):
+            break  # released, the same elements went back to the same bounds: the optimum's
     return best[0].u, (best[0] if whole else None)
 
 

@@ -138,13 +138,16 @@ def holding(normal_equations, keep):
 
 
 def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-10, gtol=1e-10,
-                        lam0=1e-1, extra0=None):
+                        lam0=1e-1, extra0=None, give_up=None):
     """Minimise 0.5 |r(u)|^2 given ``normal_equations(u) -> (cost, J^T J, J^T r)``.
 
     Returns ``(u, cost, J^T J, iterations, outcome)`` at the solution (outcome: :class:`RESULTS`).
     With ``extra0`` (an array shaped as the pass's fourth output: ``normal_equations`` then returns
     ``(cost, J^T J, J^T r, extra)``) the value of ``extra`` at the solution follows as a sixth.
     ``max_iter`` 0 makes the start's pass only: the outputs at ``u0``, the same program's pass.
+    ``give_up`` ``(after, above)`` (traced scalars) ends the solve as at its iteration limit once it
+    has made ``after`` iterations with its cost still above ``above`` (a race between starts:
+    :func:`fitter.fit.solvers.starts_args`).
 
     The loop's first turn makes the pass at ``u0`` itself, so the compiled program holds one copy
     of the pass, not two (one before the loop, one inside it): the pass is nearly all of its code,
@@ -152,6 +155,11 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
 
     def cond(s: LMState):
         return s.result == RESULTS.running
+
+    def out_of_time(it, cost):
+        if give_up is None:
+            return it >= max_iter
+        return (it >= max_iter) | ((it >= give_up[0]) & (cost > give_up[1]))
 
     def body(s: LMState):
         d = _scale(s.A)
@@ -199,7 +207,7 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
                  RESULTS.where(f_conv, RESULTS.ftol,
                  RESULTS.where(ok & small_step, RESULTS.xtol,
                  RESULTS.where(small_grad, RESULTS.gtol,
-                 RESULTS.where(it >= max_iter, RESULTS.max_iter,
+                 RESULTS.where(out_of_time(it, cost), RESULTS.max_iter,
                  RESULTS.where(lam > STALL_DAMPING, RESULTS.stalled, RESULTS.running))))))
         stepped = LMState(u, cost, A, g, lam, nu, it, result, s.cost0, s.started, ok | ~jnp.any(crossing), extra)
         # the first turn: the start's pass, taken as the state

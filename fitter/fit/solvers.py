@@ -116,15 +116,15 @@ def lm_output(u, cost, A, it, result, seconds, compile_seconds) -> SolverOutput:
                         (float(cost), np.asarray(A)))
 
 
-def _solver(prob, keep, settings, meat=None):
+def _solver(prob, keep, settings, meat=None, give_up=None):
     """The LM from one start on ``prob`` with ``keep`` and ``settings`` as :func:`lm_args` gives
     them; with ``meat`` (a traced flag) each pass also sums the sandwich's meat where it is true,
-    and the solve returns it sixth."""
+    and the solve returns it sixth; ``give_up``: :func:`fitter.fit.lm.levenberg_marquardt`'s."""
     max_iter, ftol, xtol, gtol, lam0 = (settings[i] for i in range(5))
     passes = prob.normal_equations if meat is None else (lambda x: prob.normal_equations_and_meat(x, meat))
     normal_equations = holding(passes, keep)
     return lambda u: levenberg_marquardt(normal_equations, u, max_iter, ftol, xtol, gtol, lam0,
-                                         extra0=None if meat is None else jnp.zeros((u.size, u.size)))
+                                         extra0=None if meat is None else jnp.zeros((u.size, u.size)), give_up=give_up)
 
 
 def _lm_solve(prob, x, keep, settings):
@@ -147,6 +147,7 @@ def lm_args(problem, u0, o: SolverOptions, keep=None) -> tuple:
             np.asarray(lm_options(o), float))
 
 
+RACE_FACTOR, RACE_MIN = 3.0, 30  # a racing start's allowance: starts_args
 STARTS = 4  # rows of the multi-start program: the coarse solve's starts (``fit(coarse_starts=...)``)
 
 
@@ -156,17 +157,28 @@ def _lm_starts(prob, us, active, keep, settings):
     # row holds its own elements (``keep`` is one row per start): a profile's solves for
     # different held elements share one call.  Its pass sums the sandwich's meat where
     # ``settings[5]`` says so (the standard errors' pass: :func:`sandwich_call`), and each row
-    # returns it sixth
-    def skip(u, _):
+    # returns it sixth.  With ``settings[6]`` (a race: :func:`starts_args`) a start gives up once it
+    # has made that many times the iterations of the cheapest start before it (at least
+    # RACE_MIN) with its cost still above that start's
+    def skip(u, _, give_up):
         P = u.size
         return (u, jnp.asarray(jnp.inf, u.dtype), jnp.zeros((P, P), u.dtype), jnp.zeros((), jnp.int32),
                 jnp.asarray(RESULTS.nonfinite, jnp.int32), jnp.zeros((P, P), u.dtype))
 
-    def row(x):
-        u, on, k = x
-        return jax.lax.cond(on, lambda u, k: _solver(prob, k, settings, settings[5] > 0)(u), skip, u, k)
+    def solve(u, k, give_up):
+        return _solver(prob, k, settings, settings[5] > 0, give_up)(u)
 
-    return jax.lax.map(row, (us, active, keep))
+    def row(best, x):
+        u, on, k = x
+        race = settings[6] > 0
+        give_up = (jnp.where(race, jnp.maximum(RACE_MIN, settings[6] * best[1]), jnp.iinfo(jnp.int32).max).astype(jnp.int32),
+                   jnp.where(race, best[0], jnp.inf))
+        out = jax.lax.cond(on, solve, skip, u, k, give_up)
+        lower = out[1] < best[0]
+        return (jnp.where(lower, out[1], best[0]), jnp.where(lower, out[3], best[1])), out
+
+    best0 = (jnp.asarray(jnp.inf, us.dtype), jnp.zeros((), jnp.int32))
+    return jax.lax.scan(row, best0, (us, active, keep))[1]
 
 
 def starts_program():
@@ -177,12 +189,21 @@ def starts_program():
     return ("starts",), _lm_starts
 
 
-def starts_args(problem, us, o: SolverOptions, keep=None, active=None, meat=False) -> tuple:
+def starts_args(problem, us, o: SolverOptions, keep=None, active=None, meat=False, race=False) -> tuple:
     """The multi-start program's arguments: every row of ``us`` solved unless ``active`` says
     otherwise, the elements where ``keep`` is 0 held (as :func:`lm_args`; one row for every
     start, or one row per start), and the sandwich's meat summed in each pass with ``meat``.
     Fewer than :data:`STARTS` rows are padded with skipped ones (they make no pass, and their
-    cost is infinite), so that every call of a problem runs one program."""
+    cost is infinite), so that every call of a problem runs one program.
+
+    ``race``: the rows are starts of one problem, only the cheapest of which is wanted (the coarse
+    solve's), so a row gives up once it has made :data:`RACE_FACTOR` times the iterations of the
+    cheapest row before it (at least :data:`RACE_MIN`) with its cost still above that row's.
+    Such a row cannot be the cheapest at that point; what is lost is a start that would have
+    crawled down a valley past the leader, and each start that ran to the iteration limit while
+    another had converged cost as much as all the others together (a noise-free table's slowest
+    coarse solves: one start 200 iterations, the winner 9).  Never for rows of different problems
+    (a profile's held elements): their costs are not comparable."""
     us = np.asarray(us, float)
     keep = np.ones(us.shape) if keep is None else np.broadcast_to(np.asarray(keep, float), us.shape).copy()
     active = np.ones(us.shape[0], bool) if active is None else np.asarray(active, bool)
@@ -190,7 +211,7 @@ def starts_args(problem, us, o: SolverOptions, keep=None, active=None, meat=Fals
     if extra > 0:
         us, keep = np.concatenate([us, np.zeros((extra, us.shape[1]))]), np.concatenate([keep, np.ones((extra, us.shape[1]))])
         active = np.concatenate([active, np.zeros(extra, bool)])
-    return (problem, us, active, keep, np.asarray((*lm_options(o), float(meat)), float))
+    return (problem, us, active, keep, np.asarray((*lm_options(o), float(meat), RACE_FACTOR if race else 0.0), float))
 
 
 def one_chunk(problem) -> bool:
