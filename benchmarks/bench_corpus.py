@@ -1,15 +1,18 @@
 """Fits on data nobody tuned fitter to: Mitsuba 3's conductors (benchmarks/corpus.py), in two
 layouts, with mixed noise and noise-free, each fitted with its own family by the default fit.
 
-Per truth and layout it prints: the share of replicates whose fit reaches a likelihood no worse
-than the truth's (in parentheses for a family that does not contain the truth, where "graded
-good" should be low unless the misfit is within the noise) (the noise profiled out for both; noise-free: the fit within 0.1% of the truth
-everywhere), the pooled
-coverage of the +-1 and +-2 standard-error intervals over every element with a known true value
-(with its 95% range from a bootstrap over whole replicates, since the elements of one fit share
-its data and cover or miss together: 30 replicates pin a row's coverage to about +-0.06),
-how many fits were graded good, how many ended with a conductor channel at the mirror corner
-before the second start (`solver.basins`), and the fit time (median, max) in one warm process.
+Per truth and layout it prints:
+- the share of replicates whose fit reaches a likelihood no worse than the truth's (the noise
+  profiled out for both; noise-free: the fit within 0.1% of the truth everywhere), in
+  parentheses for a family that does not contain the truth, where "graded good" should be low
+  unless the misfit is within the noise;
+- the pooled coverage of the +-1 and +-2 standard-error intervals over every element with a
+  known true value, with its 95% range from a bootstrap over whole replicates (the elements of
+  one fit share its data and cover or miss together: 30 replicates pin a row's coverage to
+  about +-0.06);
+- how many fits were graded good, and how many ended with a conductor channel at the mirror
+  corner before the second start (`solver.basins`);
+- the fit time (median, max) in one warm process, and the max over the median.
 
     python benchmarks/bench_corpus.py            # 8 replicates per row
     python benchmarks/bench_corpus.py --reps 30
@@ -144,7 +147,7 @@ def row(truth, layout, noise, reps, lost=0.0, first_seed=0):
     where = layout + (f", {lost:.0%} of the pairs lost" if lost else "")
     reached_text = f"{reached}/{reps}" if truth.own else f"({reached}/{reps})"
     return (f"| {truth.name} | {where} | {noise} | {reached_text} | {cov} | {spread} | {good}/{reps} | {cornered} | "
-            f"{np.median(times):.2f} / {max(times):.2f} |")
+            f"{np.median(times):.2f} / {max(times):.2f} | {max(times) / np.median(times):.1f}x |")
 
 
 def main():
@@ -158,8 +161,8 @@ def main():
     ap.add_argument("--layout", default="", help="only the rows of this layout (merl-like or gonio)")
     args = ap.parse_args()
     print("| truth (Mitsuba 3) | layout | noise | optimum reached | coverage +-1 / +-2 SE | its 95% range | "
-          "graded good | second start | fit s (median / max) |")
-    print("| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+          "graded good | second start | fit s (median / max) | max / median |")
+    print("| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     main_rows = [] if args.extra else [(t, layout, noise, 0.0) for t in (TRUTHS[:1] if args.quick else TRUTHS)
                                        for layout in ("merl-like", "gonio") for noise in list(NOISES)[:2]]
     rows = [r for r in main_rows + ([] if args.quick else EXTRA)

@@ -76,7 +76,7 @@ def cornered(model: Model, layout, u) -> list[tuple[str, int]]:
 
 
 def scan_start(v, model: Model, layout, u, corner: list[tuple[str, int]], seed: int = 0, ks_max: float | None = None,
-               shortlist: int = SHORTLIST):
+               shortlist: int = SHORTLIST, samples: int = SCAN_SAMPLES):
     """``u`` with each cornered (lobe, channel) given the best (eta, k) of the (reflectivity, edge
     tint) grid and its kd, ks solved for it (non-negative least squares, relative weights), the
     closest few by those weights scored by the channel's profiled likelihood on a subsample, one
@@ -90,11 +90,12 @@ def scan_start(v, model: Model, layout, u, corner: list[tuple[str, int]], seed: 
     the metal's basin must be asked for (:data:`KS_METAL`).
 
     ``shortlist`` is how many of the closest the likelihood scores; with 1 the closest is the
-    start, for a caller that compares its starts by its own cost (the coarse solve)."""
+    start, for a caller that compares its starts by its own cost (the coarse solve); ``samples``:
+    the seeded subsample's size."""
     terms = _conductor_terms(model)
     if not corner or not terms:
         return None
-    sub = v.subsample(SCAN_SAMPLES, seed)
+    sub = v.subsample(samples, seed)
     values = layout.unpack(np.asarray(u, float))
     new = {n: np.array(x, float, copy=True) for n, x in values.items()}
     h = geometry.half_vector(sub.wi, sub.wo)
@@ -125,7 +126,8 @@ def _scan_lobe(sub, model: Model, values: dict, pre: str, channels: list[int], c
         y = sub.values[:, c] - rest[:, c]
         w = 1.0 / (0.05 * np.abs(sub.values[:, c]) + 0.01 * np.median(np.abs(sub.values[:, c])) + 1e-300)
         basis = shape[:, None] * np.asarray(fresnel_complex(cos_d[:, None], eta_c[None, :], k_c[None, :]))
-        kd_m, ks_m = _nonnegative(y, basis, w, diffuse)
+        amps = [_nonnegative(y, basis[:, m], w, diffuse) for m in range(basis.shape[1])]
+        kd_m, ks_m = (np.array(x) for x in zip(*amps, strict=True))
         fitted = kd_m[None, :] / np.pi + ks_m[None, :] * basis
         sse = np.einsum("n,nm->m", w * w, (y[:, None] - fitted) ** 2)  # relative weights: the shortlist
         if ks_max is not None and np.any(ks_m <= ks_max):
@@ -142,22 +144,22 @@ def _scan_lobe(sub, model: Model, values: dict, pre: str, channels: list[int], c
             values["kd"][c] = float(kd_m[m])
 
 
-def _nonnegative(y, B, w, diffuse: bool) -> tuple[np.ndarray, np.ndarray]:
-    """``(kd, ks) >= 0`` minimising ``sum w^2 (y - kd/pi - ks b)^2`` for each column ``b`` of
-    ``B`` (kd = 0 without a diffuse term): the 2 x 2 normal equations solved in closed form for
-    every column at once, and where their solution leaves the quadrant, ks alone with kd at 0."""
-    wB, wy = w[:, None] * B, w * y
-    bb, by = np.einsum("nm,nm->m", wB, wB), wy @ wB
-    ks_only = np.maximum(by / np.maximum(bb, 1e-300), 1e-8)
+def _nonnegative(y, b, w, diffuse: bool) -> tuple[float, float]:
+    """``(kd, ks) >= 0`` minimising ``sum w^2 (y - kd/pi - ks b)^2`` (kd = 0 without a diffuse term)."""
+    wb, wy = w * b, w * y
     if not diffuse:
-        return np.zeros_like(ks_only), ks_only
+        return 0.0, max(float(wb @ wy) / max(float(wb @ wb), 1e-300), 1e-8)
     wd = w / np.pi
-    dd, db, dy = wd @ wd, wd @ wB, wd @ wy
-    det = dd * bb - db * db
-    with np.errstate(divide="ignore", invalid="ignore"):
-        kd, ks = (bb * dy - db * by) / det, (dd * by - db * dy) / det
-    ok = (det > 0) & np.isfinite(kd) & np.isfinite(ks) & (kd >= 0) & (ks > 0)
-    return np.where(ok, kd, 0.0), np.where(ok, ks, ks_only)
+    A = np.array([[wd @ wd, wd @ wb], [wd @ wb, wb @ wb]])
+    rhs = np.array([wd @ wy, wb @ wy])
+    try:
+        kd, ks = np.linalg.solve(A, rhs)
+    except np.linalg.LinAlgError:
+        kd, ks = -1.0, -1.0
+    if kd >= 0 and ks > 0:
+        return float(kd), float(ks)
+    ks_only = max(float(rhs[1]) / max(float(A[1, 1]), 1e-300), 1e-8)  # kd at 0
+    return 0.0, ks_only
 
 
 def choose(candidates: list[tuple[str, tuple]], v, rho_of, form: str, seed: int, reference=None):

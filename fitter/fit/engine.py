@@ -894,7 +894,9 @@ def solve_releasing_bounds(run, cost, u0, tries=2, first=None, worth=None):
     return out
 
 
-RELEASES = 3  # the coarse solve's calls after its first: released bounds and scanned basins
+# the coarse solve's scans choose a start by relative least squares over a 12 x 9 grid, which
+# 4,096 samples settle: on a full table 16,384 made the two scans take 0.27 s, twice a call
+SCANNED_SAMPLES = 4096
 
 
 def coarse_problem(v, model, loss, layout, seed, robust, f_scale):
@@ -978,27 +980,21 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
         out = lm_output(np.asarray(u)[i], c[i], np.asarray(A)[i], np.asarray(it)[i], outcome_at(res, i), tr, tc)
         return out, float(c[i])
 
-    best = run(np.concatenate([u0[None], np.reshape(others, (-1, u0.size)), around(u0)[1:]])[:n_starts])
-    scanned = False
-    for _ in range(RELEASES):
-        # the best start's solve is final unless it ended at a bound or with a conductor channel
-        # cornered: then one call solves that channel's scanned basins (first: they lead the
-        # race) and the released point, with perturbations of it (on an anisotropic table one of
-        # them, not the point itself, left the scaled dielectric's basin: ks 2.4, k 0), kept if
-        # cheaper
-        u = np.asarray(best[0].u, float)
-        u1 = _release_bounds(u)
-        scans = None if scanned else _scanned_starts(v, model, layout, u, seed)
-        if u1 is None and scans is None:
-            break
-        scanned = scanned or scans is not None
-        near = around(u)[1:] if u1 is None else around(u1)
-        trial = run(near if scans is None else np.concatenate([scans, near])[:n_starts])
-        if not (np.isfinite(trial[1]) and trial[1] < best[1] * (1 - 1e-9)):
-            break
-        best = trial
-        if scans is None and np.array_equal(transforms.at_bound(np.asarray(trial[0].u)), transforms.at_bound(u)):
-            break  # released, the same elements went back to the same bounds: the optimum's
+    def released(first):  # the best start's solve, final unless a parameter sits at a bound
+        # a release is solved from perturbations of the released point too: on an anisotropic table
+        # one of them, not the point itself, left the scaled dielectric's basin (ks 2.4, k 0)
+        return solve_releasing_bounds(lambda x: run(around(x)), lambda r: r[1], None, first=first)
+
+    def led(u, extra):  # u, the extra starts, then u's perturbations: n_starts in all
+        return np.concatenate([u[None], np.reshape(extra, (-1, u.size)), around(u)[1:]])[:n_starts]
+
+    best = released(run(led(u0, others)))
+    u = np.asarray(best[0].u, float)
+    scans = _scanned_starts(v, model, layout, u, seed)
+    if scans is not None:
+        second = run(led(u, scans))
+        if second[1] < best[1] * (1 - 1e-9):
+            best = released(second)
     return best[0].u, (best[0] if whole else None)
 
 
@@ -1016,7 +1012,8 @@ def _scanned_starts(v, model, layout, u, seed: int):
     corner = basins_mod.cornered(model, layout, u)
     if not corner:
         return None
-    scans = [x for x in (basins_mod.scan_start(v.valid(), model, layout, u, corner, seed, ks_max, shortlist=1)
+    scans = [x for x in (basins_mod.scan_start(v.valid(), model, layout, u, corner, seed, ks_max, shortlist=1,
+                                               samples=SCANNED_SAMPLES)
                          for ks_max in (None, basins_mod.KS_METAL)) if x is not None]
     return np.asarray(scans) if scans else None
 
