@@ -988,11 +988,18 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
     def led(u, extra):  # u, the extra starts, then u's perturbations: n_starts in all
         return np.concatenate([u[None], np.reshape(extra, (-1, u.size)), around(u)[1:]])[:n_starts]
 
-    best = released(run(led(u0, others)))
+    best = run(led(u0, others))
     u = np.asarray(best[0].u, float)
     scans = _scanned_starts(v, model, layout, u, seed)
-    if scans is not None:
-        second = run(led(u, scans))
+    if scans is None:
+        best = released(best)
+    else:
+        # a cornered channel: its scanned basins and the release in one call, the released point
+        # first (it leads the race) and the scans after it, then perturbations of it
+        u1 = _release_bounds(u)
+        head = [] if u1 is None else [u1]
+        lanes = np.concatenate([np.reshape(head, (-1, u.size)), scans, around(u if u1 is None else u1)[1:]])[:n_starts]
+        second = run(lanes)
         if second[1] < best[1] * (1 - 1e-9):
             best = released(second)
     return best[0].u, (best[0] if whole else None)
