@@ -12,7 +12,9 @@ Per truth and layout it prints:
   about +-0.06);
 - how many fits were graded good, and how many ended with a conductor channel at the mirror
   corner before the second start (`solver.basins`);
-- the fit time (median, max) in one warm process, and the max over the median.
+- the fit time (median, max) in one warm process, and the max over the median (with `--repeat
+  K` each fit's time is the fastest of K runs of it: the fit's own cost, not the machine's
+  moment).
 
     python benchmarks/bench_corpus.py            # 8 replicates per row
     python benchmarks/bench_corpus.py --reps 30
@@ -107,16 +109,19 @@ def coverage_range(per_fit, level: float = 0.95, draws: int = 4000) -> tuple[np.
     return np.percentile(share, 50 * (1 - level), axis=0), np.percentile(share, 50 * (1 + level), axis=0)
 
 
-def row(truth, layout, noise, reps, lost=0.0, first_seed=0):
+def row(truth, layout, noise, reps, lost=0.0, first_seed=0, repeat=1):
     p, a = NOISES[noise]
     reached = good = cornered = 0
     per_fit = []  # (hits at 1 SE, hits at 2 SE, elements) of each replicate
     times = []
     for seed in range(first_seed, first_seed + reps):
         m, rho = corpus.measurement(truth, layout, n=3000, proportional=p, additive=a, lost=lost, seed=seed)
-        t0 = time.perf_counter()
-        r = fit(m, truth.family)
-        times.append(time.perf_counter() - t0)
+        best = np.inf
+        for _ in range(repeat):  # the fastest of `repeat` runs: the fit's own time, without the machine's hiccups
+            t0 = time.perf_counter()
+            r = fit(m, truth.family)
+            best = min(best, time.perf_counter() - t0)
+        times.append(best)
         rm = r.eval(m.wi, m.wo)
         if p or a:
             reached += profiled_nll(m.values, rm) <= profiled_nll(m.values, rho) + 1e-6
@@ -159,6 +164,8 @@ def main():
                                                          "other families)")
     ap.add_argument("--only", default="", help="only the rows whose truth's name contains this text")
     ap.add_argument("--layout", default="", help="only the rows of this layout (merl-like or gonio)")
+    ap.add_argument("--repeat", type=int, default=1, help="time each fit as the fastest of this many runs "
+                                                          "(the same data and result each time)")
     args = ap.parse_args()
     print("| truth (Mitsuba 3) | layout | noise | optimum reached | coverage +-1 / +-2 SE | its 95% range | "
           "graded good | second start | fit s (median / max) | max / median |")
@@ -172,7 +179,7 @@ def main():
         m, _ = corpus.measurement(truth, layout, n=3000, seed=99)
         fit(m, truth.family)
     for truth, layout, noise, lost in rows:
-        print(row(truth, layout, noise, args.reps, lost, args.first_seed), flush=True)
+        print(row(truth, layout, noise, args.reps, lost, args.first_seed, args.repeat), flush=True)
 
 
 if __name__ == "__main__":

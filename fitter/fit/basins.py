@@ -19,11 +19,13 @@ much.
 """
 from __future__ import annotations
 
+import jax
 import numpy as np
 
 from .. import geometry
 from ..models.fresnel import fresnel_complex, gulbrandsen_to_nk
 from ..models.model import Model
+from ..runtime.shapes import bucket, pad_rows
 from . import noise as noise_model
 from . import transforms
 
@@ -99,7 +101,9 @@ def scan_start(v, model: Model, layout, u, corner: list[tuple[str, int]], seed: 
     values = layout.unpack(np.asarray(u, float))
     new = {n: np.array(x, float, copy=True) for n, x in values.items()}
     h = geometry.half_vector(sub.wi, sub.wo)
-    cos_d = np.clip(np.sum(sub.wi * h, axis=1), 1e-6, 1.0)
+    # padded to a bucket's length, so that a new sample count (a table with lost bins) reuses the
+    # Fresnel terms' compiled program
+    cos_d = pad_rows(np.clip(np.sum(sub.wi * h, axis=1), 1e-6, 1.0), bucket(sub.n_samples), 1.0)
     r, g = (x.ravel() for x in np.meshgrid(GRID_R, GRID_G))
     eta_c, k_c = gulbrandsen_to_nk(r, g)
     for pre in dict.fromkeys(p for p, _ in corner):
@@ -112,6 +116,11 @@ def scan_start(v, model: Model, layout, u, corner: list[tuple[str, int]], seed: 
                                    layout.lo, layout.hi, layout.log).clip(-6.0, 6.0)
 
 
+# one compiled program per shape: run op by op, the first scan of a process compiled each of the
+# formula's operations apart (1.9 s against 0.24 s for the program, then 12 ms a call against 1)
+_fresnel = jax.jit(fresnel_complex)
+
+
 def _scan_lobe(sub, model: Model, values: dict, pre: str, channels: list[int], cos_d, eta_c, k_c, seed: int,
                ks_max: float | None = None, shortlist: int = SHORTLIST):
     """:func:`scan_start` for one lobe (``values`` updated in place)."""
@@ -121,11 +130,12 @@ def _scan_lobe(sub, model: Model, values: dict, pre: str, channels: list[int], c
     rest = np.asarray(model(others, sub.wi, sub.wo))  # every other term but the diffuse one
     spec = np.asarray(model(spec_only, sub.wi, sub.wo)) - rest
     for c in channels:
-        f_fit = np.asarray(fresnel_complex(cos_d, values[pre + "eta"][c], values[pre + "k"][c]))
+        n = sub.n_samples
+        f_fit = np.asarray(_fresnel(cos_d, values[pre + "eta"][c], values[pre + "k"][c]))[:n]
         shape = spec[:, c] / np.maximum(f_fit, 1e-12)
         y = sub.values[:, c] - rest[:, c]
         w = 1.0 / (0.05 * np.abs(sub.values[:, c]) + 0.01 * np.median(np.abs(sub.values[:, c])) + 1e-300)
-        basis = shape[:, None] * np.asarray(fresnel_complex(cos_d[:, None], eta_c[None, :], k_c[None, :]))
+        basis = shape[:, None] * np.asarray(_fresnel(cos_d[:, None], eta_c[None, :], k_c[None, :]))[:n]
         amps = [_nonnegative(y, basis[:, m], w, diffuse) for m in range(basis.shape[1])]
         kd_m, ks_m = (np.array(x) for x in zip(*amps, strict=True))
         fitted = kd_m[None, :] / np.pi + ks_m[None, :] * basis

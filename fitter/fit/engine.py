@@ -894,8 +894,9 @@ def solve_releasing_bounds(run, cost, u0, tries=2, first=None, worth=None):
     return out
 
 
-# the coarse solve's scans choose a start by relative least squares over a 12 x 9 grid, which
-# 4,096 samples settle: on a full table 16,384 made the two scans take 0.27 s, twice a call
+# the coarse solve's scans only place its starts in a basin (its own cost then decides between
+# them), by relative least squares over a 12 x 9 grid; on a full table 16,384 samples made the two
+# scans take 0.27 s, twice a call of the multi-start program, and 4,096 take 0.035 s
 SCANNED_SAMPLES = 4096
 
 
