@@ -1011,7 +1011,7 @@ def _scanned_starts(v, model, layout, u, seed: int):
     Fresnel scan and its metal basin (fitter.fit.basins), at the coarse optimum's lobe shape
     (the guess's width is a grid point, and a scan at a width 15% off chose the scaled
     dielectric), as ``(k, n)`` unbounded starts; else None.  They are solved beside the coarse
-    optimum in one more call of the multi-start program and compared by its own cost, so the
+    optimum's release in one more call of the multi-start program and compared by its cost, so the
     unweighted reference is the best of those basins: on exact data that is the truth, which
     the fit's later basin search (whole solves under the likelihood, each with its own noise
     estimate) would otherwise reach only after the reference had been taken in the corner.  The
