@@ -129,8 +129,8 @@ def _scan_lobe(sub, model: Model, values: dict, pre: str, channels: list[int], c
     others = {**spec_only, pre + "ks": np.zeros_like(values[pre + "ks"])}
     rest = np.asarray(model(others, sub.wi, sub.wo))  # every other term but the diffuse one
     spec = np.asarray(model(spec_only, sub.wi, sub.wo)) - rest
+    n = sub.n_samples  # cos_d's rows beyond it are padding
     for c in channels:
-        n = sub.n_samples
         f_fit = np.asarray(_fresnel(cos_d, values[pre + "eta"][c], values[pre + "k"][c]))[:n]
         shape = spec[:, c] / np.maximum(f_fit, 1e-12)
         y = sub.values[:, c] - rest[:, c]

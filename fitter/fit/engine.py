@@ -998,9 +998,8 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
         # a cornered channel: its scanned basins and the release in one call, the released point
         # first (it leads the race) and the scans after it, then perturbations of it
         u1 = _release_bounds(u)
-        head = [] if u1 is None else [u1]
-        lanes = np.concatenate([np.reshape(head, (-1, u.size)), scans, around(u if u1 is None else u1)[1:]])[:n_starts]
-        second = run(lanes)
+        near = around(u if u1 is None else u1)
+        second = run(np.concatenate([near[:int(u1 is not None)], scans, near[1:]])[:n_starts])
         if second[1] < best[1] * (1 - 1e-9):
             best = released(second)
     return best[0].u, (best[0] if whole else None)
