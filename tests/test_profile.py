@@ -18,7 +18,7 @@ from fitter.fit import fit
 from fitter.fit.defaults import DEFAULT_LOSS
 from fitter.fit.engine import prepare, start_point
 from fitter.fit.problem import build_problem
-from fitter.fit.profile import LEVEL_TOLERANCE, needs_profile, profile
+from fitter.fit.profile import LEVEL_TOLERANCE, _check_start, needs_profile, profile
 from fitter.fit.solvers import SolverOptions, lm_solve, lm_solves
 
 
@@ -108,6 +108,21 @@ def test_a_quadratic_likelihood_keeps_its_curvature_error():
         return v, quad(v)
 
     assert profile(_each(held), layout, np.zeros(2), 0.0, cov, 1.0, [0, 1]).limits == {}
+
+
+def test_a_check_starts_from_the_cheaper_of_the_line_and_the_held_element_moved():
+    """The check's solve at +-2 SE starts on the quadratic's line where that is cheaper (a quadratic
+    valley: the line is the profile), else from the optimum with the held element alone moved (the
+    curved valley, where the line leaves it); without ``cost_at``, on the line."""
+    A = np.array([[5.0, -2.0], [-2.0, 1.0]])
+    cov = np.linalg.inv(A)
+    d = cov[:, 0] / np.sqrt(cov[0, 0])
+    u = np.zeros(2)
+    for t in (-2.0, 2.0):
+        line, moved = u + t * d, np.array([t, 0.0])
+        np.testing.assert_allclose(_check_start(lambda pts: [_valley(p) for p in pts], u, d, 0, t), moved, atol=1e-12)
+        np.testing.assert_allclose(_check_start(lambda pts: [0.5 * p @ A @ p for p in pts], u, d, 0, t), line, atol=1e-12)
+        np.testing.assert_array_equal(_check_start(None, u, d, 0, t), line)
 
 
 def _beside_a_bound(u):

@@ -530,7 +530,8 @@ def _profiled(problem, layout, u, cv: Covariances, elements, always=(), partners
     if not need:
         return {}, None
     with stage("profiles") as st:
-        found = profile(_held_solves(problem), layout, u, cv.cost, cv.model_u, cv.s2, need, partners, stop_lower)
+        found = profile(_held_solves(problem), layout, u, cv.cost, cv.model_u, cv.s2, need, partners, stop_lower,
+                        cost_at)
         st["detail"] = f"{len(need)} elements"
     lower = None if found.lower is None else (2.0 * (cv.cost - found.lower[0]) / cv.s2, found.lower[1])
     return found.limits, lower

@@ -14,7 +14,8 @@ side, along the line the quadratic predicts for the profile (``u + t cov[:, j] /
 at ``t = +-2`` must have risen by ``4 s^2 / 2`` to within :data:`LINE_TOLERANCE`.  Where the
 valley curves the line leaves it, so an element that fails is checked on the profile itself:
 one solve of fitter's LM per side with ``j`` held at +-2 SE (:func:`fitter.fit.lm.holding`: the
-fit's own compiled program), whose ``z`` must be within :data:`QUADRATIC` of 2.  An element that
+fit's own compiled program), started from the cheaper of the line's point and the optimum with
+``j`` alone moved, whose ``z`` must be within :data:`QUADRATIC` of 2.  An element that
 passes either check keeps its curvature error; one that fails both is profiled, marched outward
 from the optimum on each side (:func:`_march`).  Its limits are found to :data:`LEVEL_TOLERANCE`
 of their level, and where the profile stays below the level up to the element's bound, the bound
@@ -94,7 +95,7 @@ def needs_profile(cost_at: Callable, u, cost: float, cov_u, s2: float, elements)
 
 
 def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements, partners=None,
-            stop_lower: bool = False) -> Profiles:
+            stop_lower: bool = False, cost_at: Callable | None = None) -> Profiles:
     """The profile-likelihood limits of ``elements`` (indices into the unbounded ``u``, the
     optimum at ``cost``; ``cov_u``: the curvature's covariance there, in the same coordinates).
     ``solve(requests)`` returns ``(u, cost)`` for each ``(start, keep)`` of ``requests``: the solve
@@ -116,7 +117,8 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements,
 
     With ``stop_lower`` the profile ends at the first round that reaches a cost below the fit's,
     with no limits: its caller goes on solving from that point and profiles again there, so the
-    rest of these marches would be thrown away."""
+    rest of these marches would be thrown away.  ``cost_at(points)``, where given, is the cost at
+    each row of ``points``: it picks each check's start (:func:`_check_start`)."""
     u = np.asarray(u, float)
     partners = partners or {}
     pinned = {j: beside_a_bound(u, j, partners) for j in elements}
@@ -125,9 +127,11 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements,
     sds = {j: float(np.sqrt(cov_u[j, j])) for j in elements}
     solved = _held(solve, u, cost, s2, elements, lowest)
 
-    # the profile at +-2 SE, each solved from the quadratic's point: where both are within
-    # QUADRATIC of the quadratic's z = 2, its error bar holds and the element is not marched
-    got = solved([(u + 2.0 * side * cov_u[:, j] / sds[j], j) for j in elements for side in (-1.0, 1.0)])
+    # the profile at +-2 SE, each solved from the cheaper of the quadratic's point and the optimum
+    # with only j moved (:func:`_check_start`): where both are within QUADRATIC of the
+    # quadratic's z = 2, its error bar holds and the element is not marched
+    got = solved([(_check_start(cost_at, u, cov_u[:, j] / sds[j], j, 2.0 * side), j)
+                  for j in elements for side in (-1.0, 1.0)])
     marches = {}
     for i, j in enumerate(elements):
         firsts = [(2.0, z, u_t) for u_t, z in got[2 * i:2 * i + 2]]
@@ -147,6 +151,24 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements,
         lo1, lo2, hi1, hi2 = (b if e else _physical(layout, j, x) for (x, e), b in zip(at, bounds, strict=True))
         limits[j] = Limits((lo1, lo2), (hi1, hi2), (at[0][1], at[1][1], at[2][1], at[3][1]))
     return Profiles(limits, lowest[0])
+
+
+def _check_start(cost_at: Callable | None, u, d, j: int, t: float) -> np.ndarray:
+    """The start of the check's solve at ``t`` standard errors: the quadratic's point ``u + t d``
+    (``d``: the covariance's column of ``j`` over its standard error), or, where ``cost_at`` says
+    it costs more, the optimum with element ``j`` alone moved there.  Where the valley curves the
+    quadratic's point lies off it: on a noisy in-plane scan such starts were up to hundreds in
+    ``z`` above the profile, and a solve that its iterations did not bring down called a
+    quadratic element curved and had it marched.  The march's own steps keep their starts: one
+    that releases a partner from a bound costs more and ends lower, and two passes per step cost
+    about what the cheaper start saves there."""
+    line = u + t * d
+    if cost_at is None:
+        return line
+    moved = u.copy()
+    moved[j] = line[j]
+    c_line, c_moved = cost_at(np.array([line, moved]))
+    return moved if c_moved < c_line else line
 
 
 def inward(solve: Callable, u, cost: float, s2: float, elements, level: float, partners=None) -> dict[int, float]:
