@@ -157,11 +157,11 @@ def _check_start(cost_at: Callable | None, u, d, j: int, t: float) -> np.ndarray
     """The start of the check's solve at ``t`` standard errors: the quadratic's point ``u + t d``
     (``d``: the covariance's column of ``j`` over its standard error), or, where ``cost_at`` says
     it costs more, the optimum with element ``j`` alone moved there.  Where the valley curves the
-    quadratic's point lies off it: on a noisy in-plane scan such starts were up to hundreds in
-    ``z`` above the profile, and a solve that its iterations did not bring down called a
-    quadratic element curved and had it marched.  The march's own steps keep their starts: one
-    that releases a partner from a bound costs more and ends lower, and two passes per step cost
-    about what the cheaper start saves there."""
+    quadratic's point lies off it (on a noisy in-plane scan, up to hundreds in ``z`` above the
+    profile), and a solve that its iterations do not bring down calls a quadratic element curved
+    and has it marched.  The march's own steps keep their starts: one that releases a partner
+    from a bound costs more and ends lower, and two passes per step cost about what the cheaper
+    start saves there."""
     line = u + t * d
     if cost_at is None:
         return line
