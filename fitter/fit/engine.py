@@ -519,8 +519,14 @@ def _profiled(problem, layout, u, cv: Covariances, elements, always=(), partners
     the check (:func:`fitter.fit.profile.needs_profile`) or whose ``partners`` (their conductor
     channel's elements) include one at a bound, and of every element of ``always``; where a
     profile point reached a cost below the fit's, ``(its gain in -2 log L, the point)``."""
+    costs: dict[bytes, float] = {}  # the line's points at +-2 SE: costed by the line's check, then by the profile's
+
     def cost_at(points):
-        return [float(channel_costs_jit(problem, x).sum()) for x in points]
+        for x in points:
+            key = np.asarray(x, float).tobytes()
+            if key not in costs:
+                costs[key] = float(channel_costs_jit(problem, x).sum())
+        return [costs[np.asarray(x, float).tobytes()] for x in points]
 
     u = np.asarray(u, float)
     partners = partners or {}
