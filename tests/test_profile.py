@@ -245,6 +245,45 @@ def test_a_held_solve_reaches_the_constrained_optimum_scipy_finds():
         assert c_t == c_a
 
 
+@pytest.mark.slow(seconds=10)
+def test_a_held_solve_stops_once_its_z_is_known_to_what_a_limit_needs(monkeypatch):
+    """A profile's held solves (:func:`fitter.fit.engine.profile_options`) measure their ftol
+    against the cost's rise above the optimum, so that far above it they stop where only a change
+    of z no limit could see is left; near it they must stop as finely as a solve to 1e-13.  Every
+    third held solve of one fit's profiles is run again to 1e-13 from its start: where that one
+    ends between z = 0.5 and 3, the fit's z is within 0.005 of it (a quarter of a 1-SE limit's 2%
+    tolerance) and never below it (the same path, stopped sooner).  The case is the
+    aluminium-like in-plane replicate whose profiles creep into k's bound tail, far above the
+    levels (the premise: solves that the tight tolerance keeps going past the pass limit)."""
+    pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
+    from fitter.fit import engine
+
+    held, asked = engine._held_solves, []
+
+    def recording(problem, cv):
+        solve = held(problem, cv)
+
+        def solved(requests):
+            asked.extend((problem, cv, start, keep) for start, keep in requests)
+            return solve(requests)
+        return solved
+
+    monkeypatch.setattr(engine, "_held_solves", recording)
+    truth, m, _ = _sparse_problem(seed=46)
+    fit(m, truth.family)
+    tight = SolverOptions(max_iter=500, ftol=1e-13, xtol=1e-13, gtol=1e-13)
+    near = creeping = 0
+    for problem, cv, start, keep in asked[::3]:
+        a, b = lm_solve(problem, start, engine.profile_options(cv), keep), lm_solve(problem, start, tight, keep)
+        za, zb = (2.0 * (x.normal[0] - cv.cost) / cv.s2 for x in (a, b))
+        assert za >= zb - 1e-9 * cv.cost / cv.s2, (za, zb)
+        if 0.25 <= zb <= 9.0:
+            near += 1
+            assert np.sqrt(za) - np.sqrt(zb) <= 0.005, (za, zb, a.iterations, b.iterations)
+        creeping += zb > 9.0 and b.iterations >= engine.PROFILE_OPTIONS.max_iter
+    assert near >= 20 and creeping >= 3, (near, creeping)  # the premise: the limits' region, and creep far above it
+
+
 def _coverage_bounds(n: int, p: float, alpha: float = 1e-3) -> tuple[float, float]:
     return binom.ppf(alpha / 2, n, p) / n, binom.ppf(1 - alpha / 2, n, p) / n
 

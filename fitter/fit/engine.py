@@ -202,10 +202,18 @@ def bound_checks(problem, layout, u, cost: float, nfree: int) -> dict[int, dict]
     return out
 
 
-def _held_solves(problem):
-    """A profile's ``solve(requests)``: fitter's LM at :data:`PROFILE_OPTIONS` from each
+def profile_options(cv: Covariances) -> SolverOptions:
+    """The options of a profile's held solves at an optimum whose cost and scale ``cv`` states:
+    :data:`PROFILE_OPTIONS`, their ftol measured against the rise above the optimum's cost plus
+    :data:`PROFILE_FLOOR` ``s^2`` (an option array: no new compile)."""
+    return dataclasses.replace(PROFILE_OPTIONS, floor=cv.cost - PROFILE_FLOOR * cv.s2)
+
+
+def _held_solves(problem, cv: Covariances):
+    """A profile's ``solve(requests)``: fitter's LM at :func:`profile_options` from each
     ``(start, keep)``, four to a compiled call on a small problem."""
-    return lambda requests: lm_solves(problem, requests, PROFILE_OPTIONS)
+    o = profile_options(cv)
+    return lambda requests: lm_solves(problem, requests, o)
 
 
 def _profile_bound_limits(problem, layout, u, cv: Covariances, checked: dict, partners: dict) -> dict:
@@ -216,7 +224,7 @@ def _profile_bound_limits(problem, layout, u, cv: Covariances, checked: dict, pa
     favoured = [j for j, c in checked.items() if c["favoured"]]
     if not favoured:
         return checked
-    ts = inward(_held_solves(problem), np.asarray(u, float), cv.cost, cv.s2, favoured, math.sqrt(ONE_SIDED_95),
+    ts = inward(_held_solves(problem, cv), np.asarray(u, float), cv.cost, cv.s2, favoured, math.sqrt(ONE_SIDED_95),
                 partners)
     return {**checked, **{j: {**checked[j], "limit": _inward(layout, u, j, t), "profile": True} for j, t in ts.items()}}
 
@@ -408,9 +416,14 @@ class _Errors:
 
 
 PROFILE_SAMPLES = 16384  # profile limits where the valid samples are at most this many
-# a profile point's solve: its cost to 1e-8 relative (a limit's z well within its 2%), at most 50
-# passes; the fit's own tolerances only creep further along the valley for no change in a limit
-PROFILE_OPTIONS = SolverOptions(max_iter=50, ftol=1e-8, xtol=1e-8, gtol=1e-8)
+# a profile point's solve: at most 50 passes, stopped once a step, or the most the next could gain
+# (the Gauss-Newton decrement), lowers the cost by 5e-6 of its rise above the optimum plus
+# PROFILE_FLOOR s^2 (profile_options): 1e-5 s^2 near the optimum, where a solve creeping along a
+# flat ridge still has z to gain, 0.08 s^2 at z = 179, where a solve creeping into a bound's flat
+# tail has nothing left to gain that a limit could notice.  An ftol of the cost itself is the same
+# at every z: 1e-8 of about dof / 2 s^2 had those tail solves run to the pass limit
+PROFILE_OPTIONS = SolverOptions(max_iter=50, ftol=5e-6, xtol=1e-8, gtol=1e-8)
+PROFILE_FLOOR = 2.0
 
 
 def _errors(problem, layout, model, u, free, weighted, p_flat, basin, exact, profiles=False,
@@ -536,7 +549,7 @@ def _profiled(problem, layout, u, cv: Covariances, elements, always=(), partners
     if not need:
         return {}, None
     with stage("profiles") as st:
-        found = profile(_held_solves(problem), layout, u, cv.cost, cv.model_u, cv.s2, need, partners, stop_lower,
+        found = profile(_held_solves(problem, cv), layout, u, cv.cost, cv.model_u, cv.s2, need, partners, stop_lower,
                         cost_at)
         st["detail"] = f"{len(need)} elements"
     lower = None if found.lower is None else (2.0 * (cv.cost - found.lower[0]) / cv.s2, found.lower[1])

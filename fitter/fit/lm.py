@@ -6,7 +6,8 @@ Each iteration makes one pass over the data that returns the cost, ``J^T J`` and
 follows Nielsen (1999): on an accepted step ``lambda *= max(1/3, 1 - (2 rho - 1)^3)``; on a
 rejected one ``lambda *= nu, nu *= 2``.  Stopping rules, as in MINPACK: relative reduction of the
 cost below ``ftol`` on an accepted step, or the Gauss-Newton decrement ``g^T A^-1 g / 2`` at the
-accepted point below ``ftol`` of its cost (the next step could gain no more), or actual and
+accepted point below ``ftol`` of its cost (the next step could gain no more; both measured above a
+``floor``, 0 but in a profile's held solves), or actual and
 predicted reductions both below ``ftol`` (a step at the cost's rounding floor), step below
 ``xtol (|u| + xtol)`` (``u`` over the elements inside the bounds), scaled gradient below
 ``gtol``, or ``max_iter`` passes.  A step that carries an element into the unbounded map's flat
@@ -138,13 +139,16 @@ def holding(normal_equations, keep):
 
 
 def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-10, gtol=1e-10,
-                        lam0=1e-1, extra0=None, give_up=None):
+                        lam0=1e-1, floor=0.0, extra0=None, give_up=None):
     """Minimise 0.5 |r(u)|^2 given ``normal_equations(u) -> (cost, J^T J, J^T r)``.
 
     Returns ``(u, cost, J^T J, iterations, outcome)`` at the solution (outcome: :class:`RESULTS`).
     With ``extra0`` (an array shaped as the pass's fourth output: ``normal_equations`` then returns
     ``(cost, J^T J, J^T r, extra)``) the value of ``extra`` at the solution follows as a sixth.
     ``max_iter`` 0 makes the start's pass only: the outputs at ``u0``, the same program's pass.
+    ``floor``: the ftol tests measure reductions against the cost above it (0: the cost itself); a
+    profile's held solve puts it a little below the optimum's cost
+    (:func:`fitter.fit.engine.profile_options`), so that its tolerance scales with the rise.
     ``give_up`` ``(after, above)`` (traced scalars) ends the solve as at its iteration limit once it
     has made ``after`` iterations with its cost still above ``above`` (a race between starts:
     :func:`fitter.fit.solvers.starts_args`).
@@ -201,8 +205,9 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
         # next step could make at most, to the model's order; below ftol of the cost that step
         # would only confirm convergence, one more pass over the data for nothing
         decrement = 0.5 * g @ spd_solve(A + 1e-9 * jnp.diag(_scale(A)), g)
-        f_conv = (ok & (actual <= ftol * s.cost)) | (ok & (decrement >= 0) & (decrement <= ftol * cost)) | (
-            (jnp.abs(actual) <= ftol * s.cost) & (predicted <= ftol * s.cost) & (0.5 * rho <= 1.0))
+        before, after = ftol * (s.cost - floor), ftol * (cost - floor)
+        f_conv = (ok & (actual <= before)) | (ok & (decrement >= 0) & (decrement <= after)) | (
+            (jnp.abs(actual) <= before) & (predicted <= before) & (0.5 * rho <= 1.0))
         result = RESULTS.where((cost <= EXACT_REDUCTION * s.cost0) | (cost <= EXACT_COST), RESULTS.exact,
                  RESULTS.where(f_conv, RESULTS.ftol,
                  RESULTS.where(ok & small_step, RESULTS.xtol,

@@ -44,6 +44,7 @@ class SolverOptions:
     xtol: float = 1e-10
     gtol: float = 1e-10
     lam0: float = 1e-4  # initial LM damping (relative to diag J^T J); the start is a coarse solve
+    floor: float = 0.0  # fitter's LM: ftol relative to the cost above this (levenberg_marquardt)
 
 
 @dataclass(frozen=True)
@@ -103,7 +104,7 @@ def compiled_call(key, fn, *args):
 
 
 def lm_options(o: SolverOptions):
-    return (o.max_iter, o.ftol, o.xtol, o.gtol, o.lam0)
+    return (o.max_iter, o.ftol, o.xtol, o.gtol, o.lam0, o.floor)
 
 
 def run_lm(normal_equations, u, o: SolverOptions):
@@ -120,10 +121,10 @@ def _solver(prob, keep, settings, meat=None, give_up=None):
     """The LM from one start on ``prob`` with ``keep`` and ``settings`` as :func:`lm_args` gives
     them; with ``meat`` (a traced flag) each pass also sums the sandwich's meat where it is true,
     and the solve returns it sixth; ``give_up``: :func:`fitter.fit.lm.levenberg_marquardt`'s."""
-    max_iter, ftol, xtol, gtol, lam0 = (settings[i] for i in range(5))
+    max_iter, ftol, xtol, gtol, lam0, floor = (settings[i] for i in range(6))
     passes = prob.normal_equations if meat is None else (lambda x: prob.normal_equations_and_meat(x, meat))
     normal_equations = holding(passes, keep)
-    return lambda u: levenberg_marquardt(normal_equations, u, max_iter, ftol, xtol, gtol, lam0,
+    return lambda u: levenberg_marquardt(normal_equations, u, max_iter, ftol, xtol, gtol, lam0, floor,
                                          extra0=None if meat is None else jnp.zeros((u.size, u.size)), give_up=give_up)
 
 
@@ -156,8 +157,8 @@ def _lm_starts(prob, us, active, keep, settings):
     # would all run as many passes as the slowest; an inactive row makes no pass at all.  Each
     # row holds its own elements (``keep`` is one row per start): a profile's solves for
     # different held elements share one call.  Its pass sums the sandwich's meat where
-    # ``settings[5]`` says so (the standard errors' pass: :func:`sandwich_call`), and each row
-    # returns it sixth.  With ``settings[6]`` (a race: :func:`starts_args`) a start gives up once it
+    # ``settings[6]`` says so (the standard errors' pass: :func:`sandwich_call`), and each row
+    # returns it sixth.  With ``settings[7]`` (a race: :func:`starts_args`) a start gives up once it
     # has made that many times the iterations of the cheapest start before it (at least
     # RACE_MIN) with its cost still above that start's
     def skip(u, _, give_up):
@@ -166,12 +167,12 @@ def _lm_starts(prob, us, active, keep, settings):
                 jnp.asarray(RESULTS.nonfinite, jnp.int32), jnp.zeros((P, P), u.dtype))
 
     def solve(u, k, give_up):
-        return _solver(prob, k, settings, settings[5] > 0, give_up)(u)
+        return _solver(prob, k, settings, settings[6] > 0, give_up)(u)
 
     def row(best, x):
         u, on, k = x
-        race = settings[6] > 0
-        give_up = (jnp.where(race, jnp.maximum(RACE_MIN, settings[6] * best[1]), jnp.iinfo(jnp.int32).max).astype(jnp.int32),
+        race = settings[7] > 0
+        give_up = (jnp.where(race, jnp.maximum(RACE_MIN, settings[7] * best[1]), jnp.iinfo(jnp.int32).max).astype(jnp.int32),
                    jnp.where(race, best[0], jnp.inf))
         out = jax.lax.cond(on, solve, skip, u, k, give_up)
         lower = out[1] < best[0]
