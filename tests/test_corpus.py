@@ -305,10 +305,10 @@ def test_the_coarse_solves_starts_race_and_the_winner_is_unchanged(monkeypatch):
     monkeypatch.setattr(engine, "compiled_call", lambda *a: calls.append(a) or real(*a))
     fit(m, aluminium.family)
     key, fn, problem, us, active, keep, settings = calls[0]  # the coarse solve's first call
-    assert settings[7] == solvers.RACE_FACTOR
+    assert settings[solvers.RACE_FLAG] == solvers.RACE_FACTOR
 
     def solve(race: float):
-        (u, c, _, it, res, _), _, _ = real(key, fn, problem, us, active, keep, np.r_[settings[:7], race])
+        (u, c, _, it, res, _), _, _ = real(key, fn, problem, us, active, keep, np.r_[settings[:solvers.RACE_FLAG], race])
         return np.asarray(u), np.asarray(c), np.asarray(it), np.asarray(res)
 
     raced, full = solve(solvers.RACE_FACTOR), solve(0.0)

@@ -107,6 +107,11 @@ def lm_options(o: SolverOptions):
     return (o.max_iter, o.ftol, o.xtol, o.gtol, o.lam0, o.floor)
 
 
+# the multi-start program's settings: lm_options' entries, then its own two flags (starts_args)
+MEAT_FLAG = len(lm_options(SolverOptions()))
+RACE_FLAG = MEAT_FLAG + 1
+
+
 def run_lm(normal_equations, u, o: SolverOptions):
     """fitter's Levenberg-Marquardt with the options ``o``: the one place its arguments are spelled."""
     return levenberg_marquardt(normal_equations, u, *lm_options(o))
@@ -121,7 +126,7 @@ def _solver(prob, keep, settings, meat=None, give_up=None):
     """The LM from one start on ``prob`` with ``keep`` and ``settings`` as :func:`lm_args` gives
     them; with ``meat`` (a traced flag) each pass also sums the sandwich's meat where it is true,
     and the solve returns it sixth; ``give_up``: :func:`fitter.fit.lm.levenberg_marquardt`'s."""
-    max_iter, ftol, xtol, gtol, lam0, floor = (settings[i] for i in range(6))
+    max_iter, ftol, xtol, gtol, lam0, floor = (settings[i] for i in range(MEAT_FLAG))
     passes = prob.normal_equations if meat is None else (lambda x: prob.normal_equations_and_meat(x, meat))
     normal_equations = holding(passes, keep)
     return lambda u: levenberg_marquardt(normal_equations, u, max_iter, ftol, xtol, gtol, lam0, floor,
@@ -157,22 +162,22 @@ def _lm_starts(prob, us, active, keep, settings):
     # would all run as many passes as the slowest; an inactive row makes no pass at all.  Each
     # row holds its own elements (``keep`` is one row per start): a profile's solves for
     # different held elements share one call.  Its pass sums the sandwich's meat where
-    # ``settings[6]`` says so (the standard errors' pass: :func:`sandwich_call`), and each row
-    # returns it sixth.  With ``settings[7]`` (a race: :func:`starts_args`) a start gives up once it
-    # has made that many times the iterations of the cheapest start before it (at least
-    # RACE_MIN) with its cost still above that start's
+    # ``settings[MEAT_FLAG]`` says so (the standard errors' pass: :func:`sandwich_call`), and each
+    # row returns it sixth.  With ``settings[RACE_FLAG]`` (a race: :func:`starts_args`) a start
+    # gives up once it has made that many times the iterations of the cheapest start before it
+    # (at least RACE_MIN) with its cost still above that start's
     def skip(u, _, give_up):
         P = u.size
         return (u, jnp.asarray(jnp.inf, u.dtype), jnp.zeros((P, P), u.dtype), jnp.zeros((), jnp.int32),
                 jnp.asarray(RESULTS.nonfinite, jnp.int32), jnp.zeros((P, P), u.dtype))
 
     def solve(u, k, give_up):
-        return _solver(prob, k, settings, settings[6] > 0, give_up)(u)
+        return _solver(prob, k, settings, settings[MEAT_FLAG] > 0, give_up)(u)
 
     def row(best, x):
         u, on, k = x
-        race = settings[7] > 0
-        give_up = (jnp.where(race, jnp.maximum(RACE_MIN, settings[7] * best[1]), jnp.iinfo(jnp.int32).max).astype(jnp.int32),
+        race = settings[RACE_FLAG] > 0
+        give_up = (jnp.where(race, jnp.maximum(RACE_MIN, settings[RACE_FLAG] * best[1]), jnp.iinfo(jnp.int32).max).astype(jnp.int32),
                    jnp.where(race, best[0], jnp.inf))
         out = jax.lax.cond(on, solve, skip, u, k, give_up)
         lower = out[1] < best[0]
