@@ -162,6 +162,31 @@ def test_a_large_table_screens_its_starts_on_a_subsample_and_still_reaches_the_o
     assert np.all(np.asarray(r.parameters["k"].value) < 10) and r.verdict["grade"] == "good", r.verdict["summary"]
 
 
+@pytest.mark.slow(seconds=4)
+def test_starts_that_end_at_one_optimum_are_not_called_two_basins():
+    """Two MERL-like replicates of Mitsuba's principled metal fitted with ggx*fresnel whose default
+    start ends in the dielectric corner (k[B] at 0): the scan's start ends at the same optimum, its
+    k[B] within 2e-5 of 0.  That is no other basin: no warning says one fits about as well, and
+    the record names the start as ending at the same optimum.  An in-plane aluminium-like replicate
+    keeps its genuine other basin (the dielectric one, ks[B] 2.3 against 1.2, 0.2 behind in -log
+    L): the warning names it, and the record its start as the runner-up."""
+    metal = corpus.principled("p-metal", (0.9, 0.6, 0.3), 0.35, 1.0, "ggx*fresnel")
+    for seed in (33, 52):
+        m, _ = corpus.measurement(metal, "merl-like", n=3000, proportional=0.03, additive=0.002, seed=seed)
+        r = fit(m, metal.family)
+        b = r.solver["basins"]
+        assert b["same_optimum"] and "runner_up" not in b, (seed, b)
+        assert b["margin"] < 1e-3, (seed, b)  # the premise: a margin the old record called a rival's
+        assert not any("another basin of the likelihood" in w for w in r.warnings), (seed, r.warnings)
+        assert "ended at the same optimum" in r.report()
+    aluminium = corpus.conductor("aluminium-like", (1.66, 0.88, 0.52), (9.2, 6.27, 4.84), alpha=0.05)
+    m, _ = corpus.measurement(aluminium, "gonio", proportional=0.03, additive=0.002, seed=59)
+    r = fit(m, aluminium.family)
+    b = r.solver["basins"]
+    assert "runner_up" in b and 0.0 < b["margin"] < 1.92, b
+    assert any(w.startswith("ks[B]") and "another basin of the likelihood" in w for w in r.warnings), r.warnings
+
+
 @pytest.mark.slow(seconds=5)
 def test_a_family_that_does_not_contain_the_truth_is_flagged():
     """Mitsuba's gold (GGX) fitted with Blinn-Phong, and its copper (Beckmann) with GGX: neither

@@ -287,6 +287,28 @@ def test_a_basin_the_data_cannot_reject_leaves_the_elements_it_changes_without_a
     assert other_basin(ident, names, p, p_other, err, margin=AMBIGUOUS_NLL + 1.0) is ident
 
 
+def test_two_starts_are_one_optimum_only_where_no_ridge_lies_between_them():
+    """A -log L with two minima 0.1 apart in depth and a ridge of 3 between them (a double well
+    along the first axis, a flat valley along the second): points of one well, or along the
+    valley, are one optimum; the two wells are not, however close their depths."""
+    from fitter.fit.basins import ONE_OPTIMUM_NLL, one_optimum
+
+    def nll(u):
+        x, y = u
+        return 3.0 * (x * x - 1.0) ** 2 + 0.05 * x + 1e-4 * y * y
+
+    a, b = np.array([-1.0, 0.0]), np.array([1.0, 0.0])
+    assert not one_optimum(nll, a, b, nll(a), nll(b))
+    along = np.array([-1.0, 9.0])  # 8e-3 higher, down the valley
+    assert one_optimum(nll, a, along, nll(a), nll(along))
+    assert one_optimum(nll, a, a + 1e-6, nll(a), nll(a + 1e-6))
+    # a shallow ridge (its rise on the path just over the tolerance) still parts two optima
+    def shallow(u):
+        return 2.0 * ONE_OPTIMUM_NLL * (u[0] * u[0] - 1.0) ** 2
+
+    assert not one_optimum(shallow, a, b, shallow(a), shallow(b))
+
+
 def test_a_fresnel_channel_at_a_favoured_bound_leaves_its_other_elements_without_an_error_bar():
     """k[B] at its lower bound 0 (which the data favour) makes channel B a dielectric-like Fresnel:
     the error bars of ks[B] and eta[B] hold only with k[B] there, so they are not shown; channel

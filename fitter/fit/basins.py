@@ -175,12 +175,48 @@ def _nonnegative(y, b, w, diffuse: bool) -> tuple[float, float]:
 def choose(candidates: list[tuple[str, tuple]], v, rho_of, form: str, seed: int, reference=None):
     """The state of the candidate (``(name, fit state)``, the state's 4th element the solver output)
     with the lowest profiled negative log-likelihood, sigma at ``reference`` (the fit's), the
-    ``solver.basins`` record, and the runner-up's unbounded parameters."""
-    nll = [noise_model.profiled_nll(v.values, rho_of(state[3].u), form, seed, reference) for _, state in candidates]
+    ``solver.basins`` record, and the runner-up's unbounded parameters (None where every other
+    candidate ended at the winner's optimum, :func:`one_optimum`).
+
+    The record's ``margin`` is the runner-up's -log L above the winner's (``runner_up``: its
+    name); where there is none, the nearest twin's.  ``same_optimum`` names the candidates that
+    ended at the winner's optimum."""
+    def nll_at(u):
+        return noise_model.profiled_nll(v.values, rho_of(u), form, seed, reference)
+
+    us = [np.asarray(state[3].u, float) for _, state in candidates]
+    nll = [nll_at(u) for u in us]
     won = int(np.argmin(nll))
-    others = [x for i, x in enumerate(nll) if i != won]
+    others = [i for i in range(len(nll)) if i != won]
+    twins = [i for i in others if one_optimum(nll_at, us[won], us[i], nll[won], nll[i])]
+    rivals = [i for i in others if i not in twins]
+    second = min(rivals, key=lambda i: nll[i], default=None)
+    nearest = second if second is not None else min(others, key=lambda i: nll[i], default=None)
     record = {"tried": [n for n, _ in candidates], "negative_log_likelihood": [float(x) for x in nll],
-              "chosen": candidates[won][0], "margin": float(min(others) - nll[won]) if others else 0.0,
+              "chosen": candidates[won][0], "margin": float(nll[nearest] - nll[won]) if nearest is not None else 0.0,
               "why": WHY}
-    second = min((i for i in range(len(nll)) if i != won), key=lambda i: nll[i], default=won)
-    return candidates[won][1], record, np.asarray(candidates[second][1][3].u, float)
+    if second is not None:
+        record["runner_up"] = candidates[second][0]
+    if twins:
+        record["same_optimum"] = [candidates[i][0] for i in twins]
+    return candidates[won][1], record, None if second is None else us[second]
+
+
+ONE_OPTIMUM_NLL = 0.05  # a straight path between two optima that rises less than this is within one basin
+PATH_POINTS = 7  # interior points of that path
+
+
+def one_optimum(nll_at, u_a, u_b, nll_a: float, nll_b: float) -> bool:
+    """Whether two solves' optima ``u_a`` and ``u_b`` (unbounded parameters, their -log L
+    ``nll_a`` and ``nll_b``) are one: the -log L ``nll_at(u)`` on the straight path between them
+    never rises :data:`ONE_OPTIMUM_NLL` above the higher end.  Two starts that stop apart along a
+    flat valley or in a bound's tail (k at 0.0006 and 0.001, or at 2e-5 and 0) are one optimum,
+    and their differences are the solver's tolerance, not the data's ambiguity; two basins have
+    a ridge between them (on the corpus's in-plane metals, hundreds to thousands in -log L on the
+    path, against under 0.01 for one optimum).  A path that cuts through a ridge between two
+    points of one curved valley calls them two, as a fit without this test would."""
+    top = max(nll_a, nll_b) + ONE_OPTIMUM_NLL
+    for t in np.arange(1, PATH_POINTS + 1) / (PATH_POINTS + 1):
+        if not nll_at(u_a + t * (u_b - u_a)) < top:
+            return False
+    return True

@@ -1328,24 +1328,29 @@ class _Run:
         twins = []  # ended in the default's basin
         for name, u, score in screened[1:]:
             if same(u, screened[0][1]):
-                twins.append((u, score))
+                twins.append((name, score))
             elif score <= best + basins_mod.SCREEN_NLL:
                 finalists.append((name, self.full_solve(u, state[4])))
             else:
-                elsewhere.append((u, score))
+                elsewhere.append((name, u, score))
+        basins, runner_up = {"chosen": "default start", "margin": math.inf, "why": basins_mod.WHY}, None
         if len(finalists) > 1:
             state, basins, runner_up = basins_mod.choose(finalists, self.v, self.rho, self.form, self.seed,
                                                          self.reference)
-        else:
-            basins, runner_up = {"chosen": "default start", "margin": math.inf, "why": basins_mod.WHY}, None
         won = next(x[2] for x in screened if x[0] == basins["chosen"])
         scale = self.v.n_samples / n
-        for u, score in elsewhere:  # the subsample's margin, scaled to the table
-            if (score - won) * scale < basins["margin"]:
-                basins["margin"], runner_up = float((score - won) * scale), u
-        if not math.isfinite(basins["margin"]):  # every other start ended in the default's basin: its
+        twin_margin = basins["margin"] if runner_up is None else math.inf  # choose's nearest twin, if that
+        margin = basins["margin"] if runner_up is not None else math.inf
+        for name, u, score in elsewhere:  # the subsample's margin, scaled to the table
+            if (score - won) * scale < margin:
+                margin, runner_up, basins["runner_up"] = float((score - won) * scale), u, name
+        if not math.isfinite(margin):  # every other start ended in the default's basin: its
             # subsample optimum is no rival to compare the parameters with (it scatters by the subsample)
-            basins["margin"] = float(min((x[1] - won) * scale for x in twins)) if twins else 0.0
+            margin = min([twin_margin, *((x[1] - won) * scale for x in twins)])
+            margin = float(margin) if math.isfinite(margin) else 0.0
+        basins["margin"] = margin
+        if twins:
+            basins["same_optimum"] = [*basins.get("same_optimum", []), *(x[0] for x in twins)]
         nll_sub = [float(x[2]) for x in screened]
         basins.update(tried=[x[0] for x in screened], screened={
             "samples": n, "negative_log_likelihood": nll_sub,

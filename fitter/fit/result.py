@@ -351,8 +351,7 @@ class FitResult:
                  f"    time               = {s['seconds']:.3f} s run + {s.get('compile_seconds', 0):.2f} s compile"]
         b = s.get("basins")
         if isinstance(b, dict) and b.get("chosen"):
-            lines.append(f"    starts             = {b['chosen']} won by {b.get('margin', float('nan')):.4g} in "
-                         f"-log L ({b.get('why', '')})")
+            lines.append(f"    starts             = {_starts_text(b)} ({b.get('why', '')})")
         st = self.statistics or {}
         if st:
             lines += [f"    data points        = {st.get('ndata')}",
@@ -501,6 +500,18 @@ def profiled(p: ParameterResult, i: int):
     if not all(np.isfinite(x) for x in got.values()):
         return None
     return (got["lower_1se"], got["lower_2se"]), (got["upper_1se"], got["upper_2se"])
+
+
+def _starts_text(b: dict) -> str:
+    """The basin search's outcome (``solver.basins``): which start won, by how much over the
+    runner-up basin, and which starts ended at the winner's own optimum."""
+    same = b.get("same_optimum") or []
+    margin = b.get("margin", float("nan"))
+    if same and "runner_up" not in b:
+        return f"{b['chosen']}; {', '.join(same)} ended at the same optimum (-log L within {margin:.2g})"
+    text = f"{b['chosen']} won by {margin:.4g} in -log L"
+    return text + (f" over {b['runner_up']}" if "runner_up" in b else "") + \
+        (f"; {', '.join(same)} ended at the same optimum" if same else "")
 
 
 def _noise_text(noise: dict, channels) -> str:
