@@ -66,6 +66,30 @@ def test_limits_follow_a_curved_valley_to_the_closed_form_profile_and_to_a_bound
     assert found.lower is None
 
 
+def test_a_steep_side_keeps_the_jump_both_starts_agree_on():
+    """A profile six times steeper above the optimum than the curvature says (z = 6 u0 there,
+    u1 following u0 in a valley): the march's first step rises by 2.4, more than a jump, and its
+    second start agrees.  That point is the profile, not a solve astray, so the march keeps it and
+    places both limits by interpolation and one solve each: exact on this linear z, in four solves
+    on that side (halving the step, as for a jump the starts disagree on, took ten)."""
+    def f(u):
+        return 0.5 * (6.0 * u[0] if u[0] > 0 else 0.5 * u[0]) ** 2 + 0.5 * (u[1] - 0.5 * u[0]) ** 2
+
+    above = []
+
+    def solve(requests):
+        above.extend(float(start[0]) for start, _ in requests if start[0] > 0)
+        return [_held_minimum(start, keep, f) for start, keep in requests]
+
+    cov = np.linalg.inv(np.array([[1.25, -0.5], [-0.5, 1.0]]))  # the curvature below the optimum's
+    layout = SimpleNamespace(lo=np.zeros(2), hi=np.ones(2), log=np.zeros(2, bool))
+    lim = profile(solve, layout, np.zeros(2), 0.0, cov, 1.0, [0]).limits[0]
+    for level in (1, 2):
+        got_u = np.log(lim.upper[level - 1] / (1.0 - lim.upper[level - 1]))
+        assert abs(got_u - level / 6.0) <= LEVEL_TOLERANCE * level / 6.0, (level, got_u)
+    assert len(above) - 1 <= 4, above  # (the first is the check's, at +2 SE)
+
+
 def test_a_profile_that_finds_a_lower_cost_can_stop_there():
     """A fit that stopped short of the optimum (the valley's, moved to u0 = 0.3, "fitted" at 0):
     the march up u0 passes costs below the fit's.  With ``stop_lower`` the profile ends at the
@@ -282,6 +306,46 @@ def test_a_held_solve_stops_once_its_z_is_known_to_what_a_limit_needs(monkeypatc
             assert np.sqrt(za) - np.sqrt(zb) <= 0.005, (za, zb, a.iterations, b.iterations)
         creeping += zb > 9.0 and b.iterations >= engine.PROFILE_OPTIONS.max_iter
     assert near >= 20 and creeping >= 3, (near, creeping)  # the premise: the limits' region, and creep far above it
+
+
+@pytest.mark.slow(seconds=6)
+def test_a_limit_does_not_exclude_values_where_a_held_solve_finds_the_profile_low(monkeypatch):
+    """The issue metal's in-plane replicate of seed 37 ends with k[B] at 0.05, near its bound 0,
+    where the logistic map is flat: its curvature error is hundreds in u, the whole range 28.  A
+    march that moved it as the quadratic says (across its range at each step) started its solves
+    off the valley and stated a 1-SE upper limit of 0.70.  Held solves to 1e-13, started from the
+    optimum with k[B] alone moved (not the march's starts), find z of 0.09 and 0.18 at 1.5 and 2.0:
+    the profile is below the 1-SE level there, so the stated 1-SE interval must contain both."""
+    pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import corpus
+
+    from fitter.fit import engine
+
+    got = {}
+    profiled = engine._profiled
+
+    def recording(problem, layout, u, cv, *args, **kwargs):
+        got.update(problem=problem, layout=layout, u=np.asarray(u, float), cv=cv)
+        return profiled(problem, layout, u, cv, *args, **kwargs)
+
+    monkeypatch.setattr(engine, "_profiled", recording)
+    truth = corpus.conductor("issue metal", (0.27, 0.68, 1.32), (3.61, 2.62, 2.29), alpha=0.25, kd=(0.08, 0.06, 0.03))
+    m, _ = corpus.measurement(truth, "gonio", proportional=0.03, additive=0.002, seed=37)
+    r = fit(m, truth.family)
+    problem, layout, u, cv = got["problem"], got["layout"], got["u"], got["cv"]
+    j = layout.names.index("k[B]")
+    assert float(np.asarray(r.parameters["k"].value)[2]) < 0.1  # the premise: near its bound
+    keep = np.ones_like(u)
+    keep[j] = 0.0
+    tight = SolverOptions(max_iter=2000, ftol=1e-13, xtol=1e-13, gtol=1e-13)
+    lo, hi = r.parameters["k"].interval(1)
+    for x in (1.5, 2.0):
+        start = u.copy()
+        start[j] = np.log(x / (layout.hi[j] - x))  # k's logistic map on [0, 20]
+        z = np.sqrt(max(2.0 * (lm_solve(problem, start, tight, keep).normal[0] - cv.cost) / cv.s2, 0.0))
+        assert z < 0.5, (x, z)  # the premise: the profile is low there
+        assert lo[2] <= x <= hi[2], (x, z, lo[2], hi[2])
 
 
 def _coverage_bounds(n: int, p: float, alpha: float = 1e-3) -> tuple[float, float]:

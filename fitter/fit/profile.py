@@ -15,7 +15,8 @@ at ``t = +-2`` must have risen by ``4 s^2 / 2`` to within :data:`LINE_TOLERANCE`
 valley curves the line leaves it, so an element that fails is checked on the profile itself:
 one solve of fitter's LM per side with ``j`` held at +-2 SE (:func:`fitter.fit.lm.holding`: the
 fit's own compiled program), started from the cheaper of the line's point and the optimum with
-``j`` alone moved, whose ``z`` must be within :data:`QUADRATIC` of 2.  An element that
+``j`` alone moved, whose ``z`` must be within :data:`QUADRATIC` of 2 (the point moves an element
+whose curvature error spans its range at most :data:`MARCH_UNIT` per SE, :func:`_tamed`).  An element that
 passes either check keeps its curvature error; one that fails both is profiled, marched outward
 from the optimum on each side (:func:`_march`).  Its limits are found to :data:`LEVEL_TOLERANCE`
 of their level, and where the profile stays below the level up to the element's bound, the bound
@@ -46,6 +47,8 @@ MARCH = 24  # march steps per side at most
 JUMP = 1.2  # a step's rise of z beyond which its solve is doubted (three times Z_STEP)
 HALVINGS = 4  # halvings of a step whose rise is doubted
 QUADRATIC = 0.2  # the profile's z at +-2 SE within 20% of 2: the curvature's error bar holds
+MARCH_UNIT = 2.0  # a march's unit of u at most (its steps' scale): the curvature's error of an element near
+# an end of its logistic range runs to hundreds of u (k at 0.03 of [0, 20]) where the range is 28
 RELEASED = 3.0  # where a solve's start puts an element released from its bound (engine._release_bounds)
 
 
@@ -125,32 +128,51 @@ def profile(solve: Callable, layout, u, cost: float, cov_u, s2: float, elements,
     limits: dict[int, Limits] = {}
     lowest: list = [None]
     sds = {j: float(np.sqrt(cov_u[j, j])) for j in elements}
+    column = _tamed(cov_u)
     solved = _held(solve, u, cost, s2, elements, lowest)
 
     # the profile at +-2 SE, each solved from the cheaper of the quadratic's point and the optimum
     # with only j moved (:func:`_check_start`): where both are within QUADRATIC of the
     # quadratic's z = 2, its error bar holds and the element is not marched
-    got = solved([(_check_start(cost_at, u, cov_u[:, j] / sds[j], j, 2.0 * side), j)
+    got = solved([(_check_start(cost_at, u, column(j) / sds[j], j, 2.0 * side), j)
                   for j in elements for side in (-1.0, 1.0)])
-    marches = {}
+    marches, units = {}, {}
     for i, j in enumerate(elements):
-        firsts = [(2.0, z, u_t) for u_t, z in got[2 * i:2 * i + 2]]
-        if not pinned[j] and all(abs(z / 2.0 - 1.0) <= QUADRATIC for _, z, _ in firsts):
+        if not pinned[j] and all(abs(z / 2.0 - 1.0) <= QUADRATIC for _, z in got[2 * i:2 * i + 2]):
             continue
+        units[j] = unit = min(sds[j], MARCH_UNIT)
+        firsts = [(2.0 * sds[j] / unit, z, u_t) for u_t, z in got[2 * i:2 * i + 2]]
         for side, first in zip((-1.0, 1.0), firsts, strict=True):
-            edge = max(float((side * U_EDGE - u[j]) * side / sds[j]), 0.0)
-            marches[j, side] = _march(u, j, side * sds[j], cov_u[:, j] / sds[j] * side, edge,
+            edge = max(float((side * U_EDGE - u[j]) * side / unit), 0.0)
+            marches[j, side] = _march(u, j, side * unit, column(j) / sds[j] * (unit / sds[j]) * side, edge,
                                       first if first[1] <= 2.0 + JUMP and not pinned[j] else None,
                                       partners.get(j, ()))
     ends = _lockstep(marches, solved, (lambda: lowest[0] is not None) if stop_lower else None)
     if stop_lower and lowest[0] is not None:
         return Profiles({}, lowest[0])
     for j in dict.fromkeys(j for j, _ in marches):
-        at = [(float(u[j] + side * tau * sds[j]), at_edge) for side in (-1.0, 1.0) for tau, at_edge in ends[j, side]]
+        at = [(float(u[j] + side * tau * units[j]), at_edge) for side in (-1.0, 1.0) for tau, at_edge in ends[j, side]]
         bounds = (float(layout.lo[j]),) * 2 + (float(layout.hi[j]),) * 2  # (lower 1, 2 SE, upper 1, 2 SE)
         lo1, lo2, hi1, hi2 = (b if e else _physical(layout, j, x) for (x, e), b in zip(at, bounds, strict=True))
         limits[j] = Limits((lo1, lo2), (hi1, hi2), (at[0][1], at[1][1], at[2][1], at[3][1]))
     return Profiles(limits, lowest[0])
+
+
+def _tamed(cov_u) -> Callable:
+    """``column(j)``: the covariance's column of ``j`` with each other element's part scaled as if
+    its error were at most :data:`MARCH_UNIT` (``cov_ij min(sd_i, MARCH_UNIT) / sd_i``): the
+    direction in which the quadratic moves the others as ``j`` moves.  An element whose curvature
+    error is many times its range is flat there (k at 0.03 of [0, 20]), and the quadratic's
+    move of it, to its bound and beyond, starts a solve far from the profile."""
+    sd = np.sqrt(np.clip(np.diag(cov_u), 0.0, None))
+    scale = np.where(sd > MARCH_UNIT, MARCH_UNIT / np.where(sd > 0, sd, 1.0), 1.0)
+
+    def column(j: int) -> np.ndarray:
+        c = cov_u[:, j] * scale
+        c[j] = cov_u[j, j]
+        return c
+
+    return column
 
 
 def _check_start(cost_at: Callable | None, u, d, j: int, t: float) -> np.ndarray:
@@ -298,8 +320,11 @@ def _march(u, j: int, step_j: float, d, edge: float, first=None, partners=()):
     :data:`Z_STEP`; each start continues the path of its last two points (the quadratic's
     direction ``d`` from the optimum).  A step whose ``z`` jumps by more than :data:`JUMP` (a
     solve that left the valley for a worse basin) is solved again from the last point with only
-    ``j`` moved, and halved while it still jumps.  A level's crossing between two points is found
-    by interpolation and one more solve there.  ``first``: a point ``(tau, z, u)`` solved already,
+    ``j`` moved, and halved while it still jumps, unless the two solves agree on a ``z`` below the
+    top level plus :data:`JUMP`: the profile is steep there, not the solve astray, and ``z`` is
+    linear in the held value on a quadratic profile, so the crossing's interpolation places the
+    limit from that point.  A level's crossing between two points is found by interpolation and
+    one more solve there.  ``first``: a point ``(tau, z, u)`` solved already,
     the path's first beyond the optimum; ``partners``: the elements a step's start releases
     from a bound (:func:`_best_of`)."""
     path = [(0.0, 0.0, u)] + ([first] if first is not None and first[0] <= edge else [])  # (tau, z, u)
@@ -310,8 +335,9 @@ def _march(u, j: int, step_j: float, d, edge: float, first=None, partners=()):
         step = Z_STEP / slope if slope > 0 else 2.0 * max(tau, Z_STEP)
         step = min(max(step, 0.1), max(tau, 1.0), edge - tau)
         for _ in range(HALVINGS):
-            u_new, z_new = yield from _best_of(path, d, j, u[j] + (tau + step) * step_j, step, z + JUMP, partners)
-            if z_new <= z + JUMP:
+            u_new, z_new, agreed = yield from _best_of(path, d, j, u[j] + (tau + step) * step_j, step, z + JUMP,
+                                                       partners)
+            if z_new <= z + JUMP or (agreed and z_new <= top + JUMP):
                 break
             step *= 0.5
         path.append((tau + step, z_new, u_new))
@@ -327,7 +353,7 @@ def _march(u, j: int, step_j: float, d, edge: float, first=None, partners=()):
             out.append((t1, False))
             continue
         t = t0 + (level - z0) * (t1 - t0) / (z1 - z0)
-        _, z_t = yield from _best_of(path[:i], d, j, u[j] + t * step_j, t - t0, z1, partners)
+        _, z_t, _ = yield from _best_of(path[:i], d, j, u[j] + t * step_j, t - t0, z1, partners)
         # the solve's z at t, where it lies between its neighbours; else the interpolation
         out.append((t0 + (level - z0) * (t - t0) / (z_t - z0) if z0 < level < z_t <= z1 else
                     t + (level - z_t) * (t1 - t) / (z1 - z_t) if z0 <= z_t < level < z1 else t, False))
@@ -338,17 +364,20 @@ def _march(u, j: int, step_j: float, d, edge: float, first=None, partners=()):
 def _best_of(path, d, j: int, held: float, step: float, within: float, partners=()):
     """The solve from the path's continuation, with the ``partners`` at a bound released (``|u| =
     3``, as the fit's own release: a solve whose profile keeps one there takes it back, while one
-    left there cannot leave); a generator of the starts, as :func:`_march`, returning ``(u, z)``.
+    left there cannot leave); a generator of the starts, as :func:`_march`.
     Where its ``z`` exceeds ``within``, also from the path's last point with only element ``j``
     moved, the lower of the two: where the path has pushed a partner onto its bound (pink felt's
-    ks rising while k falls to 0), its release is a start far from the path."""
+    ks rising while k falls to 0), its release is a start far from the path.  It returns ``(u, z,
+    agreed)``, ``agreed`` where the second solve was made and both ``z`` agree to
+    :data:`LEVEL_TOLERANCE`."""
     u_a, z_a = yield released(_start(path, path[-1][2], d, j, held, step), j, partners)
     if z_a <= within:
-        return u_a, z_a
+        return u_a, z_a, False
     start = path[-1][2].copy()
     start[j] = held
     u_b, z_b = yield start
-    return (u_b, z_b) if z_b < z_a else (u_a, z_a)
+    agreed = abs(z_b - z_a) <= LEVEL_TOLERANCE * max(z_a, z_b)
+    return (u_b, z_b, agreed) if z_b < z_a else (u_a, z_a, agreed)
 
 
 def beside_a_bound(u, j: int, partners: dict) -> bool:
