@@ -270,6 +270,26 @@ def test_the_noise_likelihood_is_minimised_as_scipy_does(form):
         np.testing.assert_allclose(ours[1:] if form == "proportional" else ours, ref.x, atol=2e-3)
 
 
+def test_the_likelihood_under_another_fits_noise_bounds_the_profiled_one_from_above():
+    """``nll_given`` holds the noise at one fit's estimate: at that fit's model values it is the
+    profiled -log L, and at any other model values it is at least theirs (the profiled one
+    minimises over the noise), which is what lets the one-optimum path test hold the winner's
+    noise and err only towards two basins.  The data: mixed noise drawn around a truth, the
+    candidates scaled and tilted copies of it."""
+    from fitter.fit.noise import nll_given, profiled, profiled_nll
+
+    rng = np.random.default_rng(3)
+    truth = rng.uniform(0.01, 2.0, size=(4000, 3))
+    values = truth + rng.normal(size=truth.shape) * np.sqrt((0.03 * truth) ** 2 + 0.002 ** 2)
+    a = truth * 1.01
+    nll_a, est_a = profiled(values, a, "auto", 0, truth)
+    assert nll_given(est_a, values, a, 0, truth) == pytest.approx(nll_a, rel=1e-12)
+    for b in (truth * 0.97, truth * (1.0 + 0.05 * np.linspace(-1, 1, 3)), truth + 0.01):
+        assert nll_given(est_a, values, b, 0, truth) >= profiled_nll(values, b, "auto", 0, truth) - 1e-9
+    far = truth * 0.8  # a misfit whose own estimate grows its noise: held, the noise cannot excuse it
+    assert nll_given(est_a, values, far, 0, truth) > profiled_nll(values, far, "auto", 0, truth) + 100.0
+
+
 def test_a_basin_the_data_cannot_reject_leaves_the_elements_it_changes_without_an_error_bar():
     """Two optima whose negative log-likelihoods differ by less than half the chi-square(1) 95%
     point: the elements that differ between them by more than two standard errors are not

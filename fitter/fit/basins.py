@@ -181,14 +181,15 @@ def choose(candidates: list[tuple[str, tuple]], v, rho_of, form: str, seed: int,
     The record's ``margin`` is the runner-up's -log L above the winner's (``runner_up``: its
     name); where there is none, the nearest twin's.  ``same_optimum`` names the candidates that
     ended at the winner's optimum."""
-    def nll_at(u):
-        return noise_model.profiled_nll(v.values, rho_of(u), form, seed, reference)
-
     us = [np.asarray(state[3].u, float) for _, state in candidates]
-    nll = [nll_at(u) for u in us]
+    nll, ests = zip(*(noise_model.profiled(v.values, rho_of(u), form, seed, reference) for u in us), strict=True)
     won = int(np.argmin(nll))
     others = [i for i in range(len(nll)) if i != won]
-    twins = [i for i in others if one_optimum(nll_at, us[won], us[i], nll[won], nll[i])]
+
+    def held_noise(u):  # the path's -log L under the winner's noise: at least the profiled one
+        return noise_model.nll_given(ests[won], v.values, rho_of(u), seed, reference)
+
+    twins = [i for i in others if one_optimum(held_noise, us[won], us[i], nll[won], nll[i])]
     rivals = [i for i in others if i not in twins]
     second = min(rivals, key=lambda i: nll[i], default=None)
     nearest = second if second is not None else min(others, key=lambda i: nll[i], default=None)
@@ -209,7 +210,8 @@ PATH_POINTS = 7  # interior points of that path
 def one_optimum(nll_at, u_a, u_b, nll_a: float, nll_b: float) -> bool:
     """Whether two solves' optima ``u_a`` and ``u_b`` (unbounded parameters, their -log L
     ``nll_a`` and ``nll_b``) are one: the -log L ``nll_at(u)`` on the straight path between them
-    never rises :data:`ONE_OPTIMUM_NLL` above the higher end.  Two starts that stop apart along a
+    (or a bound above it: :func:`choose` holds the noise at the winner's estimate, so the test
+    can only err towards two) never rises :data:`ONE_OPTIMUM_NLL` above the higher end.  Two starts that stop apart along a
     flat valley or in a bound's tail (k at 0.0006 and 0.001, or at 2e-5 and 0) are one optimum,
     and their differences are the solver's tolerance, not the data's ambiguity; two basins have
     a ridge between them (on the corpus's in-plane metals, hundreds to thousands in -log L on the

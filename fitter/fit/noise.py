@@ -264,8 +264,25 @@ def profiled_nll(values, model_values, form: str = "auto", seed: int = 0, refere
     cannot be lowered by a misfit that inflates its own noise estimate (a channel's proportional
     part grown to excuse the samples it misses pays for it in ``log var``), and with a common
     reference no candidate's sigma depends on its own values."""
+    return profiled(values, model_values, form, seed, reference)[0]
+
+
+def profiled(values, model_values, form: str = "auto", seed: int = 0, reference=None) -> tuple[float, NoiseEstimate]:
+    """:func:`profiled_nll` and the noise estimate it is at."""
     d, m, r = _samples(seed, values, model_values, reference)
     est = estimate(d - m, r, form, seed)
+    return _nll(d, m, r, est), est
+
+
+def nll_given(est: NoiseEstimate, values, model_values, seed: int = 0, reference=None) -> float:
+    """:func:`profiled_nll` with the noise parameters held at ``est`` instead of estimated: at
+    least the profiled value at the same model values (which minimises over them), and equal to
+    it where ``est`` is their estimate; no estimate is made, so it costs a pass over the rows."""
+    d, m, r = _samples(seed, values, model_values, reference)
+    return _nll(d, m, r, est)
+
+
+def _nll(d, m, r, est: NoiseEstimate) -> float:
     var = np.maximum(est.sigma(r) ** 2, 1e-300)
     return float(0.5 * np.sum(np.log(var) + (d - m) ** 2 / var))
 
