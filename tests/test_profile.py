@@ -18,8 +18,9 @@ from fitter.fit import fit
 from fitter.fit.defaults import DEFAULT_LOSS
 from fitter.fit.engine import prepare, start_point
 from fitter.fit.problem import build_problem
-from fitter.fit.profile import LEVEL_TOLERANCE, _check_start, needs_profile, profile
+from fitter.fit.profile import LEVEL_TOLERANCE, _check_start, crossing, needs_profile, profile
 from fitter.fit.solvers import SolverOptions, lm_solve, lm_solves
+from fitter.fit.transforms import to_unbounded
 
 
 def _valley(u):
@@ -66,28 +67,20 @@ def test_limits_follow_a_curved_valley_to_the_closed_form_profile_and_to_a_bound
     assert found.lower is None
 
 
-def test_a_steep_side_keeps_the_jump_both_starts_agree_on():
-    """A profile six times steeper above the optimum than the curvature says (z = 6 u0 there,
-    u1 following u0 in a valley): the march's first step rises by 2.4, more than a jump, and its
-    second start agrees.  That point is the profile, not a solve astray, so the march keeps it and
-    places both limits by interpolation and one solve each: exact on this linear z, in four solves
-    on that side (halving the step, as for a jump the starts disagree on, took ten)."""
-    def f(u):
-        return 0.5 * (6.0 * u[0] if u[0] > 0 else 0.5 * u[0]) ** 2 + 0.5 * (u[1] - 0.5 * u[0]) ** 2
-
-    above = []
-
-    def solve(requests):
-        above.extend(float(start[0]) for start, _ in requests if start[0] > 0)
-        return [_held_minimum(start, keep, f) for start, keep in requests]
-
-    cov = np.linalg.inv(np.array([[1.25, -0.5], [-0.5, 1.0]]))  # the curvature below the optimum's
-    layout = SimpleNamespace(lo=np.zeros(2), hi=np.ones(2), log=np.zeros(2, bool))
-    lim = profile(solve, layout, np.zeros(2), 0.0, cov, 1.0, [0]).limits[0]
-    for level in (1, 2):
-        got_u = np.log(lim.upper[level - 1] / (1.0 - lim.upper[level - 1]))
-        assert abs(got_u - level / 6.0) <= LEVEL_TOLERANCE * level / 6.0, (level, got_u)
-    assert len(above) - 1 <= 4, above  # (the first is the check's, at +2 SE)
+def test_a_crossing_lies_beyond_a_solve_that_is_below_the_level():
+    """The crossing of level 2 between path points at z 1.85 and 3.06, solved at their
+    interpolation: where the solve there is above the level, between its neighbours, the crossing
+    is interpolated towards the point below; where it is below the level, beyond it, towards the
+    point above, also where it is below its left neighbour (a dip: aluminium-like in-plane seed
+    43's eta[B], z 1.85 at 2.4 and 1.79 at 3.1, whose limit the interpolation alone had put at the
+    dip); where it is above the point above, the solve is astray and the interpolation stands."""
+    below, above, level = (0.87, 1.85), (1.99, 3.06), 2.0
+    t = below[0] + (level - below[1]) * (above[0] - below[0]) / (above[1] - below[1])
+    assert below[0] < crossing(below, (t, 2.3), above, level) < t
+    for z_t in (1.95, 1.79):  # below the level: beyond t, at the line from it to the point above
+        want = t + (level - z_t) * (above[0] - t) / (above[1] - z_t)
+        assert crossing(below, (t, z_t), above, level) == pytest.approx(want) and want > t
+    assert crossing(below, (t, 9.0), above, level) == t
 
 
 def test_a_profile_that_finds_a_lower_cost_can_stop_there():
@@ -308,14 +301,16 @@ def test_a_held_solve_stops_once_its_z_is_known_to_what_a_limit_needs(monkeypatc
     assert near >= 20 and creeping >= 3, (near, creeping)  # the premise: the limits' region, and creep far above it
 
 
-@pytest.mark.slow(seconds=6)
+@pytest.mark.slow(seconds=10)
 def test_a_limit_does_not_exclude_values_where_a_held_solve_finds_the_profile_low(monkeypatch):
-    """The issue metal's in-plane replicate of seed 37 ends with k[B] at 0.05, near its bound 0,
-    where the logistic map is flat: its curvature error is hundreds in u, the whole range 28.  A
-    march that moved it as the quadratic says (across its range at each step) started its solves
-    off the valley and stated a 1-SE upper limit of 0.70.  Held solves to 1e-13, started from the
-    optimum with k[B] alone moved (not the march's starts), find z of 0.09 and 0.18 at 1.5 and 2.0:
-    the profile is below the 1-SE level there, so the stated 1-SE interval must contain both."""
+    """Held solves to 1e-13, started from the optimum with one element alone moved (not the
+    march's starts), bound the profile from above: where one ends below a level, the interval at
+    that level must contain its value.  The issue metal's in-plane replicate of seed 37 ends with
+    k[B] at 0.05, near its bound 0, where the logistic map is flat (a curvature error of thousands
+    in u, the range 28): a march that moved it as the quadratic says started its solves off the
+    valley and stated a 1-SE upper limit of 0.70, where such solves find z 0.09 and 0.18 at 1.5
+    and 2.0.  The aluminium-like replicate of seed 43 has eta[B]'s profile on a plateau under the
+    2-SE level (z 1.72 at 3.5, 1.61 at 4.0), which a march with coarser steps cut off at 3.1."""
     pytest.importorskip("mitsuba", reason="the test extra installs mitsuba")
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import corpus
@@ -330,22 +325,23 @@ def test_a_limit_does_not_exclude_values_where_a_held_solve_finds_the_profile_lo
         return profiled(problem, layout, u, cv, *args, **kwargs)
 
     monkeypatch.setattr(engine, "_profiled", recording)
-    truth = corpus.conductor("issue metal", (0.27, 0.68, 1.32), (3.61, 2.62, 2.29), alpha=0.25, kd=(0.08, 0.06, 0.03))
-    m, _ = corpus.measurement(truth, "gonio", proportional=0.03, additive=0.002, seed=37)
-    r = fit(m, truth.family)
-    problem, layout, u, cv = got["problem"], got["layout"], got["u"], got["cv"]
-    j = layout.names.index("k[B]")
-    assert float(np.asarray(r.parameters["k"].value)[2]) < 0.1  # the premise: near its bound
-    keep = np.ones_like(u)
-    keep[j] = 0.0
+    metal = corpus.conductor("issue metal", (0.27, 0.68, 1.32), (3.61, 2.62, 2.29), alpha=0.25, kd=(0.08, 0.06, 0.03))
+    aluminium = corpus.conductor("aluminium-like", (1.66, 0.88, 0.52), (9.2, 6.27, 4.84), alpha=0.05)
     tight = SolverOptions(max_iter=2000, ftol=1e-13, xtol=1e-13, gtol=1e-13)
-    lo, hi = r.parameters["k"].interval(1)
-    for x in (1.5, 2.0):
-        start = u.copy()
-        start[j] = np.log(x / (layout.hi[j] - x))  # k's logistic map on [0, 20]
-        z = np.sqrt(max(2.0 * (lm_solve(problem, start, tight, keep).normal[0] - cv.cost) / cv.s2, 0.0))
-        assert z < 0.5, (x, z)  # the premise: the profile is low there
-        assert lo[2] <= x <= hi[2], (x, z, lo[2], hi[2])
+    for truth, seed, name, level, values in ((metal, 37, "k", 1, (1.5, 2.0)), (aluminium, 43, "eta", 2, (3.5, 4.0))):
+        m, _ = corpus.measurement(truth, "gonio", proportional=0.03, additive=0.002, seed=seed)
+        r = fit(m, truth.family)
+        problem, layout, u, cv = got["problem"], got["layout"], got["u"], got["cv"]
+        j = layout.names.index(f"{name}[B]")
+        keep = np.ones_like(u)
+        keep[j] = 0.0
+        lo, hi = r.parameters[name].interval(level)
+        for x in values:
+            start = u.copy()
+            start[j] = to_unbounded(x, layout.lo[j], layout.hi[j], layout.log[j])
+            z = np.sqrt(max(2.0 * (lm_solve(problem, start, tight, keep).normal[0] - cv.cost) / cv.s2, 0.0))
+            assert z < level - 0.2, (name, x, z)  # the premise: the profile is below the level there
+            assert lo[2] <= x <= hi[2], (name, x, z, lo[2], hi[2])
 
 
 def _coverage_bounds(n: int, p: float, alpha: float = 1e-3) -> tuple[float, float]:

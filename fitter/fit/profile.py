@@ -320,11 +320,8 @@ def _march(u, j: int, step_j: float, d, edge: float, first=None, partners=()):
     :data:`Z_STEP`; each start continues the path of its last two points (the quadratic's
     direction ``d`` from the optimum).  A step whose ``z`` jumps by more than :data:`JUMP` (a
     solve that left the valley for a worse basin) is solved again from the last point with only
-    ``j`` moved, and halved while it still jumps, unless the two solves agree on a ``z`` below the
-    top level plus :data:`JUMP`: the profile is steep there, not the solve astray, and ``z`` is
-    linear in the held value on a quadratic profile, so the crossing's interpolation places the
-    limit from that point.  A level's crossing between two points is found by interpolation and
-    one more solve there.  ``first``: a point ``(tau, z, u)`` solved already,
+    ``j`` moved, and halved while it still jumps.  A level's crossing between two points is found
+    by interpolation and one more solve there.  ``first``: a point ``(tau, z, u)`` solved already,
     the path's first beyond the optimum; ``partners``: the elements a step's start releases
     from a bound (:func:`_best_of`)."""
     path = [(0.0, 0.0, u)] + ([first] if first is not None and first[0] <= edge else [])  # (tau, z, u)
@@ -335,9 +332,8 @@ def _march(u, j: int, step_j: float, d, edge: float, first=None, partners=()):
         step = Z_STEP / slope if slope > 0 else 2.0 * max(tau, Z_STEP)
         step = min(max(step, 0.1), max(tau, 1.0), edge - tau)
         for _ in range(HALVINGS):
-            u_new, z_new, agreed = yield from _best_of(path, d, j, u[j] + (tau + step) * step_j, step, z + JUMP,
-                                                       partners)
-            if z_new <= z + JUMP or (agreed and z_new <= top + JUMP):
+            u_new, z_new = yield from _best_of(path, d, j, u[j] + (tau + step) * step_j, step, z + JUMP, partners)
+            if z_new <= z + JUMP:
                 break
             step *= 0.5
         path.append((tau + step, z_new, u_new))
@@ -353,31 +349,41 @@ def _march(u, j: int, step_j: float, d, edge: float, first=None, partners=()):
             out.append((t1, False))
             continue
         t = t0 + (level - z0) * (t1 - t0) / (z1 - z0)
-        _, z_t, _ = yield from _best_of(path[:i], d, j, u[j] + t * step_j, t - t0, z1, partners)
-        # the solve's z at t, where it lies between its neighbours; else the interpolation
-        out.append((t0 + (level - z0) * (t - t0) / (z_t - z0) if z0 < level < z_t <= z1 else
-                    t + (level - z_t) * (t1 - t) / (z1 - z_t) if z0 <= z_t < level < z1 else t, False))
+        _, z_t = yield from _best_of(path[:i], d, j, u[j] + t * step_j, t - t0, z1, partners)
+        out.append((crossing((t0, z0), (t, z_t), (t1, z1), level), False))
     # the 1-SE limit lies within the 2-SE one (a profile is nondecreasing away from its optimum)
     return [(min(out[0][0], out[1][0]), out[0][1] and out[1][1]), out[1]]
+
+
+def crossing(below, at, above, level: float) -> float:
+    """Where z reaches ``level`` between the path's points ``below`` and ``above`` (``(tau, z)``,
+    z below and above the level), given the solve ``at`` their interpolation: interpolated between
+    it and the neighbour on the level's other side.  A z below the level there puts the limit
+    beyond it, even where it is below ``below``'s (the profile dips: a held solve's z is at least
+    the profile's, so the profile is below the level there); one above ``above``'s is a solve
+    astray, and the interpolation stands."""
+    (t0, z0), (t, z_t), (t1, z1) = below, at, above
+    if z0 < level < z_t <= z1:
+        return t0 + (level - z0) * (t - t0) / (z_t - z0)
+    if z_t < level < z1:
+        return t + (level - z_t) * (t1 - t) / (z1 - z_t)
+    return t
 
 
 def _best_of(path, d, j: int, held: float, step: float, within: float, partners=()):
     """The solve from the path's continuation, with the ``partners`` at a bound released (``|u| =
     3``, as the fit's own release: a solve whose profile keeps one there takes it back, while one
-    left there cannot leave); a generator of the starts, as :func:`_march`.
+    left there cannot leave); a generator of the starts, as :func:`_march`, returning ``(u, z)``.
     Where its ``z`` exceeds ``within``, also from the path's last point with only element ``j``
     moved, the lower of the two: where the path has pushed a partner onto its bound (pink felt's
-    ks rising while k falls to 0), its release is a start far from the path.  It returns ``(u, z,
-    agreed)``, ``agreed`` where the second solve was made and both ``z`` agree to
-    :data:`LEVEL_TOLERANCE`."""
+    ks rising while k falls to 0), its release is a start far from the path."""
     u_a, z_a = yield released(_start(path, path[-1][2], d, j, held, step), j, partners)
     if z_a <= within:
-        return u_a, z_a, False
+        return u_a, z_a
     start = path[-1][2].copy()
     start[j] = held
     u_b, z_b = yield start
-    agreed = abs(z_b - z_a) <= LEVEL_TOLERANCE * max(z_a, z_b)
-    return (u_b, z_b, agreed) if z_b < z_a else (u_a, z_a, agreed)
+    return (u_b, z_b) if z_b < z_a else (u_a, z_a)
 
 
 def beside_a_bound(u, j: int, partners: dict) -> bool:
