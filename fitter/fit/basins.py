@@ -211,12 +211,14 @@ def one_optimum(nll_at, u_a, u_b, nll_a: float, nll_b: float) -> bool:
     """Whether two solves' optima ``u_a`` and ``u_b`` (unbounded parameters, their -log L
     ``nll_a`` and ``nll_b``) are one: the -log L ``nll_at(u)`` on the straight path between them
     (or a bound above it: :func:`choose` holds the noise at the winner's estimate, so the test
-    can only err towards two) never rises :data:`ONE_OPTIMUM_NLL` above the higher end.  Two starts that stop apart along a
-    flat valley or in a bound's tail (k at 0.0006 and 0.001, or at 2e-5 and 0) are one optimum,
-    and their differences are the solver's tolerance, not the data's ambiguity; two basins have
-    a ridge between them (on the corpus's in-plane metals, hundreds to thousands in -log L on the
-    path, against under 0.01 for one optimum).  A path that cuts through a ridge between two
-    points of one curved valley calls them two, as a fit without this test would."""
+    can only err towards two) never rises :data:`ONE_OPTIMUM_NLL` above the higher end.
+
+    Two starts that stop apart along a flat valley or in a bound's tail (k at 0.0006 and 0.001,
+    or at 2e-5 and 0) are one optimum, and their differences are the solver's tolerance, not the
+    data's ambiguity; two basins have a ridge between them (on the corpus's in-plane metals, about
+    1,000-1,800 in -log L on the path, against under 0.01 for one optimum).  A path that cuts
+    through a ridge between two points of one curved valley calls them two, as a fit without
+    this test would."""
     top = max(nll_a, nll_b) + ONE_OPTIMUM_NLL
     for t in np.arange(1, PATH_POINTS + 1) / (PATH_POINTS + 1):
         if not nll_at(u_a + t * (u_b - u_a)) < top:

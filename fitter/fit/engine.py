@@ -1339,8 +1339,8 @@ class _Run:
                                                          self.reference)
         won = next(x[2] for x in screened if x[0] == basins["chosen"])
         scale = self.v.n_samples / n
-        twin_margin = basins["margin"] if runner_up is None else math.inf  # choose's nearest twin, if that
-        margin = basins["margin"] if runner_up is not None else math.inf
+        # choose's margin is its runner-up's, or where it found only twins, theirs
+        twin_margin, margin = (math.inf, basins["margin"]) if runner_up is not None else (basins["margin"], math.inf)
         for name, u, score in elsewhere:  # the subsample's margin, scaled to the table
             if (score - won) * scale < margin:
                 margin, runner_up, basins["runner_up"] = float((score - won) * scale), u, name

@@ -15,12 +15,12 @@ at ``t = +-2`` must have risen by ``4 s^2 / 2`` to within :data:`LINE_TOLERANCE`
 valley curves the line leaves it, so an element that fails is checked on the profile itself:
 one solve of fitter's LM per side with ``j`` held at +-2 SE (:func:`fitter.fit.lm.holding`: the
 fit's own compiled program), started from the cheaper of the line's point and the optimum with
-``j`` alone moved, whose ``z`` must be within :data:`QUADRATIC` of 2 (the point moves an element
-whose curvature error spans its range at most :data:`MARCH_UNIT` per SE, :func:`_tamed`).  An element that
-passes either check keeps its curvature error; one that fails both is profiled, marched outward
-from the optimum on each side (:func:`_march`).  Its limits are found to :data:`LEVEL_TOLERANCE`
-of their level, and where the profile stays below the level up to the element's bound, the bound
-is the limit.  A profile point whose cost is below the fit's means the solve stopped short of the
+``j`` alone moved, whose ``z`` must be within :data:`QUADRATIC` of 2 (the line's point moves
+an element whose curvature error spans its range at most :data:`MARCH_UNIT` per SE,
+:func:`_tamed`).  An element that passes either check keeps its curvature error; one that fails
+both is profiled, marched outward from the optimum on each side (:func:`_march`).  Its limits
+are found to :data:`LEVEL_TOLERANCE` of their level, and where the profile stays below the level
+up to the element's bound, the bound is the limit.  A profile point whose cost is below the fit's means the solve stopped short of the
 optimum: that is reported, not hidden.
 
 An element whose conductor channel has a partner at a bound (k at 20 beside the eta profiled) is
@@ -48,7 +48,7 @@ JUMP = 1.2  # a step's rise of z beyond which its solve is doubted (three times 
 HALVINGS = 4  # halvings of a step whose rise is doubted
 QUADRATIC = 0.2  # the profile's z at +-2 SE within 20% of 2: the curvature's error bar holds
 MARCH_UNIT = 2.0  # a march's unit of u at most (its steps' scale): the curvature's error of an element near
-# an end of its logistic range runs to hundreds of u (k at 0.03 of [0, 20]) where the range is 28
+# an end of its logistic range runs to hundreds or thousands of u (k at 0.03 of [0, 20]); the range is 28
 RELEASED = 3.0  # where a solve's start puts an element released from its bound (engine._release_bounds)
 
 
