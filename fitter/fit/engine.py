@@ -1339,15 +1339,16 @@ class _Run:
                                                          self.reference)
         won = next(x[2] for x in screened if x[0] == basins["chosen"])
         scale = self.v.n_samples / n
-        # choose's margin is its runner-up's, or where it found only twins, theirs
-        twin_margin, margin = (math.inf, basins["margin"]) if runner_up is not None else (basins["margin"], math.inf)
+        # choose's margin is its runner-up's; where its other finalists were all twins, theirs
+        margin = basins["margin"] if runner_up is not None else math.inf
+        twin_gaps = [basins["margin"]] if runner_up is None and len(finalists) > 1 else []
         for name, u, score in elsewhere:  # the subsample's margin, scaled to the table
             if (score - won) * scale < margin:
                 margin, runner_up, basins["runner_up"] = float((score - won) * scale), u, name
         if not math.isfinite(margin):  # every other start ended in the default's basin: its
             # subsample optimum is no rival to compare the parameters with (it scatters by the subsample)
-            margin = min([twin_margin, *((x[1] - won) * scale for x in twins)])
-            margin = float(margin) if math.isfinite(margin) else 0.0
+            twin_gaps += [(x[1] - won) * scale for x in twins]
+            margin = float(min(twin_gaps)) if twin_gaps else 0.0
         basins["margin"] = margin
         if twins:
             basins["same_optimum"] = [*basins.get("same_optimum", []), *(x[0] for x in twins)]
