@@ -231,15 +231,15 @@ def measure(v, rho_m, feats=None, floor=None) -> dict:
         floor = sigma if est is None else est.a
     clear = d > 3 * np.broadcast_to(np.asarray(floor, float), d.shape)
     tiny = 1e-300
-    ratio = np.maximum(d, tiny) / np.maximum(m, tiny)  # data / fit; its logarithm only where it is read
+    ratio = np.maximum(d, tiny) / np.maximum(m, tiny)  # data / fit
     n_clear = int(clear.sum())
     off = (ratio > OFF_BY) | (ratio < 1.0 / OFF_BY)  # |log ratio| > log 2
     out: dict = {"n_clear": n_clear, "off_by": float(np.count_nonzero(off & clear) / n_clear) if n_clear else 0.0}
     # the error a user can read: |log(data / fit)| where the datum clears the noise floor (a
     # relative RMS over every sample is ruled by the darkest bins, which are noise: 1.29e+03)
-    picked = ratio[clear]
-    picked = picked[::max(1, picked.size // LOG_SAMPLES)]  # evenly strided: quantiles to about 0.3%
-    logs = np.abs(np.log(picked))
+    log_ratio = np.log(ratio)  # once: the typical error, the structure's size, the regions, the azimuth read it
+    picked = log_ratio[clear]
+    logs = np.abs(picked[::max(1, picked.size // LOG_SAMPLES)])  # evenly strided: quantiles to about 0.3%
     out["log_error"] = (float(np.median(logs)), float(np.quantile(logs, 0.9))) if logs.size else (np.nan, np.nan)
 
     th, td, ti, to = _angles(v, feats)
@@ -267,7 +267,7 @@ def measure(v, rho_m, feats=None, floor=None) -> dict:
     for c in range(d.shape[1]):
         keep = clear[:, c]
         n = np.bincount(cell[keep], minlength=64)
-        total = np.bincount(cell[keep], weights=np.log(ratio[keep, c]), minlength=64)
+        total = np.bincount(cell[keep], weights=log_ratio[keep, c], minlength=64)
         if (n >= 10).any():
             size = max(size, float(np.max(np.abs(total[n >= 10] / n[n >= 10]))))
     out["structure_size"] = size
@@ -276,29 +276,33 @@ def measure(v, rho_m, feats=None, floor=None) -> dict:
     regions = {"retro-reflection": ((td < np.radians(10)) & (th > np.radians(20)))[:, None] & clear,
                "grazing": ((td > np.radians(70)) | (np.maximum(ti, to) > np.radians(75)))[:, None] & clear,
                "specular peak": top & clear}
-    out["regions"] = {name: float(np.exp(np.median(np.log(ratio[sel])))) for name, sel in regions.items()
+    out["regions"] = {name: float(np.exp(np.median(log_ratio[sel]))) for name, sel in regions.items()
                       if sel.sum() >= 5}
-    out["azimuth"] = _azimuth_harmonic(v, ratio, clear)
+    out["azimuth"] = _azimuth_harmonic(v, log_ratio, clear)
     return out
 
 
-def _azimuth_harmonic(v, ratio, clear) -> tuple[float, float, float] | None:
+def _azimuth_harmonic(v, log_ratio, clear) -> tuple[float, float, float] | None:
     """How much of log(data / fit) follows the half vector's azimuth as an anisotropic lobe does
     (``a cos 2 phi_h + b sin 2 phi_h`` beside a constant, least squares over the samples clear of
     the noise): ``(amplitude, share of the variance, axis in degrees)``; None where the layout has
     no spread of phi_h to tell (a MERL table's bins all sit at phi_h = 0; an in-plane scan at 0 or
-    180 deg)."""
+    180 deg).  ``cos 2 phi_h`` and ``sin 2 phi_h`` come from the half vector's components (no
+    angle), and the spread is checked before any logarithm is read: a full table has none."""
     h = v.wi + v.wo
-    phi = np.arctan2(h[:, 1], h[:, 0])
-    sel = clear.all(axis=1) & (np.hypot(h[:, 0], h[:, 1]) > 1e-6 * np.linalg.norm(h, axis=1))
-    if sel.sum() < 50:
+    hx, hy = h[:, 0], h[:, 1]
+    r2 = hx * hx + hy * hy
+    sel = clear.all(axis=1) & (r2 > 1e-12 * (r2 + h[:, 2] * h[:, 2]))  # off the normal: phi_h defined
+    n = int(sel.sum())
+    if n < 50:
         return None
-    y = np.log(ratio[sel]).mean(axis=1)
-    x = np.column_stack([np.ones(int(sel.sum())), np.cos(2 * phi[sel]), np.sin(2 * phi[sel])])
-    xtx = x.T @ x / len(y)
+    hx, hy, r2 = hx[sel], hy[sel], r2[sel]
+    x = np.column_stack([np.ones(n), (hx * hx - hy * hy) / r2, 2.0 * hx * hy / r2])  # 1, cos 2 phi, sin 2 phi
+    xtx = x.T @ x / n
     if np.linalg.eigvalsh(xtx)[0] < 0.05:  # the azimuths do not spread: cos 2 phi is nearly constant
         return None
-    coef = np.linalg.solve(xtx, x.T @ y / len(y))
+    y = log_ratio[sel].mean(axis=1)
+    coef = np.linalg.solve(xtx, x.T @ y / n)
     var = float(np.var(y))
     share = float(np.var(x[:, 1:] @ coef[1:]) / var) if var > 0 else 0.0
     return float(np.hypot(coef[1], coef[2])), share, float(np.degrees(0.5 * np.arctan2(coef[2], coef[1])))

@@ -19,12 +19,12 @@ much.
 """
 from __future__ import annotations
 
-import jax
 import numpy as np
 
 from .. import geometry
 from ..models.fresnel import fresnel_complex, gulbrandsen_to_nk
 from ..models.model import Model
+from ..runtime import programs
 from ..runtime.shapes import bucket, pad_rows
 from . import noise as noise_model
 from . import transforms
@@ -116,9 +116,10 @@ def scan_start(v, model: Model, layout, u, corner: list[tuple[str, int]], seed: 
                                    layout.lo, layout.hi, layout.log).clip(-6.0, 6.0)
 
 
-# one compiled program per shape: run op by op, the first scan of a process compiled each of the
-# formula's operations apart (1.9 s against 0.24 s for the program, then 12 ms a call against 1)
-_fresnel = jax.jit(fresnel_complex)
+# one compiled program per shape, kept in the store: run op by op, the first scan of a process
+# compiled each of the formula's operations apart (1.9 s against 0.24 s for the program, then 12 ms
+# a call against 1), and a plain jit compiles the program again in every process (0.12 s)
+_fresnel = programs.jit(fresnel_complex)
 
 
 def _scan_lobe(sub, model: Model, values: dict, pre: str, channels: list[int], cos_d, eta_c, k_c, seed: int,
