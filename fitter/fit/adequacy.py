@@ -278,18 +278,22 @@ def measure(v, rho_m, feats=None, floor=None) -> dict:
                "specular peak": top & clear}
     out["regions"] = {name: float(np.exp(np.median(log_ratio[sel]))) for name, sel in regions.items()
                       if sel.sum() >= 5}
-    out["azimuth"] = _azimuth_harmonic(v, log_ratio, clear)
+    # evenly strided to at least LOG_SAMPLES rows: the amplitude's standard error is then at most
+    # 0.3% of the log ratio's spread, and a full table's 1.1 M rows cost five times as much
+    every = slice(None, None, max(1, d.shape[0] // LOG_SAMPLES))
+    out["azimuth"] = _azimuth_harmonic(v.wi[every], v.wo[every], log_ratio[every], clear[every])
     return out
 
 
-def _azimuth_harmonic(v, log_ratio, clear) -> tuple[float, float, float] | None:
+def _azimuth_harmonic(wi, wo, log_ratio, clear) -> tuple[float, float, float] | None:
     """How much of log(data / fit) follows the half vector's azimuth as an anisotropic lobe does
     (``a cos 2 phi_h + b sin 2 phi_h`` beside a constant, least squares over the samples clear of
     the noise): ``(amplitude, share of the variance, axis in degrees)``; None where the layout has
     no spread of phi_h to tell (a MERL table's bins all sit at phi_h = 0; an in-plane scan at 0 or
-    180 deg).  ``cos 2 phi_h`` and ``sin 2 phi_h`` come from the half vector's components (no
-    angle), and the spread is checked before any logarithm is read: a full table has none."""
-    h = v.wi + v.wo
+    180 deg).  The rows are samples' directions, their log(data / fit) and whether each channel
+    clears the noise.  ``cos 2 phi_h`` and ``sin 2 phi_h`` come from the half vector's components
+    (no angle), and the spread is checked before any logarithm is read: a full table has none."""
+    h = wi + wo
     hx, hy = h[:, 0], h[:, 1]
     r2 = hx * hx + hy * hy
     sel = clear.all(axis=1) & (r2 > 1e-12 * (r2 + h[:, 2] * h[:, 2]))  # off the normal: phi_h defined
