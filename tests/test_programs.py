@@ -533,3 +533,21 @@ def test_the_store_keeps_the_most_recently_used_entries_within_its_limits(tmp_pa
     programs.store(where, "e" * 64, blob)
     kept = sorted(p.stem for p in where.glob("*" + programs.SUFFIX))
     assert kept == sorted(["e" * 64, "f" * 64]), kept
+
+
+@pytest.mark.slow(seconds=10)
+def test_a_fit_that_searches_other_basins_loads_every_program_from_the_store(store):
+    """A channel at k's bound 0 sends the fit through the per-channel Fresnel scan
+    (fitter.fit.basins): its programs are stored too, so a new process (JAX's in-memory caches
+    cleared as well, where a plain ``jax.jit`` would keep its executable) traces and compiles
+    nothing there either."""
+    p = {**P, "k": [3.5, 2.6, 0.0]}
+    m = dataclasses.replace(synthetic.scattered_measurement(SPEC, p, n=3000, noise=0.03, seed=11), sigma=None)
+    first = fit(m, SPEC)
+    assert "start from a per-channel Fresnel scan" in first.solver["basins"]["tried"]
+    programs.forget()
+    jax.clear_caches()
+    with Compiles() as c:
+        second = fit(m, SPEC)
+    assert (c.events, c.traces) == ([], [])
+    assert _numbers(second) == _numbers(first)
