@@ -239,7 +239,7 @@ def measure(v, rho_m, feats=None, floor=None) -> dict:
     # relative RMS over every sample is ruled by the darkest bins, which are noise: 1.29e+03)
     log_ratio = np.log(ratio)  # once: the typical error, the structure's size, the regions, the azimuth read it
     picked = log_ratio[clear]
-    logs = np.abs(picked[::max(1, picked.size // LOG_SAMPLES)])  # evenly strided: quantiles to about 0.3%
+    logs = np.abs(picked[_strided(picked.size)])  # quantiles to about 0.3%
     out["log_error"] = (float(np.median(logs)), float(np.quantile(logs, 0.9))) if logs.size else (np.nan, np.nan)
 
     th, td, ti, to = _angles(v, feats)
@@ -278,9 +278,9 @@ def measure(v, rho_m, feats=None, floor=None) -> dict:
                "specular peak": top & clear}
     out["regions"] = {name: float(np.exp(np.median(log_ratio[sel]))) for name, sel in regions.items()
                       if sel.sum() >= 5}
-    # evenly strided to at least LOG_SAMPLES rows: the amplitude's standard error is then at most
-    # 0.3% of the log ratio's spread, and a full table's 1.1 M rows cost five times as much
-    every = slice(None, None, max(1, d.shape[0] // LOG_SAMPLES))
+    # the amplitude's standard error on LOG_SAMPLES rows is at most 0.3% of the log ratio's spread,
+    # and a full table's 1.1 M rows cost five times as much
+    every = _strided(d.shape[0])
     out["azimuth"] = _azimuth_harmonic(v.wi[every], v.wo[every], log_ratio[every], clear[every])
     return out
 
@@ -312,7 +312,13 @@ def _azimuth_harmonic(wi, wo, log_ratio, clear) -> tuple[float, float, float] | 
     return float(np.hypot(coef[1], coef[2])), share, float(np.degrees(0.5 * np.arctan2(coef[2], coef[1])))
 
 
-LOG_SAMPLES = 200_000  # samples the typical error is computed from
+LOG_SAMPLES = 200_000  # samples the typical error and the azimuth harmonic are computed from
+
+
+def _strided(n: int) -> slice:
+    """Every k-th of ``n`` rows, ``k = n // LOG_SAMPLES``: evenly spread, at least
+    :data:`LOG_SAMPLES` of them (all of a smaller set)."""
+    return slice(None, None, max(1, n // LOG_SAMPLES))
 MIN_DOF = 10  # residuals beyond the parameters below which no check here means anything
 NO_INFORMATION = 10.0  # median sigma over the channel's peak: the data say nothing
 
