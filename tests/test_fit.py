@@ -524,6 +524,86 @@ def test_a_restart_from_a_real_bound_is_screened_out_on_the_subsample(monkeypatc
     assert screened.statistics == unscreened.statistics
 
 
+@pytest.mark.slow(seconds=6)
+def test_a_release_the_coarse_solve_tested_is_not_screened_again(monkeypatch):
+    """The first full solve fits the data the coarse solve fitted (exact data: unweighted), and
+    where it ends with the bounds that solve released on its subsample and saw come back (kd at
+    0, a full table's pure conductor), the release screen would run that test again from nearly
+    the same point: it is skipped, and the result is the same, bit for bit, as with the screen run."""
+    from fitter.fit import engine
+
+    spec = "lambert+ggx*fresnel"
+    truth = {"kd": [0.0, 0.0, 0.0], "ks": [0.8, 0.7, 0.5], "alpha": 0.2, "eta": [0.2, 0.4, 1.4], "k": [3.5, 2.6, 1.9]}
+    m = scattered_measurement(spec, truth, n=20000, seed=5)
+    screens: list = []
+    real_screen, real_coarse = engine.release_screen, engine.coarse_start
+
+    def counted(*a, **k):
+        worth = real_screen(*a, **k)
+        return lambda u, u1: screens.append(a[0]) is None and worth(u, u1)
+
+    monkeypatch.setattr(engine, "release_screen", counted)
+    skipped = fit(m, spec)
+    assert np.all(np.ravel(skipped.parameters["kd"].at_bound) == -1)
+    n_skipped, screens[:] = len(screens), []
+    monkeypatch.setattr(engine, "coarse_start", lambda *a, tested=None, **k: real_coarse(*a, **k))  # nothing known
+    screened = fit(m, spec)
+    assert skipped.noise["form"] == "none" and n_skipped == 0 and len(screens) == 1, (n_skipped, len(screens))
+    for n, p in skipped.parameters.items():
+        q = screened.parameters[n]
+        assert np.array_equal(p.value, q.value) and np.array_equal(p.stderr, q.stderr, equal_nan=True), n
+    assert skipped.statistics == screened.statistics
+
+
+@pytest.mark.slow(seconds=3)
+def test_the_reference_solve_stops_at_its_own_tolerance_and_moves_no_result(monkeypatch):
+    """A table larger than the coarse subsample, with noise to estimate: its unweighted reference
+    solve (where sigma is evaluated) stops at REFERENCE_FTOL, and the fit is the one a reference
+    solved to the fit's own 1e-10 gives, to a hundredth of an error bar and a thousandth of the
+    noise estimate."""
+    from fitter.fit import engine
+
+    spec = "lambert+ggx*fresnel"
+    truth = {"kd": [0.05, 0.04, 0.02], "ks": [0.8, 0.7, 0.5], "alpha": 0.15, "eta": [0.2, 0.4, 1.4],
+             "k": [3.5, 2.6, 1.9]}
+    m = dataclasses.replace(scattered_measurement(spec, truth, n=24000, noise=0.03, seed=8), sigma=None)
+    lm, ftols = SOLVERS["lm"], []
+    monkeypatch.setitem(SOLVERS._entries, "lm", dataclasses.replace(
+        lm, run=lambda p, u, o: ftols.append((p.n, o.ftol)) or lm.run(p, u, o)))
+    loose = fit(m, spec)
+    assert (m.n_samples, engine.REFERENCE_FTOL) in ftols and (m.n_samples, 1e-10) in ftols
+    monkeypatch.setattr(engine, "REFERENCE_FTOL", 1e-10)
+    tight = fit(m, spec)
+    for n, p in loose.parameters.items():
+        z = (np.asarray(p.value) - np.asarray(tight.parameters[n].value)) / np.asarray(p.stderr)
+        assert np.all(np.abs(z) < 0.01), (n, z)
+    for k in ("a", "b"):
+        assert np.allclose(loose.noise[k], tight.noise[k], rtol=1e-3), k
+
+
+@pytest.mark.slow(seconds=4)
+def test_a_reference_that_proves_the_data_exact_is_solved_on_to_the_fits_tolerance(monkeypatch):
+    """Exact data whose coarse optimum is not yet at the rounding level (forced here): the
+    reference solve stops at its looser tolerance, finds the residuals negligible, and, being now
+    the fit, goes on from where it stopped with the fit's own options."""
+    from fitter.fit import engine
+
+    spec = "ggx*fresnel"
+    truth = {"ks": [0.8, 0.7, 0.5], "alpha": 0.2, "eta": [0.2, 0.4, 1.4], "k": [3.5, 2.6, 1.9]}
+    m = scattered_measurement(spec, truth, n=20000, seed=4)
+    calls, real = [], engine.noise_model.negligible
+    monkeypatch.setattr(engine.noise_model, "negligible", lambda *a, **k: bool(calls.append(1) or len(calls) > 1) and real(*a, **k))
+    lm, runs = SOLVERS["lm"], []
+    monkeypatch.setitem(SOLVERS._entries, "lm", dataclasses.replace(
+        lm, run=lambda p, u, o: runs.append((p.n, o.ftol, np.array(u))) or lm.run(p, u, o)))
+    r = fit(m, spec)
+    full = [x for x in runs if x[0] == m.n_samples]
+    assert [x[1] for x in full[:2]] == [engine.REFERENCE_FTOL, 1e-10], [x[1] for x in full]
+    assert r.noise["form"] == "none" and r.solver["converged"]
+    for name, value in truth.items():
+        assert np.allclose(r.parameters[name].value, value, rtol=1e-6), name
+
+
 def test_the_screen_lets_a_restart_through_where_a_bound_was_a_trap():
     """The screen itself: at the truth with the diffuse albedo pinned at 0 (a trap: the data have
     kd = 0.3), a restart with it released reaches a lower cost on the subsample, so it is tried."""

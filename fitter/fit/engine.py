@@ -857,6 +857,14 @@ U_START = 6.0
 CONTINUATIONS = 2  # further solves of a full solve that stopped at max_iter
 COARSE_STARTS = STARTS  # one multi-start program serves the coarse solve and the single solves
 COARSE_SAMPLES = 16384  # one whole chunk (fitter.runtime.shapes): a subsample of 20,000 would pad to 32,768
+# the unweighted reference solve's relative cost reduction at which it stops, where weighted solves
+# follow it: the reference only says where sigma is evaluated and caps the noise estimate, and a
+# cost within 1e-7 of its optimum puts the model values within about 3e-4 of an RMS residual of
+# the optimum's (sqrt(2 * 1e-7)).  At the fit's 1e-10 a full table's diffuse albedo crept down the
+# logistic map's tail for five or six more passes over the data, each lowering the cost by 1e-6 to
+# 1e-9 of itself.  Where the reference proves the data exact, the solve goes on from there with
+# the fit's own tolerances (it is then the fit).
+REFERENCE_FTOL = 1e-7
 
 
 def gone_on(solve, o):
@@ -883,7 +891,7 @@ def _cost(problem, out) -> float:
     return out.normal[0] if out.normal is not None else float(cost_jit(problem, np.asarray(out.u, float)))
 
 
-def solve_releasing_bounds(run, cost, u0, tries=2, first=None, worth=None):
+def solve_releasing_bounds(run, cost, u0, tries=2, first=None, worth=None, tested=None):
     """``run(u0)`` (or ``first``, its output when the caller has it); then, while parameters sit
     at a bound, restart with them released and keep the restart if it lowers the cost.  The
     logistic map is flat at its ends, so a solver that has pushed a parameter onto a bound cannot
@@ -893,9 +901,17 @@ def solve_releasing_bounds(run, cost, u0, tries=2, first=None, worth=None):
     A restart that ends with the same elements at the same bounds ends the tries (kept if it is
     cheaper): released, they went back, so those bounds are the optimum's, and releasing them again
     would only repeat the solve (a two-lobe blend's metal lobes ran a third coarse solve for a
-    gain of 1e-9 of the cost)."""
+    gain of 1e-9 of the cost).  An element that went to its other bound is released again: a
+    silver-like scan's k, released from 20, went to 0, and released from there it reached the
+    truth.  ``tested``, a list, receives the bound pattern
+    (:func:`fitter.fit.transforms.at_bound`) of the answer where a release (or the screen) has
+    tested it: :meth:`_Run.solve` need not screen that pattern again on the same data."""
     def u_of(o):
         return np.asarray(o.u if hasattr(o, "u") else o[0].u, float)
+
+    def settle(u):
+        if tested is not None:
+            tested.append(transforms.at_bound(u))
 
     out = run(u0) if first is None else first
     best = cost(out)
@@ -903,13 +919,16 @@ def solve_releasing_bounds(run, cost, u0, tries=2, first=None, worth=None):
         u = u_of(out)
         u1 = _release_bounds(u)
         if u1 is None or (worth is not None and not worth(u, u1)):
+            settle(u)
             break
         trial = run(u1)
         c = cost(trial)
         if not (np.isfinite(c) and c < best * (1 - 1e-9)):
+            settle(u)
             break
         out, best = trial, c
         if np.array_equal(transforms.at_bound(u_of(trial)), transforms.at_bound(u)):
+            settle(u_of(trial))
             break
     return out
 
@@ -973,7 +992,8 @@ def _chi2_95(k: int) -> float:
     return k * (1.0 - 2.0 / (9 * k) + 1.6448536269514722 * np.sqrt(2.0 / (9 * k))) ** 3
 
 
-def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, options, sub=None, others=()):
+def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, options, sub=None, others=(),
+                 tested=None):
     """Best of ``n_starts`` LM solves on a subsample (the guess, the ``others`` (the guess's
     alternatives, in unbounded coordinates) and small perturbations of the guess, in one compiled
     call), with pinned parameters released and, where a conductor channel ends cornered, its
@@ -983,7 +1003,8 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
     Returns ``(u, output)``: unbounded coordinates, and when the data fit in the subsample (at most
     ``COARSE_SAMPLES`` samples: the coarse solve *is* the full solve, run with the full
     tolerances) the solver output of the best start, so the fit need not solve again from its own
-    optimum (which would only stall); otherwise ``output`` is None."""
+    optimum (which would only stall); otherwise ``output`` is None.  ``tested``: as
+    :func:`solve_releasing_bounds`'s, for the releases of the best start's solve."""
     whole = v.valid().n_samples <= COARSE_SAMPLES
     if sub is None:
         sub = coarse_problem(v, model, loss, layout, seed, robust, f_scale)
@@ -1004,7 +1025,7 @@ def coarse_start(v, model, loss, layout, u0, n_starts, seed, robust, f_scale, op
     def released(first):  # the best start's solve, final unless a parameter sits at a bound
         # a release is solved from perturbations of the released point too: on an anisotropic table
         # one of them, not the point itself, left the scaled dielectric's basin (ks 2.4, k 0)
-        return solve_releasing_bounds(lambda x: run(around(x)), lambda r: r[1], None, first=first)
+        return solve_releasing_bounds(lambda x: run(around(x)), lambda r: r[1], None, first=first, tested=tested)
 
     def led(u, extra):  # u, the extra starts, then u's perturbations: n_starts in all
         return np.concatenate([u[None], np.reshape(extra, (-1, u.size)), around(u)[1:]])[:n_starts]
@@ -1083,8 +1104,10 @@ def fit(measurement: Measurement, model: str | Model = DEFAULT_MODEL, loss: str 
     solved = None
     if coarse_starts > 0:
         with stage("coarse solve") as st:
+            tested: list = []
             u0, solved = coarse_start(run.data, run.model, run.loss, run.layout, u0, coarse_starts, seed, robust,
-                                      run.f_scale, options, sub, others=run.others)
+                                      run.f_scale, options, sub, others=run.others, tested=tested)
+            run.tested = tested[-1] if tested else None
             st["detail"] = f"{coarse_starts} starts on {min(v.n_samples, COARSE_SAMPLES):,} samples"
     state, u_reference = run.weighted_solve(u0, solved)
     basins = runner_up = None
@@ -1127,6 +1150,9 @@ class _Run:
     estimated: bool
     screened: bool  # a bound-release restart of the full data is screened on the subsample first
     others: tuple = ()  # the coarse solve's other starts: the guess's alternative (fitter.fit.init)
+    # the bound pattern whose release the coarse solve tested on its subsample of ``data``, the
+    # release screen's own (transforms.at_bound; None where it tested none)
+    tested: np.ndarray | None = None
     exact: bool = False
     reference: np.ndarray | None = None
     cap: Any = None
@@ -1161,25 +1187,32 @@ class _Run:
                   others=tuple(start_point(layout, g) for g in others))
         return run, sub, guess
 
-    def solve(self, d, u_start, name="solve"):
+    def solve(self, d, u_start, name="solve", options=None):
         """The full-data problem of ``d`` (its weights) and its solve from ``u_start``, with pinned
-        bounds released where that pays."""
+        bounds released where that pays; ``options`` instead of the fit's."""
         prewarm.go()  # the later stages' imports, beside the compiled solve (fitter.runtime.prewarm)
         with stage(name) as st:
             prob = build_problem(d, self.model, self.loss, self.layout, self.robust, self.f_scale, feats=self.feats)
             worth = release_screen(d, self.model, self.loss, self.layout, self.seed, self.robust, self.f_scale,
                                    self.options, self.coarse_starts) if self.screened else None
-            o = self.solved(prob, u_start, worth)
+            if worth is not None and d is self.data and self.tested is not None:
+                # the screen of ``data``'s solve would release the bounds the coarse solve released
+                # on the same subsample, from nearly the same point: where they are the same ones
+                # its answer is known (no gain), and a full table's diffuse albedo paid a call for it
+                screen, known = worth, self.tested
+                worth = lambda u, u1: not np.array_equal(transforms.at_bound(u), known) and screen(u, u1)  # noqa: E731
+            o = self.solved(prob, u_start, worth, options)
             # the cost where the solver has it; another full pass only to print it is not worth it
             st["detail"] = f"{o.iterations} iterations" + (f", cost {o.normal[0]:.4g}" if o.normal else "")
         return prob, o
 
-    def solved(self, prob, u_start, worth=None):
+    def solved(self, prob, u_start, worth=None, options=None):
         """The solve of ``prob`` from ``u_start`` with pinned bounds released where that pays (all
-        of them where ``worth`` is None)."""
-        o = solve_releasing_bounds(lambda x: self.solver.run(prob, x, self.options), lambda o: _cost(prob, o),
-                                   u_start, worth=worth)
-        return gone_on(lambda x: self.solver.run(prob, x, self.options), o)
+        of them where ``worth`` is None), with ``options`` or the fit's."""
+        o = options or self.options
+        out = solve_releasing_bounds(lambda x: self.solver.run(prob, x, o), lambda r: _cost(prob, r), u_start,
+                                     worth=worth)
+        return gone_on(lambda x: self.solver.run(prob, x, o), out)
 
     def rho(self, u) -> np.ndarray:
         return model_rho(self.v, self.model, self.layout, u, self.feats)
@@ -1191,17 +1224,28 @@ class _Run:
         v = self.v
         if self.estimated and noise_model.negligible(v.values - self.rho(u0), v.values):
             self.estimated, self.form, self.exact = False, "none", True  # exact data: nothing to estimate
+        loose = None
         if solved is not None and self.solver.name == "lm":  # the coarse solve was the full one
             problem = build_problem(self.data, self.model, self.loss, self.layout, self.robust, self.f_scale,
                                     feats=self.feats)
             out = solved
         else:
-            problem, out = self.solve(self.data, u0, "reference solve" if self.estimated else "solve")
+            # fitter's LM takes its tolerances as arguments: a looser one needs no program of its own
+            loose = dataclasses.replace(self.options, ftol=max(self.options.ftol, REFERENCE_FTOL)) \
+                if self.estimated and self.solver.name == "lm" else None
+            problem, out = self.solve(self.data, u0, "reference solve" if self.estimated else "solve", loose)
         u_reference = out.u
         if self.estimated:
             self.reference = self.rho(u_reference)
             if noise_model.negligible(v.values - self.reference, v.values):
                 self.estimated, self.form, self.exact, self.reference = False, "none", True, None
+                if loose is not None:  # the reference is the fit: solved on to the fit's tolerances
+                    with stage("solve"):
+                        more = gone_on(lambda x: self.solver.run(problem, x, self.options),
+                                       self.solver.run(problem, out.u, self.options))
+                    out = dataclasses.replace(more, iterations=out.iterations + more.iterations,
+                                              seconds=out.seconds + more.seconds)
+                    u_reference = out.u
         if not self.estimated:
             return (self.data, None, problem, out, out.iterations), u_reference
         with stage("noise model"):
