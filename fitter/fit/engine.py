@@ -862,8 +862,9 @@ COARSE_SAMPLES = 16384  # one whole chunk (fitter.runtime.shapes): a subsample o
 # cost within 1e-7 of its optimum puts the model values within about 3e-4 of an RMS residual of
 # the optimum's (sqrt(2 * 1e-7)).  At the fit's 1e-10 a full table's diffuse albedo crept down the
 # logistic map's tail for five or six more passes over the data, each lowering the cost by 1e-6 to
-# 1e-9 of itself.  Where the reference proves the data exact, the solve goes on from there with
-# the fit's own tolerances (it is then the fit).
+# 1e-9 of itself.  1e-6 saves one pass more and moves data/gold-ggx's fitted values by up to 0.06
+# of an error bar (1e-7: 0.004).  Where the reference proves the data exact, the solve goes on
+# from there with the fit's own tolerances (it is then the fit).
 REFERENCE_FTOL = 1e-7
 
 
