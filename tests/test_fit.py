@@ -517,11 +517,16 @@ def test_a_restart_from_a_real_bound_is_screened_out_on_the_subsample(monkeypatc
     unscreened = fit(m, spec)
     assert np.any(np.ravel(unscreened.parameters["kd"].at_bound) == -1)  # kd pinned at 0: a restart was due
     assert set(runs) == {m.n_samples} and n_screened < len(runs), (n_screened, len(runs))
-    assert screened.parameters.keys() == unscreened.parameters.keys()
-    for n, p in screened.parameters.items():
-        q = unscreened.parameters[n]
+    assert_same_fit(screened, unscreened)
+
+
+def assert_same_fit(a: FitResult, b: FitResult) -> None:
+    """The same values, error bars and statistics, bit for bit."""
+    assert a.parameters.keys() == b.parameters.keys()
+    for n, p in a.parameters.items():
+        q = b.parameters[n]
         assert np.array_equal(p.value, q.value) and np.array_equal(p.stderr, q.stderr, equal_nan=True), n
-    assert screened.statistics == unscreened.statistics
+    assert a.statistics == b.statistics
 
 
 @pytest.mark.slow(seconds=6)
@@ -549,10 +554,7 @@ def test_a_release_the_coarse_solve_tested_is_not_screened_again(monkeypatch):
     monkeypatch.setattr(engine, "coarse_start", lambda *a, tested=None, **k: real_coarse(*a, **k))  # nothing known
     screened = fit(m, spec)
     assert skipped.noise["form"] == "none" and n_skipped == 0 and len(screens) == 1, (n_skipped, len(screens))
-    for n, p in skipped.parameters.items():
-        q = screened.parameters[n]
-        assert np.array_equal(p.value, q.value) and np.array_equal(p.stderr, q.stderr, equal_nan=True), n
-    assert skipped.statistics == screened.statistics
+    assert_same_fit(skipped, screened)
 
 
 @pytest.mark.slow(seconds=3)
