@@ -348,8 +348,7 @@ def _finish(run: _Run, solved: Solved, init_values: dict, command, source=None, 
         def go(x):
             return lm_solve(problem, x, run.options)
 
-        more = gone_on(go, go(errors.lower[1]))
-        on = dataclasses.replace(more, iterations=out.iterations + more.iterations, seconds=out.seconds + more.seconds)
+        on = gone_on_from(go, out, errors.lower[1])
         return _finish(run, dataclasses.replace(solved, out=on), init_values, command, source, data_sha256, True)
     warnings = list(errors.warnings)
     if errors.lower is not None:
@@ -875,9 +874,20 @@ def gone_on(solve, o):
     for _ in range(CONTINUATIONS):
         if o.message != RESULTS[RESULTS.max_iter]:
             break
-        more = solve(o.u)
-        o = dataclasses.replace(more, iterations=o.iterations + more.iterations, seconds=o.seconds + more.seconds)
+        o = _joined(o, solve(o.u))
     return o
+
+
+def _joined(earlier, more):
+    """``more``, a solve that went on from where ``earlier`` stopped, with ``earlier``'s
+    iterations and seconds counted in."""
+    return dataclasses.replace(more, iterations=earlier.iterations + more.iterations,
+                               seconds=earlier.seconds + more.seconds)
+
+
+def gone_on_from(solve, earlier, u):
+    """``solve(u)``, continued as :func:`gone_on` does, counted as going on from ``earlier``."""
+    return _joined(earlier, gone_on(solve, solve(u)))
 
 
 def _release_bounds(u):
@@ -1242,10 +1252,7 @@ class _Run:
                 self.estimated, self.form, self.exact, self.reference = False, "none", True, None
                 if loose is not None:  # the reference is the fit: solved on to the fit's tolerances
                     with stage("solve"):
-                        more = gone_on(lambda x: self.solver.run(problem, x, self.options),
-                                       self.solver.run(problem, out.u, self.options))
-                    out = dataclasses.replace(more, iterations=out.iterations + more.iterations,
-                                              seconds=out.seconds + more.seconds)
+                        out = gone_on_from(lambda x: self.solver.run(problem, x, self.options), out, out.u)
                     u_reference = out.u
         if not self.estimated:
             return (self.data, None, problem, out, out.iterations), u_reference
