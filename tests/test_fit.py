@@ -436,7 +436,7 @@ def test_each_coarse_start_is_solved_as_if_alone(monkeypatch):
     import jax.numpy as jnp
 
     from fitter.fit import engine
-    from fitter.fit.solvers import _lm_solve
+    from fitter.fit.solvers import _solver
 
     calls = []
     orig = engine.compiled_call
@@ -459,7 +459,7 @@ def test_each_coarse_start_is_solved_as_if_alone(monkeypatch):
 
     # the single-start LM program, compiled as the multi-start one is (its XLA options), so that
     # rounding cannot differ
-    alone = jax.jit(_lm_solve).lower(prob, jnp.asarray(us[0]), keep[0], settings).compile(
+    alone = jax.jit(lambda p, u, k, st: _solver(p, k, st)(u)).lower(prob, jnp.asarray(us[0]), keep[0], settings).compile(
         programs.compile_options(("starts",)))
     for i in range(us.shape[0]):
         u_i, c_i, _, it_i, res_i = alone(prob, jnp.asarray(us[i]), keep[i], settings)

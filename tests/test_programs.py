@@ -53,7 +53,7 @@ def test_a_stored_program_is_loaded_not_traced_and_gives_the_same_numbers(store,
     # the multi-start solve among them: on one chunk of data it is the coarse starts, every later
     # solve and the standard errors' pass (no second LM program, no sandwich program)
     made_names = {programs.program(f)[0].__qualname__ for f in made}
-    assert "_lm_starts" in made_names and not {"_lm_solve", "_sandwich_terms"} & made_names
+    assert "_lm_starts" in made_names and not {"_half_pass", "_half_sandwich"} & made_names
 
     def no_tracing(fn, args, options):
         raise AssertionError(f"{programs.program(fn)[0].__qualname__} was traced although it is stored")
@@ -99,7 +99,7 @@ def test_the_key_changes_with_everything_the_trace_depends_on():
     changed = {
         "solver options": programs.key(("lm", solvers.SolverOptions(max_iter=7)), fn, (prob, u)),
         "call site": programs.key(("starts",), fn, (prob, u)),
-        "function": programs.key(site, solvers._sandwich_terms, (prob, u)),
+        "function": programs.key(site, solvers._channel_costs, (prob, u)),
         "model": programs.key(site, fn, _problem("lambert+beckmann*fresnel")),
         "loss": programs.key(site, fn, _problem(loss="log")),
         "a loss of fitter's own outside the registry": programs.key(site, fn, _problem(loss=RADIANCE)),
@@ -126,7 +126,7 @@ def test_a_small_problems_standard_errors_pass_is_the_multi_start_programs_own()
     assert key == solvers.starts_program()[0]
     (us, cost, A, it, _, B), _, _ = solvers.compiled_call(key, fn, *args)
     assert int(it[0]) == 0 and np.array_equal(np.asarray(us[0]), u)  # the start's pass, no step
-    want = [np.asarray(x) for x in jax.jit(solvers._sandwich_terms)(prob, u)]
+    want = [np.asarray(x) for x in jax.jit(lambda p, x: p.sandwich_terms(x))(prob, u)]
     for got, ref in zip((cost[0], A[0], B[0]), want, strict=True):
         np.testing.assert_allclose(np.asarray(got), ref, rtol=1e-12, atol=1e-14 * float(np.max(np.abs(ref))))
     assert np.max(np.abs(want[2])) > 0  # the meat was there to compare
@@ -135,6 +135,37 @@ def test_a_small_problems_standard_errors_pass_is_the_multi_start_programs_own()
     assert np.all(np.asarray(it) > 0) and not np.any(np.asarray(B_solve))
     big, u_big = _problem(n=40000)
     assert solvers.sandwich_call(big, np.asarray(u_big))[0] == ("sandwich",)
+
+
+@pytest.mark.slow(seconds=8)
+def test_a_large_problems_passes_in_halves_sum_to_the_whole_and_its_solve_takes_the_loops_steps():
+    """A problem of several chunks makes each pass in two halves (every other chunk), one thread
+    each: the halves' sums are the whole pass's to rounding (the normal equations, the sandwich's
+    terms, the channel costs), and fitter's LM driven from the host over them takes the compiled
+    loop's steps, held elements included: the same iterations, outcome and optimum."""
+    from fitter.fit.lm import holding
+
+    prob, u = _problem(n=40000)
+    assert not solvers.one_chunk(prob) and prob.td.shape[1] // prob.chunk >= 8
+    u = np.asarray(u)
+
+    def close(got, want, what):
+        for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(want), strict=True):
+            b = np.asarray(b)
+            np.testing.assert_allclose(np.asarray(a), b, rtol=1e-11, atol=1e-13 * float(np.max(np.abs(b))), err_msg=what)
+
+    whole = jax.jit(lambda p, x: p.normal_equations(x))(prob, u)
+    close(solvers.halves_call(("pass",), solvers._half_pass, prob, u)[0], whole, "normal equations")
+    close(solvers.sandwich_jit(prob, u), jax.jit(lambda p, x: p.sandwich_terms(x))(prob, u), "sandwich")
+    close(solvers.channel_costs_jit(prob, u), jax.jit(lambda p, x: p.channel_costs(x))(prob, u), "channel costs")
+    assert np.max(np.abs(np.asarray(whole[2]))) > 0  # a gradient to compare: not the optimum
+    o = solvers.SolverOptions()
+    for keep in (np.ones(u.size), np.where(np.arange(u.size) == 6, 0.0, 1.0)):  # alpha held
+        loop = jax.jit(lambda p, x, k: solvers.run_lm(holding(p.normal_equations, k), x, o))(prob, u, keep)
+        host = solvers.lm_solve(prob, u, o, keep)
+        assert host.iterations == int(loop[3]) > 3 and host.converged and solvers.converged(loop[4])
+        np.testing.assert_allclose(host.u, np.asarray(loop[0]), rtol=1e-9, atol=1e-9)
+        assert host.u[6] == u[6] or keep[6] == 1
 
 
 def _with_options(quick, fn):
@@ -164,7 +195,7 @@ def test_quick_compile_options_change_no_result():
         prob, u = _problem(spec, loss, n=5000)
         us = jnp.stack([u, u + 0.3, u - 0.2])
         sites = {"normal equations": (lambda p, x: p.normal_equations(x), (prob, u)),
-                 "sandwich": (solvers._sandwich_terms, (prob, u)),
+                 "sandwich": (lambda p, x: p.sandwich_terms(x), (prob, u)),
                  "coarse": (coarse, (prob, us))}
         got = {}
         for name, (fn, args) in sites.items():
@@ -181,7 +212,7 @@ def test_quick_compile_options_change_no_result():
         np.testing.assert_allclose(c_q, c_d, rtol=1e-9)
         np.testing.assert_allclose(u_q, u_d, rtol=1e-9, atol=1e-6)
     if jax.default_backend() == "cpu":
-        assert programs.compile_options(("starts",)) != programs.compile_options(("lm",))  # the test compared something
+        assert programs.compile_options(("starts",)) != programs.compile_options(("pass",))  # the test compared something
 
 
 def test_an_option_the_jaxlib_does_not_know_falls_back_to_its_defaults(store, monkeypatch):

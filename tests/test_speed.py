@@ -208,7 +208,7 @@ def test_the_callers_own_jax_cache_is_respected(tmp_path):
 @pytest.mark.slow(seconds=13)
 def test_the_full_solves_programs_are_compiled_ahead_and_change_nothing(monkeypatch):
     """A fit whose full solve will run (more samples than the coarse subsample) makes that solve's
-    LM and sandwich programs on a thread while the coarse solve runs, and the coarse solve's on
+    LM programs (its half pass and its turn) and its sandwich on a thread while the coarse solve runs, and the coarse solve's on
     another while the guess is computed: all are made there, each is used by the call it was made
     for (none is left waiting), and the fit's numbers are those of a fit that makes them in line.
     A small fit whose solve may be the coarse one makes only the multi-start program ahead (its
@@ -230,11 +230,11 @@ def test_the_full_solves_programs_are_compiled_ahead_and_change_nothing(monkeypa
     small = synthetic.scattered_measurement(SPEC, P, n=3000, noise=0.0, seed=12)  # negligible noise: no full solve
     fit(small, SPEC, loss="log")
     assert ("starts", True) in made, made
-    assert not any(s in ("lm", "sandwich") for s, _ in made), made
+    assert not any(s in ("pass", "lm turn", "sandwich") for s, _ in made), made
     assert not programs.MEMORY.ahead  # nothing made that no call used
     made.clear()
     ahead = fit(m, SPEC, loss="log")
-    assert {("lm", True), ("sandwich", True), ("starts", True)} <= set(made), made
+    assert {("pass", True), ("lm turn", True), ("sandwich", True), ("starts", True)} <= set(made), made
     assert not programs.MEMORY.ahead
     monkeypatch.setattr(engine, "_compile_ahead", lambda *a, **k: None)
     monkeypatch.setattr(engine, "compile_ahead", lambda programs: None)

@@ -617,11 +617,11 @@ def _compile_ahead(data, model, loss, layout, robust, f_scale, feats, options, u
     (the noise model changes the weights' values, not their shapes): XLA compiles without the
     interpreter lock, so a cold fit compiles them beside the coarse solve instead of after it; a
     warm one loads them."""
-    from .solvers import sandwich_call, single_solve
+    from .solvers import sandwich_call, solve_programs
 
     prob = build_problem(data, model, loss, layout, robust, f_scale, feats=feats, shapes_only=True)
     u = np.asarray(u0, float)
-    solves = [single_solve(prob, u, options)] if solve else []  # the program lm_solve will run
+    solves = solve_programs(prob, u, options) if solve else []  # the programs lm_solve will run
     compile_ahead([*solves, sandwich_call(prob, u)])
 
 

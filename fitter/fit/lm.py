@@ -138,6 +138,90 @@ def holding(normal_equations, keep):
     return masked
 
 
+def propose(s: LMState):
+    """The step from ``s``: ``(delta, u_new, pinned)``, the point the next pass evaluates (``u_new``
+    is ``s.u`` itself before the start's pass) and whether the step put an element on its bound.
+
+    A step that carries an element into the map's flat tail (|u| > U_SNAP) puts it on the bound:
+    each further step there moves it less, and on exact data a diffuse albedo falling to zero
+    otherwise walked to the bound in 10-40 passes over the data, each lowering the cost at its
+    rounding floor only.  The pass evaluates the pinned point,
+    so the step is kept only if it lowers the cost (judged against the unpinned step's predicted
+    reduction: the quadratic model means nothing out on the tail); after a pinned step fails, the
+    next is taken as it is, so an optimum in the tail is reached."""
+    d = _scale(s.A)
+    M = s.A + s.lam * jnp.diag(d)
+    delta = jnp.where(s.started, -spd_solve(M, s.g), 0.0)
+    u_new = s.u + delta
+    crossing = (jnp.abs(s.u) <= U_SNAP) & (jnp.abs(u_new) > U_SNAP) & s.pin
+    return delta, jnp.where(crossing, jnp.sign(u_new) * U_PIN, u_new), jnp.any(crossing)
+
+
+def accept(s: LMState, delta, u_new, pinned, pass_out, max_iter, ftol, xtol, gtol, floor=0.0, give_up=None,
+           extra=False) -> LMState:
+    """The state after the pass ``pass_out`` (``(cost, J^T J, J^T r)``, and the extra output with
+    ``extra``) at the point :func:`propose` made from ``s``: the step kept or refused, the damping
+    updated and the stopping tests made; on the first turn the start's pass taken as the state."""
+    cost_new, A_new, g_new, *more = pass_out
+    extra_new = more[0] if extra else ()
+    predicted = -(delta @ s.g) - 0.5 * delta @ (s.A @ delta)
+    actual = s.cost - cost_new
+    rho = actual / jnp.where(predicted > 0, predicted, 1e-300)
+    ok = jnp.isfinite(cost_new) & (actual > 0) & (predicted > 0)
+    lam = jnp.where(ok, s.lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), s.lam * s.nu)
+    nu = jnp.where(ok, 2.0, s.nu * 2.0)
+    u = jnp.where(ok, u_new, s.u)
+    cost = jnp.where(ok, cost_new, s.cost)
+    A = jnp.where(ok, A_new, s.A)
+    g = jnp.where(ok, g_new, s.g)
+    kept = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), extra_new, s.extra)
+    it = s.it + 1
+    if give_up is None:
+        out_of_time = it >= max_iter
+    else:
+        out_of_time = (it >= max_iter) | ((it >= give_up[0]) & (cost > give_up[1]))
+    # the step against the elements inside the bounds: a pinned one's 40 would make any step small
+    small_step = jnp.linalg.norm(delta) <= xtol * (jnp.linalg.norm(jnp.where(jnp.abs(s.u) <= U_EDGE, s.u, 0.0)) + xtol)
+    scale = jnp.sqrt(jnp.maximum(jnp.diag(A), 1e-300))
+    small_grad = jnp.max(jnp.abs(g) / scale) <= gtol * jnp.sqrt(jnp.maximum(2 * cost, 1e-300))
+    # MINPACK's ftol test as well: the actual and the predicted relative reductions both at most
+    # ftol (and the step's ratio sane).  At the float64 floor of the cost a step reduces it by
+    # exactly 0 and is rejected; without this the damping rose until rounding let a step
+    # through, three to eleven wasted passes over the data, or the solve "stalled" at its optimum
+    # and the Gauss-Newton decrement at the accepted point, g^T A^-1 g / 2: the reduction the
+    # next step could make at most, to the model's order; below ftol of the cost that step
+    # would only confirm convergence, one more pass over the data for nothing
+    decrement = 0.5 * g @ spd_solve(A + 1e-9 * jnp.diag(_scale(A)), g)
+    before, after = ftol * (s.cost - floor), ftol * (cost - floor)
+    f_conv = (ok & (actual <= before)) | (ok & (decrement >= 0) & (decrement <= after)) | (
+        (jnp.abs(actual) <= before) & (predicted <= before) & (0.5 * rho <= 1.0))
+    result = RESULTS.where((cost <= EXACT_REDUCTION * s.cost0) | (cost <= EXACT_COST), RESULTS.exact,
+             RESULTS.where(f_conv, RESULTS.ftol,
+             RESULTS.where(ok & small_step, RESULTS.xtol,
+             RESULTS.where(small_grad, RESULTS.gtol,
+             RESULTS.where(out_of_time, RESULTS.max_iter,
+             RESULTS.where(lam > STALL_DAMPING, RESULTS.stalled, RESULTS.running))))))
+    stepped = LMState(u, cost, A, g, lam, nu, it, result, s.cost0, s.started, ok | ~pinned, kept)
+    # the first turn: the start's pass, taken as the state
+    start = RESULTS.where(cost_new <= EXACT_COST, RESULTS.exact,
+                          RESULTS.where(~jnp.isfinite(cost_new), RESULTS.nonfinite,
+                                        RESULTS.where(max_iter <= 0, RESULTS.max_iter, RESULTS.running)))
+    first = LMState(s.u, cost_new, A_new, g_new, s.lam, s.nu, s.it, start, cost_new, jnp.asarray(True), s.pin,
+                    extra_new)
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(s.started, a, b), stepped, first)
+
+
+def start_state(u0, lam0, extra0=None, xp=jnp) -> LMState:
+    """The state before the start's pass (its first turn makes it: :func:`accept`); ``xp`` NumPy
+    for a state made on the host (no device operation, so nothing to compile)."""
+    P = u0.shape[0]
+    dtype = u0.dtype
+    return LMState(u0, xp.asarray(xp.inf, dtype), xp.eye(P, dtype=dtype), xp.zeros(P, dtype),
+                   xp.asarray(lam0, dtype), xp.asarray(2.0, dtype), xp.asarray(0, xp.int32),
+                   xp.asarray(RESULTS.running, xp.int32), xp.asarray(xp.inf, dtype), xp.asarray(False),
+                   xp.asarray(True), () if extra0 is None else extra0)
+
+
 def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-10, gtol=1e-10,
                         lam0=1e-1, floor=0.0, extra0=None, give_up=None):
     """Minimise 0.5 |r(u)|^2 given ``normal_equations(u) -> (cost, J^T J, J^T r)``.
@@ -155,78 +239,14 @@ def levenberg_marquardt(normal_equations, u0, max_iter=100, ftol=1e-10, xtol=1e-
 
     The loop's first turn makes the pass at ``u0`` itself, so the compiled program holds one copy
     of the pass, not two (one before the loop, one inside it): the pass is nearly all of its code,
-    so the program compiles in less time on a fresh machine and loads from the cache in less."""
-
-    def cond(s: LMState):
-        return s.result == RESULTS.running
-
-    def out_of_time(it, cost):
-        if give_up is None:
-            return it >= max_iter
-        return (it >= max_iter) | ((it >= give_up[0]) & (cost > give_up[1]))
+    so the program compiles in less time on a fresh machine and loads from the cache in less.
+    Each turn is :func:`propose`, the pass, :func:`accept`: a large problem's solve drives the
+    same turns from the host, its pass split over threads (:func:`fitter.fit.solvers.lm_solve`)."""
 
     def body(s: LMState):
-        d = _scale(s.A)
-        M = s.A + s.lam * jnp.diag(d)
-        delta = jnp.where(s.started, -spd_solve(M, s.g), 0.0)
-        u_new = s.u + delta
-        # a step that carries an element into the map's flat tail (|u| > U_SNAP) puts it on the
-        # bound: each further step there moves it less, and on exact data a diffuse albedo
-        # falling to zero otherwise walked to the bound in 10-40 passes over the data, each
-        # lowering the cost at its rounding floor only.  The pass below evaluates the pinned
-        # point, so the step is kept only if it lowers the cost (judged against the unpinned
-        # step's predicted reduction: the quadratic model means nothing out on the tail); after
-        # a pinned step fails, the next is taken as it is, so an optimum in the tail is reached
-        crossing = (jnp.abs(s.u) <= U_SNAP) & (jnp.abs(u_new) > U_SNAP) & s.pin
-        u_new = jnp.where(crossing, jnp.sign(u_new) * U_PIN, u_new)
-        cost_new, A_new, g_new, *more = normal_equations(u_new)
-        extra_new = more[0] if extra0 is not None else ()
-        predicted = -(delta @ s.g) - 0.5 * delta @ (s.A @ delta)
-        actual = s.cost - cost_new
-        rho = actual / jnp.where(predicted > 0, predicted, 1e-300)
-        ok = jnp.isfinite(cost_new) & (actual > 0) & (predicted > 0)
-        lam = jnp.where(ok, s.lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), s.lam * s.nu)
-        nu = jnp.where(ok, 2.0, s.nu * 2.0)
-        u = jnp.where(ok, u_new, s.u)
-        cost = jnp.where(ok, cost_new, s.cost)
-        A = jnp.where(ok, A_new, s.A)
-        g = jnp.where(ok, g_new, s.g)
-        extra = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), extra_new, s.extra)
-        it = s.it + 1
-        # the step against the elements inside the bounds: a pinned one's 40 would make any step small
-        small_step = jnp.linalg.norm(delta) <= xtol * (jnp.linalg.norm(jnp.where(jnp.abs(s.u) <= U_EDGE, s.u, 0.0)) + xtol)
-        scale = jnp.sqrt(jnp.maximum(jnp.diag(A), 1e-300))
-        small_grad = jnp.max(jnp.abs(g) / scale) <= gtol * jnp.sqrt(jnp.maximum(2 * cost, 1e-300))
-        # MINPACK's ftol test as well: the actual and the predicted relative reductions both at most
-        # ftol (and the step's ratio sane).  At the float64 floor of the cost a step reduces it by
-        # exactly 0 and is rejected; without this the damping rose until rounding let a step
-        # through, three to eleven wasted passes over the data, or the solve "stalled" at its optimum
-        # and the Gauss-Newton decrement at the accepted point, g^T A^-1 g / 2: the reduction the
-        # next step could make at most, to the model's order; below ftol of the cost that step
-        # would only confirm convergence, one more pass over the data for nothing
-        decrement = 0.5 * g @ spd_solve(A + 1e-9 * jnp.diag(_scale(A)), g)
-        before, after = ftol * (s.cost - floor), ftol * (cost - floor)
-        f_conv = (ok & (actual <= before)) | (ok & (decrement >= 0) & (decrement <= after)) | (
-            (jnp.abs(actual) <= before) & (predicted <= before) & (0.5 * rho <= 1.0))
-        result = RESULTS.where((cost <= EXACT_REDUCTION * s.cost0) | (cost <= EXACT_COST), RESULTS.exact,
-                 RESULTS.where(f_conv, RESULTS.ftol,
-                 RESULTS.where(ok & small_step, RESULTS.xtol,
-                 RESULTS.where(small_grad, RESULTS.gtol,
-                 RESULTS.where(out_of_time(it, cost), RESULTS.max_iter,
-                 RESULTS.where(lam > STALL_DAMPING, RESULTS.stalled, RESULTS.running))))))
-        stepped = LMState(u, cost, A, g, lam, nu, it, result, s.cost0, s.started, ok | ~jnp.any(crossing), extra)
-        # the first turn: the start's pass, taken as the state
-        start = RESULTS.where(cost_new <= EXACT_COST, RESULTS.exact,
-                              RESULTS.where(~jnp.isfinite(cost_new), RESULTS.nonfinite,
-                                            RESULTS.where(max_iter <= 0, RESULTS.max_iter, RESULTS.running)))
-        first = LMState(s.u, cost_new, A_new, g_new, s.lam, s.nu, s.it, start, cost_new, jnp.asarray(True), s.pin,
-                        extra_new)
-        return jax.tree_util.tree_map(lambda a, b: jnp.where(s.started, a, b), stepped, first)
+        delta, u_new, pinned = propose(s)
+        return accept(s, delta, u_new, pinned, normal_equations(u_new), max_iter, ftol, xtol, gtol, floor, give_up,
+                      extra0 is not None)
 
-    P = u0.shape[0]
-    dtype = u0.dtype
-    s0 = LMState(u0, jnp.asarray(jnp.inf, dtype), jnp.eye(P, dtype=dtype), jnp.zeros(P, dtype),
-                 jnp.asarray(lam0, dtype), jnp.asarray(2.0, dtype), jnp.asarray(0, jnp.int32), jnp.asarray(RESULTS.running, jnp.int32),
-                 jnp.asarray(jnp.inf, dtype), jnp.asarray(False), jnp.asarray(True), () if extra0 is None else extra0)
-    s = jax.lax.while_loop(cond, body, s0)
+    s = jax.lax.while_loop(lambda s: s.result == RESULTS.running, body, start_state(u0, lam0, extra0))
     return (s.u, s.cost, s.A, s.it, s.result) + (() if extra0 is None else (s.extra,))

@@ -33,6 +33,10 @@ from .layout import Layout
 from .losses import REL_FLOOR, Loss, robustify
 
 PASS_CHUNK = 4096  # samples per step of the normal-equation pass: one step's Jacobian fits the cache
+# a problem of more than one CHUNK makes its passes in two halves of its rows, on two threads
+# (fitter.fit.solvers): XLA runs a pass's loop over the chunks on one core.  Always two, whatever
+# the machine's cores, so that every machine sums the same terms in the same order
+HALVES = 2
 
 
 def chunk_size(n: int) -> int:
@@ -100,6 +104,14 @@ class Problem:
         r = rw * (self.loss.transform(rho, f.cos_i) - td)
         return robustify(r, self.robust, self.f_scale)
 
+    def _half_rows(self, a, half, axis: int):
+        """The rows of ``a`` (along ``axis``) of the chunks ``half``, ``half + HALVES``, ...: the
+        pass's half (:meth:`_passes`)."""
+        n = a.shape[axis]
+        shaped = a.reshape(a.shape[:axis] + (n // self.chunk // HALVES, HALVES, self.chunk) + a.shape[axis + 1:])
+        picked = jax.lax.dynamic_index_in_dim(shaped, half, axis + 1, keepdims=False)
+        return picked.reshape(a.shape[:axis] + (n // HALVES,) + a.shape[axis + 1:])
+
     def local_u(self, u):
         return u[self.layout.local_index]  # (C, L)
 
@@ -115,20 +127,28 @@ class Problem:
         r = self.residuals(u)
         return 0.5 * jnp.dot(r, r)
 
-    def channel_costs(self, u) -> Float[Array, " C"]:
-        """Each channel's part of :meth:`cost`: a per-channel element moves its channel's only."""
-        r = self._residuals_by_channel(u)
+    def channel_costs(self, u, half=None) -> Float[Array, " C"]:
+        """Each channel's part of :meth:`cost`: a per-channel element moves its channel's only;
+        ``half`` as :meth:`normal_equations`'s."""
+        prob = self
+        if half is not None:
+            prob = dataclasses.replace(self, feats=self.feats.rows(lambda a: self._half_rows(a, half, 0)),
+                                       td=self._half_rows(self.td, half, 1), rw=self._half_rows(self.rw, half, 1))
+        r = prob._residuals_by_channel(u)
         return 0.5 * jnp.einsum("cn,cn->c", r, r)
 
     # -- normal equations (fast solver, standard errors) -----------------------------------
-    def normal_equations(self, u: Float[Array, " P"]) -> tuple[Float[Array, ""], Float[Array, "P P"], Float[Array, " P"]]:
-        """``(cost, A = J^T J, g = J^T r)`` in the unbounded coordinates ``u``."""
-        return self._passes(u, False)[:3]
+    def normal_equations(self, u: Float[Array, " P"], half=None) -> tuple[Float[Array, ""], Float[Array, "P P"], Float[Array, " P"]]:
+        """``(cost, A = J^T J, g = J^T r)`` in the unbounded coordinates ``u``; with ``half`` (0 or
+        1, traced) the terms of that half of the chunks only (:data:`HALVES`): the halves' sum is
+        the whole."""
+        return self._passes(u, False, half)[:3]
 
-    def sandwich_terms(self, u):
+    def sandwich_terms(self, u, half=None):
         """``(cost, A = J^T J, B = sum_i r_i^2 J_i J_i^T)`` in one pass: the bread and the meat of the
-        robust (sandwich) covariance ``A^-1 B A^-1``, valid whatever the residuals' variances."""
-        cost, A, _, B = self._passes(u, True)
+        robust (sandwich) covariance ``A^-1 B A^-1``, valid whatever the residuals' variances;
+        ``half`` as :meth:`normal_equations`'s."""
+        cost, A, _, B = self._passes(u, True, half)
         return cost, A, B
 
     def normal_equations_and_meat(self, u, meat):
@@ -138,13 +158,16 @@ class Problem:
         own for them (:func:`fitter.fit.solvers.sandwich_call`), and a solve pays nothing for it."""
         return self._passes(u, meat)
 
-    def _passes(self, u, with_meat):
+    def _passes(self, u, with_meat, half=None):
         """The pass over the data: ``with_meat`` False (no ``B``), True (``B`` summed), or a traced
-        boolean (``B`` summed where it is true, else zeros)."""
+        boolean (``B`` summed where it is true, else zeros); ``half``: over that half's chunks only,
+        every other chunk from chunk ``half`` on, so that padding (zero chunks at the end) leaves
+        each half's sum as it is, bit for bit."""
         L = self.layout.local_index.shape[1]
         eye = jnp.eye(L)
         C_ = self.chunk
         nchunk = self.td.shape[1] // C_
+        steps = jnp.arange(nchunk) if half is None else half + HALVES * jnp.arange(nchunk // HALVES)
         f_all = self.feats
         tabled = f_all.d_index is not None and f_all.d_table is not None
 
@@ -183,7 +206,7 @@ class Problem:
             init = (jnp.zeros((L, L)), jnp.zeros(L), jnp.zeros(()))
             if with_meat is not False:
                 init = init + (jnp.zeros((L, L)),)
-            out, _ = jax.lax.scan(chunk, init, jnp.arange(nchunk))
+            out, _ = jax.lax.scan(chunk, init, steps)
             return out
 
         parts = jax.vmap(channel)(self.local_u(u), self.fixed_pc, self.td, self.rw)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import functools
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import jax
@@ -33,7 +34,9 @@ from ..runtime import programs
 from ..runtime.registry import Registry
 from ..runtime.shapes import CHUNK
 from ..runtime.timing import add_compile
-from .lm import RESULTS, converged, holding, levenberg_marquardt
+from ..runtime.x64 import x64
+from .lm import RESULTS, accept, converged, holding, levenberg_marquardt, propose, start_state
+from .problem import HALVES
 from .transforms import sigmoid_host
 
 
@@ -94,13 +97,41 @@ def compiled_call(key, fn, *args):
     shapes, so a second fit of the same kind is warm.  A new process loads them from disk
     (:mod:`fitter.runtime.programs`: no tracing, no lowering) where an earlier one stored them; one
     being made on a thread (:func:`compile_ahead`) is waited for."""
+    compiled, tc = _executable(key, fn, args)
+    t1 = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    return out, tc, time.perf_counter() - t1
+
+
+def _executable(key, fn, args):
+    """``fn``'s executable for ``args`` (:func:`compiled_call`'s) and the seconds it took to get."""
     t0 = time.perf_counter()
     compiled, made = programs.MEMORY.get(_signature(key, fn, args), lambda: programs.load_or_compile(key, fn, args))
     if made:
         add_compile(time.perf_counter() - t0)
+    return compiled, time.perf_counter() - t0
+
+
+@functools.cache
+def _threads() -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=HALVES, thread_name_prefix="fitter pass")
+
+
+def halves_call(key, fn, problem, *args):
+    """``fn(problem, *args, half)`` for each half of ``problem``'s rows (:data:`fitter.fit.problem.HALVES`),
+    the halves on threads of their own, and their outputs summed: as :func:`compiled_call`
+    returns.  A pass's loop over the chunks runs on one core, and XLA runs a program's
+    independent loops one after another; the halves' calls of one executable run side by side
+    (a full table's pass in 0.06 s instead of 0.11 s on two cores).  The sum is the same on every
+    machine: the halves are fixed, only where they run depends on the cores."""
+    compiled, tc = _executable(key, fn, (problem, *args, np.int32(0)))
     t1 = time.perf_counter()
-    out = jax.block_until_ready(compiled(*args))
-    return out, t1 - t0, time.perf_counter() - t1
+    # a thread has JAX's defaults: 64-bit is the caller's context (fitter.runtime.x64), not the process's
+    half = x64(lambda h: jax.block_until_ready(compiled(problem, *args, np.int32(h))))
+    outs = list(_threads().map(half, range(HALVES)))
+    total = functools.reduce(lambda a, b: jax.tree_util.tree_map(lambda x, y: np.asarray(x) + np.asarray(y), a, b),
+                             outs)
+    return total, tc, time.perf_counter() - t1
 
 
 def lm_options(o: SolverOptions):
@@ -123,9 +154,10 @@ def lm_output(u, cost, A, it, result, seconds, compile_seconds) -> SolverOutput:
 
 
 def _solver(prob, keep, settings, meat=None, give_up=None):
-    """The LM from one start on ``prob`` with ``keep`` and ``settings`` as :func:`lm_args` gives
-    them; with ``meat`` (a traced flag) each pass also sums the sandwich's meat where it is true,
-    and the solve returns it sixth; ``give_up``: :func:`fitter.fit.lm.levenberg_marquardt`'s."""
+    """The LM from one start on ``prob`` with ``keep`` (1 where an element is solved for, 0 where
+    it is held at the start) and ``settings`` (:func:`lm_options`, as an array); with ``meat`` (a
+    traced flag) each pass also sums the sandwich's meat where it is true, and the solve returns
+    it sixth; ``give_up``: :func:`fitter.fit.lm.levenberg_marquardt`'s."""
     max_iter, ftol, xtol, gtol, lam0, floor = (settings[i] for i in range(MEAT_FLAG))
     passes = prob.normal_equations if meat is None else (lambda x: prob.normal_equations_and_meat(x, meat))
     normal_equations = holding(passes, keep)
@@ -133,24 +165,42 @@ def _solver(prob, keep, settings, meat=None, give_up=None):
                                          extra0=None if meat is None else jnp.zeros((u.size, u.size)), give_up=give_up)
 
 
-def _lm_solve(prob, x, keep, settings):
-    return _solver(prob, keep, settings)(x)
+def _half_pass(prob, u, half):
+    return prob.normal_equations(u, half)
 
 
-def lm_program():
-    """``(key, fn)`` of fitter's LM solve (:func:`compiled_call`'s); its arguments
-    (:func:`lm_args`) are the problem, the start, which elements it solves for and the options,
-    all of them arrays: one executable serves every tolerance, and no solve can run with
-    another's (a tolerance compiled in as a constant would be part of the program's key)."""
-    return ("lm",), _lm_solve
+def _lm_turn(s, delta, u_new, pinned, cost, A, g, keep, settings):
+    """One turn of fitter's LM after its pass (``cost, A, g`` at ``u_new``, the halves summed),
+    then the next step: ``(state, delta, u_new, pinned)``.  The elements where ``keep`` is 0 are
+    held as :func:`fitter.fit.lm.holding` holds them; the options are arrays, as the multi-start
+    program's are (one executable serves every tolerance)."""
+    max_iter, ftol, xtol, gtol, _, floor = (settings[i] for i in range(MEAT_FLAG))
+    held = holding(lambda _: (cost, A, g), keep)(u_new)
+    s = accept(s, delta, u_new, pinned, held, max_iter, ftol, xtol, gtol, floor)
+    return (s, *propose(s))
 
 
-def lm_args(problem, u0, o: SolverOptions, keep=None) -> tuple:
-    """The LM program's arguments: ``keep`` (1 where an element is solved for, 0 where it is held
-    at ``u0``) defaults to every element."""
+def _turn_args(u0, o: SolverOptions, keep=None) -> tuple:
+    """:func:`_lm_turn`'s arguments before the start's pass (that pass's outputs zeros)."""
     u = np.asarray(u0, float)
-    return (problem, u, np.ones_like(u) if keep is None else np.asarray(keep, float),
-            np.asarray(lm_options(o), float))
+    P = u.size
+    return (start_state(u, o.lam0, xp=np), np.zeros(P), u, np.asarray(False), np.zeros(()), np.zeros((P, P)),
+            np.zeros(P), np.ones(P) if keep is None else np.asarray(keep, float), np.asarray(lm_options(o), float))
+
+
+def _halved_lm(problem, u0, o: SolverOptions, keep=None) -> SolverOutput:
+    """fitter's LM on a problem of several chunks: the turns of :func:`fitter.fit.lm.levenberg_marquardt`
+    driven from the host, each pass in halves on two threads (:func:`halves_call`); the same
+    arithmetic as the compiled loop's but for the order of the pass's sum."""
+    s, delta, u, pinned, *_, keep_, settings = _turn_args(u0, o, keep)
+    tc = tr = 0.0
+    while True:
+        (cost, A, g), c1, r1 = halves_call(("pass",), _half_pass, problem, u)
+        (s, delta, u, pinned), c2, r2 = compiled_call(("lm turn",), _lm_turn, s, delta, u, pinned, cost, A, g,
+                                                      keep_, settings)
+        tc, tr = tc + c1 + c2, tr + r1 + r2
+        if int(s.result) != RESULTS.running:
+            return lm_output(s.u, s.cost, s.A, s.it, s.result, tr, tc)
 
 
 RACE_FACTOR, RACE_MIN = 3.0, 30  # a racing start's allowance: starts_args
@@ -191,13 +241,15 @@ def starts_program():
     """``(key, fn)`` of fitter's LM from several starts in one call (:func:`starts_args`): the
     coarse solve's, and every single solve of a problem of at most one chunk
     (:func:`lm_solve`), so that a fit of a goniophotometer file or a coarse subsample compiles
-    one LM program, not two.  Its options are arrays, as :func:`lm_program`'s are."""
+    one LM program, not two.  Its options are arrays: one executable serves every tolerance,
+    and no solve can run with another's (a tolerance compiled in as a constant would be part of
+    the program's key)."""
     return ("starts",), _lm_starts
 
 
 def starts_args(problem, us, o: SolverOptions, keep=None, active=None, meat=False, race=False) -> tuple:
     """The multi-start program's arguments: every row of ``us`` solved unless ``active`` says
-    otherwise, the elements where ``keep`` is 0 held (as :func:`lm_args`; one row for every
+    otherwise, the elements where ``keep`` is 0 held (as :func:`_solver`; one row for every
     start, or one row per start), and the sandwich's meat summed in each pass with ``meat``.
     Fewer than :data:`STARTS` rows are padded with skipped ones (they make no pass, and their
     cost is infinite), so that every call of a problem runs one program.
@@ -226,13 +278,14 @@ def one_chunk(problem) -> bool:
     return problem.td.shape[1] <= CHUNK
 
 
-def single_solve(problem, u0, o: SolverOptions, keep=None) -> tuple:
-    """``(key, fn, args)`` of one LM solve of ``problem`` from ``u0`` (the elements where ``keep``
-    is 0 held there): on a problem of one chunk the multi-start program, ``u0`` its first row and
-    the others skipped; on a larger one :func:`lm_program`."""
+def solve_programs(problem, u0, o: SolverOptions) -> list[tuple]:
+    """``[(key, fn, args)]``: the programs one LM solve of ``problem`` from ``u0`` runs (for
+    :func:`compile_ahead`): on a problem of one chunk the multi-start program, ``u0`` its first
+    row and the others skipped; on a larger one the half pass and the turn (:func:`_halved_lm`)."""
     if one_chunk(problem):
-        return (*starts_program(), _rows(problem, [(u0, np.ones(np.size(u0)) if keep is None else keep)], o))
-    return (*lm_program(), lm_args(problem, u0, o, keep))
+        return [(*starts_program(), _rows(problem, [(u0, np.ones(np.size(u0)))], o))]
+    return [(("pass",), _half_pass, (problem, np.asarray(u0, float), np.int32(0))),
+            (("lm turn",), _lm_turn, _turn_args(u0, o))]
 
 
 def _rows(problem, requests, o: SolverOptions, meat=False) -> tuple:
@@ -259,10 +312,13 @@ def lm_solves(problem, requests, o: SolverOptions) -> list[tuple[np.ndarray, flo
 
 
 def lm_solve(problem, u0, o: SolverOptions, keep=None) -> SolverOutput:
-    """fitter's LM from ``u0``, the elements where ``keep`` is 0 held there (:func:`single_solve`)."""
-    key, fn, args = single_solve(problem, u0, o, keep)
-    out, tc, tr = compiled_call(key, fn, *args)
-    u, cost, A, it, result, *_ = _first_row(key, out)
+    """fitter's LM from ``u0``, the elements where ``keep`` is 0 held there: on a problem of one
+    chunk in the multi-start program (``u0`` its first row, the others skipped), on a larger one
+    in halves (:func:`_halved_lm`)."""
+    if not one_chunk(problem):
+        return _halved_lm(problem, u0, o, keep)
+    out, tc, tr = compiled_call(*starts_program(), *_rows(problem, [(u0, np.ones(np.size(u0)) if keep is None else keep)], o))
+    u, cost, A, it, result, *_ = _first_row(starts_program()[0], out)
     return lm_output(u, cost, A, it, result, tr, tc)
 
 
@@ -391,8 +447,8 @@ _jacobian_jit = jax.jit(lambda prob, u: jax.jacfwd(prob.residuals)(u))
 normal_equations_jit = jax.jit(lambda prob, u: prob.normal_equations(u))
 
 
-def _sandwich_terms(prob, u):
-    return prob.sandwich_terms(u)
+def _half_sandwich(prob, u, half):
+    return prob.sandwich_terms(u, half)
 
 
 def _cost(prob, u):
@@ -406,18 +462,20 @@ def sandwich_call(problem, u) -> tuple:
     """``(key, fn, args)`` of the standard errors' pass, ``(cost, A, B)`` at ``u``: on a problem
     of one chunk the multi-start program's own pass (:data:`THE_START`, the meat summed), so that
     a small fit compiles no program for it; on a larger one a program of its own (the full
-    table's LM pass stays free of the meat's branch)."""
+    table's LM pass stays free of the meat's branch), run in halves (its ``args`` the first's)."""
     u = np.asarray(u, float)
     if one_chunk(problem):
         return (*starts_program(), _rows(problem, [(u, np.ones(u.size))], THE_START, meat=True))
-    return ("sandwich",), _sandwich_terms, (problem, u)
+    return ("sandwich",), _half_sandwich, (problem, u, np.int32(0))
 
 
 def sandwich_jit(problem, u):
     """``problem.sandwich_terms(u)`` compiled (and stored: :func:`compiled_call`)."""
     key, fn, args = sandwich_call(problem, u)
+    if key != starts_program()[0]:
+        return halves_call(key, fn, *args[:-1])[0]
     out = _first_row(key, compiled_call(key, fn, *args)[0])
-    return (out[1], out[2], out[5]) if key == starts_program()[0] else out  # (cost, A, B) of the LM's outputs
+    return out[1], out[2], out[5]  # (cost, A, B) of the LM's outputs
 
 
 def cost_jit(problem, u):
@@ -425,13 +483,17 @@ def cost_jit(problem, u):
     return compiled_call(("cost",), _cost, problem, np.asarray(u, float))[0]
 
 
-def _channel_costs(prob, u):
-    return prob.channel_costs(u)
+def _channel_costs(prob, u, half=None):
+    return prob.channel_costs(u, half)
 
 
 def channel_costs_jit(problem, u) -> np.ndarray:
-    """``problem.channel_costs(u)`` compiled (and stored), on the host."""
-    return np.asarray(compiled_call(("channel costs",), _channel_costs, problem, np.asarray(u, float))[0])
+    """``problem.channel_costs(u)`` compiled (and stored), on the host; on a problem of several
+    chunks in halves (:func:`halves_call`)."""
+    u = np.asarray(u, float)
+    if one_chunk(problem):
+        return np.asarray(compiled_call(("channel costs",), _channel_costs, problem, u)[0])
+    return np.asarray(halves_call(("channel costs",), _channel_costs, problem, u)[0])
 
 
 for _s in (Solver("lm", "fitter Levenberg-Marquardt on fused normal equations (fast)", lm_solve),

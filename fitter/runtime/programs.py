@@ -291,7 +291,7 @@ STORE_OPTIONS = {"xla_cpu_enable_fast_math": False}  # XLA's default, set explic
 # XLA:CPU's elemental emitters instead of its newer fusion emitters: the fit path's programs compile
 # in 35-50% less time and compute the same numbers (bit for bit for GGX, within an ulp or two for
 # Beckmann's passes: tested), and most run as fast or faster (the standard errors' pass 18% faster,
-# the vmapped coarse solve 6-12%, optimistix's LM 10%).  The full-data Levenberg-Marquardt loop runs
+# the vmapped coarse solve 6-12%, optimistix's LM 10%).  The full-data Levenberg-Marquardt pass runs
 # 5-15% slower with them, so its site (:data:`HOT_SITES`) keeps XLA's default: it is compiled once
 # per machine and runs in every warm fit of a large table.  jaxopt's two solvers, the second
 # choice, compile 12-22% faster with them and run up to a third slower (benchmarks/README.md), and a
@@ -300,7 +300,7 @@ STORE_OPTIONS = {"xla_cpu_enable_fast_math": False}  # XLA's default, set explic
 # multi-start LM to 1%; level 0 compiles in half the time and runs 5x slower).  Each program has
 # one setting (it is in the key), so every process still runs the same machine code for it.
 QUICK_OPTIONS = {"xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 1}
-HOT_SITES = frozenset({"lm"})
+HOT_SITES = frozenset({"pass"})
 # XLA:CPU's YNNPACK fusions (on by default in jaxlib 0.10) take a reduction over a vmapped axis, and
 # the elementwise model code fused into it, out of XLA's vectorised loops: a posterior's
 # log-probability on a few hundred to a few thousand samples (a goniophotometer file) runs about
