@@ -293,3 +293,39 @@ def test_two_fits_on_two_threads_give_the_numbers_of_two_fits_in_turn():
             assert not isinstance(out[i], BaseException), out[i]
             for name, value in alone[i].items():
                 np.testing.assert_allclose(out[i][name], value, rtol=1e-9, atol=1e-12)
+
+
+HEAP_PROBE = """
+import ctypes, sys
+import numpy as np
+class Info(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                               "fsmblks", "uordblks", "fordblks", "keepcost")]
+libc = ctypes.CDLL(None)
+libc.mallinfo2.restype = Info
+if sys.argv[1] == "own":
+    from fitter.runtime import cache
+    cache.own_process()
+a = np.ones((1_114_112, 3))  # a full table's (N, C) array: 27 MB
+b = a * 2.0
+del a, b
+print(libc.mallinfo2().fordblks)
+"""
+
+
+def test_fitters_own_process_keeps_the_memory_numpy_frees_for_the_next_array():
+    """In fitter's own process (the command, a batch worker) a full table's freed array stays in the C
+    heap, free for the next (glibc otherwise returns it to the system, and the next array of that
+    size pays its page faults again); a library user's process keeps glibc's behaviour."""
+    import ctypes
+
+    try:
+        ctypes.CDLL(None).mallinfo2  # noqa: B018
+    except AttributeError:
+        pytest.skip("the C library is not glibc 2.33 or later")
+    free = {}
+    for kind in ("library", "own"):
+        r = subprocess.run([sys.executable, "-c", HEAP_PROBE, kind], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        free[kind] = int(r.stdout.split()[-1])
+    assert free["own"] >= 2 * 25 * 2 ** 20 > 8 * free["library"], free  # both arrays kept; none kept

@@ -184,9 +184,13 @@ def store_root() -> Path | None:
 
 def own_process() -> None:
     """Mark this process as fitter's own (the ``brdf-fit`` command, a batch worker): its first
-    computation then points JAX's process-wide cache at fitter's folder (:func:`enable`)."""
+    computation then points JAX's process-wide cache at fitter's folder (:func:`enable`), and
+    its C heap keeps the memory NumPy frees (:func:`fitter.runtime.heap.keep_freed_memory`)."""
     global _owned
+    from .heap import keep_freed_memory
+
     _owned = True
+    keep_freed_memory()
 
 
 def owned() -> bool:
