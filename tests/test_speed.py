@@ -306,26 +306,37 @@ libc.mallinfo2.restype = Info
 if sys.argv[1] == "own":
     from fitter.runtime import cache
     cache.own_process()
-a = np.ones((1_114_112, 3))  # a full table's (N, C) array: 27 MB
-b = a * 2.0
-del a, b
-print(libc.mallinfo2().fordblks)
+where = []
+def work():  # on a thread, as a fit's verdict pass runs
+    a = np.ones((1_114_112, 3))  # a full table's (N, C) array: 27 MB
+    b = a * 2.0
+    where.extend((a.ctypes.data, b.ctypes.data))
+    del a, b
+import threading
+t = threading.Thread(target=work)
+t.start()
+t.join()
+free = libc.mallinfo2().fordblks  # free bytes in the heap's arenas
+c = np.empty((1_114_112, 3))  # the main thread's next array of that size
+print(free, int(c.ctypes.data in where))
 """
 
 
 def test_fitters_own_process_keeps_the_memory_numpy_frees_for_the_next_array():
-    """In fitter's own process (the command, a batch worker) a full table's freed array stays in the C
-    heap, free for the next (glibc otherwise returns it to the system, and the next array of that
-    size pays its page faults again); a library user's process keeps glibc's behaviour."""
+    """In fitter's own process (the command, a batch worker) a full table's arrays freed on a thread
+    stay in the one C heap, free for the next (glibc otherwise returns them to the system, and the
+    next array of that size pays its page faults again, and a thread's arena holds apart from the
+    main one); a library user's process keeps glibc's behaviour."""
     import ctypes
 
     try:
         ctypes.CDLL(None).mallinfo2  # noqa: B018
     except AttributeError:
         pytest.skip("the C library is not glibc 2.33 or later")
-    free = {}
+    free, reused = {}, {}
     for kind in ("library", "own"):
         r = subprocess.run([sys.executable, "-c", HEAP_PROBE, kind], capture_output=True, text=True, timeout=120)
         assert r.returncode == 0, r.stderr
-        free[kind] = int(r.stdout.split()[-1])
+        free[kind], reused[kind] = (int(x) for x in r.stdout.split()[-2:])
     assert free["own"] >= 2 * 25 * 2 ** 20 > 8 * free["library"], free  # both arrays kept; none kept
+    assert reused["own"], "the main thread's array took no memory the thread had freed: two arenas"
