@@ -145,10 +145,10 @@ def propose(s: LMState):
     A step that carries an element into the map's flat tail (|u| > U_SNAP) puts it on the bound:
     each further step there moves it less, and on exact data a diffuse albedo falling to zero
     otherwise walked to the bound in 10-40 passes over the data, each lowering the cost at its
-    rounding floor only.  The pass evaluates the pinned point,
-    so the step is kept only if it lowers the cost (judged against the unpinned step's predicted
-    reduction: the quadratic model means nothing out on the tail); after a pinned step fails, the
-    next is taken as it is, so an optimum in the tail is reached."""
+    rounding floor only.  The pass evaluates the pinned point, so the step is kept only if it
+    lowers the cost (judged against the unpinned step's predicted reduction: the quadratic model
+    means nothing out on the tail); after a pinned step fails, the next is taken as it is, so an
+    optimum in the tail is reached."""
     d = _scale(s.A)
     M = s.A + s.lam * jnp.diag(d)
     delta = jnp.where(s.started, -spd_solve(M, s.g), 0.0)
