@@ -122,7 +122,7 @@ def halves_call(key, fn, problem, *args):
     the halves on threads of their own, and their outputs summed: as :func:`compiled_call`
     returns.  A pass's loop over the chunks runs on one core, and XLA runs a program's
     independent loops one after another; the halves' calls of one executable run side by side
-    (a full table's pass in 0.06 s instead of 0.11 s on two cores).  The sum is the same on every
+    (a full table's pass in 0.05-0.06 s instead of 0.07 s on two cores).  The sum is the same on every
     machine: the halves are fixed, only where they run depends on the cores."""
     compiled, tc = _executable(key, fn, (problem, *args, np.int32(0)))
     t1 = time.perf_counter()

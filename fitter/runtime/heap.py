@@ -26,13 +26,14 @@ M_TRIM_THRESHOLD = -1  # glibc's mallopt parameters (malloc.h)
 M_MMAP_THRESHOLD = -3
 M_ARENA_MAX = -8
 # allocations below this come from the heap, not from mmap: above any one array of a full table
-# (a (C, N) float64 array of 1.1 M padded rows is 27 MB) and below glibc's own ceiling for it
+# (a (C, N) float64 array of 1.1 M padded rows is 27 MB)
 MMAP_THRESHOLD = 1 << 30
 TRIM_THRESHOLD = 1 << 30  # free memory at the heap's top kept up to this (mallopt takes a C int)
 
 
 def keep_freed_memory() -> bool:
-    """Raise glibc's mmap and trim thresholds for this process; whether it took effect."""
+    """Raise glibc's mmap and trim thresholds for this process and keep every thread on the main
+    arena; whether glibc took the settings."""
     name = ctypes.util.find_library("c")
     try:
         libc = ctypes.CDLL(name)
